@@ -117,6 +117,8 @@ class Track:
         ``p`` means the same rotation as ``p / |p|``. The norms as given are
         kept in ``rotation_norms`` (for :mod:`quatanim.inspection`).
     translations : array_like, shape (N, 3), optional
+    scales : array_like, shape (N, 3), optional
+        Per-axis scale factors, interpolated like translations.
     metadata : mapping, optional
         Free-form user data, carried through resampling and written back.
     source : mapping, optional
@@ -132,21 +134,26 @@ class Track:
         Naming the track, key and field of the first problem.
     """
 
-    __slots__ = ("name", "times", "rotations", "translations", "metadata", "source", "rotation_norms")
+    __slots__ = ("name", "times", "rotations", "translations", "scales", "metadata", "source", "rotation_norms")
+
+    #: The vector channels, interpolated component-wise (``translation`` mode).
+    VECTOR_CHANNELS = ("translations", "scales")
 
     def __init__(
         self, name: str, times: ArrayLike, rotations: ArrayLike | None = None,
         translations: ArrayLike | None = None, metadata: Mapping[str, Any] | None = None,
-        source: Mapping[str, Any] | None = None,
+        source: Mapping[str, Any] | None = None, scales: ArrayLike | None = None,
     ):
         if not isinstance(name, str) or not name:
             raise InvalidDataError(f"Expected a track name to be a non-empty string, got {name!r}.")
-        if rotations is None and translations is None:
-            raise InvalidDataError("Expected `rotations` or `translations` (or both), got neither.", Location(track=name))
+        if rotations is None and translations is None and scales is None:
+            raise InvalidDataError(
+                "Expected `rotations`, `translations` or `scales`, got none of them.", Location(track=name)
+            )
         times_arr = _numeric_array(times, "times", name)
         _check_times(times_arr, name)
         count = times_arr.shape[0]
-        rot = trans = norms = None
+        rot = trans = scl = norms = None
         if rotations is not None:
             rot = _numeric_array(rotations, "rotations", name)
             _check_channel(rot, "rotations", 4, count, name)
@@ -154,21 +161,26 @@ class Track:
         if translations is not None:
             trans = _numeric_array(translations, "translations", name)
             _check_channel(trans, "translations", 3, count, name)
+        if scales is not None:
+            scl = _numeric_array(scales, "scales", name)
+            _check_channel(scl, "scales", 3, count, name)
         self.name = name
         self.times = _frozen(times_arr)
         self.rotations = _frozen(rot)
         self.translations = _frozen(trans)
+        self.scales = _frozen(scl)
         self.metadata = dict(metadata or {})
         self.source = dict(source or {})
         self.rotation_norms = _frozen(norms)
 
-    def _trusted(self, times, rotations, translations) -> "Track":
+    def _trusted(self, times, rotations, translations, scales=None) -> "Track":
         """A sibling of this track built from arrays the kernels produced, unvalidated."""
         track = Track.__new__(Track)
         track.name = self.name
         track.times = _frozen(times)
         track.rotations = _frozen(rotations)
         track.translations = _frozen(translations)
+        track.scales = _frozen(scales)
         track.metadata = dict(self.metadata)
         track.source = dict(self.source)
         track.rotation_norms = None if rotations is None else _frozen(np.ones(rotations.shape[0]))
@@ -178,7 +190,7 @@ class Track:
         return self.times.shape[0]
 
     def __repr__(self) -> str:
-        channels = [c for c in ("rotations", "translations") if getattr(self, c) is not None]
+        channels = [c for c in ("rotations", "translations", "scales") if getattr(self, c) is not None]
         return f"Track({self.name!r}, {len(self)} keys, {'+'.join(channels)})"
 
     def sample(
@@ -198,7 +210,7 @@ class Track:
             Outside the key range: hold the end keys, repeat the key range, or
             raise :class:`InvalidDataError` naming the track.
         translation : {'linear', 'cubic'}
-            Translation interpolation.
+            Translation and scale interpolation.
         """
         return self._sample_on(_sample_times(times, self.name), method, extrapolate, translation)
 
@@ -208,12 +220,15 @@ class Track:
             lookup = interpolate.locate(self.times, grid, extrapolate)
         except interpolate.OutOfRangeError as exc:
             raise InvalidDataError(str(exc), Location(track=self.name)) from None
-        rot = trans = None
+        rot = None
         if self.rotations is not None:
             rot = interpolate.sample_rotations(self.times, self.rotations, grid, method, lookup=lookup)
-        if self.translations is not None:
-            trans = interpolate.sample_translations(self.times, self.translations, grid, translation, lookup=lookup)
-        return self._trusted(grid, rot, trans)
+        vectors = [
+            None if values is None else interpolate.sample_translations(self.times, values, grid, translation,
+                                                                         lookup=lookup)
+            for values in (self.translations, self.scales)
+        ]
+        return self._trusted(grid, rot, *vectors)
 
 
 class Animation:

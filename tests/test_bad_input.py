@@ -66,7 +66,7 @@ JSON_CASES = [
     ("overflowing-negative", b'{"tracks": [{"name": "a", "times": [-1e400, 0], "translations": [[0,0,0],[0,0,0]]}]}', "invalid JSON"),
     ("huge-integer", b'{"tracks": [{"name": "a", "times": [0, 1' + b"0" * 400 + b'], "translations": [[0,0,0],[0,0,0]]}]}', "invalid JSON"),
     ("translation-width", track(translations=[[0, 0], [0, 0]]), "key 0, `translations`: expected an array of 3 numbers, got 2 entries"),
-    ("no-channels", json.dumps({"tracks": [{"name": "arm", "times": [0]}]}).encode(), "`rotations` or `translations`"),
+    ("no-channels", json.dumps({"tracks": [{"name": "arm", "times": [0]}]}).encode(), "`rotations`, `translations` or `scales`"),
     ("tcps-zero", doc(time_codes_per_second=0), "`time_codes_per_second`: expected a number > 0, got 0"),
     ("tcps-negative", doc(time_codes_per_second=-24), "expected a number > 0, got -24"),
     ("tcps-string", doc(time_codes_per_second="24"), "expected a number > 0, got a string"),

@@ -36,7 +36,7 @@ SUFFIXES = (".json",)
 QUATERNION_ORDERS = ("wxyz", "xyzw")
 
 _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_order", "tracks", "metadata")
-_TRACK_KEYS = ("name", "times", "rotations", "translations", "euler", "metadata")
+_TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "metadata")
 _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]
@@ -201,11 +201,12 @@ class _Reader:
             rotations = self.euler(entry["euler"], name)
         if "translations" in entry:
             translations = self.number_array(entry["translations"], 3, "translations", name)
+        scales = self.number_array(entry["scales"], 3, "scales", name) if "scales" in entry else None
         metadata = entry.get("metadata", {})
         if not isinstance(metadata, dict):
             raise InvalidDataError(f"expected an object, got {_kind(metadata)}", self.location(track=name, field="metadata"))
         try:
-            return Track(name, times, rotations, translations, metadata)
+            return Track(name, times, rotations, translations, metadata, scales=scales)
         except QuatanimError as exc:
             raise exc.at(path=self.path, track=name) from None
 
@@ -343,6 +344,8 @@ def _track_fields(track: Track, order: str, rotation_format: str | None) -> list
             fields.append(("rotations", _array(rotations)))
     if track.translations is not None:
         fields.append(("translations", _array(track.translations)))
+    if track.scales is not None:
+        fields.append(("scales", _array(track.scales)))
     if track.metadata:
         fields.append(("metadata", orjson.dumps(track.metadata)))
     return fields
