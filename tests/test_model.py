@@ -39,7 +39,7 @@ def test_sample_returns_new_track_and_keeps_name_and_metadata():
         (dict(times=[0, 1], rotations=[[1, 0, 0, 0], [np.inf, 0, 0, 0]]), r"`rotations` to be finite, got inf"),
         (dict(times=["a", "b"], translations=np.zeros((2, 3))), r"`times` to hold numbers"),
         (dict(times=[True, False], translations=np.zeros((2, 3))), r"`times` to hold numbers"),
-        (dict(times=[0, 1]), r"`rotations` or `translations`"),
+        (dict(times=[0, 1]), r"`rotations`, `translations` or `scales`"),
     ],
 )
 def test_track_validation(kwargs, message):
