@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -11,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import interpolate, quat, timegrid
 from .errors import InvalidDataError, Location
 
-__all__ = ["Animation", "Track"]
+__all__ = ["Animation", "Hierarchy", "Joint", "Track"]
 
 Array = NDArray[np.float64]
 
@@ -229,6 +230,59 @@ class Track:
             for values in (self.translations, self.scales)
         ]
         return self._trusted(grid, rot, *vectors)
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint of a :class:`Hierarchy`: a plain, picklable record.
+
+    Attributes
+    ----------
+    name : str
+        Unique within its hierarchy.
+    parent : int
+        Index of the parent joint in ``Hierarchy.joints``, or -1 for a root.
+    offset : tuple of 3 floats
+        Rest translation relative to the parent, in the file's units.
+    track : str or None
+        Name of the :class:`Track` that animates this joint, if any.
+    """
+
+    name: str
+    parent: int
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    track: str | None = None
+
+
+@dataclass(frozen=True)
+class Hierarchy:
+    """Joints in parent-before-child order, kept in ``Animation.source["hierarchy"]``.
+
+    Readers that know a skeleton (BVH, USD skeletons, glTF nodes) record it so that
+    writers of other formats can rebuild the same hierarchy.
+
+    Raises
+    ------
+    InvalidDataError
+        If a parent index does not point to an earlier joint, or names repeat.
+    """
+
+    joints: tuple[Joint, ...]
+
+    def __post_init__(self) -> None:
+        seen: set[str] = set()
+        for index, joint in enumerate(self.joints):
+            if not -1 <= joint.parent < index:
+                raise InvalidDataError(
+                    f"Expected joint {joint.name!r} to have a parent index in [-1, {index}), got {joint.parent}."
+                )
+            if joint.name in seen:
+                raise InvalidDataError(f"Expected unique joint names, got {joint.name!r} twice.")
+            seen.add(joint.name)
+
+    def children(self, index: int) -> list[int]:
+        """Indices of the joints whose parent is `index`."""
+        return [i for i, joint in enumerate(self.joints) if joint.parent == index]
 
 
 class Animation:
