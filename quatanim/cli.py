@@ -201,24 +201,39 @@ def resample(input_paths, output_path, output_dir, fps, step, start, end, method
         sys.exit(1)
 
 
+def _selected(animation, patterns, input_path):
+    """`animation`'s tracks named by `patterns`, refused as `resample` refuses it when none is."""
+    from .errors import Location, QuatanimError
+
+    if not patterns:
+        return animation
+    animation = animation.select(patterns)
+    if not animation.tracks:
+        raise QuatanimError(f"no track matches {', '.join(map(repr, patterns))}", Location(path=input_path))
+    return animation
+
+
 @main.command()
 @click.argument("input_path", metavar="FILE", type=click.Path(allow_dash=True))
 @click.option("--json", "as_json", is_flag=True, help="The report as a JSON document.")
-@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN", help="Only matching tracks; repeatable.")
+@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
+              help="Only this track (its exact name) or the tracks matching this glob; repeatable.")
 @reports_errors
 def inspect(input_path, as_json, track_patterns) -> None:
     """Report FILE's tracks and what is wrong with their keys.
 
-    Per track: key count, time range in time codes and seconds, channels,
-    hemisphere flips, non-unit keys, the largest step and highest angular
-    speed between keys, and warnings for near half turns and duplicate keys.
+    First the stage's start, end, frames and time codes per second (where the
+    file has them), then per track: key count, channels, time range in time
+    codes and seconds, hemisphere flips, non-unit keys, the largest step and
+    highest angular speed between keys, translation and scale ranges, and
+    findings, each tagged with a stable code (in --json, warnings[].code):
+    hold, large-step, sign-flip, non-unit, squad-control, non-positive-scale,
+    outside-stage-range.
     """
     from . import io
     from .inspection import format_report, report
 
-    animation = io.load(input_path)
-    if track_patterns:
-        animation = animation.select(track_patterns)
+    animation = _selected(io.load(input_path), track_patterns, input_path)
     data = report(animation, input_path)
     if as_json:
         import json
@@ -255,11 +270,7 @@ def plot(input_path, output_path, methods, track_patterns, step, width, height) 
         raise click.BadParameter("the image must end in .png, .svg or .pdf", param_hint="-o")
     if not os.path.isdir(os.path.dirname(os.path.abspath(output_path))):
         raise OutputError("the output folder does not exist", Location(path=output_path))
-    animation = io.load(input_path)
-    if track_patterns:
-        animation = animation.select(track_patterns)
-        if not animation.tracks:
-            raise CommandError(f"{input_path}: no track matches {', '.join(map(repr, track_patterns))}")
+    animation = _selected(io.load(input_path), track_patterns, input_path)
     grid = animation.grid(step=step) if step else None
     with atomic_path(output_path) as temp:
         draw(animation, temp, methods or ("slerp",), grid, width, height)

@@ -1,4 +1,25 @@
-"""What is in an animation, and what is wrong with its keys (``quatanim inspect``)."""
+"""What is in an animation, and what is wrong with its keys (``quatanim inspect``).
+
+The report is a plain dict, ready for JSON. Each finding in a track's
+``warnings`` is a record with a stable ``code`` that scripts can match on
+(the ``message`` is for people and may change):
+
+=========================  ============================================================
+code                       meaning
+=========================  ============================================================
+``hold``                   a run of identical keys (normal in baked animation: a note)
+``large-step``             two keys nearly a half turn apart: the turn's direction is ambiguous
+``sign-flip``              keys on the opposite hemisphere of the key before
+``non-unit``               keys whose quaternion norm is not 1 (they are normalized on read)
+``squad-control``          segments where SQUAD's inner controls flip hemisphere
+``non-positive-scale``     keys with a zero or negative scale component
+``outside-stage-range``    keys outside the file's start/end time codes
+=========================  ============================================================
+
+Every record has ``code``, ``severity`` (``"note"`` or ``"warning"``) and
+``message``; most also name ``keys`` (``[first, last]``, inclusive) and a
+``count``.
+"""
 
 from __future__ import annotations
 
@@ -10,96 +31,272 @@ import numpy as np
 from . import quat
 from .model import Animation, Track
 
-__all__ = ["NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "report", "format_report"]
+__all__ = ["CODES", "NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "format_report", "report"]
 
 #: A step between keys above this is nearly a half turn: which way it turns is ambiguous.
 NEAR_HALF_TURN_DEGREES = 170.0
 #: Keys whose norm differs from 1 by more than this count as non-unit.
 UNIT_TOLERANCE = 1e-6
+#: Rotation keys closer than this (radians) count as the same pose.
+_SAME_ANGLE = 1e-12
+#: The stable warning codes, in the order a track's warnings are listed.
+CODES = ("outside-stage-range", "large-step", "sign-flip", "non-unit", "squad-control", "non-positive-scale",
+         "hold")
+
+_CHANNELS = ("rotations", "translations", "scales")
 
 
-def _track_report(track: Track, tcps: float) -> dict[str, Any]:
-    times = track.times
-    channels = [c for c in ("rotations", "translations") if getattr(track, c) is not None]
-    entry: dict[str, Any] = {
-        "name": track.name,
-        "keys": len(track),
-        "channels": channels,
-        "time_range": [float(times[0]), float(times[-1])],
-        "seconds": [float(times[0]) / tcps, float(times[-1]) / tcps],
-        "warnings": [],
-    }
-    if track.rotations is not None:
-        q = track.rotations
-        deviation = np.abs(track.rotation_norms - 1.0)
-        entry["non_unit_keys"] = int(np.count_nonzero(deviation > UNIT_TOLERANCE))
-        entry["worst_norm_deviation"] = float(deviation.max())
-        if len(track) > 1:
-            dots = np.einsum("ij,ij->i", q[1:], q[:-1])
-            flips = np.flatnonzero(dots < 0)
-            steps = np.degrees(quat.angle(q[:-1], q[1:]))
-            speeds = steps / np.diff(times)
-            largest = int(np.argmax(steps))
-            fastest = int(np.argmax(speeds))
-            entry["hemisphere_flips"] = int(flips.size)
-            entry["largest_step"] = {"degrees": float(steps[largest]), "keys": [largest, largest + 1]}
-            entry["highest_angular_speed"] = {
-                "degrees_per_time_code": float(speeds[fastest]),
-                "degrees_per_second": float(speeds[fastest] * tcps),
-                "keys": [fastest, fastest + 1],
-            }
-            for k in np.flatnonzero(steps > NEAR_HALF_TURN_DEGREES):
-                entry["warnings"].append(
-                    f"keys {k} and {k + 1} are {steps[k]:.1f} degrees apart: the direction of the turn is "
-                    "ambiguous; add a key in between"
-                )
-        else:
-            entry["hemisphere_flips"] = 0
-    if len(track) > 1:
-        same = np.ones(len(track) - 1, dtype=bool)
-        if track.rotations is not None:
-            same &= quat.angle(track.rotations[:-1], track.rotations[1:]) <= 1e-12
-        if track.translations is not None:
-            same &= np.all(track.translations[1:] == track.translations[:-1], axis=1)
-        for k in np.flatnonzero(same):
-            entry["warnings"].append(f"keys {k} and {k + 1} are duplicates (the same value at times {times[k]:g} and {times[k + 1]:g})")
-    return entry
-
-
-def report(animation: Animation, path: str | None = None) -> dict[str, Any]:
-    """A JSON-ready report: per track the key count, time range (time codes and
-    seconds), channels, hemisphere flips, non-unit keys, largest step and highest
-    angular speed between keys, and warnings (near half turns, duplicate keys)."""
-    tcps = animation.time_codes_per_second
-    out: dict[str, Any] = {"time_codes_per_second": tcps,
-                           "tracks": [_track_report(t, tcps) for t in animation.tracks]}
-    if path is not None:
-        out = {"file": path, **out}
-    return out
+def _finding(code: str, message: str, severity: str = "warning", **fields: Any) -> dict[str, Any]:
+    return {"code": code, "severity": severity, "message": message, **fields}
 
 
 def _fmt(value: float) -> str:
     return f"{value:.6g}" if math.isfinite(value) else str(value)
 
 
+def _times(track: Track) -> np.ndarray:
+    # Track.times is never None; asarray (no copy) only says so to the type checker.
+    return np.asarray(track.times)
+
+
+def _runs(mask: np.ndarray) -> np.ndarray:
+    """``(first, last)`` index pairs of each run of True in a 1-d bool array, shape (R, 2)."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return np.stack([np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1], axis=1)
+
+
+def _holds(track: Track) -> list[dict[str, Any]]:
+    """One note per run of identical keys (every channel equal to the key before)."""
+    n = len(track)
+    if n < 2:
+        return []
+    same = np.ones(n - 1, dtype=bool)
+    if track.rotations is not None:
+        same &= quat.angle(track.rotations[:-1], track.rotations[1:]) <= _SAME_ANGLE
+    for values in (track.translations, track.scales):
+        if values is not None:
+            same &= np.all(values[1:] == values[:-1], axis=1)
+    times = _times(track)
+    notes = []
+    for first, last in _runs(same):
+        # same[i] says key i + 1 equals key i, so the run covers keys first .. last + 1.
+        keys = [int(first), int(last) + 1]
+        if keys == [0, n - 1]:
+            message = f"all {n} keys hold one pose: the track is static"
+        else:
+            message = (f"keys {keys[0]}\u2013{keys[1]} hold one pose "
+                       f"(t {_fmt(times[keys[0]])} .. {_fmt(times[keys[1]])})")
+        notes.append(_finding("hold", message, "note", keys=keys, count=keys[1] - keys[0] + 1))
+    return notes
+
+
+def _key_list(indices: np.ndarray, limit: int = 5) -> str:
+    shown = ", ".join(str(int(k)) for k in indices[:limit])
+    return shown + (", ..." if indices.size > limit else "")
+
+
+def _segment_list(first_keys: np.ndarray, limit: int = 5) -> str:
+    shown = ", ".join(f"{k}-{k + 1}" for k in first_keys[:limit])
+    return shown + (", ..." if first_keys.size > limit else "")
+
+
+def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, Any]) -> list[dict[str, Any]]:
+    """Fill in the rotation statistics of `entry` from `track`'s rotations `q`; return the findings."""
+    times = _times(track)
+    findings = []
+    deviation = np.abs(np.asarray(track.rotation_norms) - 1.0)
+    non_unit = np.flatnonzero(deviation > UNIT_TOLERANCE)
+    entry["non_unit_keys"] = int(non_unit.size)
+    entry["worst_norm_deviation"] = float(deviation.max())
+    entry["hemisphere_flips"] = 0
+    if non_unit.size:
+        worst = int(np.argmax(deviation))
+        findings.append(_finding(
+            "non-unit", f"{non_unit.size} key(s) are not unit quaternions (keys {_key_list(non_unit)}; worst "
+            f"|norm - 1| = {deviation[worst]:.3g} at key {worst}); they are read as normalized",
+            keys=[int(non_unit[0]), int(non_unit[-1])], count=int(non_unit.size)))
+    if len(track) < 2:
+        return findings
+    flips = np.flatnonzero(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0) + 1
+    steps = np.degrees(quat.angle(q[:-1], q[1:]))
+    speeds = steps / np.diff(times)
+    largest, fastest = int(np.argmax(steps)), int(np.argmax(speeds))
+    entry["hemisphere_flips"] = int(flips.size)
+    entry["largest_step"] = {"degrees": float(steps[largest]), "keys": [largest, largest + 1]}
+    entry["highest_angular_speed"] = {
+        "degrees_per_time_code": float(speeds[fastest]),
+        "degrees_per_second": float(speeds[fastest] * tcps),
+        "keys": [fastest, fastest + 1],
+    }
+    for k in np.flatnonzero(steps > NEAR_HALF_TURN_DEGREES):
+        findings.append(_finding(
+            "large-step", f"keys {k} and {k + 1} are {steps[k]:.1f} degrees apart: the direction of the turn is "
+            "ambiguous; add a key in between", keys=[int(k), int(k) + 1], degrees=float(steps[k])))
+    if flips.size:
+        findings.append(_finding(
+            "sign-flip", f"{flips.size} key(s) have the opposite sign of the key before (keys {_key_list(flips)}); "
+            "resampling makes the output sign-continuous, other tools may spin the long way",
+            keys=[int(flips[0]), int(flips[-1])], count=int(flips.size)))
+    findings.extend(_squad_controls(times, q))
+    return findings
+
+
+def _squad_controls(times: np.ndarray, q: np.ndarray) -> list[dict[str, Any]]:
+    """Segments whose SQUAD inner controls a_i, b_i lie on opposite hemispheres.
+
+    There SQUAD's inner slerp has to flip b_i, and the curve swings well away
+    from the slerp path (near half turns, or very uneven key spacing).
+    """
+    if len(times) < 3:
+        return []
+    from .interpolate import squad_controls
+
+    a, b = squad_controls(times, quat.make_continuous(q))
+    bad = np.flatnonzero(np.einsum("ij,ij->i", a, b) < 0)
+    if not bad.size:
+        return []
+    return [_finding(
+        "squad-control", f"squad's inner controls flip hemisphere on {bad.size} segment(s) (keys "
+        f"{_segment_list(bad)}): squad swings wide there; use slerp, or add keys / even out their spacing",
+        keys=[int(bad[0]), int(bad[-1]) + 1], count=int(bad.size))]
+
+
+def _vector_report(track: Track, entry: dict[str, Any]) -> list[dict[str, Any]]:
+    """Ranges of the translation and scale channels; findings for non-positive scales."""
+    findings = []
+    for channel in ("translations", "scales"):
+        values = getattr(track, channel)
+        if values is not None:
+            entry[f"{channel}_range"] = {"min": values.min(axis=0).tolist(), "max": values.max(axis=0).tolist()}
+    if track.scales is not None:
+        bad = np.flatnonzero(np.any(track.scales <= 0, axis=1))
+        if bad.size:
+            findings.append(_finding(
+                "non-positive-scale", f"{bad.size} key(s) have a zero or negative scale component (keys "
+                f"{_key_list(bad)}): a collapse or a mirror", keys=[int(bad[0]), int(bad[-1])], count=int(bad.size)))
+    return findings
+
+
+def _outside_range(track: Track, stage_range: tuple[float, float] | None) -> list[dict[str, Any]]:
+    if stage_range is None:
+        return []
+    first, last = stage_range
+    times = _times(track)
+    outside = np.flatnonzero((times < first) | (times > last))
+    if not outside.size:
+        return []
+    times = times[outside]
+    return [_finding(
+        "outside-stage-range", f"{outside.size} of {len(track)} keys (t {_fmt(times[0])} .. {_fmt(times[-1])}) lie "
+        f"outside the stage's range {_fmt(first)} .. {_fmt(last)}: a default resample leaves them out; "
+        "give --start/--end to include them", keys=[int(outside[0]), int(outside[-1])], count=int(outside.size))]
+
+
+def _track_report(track: Track, tcps: float, stage_range: tuple[float, float] | None) -> dict[str, Any]:
+    times = _times(track)
+    entry: dict[str, Any] = {
+        "name": track.name,
+        "keys": len(track),
+        "channels": [c for c in _CHANNELS if getattr(track, c) is not None],
+        "time_range": [float(times[0]), float(times[-1])],
+        "seconds": [float(times[0]) / tcps, float(times[-1]) / tcps],
+    }
+    findings = _outside_range(track, stage_range)
+    if track.rotations is not None:
+        findings += _rotation_report(track, track.rotations, tcps, entry)
+    findings += _vector_report(track, entry)
+    findings += _holds(track)
+    entry["warnings"] = sorted(findings, key=lambda f: CODES.index(f["code"]))
+    return entry
+
+
+def _stage(animation: Animation) -> dict[str, float]:
+    """The file's own timing, as far as its reader recorded it."""
+    source, stage = animation.source, {}
+    time_range = source.get("time_range")
+    if time_range is not None and len(time_range) == 2:
+        stage["start_time_code"], stage["end_time_code"] = (float(t) for t in time_range)
+    fps = source.get("frames_per_second")
+    if fps:
+        stage["frames_per_second"] = float(fps)
+    if stage:
+        stage["time_codes_per_second"] = animation.time_codes_per_second
+    return stage
+
+
+def report(animation: Animation, path: str | None = None) -> dict[str, Any]:
+    """A JSON-ready report of `animation`'s tracks and what is wrong with their keys.
+
+    Parameters
+    ----------
+    animation : Animation
+    path : str, optional
+        Recorded as ``"file"``.
+
+    Returns
+    -------
+    dict
+        ``time_codes_per_second``; ``stage`` (``start_time_code``,
+        ``end_time_code``, ``frames_per_second``, ``time_codes_per_second``; as
+        far as the reader knows them); ``tracks``, each with its key count,
+        channels, time range in time codes and seconds, rotation statistics
+        (hemisphere flips, non-unit keys, largest step and highest angular
+        speed between keys), translation and scale ranges, and ``warnings``
+        (records with a stable ``code``, see the module docstring).
+    """
+    tcps = animation.time_codes_per_second
+    stage = _stage(animation)
+    stage_range = (stage["start_time_code"], stage["end_time_code"]) if "start_time_code" in stage else None
+    out: dict[str, Any] = {"time_codes_per_second": tcps}
+    if stage:
+        out["stage"] = stage
+    out["tracks"] = [_track_report(t, tcps, stage_range) for t in animation.tracks]
+    if path is not None:
+        out = {"file": path, **out}
+    return out
+
+
+def _vector(values: list[float]) -> str:
+    return "(" + ", ".join(_fmt(v + 0.0) for v in values) + ")"  # + 0.0 prints -0 as 0
+
+
+def _format_stage(stage: dict[str, float]) -> str:
+    parts = []
+    if "start_time_code" in stage:
+        parts.append(f"start {_fmt(stage['start_time_code'])}, end {_fmt(stage['end_time_code'])}")
+    if "frames_per_second" in stage:
+        parts.append(f"{_fmt(stage['frames_per_second'])} frames per second")
+    parts.append(f"{_fmt(stage['time_codes_per_second'])} time codes per second")
+    return "stage: " + ", ".join(parts)
+
+
+def _format_track(t: dict[str, Any]) -> list[str]:
+    start, end = t["time_range"]
+    s0, s1 = t["seconds"]
+    lines = [f"{t['name']}: {t['keys']} keys, {'+'.join(t['channels'])}, "
+             f"t {_fmt(start)} .. {_fmt(end)} ({_fmt(s0)} s .. {_fmt(s1)} s)"]
+    if "rotations" in t["channels"]:
+        lines.append(f"  hemisphere flips: {t['hemisphere_flips']}; non-unit keys: {t['non_unit_keys']} "
+                     f"(worst |norm - 1| = {t['worst_norm_deviation']:.3g})")
+        if "largest_step" in t:
+            step, speed = t["largest_step"], t["highest_angular_speed"]
+            lines.append(f"  largest step: {step['degrees']:.3f} deg (keys {step['keys'][0]}-{step['keys'][1]}); "
+                         f"highest angular speed: {speed['degrees_per_time_code']:.4g} deg/time code = "
+                         f"{speed['degrees_per_second']:.4g} deg/s (keys {speed['keys'][0]}-{speed['keys'][1]})")
+    for channel in ("translations", "scales"):
+        if f"{channel}_range" in t:
+            low, high = t[f"{channel}_range"]["min"], t[f"{channel}_range"]["max"]
+            lines.append(f"  {channel}: min {_vector(low)}, max {_vector(high)}")
+    lines.extend(f"  {w['severity']}: {w['message']} [{w['code']}]" for w in t["warnings"])
+    return lines
+
+
 def format_report(data: dict[str, Any]) -> str:
-    """The report as text, one block per track."""
-    lines = []
+    """The report as text: a header, the stage's timing, then one block per track."""
     head = f"{len(data['tracks'])} track(s), {_fmt(data['time_codes_per_second'])} time codes per second"
-    lines.append(f"{data['file']}: {head}" if "file" in data else head)
+    lines = [f"{data['file']}: {head}" if "file" in data else head]
+    if "stage" in data:
+        lines.append(_format_stage(data["stage"]))
     for t in data["tracks"]:
-        start, end = t["time_range"]
-        s0, s1 = t["seconds"]
-        lines.append(f"{t['name']}: {t['keys']} keys, {'+'.join(t['channels'])}, "
-                     f"t {_fmt(start)} .. {_fmt(end)} ({_fmt(s0)} s .. {_fmt(s1)} s)")
-        if "rotations" in t["channels"]:
-            lines.append(f"  hemisphere flips: {t['hemisphere_flips']}; non-unit keys: {t['non_unit_keys']} "
-                         f"(worst |norm - 1| = {t['worst_norm_deviation']:.3g})")
-            if "largest_step" in t:
-                step, speed = t["largest_step"], t["highest_angular_speed"]
-                lines.append(f"  largest step: {step['degrees']:.3f} deg (keys {step['keys'][0]}-{step['keys'][1]}); "
-                             f"highest angular speed: {speed['degrees_per_time_code']:.4g} deg/time code = "
-                             f"{speed['degrees_per_second']:.4g} deg/s (keys {speed['keys'][0]}-{speed['keys'][1]})")
-        for warning in t["warnings"]:
-            lines.append(f"  warning: {warning}")
+        lines.extend(_format_track(t))
     return "\n".join(lines) + "\n"

@@ -386,7 +386,21 @@ class Animation:
         return self.replace_tracks(t._sample_on(grid, method, extrapolate, translation) for t in self.tracks)
 
     def select(self, patterns: Sequence[str]) -> "Animation":
-        """Only the tracks whose names match any of the glob `patterns`."""
+        """Only the tracks named by `patterns`, in file order.
+
+        A pattern that is exactly a track's name selects that track alone, even
+        when it holds glob characters (USD names such as ``anim[Bone]``
+        would otherwise match nothing); any other pattern is a glob
+        (:func:`fnmatch.fnmatchcase`: ``*``, ``?``, ``[seq]``; ``[[]`` is a
+        literal ``[``).
+        """
         from fnmatch import fnmatchcase
 
-        return self.replace_tracks(t for t in self.tracks if any(fnmatchcase(t.name, p) for p in patterns))
+        if isinstance(patterns, str):
+            raise TypeError(f"Expected `patterns` to be a sequence of strings, got the string {patterns!r}.")
+        names = {t.name for t in self.tracks}
+        exact = {p for p in patterns if p in names}
+        globs = [p for p in patterns if p not in names]
+        return self.replace_tracks(
+            t for t in self.tracks if t.name in exact or any(fnmatchcase(t.name, p) for p in globs)
+        )
