@@ -18,7 +18,7 @@ code                       meaning
 
 Every record has ``code``, ``severity`` (``"note"`` or ``"warning"``) and
 ``message``; most also name ``keys`` (``[first, last]``, inclusive) and a
-``count``.
+``count``; ``squad-control`` lists its ``segments`` (``[k, k + 1]`` pairs).
 """
 
 from __future__ import annotations
@@ -158,7 +158,8 @@ def _squad_controls(times: np.ndarray, q: np.ndarray) -> list[dict[str, Any]]:
     return [_finding(
         "squad-control", f"squad's inner controls flip hemisphere on {bad.size} segment(s) (keys "
         f"{_segment_list(bad)}): squad swings wide there; use slerp, or add keys / even out their spacing",
-        keys=[int(bad[0]), int(bad[-1]) + 1], count=int(bad.size))]
+        keys=[int(bad[0]), int(bad[-1]) + 1], count=int(bad.size),
+        segments=[[int(k), int(k) + 1] for k in bad])]
 
 
 def _vector_report(track: Track, entry: dict[str, Any]) -> list[dict[str, Any]]:
@@ -186,8 +187,9 @@ def _outside_range(track: Track, stage_range: tuple[float, float] | None) -> lis
     if not outside.size:
         return []
     times = times[outside]
+    span = _fmt(times[0]) if times.size == 1 else f"{_fmt(times[0])} .. {_fmt(times[-1])}"
     return [_finding(
-        "outside-stage-range", f"{outside.size} of {len(track)} keys (t {_fmt(times[0])} .. {_fmt(times[-1])}) lie "
+        "outside-stage-range", f"{outside.size} of {len(track)} keys (t {span}) lie "
         f"outside the stage's range {_fmt(first)} .. {_fmt(last)}: a default resample leaves them out; "
         "give --start/--end to include them", keys=[int(outside[0]), int(outside[-1])], count=int(outside.size))]
 

@@ -13,8 +13,10 @@ from click.testing import CliRunner
 
 from quatanim import quat
 from quatanim.cli import main
+from quatanim.inspection import report
+from quatanim.model import Animation, Track
 
-from conftest import SAMPLES
+from conftest import SAMPLES, shared_asset
 
 
 def run(*args, **kwargs):
@@ -29,6 +31,10 @@ def write(path, tracks, **top):
 # --- inspect ---------------------------------------------------------------------------------
 
 
+def codes(track_report):
+    return [w["code"] for w in track_report["warnings"]]
+
+
 def test_inspect_json_report(tmp_path):
     half_turn_ish = quat.from_axis_angle([0, 0, 1], np.radians(175.0)).tolist()
     src = write(tmp_path / "in.json", [
@@ -41,6 +47,7 @@ def test_inspect_json_report(tmp_path):
     result = run("inspect", src, "--json")
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
+    assert "stage" not in report  # JSON has no stage timing
     a, b = report["tracks"]
     assert a["keys"] == 5 and a["channels"] == ["rotations", "translations"]
     assert a["time_range"] == [0, 60] and a["seconds"] == [0, 5]
@@ -49,11 +56,141 @@ def test_inspect_json_report(tmp_path):
     assert a["largest_step"]["degrees"] == pytest.approx(175.0) and a["largest_step"]["keys"] == [1, 2]
     speed = a["highest_angular_speed"]
     assert speed["degrees_per_time_code"] == pytest.approx(175.0 / 12) and speed["degrees_per_second"] == pytest.approx(175.0)
-    assert any("175.0 degrees apart" in w and "add a key in between" in w for w in a["warnings"])
-    assert any("keys 2 and 3 are duplicates" in w for w in a["warnings"])
-    assert any("keys 0 and 1 are duplicates" in w for w in a["warnings"])  # -2 is the identity too
-    assert not any("keys 3 and 4" in w for w in a["warnings"])
-    assert b["keys"] == 1 and b["channels"] == ["translations"]
+    assert a["translations_range"] == {"min": [0, 0, 0], "max": [2, 0, 0]}
+    assert codes(a) == ["large-step", "sign-flip", "non-unit", "squad-control", "hold", "hold"]
+    large, flip, non_unit, squad, hold01, hold23 = a["warnings"]
+    assert squad["segments"] == [[1, 2]]  # squad swings 90 degrees off the 175-degree arc there
+    assert large["keys"] == [1, 2] and large["degrees"] == pytest.approx(175.0)
+    assert "175.0 degrees apart" in large["message"] and "add a key in between" in large["message"]
+    assert flip["keys"] == [1, 2] and flip["count"] == 2 and flip["severity"] == "warning"
+    assert non_unit["keys"] == [1, 1] and non_unit["count"] == 1
+    # -2 is the identity too, so keys 0-1 are one pose; keys 3-4 differ by 5 degrees.
+    assert hold01 == {"code": "hold", "severity": "note", "message": "keys 0\u20131 hold one pose (t 0 .. 12)",
+                      "keys": [0, 1], "count": 2}
+    assert hold23["keys"] == [2, 3]
+    assert b["keys"] == 1 and b["channels"] == ["translations"] and b["warnings"] == []
+
+
+def test_inspect_a_hold_is_one_note_not_a_line_per_key(tmp_path):
+    # 55 keys turning 1 degree per key, except keys 3..52, which hold one pose.
+    angles = np.concatenate([[0, 1, 2], np.full(50, 3.0), [4, 5]])
+    rotations = quat.from_axis_angle([1, 0, 0], np.radians(angles))
+    src = write(tmp_path / "hold.json", [{"name": "arm", "times": list(range(55)), "rotations": rotations.tolist()}])
+    result = run("inspect", src, "--json")
+    (arm,) = json.loads(result.stdout)["tracks"]
+    assert arm["warnings"] == [{"code": "hold", "severity": "note", "message": "keys 3\u201352 hold one pose (t 3 .. 52)",
+                                "keys": [3, 52], "count": 50}]
+    text = run("inspect", src).stdout
+    assert text.count("hold one pose") == 1 and "  note: keys 3\u201352 hold one pose (t 3 .. 52) [hold]" in text
+    assert "duplicate" not in text
+
+
+def test_inspect_a_static_track_says_so(tmp_path):
+    src = write(tmp_path / "still.json", [{"name": "still", "times": [0, 1, 2], "translations": [[1, 2, 3]] * 3,
+                                           "scales": [[2, 2, 2]] * 3}])
+    (still,) = json.loads(run("inspect", src, "--json").stdout)["tracks"]
+    assert [w["message"] for w in still["warnings"]] == ["all 3 keys hold one pose: the track is static"]
+
+
+def test_inspect_shows_scales_as_a_channel(tmp_path):
+    src = write(tmp_path / "s.json", [{"name": "s", "times": [0, 1, 2, 3],
+                                       "scales": [[1, 1, 1], [2, 0.5, 1], [-1, 1, 1], [1, 0, 3]]}])
+    result = run("inspect", src, "--json")
+    (s,) = json.loads(result.stdout)["tracks"]
+    assert s["channels"] == ["scales"]
+    assert s["scales_range"] == {"min": [-1, 0, 1], "max": [2, 1, 3]}
+    (bad,) = s["warnings"]
+    assert bad["code"] == "non-positive-scale" and bad["keys"] == [2, 3] and bad["count"] == 2
+    assert "s: 4 keys, scales, t 0 .. 3" in run("inspect", src).stdout
+    assert "  scales: min (-1, 0, 1), max (2, 1, 3)" in run("inspect", src).stdout
+
+
+def test_inspect_squad_control_flags_the_segments_squad_swings_wide_on(tmp_path):
+    """glTF STEP baked as hold + one-frame jump (as InterpolationTest's Cube_003): squad
+    wanders during some holds. numpy-quaternion's squad is the independent reference."""
+    quaternion = pytest.importorskip("quaternion")
+    times = np.array([0, 9, 10, 20, 21, 29, 30, 40, 41.0])
+    keys = quat.from_axis_angle([0, 0, 1], np.radians([0, 0, 45, 45, 90, 90, 135, 135, 180]))
+    samples = np.linspace(0, 41, 4101)
+    reference = quaternion.as_float_array(quaternion.squad(quaternion.as_quat_array(keys), times, samples))
+    on_slerp = np.stack([quat.slerp(keys[k], keys[k + 1], (t - times[k]) / (times[k + 1] - times[k]))
+                         for t in samples for k in [min(int(np.searchsorted(times, t, "right")) - 1, 7)]])
+    off = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(reference * on_slerp, axis=1)), 0, 1)))
+    segment = np.minimum(np.searchsorted(times, samples, "right") - 1, 7)
+    wide = [[k, k + 1] for k in range(8) if off[segment == k].max() > 45]
+    src = write(tmp_path / "step.json", [{"name": "cube", "times": times.tolist(), "rotations": keys.tolist()}])
+    (cube,) = json.loads(run("inspect", src, "--json").stdout)["tracks"]
+    (control,) = [w for w in cube["warnings"] if w["code"] == "squad-control"]
+    assert control["segments"] == wide == [[2, 3], [6, 7]]
+    assert "(keys 2-3, 6-7)" in control["message"]
+
+
+def test_inspect_usd_stage_timing_and_keys_outside_its_range():
+    pytest.importorskip("pxr")
+    path = shared_asset("usdwg_test_assets", "foundation", "stage_configuration",
+                        "framesPerSecond_timeCodesPerSecond_mixed", "24_48.usda")
+    report = json.loads(run("inspect", path, "--json").stdout)
+    assert report["stage"] == {"start_time_code": 0, "end_time_code": 100, "frames_per_second": 24,
+                               "time_codes_per_second": 48}
+    (cube,) = report["tracks"]
+    (outside,) = [w for w in cube["warnings"] if w["code"] == "outside-stage-range"]
+    assert outside["keys"] == [1, 1] and outside["count"] == 1
+    assert "the stage's range 0 .. 100" in outside["message"] and "--start/--end" in outside["message"]
+    text = run("inspect", path).stdout
+    assert text.splitlines()[1] == "stage: start 0, end 100, 24 frames per second, 48 time codes per second"
+
+
+def test_report_reads_stage_timing_defensively():
+    track = Track("a", [-5, 0, 5, 10, 20], translations=np.zeros((5, 3)) + np.arange(5)[:, None])
+    data = report(Animation([track], 24, source={"time_range": (0, 10)}))
+    assert data["stage"] == {"start_time_code": 0, "end_time_code": 10, "time_codes_per_second": 24}
+    (outside,) = data["tracks"][0]["warnings"]
+    assert outside["keys"] == [0, 4] and outside["count"] == 2
+    assert outside["message"].startswith("2 of 5 keys (t -5 .. 20) lie outside the stage's range 0 .. 10")
+    assert "stage" not in report(Animation([track], 24, source={"frames_per_second": None, "time_range": None}))
+
+
+def test_every_code_is_documented():
+    import quatanim.inspection as inspection
+
+    assert all(f"``{code}``" in inspection.__doc__ for code in inspection.CODES)
+
+
+# --- track selection -------------------------------------------------------------------------
+
+
+def test_exact_name_with_glob_characters_selects_itself():
+    names = ["/Anim[Bone]", "/AnimB", "/Anim[Bone/Tip]", "arm_L"]
+    animation = Animation([Track(n, [0], translations=[[0, 0, 0]]) for n in names])
+    assert [t.name for t in animation.select(["/Anim[Bone]"])] == ["/Anim[Bone]"]  # not /AnimB
+    assert [t.name for t in animation.select(["/Anim[[]Bone*"])] == ["/Anim[Bone]", "/Anim[Bone/Tip]"]
+    assert [t.name for t in animation.select(["arm_L", "/Anim[Bone/Tip]"])] == ["/Anim[Bone/Tip]", "arm_L"]
+    assert [t.name for t in animation.select(["/Anim?"])] == ["/AnimB"]
+    with pytest.raises(TypeError, match="sequence of strings"):
+        animation.select("arm_L")
+
+
+def test_rigged_simple_track_names_as_inspect_prints_them(tmp_path):
+    pytest.importorskip("pxr")
+    path = shared_asset("RiggedSimple.usdz")
+    names = [t["name"] for t in json.loads(run("inspect", path, "--json").stdout)["tracks"]]
+    assert names == ["/RiggedSimple/Animations/skelAnim_0[Bone]", "/RiggedSimple/Animations/skelAnim_0[Bone/Bone_001]"]
+    for name in names:
+        picked = json.loads(run("inspect", path, "--json", "--track", name).stdout)["tracks"]
+        assert [t["name"] for t in picked] == [name]
+        out = tmp_path / "one.json"
+        result = run("resample", path, "-o", out, "--track", name)
+        assert result.exit_code == 0, result.output
+        assert [t["name"] for t in json.loads(out.read_text())["tracks"]] == [name]
+    both = json.loads(run("inspect", path, "--json", "--track", "*skelAnim_0*").stdout)["tracks"]
+    assert [t["name"] for t in both] == names
+
+
+def test_inspect_refuses_a_track_pattern_that_matches_nothing_like_resample(tmp_path):
+    inspected = run("inspect", SAMPLES / "arm.json", "--track", "nope", "--track", "x*")
+    resampled = run("resample", SAMPLES / "arm.json", "-o", tmp_path / "o.json", "--track", "nope", "--track", "x*")
+    assert inspected.exit_code == resampled.exit_code == 1 and inspected.stdout == ""
+    assert inspected.stderr == resampled.stderr == f"quatanim: error: {SAMPLES / 'arm.json'}: no track matches 'nope', 'x*'\n"
 
 
 def test_inspect_text_report():
