@@ -250,15 +250,24 @@ def inspect(input_path, as_json, track_patterns) -> None:
 @click.option("--method", "methods", multiple=True, type=click.Choice(["slerp", "squad", "nlerp", "step"]),
               help="Method to draw; repeat it to compare methods on one figure (default slerp).")
 @click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
-              help="Only matching tracks (at most six are drawn); repeatable.")
+              help="Only this track (its exact name) or the tracks matching this glob (at most six are drawn); "
+                   "repeatable.")
 @click.option("--step", type=float, help="Sample step in time codes (default: fine enough for smooth curves).")
+@click.option("--translation", type=click.Choice(["linear", "cubic"]), default="linear", show_default=True,
+              help="Translation and scale interpolation.")
 @click.option("--width", type=click.IntRange(min=1200), default=1400, show_default=True, help="Pixels.")
 @click.option("--height", type=click.IntRange(min=800), default=900, show_default=True, help="Pixels.")
 @reports_errors
-def plot(input_path, output_path, methods, track_patterns, step, width, height) -> None:
-    """Draw FILE's quaternion components and angular speed over time, keys marked.
+def plot(input_path, output_path, methods, track_patterns, step, translation, width, height) -> None:
+    """Draw FILE's curves over time, keys marked.
 
-    Needs matplotlib: pip install 'quatanim[plot]'.
+    One column per track (at most six), with rows for quaternion components,
+    angular speed, translations and scales; repeat --method to compare methods.
+
+    The top axis reads in seconds, the bottom one in time codes. A spike in
+    angular speed (such as a --method step jump) is clipped at a robust
+    percentile and the clipped samples are marked. Needs matplotlib:
+    pip install "quatanim[plot]" (from a clone: pip install ".[plot]").
     """
     from . import io
     from .errors import Location, OutputError
@@ -272,8 +281,15 @@ def plot(input_path, output_path, methods, track_patterns, step, width, height) 
         raise OutputError("the output folder does not exist", Location(path=output_path))
     animation = _selected(io.load(input_path), track_patterns, input_path)
     grid = animation.grid(step=step) if step else None
+    title = "stdin" if input_path == io.STDIO else os.path.basename(input_path)
+    hint = "choose tracks with --track NAME or --track 'GLOB' (repeatable)"
     with atomic_path(output_path) as temp:
-        draw(animation, temp, methods or ("slerp",), grid, width, height)
+        left_out = draw(animation, temp, methods or ("slerp",), grid, width, height, title=title,
+                        translation=translation, hint=hint)
+    if left_out:
+        shown = ", ".join(map(repr, left_out[:8])) + (", ..." if len(left_out) > 8 else "")
+        click.echo(f"quatanim: warning: drew {len(animation.tracks) - len(left_out)} of {len(animation.tracks)} "
+                   f"tracks; left out {shown}; {hint}", err=True)
 
 
 @main.command()

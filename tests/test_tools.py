@@ -55,7 +55,8 @@ def test_inspect_json_report(tmp_path):
     assert a["non_unit_keys"] == 1 and a["worst_norm_deviation"] == pytest.approx(1.0)
     assert a["largest_step"]["degrees"] == pytest.approx(175.0) and a["largest_step"]["keys"] == [1, 2]
     speed = a["highest_angular_speed"]
-    assert speed["degrees_per_time_code"] == pytest.approx(175.0 / 12) and speed["degrees_per_second"] == pytest.approx(175.0)
+    assert speed["degrees_per_time_code"] == pytest.approx(175.0 / 12)
+    assert speed["degrees_per_second"] == pytest.approx(175.0)
     assert a["translations_range"] == {"min": [0, 0, 0], "max": [2, 0, 0]}
     assert codes(a) == ["large-step", "sign-flip", "non-unit", "squad-control", "hold", "hold"]
     large, flip, non_unit, squad, hold01, hold23 = a["warnings"]
@@ -78,8 +79,8 @@ def test_inspect_a_hold_is_one_note_not_a_line_per_key(tmp_path):
     src = write(tmp_path / "hold.json", [{"name": "arm", "times": list(range(55)), "rotations": rotations.tolist()}])
     result = run("inspect", src, "--json")
     (arm,) = json.loads(result.stdout)["tracks"]
-    assert arm["warnings"] == [{"code": "hold", "severity": "note", "message": "keys 3\u201352 hold one pose (t 3 .. 52)",
-                                "keys": [3, 52], "count": 50}]
+    assert arm["warnings"] == [{"code": "hold", "severity": "note",
+                                "message": "keys 3\u201352 hold one pose (t 3 .. 52)", "keys": [3, 52], "count": 50}]
     text = run("inspect", src).stdout
     assert text.count("hold one pose") == 1 and "  note: keys 3\u201352 hold one pose (t 3 .. 52) [hold]" in text
     assert "duplicate" not in text
@@ -190,7 +191,8 @@ def test_inspect_refuses_a_track_pattern_that_matches_nothing_like_resample(tmp_
     inspected = run("inspect", SAMPLES / "arm.json", "--track", "nope", "--track", "x*")
     resampled = run("resample", SAMPLES / "arm.json", "-o", tmp_path / "o.json", "--track", "nope", "--track", "x*")
     assert inspected.exit_code == resampled.exit_code == 1 and inspected.stdout == ""
-    assert inspected.stderr == resampled.stderr == f"quatanim: error: {SAMPLES / 'arm.json'}: no track matches 'nope', 'x*'\n"
+    expected = f"quatanim: error: {SAMPLES / 'arm.json'}: no track matches 'nope', 'x*'\n"
+    assert inspected.stderr == resampled.stderr == expected
 
 
 def test_inspect_text_report():
@@ -237,7 +239,8 @@ def test_plot_compares_methods_at_default_size(tmp_path):
 def test_plot_one_track_and_size(tmp_path):
     pytest.importorskip("matplotlib")
     out = tmp_path / "elbow.png"
-    assert run("plot", SAMPLES / "arm.json", "-o", out, "--track", "elbow", "--width", "1600", "--height", "1000").exit_code == 0
+    result = run("plot", SAMPLES / "arm.json", "-o", out, "--track", "elbow", "--width", "1600", "--height", "1000")
+    assert result.exit_code == 0, result.output
     assert png_size(out) == (1600, 1000)
     result = run("plot", SAMPLES / "arm.json", "-o", out, "--width", "800")
     assert result.exit_code == 2
@@ -271,7 +274,8 @@ def test_plot_refuses_unknown_image_type(tmp_path):
 def inputs(tmp_path):
     folder = tmp_path / "in"
     folder.mkdir()
-    good = [write(folder / f"shot{k}.json", [{"name": "a", "times": [0, 4 + k], "rotations": [[1, 0, 0, 0], [0, 1, 0, 0]]}])
+    good = [write(folder / f"shot{k}.json",
+                  [{"name": "a", "times": [0, 4 + k], "rotations": [[1, 0, 0, 0], [0, 1, 0, 0]]}])
             for k in range(3)]
     bad = folder / "broken.json"
     bad.write_text('{"tracks": [{"name": "a", "times": [1, 0], "translations": [[0,0,0],[0,0,0]]}]}')
