@@ -32,6 +32,7 @@ _HEADROOM = 1.25
 MATPLOTLIB_HINT = "plotting needs matplotlib: pip install \"quatanim[plot]\" (from a clone: pip install \".[plot]\")"
 
 _LINESTYLES = ("-", "--", ":", "-.")
+_SPEED_COLOURS = ("C4", "C5", "C8", "C9")  # not the component colours C0-C3
 _ROWS = {
     "rotations": "quaternion w, x, y, z\n(dots: keys)",
     "speed": "angular speed (degrees / s)",
@@ -158,11 +159,16 @@ class _Panels:
         for number, (method, (mid, speed)) in enumerate(zip(self.methods, curves, strict=True)):
             # Step's jumps are dense impulses: drawn faint and below, they do not hide the other methods.
             faint = {"alpha": 0.45, "linewidth": 0.9} if method == "step" else {}
-            ax.plot(mid, speed, _LINESTYLES[number % len(_LINESTYLES)], color="C4", label=method,
+            ax.plot(mid, speed, _LINESTYLES[number % len(_LINESTYLES)], color=_SPEED_COLOURS[number % 4], label=method,
                     zorder=2.5 - 0.1 * number - (1 if method == "step" else 0), **faint)
         for t in np.asarray(track.times):
             ax.axvline(t, color="0.85", linewidth=0.8, zorder=0)
         continuous = [s for m, (_, s) in zip(self.methods, curves, strict=True) if m != "step"]
+        if not any(np.any(s > 0) for _, s in curves):
+            ax.set_ylim(0, 1)
+            ax.text(0.5, 0.5, "no rotation: one pose throughout", transform=ax.transAxes, ha="center",
+                    va="center", color="0.5")
+            return
         top = speed_limit([s for _, s in curves], continuous or None)
         if top is None:
             ax.set_ylim(bottom=0)

@@ -227,13 +227,19 @@ def png_size(path):
 
 
 def test_plot_compares_methods_at_default_size(tmp_path):
-    pytest.importorskip("matplotlib")
+    image = pytest.importorskip("matplotlib.image")
     out = tmp_path / "plot.png"
     result = run("plot", SAMPLES / "arm.json", "-o", out, "--method", "slerp", "--method", "squad")
     assert result.exit_code == 0, result.output
-    width, height = png_size(out)
-    assert width >= 1200 and height >= 800
+    assert result.stderr == ""
     assert [p.name for p in tmp_path.iterdir()] == ["plot.png"]
+    assert out.stat().st_size > 20_000  # a drawn figure, not an empty canvas
+    assert png_size(out) == (1400, 900)
+    pixels = image.imread(out)
+    assert pixels.shape[:2] == (900, 1400)
+    # Curves in several colours on a white background.
+    colours = {tuple(np.round(p, 1)) for p in pixels[::7, ::7, :3].reshape(-1, 3)}
+    assert len(colours) > 20 and pixels[..., :3].min() < 0.3
 
 
 def test_plot_one_track_and_size(tmp_path):
@@ -244,6 +250,144 @@ def test_plot_one_track_and_size(tmp_path):
     assert png_size(out) == (1600, 1000)
     result = run("plot", SAMPLES / "arm.json", "-o", out, "--width", "800")
     assert result.exit_code == 2
+
+
+def test_plot_svg_and_pdf(tmp_path):
+    pytest.importorskip("matplotlib")
+    for suffix, magic in ((".svg", b"<?xml"), (".pdf", b"%PDF")):
+        out = tmp_path / f"p{suffix}"
+        assert run("plot", SAMPLES / "top.json", "-o", out).exit_code == 0
+        assert out.read_bytes().startswith(magic)
+
+
+@pytest.fixture
+def figure():
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from quatanim.plotting import figure as make
+
+    made = []
+
+    def draw(*args, **kwargs):
+        made.append(make(*args, **kwargs))
+        return made[-1]
+
+    yield draw
+    for fig in made:
+        plt.close(fig)
+
+
+def panels(fig):
+    """The main panels (not the seconds axes), as rows of columns by their position."""
+    axes = [ax for ax in fig.axes if ax.get_subplotspec() is not None]
+    rows = sorted({ax.get_subplotspec().rowspan.start for ax in axes})
+    return [[ax for ax in axes if ax.get_subplotspec().rowspan.start == r] for r in rows]
+
+
+def test_figure_title_seconds_axis_and_rows(figure):
+    from quatanim.io import load
+
+    animation = load(str(SAMPLES / "arm.json"))
+    fig = figure(animation, title="arm.json")
+    assert fig.get_suptitle() == "arm.json: slerp on 2 track(s), 24 time codes per second"
+    grid = panels(fig)
+    assert [ax.get_ylabel().split()[0] for ax in (row[0] for row in grid)] == ["quaternion", "angular", "translation"]
+    shoulder, elbow = grid[0]
+    assert (shoulder.get_title(), elbow.get_title()) == ("shoulder", "elbow")
+    (seconds,) = shoulder.child_axes  # the secondary axis on top reads in seconds
+    fig.canvas.draw()
+    assert np.allclose(seconds.get_xlim(), np.array(shoulder.get_xlim()) / 24)
+    assert seconds.xaxis.get_major_formatter()(0.5, 0) == "0.5 s"
+    assert grid[-1][0].get_xlabel() == "time code"
+    assert grid[2][1].texts[0].get_text() == "no translations"  # the elbow has rotations only
+
+
+def test_figure_of_translations_only(figure, tmp_path):
+    src = write(tmp_path / "slide.json", [{"name": "slide", "times": [0, 10, 30],
+                                           "translations": [[0, 0, 0], [1, 2, 0], [3, 0, 1]]}])
+    out = tmp_path / "slide.png"
+    result = run("plot", src, "-o", out)
+    assert result.exit_code == 0, result.output
+    assert png_size(out) == (1400, 900)
+    from quatanim.io import load
+
+    fig = figure(load(str(src)), title="slide.json")
+    ((ax,),) = panels(fig)
+    assert ax.get_ylabel().startswith("translation")
+    assert fig.get_suptitle() == "slide.json: 1 track(s), 24 time codes per second"
+    y = ax.get_lines()[1]
+    assert np.allclose(y.get_ydata(), np.interp(y.get_xdata(), [0, 10, 30], [0, 2, 0]))  # linear between the keys
+
+
+def test_plot_more_than_six_tracks_names_those_left_out(figure, tmp_path):
+    tracks = [{"name": f"/Root/j{k}", "times": [0, 10], "rotations": [[1, 0, 0, 0], [0.9, 0.1 * k, 0, 0]]}
+              for k in range(1, 9)]
+    tracks.insert(2, {"name": "/Root/still", "times": [0, 10], "translations": [[1, 1, 1], [1, 1, 1]]})
+    src = write(tmp_path / "many.json", tracks)
+    result = run("plot", src, "-o", tmp_path / "many.png")
+    assert result.exit_code == 0
+    hint = "choose tracks with --track NAME or --track 'GLOB' (repeatable)"
+    # The static track goes first, then the last animated ones, in file order.
+    assert result.stderr == (f"quatanim: warning: drew 6 of 9 tracks; left out '/Root/still', '/Root/j7', "
+                             f"'/Root/j8'; {hint}\n")
+    from quatanim.io import load
+
+    fig = figure(load(str(src)), hint=hint)
+    assert fig.get_supxlabel() == f"left out: /Root/still, /Root/j7, /Root/j8; {hint}"
+    assert [ax.get_title() for ax in panels(fig)[0]] == [f"j{k}" for k in range(1, 7)]
+    assert "6 of 9 tracks under /Root/" in fig.get_suptitle()
+    chosen = json.loads(run("inspect", src, "--json", "--track", "/Root/j8").stdout)["tracks"]
+    assert [t["name"] for t in chosen] == ["/Root/j8"]
+
+
+def test_speed_limit_clips_a_spike_at_a_robust_percentile():
+    from quatanim.plotting import speed_limit
+
+    smooth = np.linspace(0.0, 100.0, 1001)
+    assert speed_limit([smooth]) is None
+    spiky = smooth.copy()
+    spiky[500] = 1e5
+    assert speed_limit([spiky]) == pytest.approx(1.25 * np.percentile(spiky, 98))
+    assert speed_limit([np.zeros(10), np.r_[0.0, 1e4]]) is None  # only impulses: nothing to scale by
+    # Step's jumps do not set the scale when a continuous method is drawn too.
+    assert speed_limit([smooth, np.r_[np.zeros(900), np.full(101, 1e5)]], [smooth]) == pytest.approx(1.25 * 98)
+
+
+def test_figure_clips_step_spikes_and_marks_them(figure):
+    from quatanim.io import load
+
+    animation = load(str(SAMPLES / "arm.json"))
+    fig = figure(animation, methods=("slerp", "step"))
+    shoulder_speed = panels(fig)[1][0]
+    # Shoulder: 90 degrees in 12 time codes, then 90 in 18, at 24 per second: 180 and 120 deg/s by slerp.
+    # Step jumps at keys 12 and 30, each a whole step in one sample.
+    assert shoulder_speed.get_ylim() == pytest.approx((0, 1.25 * 180))
+    (marks,) = [line for line in shoulder_speed.get_lines() if line.get_label() == "clipped"]
+    assert np.allclose(marks.get_xdata(), [12, 30], atol=0.1)
+    assert np.allclose(marks.get_ydata(), 0.97 * 225)
+    assert "2 clipped" in shoulder_speed.texts[0].get_text()
+    slerp_only = figure(animation)
+    assert panels(slerp_only)[1][0].get_ylim()[1] < 200  # nothing to clip: matplotlib's own limit
+
+
+def test_plot_rigged_simple_by_exact_track_name(figure, tmp_path):
+    image = pytest.importorskip("matplotlib.image")
+    pytest.importorskip("pxr")
+    from quatanim.io import load
+
+    path = shared_asset("RiggedSimple.usdz")
+    out = tmp_path / "bone.png"
+    result = run("plot", path, "-o", out, "--track", "/RiggedSimple/Animations/skelAnim_0[Bone]", "--method", "step")
+    assert result.exit_code == 0, result.output
+    assert png_size(out) == (1400, 900) and image.imread(out).shape == (900, 1400, 4)
+    fig = figure(load(str(path)), title="RiggedSimple.usdz")
+    assert fig.get_suptitle().startswith("RiggedSimple.usdz: slerp on 2 track(s) under /RiggedSimple/Animations/")
+    grid = panels(fig)
+    assert [ax.get_title() for ax in grid[0]] == ["skelAnim_0[Bone]", "skelAnim_0[Bone/Bone_001]"]
+    # The root bone holds one pose (inspect says so too); its speed panel says so instead of a flat line.
+    assert grid[1][0].texts[0].get_text() == "no rotation: one pose throughout"
+    assert not grid[1][1].texts  # Bone_001 turns smoothly: nothing clipped, nothing to say
 
 
 def test_plot_without_matplotlib_says_how_to_get_it(tmp_path, monkeypatch):
@@ -258,8 +402,15 @@ def test_plot_without_matplotlib_says_how_to_get_it(tmp_path, monkeypatch):
     out = tmp_path / "p.png"
     result = run("plot", SAMPLES / "arm.json", "-o", out)
     assert result.exit_code == 1
-    assert result.stderr.strip() == "quatanim: error: plotting needs matplotlib: pip install 'quatanim[plot]'"
-    assert not out.exists()
+    assert result.stderr.strip() == ('quatanim: error: plotting needs matplotlib: pip install "quatanim[plot]" '
+                                     '(from a clone: pip install ".[plot]")')
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_plot_refuses_a_track_pattern_that_matches_nothing(tmp_path):
+    result = run("plot", SAMPLES / "arm.json", "-o", tmp_path / "p.png", "--track", "nope")
+    assert result.exit_code == 1
+    assert result.stderr == f"quatanim: error: {SAMPLES / 'arm.json'}: no track matches 'nope'\n"
 
 
 def test_plot_refuses_unknown_image_type(tmp_path):
