@@ -37,6 +37,8 @@ __all__ = ["CODES", "NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "format_report",
 NEAR_HALF_TURN_DEGREES = 170.0
 #: Keys whose norm differs from 1 by more than this count as non-unit.
 UNIT_TOLERANCE = 1e-6
+#: Near half turns listed one by one; the rest are summed up in one record.
+_MAX_LISTED = 10
 #: Rotation keys closer than this (radians) count as the same pose.
 _SAME_ANGLE = 1e-12
 #: The stable warning codes, in the order a track's warnings are listed.
@@ -128,10 +130,16 @@ def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, 
         "degrees_per_second": float(speeds[fastest] * tcps),
         "keys": [fastest, fastest + 1],
     }
-    for k in np.flatnonzero(steps > NEAR_HALF_TURN_DEGREES):
+    large = np.flatnonzero(steps > NEAR_HALF_TURN_DEGREES)
+    for k in large[:_MAX_LISTED]:
         findings.append(_finding(
             "large-step", f"keys {k} and {k + 1} are {steps[k]:.1f} degrees apart: the direction of the turn is "
             "ambiguous; add a key in between", keys=[int(k), int(k) + 1], degrees=float(steps[k])))
+    if large.size > _MAX_LISTED:
+        rest = large[_MAX_LISTED:]
+        findings.append(_finding(
+            "large-step", f"{rest.size} more pair(s) of keys are over {NEAR_HALF_TURN_DEGREES:g} degrees apart "
+            f"(starting at keys {_key_list(rest)})", keys=[int(rest[0]), int(rest[-1]) + 1], count=int(rest.size)))
     if flips.size:
         findings.append(_finding(
             "sign-flip", f"{flips.size} key(s) have the opposite sign of the key before (keys {_key_list(flips)}); "

@@ -151,6 +151,18 @@ def test_report_reads_stage_timing_defensively():
     assert "stage" not in report(Animation([track], 24, source={"frames_per_second": None, "time_range": None}))
 
 
+def test_inspect_lists_ten_near_half_turns_then_sums_up_the_rest(tmp_path):
+    angles = np.radians(175.0 * np.arange(25))  # every step 175 degrees
+    keys = quat.from_axis_angle([0, 1, 0], angles)
+    src = write(tmp_path / "spin.json", [{"name": "spin", "times": list(range(25)), "rotations": keys.tolist()}])
+    (spin,) = json.loads(run("inspect", src, "--json").stdout)["tracks"]
+    large = [w for w in spin["warnings"] if w["code"] == "large-step"]
+    assert [w["keys"] for w in large[:10]] == [[k, k + 1] for k in range(10)]
+    assert all(w["degrees"] == pytest.approx(175.0) for w in large[:10])
+    assert large[10]["count"] == 14 and large[10]["keys"] == [10, 24] and len(large) == 11
+    assert large[10]["message"].startswith("14 more pair(s) of keys are over 170 degrees apart")
+
+
 def test_every_code_is_documented():
     import quatanim.inspection as inspection
 
