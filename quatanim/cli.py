@@ -226,9 +226,11 @@ def inspect(input_path, as_json, track_patterns) -> None:
     file has them), then per track: key count, channels, time range in time
     codes and seconds, hemisphere flips, non-unit keys, the largest step and
     highest angular speed between keys, translation and scale ranges, and
-    findings, each tagged with a stable code (in --json, warnings[].code):
-    hold, large-step, sign-flip, non-unit, squad-control, non-positive-scale,
-    outside-stage-range.
+    findings, each with a stable code (in --json: warnings[].code):
+
+    \b
+      hold, large-step, sign-flip, non-unit, squad-control,
+      non-positive-scale, outside-stage-range
     """
     from . import io
     from .inspection import format_report, report
@@ -270,7 +272,7 @@ def plot(input_path, output_path, methods, track_patterns, step, translation, wi
     pip install "quatanim[plot]" (from a clone: pip install ".[plot]").
     """
     from . import io
-    from .errors import Location, OutputError
+    from .errors import InvalidDataError, Location, OutputError
     from .io.atomic import atomic_path
     from .plotting import plot as draw
 
@@ -280,6 +282,8 @@ def plot(input_path, output_path, methods, track_patterns, step, translation, wi
     if not os.path.isdir(os.path.dirname(os.path.abspath(output_path))):
         raise OutputError("the output folder does not exist", Location(path=output_path))
     animation = _selected(io.load(input_path), track_patterns, input_path)
+    if not animation.tracks:
+        raise InvalidDataError("the file has no track to plot", Location(path=input_path))
     grid = animation.grid(step=step) if step else None
     title = "stdin" if input_path == io.STDIO else os.path.basename(input_path)
     hint = "choose tracks with --track NAME or --track 'GLOB' (repeatable)"

@@ -419,6 +419,13 @@ def test_plot_without_matplotlib_says_how_to_get_it(tmp_path, monkeypatch):
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
+def test_plot_refuses_a_file_without_tracks(tmp_path):
+    src = write(tmp_path / "empty.json", [])
+    result = run("plot", src, "-o", tmp_path / "p.png")
+    assert result.exit_code == 1 and result.stderr == f"quatanim: error: {src}: the file has no track to plot\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.json"]
+
+
 def test_plot_refuses_a_track_pattern_that_matches_nothing(tmp_path):
     result = run("plot", SAMPLES / "arm.json", "-o", tmp_path / "p.png", "--track", "nope")
     assert result.exit_code == 1
