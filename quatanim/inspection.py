@@ -41,6 +41,8 @@ UNIT_TOLERANCE = 1e-6
 _MAX_LISTED = 10
 #: Rotation keys closer than this (radians) count as the same pose.
 _SAME_ANGLE = 1e-12
+#: Translation and scale keys closer than this, relative to their size (at least 1), too.
+_SAME_RELATIVE = 1e-12
 #: The stable warning codes, in the order a track's warnings are listed.
 CODES = ("outside-stage-range", "large-step", "sign-flip", "non-unit", "squad-control", "non-positive-scale",
          "hold")
@@ -77,7 +79,9 @@ def _holds(track: Track) -> list[dict[str, Any]]:
         same &= quat.angle(track.rotations[:-1], track.rotations[1:]) <= _SAME_ANGLE
     for values in (track.translations, track.scales):
         if values is not None:
-            same &= np.all(values[1:] == values[:-1], axis=1)
+            # Equal to rounding: bakes that round-trip through float32 or matrices jitter in the last bits.
+            tolerance = _SAME_RELATIVE * np.maximum(1.0, np.abs(values[1:]))
+            same &= np.all(np.abs(values[1:] - values[:-1]) <= tolerance, axis=1)
     times = _times(track)
     notes = []
     for first, last in _runs(same):

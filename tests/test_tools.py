@@ -87,10 +87,13 @@ def test_inspect_a_hold_is_one_note_not_a_line_per_key(tmp_path):
 
 
 def test_inspect_a_static_track_says_so(tmp_path):
-    src = write(tmp_path / "still.json", [{"name": "still", "times": [0, 1, 2], "translations": [[1, 2, 3]] * 3,
-                                           "scales": [[2, 2, 2]] * 3}])
-    (still,) = json.loads(run("inspect", src, "--json").stdout)["tracks"]
+    jitter = [[1, 2, 3], [1 + 2e-16, 2, 3], [1, 2 - 4e-16, 3]]  # the last bit of a round trip, not motion
+    src = write(tmp_path / "still.json", [{"name": "still", "times": [0, 1, 2], "translations": jitter,
+                                           "scales": [[2, 2, 2]] * 3},
+                                          {"name": "slow", "times": [0, 1], "translations": [[0, 0, 0], [1e-9, 0, 0]]}])
+    still, slow = json.loads(run("inspect", src, "--json").stdout)["tracks"]
     assert [w["message"] for w in still["warnings"]] == ["all 3 keys hold one pose: the track is static"]
+    assert slow["warnings"] == []
 
 
 def test_inspect_shows_scales_as_a_channel(tmp_path):
