@@ -11,6 +11,7 @@ import functools
 import os
 import sys
 import warnings
+from dataclasses import dataclass
 
 import click
 
@@ -25,6 +26,8 @@ Examples:
   quatanim resample shot.usda -o shot_over.usda --override
   quatanim resample in.json -o out.json --start 0 --end 48 --extrapolate cycle
   quatanim resample shots/*.usd --output-dir baked/ --format usdc --jobs 2
+  quatanim resample shots/*.json --output-dir baked/ --shard 3/16 --report shard3.jsonl
+  quatanim resample shots/*.usd --output-dir /net/baked --scheduler tcp://10.0.0.5:8786
 """
 
 
@@ -50,7 +53,8 @@ def reports_errors(command):
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
-        from .errors import QuatanimError
+        from .batch import Interrupted
+        from .errors import OptionError, QuatanimError
         from .timegrid import GridError
 
         try:
@@ -62,11 +66,16 @@ def reports_errors(command):
             raise
         except GridError as exc:
             raise click.BadParameter(str(exc), param_hint=exc.option) from None
+        except OptionError as exc:
+            raise click.BadParameter(exc.message, param_hint=f"--{exc.parameter}" if exc.parameter else None) from None
         except QuatanimError as exc:
             raise CommandError(_one_line(exc)) from None
         except KeyboardInterrupt:
             click.echo("quatanim: interrupted", err=True)
             sys.exit(130)
+        except Interrupted as exc:
+            click.echo(f"quatanim: interrupted ({exc})", err=True)
+            sys.exit(exc.exit_status)
         except BrokenPipeError:
             # The reader of our stdout went away (e.g. `| head`); nothing left to report.
             os._exit(1)
@@ -81,6 +90,22 @@ def reports_errors(command):
             ) from None
 
     return wrapper
+
+
+def batch_options(command):
+    """The flags that spread a batch over shards and machines and record what happened."""
+    command = click.option(
+        "--scheduler", metavar="ADDRESS",
+        help="Batch: run each input as a task on this Dask scheduler (e.g. tcp://10.0.0.5:8786); "
+             "paths must be visible to its workers. Needs quatanim[distributed].")(command)
+    command = click.option(
+        "--report", "report_path", type=click.Path(allow_dash=True), metavar="FILE",
+        help="Batch: write one JSON line per input (input, output, status, message, tracks, keys, samples, "
+             "seconds).")(command)
+    command = click.option(
+        "--shard", metavar="I/N",
+        help="Batch: only the inputs whose position in the sorted input list, modulo N, is I (for farms).")(command)
+    return command
 
 
 _MAIN_EXAMPLES = """
@@ -144,9 +169,11 @@ def _rotation_format(ctx, param, value: str | None) -> str | None:
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Batch: inputs resampled in parallel processes.")
 @click.option("-q", "--quiet", is_flag=True, help="Batch: no progress bar.")
+@batch_options
 @reports_errors
 def resample(input_paths, output_path, output_dir, fps, step, start, end, method, extrapolate, translation,
-             rotation_format, track_patterns, override, output_format, jobs, quiet) -> None:
+             rotation_format, track_patterns, override, output_format, jobs, quiet, shard, report_path,
+             scheduler) -> None:
     """Resample each INPUT's tracks on one time grid and write the result.
 
     The grid is START + k*STEP up to END, shared by every track. Keys are
@@ -182,22 +209,67 @@ def resample(input_paths, output_path, output_dir, fps, step, start, end, method
     settings = pipeline.Settings(step, fps, start, end, method, extrapolate, translation, tuple(track_patterns),
                                  output_format, options)
     if output_path is not None:
-        pipeline.resample_file(input_paths[0], output_path, settings)
+        if shard or report_path or scheduler:
+            raise click.UsageError("--shard, --report and --scheduler apply to batch mode (--output-dir).")
+        summary = pipeline.resample_file(input_paths[0], output_path, settings)
+        if summary.status == "unchanged":
+            click.echo(f"quatanim: {input_paths[0]}: no animation; written unchanged", err=True)
         return
-    pairs = pipeline.batch_outputs(input_paths, output_dir, output_format)
-    show = not quiet and sys.stderr.isatty() and len(pairs) > 1
-    failures = []
-    with click.progressbar(length=len(pairs), label="resampling", file=sys.stderr,
-                           hidden=not show) as bar:
-        def done(source: str, message: str | None) -> None:
-            if message is not None:
-                failures.append(message)
-                click.echo(("\n" if show else "") + f"quatanim: error: {message}", err=True)
+    _run_batch(pipeline.resample_file, input_paths, output_dir, output_format, settings,
+               BatchOptions(jobs, quiet, shard, report_path, scheduler, "resampling"))
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a batch runs: the flags shared by batch commands."""
+
+    jobs: int = 1
+    quiet: bool = False
+    shard: str | None = None
+    report: str | None = None
+    scheduler: str | None = None
+    label: str = "working"
+
+
+def _run_batch(job, input_paths, output_dir, output_format, settings, options: BatchOptions) -> None:
+    """Pair inputs with outputs, run them locally or on a cluster, report, and exit 1 if any failed."""
+    from . import batch, pipeline
+
+    inputs = list(input_paths)
+    if options.shard:
+        inputs = batch.select_shard(inputs, *batch.parse_shard(options.shard))
+    if options.report and options.report != "-":
+        from .io import check_report_path
+
+        check_report_path(options.report)
+    pairs = pipeline.batch_outputs(inputs, output_dir, output_format)
+    tasks = [batch.Task(source, target) for source, target in pairs]
+    show = not options.quiet and sys.stderr.isatty() and len(tasks) > 1
+    outcomes: list = []
+    with click.progressbar(length=len(tasks), label=options.label, file=sys.stderr, hidden=not show) as bar:
+        def done(outcome) -> None:
+            outcomes.append(outcome)
+            if outcome.failed:
+                click.echo(("\n" if show else "") + f"quatanim: error: {outcome.message}", err=True)
+            elif outcome.status == "unchanged" and not options.quiet:
+                click.echo(("\n" if show else "") + f"quatanim: {outcome.input}: no animation; written unchanged",
+                           err=True)
             bar.update(1)
 
-        pipeline.resample_many(pairs, settings, jobs, done)
+        try:
+            if options.scheduler:
+                results = batch.run_dask(job, tasks, settings, options.scheduler, done)
+            else:
+                results = batch.run_local(job, tasks, settings, options.jobs, done)
+        except BaseException:
+            if options.report:  # what finished is still worth a record
+                batch.write_report(options.report, outcomes)
+            raise
+    if options.report:
+        batch.write_report(options.report, results)
+    failures = sum(outcome.failed for outcome in results)
     if failures:
-        click.echo(f"quatanim: {len(failures)} of {len(pairs)} inputs failed", err=True)
+        click.echo(f"quatanim: {failures} of {len(tasks)} inputs failed", err=True)
         sys.exit(1)
 
 

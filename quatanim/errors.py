@@ -20,6 +20,7 @@ __all__ = [
     "InvalidDataError",
     "UnsupportedFormatError",
     "OutputError",
+    "OptionError",
     "describe_track",
 ]
 
@@ -96,3 +97,11 @@ class UnsupportedFormatError(QuatanimError, ValueError):
 
 class OutputError(QuatanimError, OSError):
     """An output cannot be written where it was asked for."""
+
+
+class OptionError(QuatanimError, ValueError):
+    """An option's value cannot work; `parameter` names it (the CLI maps it to its flag)."""
+
+    def __init__(self, message: str, parameter: str | None = None, location: Location | None = None):
+        super().__init__(message, location)
+        self.parameter = parameter

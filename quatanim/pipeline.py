@@ -1,17 +1,17 @@
-"""File to file: the steps behind ``quatanim resample``, for one input or many in parallel."""
+"""File to file: the steps behind ``quatanim resample``, for one input or many (see :mod:`quatanim.batch`)."""
 
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
 
 from . import io
+from .batch import Outcome, Summary, Task, run_local
 from .errors import Location, OutputError, QuatanimError
 from .timegrid import GridError
 
-__all__ = ["Settings", "batch_outputs", "resample_file", "resample_many"]
+__all__ = ["Settings", "Summary", "batch_outputs", "resample_file", "resample_many"]
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,12 @@ class Settings:
     writer_options: dict = field(default_factory=dict)
 
 
-def resample_file(input_path: str, output_path: str, settings: Settings) -> None:
+def resample_file(input_path: str, output_path: str, settings: Settings) -> Summary:
     """Read, resample on one grid, write atomically. Errors name the input file.
+
+    An input with no animated track at all is written through unchanged
+    (converted if the output format differs): a static asset in a bake step is
+    not an error. Its summary's status is ``"unchanged"``.
 
     Raises
     ------
@@ -42,6 +46,9 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     """
     io.check_output(output_path, (input_path,), settings.output_format)
     animation = io.load(input_path)
+    if not animation.tracks:
+        io.save(animation, output_path, settings.output_format, **settings.writer_options)
+        return Summary("unchanged")
     if settings.tracks:
         animation = animation.select(settings.tracks)
         if not animation.tracks:
@@ -58,16 +65,24 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     except QuatanimError as exc:
         raise exc.at(path=input_path)
     io.save(result, output_path, settings.output_format, **settings.writer_options)
+    return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks),
+                   sum(len(t) for t in result.tracks))
 
 
 def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:
     """Pair each input with ``output_dir/<its name>``, in `output_format` or its own format.
 
-    Raises OutputError if the folder is missing or two inputs would write the same file.
+    The folder is created, with its parents, when missing.
+
+    Raises
+    ------
+    OutputError
+        If the folder cannot be created, or two inputs would write the same file.
     """
-    if not os.path.isdir(output_dir):
-        raise OutputError("the output folder does not exist", Location(path=output_dir))
-    pairs, claimed = [], {}
+    if os.path.exists(output_dir) and not os.path.isdir(output_dir):
+        raise OutputError("is not a folder; --output-dir needs a folder", Location(path=output_dir))
+    pairs: list[tuple[str, str]] = []
+    claimed: dict[str, str] = {}
     for source in inputs:
         stem, suffix = os.path.splitext(os.path.basename(source))
         suffix = f".{output_format}" if output_format else suffix.lower()
@@ -76,45 +91,15 @@ def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | N
             raise OutputError(f"both {claimed[target]} and {source} would be written here", Location(path=target))
         claimed[target] = source
         pairs.append((source, target))
+    try:
+        os.makedirs(output_dir, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create the output folder: {exc.strerror or exc}",
+                          Location(path=output_dir)) from None
     return pairs
 
 
-def _run_one(job: tuple[str, str, Settings]) -> tuple[str, str | None]:
-    source, target, settings = job
-    try:
-        resample_file(source, target, settings)
-    except (QuatanimError, GridError) as exc:
-        return source, " ".join(str(exc).split())
-    except MemoryError:
-        return source, f"{source}: out of memory"
-    except Exception as exc:  # noqa: BLE001 - one bad input must not stop the others
-        return source, f"{source}: internal error ({type(exc).__name__}: {' '.join(str(exc).split())})"
-    return source, None
-
-
 def resample_many(pairs: list[tuple[str, str]], settings: Settings, jobs: int = 1,
-                  on_done: Callable[[str, str | None], None] | None = None) -> list[tuple[str, str | None]]:
-    """Resample every (input, output) pair; a failure is reported and the rest go on.
-
-    Returns ``(input, error message or None)`` in input order. With ``jobs > 1`` the
-    inputs run in that many worker processes (spawned: USD's thread pools do not
-    survive a fork safely).
-    """
-    work = [(source, target, settings) for source, target in pairs]
-    results: dict[str, str | None] = {}
-
-    def finished(outcomes: Iterator[tuple[str, str | None]]) -> None:
-        for source, message in outcomes:
-            results[source] = message
-            if on_done is not None:
-                on_done(source, message)
-
-    if jobs <= 1 or len(work) <= 1:
-        finished(map(_run_one, work))
-    else:
-        import multiprocessing
-
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_run_one, job) for job in work]
-            finished(future.result() for future in as_completed(futures))
-    return [(source, results[source]) for source, _ in pairs]
+                  on_done: Callable[[Outcome], None] | None = None) -> list[Outcome]:
+    """Resample every (input, output) pair in `jobs` processes; a failure is reported and the rest go on."""
+    return run_local(resample_file, [Task(source, target) for source, target in pairs], settings, jobs, on_done)

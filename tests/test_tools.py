@@ -179,8 +179,8 @@ def test_batch_refuses_name_clashes_and_missing_folder(tmp_path, inputs):
     result = run("resample", good[0], clash, "--output-dir", out)
     assert result.exit_code == 1 and f"both {good[0]} and {clash} would be written here" in result.stderr
     assert list(out.iterdir()) == []
-    result = run("resample", good[0], "--output-dir", tmp_path / "missing")
-    assert result.exit_code in (1, 2) and "does not exist" in result.stderr
+    result = run("resample", good[0], "--output-dir", tmp_path / "missing" / "deeper")
+    assert result.exit_code == 0 and (tmp_path / "missing" / "deeper" / "shot0.json").is_file()
 
 
 def test_progress_bar_shows_on_a_terminal(tmp_path, inputs):

@@ -22,7 +22,7 @@ from ..errors import InvalidDataError, Location, OutputError, UnsupportedFormatE
 from ..model import Animation
 from .atomic import atomic_path
 
-__all__ = ["FORMATS", "STDIO", "check_output", "format_module", "load", "save"]
+__all__ = ["FORMATS", "STDIO", "check_output", "check_report_path", "format_module", "load", "save"]
 
 #: File suffix -> module implementing the format. Imported on first use, so
 #: that JSON work never imports pxr.
@@ -89,6 +89,14 @@ def check_output(path: str, inputs: tuple[str, ...] = (), format: str | None = N
         if source != STDIO and os.path.exists(path) and os.path.exists(source) and os.path.samefile(path, source):
             raise OutputError("the output is the input file; write somewhere else", Location(path=path))
     return module
+
+
+def check_report_path(path: str) -> None:
+    """Refuse a side file (such as a batch report) that cannot be written, before any work."""
+    if os.path.isdir(path) or path.endswith(os.sep):
+        raise OutputError("is a directory; give a file name", Location(path=path))
+    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise OutputError("the folder for this file does not exist", Location(path=path))
 
 
 def save(animation: Animation, path: "str | os.PathLike[str]", format: str | None = None, **options) -> None:

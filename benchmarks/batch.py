@@ -1,0 +1,132 @@
+"""Batch throughput: files per second for --jobs 2, a 2-worker Dask LocalCluster, and a shell loop.
+
+    pip install ".[bench,distributed]"
+    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40]
+
+The workload is issue 19's: FILES small JSON inputs of 10 tracks x 100 keys, resampled
+on the default grid. The shell loop (one `quatanim resample` process per file, as a
+farm task or a Makefile would run it) is timed on the first LOOP_FILES files; its rate
+per file does not depend on how many files there are. Contenders are interleaved,
+REPEAT rounds; medians and ranges are reported, with CPU time (this process's children)
+beside wall time. The Dask cluster is started once, outside the timings, as a studio's
+cluster would already be running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def make_inputs(folder: str, count: int) -> list[str]:
+    rng = np.random.default_rng(19)
+    paths = []
+    for index in range(count):
+        tracks = []
+        for k in range(10):
+            q = rng.normal(size=(100, 4))
+            q /= np.linalg.norm(q, axis=1, keepdims=True)
+            tracks.append({"name": f"joint{k}", "times": [float(t) for t in range(100)],
+                           "rotations": q.tolist(), "translations": rng.normal(size=(100, 3)).tolist()})
+        path = os.path.join(folder, f"shot{index:04d}.json")
+        with open(path, "w") as handle:
+            json.dump({"tracks": tracks}, handle)
+        paths.append(path)
+    return paths
+
+
+def children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed(command: list[str] | None = None, script: str | None = None) -> tuple[float, float]:
+    cpu0, wall0 = children_cpu(), time.perf_counter()
+    if script is not None:
+        subprocess.run(["bash", "-c", script], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    else:
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - wall0, children_cpu() - cpu0
+
+
+def summary(name: str, files: int, runs: list[tuple[float, float]]) -> dict:
+    rates = [files / wall for wall, _ in runs]
+    return {"name": name, "files": files, "files_per_s_median": statistics.median(rates),
+            "files_per_s_range": [min(rates), max(rates)],
+            "wall_s_median": statistics.median(w for w, _ in runs),
+            "cpu_s_median": statistics.median(c for _, c in runs)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--files", type=int, default=1000)
+    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--loop-files", type=int, default=40)
+    args = parser.parse_args()
+    quatanim = [sys.executable, "-m", "quatanim"]
+    root = tempfile.mkdtemp(prefix="quatanim-batch-")
+    try:
+        inputs = make_inputs(os.path.join(root, "in") if os.makedirs(os.path.join(root, "in")) is None else "",
+                             args.files)
+        loop_inputs = inputs[: args.loop_files]
+        loop_script = " ; ".join(
+            f"{' '.join(quatanim)} resample {p} -o {os.path.join(root, 'loop', os.path.basename(p))}"
+            for p in loop_inputs)
+        os.makedirs(os.path.join(root, "loop"))
+        cluster = None
+        try:
+            from distributed import LocalCluster
+
+            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=50)
+        except ImportError:
+            print("distributed is not installed: skipping the cluster", file=sys.stderr)
+        runs: dict[str, list[tuple[float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
+        for _ in range(args.repeat):
+            runs["loop"].append(timed(script=loop_script))
+            runs["jobs2"].append(timed(quatanim + ["resample", *inputs, "--output-dir", os.path.join(root, "j"),
+                                                   "--jobs", "2", "--quiet"]))
+            if cluster is not None:
+                runs["dask2"].append(timed(quatanim + ["resample", *inputs, "--output-dir", os.path.join(root, "d"),
+                                                       "--scheduler", cluster.scheduler_address, "--quiet"]))
+        results = [summary("shell loop", len(loop_inputs), runs["loop"]),
+                   summary("--jobs 2", len(inputs), runs["jobs2"])]
+        if runs["dask2"]:
+            results.append(summary("2-worker LocalCluster", len(inputs), runs["dask2"]))
+        loop_rate = results[0]["files_per_s_median"]
+        jobs_rate = results[1]["files_per_s_median"]
+        for result in results:
+            result["vs_shell_loop"] = result["files_per_s_median"] / loop_rate
+            result["vs_jobs2"] = result["files_per_s_median"] / jobs_rate
+        print(json.dumps({"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+                          "repeat": args.repeat, "results": results}, indent=2))
+        if cluster is not None:
+            cluster.close()
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

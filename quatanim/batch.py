@@ -1,0 +1,441 @@
+"""Many inputs, one command: a local pool of workers, a Dask cluster, farm shards and a per-input report.
+
+A batch is a list of :class:`Task` (input and output paths) and one *job*, a picklable
+module-level function ``job(input, output, settings) -> Summary`` such as
+:func:`quatanim.pipeline.resample_file`. Every input gets an :class:`Outcome`; a
+failing input never stops the others.
+
+Executors
+---------
+:func:`run_local`
+    ``jobs`` worker processes started once for the whole batch (spawned: USD's
+    thread pools do not survive a fork). Each worker holds one task at a time,
+    so a worker that dies (a crash inside a native library, the OOM killer) is
+    reported against the input it was working on; a fresh worker takes its place.
+:func:`run_dask`
+    Each input is one task on an existing Dask ``distributed`` cluster (the
+    ``quatanim[distributed]`` extra). Paths must be visible to the workers.
+
+Interruption (Ctrl-C, SIGTERM, SIGHUP) ends the workers: they remove their
+temporary files on the way out (outputs are written atomically), and whatever
+remains of an in-flight output's temporary file is removed by the parent.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import os
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from .errors import Location, OptionError, OutputError, QuatanimError
+
+__all__ = [
+    "Interrupted",
+    "Outcome",
+    "SchedulerError",
+    "Summary",
+    "Task",
+    "parse_shard",
+    "run_dask",
+    "run_local",
+    "select_shard",
+    "write_report",
+]
+
+#: How long a worker may take to end cleanly after SIGTERM before it is killed.
+_GRACE_SECONDS = 1.5
+
+
+class SchedulerError(QuatanimError):
+    """The Dask scheduler cannot be reached, or the ``distributed`` extra is missing."""
+
+
+class Interrupted(BaseException):  # a signal, like KeyboardInterrupt, not an error
+    """SIGTERM or SIGHUP arrived; ``exit_status`` is 128 + the signal number."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+        self.exit_status = 128 + signum
+
+
+@dataclass(frozen=True)
+class Summary:
+    """What a job did to one input: counts for the report."""
+
+    status: str = "ok"  # "ok", or "unchanged" when the input had nothing to resample
+    tracks: int = 0
+    keys: int = 0
+    samples: int = 0
+
+
+@dataclass(frozen=True)
+class Task:
+    """One input and where its output goes."""
+
+    input: str
+    output: str
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The result for one input, as one line of the ``--report`` file."""
+
+    input: str
+    output: str
+    status: str  # "ok", "unchanged" or "failed"
+    message: str | None = None
+    tracks: int = 0
+    keys: int = 0
+    samples: int = 0
+    seconds: float = 0.0
+
+    @property
+    def failed(self) -> bool:
+        return self.status == "failed"
+
+
+Job = Callable[[str, str, Any], Summary | None]
+OnDone = Callable[[Outcome], None]
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def run_one(job: Job, task: Task, settings: Any) -> Outcome:
+    """Run `job` on one task; every failure becomes a ``failed`` Outcome naming the input."""
+    from .timegrid import GridError  # not a QuatanimError on every branch yet
+
+    began = time.perf_counter()
+
+    def failed(message: str) -> Outcome:
+        return Outcome(task.input, task.output, "failed", message, seconds=time.perf_counter() - began)
+
+    try:
+        summary = job(task.input, task.output, settings) or Summary()
+    except (QuatanimError, GridError) as exc:
+        text = _one_line(exc)
+        return failed(text if text.startswith(task.input) else f"{task.input}: {text}")
+    except MemoryError:
+        return failed(f"{task.input}: out of memory")
+    except Exception as exc:  # one bad input must not stop the others
+        return failed(f"{task.input}: internal error ({type(exc).__name__}: {_one_line(exc)})")
+    return Outcome(task.input, task.output, summary.status, None, summary.tracks, summary.keys, summary.samples,
+                   time.perf_counter() - began)
+
+
+# --- shards and reports -------------------------------------------------------------------------
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"I/N"`` as ``(I, N)`` with ``0 <= I < N``.
+
+    Raises
+    ------
+    OptionError
+        Naming the ``shard`` parameter.
+    """
+    index_text, _, count_text = text.partition("/")
+    try:
+        index, count = int(index_text), int(count_text)
+    except ValueError:
+        raise OptionError(f"expected I/N such as 0/4, got {text!r}", "shard") from None
+    if count < 1 or not 0 <= index < count:
+        raise OptionError(f"expected I/N with 0 <= I < N, got {text!r}", "shard")
+    return index, count
+
+
+def select_shard(inputs: Sequence[str], index: int, count: int) -> list[str]:
+    """The inputs whose position in the sorted input list, modulo `count`, is `index`.
+
+    Every one of the `count` shards of the same command line gets a disjoint
+    part, and together they cover every input exactly once.
+    """
+    return sorted(inputs)[index::count]
+
+
+def write_report(path: str, outcomes: Sequence[Outcome]) -> None:
+    """One JSON object per input and line, written atomically (``-`` writes to stdout)."""
+    import json
+    import sys
+
+    from .io.atomic import atomic_path
+
+    text = "".join(json.dumps(asdict(o), ensure_ascii=False) + "\n" for o in outcomes)
+    if path == "-":
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return
+    try:
+        with atomic_path(path) as temp, open(temp, "w", encoding="utf-8") as handle:
+            handle.write(text)
+    except OSError as exc:
+        raise OutputError(f"cannot write the report: {exc.strerror or exc}", Location(path=path)) from None
+
+
+# --- signals ------------------------------------------------------------------------------------
+
+
+def _raise_interrupted(signum: int, frame: object) -> None:
+    raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def _signals_raise() -> Any:
+    """SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread while the batch runs."""
+    previous = {}
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            previous[signum] = signal.signal(signum, _raise_interrupted)
+        except ValueError:  # not the main thread: leave the process's handlers alone
+            break
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _remove_temporaries(outputs: Sequence[str]) -> None:
+    """Remove what :func:`quatanim.io.atomic.atomic_path` may have left for these outputs."""
+    for output in outputs:
+        folder = os.path.dirname(os.path.abspath(output))
+        stem, suffix = os.path.splitext(os.path.basename(output))
+        for leftover in glob.glob(os.path.join(glob.escape(folder), f".{glob.escape(stem)}.*.tmp{suffix}")):
+            with contextlib.suppress(OSError):
+                os.unlink(leftover)
+
+
+# --- the local pool -----------------------------------------------------------------------------
+
+
+def _worker_main(conn: Any, job: Job, settings: Any) -> None:
+    # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
+    # SIGTERM unwinds through the atomic writer, which removes its temporary file.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _raise_interrupted)
+    signal.signal(signal.SIGHUP, _raise_interrupted)
+    try:
+        while True:
+            task = conn.recv()
+            if task is None:
+                return
+            conn.send(run_one(job, task, settings))
+    except (Interrupted, EOFError, BrokenPipeError):
+        return
+
+
+def _death_message(task: Task, exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"killed by signal {-exitcode}"
+    else:
+        how = f"exit status {exitcode}"
+    return f"{task.input}: the worker process died while working on this input ({how})"
+
+
+class _Pool:
+    """Worker processes that each hold at most one task, so a death is pinned to its input."""
+
+    def __init__(self, size: int, job: Job, settings: Any):
+        import multiprocessing
+
+        self._context = multiprocessing.get_context("spawn")
+        self._job, self._settings = job, settings
+        self.workers: list[tuple[Any, Any]] = []  # (process, parent end of the pipe)
+        for _ in range(size):
+            self.workers.append(self._start())
+
+    def _start(self) -> tuple[Any, Any]:
+        parent_end, child_end = self._context.Pipe()
+        process = self._context.Process(target=_worker_main, args=(child_end, self._job, self._settings),
+                                        daemon=True)
+        # Started with SIGINT ignored, so that a Ctrl-C during a worker's start-up cannot print a traceback
+        # (Python keeps an inherited SIG_IGN for SIGINT).
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+        try:
+            process.start()
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+        child_end.close()
+        return process, parent_end
+
+    def replace(self, slot: int) -> None:
+        process, conn = self.workers[slot]
+        conn.close()
+        process.join(0)
+        self.workers[slot] = self._start()
+
+    def close(self) -> None:
+        for _, conn in self.workers:
+            with contextlib.suppress(OSError, BrokenPipeError):
+                conn.send(None)
+        for process, conn in self.workers:
+            process.join()
+            conn.close()
+
+    def terminate(self) -> None:
+        for process, _ in self.workers:
+            if process.is_alive():
+                process.terminate()
+        deadline = time.monotonic() + _GRACE_SECONDS
+        for process, _ in self.workers:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join()
+        for _, conn in self.workers:
+            conn.close()
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def run_local(job: Job, tasks: Sequence[Task], settings: Any, jobs: int = 1,
+              on_done: OnDone | None = None) -> list[Outcome]:
+    """Run every task, `jobs` at a time; outcomes in task order.
+
+    With ``jobs == 1`` (or a single task) the tasks run in this process.
+
+    Raises
+    ------
+    KeyboardInterrupt, Interrupted
+        After ending the workers and removing in-flight temporary files.
+    """
+    results: dict[int, Outcome] = {}
+
+    def finish(index: int, outcome: Outcome) -> None:
+        results[index] = outcome
+        if on_done is not None:
+            on_done(outcome)
+
+    with _signals_raise():
+        if jobs <= 1 or len(tasks) <= 1:
+            for index, task in enumerate(tasks):
+                finish(index, run_one(job, task, settings))
+        else:
+            _run_pool(job, tasks, settings, min(jobs, len(tasks)), finish)
+    return [results[index] for index in range(len(tasks))]
+
+
+def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
+              finish: Callable[[int, Outcome], None]) -> None:
+    from multiprocessing.connection import wait
+
+    pool = _Pool(size, job, settings)
+    pending = list(enumerate(tasks))[::-1]  # popped from the end, in order
+    held: dict[int, tuple[int, Task]] = {}  # worker slot -> the task it is working on
+    try:
+        for slot in range(size):
+            _hand_out(pool, slot, pending, held)
+        while held:
+            by_handle = {}
+            for slot in held:
+                process, conn = pool.workers[slot]
+                by_handle[conn] = by_handle[process.sentinel] = slot
+            for handle in wait(list(by_handle)):
+                slot = by_handle[handle]
+                if slot not in held:
+                    continue  # both its pipe and its sentinel were ready
+                process, conn = pool.workers[slot]
+                index, task = held[slot]
+                try:
+                    outcome = conn.recv() if conn.poll() else None
+                except (EOFError, OSError):
+                    outcome = None
+                if outcome is None:
+                    if process.is_alive() and handle is conn:
+                        continue
+                    process.join(5)
+                    del held[slot]
+                    _remove_temporaries([task.output])
+                    finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
+                    pool.replace(slot)
+                else:
+                    del held[slot]
+                    finish(index, outcome)
+                _hand_out(pool, slot, pending, held)
+    except BaseException:
+        pool.terminate()
+        _remove_temporaries([task.output for _, task in held.values()])
+        raise
+    pool.close()
+
+
+def _hand_out(pool: _Pool, slot: int, pending: list[tuple[int, Task]], held: dict[int, tuple[int, Task]]) -> None:
+    if pending:
+        index, task = pending.pop()
+        pool.workers[slot][1].send(task)
+        held[slot] = (index, task)
+
+
+# --- Dask ---------------------------------------------------------------------------------------
+
+
+def _connect(address: str, timeout: float) -> Any:
+    try:
+        from distributed import Client
+    except ImportError:
+        raise SchedulerError(
+            "scheduling on a Dask cluster needs the distributed extra: pip install \"quatanim[distributed]\""
+        ) from None
+    try:
+        return Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        detail = _one_line(exc) or type(exc).__name__
+        raise SchedulerError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s ({detail})") from None
+
+
+def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_done: OnDone | None = None,
+             timeout: float = 10.0) -> list[Outcome]:
+    """Run every task on the Dask cluster at `address`; outcomes in task order.
+
+    Each input is one task (retried by Dask if its worker dies; an input that
+    keeps killing workers is reported as failed). Start-up and imports are paid
+    once per Dask worker.
+
+    Raises
+    ------
+    SchedulerError
+        The scheduler cannot be reached within `timeout` seconds, or the extra is missing.
+    """
+    client = _connect(address, timeout)
+    results: dict[int, Outcome] = {}
+    futures: list[Any] = []
+    try:
+        with _signals_raise():
+            from distributed import as_completed
+
+            futures = client.map(run_one, [job] * len(tasks), list(tasks), [settings] * len(tasks), pure=False)
+            index_of = {future.key: index for index, future in enumerate(futures)}
+            for future in as_completed(futures, loop=client.loop):
+                index = index_of[future.key]
+                task = tasks[index]
+                try:
+                    outcome = future.result()
+                except Exception as exc:  # a lost worker, or a task Dask gave up on
+                    outcome = Outcome(task.input, task.output, "failed",
+                                      f"{task.input}: the Dask task failed ({type(exc).__name__}: {_one_line(exc)})")
+                results[index] = outcome
+                if on_done is not None:
+                    on_done(outcome)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
+        raise
+    finally:
+        with contextlib.suppress(Exception):
+            client.close()
+    return [results[index] for index in range(len(tasks))]

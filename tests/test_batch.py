@@ -1,0 +1,308 @@
+"""Batch runs: the local pool, farm shards, the report, worker deaths, signals and Dask."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from click.testing import CliRunner
+
+from quatanim import batch, pipeline
+from quatanim.cli import main
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def write(path, tracks, **top):
+    path.write_text(json.dumps({"tracks": tracks, **top}))
+    return path
+
+
+def shot(path, k, keys=2):
+    times = [float(i * (4 + k)) for i in range(keys)]
+    rotations = [[1, 0, 0, 0] if i % 2 == 0 else [0, 1, 0, 0] for i in range(keys)]
+    return write(path, [{"name": "a", "times": times, "rotations": rotations}])
+
+
+@pytest.fixture
+def inputs(tmp_path):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    good = [shot(folder / f"shot{k}.json", k) for k in range(5)]
+    bad = folder / "broken.json"
+    bad.write_text('{"tracks": [{"name": "a", "times": [1, 0], "translations": [[0,0,0],[0,0,0]]}]}')
+    static = write(folder / "static.json", [])
+    return good, bad, static
+
+
+def leftovers(folder):
+    return [p.name for p in folder.rglob("*") if ".tmp" in p.name]
+
+
+# --- shards -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 7])
+def test_shards_partition_the_sorted_inputs(count):
+    inputs = [f"shot{k:02d}.json" for k in range(20)][::-1]
+    shards = [batch.select_shard(inputs, index, count) for index in range(count)]
+    flat = [name for part in shards for name in part]
+    assert sorted(flat) == sorted(inputs) and len(flat) == len(set(flat))
+    assert shards[0][0] == "shot00.json"
+    if count > 1:
+        assert shards[1][0] == "shot01.json"
+
+
+@pytest.mark.parametrize("text", ["3", "a/b", "2/2", "-1/3", "0/0", "1/"])
+def test_bad_shard_is_a_flag_error(tmp_path, inputs, text):
+    good, _, _ = inputs
+    result = run("resample", good[0], "--output-dir", tmp_path / "out", "--shard", text)
+    assert result.exit_code == 2
+    assert "--shard" in result.stderr and "expected I/N" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_shards_of_one_command_line_cover_every_input_once(tmp_path, inputs):
+    good, _, _ = inputs
+    out = tmp_path / "out"
+    for index in range(3):
+        result = run("resample", *good, "--output-dir", out, "--shard", f"{index}/3", "--quiet")
+        assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in good)
+
+
+def test_batch_flags_need_batch_mode(tmp_path, inputs):
+    good, _, _ = inputs
+    result = run("resample", good[0], "-o", tmp_path / "o.json", "--shard", "0/2")
+    assert result.exit_code == 2 and "apply to batch mode" in result.stderr
+
+
+# --- the report and benign inputs ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_report_has_one_complete_line_per_input(tmp_path, inputs, jobs):
+    good, bad, static = inputs
+    out, report = tmp_path / "new" / "out", tmp_path / "report.jsonl"
+    result = run("resample", good[0], bad, static, good[1], "--output-dir", out, "--jobs", jobs, "--report", report)
+    assert result.exit_code == 1
+    lines = [json.loads(line) for line in report.read_text().splitlines()]
+    assert [line["input"] for line in lines] == [str(good[0]), str(bad), str(static), str(good[1])]
+    assert [line["status"] for line in lines] == ["ok", "failed", "unchanged", "ok"]
+    for line in lines:
+        assert set(line) == {"input", "output", "status", "message", "tracks", "keys", "samples", "seconds"}
+        assert line["output"] == str(out / os.path.basename(line["input"]))
+        assert line["seconds"] >= 0
+    assert lines[0]["tracks"] == 1 and lines[0]["keys"] == 2 and lines[0]["samples"] == 5
+    assert lines[3]["samples"] == 6
+    assert lines[1]["message"].startswith(f"{bad}: track \"a\", key 1")
+    assert lines[0]["message"] is None and lines[2]["tracks"] == 0
+    assert f"quatanim: {static}: no animation; written unchanged" in result.stderr
+    assert json.loads((out / "static.json").read_text())["tracks"] == []
+
+
+def test_static_input_is_written_through_in_single_file_mode(tmp_path, inputs):
+    _, _, static = inputs
+    result = run("resample", static, "-o", tmp_path / "o.json")
+    assert result.exit_code == 0
+    assert result.stderr == f"quatanim: {static}: no animation; written unchanged\n"
+    assert json.loads((tmp_path / "o.json").read_text())["tracks"] == []
+
+
+def test_static_usd_is_converted_unchanged(tmp_path):
+    pytest.importorskip("pxr")
+    src = tmp_path / "static.usda"
+    src.write_text('#usda 1.0\n(\n    defaultPrim = "World"\n)\n\ndef Xform "World"\n{\n'
+                   '    double3 xformOp:translate = (1, 2, 3)\n'
+                   '    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n')
+    result = run("resample", src, "-o", tmp_path / "o.usda")
+    assert result.exit_code == 0, result.output
+    assert "no animation; written unchanged" in result.stderr
+    assert "double3 xformOp:translate = (1, 2, 3)" in (tmp_path / "o.usda").read_text()
+
+
+def test_report_folder_must_exist_before_any_work(tmp_path, inputs):
+    good, _, _ = inputs
+    result = run("resample", good[0], "--output-dir", tmp_path / "out", "--report", tmp_path / "no" / "r.jsonl")
+    assert result.exit_code == 1 and "folder for this file does not exist" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_output_dir_that_is_a_file_is_refused(tmp_path, inputs):
+    good, _, _ = inputs
+    result = run("resample", good[0], "--output-dir", good[1])
+    assert result.exit_code == 2 and "--output-dir" in result.stderr and "is a file" in result.stderr
+
+
+# --- worker deaths and reruns -------------------------------------------------------------------
+
+
+def die_on_shot2(source, target, settings):
+    """A job whose worker dies on one input, as a crash inside a native library would."""
+    if source.endswith("shot2.json"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return pipeline.resample_file(source, target, settings)
+
+
+def test_a_dying_worker_is_reported_by_input_and_the_others_go_on(tmp_path, inputs):
+    good, _, _ = inputs
+    out = tmp_path / "out"
+    pairs = pipeline.batch_outputs(map(str, good), str(out), None)
+    tasks = [batch.Task(source, target) for source, target in pairs]
+    outcomes = batch.run_local(die_on_shot2, tasks, pipeline.Settings(), jobs=2)
+    assert [o.status for o in outcomes] == ["ok", "ok", "failed", "ok", "ok"]
+    assert outcomes[2].message == (f"{good[2]}: the worker process died while working on this input "
+                                   "(killed by SIGKILL)")
+    assert sorted(p.name for p in out.iterdir()) == ["shot0.json", "shot1.json", "shot3.json", "shot4.json"]
+    # A rerun (as a farm retries a task) gives the same bytes as an undisturbed run.
+    first = {p.name: p.read_bytes() for p in out.iterdir()}
+    again = batch.run_local(pipeline.resample_file, tasks, pipeline.Settings(), jobs=2)
+    assert all(o.status == "ok" for o in again)
+    for name, data in first.items():
+        assert (out / name).read_bytes() == data
+    clean = tmp_path / "clean"
+    run("resample", *good, "--output-dir", clean, "--quiet")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == {p.name: p.read_bytes() for p in clean.iterdir()}
+    assert leftovers(tmp_path) == []
+
+
+def slow_inputs(folder, count=40, keys=4000):
+    folder.mkdir()
+    return [shot(folder / f"s{k:03d}.json", k, keys) for k in range(count)]
+
+
+def command_line(pid):
+    with open(f"/proc/{pid}/cmdline", "rb") as handle:
+        return handle.read().decode(errors="replace")
+
+
+def children_of(pid):
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as handle:
+            return [int(p) for p in handle.read().split()]
+    except OSError:
+        return []
+
+
+def start_batch(tmp_path, inputs, *extra):
+    cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(tmp_path / "out"),
+           "--step", "0.05", "--jobs", "2", *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def wait_for_outputs(folder, count, proc, limit=60.0):
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline and proc.poll() is None:
+        if folder.is_dir() and len([p for p in folder.iterdir() if ".tmp" not in p.name]) >= count:
+            return
+        time.sleep(0.02)
+    pytest.fail("the batch did not get going")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc to find the workers")
+def test_killing_a_worker_mid_batch_fails_only_its_input_and_a_rerun_completes(tmp_path):
+    inputs = slow_inputs(tmp_path / "in")
+    report = tmp_path / "r.jsonl"
+    proc = start_batch(tmp_path, inputs, "--report", str(report))
+    wait_for_outputs(tmp_path / "out", 2, proc)
+    workers = [p for p in children_of(proc.pid) if "resource_tracker" not in command_line(p)]
+    assert workers, "no worker process found"
+    os.kill(workers[0], signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=120)
+    stderr = stderr.decode()
+    lines = [json.loads(line) for line in report.read_text().splitlines()]
+    failed = [line for line in lines if line["status"] == "failed"]
+    if proc.returncode == 0:  # the worker had just finished its last input: nothing was lost
+        assert failed == []
+    else:
+        assert proc.returncode == 1 and len(failed) == 1
+        assert "worker process died while working on this input (killed by SIGKILL)" in failed[0]["message"]
+    assert "Traceback" not in stderr
+    assert leftovers(tmp_path) == []
+    rerun = subprocess.run([sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir",
+                            str(tmp_path / "again"), "--step", "0.05", "--jobs", "2"], capture_output=True, timeout=300)
+    assert rerun.returncode == 0
+    for line in lines:
+        if line["status"] == "ok":
+            name = os.path.basename(line["output"])
+            assert (tmp_path / "out" / name).read_bytes() == (tmp_path / "again" / name).read_bytes()
+
+
+@pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_a_signal_stops_the_batch_quickly_and_cleanly(tmp_path, signum, status):
+    inputs = slow_inputs(tmp_path / "in", count=60)
+    proc = start_batch(tmp_path, inputs)
+    wait_for_outputs(tmp_path / "out", 2, proc)
+    sent = time.monotonic()
+    proc.send_signal(signum)
+    try:
+        _, stderr = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail("the batch did not stop")
+    assert time.monotonic() - sent < 2.0 + 0.5  # 0.5 s of slack for a loaded test machine
+    assert proc.returncode == status
+    stderr = stderr.decode()
+    assert "Traceback" not in stderr and "interrupted" in stderr
+    written = [p for p in (tmp_path / "out").iterdir()]
+    assert leftovers(tmp_path) == [] and len(written) < len(inputs)
+    for path in written:  # every output that exists is whole
+        assert json.loads(path.read_text())["tracks"][0]["name"] == "a"
+
+
+# --- Dask ---------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    distributed = pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  silence_logs=50) as local:
+        yield local
+
+
+def test_dask_outputs_equal_local_outputs_and_failures_are_isolated(tmp_path, inputs, cluster):
+    good, bad, static = inputs
+    report = tmp_path / "dask.jsonl"
+    local = run("resample", *good, bad, "--output-dir", tmp_path / "local", "--jobs", "2", "--method", "squad")
+    dask = run("resample", *good, bad, static, "--output-dir", tmp_path / "dask", "--method", "squad",
+               "--scheduler", cluster.scheduler_address, "--report", report)
+    assert local.exit_code == dask.exit_code == 1
+    assert f"quatanim: error: {bad}: track \"a\", key 1" in dask.stderr
+    assert "quatanim: 1 of 7 inputs failed" in dask.stderr
+    for path in good:
+        name = path.name
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
+    lines = [json.loads(line) for line in report.read_text().splitlines()]
+    assert [line["status"] for line in lines] == ["ok"] * 5 + ["failed", "unchanged"]
+    assert leftovers(tmp_path) == []
+
+
+def test_dask_with_shards(tmp_path, inputs, cluster):
+    good, _, _ = inputs
+    for index in range(2):
+        result = run("resample", *good, "--output-dir", tmp_path / "out", "--shard", f"{index}/2",
+                     "--scheduler", cluster.scheduler_address)
+        assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(p.name for p in good)
+
+
+def test_unreachable_scheduler_is_one_line_within_the_timeout(tmp_path, inputs):
+    pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    good, _, _ = inputs
+    began = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(good[0]), "--output-dir",
+                           str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9"],
+                          capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - began < 40
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("quatanim: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
+    assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
