@@ -274,25 +274,37 @@ def _settle_gimbal_locks(angles: Array, seq: str) -> None:
 
 
 def lecture_matrix(alpha: ArrayLike, beta: ArrayLike, gamma: ArrayLike) -> Array:
-    """The lecture's Euler matrix ``R(α, β, γ) = R_z(α) R_y(β) R_x(γ)``, shape (..., 3, 3).
+    """The lecture's Euler matrix, exactly as printed, shape (..., 3, 3).
 
-    The product of three elementary frame rotations (yaw α about z, pitch β
-    about y, roll γ about x), each the usual active right-handed rotation
-    matrix. Acting on column vectors, ``R_x(γ)`` is applied first, so::
+    The lecture (``rotations-and-quaternions.txt``, "Eulerovy úhly - maticový
+    zápis") writes ``R(α, β, γ)`` as the product of three *frame* (passive)
+    rotations, the sine positive above the diagonal for z and x and, as
+    printed, ``-sin β`` above it for y::
 
-        R(α, β, γ) == to_matrix(from_euler([γ, β, α], "xyz"))   # extrinsic x, y, z
-                   == to_matrix(from_euler([α, β, γ], "ZYX"))   # intrinsic Z, Y', X''
+        [ cos α  sin α  0]   [cos β  0  -sin β]   [1    0      0   ]
+        [-sin α  cos α  0] · [  0    1    0   ] · [0  cos γ  sin γ ]
+        [   0      0    1]   [sin β  0   cos β]   [0 -sin γ  cos γ ]
 
-    At ``β = ±90°`` it depends only on ``α ∓ γ``: gimbal lock.
+    Each factor is the transpose (inverse) of the usual active rotation, so the
+    product is ``(R_x(γ) R_y(β) R_z(α))ᵀ`` in active matrices. It expresses a
+    vector's coordinates in the frame turned by yaw α, pitch β and roll γ.
+    As an active rotation on column vectors it equals::
+
+        to_matrix(from_euler([-γ, -β, -α], "xyz"))   # extrinsic x, y, z: x by -γ first
+        == to_matrix(from_euler([-α, -β, -γ], "ZYX"))  # intrinsic Z, Y', X''
+        == Rotation.from_euler("zyx", [α, β, γ]).inv().as_matrix()   # scipy
+
+    At ``β = ±90°`` it depends only on ``α ± γ``: gimbal lock.
     """
     alpha, beta, gamma = (np.asarray(v, dtype=np.float64) for v in (alpha, beta, gamma))
     ca, sa = np.cos(alpha), np.sin(alpha)
     cb, sb = np.cos(beta), np.sin(beta)
     cg, sg = np.cos(gamma), np.sin(gamma)
+    # The printed product multiplied out: row r, column c of Rz'(α) Ry'(β) Rx'(γ).
     rows = [
-        [ca * cb, ca * sb * sg - sa * cg, ca * sb * cg + sa * sg],
-        [sa * cb, sa * sb * sg + ca * cg, sa * sb * cg - ca * sg],
-        [-sb, cb * sg, cb * cg],
+        [ca * cb, ca * sb * sg + sa * cg, -ca * sb * cg + sa * sg],
+        [-sa * cb, -sa * sb * sg + ca * cg, sa * sb * cg + ca * sg],
+        [sb, -cb * sg, cb * cg],
     ]
     return np.stack([np.stack(np.broadcast_arrays(*r), axis=-1) for r in rows], axis=-2)
 

@@ -74,24 +74,51 @@ def test_bad_sequence_is_refused():
 # --- the lecture's matrix and the drawbacks of Euler angles -----------------------------------
 
 
-def test_lecture_matrix_is_the_product_of_the_three_frame_rotations(rng):
+def _lecture_factors(alpha, beta, gamma):
+    """The three matrices as printed in the lecture (rotations-and-quaternions.txt, lines 8-20)."""
+    ca, sa, cb, sb, cg, sg = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
+    # "R(α, β, γ) = cosα sinα 0 / − sinα cosα 0 / 0 0 1"
+    rz = np.array([[ca, sa, 0.0], [-sa, ca, 0.0], [0.0, 0.0, 1.0]])
+    # "cosβ 0 − sinβ / 0 1 0 / sinβ 0 cosβ"
+    ry = np.array([[cb, 0.0, -sb], [0.0, 1.0, 0.0], [sb, 0.0, cb]])
+    # "1 0 0 / 0 cos γ sin γ / 0 − sin γ cos γ"
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cg, sg], [0.0, -sg, cg]])
+    return rz, ry, rx
+
+
+@pytest.mark.parametrize("angles", [(0.3, -0.7, 1.1), (2.9, 1.4, -2.2), (-1.0, 0.0, 0.5)])
+def test_lecture_matrix_is_the_printed_product_element_by_element(angles):
+    rz, ry, rx = _lecture_factors(*angles)
+    printed = rz @ ry @ rx
+    m = euler.lecture_matrix(*angles)
+    for row in range(3):
+        for col in range(3):
+            assert m[row, col] == pytest.approx(printed[row, col], abs=1e-15), (row, col)
+
+
+def test_each_printed_factor_is_a_frame_rotation():
+    # Turning the frame by +t about an axis turns coordinates by -t: each factor is the lecture's
+    # passive matrix, the transpose of scipy's active one.
+    t = 0.4
+    rz, ry, rx = _lecture_factors(t, t, t)
+    np.testing.assert_allclose(rz, Rotation.from_euler("z", t).as_matrix().T, atol=1e-16)
+    np.testing.assert_allclose(ry, Rotation.from_euler("y", t).as_matrix().T, atol=1e-16)
+    np.testing.assert_allclose(rx, Rotation.from_euler("x", t).as_matrix().T, atol=1e-16)
+    np.testing.assert_allclose(euler.lecture_matrix(t, 0.0, 0.0), rz, atol=1e-16)
+    np.testing.assert_allclose(euler.lecture_matrix(0.0, t, 0.0), ry, atol=1e-16)
+    np.testing.assert_allclose(euler.lecture_matrix(0.0, 0.0, t), rx, atol=1e-16)
+
+
+def test_lecture_matrix_equals_the_documented_scipy_sequences(rng):
     a, b, c = rng.uniform(-np.pi, np.pi, size=3)
-
-    def rx(t):
-        return np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
-
-    def ry(t):
-        return np.array([[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]])
-
-    def rz(t):
-        return np.array([[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]])
-
     m = euler.lecture_matrix(a, b, c)
-    np.testing.assert_allclose(m, rz(a) @ ry(b) @ rx(c), atol=1e-15)
-    # Which sequence of active rotations it is: extrinsic x, y, z (gamma first) = intrinsic Z, Y, X.
-    np.testing.assert_allclose(m, Rotation.from_euler("xyz", [c, b, a]).as_matrix(), atol=1e-15)
-    np.testing.assert_allclose(m, Rotation.from_euler("ZYX", [a, b, c]).as_matrix(), atol=1e-15)
-    np.testing.assert_allclose(m, quat.to_matrix(euler.from_euler([a, b, c], "ZYX")), atol=1e-15)
+    np.testing.assert_allclose(m, Rotation.from_euler("zyx", [a, b, c]).inv().as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(m, Rotation.from_euler("xyz", [-c, -b, -a]).as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(m, quat.to_matrix(euler.from_euler([-a, -b, -c], "ZYX")), atol=1e-15)
+    # Broadcasting over arrays of angles.
+    many = euler.lecture_matrix(np.full(5, a), b, np.linspace(-1, 1, 5))
+    assert many.shape == (5, 3, 3)
+    np.testing.assert_allclose(many[0], euler.lecture_matrix(a, b, -1.0), atol=0)
 
 
 def test_euler_angles_depend_on_the_order_and_the_frame():
@@ -104,12 +131,14 @@ def test_euler_angles_depend_on_the_order_and_the_frame():
 
 
 def test_gimbal_lock_loses_a_degree_of_freedom(rng):
-    # At beta = 90 degrees the lecture's matrix depends only on alpha - gamma.
+    # At beta = +90 degrees the lecture's matrix depends only on alpha + gamma, at -90 on alpha - gamma.
     a, c = rng.uniform(-3, 3, size=2)
     shift = 0.7
     locked = euler.lecture_matrix(a, np.pi / 2, c)
-    np.testing.assert_allclose(euler.lecture_matrix(a + shift, np.pi / 2, c + shift), locked, atol=1e-15)
-    assert not np.allclose(euler.lecture_matrix(a + shift, 1.2, c + shift), euler.lecture_matrix(a, 1.2, c))
+    np.testing.assert_allclose(euler.lecture_matrix(a + shift, np.pi / 2, c - shift), locked, atol=1e-15)
+    locked = euler.lecture_matrix(a, -np.pi / 2, c)
+    np.testing.assert_allclose(euler.lecture_matrix(a + shift, -np.pi / 2, c + shift), locked, atol=1e-15)
+    assert not np.allclose(euler.lecture_matrix(a + shift, 1.2, c - shift), euler.lecture_matrix(a, 1.2, c))
 
 
 def test_inverse_problem_has_two_answers():
