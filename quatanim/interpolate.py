@@ -6,8 +6,14 @@ per-sample work is a handful of array operations. No Python loop runs per
 sample or per key.
 
 Rotation keys are made hemisphere-continuous before anything else, so every
-method interpolates along the shortest path and every output stream is
-sign-continuous (consecutive samples have a non-negative dot product).
+method interpolates along the shortest path between keys, and every output
+stream is sign-continuous (consecutive samples have a non-negative dot
+product), whatever the method, extrapolation or grid.
+
+Holds: a segment whose two keys are the same rotation (within
+:data:`HOLD_TOLERANCE` radians, either sign) is held exactly, and the
+tangents at both of its ends are zero (clamped, as DCCs do), so step-baked data
+does not overshoot. This deviates from Boyle's SQUAD controls at those keys.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from . import quat
 
@@ -28,17 +34,27 @@ __all__ = [
     "locate",
     "sample_rotations",
     "sample_translations",
+    "angular_velocities",
+    "squad_control_warnings",
     "squad_controls",
 ]
 
 Array = NDArray[np.float64]
 
-METHODS = ("slerp", "squad", "nlerp", "step")
+METHODS = ("slerp", "squad", "spline", "nlerp", "step")
 EXTRAPOLATIONS = ("hold", "cycle", "error")
 TRANSLATION_MODES = ("linear", "cubic")
 
-# A loop is closed (its last key repeats its first) when they differ by less than this.
+# A loop is closed (its last key repeats its first) when they differ by less than this
+# (radians for rotations, compared as rotations whatever their signs; units for vectors).
 _CLOSED_LOOP_TOLERANCE = 1e-9
+
+#: Two keys this close as rotations (radians, either sign) make a hold, held exactly.
+HOLD_TOLERANCE = 1e-12
+
+# Sample times this many units in the last place beyond the key range still count as inside
+# with extrapolate='error': a grid time start + k * step carries about that much rounding.
+_RANGE_ULPS = 8.0
 
 
 class OutOfRangeError(ValueError):
@@ -49,6 +65,14 @@ class OutOfRangeError(ValueError):
             f"sample times [{low:g}, {high:g}] leave the key range [{first:g}, {last:g}] "
             "and extrapolation is 'error'"
         )
+
+
+class KeySpacingError(ValueError):
+    """Key or sample times that floating point cannot interpolate between."""
+
+    def __init__(self, message: str, key: int | None = None):
+        super().__init__(message)
+        self.key = key
 
 
 @dataclass(frozen=True)
@@ -115,18 +139,32 @@ def locate(key_times: Array, times: Array, extrapolate: str = "hold") -> Lookup:
     first, last = key_times[0], key_times[-1]
     if times.size and extrapolate != "hold":  # hold needs no range check: clamping does it
         low, high = times.min(), times.max()
-        if extrapolate == "error" and (low < first or high > last):
-            raise OutOfRangeError(first, last, low, high)
+        if extrapolate == "error":
+            # A grid's last time may round a few ulps past the last key (0.1 * 3 > 0.3): clamped, not refused.
+            slack = _RANGE_ULPS * np.spacing(max(abs(first), abs(last), abs(low), abs(high)))
+            if low < first - slack or high > last + slack:
+                raise OutOfRangeError(first, last, low, high)
         if extrapolate == "cycle" and n > 1 and (low < first or high > last):
             outside = (times < first) | (times > last)
-            times = np.where(outside, first + np.mod(times - first, last - first), times)
+            with np.errstate(over="ignore", invalid="ignore"):
+                wrapped = first + np.mod(times - first, last - first)
+            times = np.where(outside, wrapped, times)
+            if not np.isfinite(times).all():
+                raise KeySpacingError("sample times this far from the keys cannot be wrapped into the key range")
     if n == 1:
         zeros = np.zeros(times.shape)
         return Lookup(np.zeros(times.shape, dtype=np.intp), zeros, np.zeros(1), extrapolate)
     clamped = np.clip(times, first, last)
     segment = _segments_of(key_times, clamped)
     offset = clamped - key_times.take(segment)
-    inverse_span = np.concatenate([1.0 / np.diff(key_times), [0.0]])
+    with np.errstate(divide="ignore", over="ignore"):
+        inverse_span = np.concatenate([1.0 / np.diff(key_times), [0.0]])
+    if not np.isfinite(inverse_span).all():
+        key = int(np.flatnonzero(~np.isfinite(inverse_span))[0])
+        raise KeySpacingError(
+            f"keys {key} and {key + 1} are {key_times[key + 1] - key_times[key]:g} apart, too close to "
+            "interpolate between (the reciprocal of their spacing overflows)", key + 1,
+        )
     return Lookup(segment, offset, inverse_span, extrapolate)
 
 
@@ -142,37 +180,72 @@ _BLOCK = 16384
 Evaluator = Callable[[NDArray[np.intp], Array, Array], None]
 
 
-def _with_virtual_segment(keys: Array) -> tuple[Array, Array]:
-    """Segment start and end keys, the last segment being ``q_{N-1} -> q_{N-1}``."""
-    return keys, np.concatenate([keys[1:], keys[-1:]])
+def rotation_holds(keys: Array) -> NDArray[np.bool_]:
+    """Which segments are holds: both keys the same rotation within :data:`HOLD_TOLERANCE`.
+
+    Parameters
+    ----------
+    keys : ndarray, shape (N, 4)
+        Unit, sign-continuous keys.
+
+    Returns
+    -------
+    ndarray of bool, shape (N - 1,)
+    """
+    # Continuous keys: the 4-vector angle is half the rotation angle.
+    return quat.half_angle_between(keys[:-1], keys[1:]) <= 0.5 * HOLD_TOLERANCE
+
+
+def _held_keys(keys: Array, holds: NDArray[np.bool_]) -> tuple[Array, Array]:
+    """Segment start and end keys (the virtual last segment ``q_{N-1} -> q_{N-1}``); holds end where they start."""
+    end = np.concatenate([keys[1:], keys[-1:]])
+    end[:-1][holds] = keys[:-1][holds]
+    return keys, end
 
 
 def _slerp_plan(start: Array, end: Array, inverse_span: Array) -> Callable[[NDArray[np.intp], Array, Array], Array]:
-    """SLERP from ``start[s]`` to ``end[s]`` along each sample's segment ``s``.
+    """SLERP from ``start[s]`` to ``end[s]`` along each sample's segment ``s``, on the arc as given.
 
-    The arc angle θ between the quaternions must be at most 90 degrees (keys are
-    hemisphere-corrected; SQUAD's controls are flipped to the shorter way).
-    Per segment: θ, the angular rate θ / span, and the unit vector ``e`` that
-    completes ``start`` to an orthonormal basis of the arc's plane, so that
-    ``q(u) = cos(uθ) start + sin(uθ) e``. Per sample, one sine gives both
-    factors: with ``h = sin(uθ/2)``, ``cos uθ = 1 - 2h²`` and
-    ``sin uθ = 2h sqrt(1 - h²)``; as ``uθ/2 <= 45°``, both are accurate to
-    rounding. At a key ``h = 0``, so the factors are exactly ``(1, 0)`` and keys
-    are reproduced bit for bit.
+    No shortest-path flip: the arc from ``start`` to ``end`` is followed even
+    when it is longer than 90 degrees (SQUAD's inner arc), so the result is
+    continuous in the arguments. Per segment: the arc angle θ in [0, π], the
+    rate θ / span and the unit vector ``e`` that completes ``start`` to an
+    orthonormal basis of the arc's plane, so that
+    ``q(u) = cos(uθ) start + sin(uθ) e``. Per sample, when every θ is at most
+    90 degrees, one sine gives both factors: with ``h = sin(uθ/2)``,
+    ``cos uθ = 1 - 2h²`` and ``sin uθ = 2h sqrt(1 - h²)``, accurate to rounding
+    as ``uθ/2 <= 45°``. At a key ``h = 0``, so the factors are exactly
+    ``(1, 0)`` and keys are reproduced bit for bit.
     """
-    theta = np.maximum(quat.half_angle_between(start, end), 1e-200)
+    theta = quat.half_angle_between(start, end)
+    clamped = np.maximum(theta, 1e-200)
     # For equal keys end - cos(θ) start is 0, so e = 0 and sin(uθ) e contributes nothing.
-    toward = (end - np.cos(theta)[:, None] * start) / np.sin(theta)[:, None]
+    toward = (end - np.cos(clamped)[:, None] * start) / np.sin(clamped)[:, None]
+    wide = bool(np.any(theta > 0.5 * np.pi))
+    if wide:
+        # Near 180 degrees sin θ cancels: take e by Gram-Schmidt instead, and for exact
+        # opposites (no plane) any perpendicular makes a valid arc; start * i is one.
+        far = theta > 0.5 * np.pi
+        rest = end[far] - np.einsum("ij,ij->i", start[far], end[far])[:, None] * start[far]
+        length = np.sqrt(np.einsum("ij,ij->i", rest, rest))
+        degenerate = length < 1e-300
+        rest /= np.where(degenerate, 1.0, length)[:, None]
+        rest[degenerate] = quat.multiply(start[far][degenerate], np.array([0.0, 1.0, 0.0, 0.0]))
+        toward[far] = rest
     half_rate = 0.5 * theta * inverse_span
 
     def evaluate(segment: NDArray[np.intp], offset: Array, out: Array) -> Array:
         half = offset * half_rate.take(segment)  # uθ/2
-        np.sin(half, out=half)
-        square = half * half
-        cos_swept = 1.0 - 2.0 * square
-        sin_swept = np.sqrt(1.0 - square)
-        sin_swept *= half
-        sin_swept *= 2.0
+        if wide:  # arcs beyond 90 degrees (rare, SQUAD's inner arcs on wild keys): direct cosine and sine
+            half *= 2.0
+            cos_swept, sin_swept = np.cos(half), np.sin(half)
+        else:
+            np.sin(half, out=half)
+            square = half * half
+            cos_swept = 1.0 - 2.0 * square
+            sin_swept = np.sqrt(1.0 - square)
+            sin_swept *= half
+            sin_swept *= 2.0
         np.take(start, segment, axis=0, out=out, mode="clip")  # indices are in range; "raise" would buffer
         out *= cos_swept[:, None]
         far = np.take(toward, segment, axis=0)
@@ -183,12 +256,12 @@ def _slerp_plan(start: Array, end: Array, inverse_span: Array) -> Callable[[NDAr
     return evaluate
 
 
-def _rotations_slerp(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator:
-    return _slerp_plan(*_with_virtual_segment(keys), lookup.inverse_span)
+def _rotations_slerp(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:
+    return _slerp_plan(*_held_keys(keys, holds), lookup.inverse_span)
 
 
-def _rotations_nlerp(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator:
-    start, end = _with_virtual_segment(keys)
+def _rotations_nlerp(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:
+    start, end = _held_keys(keys, holds)
     inverse_span = lookup.inverse_span
 
     def evaluate(segment: NDArray[np.intp], offset: Array, out: Array) -> None:
@@ -204,35 +277,68 @@ def _rotations_nlerp(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator
     return evaluate
 
 
-def _rotations_step(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator:
+def _rotations_step(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:
     def evaluate(segment: NDArray[np.intp], offset: Array, out: Array) -> None:
         np.take(keys, segment, axis=0, out=out, mode="clip")
 
     return evaluate
 
 
-def _closed_loop(values: Array) -> bool:
+def _closed_loop(values: Array, rotations: bool = False) -> bool:
+    """Whether the last key repeats the first: as rotations (either sign) or as vectors."""
+    if rotations:
+        return bool(quat.angle(values[-1], values[0]) <= _CLOSED_LOOP_TOLERANCE)
     return bool(np.max(np.abs(values[-1] - values[0])) <= _CLOSED_LOOP_TOLERANCE)
 
 
-def _neighbours(key_times: Array, values: Array, wrap: bool) -> tuple[Array, Array]:
-    """Keys extended by one neighbour at each end, and the N + 1 spacings between them.
+def _key_rates(slopes: Array, holds: NDArray[np.bool_], wrap: bool) -> Array:
+    """Rates at the N keys from the N - 1 segment slopes: the mean of the adjacent ones.
 
-    With `wrap`, the neighbours come from the other end of a closed loop
-    (``values[-2]`` before the first key, ``values[1]`` after the last) and so do
-    their spacings, so tangents match across the seam. Otherwise the end keys are
-    repeated (callers then overwrite the end controls). Spacings are taken from
-    the keys' own differences, never from shifted times, which could round to
-    zero next to a large time.
+    At the ends the end slope, unless `wrap` (a closed loop), where the slopes
+    across the seam are averaged. At either end of a hold the rate is zero
+    (clamped), where `holds` is a boolean mask of the segments, of the slopes'
+    shape (or broadcastable to it).
     """
-    spans = np.diff(key_times)
+    rates = np.empty((slopes.shape[0] + 1, *slopes.shape[1:]))
+    rates[1:-1] = 0.5 * (slopes[:-1] + slopes[1:])
     if wrap:
-        ext = np.concatenate([values[-2:-1], values, values[1:2]])
-        deltas = np.concatenate([spans[-1:], spans, spans[:1]])
+        rates[0] = rates[-1] = 0.5 * (slopes[-1] + slopes[0])
     else:
-        ext = np.concatenate([values[:1], values, values[-1:]])
-        deltas = np.concatenate([spans[:1], spans, spans[-1:]])
-    return deltas, ext
+        rates[0], rates[-1] = slopes[0], slopes[-1]
+    clamped = np.zeros(rates.shape, dtype=bool)
+    clamped[:-1] |= holds
+    clamped[1:] |= holds
+    if wrap:
+        clamped[0] = clamped[-1] = clamped[0] | clamped[-1]
+    rates[clamped] = 0.0
+    return rates
+
+
+def _squad_offsets(key_times: Array, keys: Array, wrap: bool, holds: NDArray[np.bool_]) -> tuple[Array, Array, Array]:
+    """Per segment: ``L_i = log(q_i⁻¹ q_{i+1})`` and the control offsets ``v_a``, ``v_b`` (all (N - 1, 3)).
+
+    With key rates ``W_i`` (body frame, per time code, in log units), Boyle's
+    ``W_i = ½(L_{i-1}/Δ_{i-1} + L_i/Δ_i)`` (eqs. A37-A38 of arXiv:1302.2919)::
+
+        a_i = q_i exp(v_a),      v_a = (Δ_i W_i - L_i) / 2
+        b_i = q_{i+1} exp(v_b),  v_b = (L_i - Δ_i W_{i+1}) / 2
+
+    which makes SQUAD's angular velocity at key ``i`` equal ``2 q_i W_i q̄_i``
+    from both sides. At the ends ``W`` is the end segment's secant (so
+    ``a_0 = q_0`` and ``b_{N-2} = q_{N-1}``, as Boyle), unless `wrap`; at
+    either end of a hold it is zero.
+    """
+    spans = np.diff(key_times)[:, None]
+    logs = quat.log(quat.multiply(quat.conjugate(keys[:-1]), keys[1:]))[:, 1:]
+    logs[holds] = 0.0
+    rates = _key_rates(logs / spans, holds[:, None], wrap)
+    offset_a = 0.5 * (spans * rates[:-1] - logs)
+    offset_b = 0.5 * (logs - spans * rates[1:])
+    return logs, offset_a, offset_b
+
+
+def _pure(v: Array) -> Array:
+    return np.concatenate([np.zeros((v.shape[0], 1)), v], axis=1)
 
 
 def squad_controls(key_times: Array, keys: Array, wrap: bool = False) -> tuple[Array, Array]:
@@ -245,7 +351,13 @@ def squad_controls(key_times: Array, keys: Array, wrap: bool = False) -> tuple[A
 
     These make the angular velocity continuous at every interior key. At the
     ends ``a_0 = q_0`` and ``b_{n-2} = q_{n-1}``, unless `wrap` (a closed loop),
-    in which case the keys across the seam are used as neighbours.
+    in which case the keys across the seam are used as neighbours. At either
+    end of a hold (two keys the same rotation) the tangent is zero instead, and
+    the hold's own controls are its key.
+
+    Each control is ``q exp(v)`` with the principal ``exp``: it is not flipped
+    onto its key's hemisphere, because SQUAD's C1 condition holds for the
+    control as computed (see :func:`squad_control_warnings`).
 
     Parameters
     ----------
@@ -258,40 +370,69 @@ def squad_controls(key_times: Array, keys: Array, wrap: bool = False) -> tuple[A
     a, b : ndarray, shape (N - 1, 4)
         Controls for segments ``0 .. N-2``.
     """
-    deltas, ext = _neighbours(key_times, keys, wrap)
-    # Bring each borrowed neighbour onto the hemisphere of the key beside it.
-    for end, inner in ((0, 1), (-1, -2)):
-        if np.dot(ext[end], ext[inner]) < 0:
-            ext[end] = -ext[end]
-    # log(q_k⁻¹ q_{k+1}) for k = -1 .. N-1 (keys are unit, so q⁻¹ = q̄).
-    steps = quat.log(quat.multiply(quat.conjugate(ext[:-1]), ext[1:]))
-    steps[:, 0] = 0.0
-    before, here, after = steps[:-2], steps[1:-1], steps[2:]
-    ratio_before = (deltas[1:-1] / deltas[:-2])[:, None]
-    ratio_after = (deltas[1:-1] / deltas[2:])[:, None]
-    a = quat.multiply(ext[1:-2], quat.exp(0.25 * (-here + before * ratio_before)))
-    b = quat.multiply(ext[2:-1], quat.exp(-0.25 * (after * ratio_after - here)))
-    if not wrap:
-        a[0] = keys[0]
-        b[-1] = keys[-1]
+    holds = rotation_holds(keys)
+    _, offset_a, offset_b = _squad_offsets(key_times, keys, wrap, holds)
+    start, end = _held_keys(keys, holds)
+    a = quat.multiply(start[:-1], quat.exp(_pure(offset_a)))
+    b = quat.multiply(end[:-1], quat.exp(_pure(offset_b)))
     return a, b
 
 
-def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator:
-    if keys.shape[0] == 2:
-        return _rotations_slerp(key_times, keys, lookup)
-    wrap = lookup.extrapolate == "cycle" and _closed_loop(keys)
+def squad_control_warnings(key_times: ArrayLike, keys: ArrayLike, wrap: bool = False) -> NDArray[np.intp]:
+    """Keys whose SQUAD control lies more than 90 degrees (as a 4-vector) from the key.
+
+    Extreme spacing (a segment more than about three times as long as its
+    neighbour, turning fast) can push Boyle's control ``a_i = q_i exp(v)``
+    (or ``b_{i-1}``) so far that ``|v| > π/2``: the control is then on the far
+    hemisphere of its key. SQUAD stays continuous there (its slerps follow the
+    arcs as given), but the curve swings the long way round between keys, and
+    once ``|v|`` passes π the principal ``exp`` wraps and even Shoemake's
+    definition is no longer C1 at that key. ``quatanim inspect`` reports these
+    keys; more keys, or ``method='spline'``, avoid them.
+
+    Parameters
+    ----------
+    key_times : array_like, shape (N,)
+    keys : array_like, shape (N, 4)
+        Unit quaternions, any signs.
+    wrap : bool, default False
+        The controls of a closed loop under ``extrapolate='cycle'``.
+
+    Returns
+    -------
+    ndarray of int, shape (K,)
+        Sorted key indices.
+    """
+    key_times = np.asarray(key_times, dtype=np.float64)
+    keys = quat.make_continuous(quat.normalize(keys))
+    if keys.shape[0] < 3:
+        return np.zeros(0, dtype=np.intp)
+    holds = rotation_holds(keys)
+    _, offset_a, offset_b = _squad_offsets(key_times, keys, wrap, holds)
+    far_a = np.linalg.norm(offset_a, axis=1) > 0.5 * np.pi
+    far_b = np.linalg.norm(offset_b, axis=1) > 0.5 * np.pi
+    return np.union1d(np.flatnonzero(far_a), np.flatnonzero(far_b) + 1).astype(np.intp)
+
+
+def _squad_tables(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]):
+    wrap = lookup.extrapolate == "cycle" and _closed_loop(keys, rotations=True)
     a, b = squad_controls(key_times, keys, wrap=wrap)
     # The virtual last segment holds the last key.
     a = np.concatenate([a, keys[-1:]])
     b = np.concatenate([b, keys[-1:]])
+    return a, b
+
+
+def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:
+    if keys.shape[0] == 2:
+        return _rotations_slerp(key_times, keys, lookup, holds)
+    a, b = _squad_tables(key_times, keys, lookup, holds)
     inverse_span = lookup.inverse_span
-    on_arc_at = _slerp_plan(*_with_virtual_segment(keys), inverse_span)
-    # SQUAD is slerp(slerp(q_i, q_i+1, u), slerp(a_i, b_i, u), 2u(1-u)) with slerp taking the
-    # shortest path, as quat.slerp does (and numpy-quaternion's squad): the inner slerp flips b_i
-    # once per segment, the outer one flips per sample. On ordinary keys no flip triggers; on
-    # wild ones (steps near 180 degrees, very uneven spacing) this is what the definition gives.
-    b = np.where((np.einsum("ij,ij->i", a, b) < 0)[:, None], -b, b)
+    # SQUAD is slerp(slerp(q_i, q_i+1, u), slerp(a_i, b_i, u), 2u(1-u)), every slerp on the arc
+    # between its arguments as given (Shoemake): no per-call shortest-path flip, which would
+    # switch sides mid-segment and tear the curve. Keys are sign-continuous, controls are
+    # q exp(v) beside their keys, so the arcs are the short ones wherever that is continuous.
+    on_arc_at = _slerp_plan(*_held_keys(keys, holds), inverse_span)
     inner_at = _slerp_plan(a, b, inverse_span)
 
     def evaluate(segment: NDArray[np.intp], offset: Array, out: Array) -> None:
@@ -299,14 +440,13 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator
         inner = inner_at(segment, offset, np.empty_like(out))
         u = offset * inverse_span.take(segment)
         weight = 2.0 * u * (1.0 - u)
-        signed_cos = np.einsum("ij,ij->i", on_arc, inner)
-        # Shortest path: with the sign folded in, the outer angle φ is at most 90 degrees.
-        # φ = arccos(c) is used consistently (cos φ = c to rounding), so the weights
+        # The outer angle φ = arccos(c) in [0, π] is used consistently (cos φ = c to rounding),
+        # so the weights
         #   towards = sin(wφ)/sin φ,  stay = sin((1-w)φ)/sin φ = cos(wφ) - c·towards
-        # are insensitive to arccos's error at small angles (they tend to w and 1 - w), and
-        # stay >= 1/2 leaves nothing to cancel. As wφ <= 45°, one half-angle sine gives
-        # both sin(wφ) and cos(wφ).
-        cos_phi = np.minimum(np.abs(signed_cos), 1.0)
+        # are insensitive to arccos's error at small angles (they tend to w and 1 - w). As
+        # w <= 1/2, wφ/2 <= 45°, and one half-angle sine gives both sin(wφ) and cos(wφ).
+        cos_phi = np.einsum("ij,ij->i", on_arc, inner)
+        np.clip(cos_phi, -1.0, 1.0, out=cos_phi)
         phi = np.arccos(cos_phi)
         np.maximum(phi, 1e-200, out=phi)
         sin_phi = np.sin(phi)
@@ -321,7 +461,6 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator
         towards /= sin_phi
         stay = 1.0 - 2.0 * square  # cos(wφ)
         stay -= cos_phi * towards
-        np.copysign(towards, signed_cos, out=towards)
         on_arc *= stay[:, None]
         inner *= towards[:, None]
         on_arc += inner
@@ -329,12 +468,29 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup) -> Evaluator
     return evaluate
 
 
-_ROTATION_KERNELS: dict[str, Callable[[Array, Array, Lookup], Evaluator]] = {
+def _rotations_spline(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:
+    from .rotation_spline import RotationSplinePlan
+
+    plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span)
+    return plan.evaluate
+
+
+_ROTATION_KERNELS: dict[str, Callable[[Array, Array, Lookup, NDArray[np.bool_]], Evaluator]] = {
     "slerp": _rotations_slerp,
     "squad": _rotations_squad,
+    "spline": _rotations_spline,
     "nlerp": _rotations_nlerp,
     "step": _rotations_step,
 }
+
+
+def _prepared(key_times: Array, keys: Array, times: Array, method: str, extrapolate: str,
+              lookup: Lookup | None) -> tuple[Array, Lookup, NDArray[np.bool_]]:
+    _check_choice(method, "method", METHODS)
+    keys = quat.make_continuous(keys)
+    if lookup is None:
+        lookup = locate(key_times, times, extrapolate)
+    return keys, lookup, rotation_holds(keys)
 
 
 def sample_rotations(
@@ -351,7 +507,9 @@ def sample_rotations(
         Unit quaternions (w, x, y, z); any signs.
     times : ndarray, shape (M,)
         Sample times.
-    method : {'slerp', 'squad', 'nlerp', 'step'}
+    method : {'slerp', 'squad', 'spline', 'nlerp', 'step'}
+        ``spline`` is the C2 rotation spline of scipy's ``RotationSpline``
+        (see :mod:`quatanim.rotation_spline`).
     extrapolate : {'hold', 'cycle', 'error'}
     lookup : Lookup, optional
         A precomputed :func:`locate` result for these key and sample times.
@@ -359,29 +517,25 @@ def sample_rotations(
     Returns
     -------
     ndarray, shape (M, 4)
-        Unit quaternions, sign-continuous from sample to sample.
+        Unit quaternions, sign-continuous from sample to sample (on any grid:
+        even where the grid is coarser than the keys, each sample takes the
+        sign nearer the previous one).
     """
-    _check_choice(method, "method", METHODS)
-    keys = quat.make_continuous(keys)
-    if lookup is None:
-        lookup = locate(key_times, times, extrapolate)
+    keys, lookup, holds = _prepared(key_times, keys, times, method, extrapolate, lookup)
     if keys.shape[0] == 1:
         return np.repeat(keys, lookup.offset.shape[0], axis=0)
-    evaluate = _ROTATION_KERNELS[method](key_times, keys, lookup)
+    evaluate = _ROTATION_KERNELS[method](key_times, keys, lookup, holds)
     count = lookup.segment.shape[0]
     out = np.empty((count, 4))
-    # Each loop may restart on the other hemisphere, and SQUAD's shortest-path outer slerp
-    # can switch sides mid-segment on extreme keys. Either way -q is the same rotation, so
-    # sign continuity is restored, block by block while each block is still in cache.
-    continuity = lookup.extrapolate == "cycle" or method == "squad"
     for low in range(0, count, _BLOCK):
         high = min(low + _BLOCK, count)
         block = out[low:high]
         evaluate(lookup.segment[low:high], lookup.offset[low:high], block)
-        if continuity:
-            if low and np.dot(block[0], out[low - 1]) < 0:
-                block *= -1.0  # continue from the previous block's (already corrected) last sample
-            quat.make_continuous_in_place(block)
+        # Samples on coarse grids, or each restart of a cycle, may land on the other hemisphere;
+        # -q is the same rotation, so continuity is restored while the block is still in cache.
+        if low and np.dot(block[0], out[low - 1]) < 0:
+            block *= -1.0  # continue from the previous block's (already corrected) last sample
+        quat.make_continuous_in_place(block)
     return out
 
 
@@ -389,20 +543,19 @@ def sample_rotations(
 
 
 def hermite_velocities(key_times: Array, values: Array, wrap: bool = False) -> Array:
-    """Key velocities for a C1 cubic: the mean of the adjacent secant slopes.
+    """Key velocities for a C1 cubic: the mean of the adjacent secant slopes, shape (N, D).
 
     This is the Euclidean counterpart of SQUAD's time-weighted controls: at an
     interior key the velocity is ``(s_{i-1} + s_i) / 2`` with
     ``s_i = (p_{i+1} - p_i) / Δ_i``; at the ends it is the end secant's slope,
-    unless `wrap` (a closed loop), where the seam's neighbours are used.
+    unless `wrap` (a closed loop), where the seam's neighbours are used. A hold
+    (a segment whose two keys are equal) gets a zero velocity at both of its
+    ends, as a DCC clamps its tangents, so the hold is exact and a step-baked
+    curve does not overshoot (a deviation from the plain mean at those keys).
     """
-    deltas, ext = _neighbours(key_times, values, wrap)
-    slopes = np.diff(ext, axis=0) / deltas[:, None]
-    velocities = 0.5 * (slopes[:-1] + slopes[1:])
-    if not wrap:
-        velocities[0] = slopes[1]
-        velocities[-1] = slopes[-2]
-    return velocities
+    deltas = np.diff(values, axis=0)
+    slopes = deltas / np.diff(key_times)[:, None]
+    return _key_rates(slopes, np.all(deltas == 0.0, axis=1)[:, None], wrap)
 
 
 def sample_translations(
@@ -440,14 +593,114 @@ def sample_translations(
     wrap = lookup.extrapolate == "cycle" and _closed_loop(values)
     velocities = hermite_velocities(key_times, values, wrap)
     spans = np.concatenate([np.diff(key_times), [0.0]])[:, None]
-    p0, p1 = np.take(values, seg, axis=0), np.take(np.concatenate([values[1:], values[-1:]]), seg, axis=0)
+    rise = np.concatenate([np.diff(values, axis=0), np.zeros((1, values.shape[1]))])
+    p0, d = np.take(values, seg, axis=0), np.take(rise, seg, axis=0)
     v0 = np.take(velocities * spans, seg, axis=0)
     v1 = np.take(np.concatenate([velocities[1:], velocities[-1:]]) * spans, seg, axis=0)
     u = lookup.u[:, None]
     u2 = u * u
     u3 = u2 * u
-    h00 = 2 * u3 - 3 * u2 + 1
+    # p0 + h01 (p1 - p0) + h10 v0 + h11 v1: a hold (p1 = p0, zero velocities) is p0 exactly.
     h10 = u3 - 2 * u2 + u
     h01 = -2 * u3 + 3 * u2
     h11 = u3 - u2
-    return h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1
+    return p0 + h01 * d + h10 * v0 + h11 * v1
+
+
+# --- angular velocity --------------------------------------------------------------------
+
+
+def _segment_velocities(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Array:
+    """SLERP's parent-frame angular velocity per segment (rad per time code), shape (N, 3); constant in each."""
+    start, end = _held_keys(keys, holds)
+    logs = quat.log(quat.multiply(end, quat.conjugate(start)))[:, 1:]  # q_{i+1} q_i⁻¹ = exp(ω Δ / 2), parent frame
+    return 2.0 * logs * lookup.inverse_span[:, None]
+
+
+def _nlerp_velocity(keys: Array, lookup: Lookup, holds: NDArray[np.bool_], rotations: Array) -> Array:
+    start, end = _held_keys(keys, holds)
+    seg = lookup.segment
+    u = lookup.u[:, None]
+    chord = np.take(end - start, seg, axis=0)
+    blend = np.take(start, seg, axis=0) * (1.0 - u) + np.take(end, seg, axis=0) * u
+    length = np.sqrt(np.einsum("ij,ij->i", blend, blend))[:, None]
+    unit = blend / length
+    # d(p/|p|)/du = (p' - q (q·p')) / |p|, then dq/dt = ½ ω q gives ω = 2 (dq/dt) q̄.
+    dq = (chord - unit * np.einsum("ij,ij->i", unit, chord)[:, None]) / length
+    dq *= lookup.inverse_span.take(seg)[:, None]
+    return 2.0 * quat.multiply(dq, quat.conjugate(unit))[:, 1:]
+
+
+def _squad_velocity(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_],
+                    rotations: Array) -> Array:
+    """SQUAD's angular velocity by a central difference of the segment's own formula.
+
+    Each sample's segment formula is smooth in ``u`` beyond ``[0, 1]``, so the
+    difference uses the same segment on both sides, even at a key (giving the
+    velocity of the segment that starts there). With a step of ``1e-5`` of the
+    segment, truncation and rounding errors are both near 1e-10 relative.
+    """
+    evaluate = _rotations_squad(key_times, keys, lookup, holds)
+    seg = lookup.segment
+    span = 1.0 / np.where(lookup.inverse_span > 0, lookup.inverse_span, 1.0)
+    h = 1e-5 * span.take(seg)
+    ahead, behind = np.empty((seg.shape[0], 4)), np.empty((seg.shape[0], 4))
+    evaluate(seg, lookup.offset + h, ahead)
+    evaluate(seg, lookup.offset - h, behind)
+    here = np.empty((seg.shape[0], 4))
+    evaluate(seg, lookup.offset, here)
+    dq = (ahead - behind) / (2.0 * h)[:, None]
+    omega = 2.0 * quat.multiply(dq, quat.conjugate(here))[:, 1:]
+    omega[lookup.inverse_span.take(seg) == 0.0] = 0.0  # the virtual segment holds the last key
+    return omega
+
+
+def angular_velocities(
+    key_times: Array, keys: Array, times: Array, method: str = "slerp",
+    extrapolate: str = "hold", lookup: Lookup | None = None,
+) -> Array:
+    """Angular velocity of :func:`sample_rotations`' curve, in radians per time code.
+
+    In the parent frame: the vector ω with ``dq/dt = ½ ω q``. At a key the
+    velocity of the segment that starts there is given (it is the same from both
+    sides for ``squad`` and ``spline``, which are C1); held and out-of-range
+    samples under ``extrapolate='hold'`` are still (ω = 0).
+
+    Per method: ``slerp`` in closed form (constant per segment), ``nlerp`` and
+    ``spline`` analytically, ``step`` zero, ``squad`` by a central difference of
+    each segment's formula (relative error about 1e-10).
+
+    Parameters
+    ----------
+    key_times : ndarray, shape (N,)
+    keys : ndarray, shape (N, 4)
+    times : ndarray, shape (M,)
+    method, extrapolate : str
+        As for :func:`sample_rotations`.
+    lookup : Lookup, optional
+
+    Returns
+    -------
+    ndarray, shape (M, 3)
+    """
+    keys, lookup, holds = _prepared(key_times, keys, times, method, extrapolate, lookup)
+    count = lookup.segment.shape[0]
+    if keys.shape[0] == 1 or method == "step":
+        return np.zeros((count, 3))
+    if method == "slerp" or (method == "squad" and keys.shape[0] == 2):
+        omega = np.take(_segment_velocities(key_times, keys, lookup, holds), lookup.segment, axis=0)
+    else:
+        rotations = sample_rotations(key_times, keys, times, method, extrapolate, lookup=lookup)
+        if method == "nlerp":
+            omega = _nlerp_velocity(keys, lookup, holds, rotations)
+        elif method == "squad":
+            omega = _squad_velocity(key_times, keys, lookup, holds, rotations)
+        else:
+            from .rotation_spline import RotationSplinePlan
+
+            plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span)
+            omega = plan.angular_velocity(lookup.segment, lookup.offset, rotations)
+    if lookup.extrapolate == "hold":
+        times = np.asarray(times, dtype=np.float64)
+        omega[(times < key_times[0]) | (times > key_times[-1])] = 0.0
+    return omega

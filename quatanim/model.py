@@ -43,7 +43,7 @@ def _check_finite(arr: Array, field: str, track: str) -> None:
         )
 
 
-def _check_times(times: Array, name: str | None) -> None:
+def _check_times(times: Array, name: str | None, keys: bool = True) -> None:
     if times.ndim != 1:
         raise InvalidDataError(f"Expected `times` to have shape (N,), got {times.shape}.", Location(track=name))
     if times.shape[0] == 0:
@@ -57,7 +57,8 @@ def _check_times(times: Array, name: str | None) -> None:
             f"Expected `times` to be strictly increasing, got {times[key]:.17g} after {times[key - 1]:.17g}.",
             Location(track=name, key=key, field="times"),
         )
-    if steps.size and not np.isfinite(times[-1] - times[0]):
+    # Key spans enter the kernels; sample times are only compared with keys, so any finite ones will do.
+    if keys and steps.size and not np.isfinite(times[-1] - times[0]):
         raise InvalidDataError(
             f"Expected `times` to span a finite range, got {times[0]:.17g} to {times[-1]:.17g}: "
             "their difference overflows.",
@@ -94,7 +95,7 @@ def _normalized_rotations(rotations: Array, name: str) -> Array:
 def _sample_times(times: ArrayLike, name: str | None) -> Array:
     """Sample times as a validated, read-only float64 copy."""
     grid = _numeric_array(times, "times", name)
-    _check_times(grid, name)
+    _check_times(grid, name, keys=False)
     return _frozen(grid)
 
 
@@ -203,24 +204,31 @@ class Track:
         ----------
         times : array_like, shape (M,)
             Strictly increasing sample times, in time codes.
-        method : {'slerp', 'squad', 'nlerp', 'step'}
+        method : {'slerp', 'squad', 'spline', 'nlerp', 'step'}
             Rotation interpolation. Keys are hemisphere-corrected first, so
-            every method takes the shortest path and the output is
-            sign-continuous.
+            every method takes the shortest path between keys, and the output
+            is sign-continuous on any grid. ``spline`` is C2 (scipy's
+            ``RotationSpline``). Holds (equal keys) are held exactly.
         extrapolate : {'hold', 'cycle', 'error'}
             Outside the key range: hold the end keys, repeat the key range, or
             raise :class:`InvalidDataError` naming the track.
         translation : {'linear', 'cubic'}
-            Translation and scale interpolation.
+            Translation and scale interpolation; ``cubic`` holds equal keys
+            exactly, with zero tangents at both ends of the hold.
         """
         return self._sample_on(_sample_times(times, self.name), method, extrapolate, translation)
 
-    def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> "Track":
-        """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
+    def _lookup(self, grid: Array, extrapolate: str) -> interpolate.Lookup:
         try:
-            lookup = interpolate.locate(self.times, grid, extrapolate)
+            return interpolate.locate(self.times, grid, extrapolate)
         except interpolate.OutOfRangeError as exc:
             raise InvalidDataError(str(exc), Location(track=self.name)) from None
+        except interpolate.KeySpacingError as exc:
+            raise InvalidDataError(str(exc), Location(track=self.name, key=exc.key, field="times")) from None
+
+    def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> "Track":
+        """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
+        lookup = self._lookup(grid, extrapolate)
         rot = None
         if self.rotations is not None:
             rot = interpolate.sample_rotations(self.times, self.rotations, grid, method, lookup=lookup)
@@ -229,7 +237,48 @@ class Track:
                                                                          lookup=lookup)
             for values in (self.translations, self.scales)
         ]
+        for field, values in zip(("rotations", "translations", "scales"), (rot, *vectors)):
+            # Kernels on keys at the edge of float64 (subnormal spacing, huge slopes) must never
+            # hand NaN or inf to a writer: refuse, naming the channel.
+            if values is not None and not np.isfinite(values).all():
+                raise InvalidDataError(
+                    f"interpolating `{field}` gave non-finite values; the keys are too close together or too "
+                    "large for float64", Location(track=self.name, field=field),
+                )
         return self._trusted(grid, rot, *vectors)
+
+    def angular_velocity(
+        self, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
+        time_codes_per_second: float = 24.0,
+    ) -> Array:
+        """Angular velocity of the interpolated rotation at `times`, shape (M, 3).
+
+        In radians per second of real time (time codes divided by
+        `time_codes_per_second`), in the parent frame: the ω with
+        ``dq/dt = ½ ω q``. ``slerp`` gives a constant vector per segment,
+        ``squad`` and ``spline`` a continuous one (see
+        :func:`quatanim.interpolate.angular_velocities`). A track without
+        rotations does not turn: zeros.
+
+        Parameters
+        ----------
+        times : array_like, shape (M,)
+            Strictly increasing sample times, in time codes.
+        method : {'slerp', 'squad', 'spline', 'nlerp', 'step'}
+        extrapolate : {'hold', 'cycle', 'error'}
+        time_codes_per_second : float, default 24
+            :meth:`Animation.angular_velocities` passes the animation's own.
+        """
+        grid = _sample_times(times, self.name)
+        tcps = float(time_codes_per_second)
+        if not (math.isfinite(tcps) and tcps > 0):
+            raise ValueError(f"Expected `time_codes_per_second` to be finite and > 0, got {time_codes_per_second!r}.")
+        if self.rotations is None:
+            return np.zeros((grid.shape[0], 3))
+        lookup = self._lookup(grid, extrapolate)
+        omega = interpolate.angular_velocities(self.times, self.rotations, grid, method, lookup=lookup)
+        omega *= tcps
+        return omega
 
 
 @dataclass(frozen=True)
@@ -345,20 +394,30 @@ class Animation:
 
     def grid(
         self, step: float | None = None, fps: float | None = None,
-        start: float | None = None, end: float | None = None,
+        start: float | None = None, end: float | None = None, keep_end: bool = True,
     ) -> Array:
-        """The shared sample times: see :func:`quatanim.timegrid.make_grid`.
+        """The shared sample times, shape (M,): see :func:`quatanim.timegrid.make_grid`.
 
         `start` and `end` default to the file's own time range where it has
         one (USD's ``startTimeCode``/``endTimeCode``, recorded by the reader as
         ``source["time_range"]``), else to the earliest and latest key over all
-        tracks. `fps` means a step of ``time_codes_per_second / fps``. The
-        default step is one frame where the file gives a frame rate
-        (``source["frames_per_second"]``), else one time code.
+        tracks. With `fps` the times are ``start + (k * time_codes_per_second) / fps``
+        exactly. The default step is one frame where the file gives a frame rate
+        (``source["frames_per_second"]``), else one time code. With `keep_end`
+        (the default) the last sample is at `end` even when `end` is not a whole
+        number of steps from `start`.
+
+        Raises
+        ------
+        GridError
+            Inconsistent grid parameters.
+        InvalidDataError
+            The keys span more than float64 can hold, or their magnitude leaves
+            no room for the step (times there are further apart than it).
         """
         if step is None and fps is None and self.source.get("frames_per_second"):
             fps = self.source["frames_per_second"]
-        step = timegrid.resolve_step(self.time_codes_per_second, step=step, fps=fps)
+        timegrid.resolve_step(self.time_codes_per_second, step=step, fps=fps)  # validates step and fps
         if start is None or end is None:
             if "time_range" in self.source:
                 first, last = self.source["time_range"]
@@ -370,20 +429,42 @@ class Animation:
                 first, last = timegrid.key_range(t.times for t in self.tracks)
             start = first if start is None else start
             end = last if end is None else end
-        return timegrid.make_grid(start, end, step)
+            with np.errstate(over="ignore"):
+                span = float(end) - float(start)
+            if not math.isfinite(span):
+                raise InvalidDataError(
+                    f"the key times span {float(start):.17g} to {float(end):.17g}, a range too large for float64 "
+                    "(their difference overflows)"
+                )
+        try:
+            return timegrid.make_grid(start, end, step, fps=fps, time_codes_per_second=self.time_codes_per_second,
+                                      keep_end=keep_end)
+        except timegrid.GridError as exc:
+            if exc.option is None:  # the times' own magnitude, not a parameter, is at fault
+                raise InvalidDataError(str(exc)) from None
+            raise
 
     def resample(
         self, step: float | None = None, fps: float | None = None, start: float | None = None,
         end: float | None = None, method: str = "slerp", extrapolate: str = "hold",
-        translation: str = "linear", times: ArrayLike | None = None,
+        translation: str = "linear", times: ArrayLike | None = None, keep_end: bool = True,
     ) -> "Animation":
-        """Resample every track on one grid (or on explicit `times`)."""
+        """Resample every track on one grid (see :meth:`grid`), or on explicit `times`."""
         if times is None:
-            grid = _frozen(self.grid(step, fps, start, end))
+            grid = _frozen(self.grid(step, fps, start, end, keep_end=keep_end))
         else:
             # Validated once for all tracks, under the first track's name as before.
             grid = _sample_times(times, self.tracks[0].name if self.tracks else None)
         return self.replace_tracks(t._sample_on(grid, method, extrapolate, translation) for t in self.tracks)
+
+    def angular_velocities(
+        self, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
+    ) -> dict[str, Array]:
+        """Each rotating track's :meth:`Track.angular_velocity` (rad/s, parent frame) at `times`, by name."""
+        return {
+            t.name: t.angular_velocity(times, method, extrapolate, self.time_codes_per_second)
+            for t in self.tracks if t.rotations is not None
+        }
 
     def select(self, patterns: Sequence[str]) -> "Animation":
         """Only the tracks whose names match any of the glob `patterns`."""

@@ -52,6 +52,8 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
         if exc.option is None:  # the file has no usable range: the file's problem
             raise QuatanimError(str(exc), Location(path=input_path)) from None
         raise
+    except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
+        raise exc.at(path=input_path) from None
     try:
         result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
                                     translation=settings.translation)

@@ -65,7 +65,10 @@ def test_resample_matches_scipy(tmp_path, rng, order, grid_flags):
     step = {"": 1.0, "--fps": 30 / 60, "--step": 0.37}[grid_flags[0] if grid_flags else ""]
     start = min(t["times"][0] for t in tracks)
     end = max(t["times"][-1] for t in tracks)
-    np.testing.assert_array_equal(grid, start + np.arange(int(np.floor((end - start) / step + 1e-9)) + 1) * step)
+    k = np.arange(int(np.floor((end - start) / step + 1e-9)) + 1)
+    uniform = start + (k * 30) / 60 if grid_flags[:1] == ["--fps"] else start + k * step  # exact times with fps
+    expected = uniform if np.isclose(uniform[-1], end, rtol=0, atol=1e-9 * step) else np.append(uniform, end)
+    np.testing.assert_array_equal(grid, expected)  # the end pose is kept
     for track_in, track_out in zip(tracks, out["tracks"]):
         assert track_out["times"] == out["tracks"][0]["times"]  # one grid for all tracks
         got = np.array(track_out["rotations"])

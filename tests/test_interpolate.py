@@ -5,8 +5,12 @@ import pytest
 import quaternion as npq
 from scipy.spatial.transform import Rotation, Slerp
 
+from hypothesis import given, settings, strategies as st
+
 from quatanim import quat
-from quatanim.interpolate import OutOfRangeError, locate, sample_rotations, sample_translations
+from quatanim.interpolate import (
+    EXTRAPOLATIONS, METHODS, OutOfRangeError, locate, sample_rotations, sample_translations,
+)
 
 from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
@@ -239,7 +243,7 @@ def test_error_extrapolation_refuses_outside_range():
 
 
 def test_unknown_method_is_refused():
-    with pytest.raises(ValueError, match="Expected `method` to be one of 'slerp', 'squad', 'nlerp', 'step', got 'cubic'"):
+    with pytest.raises(ValueError, match="Expected `method` to be one of 'slerp', 'squad', 'spline', 'nlerp', 'step', got 'cubic'"):
         sample_rotations(np.array([0.0, 1.0]), np.eye(4)[:2], np.array([0.5]), "cubic")
 
 
@@ -274,19 +278,257 @@ def test_cubic_tangents_match_squad_controls_in_the_flat_limit(rng):
     np.testing.assert_allclose((p[1] - p[0]) / h, expected, rtol=1e-5, atol=1e-6)
 
 
-def test_squad_matches_numpy_quaternion_even_on_wild_keys(rng):
-    # Fully random rotations at very uneven times: steps up to 180 degrees and spacing ratios
-    # up to ~50. SQUAD composes shortest-path slerps, exactly as numpy-quaternion does.
+def step_angles(q):
+    return rotation_angle_between(q[1:], q[:-1])
+
+
+def test_squad_is_continuous_on_wild_keys_where_numpy_quaternion_tears(rng):
+    # Fully random rotations at very uneven times. numpy-quaternion's shortest-path slerps switch
+    # sides mid-segment (a tear: a jump that does not shrink when the grid is refined); quatanim's
+    # follow the arcs as given. Where numpy-quaternion is continuous, the two agree.
+    torn = agreed = 0
     for trial in range(40):
         n = int(rng.integers(3, 25))
         keys = random_quats(rng, n)
         times = np.cumsum(rng.uniform(0.1, 5.0, n))
         grid = np.linspace(times[0], times[-1], 3001)
+        fine = np.linspace(times[0], times[-1], 30001)
         ours = sample_rotations(times, keys, grid, "squad")
         ref = npq.as_float_array(npq.squad(npq.as_quat_array(quat.make_continuous(keys)), times, grid))
-        assert rotation_angle_between(ours, ref).max() < 1e-8, trial
+        ref_fine = npq.as_float_array(npq.squad(npq.as_quat_array(quat.make_continuous(keys)), times, fine))
+        # Refining the grid tenfold divides a continuous curve's largest step by about ten.
+        ours_fine = sample_rotations(times, keys, fine, "squad")
+        assert step_angles(ours_fine).max() < 0.2 * step_angles(ours).max() + 1e-12, trial
+        if step_angles(ref_fine).max() > 0.5 * step_angles(ref).max():
+            torn += 1
+        else:
+            assert rotation_angle_between(ours, ref).max() < 1e-8, trial
+            agreed += 1
         assert np.abs(np.linalg.norm(ours, axis=1) - 1).max() <= 1e-12
         assert_sign_continuous(ours)
+    assert torn > 10 and agreed > 0  # both kinds of key sets were met
+
+
+def test_squad_keys_that_tear_numpy_quaternion_synthetic():
+    # Three keys about z with a short first segment and a long, fast second one: Boyle's control
+    # b_0 is pulled far round, and numpy-quaternion's outer shortest-path slerp flips mid-segment.
+    times = np.array([0.0, 0.1, 5.1])
+    keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (3, 1)), np.radians([0.0, 20.0, 100.0]))
+    coarse = np.linspace(0, 5.1, 3001)
+    fine = np.linspace(0, 5.1, 30001)
+    cont = npq.as_quat_array(quat.make_continuous(keys))
+    ref = [npq.as_float_array(npq.squad(cont, times, g)) for g in (coarse, fine)]
+    assert step_angles(ref[1]).max() > 0.5 * step_angles(ref[0]).max() > 0.05  # numpy-quaternion tears
+    ours = [sample_rotations(times, keys, g, "squad") for g in (coarse, fine)]
+    assert step_angles(ours[1]).max() < 0.2 * step_angles(ours[0]).max()
+    assert rotation_angle_between(sample_rotations(times, keys, times, "squad"), keys).max() < 1e-12
+
+
+def test_interpolation_test_asset_cube_003_squad_is_continuous_and_holds():
+    from quatanim import io
+
+    from conftest import shared_asset
+
+    animation = io.load(str(shared_asset("InterpolationTest.usdz"))).select(["*Cube_003"])
+    track = animation.tracks[0]
+    assert quat.angle(track.rotations[2], track.rotations[3]) < 1e-12  # t = 10 and t = 20: one rotation
+    for method in ("squad", "spline"):
+        out = animation.resample(step=0.05, method=method).tracks[0]
+        q, t = out.rotations, out.times
+        # No tear: no step larger than the fastest key-to-key motion allows (45 degrees in one
+        # time code, 1.5x at the peak of a clamped segment, over 0.05).
+        assert step_angles(q).max() < 1.5 * np.radians(45) * 0.05 + 1e-9, method
+        for low, high in ((10, 20), (30, 40)):
+            held = (t >= low) & (t <= high)
+            key = track.rotations[np.searchsorted(track.times, low)]
+            assert np.abs(q[held] - key).max() <= 1e-12, (method, low)
+        assert t[-1] == 41.0
+
+
+def test_squad_control_warnings_flag_far_controls_only(rng):
+    from quatanim.interpolate import squad_control_warnings
+
+    times, keys = random_keys(rng, 10, spread=0.5)
+    assert squad_control_warnings(times, keys).size == 0
+    # A tiny segment next to long fast ones pushes the controls beside it past 90 degrees.
+    times = np.array([0.0, 10.0, 10.01, 20.0])
+    keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (4, 1)), np.radians([0.0, 100.0, 101.0, 200.0]))
+    flagged = squad_control_warnings(times, keys)
+    assert flagged.size and set(flagged.tolist()) <= {1, 2}
+    # Continuous all the same.
+    fine = np.linspace(0, 20, 40001)
+    q = sample_rotations(times, keys, fine, "squad")
+    assert step_angles(q).max() < 0.2 * step_angles(sample_rotations(times, keys, fine[::10], "squad")).max()
+
+
+# --- holds ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["slerp", "squad", "spline", "nlerp", "step"])
+def test_holds_are_exact_either_sign_and_do_not_overshoot(rng, method):
+    q0, q1 = random_quats(rng, 2, signs=False)
+    # Step-baked data: hold, one-frame jump, hold (the second hold stored with the other sign).
+    times = np.array([0.0, 10.0, 11.0, 20.0])
+    keys = np.stack([q0, q0, q1, -q1])
+    grid = np.linspace(0, 20, 2001)
+    out = sample_rotations(times, keys, grid, method)
+    first, second = grid <= 10, grid >= 11
+    assert rotation_angle_between(out[first], np.tile(q0, (first.sum(), 1))).max() <= 1e-12
+    assert rotation_angle_between(out[second], np.tile(q1, (second.sum(), 1))).max() <= 1e-12
+    jump = (grid > 10) & (grid < 11)
+    # No overshoot: the jump stays on the arc between the two held rotations.
+    between = rotation_angle_between(out[jump], np.tile(q0, (jump.sum(), 1))) + \
+        rotation_angle_between(out[jump], np.tile(q1, (jump.sum(), 1)))
+    assert between.max() <= rotation_angle_between(q0, q1) + 1e-9
+
+
+def test_hold_tangents_are_zero_so_squad_is_c1_into_a_hold():
+    times = np.array([0.0, 1.0, 3.0, 4.0])
+    keys = quat.from_axis_angle(np.tile([0.0, 1.0, 0.0], (4, 1)), np.array([0.0, 0.6, 0.6, 1.5]))
+    h = 1e-6
+    for t in (1.0, 3.0):
+        q = sample_rotations(times, keys, np.array([t - h, t, t + h]), "squad")
+        assert rotation_angle_between(q[0], q[1]) / h < 1e-5 and rotation_angle_between(q[1], q[2]) / h < 1e-5
+
+
+def test_cubic_holds_equal_translations_and_scales_exactly():
+    times = np.array([0.0, 1.0, 5.0, 6.0])
+    values = np.array([[0.1, 0.2, 0.3], [1.7, -2.3, 0.9], [1.7, -2.3, 0.9], [4.0, 0.0, 0.0]])
+    grid = np.linspace(0, 6, 601)
+    out = sample_translations(times, values, grid, "cubic")
+    held = (grid >= 1) & (grid <= 5)
+    assert np.all(out[held] == values[1])  # bit for bit
+    # Zero tangents at both ends of the hold: no overshoot before or after it.
+    assert np.all(out[grid < 1, 0] <= 1.7) and np.all(out[grid > 5, 0] >= 1.7)
+    h = 1e-7
+    p = sample_translations(times, values, np.array([1 - h, 1.0, 5.0, 5 + h]), "cubic")
+    np.testing.assert_allclose((p[1] - p[0]) / h, 0, atol=1e-5)
+    np.testing.assert_allclose((p[3] - p[2]) / h, 0, atol=1e-5)
+
+
+# --- sign continuity on any grid -----------------------------------------------------------
+
+
+def test_coarse_grid_is_sign_continuous_for_every_method():
+    # Keys at 0, 160 and 320 degrees about z sampled every 2: the samples are the keys 0 and 2,
+    # whose continuous-key dot product is -0.94.
+    keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (3, 1)), np.radians([0.0, 160.0, 320.0]))
+    for method in METHODS:
+        out = sample_rotations(np.array([0.0, 1.0, 2.0]), keys, np.array([0.0, 2.0]), method)
+        assert np.dot(out[0], out[1]) >= 0, method
+        assert rotation_angle_between(out, keys[[0, 2]]).max() < 1e-12
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(METHODS), st.sampled_from(EXTRAPOLATIONS[:2]),
+       st.floats(0.05, 40.0))
+def test_every_stream_is_sign_continuous_on_random_grids(seed, method, extrapolate, step):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 12))
+    keys = random_quats(rng, n)
+    times = np.cumsum(rng.uniform(0.05, 5.0, n))
+    start = times[0] - rng.uniform(0, 20)
+    grid = start + np.arange(int((times[-1] + 20 - start) / step) + 1) * step
+    out = sample_rotations(times, keys, grid, method, extrapolate)
+    assert np.all(np.isfinite(out))
+    assert_sign_continuous(out)
+
+
+# --- spline --------------------------------------------------------------------------------
+
+
+def scipy_spline(times, keys):
+    from scipy.spatial.transform import RotationSpline
+
+    return RotationSpline(times, Rotation.from_quat(wxyz_to_xyzw(keys)))
+
+
+@pytest.mark.parametrize("n", [2, 3, 7, 40])
+def test_spline_matches_scipy_rotation_spline(rng, n):
+    keys = random_quats(rng, n)
+    times = np.cumsum(rng.uniform(0.1, 4.0, n))
+    grid = np.linspace(times[0], times[-1], 4001)
+    ours = sample_rotations(times, keys, grid, "spline")
+    ref = xyzw_to_wxyz(scipy_spline(times, keys)(grid).as_quat())
+    assert rotation_angle_between(ours, ref).max() <= 1e-9
+    assert rotation_angle_between(sample_rotations(times, keys, times, "spline"), keys).max() < 1e-12
+
+
+def test_spline_angular_velocity_matches_rotation_spline(rng):
+    from quatanim.interpolate import angular_velocities
+
+    keys = random_quats(rng, 9)
+    times = np.cumsum(rng.uniform(0.2, 3.0, 9))
+    grid = np.linspace(times[0], times[-1], 997)[:-1]
+    spline = scipy_spline(times, keys)
+    # scipy's rate is in the body frame; quatanim's is in the parent frame.
+    expected = spline(grid).apply(spline(grid, 1))
+    np.testing.assert_allclose(angular_velocities(times, keys, grid, "spline"), expected, atol=1e-9, rtol=1e-9)
+
+
+def test_slerp_angular_velocity_is_the_closed_form():
+    from quatanim.interpolate import angular_velocities
+
+    axis = np.array([0.0, 0.6, 0.8])
+    times = np.array([0.0, 2.0, 2.5])
+    keys = quat.from_axis_angle(np.tile(axis, (3, 1)), np.array([0.0, 1.0, 0.4]))
+    grid = np.array([-1.0, 0.0, 1.3, 2.0, 2.2, 2.5, 3.0])
+    omega = angular_velocities(times, keys, grid, "slerp")
+    expected = np.array([0, 0.5, 0.5, -1.2, -1.2, 0, 0])[:, None] * axis  # 1 rad in 2, then -0.6 in 0.5
+    np.testing.assert_allclose(omega, expected, atol=1e-14)
+
+
+@pytest.mark.parametrize("method", ["squad", "nlerp", "spline"])
+def test_angular_velocity_matches_finite_differences(rng, method):
+    from quatanim.interpolate import angular_velocities
+
+    times, keys = random_keys(rng, 8, spread=1.0)
+    grid = np.linspace(times[0] + 0.01, times[-1] - 0.01, 301)
+    grid = grid[np.min(np.abs(grid[:, None] - times[None, :]), axis=1) > 1e-3]
+    h = 1e-6
+    ahead = sample_rotations(times, keys, grid + h, method)
+    behind = sample_rotations(times, keys, grid - h, method)
+    # Independent reference: scipy's rotation vector of the small step, in the parent frame.
+    reference = (Rotation.from_quat(wxyz_to_xyzw(ahead)) * Rotation.from_quat(wxyz_to_xyzw(behind)).inv()).as_rotvec()
+    reference /= 2 * h
+    omega = angular_velocities(times, keys, grid, method)
+    assert np.abs(omega - reference).max() <= 1e-6 * np.abs(reference).max()
+
+
+def test_turntable_closed_loop_is_c1_across_the_seam():
+    # A 360 degree turntable: the last key is the first rotation, stored as -q0 by continuity.
+    angles = np.radians([0.0, 90.0, 200.0, 270.0, 360.0])
+    times = np.array([0.0, 6.0, 14.0, 18.0, 24.0])
+    keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (5, 1)), angles)
+    assert np.dot(quat.make_continuous(keys)[-1], keys[0]) < 0
+    from quatanim.interpolate import angular_velocities
+
+    h = 1e-6
+    for method in ("squad",):
+        w = angular_velocities(times, keys, np.array([24.0 - h, 24.0 + h]), method, "cycle")
+        assert abs(w[0, 2] - w[1, 2]) <= 1e-5 * abs(w[0, 2]), (method, w)
+    p = sample_translations(times, np.column_stack([np.cos(angles), np.sin(angles), times * 0]),
+                            np.array([24 - h, 24.0, 24 + h]), "cubic", "cycle")
+    np.testing.assert_allclose((p[1] - p[0]) / h, (p[2] - p[1]) / h, rtol=1e-4, atol=1e-4)
+
+
+# --- numbers at the edges -------------------------------------------------------------------
+
+
+def test_subnormal_key_spacing_is_refused_not_nan():
+    from quatanim.interpolate import KeySpacingError
+
+    with pytest.raises(KeySpacingError, match="keys 0 and 1 are 4.94066e-324 apart"):
+        locate(np.array([5e-324, 1e-323]), np.array([5e-324]))
+
+
+def test_error_extrapolation_tolerates_the_last_samples_rounding():
+    grid = np.arange(4) * 0.1
+    assert grid[-1] > 0.3
+    lookup = locate(np.array([0.0, 0.1, 0.3]), grid, "error")
+    assert lookup.segment[-1] == 2 and lookup.offset[-1] == 0.0
+    with pytest.raises(OutOfRangeError):
+        locate(np.array([0.0, 0.1, 0.3]), np.array([0.3 + 1e-12]), "error")
 
 
 def test_cycle_closed_loop_with_tiny_and_large_spacing_stays_finite():

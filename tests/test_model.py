@@ -66,7 +66,8 @@ def test_animation_grid_and_fps():
     anim = Animation([Track("a", [0, 48], translations=[[0, 0, 0], [1, 0, 0]])], time_codes_per_second=48)
     np.testing.assert_array_equal(anim.grid(fps=24), np.arange(0, 49, 2.0))
     np.testing.assert_array_equal(anim.grid(), np.arange(0, 49, 1.0))
-    np.testing.assert_array_equal(anim.grid(step=10, start=5), [5, 15, 25, 35, 45])
+    np.testing.assert_array_equal(anim.grid(step=10, start=5), [5, 15, 25, 35, 45, 48])  # the end pose is kept
+    np.testing.assert_array_equal(anim.grid(step=10, start=5, keep_end=False), [5, 15, 25, 35, 45])
 
 
 def test_grid_is_multiplied_not_accumulated():

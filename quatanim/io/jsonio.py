@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import re
 from collections import Counter
+from collections.abc import Mapping
 from importlib import resources
 from itertools import chain
 from typing import Any, Iterator
@@ -36,7 +37,8 @@ SUFFIXES = (".json",)
 QUATERNION_ORDERS = ("wxyz", "xyzw")
 
 _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_order", "tracks", "metadata")
-_TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "metadata")
+_TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "metadata",
+               "angular_velocities")  # derived output (rad/s per sample), ignored on reading
 _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]
@@ -328,7 +330,8 @@ def _array(values: np.ndarray) -> bytes:
     return orjson.dumps(np.ascontiguousarray(values, dtype=np.float64), option=_NUMPY)
 
 
-def _track_fields(track: Track, order: str, rotation_format: str | None) -> list[tuple[str, bytes]]:
+def _track_fields(track: Track, order: str, rotation_format: str | None,
+                  angular_velocities: Mapping[str, np.ndarray] | None = None) -> list[tuple[str, bytes]]:
     fields = [("name", orjson.dumps(track.name)), ("times", _array(track.times))]
     if track.rotations is not None:
         if rotation_format is not None:
@@ -346,12 +349,15 @@ def _track_fields(track: Track, order: str, rotation_format: str | None) -> list
         fields.append(("translations", _array(track.translations)))
     if track.scales is not None:
         fields.append(("scales", _array(track.scales)))
+    if angular_velocities and track.name in angular_velocities:
+        fields.append(("angular_velocities", _array(angular_velocities[track.name])))
     if track.metadata:
         fields.append(("metadata", orjson.dumps(track.metadata)))
     return fields
 
 
-def _chunks(animation: Animation, rotation_format: str | None) -> Iterator[bytes]:
+def _chunks(animation: Animation, rotation_format: str | None,
+            angular_velocities: Mapping[str, np.ndarray] | None = None) -> Iterator[bytes]:
     order = animation.source.get("quaternion_order", "wxyz")
     head = [
         ("format", orjson.dumps(FORMAT)),
@@ -370,7 +376,7 @@ def _chunks(animation: Animation, rotation_format: str | None) -> Iterator[bytes
     yield b'  "tracks": [\n'
     for index, track in enumerate(animation.tracks):
         yield b"    {\n"
-        fields = _track_fields(track, order, rotation_format)
+        fields = _track_fields(track, order, rotation_format, angular_velocities)
         for number, (key, value) in enumerate(fields):
             yield b'      "%s": ' % key.encode()
             yield value
@@ -379,7 +385,8 @@ def _chunks(animation: Animation, rotation_format: str | None) -> Iterator[bytes
     yield b"  ]\n}\n"
 
 
-def dumps(animation: Animation, rotation_format: str | None = None) -> bytes:
+def dumps(animation: Animation, rotation_format: str | None = None,
+          angular_velocities: Mapping[str, np.ndarray] | None = None) -> bytes:
     """Serialize to a quatanim JSON document (bytes, UTF-8, ending in a newline).
 
     The layout is one field per line and one array per line: readable in a
@@ -388,13 +395,17 @@ def dumps(animation: Animation, rotation_format: str | None = None) -> bytes:
     The quaternion order is the one the animation was read with (``wxyz`` by
     default). With `rotation_format` such as ``'euler:XYZ'`` (or
     ``'euler:XYZ:radians'``), rotations are written as unwrapped Euler angles.
+    With `angular_velocities` (track name -> (M, 3) rad/s, as from
+    :meth:`Animation.angular_velocities`), those tracks get an
+    ``"angular_velocities"`` field, one vector per sample.
     """
-    return b"".join(_chunks(animation, rotation_format))
+    return b"".join(_chunks(animation, rotation_format, angular_velocities))
 
 
-def write(animation: Animation, path: str, rotation_format: str | None = None) -> None:
-    """Write a quatanim JSON file at `path`."""
+def write(animation: Animation, path: str, rotation_format: str | None = None,
+          angular_velocities: Mapping[str, np.ndarray] | None = None) -> None:
+    """Write a quatanim JSON file at `path` (options as :func:`dumps`)."""
     with open(path, "wb") as handle:
         # Piece by piece: a large curve is never held twice in memory.
-        for chunk in _chunks(animation, rotation_format):
+        for chunk in _chunks(animation, rotation_format, angular_velocities):
             handle.write(chunk)

@@ -1,0 +1,216 @@
+"""A C2 rotation spline: continuous angular acceleration through non-uniform keys.
+
+The construction is that of scipy's ``RotationSpline`` (scipy.spatial.transform),
+so that the two agree to rounding on the same keys. Over segment ``i`` the
+rotation is ``q(t) = q_i exp(r(t) / 2)``, where ``r`` is a rotation vector in
+``q_i``'s body frame, cubic in ``τ = t - t_i``::
+
+    r(τ) = c0 τ³ + c1 τ² + ω_i τ,   r(Δ_i) = r_i = 2 log(q_i⁻¹ q_{i+1})
+
+The key angular rates ``ω_i`` (body frame) make the angular acceleration
+continuous at every interior key. They solve a block-tridiagonal system that is
+nonlinear through the rotation-vector kinematics, by the same fixed-point
+iteration as scipy (a banded solve per iteration, at most ten). At the two ends
+the rate is the end segment's secant, as in scipy.
+
+Holds (two keys the same rotation) deviate on purpose: the hold is exact
+(``r = 0`` over it) and the rates at both of its ends are zero, so the spline is
+clamped there instead of overshooting; each stretch between holds is then its
+own C2 spline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import quat
+
+__all__ = ["RotationSplinePlan"]
+
+Array = NDArray[np.float64]
+
+# scipy's RotationSpline: iteration cap and relative tolerance of the angular rates.
+_MAX_ITER = 10
+_TOL = 1e-9
+# Below this rotation-vector norm the kinematic coefficients use their series (as scipy).
+_SMALL = 1e-4
+# Rates beyond this (rad per time code) mean the fixed-point iteration is running away; their
+# squares, in the next right-hand side, would overflow.
+_RUNAWAY = 1e100
+
+
+def _norms(v: Array) -> Array:
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
+
+
+def _rate_to_rotvec_dot(r: Array, w: Array) -> Array:
+    """``ṙ = A(r) ω``: rotation-vector derivative from a body angular rate, both (n, 3)."""
+    n = _norms(r)
+    small = n <= _SMALL
+    safe = np.where(small, 1.0, n)
+    k = np.where(small, 1 / 12 + n * n / 720, (1 - 0.5 * safe / np.tan(0.5 * safe)) / safe**2)
+    cross = np.cross(r, w)
+    return w + 0.5 * cross + k[:, None] * np.cross(r, cross)
+
+
+def _rotvec_dot_to_rate(r: Array, rdot: Array) -> Array:
+    """``ω = J(r) ṙ``: body angular rate from a rotation-vector derivative, both (n, 3)."""
+    n = _norms(r)
+    small = n <= _SMALL
+    safe = np.where(small, 1.0, n)
+    k1 = np.where(small, 0.5 - n * n / 24, (1 - np.cos(safe)) / safe**2)
+    k2 = np.where(small, 1 / 6 - n * n / 120, (safe - np.sin(safe)) / safe**3)
+    cross = np.cross(r, rdot)
+    return rdot - k1[:, None] * cross + k2[:, None] * np.cross(r, cross)
+
+
+def _nonlinear_term(r: Array, rdot: Array) -> Array:
+    """The part of the angular acceleration quadratic in ``ṙ`` (scipy's formula)."""
+    n = _norms(r)
+    small = n <= _SMALL
+    safe = np.where(small, 1.0, n)
+    k1 = np.where(small, 1 / 12 - n * n / 180, (-safe * np.sin(safe) - 2 * (np.cos(safe) - 1)) / safe**4)
+    k2 = np.where(small, -1 / 60 + n * n / 12604, (-2 * safe + 3 * np.sin(safe) - safe * np.cos(safe)) / safe**5)
+    k3 = np.where(small, 1 / 6 - n * n / 120, (safe - np.sin(safe)) / safe**3)
+    dot = np.einsum("ij,ij->i", r, rdot)[:, None]
+    cp = np.cross(r, rdot)
+    return dot * (k1[:, None] * cp + k2[:, None] * np.cross(r, cp)) + k3[:, None] * np.cross(rdot, cp)
+
+
+def _matrices(r: Array) -> tuple[Array, Array]:
+    """``A(r)`` and ``J(r)`` as (n, 3, 3) stacks, by applying them to the unit vectors."""
+    eye = np.eye(3)
+    a = np.stack([_rate_to_rotvec_dot(r, np.broadcast_to(e, r.shape)) for e in eye], axis=-1)
+    j = np.stack([_rotvec_dot_to_rate(r, np.broadcast_to(e, r.shape)) for e in eye], axis=-1)
+    return a, j
+
+
+def _banded(diag: Array, lower: Array, upper: Array) -> Array:
+    """The block-tridiagonal matrix (3x3 blocks) in ``solve_banded((5, 5), ...)`` form."""
+    n = diag.shape[0]
+    ab = np.zeros((11, 3 * n))
+    rows = np.arange(3)[:, None]
+    cols = np.arange(3)[None, :]
+    for blocks, row_shift, col_shift in ((diag, 0, 0), (lower, 1, 0), (upper, 0, 1)):
+        k = np.arange(blocks.shape[0])[:, None, None]
+        i = 3 * (k + row_shift) + rows
+        j = 3 * (k + col_shift) + cols
+        ab[5 + i - j, j] = blocks
+    return ab
+
+
+def _solve_banded(ab: Array, b: Array) -> Array:
+    try:
+        from scipy.linalg import solve_banded
+    except ImportError as exc:  # pragma: no cover - scipy ships with the test and spline extras
+        raise ImportError("method 'spline' needs scipy (pip install 'quatanim[spline]')") from exc
+    return solve_banded((5, 5), ab, b.ravel()).reshape(-1, 3)
+
+
+def key_rates(key_times: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rates: Array) -> Array:
+    """Body angular rates at the keys that make the spline C2, shape (N, 3).
+
+    Parameters
+    ----------
+    key_times : ndarray, shape (N,)
+    rotvecs : ndarray, shape (N - 1, 3)
+        ``2 log(q_i⁻¹ q_{i+1})`` per segment.
+    fixed : ndarray of bool, shape (N,)
+        Keys whose rate is given (the ends, and both ends of each hold).
+    fixed_rates : ndarray, shape (N, 3)
+        The given rates where `fixed`, and the first guess elsewhere.
+    """
+    dt = np.diff(key_times)
+    n = key_times.shape[0]
+    a, j = _matrices(rotvecs)
+    free = ~fixed
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    inner = 4.0 * (1.0 / dt[:-1] + 1.0 / dt[1:])
+    diag = np.where(free[:, None, None], eye * np.concatenate([[1.0], inner, [1.0]])[:, None, None], eye)
+    # Row of key k: (2/Δ_{k-1}) J(r_{k-1}) ω_{k-1} + 4(1/Δ_{k-1} + 1/Δ_k) ω_k + (2/Δ_k) A(r_k) ω_{k+1}.
+    lower = np.where(free[1:, None, None], 2.0 * j / dt[:, None, None], 0.0)
+    upper = np.where(free[:-1, None, None], 2.0 * a / dt[:, None, None], 0.0)
+    ab = _banded(diag, lower, upper)
+    base = np.zeros((n, 3))
+    base[1:-1] = 6.0 * (rotvecs[:-1] / dt[:-1, None] ** 2 + rotvecs[1:] / dt[1:, None] ** 2)
+    base[fixed] = fixed_rates[fixed]
+    rates = fixed_rates.copy()
+    for _ in range(_MAX_ITER):  # a handful of banded solves, not a loop over keys
+        rhs = base.copy()
+        with np.errstate(all="ignore"):
+            rhs[1:-1] -= np.where(free[1:-1, None],
+                                  _nonlinear_term(rotvecs[:-1], _rate_to_rotvec_dot(rotvecs[:-1], rates[1:-1])), 0.0)
+        if not np.isfinite(rhs).all():
+            break  # keys so unevenly spaced that the iteration runs away: keep the last finite rates
+        new = _solve_banded(ab, rhs)
+        if not np.max(np.abs(new)) < _RUNAWAY:
+            break  # diverging (extreme spacing): the last iterate is the best there is
+        converged = np.all(np.abs(new - rates) < _TOL * (1.0 + np.abs(new)))
+        rates = new
+        if converged:
+            break
+    return rates
+
+
+class RotationSplinePlan:
+    """Per-segment cubic coefficients of the rotation vector, and evaluation on a lookup.
+
+    Parameters
+    ----------
+    key_times : ndarray, shape (N,), N >= 2
+    keys : ndarray, shape (N, 4)
+        Unit, sign-continuous keys.
+    holds : ndarray of bool, shape (N - 1,)
+        Segments to hold exactly (their keys are the same rotation).
+    inverse_span : ndarray, shape (N,)
+        From the :class:`~quatanim.interpolate.Lookup` (only its shape is used).
+    """
+
+    def __init__(self, key_times: Array, keys: Array, holds: NDArray[np.bool_], inverse_span: Array):
+        n = keys.shape[0]
+        dt = np.diff(key_times)[:, None]
+        rotvecs = 2.0 * quat.log(quat.multiply(quat.conjugate(keys[:-1]), keys[1:]))[:, 1:]
+        rotvecs[holds] = 0.0
+        secants = rotvecs / dt
+        fixed = np.zeros(n, dtype=bool)
+        fixed[0] = fixed[-1] = True
+        fixed[:-1] |= holds
+        fixed[1:] |= holds
+        # First guess as scipy: each key's incoming secant; the ends keep their end secants.
+        guess = np.concatenate([secants[:1], secants])
+        guess[-1] = secants[-1]
+        guess[:-1][holds] = 0.0
+        guess[1:][holds] = 0.0
+        if n == 2:
+            rates = guess
+        else:
+            rates = key_rates(key_times, rotvecs, fixed, guess)
+        end_dot = _rate_to_rotvec_dot(rotvecs, rates[1:])
+        start_rate = rates[:-1]
+        coeff = np.zeros((3, n, 3))  # the virtual last segment holds the last key: all zero
+        coeff[0, :-1] = (-2.0 * rotvecs + dt * start_rate + dt * end_dot) / dt**3
+        coeff[1, :-1] = (3.0 * rotvecs - 2.0 * dt * start_rate - dt * end_dot) / dt**2
+        coeff[2, :-1] = start_rate
+        self.keys = keys
+        self.coeff = coeff
+
+    def rotvecs(self, segment: NDArray[np.intp], offset: Array) -> tuple[Array, Array]:
+        """``r`` and ``ṙ`` (per time code) at each sample, both (m, 3)."""
+        c0, c1, c2 = (np.take(c, segment, axis=0) for c in self.coeff)
+        tau = offset[:, None]
+        r = ((c0 * tau + c1) * tau + c2) * tau
+        rdot = (3.0 * c0 * tau + 2.0 * c1) * tau + c2
+        return r, rdot
+
+    def evaluate(self, segment: NDArray[np.intp], offset: Array, out: Array) -> Array:
+        """Fill `out` (m, 4) with ``q_s exp(r / 2)``."""
+        r, _ = self.rotvecs(segment, offset)
+        half = np.concatenate([np.zeros((r.shape[0], 1)), 0.5 * r], axis=1)
+        out[:] = quat.multiply(np.take(self.keys, segment, axis=0), quat.exp(half))
+        return out
+
+    def angular_velocity(self, segment: NDArray[np.intp], offset: Array, rotations: Array) -> Array:
+        """Parent-frame angular velocity (rad per time code) at samples whose rotations are given."""
+        r, rdot = self.rotvecs(segment, offset)
+        return quat.rotate(rotations, _rotvec_dot_to_rate(r, rdot))
