@@ -4,16 +4,20 @@
     python benchmarks/bench.py [--samples N] [--keys K] [--repeat R]
 
 Workload (issue 7): 1,000 keys with random signs at non-uniform times, resampled
-to 1,000,000 samples. Each contender is timed as the best of R runs, on one
-core (numpy's element-wise kernels are single-threaded). Ratios are against
-peers measured in the same run. Every contender's output is checked against
-quatanim's before it is timed, so a fast wrong answer cannot win.
+to 1,000,000 samples. The contenders run interleaved, R rounds of one run each,
+on one core (numpy's element-wise kernels are single-threaded); each is
+reported as the median wall time and median CPU time of its runs. Ratios are
+against peers measured in the same run. Every contender's output is checked
+against quatanim's, so a fast wrong answer cannot win: numpy-quaternion's squad
+is compared on the segments where it is continuous (on the others its
+shortest-path slerps switch sides mid-segment; those segments are counted).
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import statistics
 import time
 
 import numpy as np
@@ -23,7 +27,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 import quatanim
 from quatanim import quat
-from quatanim.interpolate import sample_rotations
+from quatanim.interpolate import sample_rotations, squad_controls
 
 
 def workload(keys: int, samples: int, seed: int = 0):
@@ -39,13 +43,47 @@ def workload(keys: int, samples: int, seed: int = 0):
     return times, q, grid
 
 
-def best_of(fn, repeat: int) -> tuple[float, object]:
-    result, best = None, float("inf")
+def interleaved(contenders: dict, repeat: int) -> tuple[dict, dict, dict]:
+    """Median wall and CPU seconds per contender over `repeat` interleaved rounds, and each result."""
+    wall: dict = {name: [] for name in contenders}
+    cpu: dict = {name: [] for name in contenders}
+    results = {}
     for _ in range(repeat):
-        start = time.perf_counter()
-        result = fn()
-        best = min(best, time.perf_counter() - start)
-    return best, result
+        for name, fn in contenders.items():
+            start_wall, start_cpu = time.perf_counter(), time.process_time()
+            results[name] = fn()
+            cpu[name].append(time.process_time() - start_cpu)
+            wall[name].append(time.perf_counter() - start_wall)
+    return ({n: statistics.median(v) for n, v in wall.items()}, {n: statistics.median(v) for n, v in cpu.items()},
+            results)
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as handle:
+            for line in handle:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def squad_agreement(times, grid, ours, ref, keys) -> tuple[float, int, int]:
+    """Largest disagreement on segments where numpy-quaternion is continuous; torn and total segments."""
+    segment = np.clip(np.searchsorted(times, grid, side="right") - 1, 0, len(times) - 2)
+    step_ours = quat.angle(ours[1:], ours[:-1])
+    step_ref = quat.angle(ref[1:], ref[:-1])
+    # numpy-quaternion's slerps take the shortest path: its inner slerp(a_i, b_i) goes the other way
+    # wherever a_i . b_i < 0, and its curve then jumps where the outer slerp switches sides too.
+    # Those segments, and any with a jump far beyond quatanim's steps, are set aside.
+    a, b = squad_controls(times, quat.make_continuous(keys), wrap=False)
+    flipped = np.flatnonzero(np.einsum("ij,ij->i", a, b) < 0)
+    jumped = segment[1:][step_ref > 4.0 * step_ours + 1e-6]
+    torn = np.union1d(flipped, jumped)
+    keep = ~np.isin(segment, torn)
+    error = float(np.max(quat.angle(ours[keep], ref[keep])))
+    return error, int(torn.size), len(times) - 1
 
 
 def angle_error(a, b) -> float:
@@ -56,7 +94,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1_000_000)
     parser.add_argument("--keys", type=int, default=1_000)
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args()
     times, q, grid = workload(args.keys, args.samples)
     continuous = quat.make_continuous(q)
@@ -83,27 +121,28 @@ def main() -> None:
         "numpy-quaternion slerp": npq_slerp,
         "numpy-quaternion squad": npq_squad,
     }
-    rate = {}
-    results = {}
-    for name, fn in contenders.items():
-        seconds, results[name] = best_of(fn, args.repeat)
-        rate[name] = args.samples / seconds
+    wall, cpu, results = interleaved(contenders, args.repeat)
     for peer, ours in (("scipy Slerp", "quatanim slerp"), ("numpy-quaternion slerp", "quatanim slerp")):
         error = angle_error(results[peer], results[ours])
         assert error < 1e-8, f"{peer} and {ours} disagree by {error:.3g} rad"
-    error = angle_error(results["numpy-quaternion squad"], results["quatanim squad"])
+    error, torn, segments = squad_agreement(times, grid, results["quatanim squad"], results["numpy-quaternion squad"],
+                                             q)
     assert error < 1e-8, f"numpy-quaternion squad and quatanim squad disagree by {error:.3g} rad"
-    squad_note = f"squad agrees with numpy-quaternion's to {error:.1e} rad"
+    assert torn < 0.5 * segments, f"numpy-quaternion's squad tears in {torn} of {segments} segments"
+    squad_note = (f"squad agrees with numpy-quaternion's to {error:.1e} rad on the {segments - torn} of {segments} "
+                  f"segments where numpy-quaternion is continuous (it tears in {torn})")
     print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
           f"numpy-quaternion {npq.__version__}, quatanim {quatanim.__version__}, {platform.machine()}")
-    print(f"{args.keys:,} keys -> {args.samples:,} samples, best of {args.repeat}")
-    for name, value in rate.items():
-        print(f"  {name:26s} {value / 1e6:8.2f} M samples/s")
-    print("ratios:")
+    print(f"cpu: {cpu_model()}")
+    print(f"{args.keys:,} keys -> {args.samples:,} samples, median of {args.repeat} interleaved runs")
+    print(f"  {'':26s} {'wall M/s':>9s} {'cpu M/s':>9s}")
+    for name in contenders:
+        print(f"  {name:26s} {args.samples / wall[name] / 1e6:9.2f} {args.samples / cpu[name] / 1e6:9.2f}")
+    print("ratios (wall; cpu):")
     for ours, peer, target in (("quatanim slerp", "scipy Slerp", 12.0), ("quatanim slerp", "numpy-quaternion slerp", None),
                                ("quatanim nlerp", "scipy Slerp", None), ("quatanim squad", "numpy-quaternion squad", 4.0)):
         goal = f"  (target >= {target:g}x)" if target else ""
-        print(f"  {ours} / {peer}: {rate[ours] / rate[peer]:6.2f}x{goal}")
+        print(f"  {ours} / {peer}: {wall[peer] / wall[ours]:6.2f}x; {cpu[peer] / cpu[ours]:6.2f}x{goal}")
     print(squad_note)
 
 

@@ -446,7 +446,8 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArr
         # are insensitive to arccos's error at small angles (they tend to w and 1 - w). As
         # w <= 1/2, wφ/2 <= 45°, and one half-angle sine gives both sin(wφ) and cos(wφ).
         cos_phi = np.einsum("ij,ij->i", on_arc, inner)
-        np.clip(cos_phi, -1.0, 1.0, out=cos_phi)
+        np.minimum(cos_phi, 1.0, out=cos_phi)  # two ufuncs: np.clip is markedly slower
+        np.maximum(cos_phi, -1.0, out=cos_phi)
         phi = np.arccos(cos_phi)
         np.maximum(phi, 1e-200, out=phi)
         sin_phi = np.sin(phi)
@@ -610,6 +611,24 @@ def sample_translations(
 # --- angular velocity --------------------------------------------------------------------
 
 
+def _without_virtual_segment(key_times: Array, lookup: Lookup) -> Lookup:
+    """The lookup with samples at the last key moved from the virtual segment onto a real one.
+
+    Under ``cycle`` the last key is also the start of the next period, so it
+    takes the first segment's velocity at its start; otherwise the motion ends
+    there, and it takes the last segment's velocity at its end.
+    """
+    last = lookup.segment == key_times.shape[0] - 1
+    if not last.any():
+        return lookup
+    if lookup.extrapolate == "cycle":
+        segment, offset = np.where(last, 0, lookup.segment), np.where(last, 0.0, lookup.offset)
+    else:
+        segment = np.where(last, key_times.shape[0] - 2, lookup.segment)
+        offset = np.where(last, key_times[-1] - key_times[-2], lookup.offset)
+    return Lookup(segment, offset, lookup.inverse_span, lookup.extrapolate)
+
+
 def _segment_velocities(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Array:
     """SLERP's parent-frame angular velocity per segment (rad per time code), shape (N, 3); constant in each."""
     start, end = _held_keys(keys, holds)
@@ -651,7 +670,6 @@ def _squad_velocity(key_times: Array, keys: Array, lookup: Lookup, holds: NDArra
     evaluate(seg, lookup.offset, here)
     dq = (ahead - behind) / (2.0 * h)[:, None]
     omega = 2.0 * quat.multiply(dq, quat.conjugate(here))[:, 1:]
-    omega[lookup.inverse_span.take(seg) == 0.0] = 0.0  # the virtual segment holds the last key
     return omega
 
 
@@ -663,8 +681,10 @@ def angular_velocities(
 
     In the parent frame: the vector ω with ``dq/dt = ½ ω q``. At a key the
     velocity of the segment that starts there is given (it is the same from both
-    sides for ``squad`` and ``spline``, which are C1); held and out-of-range
-    samples under ``extrapolate='hold'`` are still (ω = 0).
+    sides for ``squad`` and ``spline``, which are C1), except at the last key,
+    where the motion arriving there is given (under ``cycle``: the next
+    period's start). Samples outside the key range under ``extrapolate='hold'``
+    are still (ω = 0).
 
     Per method: ``slerp`` in closed form (constant per segment), ``nlerp`` and
     ``spline`` analytically, ``step`` zero, ``squad`` by a central difference of
@@ -687,6 +707,7 @@ def angular_velocities(
     count = lookup.segment.shape[0]
     if keys.shape[0] == 1 or method == "step":
         return np.zeros((count, 3))
+    lookup = _without_virtual_segment(key_times, lookup)
     if method == "slerp" or (method == "squad" and keys.shape[0] == 2):
         omega = np.take(_segment_velocities(key_times, keys, lookup, holds), lookup.segment, axis=0)
     else:

@@ -58,7 +58,9 @@ def _check_times(times: Array, name: str | None, keys: bool = True) -> None:
             Location(track=name, key=key, field="times"),
         )
     # Key spans enter the kernels; sample times are only compared with keys, so any finite ones will do.
-    if keys and steps.size and not np.isfinite(times[-1] - times[0]):
+    with np.errstate(over="ignore"):
+        span = times[-1] - times[0]
+    if keys and steps.size and not np.isfinite(span):
         raise InvalidDataError(
             f"Expected `times` to span a finite range, got {times[0]:.17g} to {times[-1]:.17g}: "
             "their difference overflows.",

@@ -84,20 +84,20 @@ def _count(start: float, end: float, step: float) -> float:
     return end / step - start / step  # each quotient is finite when the span alone overflows
 
 
-def _check_resolution(start: float, end: float, step: float) -> None:
+def _check_resolution(start: float, end: float, step: float, grid: NDArray[np.float64]) -> None:
     """Refuse a step that floating point cannot resolve at the grid's magnitude.
 
     Two grid times ``step`` apart round to distinct, increasing values once the
     step exceeds the sum of their rounding errors, a few units in the last place
-    at the largest magnitude; below that, times would repeat or go backwards.
+    at the largest magnitude; only below that are the times themselves checked
+    (they might repeat or go backwards).
     """
     magnitude = max(abs(start), abs(end))
     resolution = float(np.spacing(magnitude))
-    if step <= 4.0 * resolution and end > start:
+    if step <= 4.0 * resolution and grid.size > 1 and not np.all(grid[1:] > grid[:-1]):
         raise GridError(
             f"the step {step:g} is below the time resolution at {magnitude:g}: float64 times there are "
-            f"{resolution:g} apart, so a grid every {step:g} cannot be represented; use a step of at least "
-            f"{4.0 * resolution:g}"
+            f"{resolution:g} apart, so a grid every {step:g} cannot be represented; use a larger step"
         )
 
 
@@ -157,7 +157,6 @@ def make_grid(
             f"{MAX_SAMPLES:,} samples; use a larger step.",
             "--step",
         )
-    _check_resolution(start, end, step)
     last_index = math.floor(count)
     k = np.arange(last_index + 1, dtype=np.float64)
     if fps is not None:
@@ -183,4 +182,5 @@ def make_grid(
         grid = np.append(grid, end)
     elif keep_end:
         grid[-1] = end
+    _check_resolution(start, end, step, grid)
     return grid

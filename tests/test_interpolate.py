@@ -474,7 +474,8 @@ def test_slerp_angular_velocity_is_the_closed_form():
     keys = quat.from_axis_angle(np.tile(axis, (3, 1)), np.array([0.0, 1.0, 0.4]))
     grid = np.array([-1.0, 0.0, 1.3, 2.0, 2.2, 2.5, 3.0])
     omega = angular_velocities(times, keys, grid, "slerp")
-    expected = np.array([0, 0.5, 0.5, -1.2, -1.2, 0, 0])[:, None] * axis  # 1 rad in 2, then -0.6 in 0.5
+    # 1 rad in 2, then -0.6 in 0.5; still before and after the keys, arriving at the last key.
+    expected = np.array([0, 0.5, 0.5, -1.2, -1.2, -1.2, 0])[:, None] * axis
     np.testing.assert_allclose(omega, expected, atol=1e-14)
 
 

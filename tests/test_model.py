@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 import quatanim
-from quatanim import Animation, InvalidDataError, Track
+from quatanim import Animation, InvalidDataError, Track, quat
+
+from conftest import SAMPLES
 
 
 def test_track_normalizes_and_copies():
@@ -105,3 +107,132 @@ def test_public_api_round_trip(tmp_path):
     quatanim.save(anim.resample(step=1), tmp_path / "out.json")
     back = quatanim.load(tmp_path / "out.json")
     assert back.time_codes_per_second == 30 and len(back["a"]) == 5
+
+
+# --- the grid: end pose, exact times, numbers at the edges ---------------------------------------
+
+
+def test_keep_end_adds_the_end_when_it_is_off_the_grid():
+    from quatanim.timegrid import make_grid
+
+    np.testing.assert_array_equal(make_grid(0.0, 29.0, 0.8), np.append(np.arange(37) * 0.8, 29.0))
+    np.testing.assert_array_equal(make_grid(0.0, 29.0, 0.8, keep_end=False), np.arange(37) * 0.8)
+    # On the grid (within 1e-9 of a step) the last time is the end exactly, with no extra sample.
+    grid = make_grid(0.0, 0.3, 0.1)
+    assert grid.shape == (4,) and grid[-1] == 0.3 and 3 * 0.1 != 0.3
+    assert make_grid(0.0, 0.3, 0.1, keep_end=False)[-1] == 0.3  # never past the end
+    np.testing.assert_array_equal(make_grid(2.0, 2.0, 1.0), [2.0])
+
+
+def test_fps_times_are_exact_multiples_of_the_frame_time():
+    from quatanim.timegrid import make_grid
+
+    grid = make_grid(0.0, 48.0, fps=30, time_codes_per_second=24)
+    assert grid[1] == 0.8 and grid[2] == 1.6 and grid[3] == 2.4 and grid[51] == 40.8
+    assert 2 * (24 / 30) + 24 / 30 != 2.4  # the accumulating step would not give these
+    np.testing.assert_array_equal(grid, [(k * 24) / 30 for k in range(61)])
+    anim = Animation([Track("a", [0, 48], translations=[[0, 0, 0], [1, 0, 0]])], time_codes_per_second=24)
+    np.testing.assert_array_equal(anim.grid(fps=30), grid)
+    shifted = make_grid(1.5, 3.0, fps=30, time_codes_per_second=24)
+    np.testing.assert_array_equal(shifted, [1.5, 1.5 + 0.8, 3.0])
+
+
+def test_arm_sample_keeps_its_last_180_degree_key_at_30_fps():
+    anim = quatanim.load(SAMPLES / "arm.json")
+    out = anim.resample(fps=30)
+    last_key = max(t.times[-1] for t in anim.tracks)
+    for before, after in zip(anim.tracks, out.tracks):
+        assert after.times[-1] == last_key
+        if before.times[-1] == last_key:
+            assert quat.angle(after.rotations[-1], before.rotations[-1]) < 1e-12
+
+
+def test_a_huge_range_is_counted_without_overflow():
+    from quatanim.timegrid import make_grid
+
+    grid = make_grid(-1e308, 1e308, 1e306)
+    assert grid.shape == (201,) and grid[0] == -1e308 and grid[-1] == 1e308 and np.all(np.isfinite(grid))
+    assert grid[100] == 0.0 and np.all(np.diff(grid) > 0)
+    track = Track("a", [-1.0, 1.0], [[1, 0, 0, 0], [0, 1, 0, 0]])
+    out = track.sample(grid, method="squad")
+    assert np.all(np.isfinite(out.rotations))
+
+
+def test_keys_whose_span_overflows_are_a_data_error():
+    with pytest.raises(InvalidDataError, match="span a finite range"):
+        Track("a", [-1e308, 1e308], translations=np.zeros((2, 3)))
+    anim = Animation([Track("a", [-1e308, 0], translations=np.zeros((2, 3))),
+                      Track("b", [0, 1e308], translations=np.zeros((2, 3)))])
+    with pytest.raises(InvalidDataError, match="too large for float64") as info:
+        anim.grid()
+    assert "--" not in str(info.value)  # a library message names no flag
+
+
+def test_a_step_below_the_time_resolution_says_so():
+    anim = Animation([Track("a", [1e16, 1e16 + 2, 1e16 + 4], translations=np.zeros((3, 3)))])
+    with pytest.raises(InvalidDataError, match=r"the step 1 is below the time resolution at 1e\+16") as info:
+        anim.resample()
+    assert "strictly increasing" not in str(info.value)
+    np.testing.assert_array_equal(anim.grid(step=2), [1e16, 1e16 + 2, 1e16 + 4])
+
+
+def test_subnormal_times_never_give_nan():
+    track = Track("a", [5e-324, 1e-323], [[1, 0, 0, 0], [0, 1, 0, 0]], translations=[[0, 0, 0], [1, 2, 3]])
+    with pytest.raises(InvalidDataError, match="too close to interpolate"):
+        track.sample([5e-324, 1e-323])
+    anim = Animation([track])
+    with pytest.raises(InvalidDataError, match="too close to interpolate"):
+        anim.resample(step=5e-324)  # the grid itself is fine: two subnormal times
+
+
+def test_error_extrapolation_tolerates_grid_rounding_at_the_end():
+    anim = Animation([Track("a", [0, 0.1, 0.3], [[1, 0, 0, 0], [0.9, 0.1, 0, 0], [0, 1, 0, 0]])])
+    for keep_end in (True, False):
+        out = anim.resample(step=0.1, extrapolate="error", keep_end=keep_end)
+        assert out.tracks[0].times[-1] == 0.3
+    with pytest.raises(InvalidDataError, match="extrapolation is 'error'"):
+        anim.resample(step=0.1, end=0.4, extrapolate="error")
+
+
+# --- scales, holds and angular velocity on tracks --------------------------------------------------
+
+
+def test_scales_follow_the_grid_holds_and_cubic_like_translations():
+    scales = [[1, 1, 1], [2, 2, 2], [2, 2, 2], [1, 0.5, 1]]
+    track = Track("s", [0, 1, 3, 4.5], scales=scales, translations=scales)
+    anim = Animation([track])
+    out = anim.resample(step=0.25, translation="cubic").tracks[0]
+    np.testing.assert_array_equal(out.scales, out.translations)
+    held = (out.times >= 1) & (out.times <= 3)
+    assert np.all(out.scales[held] == 2.0)
+    assert out.times[-1] == 4.5 and np.all(out.scales[-1] == [1, 0.5, 1])
+    assert np.all(out.scales[out.times < 1] <= 2.0)  # clamped into the hold: no overshoot
+
+
+def test_track_angular_velocity_is_in_radians_per_second_in_the_parent_frame():
+    # 90 degrees about z in 12 time codes at 24 per second: pi/2 per half second = pi rad/s.
+    base = quat.from_axis_angle([1.0, 0.0, 0.0], 0.7)  # a parent-frame z turn applied on top of a tilt
+    spin = quat.from_axis_angle([[0, 0, 1.0], [0, 0, 1.0]], [0.0, np.pi / 2])
+    track = Track("a", [0, 12], quat.multiply(spin, base))
+    omega = track.angular_velocity([0, 3, 6], method="slerp", time_codes_per_second=24)
+    np.testing.assert_allclose(omega, np.tile([0, 0, np.pi], (3, 1)), atol=1e-12)
+    anim = Animation([track, Track("t", [0, 1], translations=np.zeros((2, 3)))], time_codes_per_second=48)
+    both = anim.angular_velocities([0, 3], method="squad")
+    assert list(both) == ["a"]
+    np.testing.assert_allclose(both["a"], np.tile([0, 0, 2 * np.pi], (2, 1)), atol=1e-9)
+    with pytest.raises(ValueError, match="time_codes_per_second"):
+        track.angular_velocity([0], time_codes_per_second=0)
+
+
+def test_json_writer_adds_angular_velocities_per_track():
+    import json
+
+    from quatanim.io import jsonio
+
+    track = Track("a", [0, 12], quat.from_axis_angle([[0, 0, 1.0], [0, 0, 1.0]], [0.0, np.pi / 2]))
+    anim = Animation([track], 24).resample(step=6)
+    omega = anim.angular_velocities(anim.tracks[0].times)
+    doc = json.loads(jsonio.dumps(anim, angular_velocities=omega))
+    np.testing.assert_allclose(doc["tracks"][0]["angular_velocities"], [[0, 0, np.pi]] * 3, atol=1e-12)
+    assert "angular_velocities" not in json.loads(jsonio.dumps(anim))["tracks"][0]
+    jsonio.loads(jsonio.dumps(anim, angular_velocities=omega))  # the field reads back (and is ignored)
