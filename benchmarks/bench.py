@@ -139,8 +139,9 @@ def main() -> None:
     for name in contenders:
         print(f"  {name:26s} {args.samples / wall[name] / 1e6:9.2f} {args.samples / cpu[name] / 1e6:9.2f}")
     print("ratios (wall; cpu):")
-    for ours, peer, target in (("quatanim slerp", "scipy Slerp", 12.0), ("quatanim slerp", "numpy-quaternion slerp", None),
-                               ("quatanim nlerp", "scipy Slerp", None), ("quatanim squad", "numpy-quaternion squad", 4.0)):
+    pairs = (("quatanim slerp", "scipy Slerp", 12.0), ("quatanim slerp", "numpy-quaternion slerp", None),
+             ("quatanim nlerp", "scipy Slerp", None), ("quatanim squad", "numpy-quaternion squad", 4.0))
+    for ours, peer, target in pairs:
         goal = f"  (target >= {target:g}x)" if target else ""
         print(f"  {ours} / {peer}: {wall[peer] / wall[ours]:6.2f}x; {cpu[peer] / cpu[ours]:6.2f}x{goal}")
     print(squad_note)

@@ -19,7 +19,7 @@ does not overshoot. This deviates from Boyle's SQUAD controls at those keys.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,13 +28,18 @@ from . import quat
 
 __all__ = [
     "EXTRAPOLATIONS",
+    "HOLD_TOLERANCE",
     "METHODS",
     "TRANSLATION_MODES",
+    "KeySpacingError",
     "Lookup",
+    "OutOfRangeError",
+    "angular_velocities",
+    "hermite_velocities",
     "locate",
+    "rotation_holds",
     "sample_rotations",
     "sample_translations",
-    "angular_velocities",
     "squad_control_warnings",
     "squad_controls",
 ]
@@ -177,7 +182,7 @@ _BLOCK = 16384
 
 # A kernel is prepared once per track (per-segment tables, O(keys)) and returns a function
 # that evaluates samples: evaluate(segment, offset, out) fills out (m, 4).
-Evaluator = Callable[[NDArray[np.intp], Array, Array], None]
+Evaluator = Callable[[NDArray[np.intp], Array, Array], object]
 
 
 def rotation_holds(keys: Array) -> NDArray[np.bool_]:
@@ -586,7 +591,8 @@ def sample_translations(
         return np.repeat(values, lookup.offset.shape[0], axis=0)
     seg = lookup.segment
     if mode == "linear" or values.shape[0] == 2:
-        slopes = np.concatenate([np.diff(values, axis=0) * lookup.inverse_span[:-1, None], np.zeros((1, values.shape[1]))])
+        rise = np.diff(values, axis=0) * lookup.inverse_span[:-1, None]
+        slopes = np.concatenate([rise, np.zeros((1, values.shape[1]))])
         out = np.take(slopes, seg, axis=0)
         out *= lookup.offset[:, None]
         out += np.take(values, seg, axis=0)

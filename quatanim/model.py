@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,7 +33,7 @@ def _first_bad_row(mask: NDArray[np.bool_]) -> int:
     return int(np.flatnonzero(rows)[0])
 
 
-def _check_finite(arr: Array, field: str, track: str) -> None:
+def _check_finite(arr: Array, field: str, track: str | None) -> None:
     finite = np.isfinite(arr)
     if not finite.all():
         key = _first_bad_row(~finite)
@@ -68,7 +69,7 @@ def _check_times(times: Array, name: str | None, keys: bool = True) -> None:
         )
 
 
-def _check_channel(arr: Array, field: str, width: int, count: int, name: str) -> None:
+def _check_channel(arr: Array, field: str, width: int, count: int, name: str | None) -> None:
     if arr.ndim != 2 or arr.shape[1] != width:
         raise InvalidDataError(
             f"Expected `{field}` to have shape (N, {width}), got {arr.shape}.", Location(track=name, field=field)
@@ -81,7 +82,7 @@ def _check_channel(arr: Array, field: str, width: int, count: int, name: str) ->
     _check_finite(arr, field, name)
 
 
-def _normalized_rotations(rotations: Array, name: str) -> Array:
+def _normalized_rotations(rotations: Array, name: str) -> tuple[Array, Array]:
     unit, norms = quat.scaled_unit(rotations)
     small = ~(norms >= quat.MIN_NORM)
     if small.any():
@@ -99,6 +100,14 @@ def _sample_times(times: ArrayLike, name: str | None) -> Array:
     grid = _numeric_array(times, "times", name)
     _check_times(grid, name, keys=False)
     return _frozen(grid)
+
+
+@overload
+def _frozen(arr: None) -> None: ...
+
+
+@overload
+def _frozen(arr: Array) -> Array: ...
 
 
 def _frozen(arr: Array | None) -> Array | None:
@@ -239,7 +248,7 @@ class Track:
                                                                          lookup=lookup)
             for values in (self.translations, self.scales)
         ]
-        for field, values in zip(("rotations", "translations", "scales"), (rot, *vectors)):
+        for field, values in zip(("rotations", "translations", "scales"), (rot, *vectors), strict=True):
             # Kernels on keys at the edge of float64 (subnormal spacing, huge slopes) must never
             # hand NaN or inf to a writer: refuse, naming the channel.
             if values is not None and not np.isfinite(values).all():

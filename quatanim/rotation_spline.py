@@ -182,10 +182,7 @@ class RotationSplinePlan:
         guess[-1] = secants[-1]
         guess[:-1][holds] = 0.0
         guess[1:][holds] = 0.0
-        if n == 2:
-            rates = guess
-        else:
-            rates = key_rates(key_times, rotvecs, fixed, guess)
+        rates = guess if n == 2 else key_rates(key_times, rotvecs, fixed, guess)
         end_dot = _rate_to_rotvec_dot(rotvecs, rates[1:])
         start_rate = rates[:-1]
         coeff = np.zeros((3, n, 3))  # the virtual last segment holds the last key: all zero

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -101,6 +101,41 @@ def _check_resolution(start: float, end: float, step: float, grid: NDArray[np.fl
         )
 
 
+def _grid_step(step: float | None, fps: float | None,
+               time_codes_per_second: float | None) -> tuple[float, tuple[float, float] | None]:
+    """The step in time codes, and ``(time_codes_per_second, fps)`` on the frame-rate path."""
+    if fps is None:
+        step = _finite(1.0 if step is None else step, "--step")
+        if step <= 0:
+            raise GridError(f"Expected --step to be > 0, got {step:g}.", "--step")
+        return step, None
+    if step is not None:
+        raise GridError("Give either a step or a frame rate, not both.", "--step")
+    if time_codes_per_second is None:
+        raise GridError("Expected time_codes_per_second with fps, got None.", "--fps")
+    tcps = float(time_codes_per_second)
+    return resolve_step(tcps, fps=fps), (tcps, float(fps))
+
+
+def _times(start: float, k: NDArray[np.float64], step: float,
+           frame: tuple[float, float] | None) -> NDArray[np.float64]:
+    """``start + (k * tcps) / fps`` on the frame-rate path, else ``start + k * step`` (k is consumed)."""
+    if frame is not None:
+        k *= frame[0]
+        k /= frame[1]
+        return start + k
+    if k.size and not math.isfinite(abs(start) + float(k[-1]) * step):
+        # k * step overflows though every time fits (a range of ±1e308): halving is exact,
+        # so this rounds exactly as start + k * step would without the overflow.
+        k *= 0.5 * step
+        k += 0.5 * start
+        k *= 2.0
+        return k
+    k *= step
+    k += start
+    return k
+
+
 def make_grid(
     start: float, end: float, step: float | None = None, *, fps: float | None = None,
     time_codes_per_second: float | None = None, keep_end: bool = True,
@@ -134,53 +169,27 @@ def make_grid(
     GridError
         Inconsistent parameters, more than :data:`MAX_SAMPLES` samples, or a
         step below the float64 time resolution at the grid's magnitude (the
-        last with ``option`` None: it is a property of the data's times).
+        last with ``option`` None: it is a property of the times, not of a
+        parameter).
     """
     check_range(start, end)
     start, end = float(start), float(end)
-    if fps is not None:
-        if step is not None:
-            raise GridError("Give either a step or a frame rate, not both.", "--step")
-        if time_codes_per_second is None:
-            raise GridError("Expected time_codes_per_second with fps, got None.", "--fps")
-        step = resolve_step(float(time_codes_per_second), fps=fps)
-        fps = float(fps)
-    elif step is None:
-        step = 1.0
-    step = _finite(step, "--step")
-    if step <= 0:
-        raise GridError(f"Expected --step to be > 0, got {step:g}.", "--step")
+    step, frame = _grid_step(step, fps, time_codes_per_second)
     count = _count(start, end, step) + _END_SLACK
-    if not count < MAX_SAMPLES:  # also catches an overflowing count (inf)
+    last_index = math.floor(count) if count < MAX_SAMPLES else MAX_SAMPLES  # `<` is also False for inf
+    last = float(_times(start, np.array([float(last_index)]), step, frame)[0])
+    off_grid = keep_end and last < end and not math.isclose(last, end, rel_tol=0.0, abs_tol=_END_SLACK * step)
+    size = last_index + 1 + off_grid
+    if size > MAX_SAMPLES:
         raise GridError(
             f"The grid from {start:g} to {end:g} every {step:g} would have more than the limit of "
             f"{MAX_SAMPLES:,} samples; use a larger step.",
             "--step",
         )
-    last_index = math.floor(count)
-    k = np.arange(last_index + 1, dtype=np.float64)
-    if fps is not None:
-        k *= float(time_codes_per_second)  # type: ignore[arg-type]
-        k /= fps
-        grid = start + k
-    elif math.isfinite(abs(start) + last_index * step):
-        grid = start + k * step
-    else:
-        # k * step overflows though every time fits (a range of ±1e308): halving is exact,
-        # so this rounds exactly as start + k * step would without the overflow.
-        grid = 2.0 * (0.5 * start + k * (0.5 * step))
-    last = float(grid[-1])
-    if last > end:  # within the slack past the end: the end itself
-        grid[-1] = end
-    elif keep_end and last < end and not math.isclose(last, end, rel_tol=0.0, abs_tol=_END_SLACK * step):
-        if last_index + 2 > MAX_SAMPLES:
-            raise GridError(
-                f"The grid from {start:g} to {end:g} every {step:g} would have more than the limit of "
-                f"{MAX_SAMPLES:,} samples; use a larger step.",
-                "--step",
-            )
-        grid = np.append(grid, end)
-    elif keep_end:
+    grid = _times(start, np.arange(size, dtype=np.float64), step, frame)
+    if off_grid or keep_end or last > end:
+        # The end pose itself: added off the grid, or as the last grid time when that is within
+        # the slack of the end (and never past it, which extrapolate='error' would refuse).
         grid[-1] = end
     _check_resolution(start, end, step, grid)
     return grid

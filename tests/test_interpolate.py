@@ -108,7 +108,7 @@ def test_step_takes_last_key_at_or_before(rng):
     grid.sort()
     ours = sample_rotations(times, keys, grid, "step")
     cont = quat.make_continuous(keys)
-    for t, q in zip(grid, ours):
+    for t, q in zip(grid, ours, strict=True):
         at_or_before = np.flatnonzero(times <= t)
         expected = cont[at_or_before[-1]] if at_or_before.size else cont[0]
         np.testing.assert_array_equal(q, expected)
@@ -519,7 +519,7 @@ def test_turntable_closed_loop_is_c1_across_the_seam():
 def test_subnormal_key_spacing_is_refused_not_nan():
     from quatanim.interpolate import KeySpacingError
 
-    with pytest.raises(KeySpacingError, match="keys 0 and 1 are 4.94066e-324 apart"):
+    with pytest.raises(KeySpacingError, match=r"keys 0 and 1 are 4\.94066e-324 apart"):
         locate(np.array([5e-324, 1e-323]), np.array([5e-324]))
 
 

@@ -141,7 +141,7 @@ def test_arm_sample_keeps_its_last_180_degree_key_at_30_fps():
     anim = quatanim.load(SAMPLES / "arm.json")
     out = anim.resample(fps=30)
     last_key = max(t.times[-1] for t in anim.tracks)
-    for before, after in zip(anim.tracks, out.tracks):
+    for before, after in zip(anim.tracks, out.tracks, strict=True):
         assert after.times[-1] == last_key
         if before.times[-1] == last_key:
             assert quat.angle(after.rotations[-1], before.rotations[-1]) < 1e-12
