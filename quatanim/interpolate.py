@@ -226,11 +226,11 @@ def _slerp_plan(start: Array, end: Array, inverse_span: Array) -> Callable[[NDAr
     clamped = np.maximum(theta, 1e-200)
     # For equal keys end - cos(θ) start is 0, so e = 0 and sin(uθ) e contributes nothing.
     toward = (end - np.cos(clamped)[:, None] * start) / np.sin(clamped)[:, None]
-    wide = bool(np.any(theta > 0.5 * np.pi))
-    if wide:
+    wide = theta > 0.5 * np.pi
+    if wide.any():
         # Near 180 degrees sin θ cancels: take e by Gram-Schmidt instead, and for exact
         # opposites (no plane) any perpendicular makes a valid arc; start * i is one.
-        far = theta > 0.5 * np.pi
+        far = wide
         rest = end[far] - np.einsum("ij,ij->i", start[far], end[far])[:, None] * start[far]
         length = np.sqrt(np.einsum("ij,ij->i", rest, rest))
         degenerate = length < 1e-300
@@ -239,18 +239,24 @@ def _slerp_plan(start: Array, end: Array, inverse_span: Array) -> Callable[[NDAr
         toward[far] = rest
     half_rate = 0.5 * theta * inverse_span
 
+    any_wide = bool(wide.any())
+
     def evaluate(segment: NDArray[np.intp], offset: Array, out: Array) -> Array:
-        half = offset * half_rate.take(segment)  # uθ/2
-        if wide:  # arcs beyond 90 degrees (rare, SQUAD's inner arcs on wild keys): direct cosine and sine
-            half *= 2.0
-            cos_swept, sin_swept = np.cos(half), np.sin(half)
-        else:
-            np.sin(half, out=half)
-            square = half * half
-            cos_swept = 1.0 - 2.0 * square
-            sin_swept = np.sqrt(1.0 - square)
-            sin_swept *= half
-            sin_swept *= 2.0
+        swept = offset * half_rate.take(segment)  # uθ/2
+        half = np.sin(swept)
+        square = half * half
+        cos_swept = 1.0 - 2.0 * square
+        sin_swept = np.sqrt(1.0 - square)
+        sin_swept *= half
+        sin_swept *= 2.0
+        if any_wide:
+            # Arcs beyond 90 degrees (rare: SQUAD's inner arcs on wild keys), where sqrt(1 - h²)
+            # would lose digits near uθ = 180°: direct cosine and sine for their samples only.
+            beyond = np.flatnonzero(wide.take(segment))
+            if beyond.size:
+                angle = 2.0 * swept.take(beyond)
+                cos_swept[beyond] = np.cos(angle)
+                sin_swept[beyond] = np.sin(angle)
         np.take(start, segment, axis=0, out=out, mode="clip")  # indices are in range; "raise" would buffer
         out *= cos_swept[:, None]
         far = np.take(toward, segment, axis=0)
@@ -455,7 +461,11 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArr
         np.maximum(cos_phi, -1.0, out=cos_phi)
         phi = np.arccos(cos_phi)
         np.maximum(phi, 1e-200, out=phi)
-        sin_phi = np.sin(phi)
+        # sin φ from the same c as φ (1 - c is exact near 1), cheaper than a sine; floored with φ.
+        sin_phi = 1.0 - cos_phi
+        sin_phi *= 1.0 + cos_phi
+        np.sqrt(sin_phi, out=sin_phi)
+        np.maximum(sin_phi, 1e-200, out=sin_phi)
         half = weight
         half *= 0.5
         half *= phi  # wφ/2

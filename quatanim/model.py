@@ -147,7 +147,7 @@ class Track:
         Naming the track, key and field of the first problem.
     """
 
-    __slots__ = ("name", "times", "rotations", "translations", "scales", "metadata", "source", "rotation_norms")
+    __slots__ = ("metadata", "name", "rotation_norms", "rotations", "scales", "source", "times", "translations")
 
     #: The vector channels, interpolated component-wise (``translation`` mode).
     VECTOR_CHANNELS = ("translations", "scales")
@@ -186,7 +186,7 @@ class Track:
         self.source = dict(source or {})
         self.rotation_norms = _frozen(norms)
 
-    def _trusted(self, times, rotations, translations, scales=None) -> "Track":
+    def _trusted(self, times, rotations, translations, scales=None) -> Track:
         """A sibling of this track built from arrays the kernels produced, unvalidated."""
         track = Track.__new__(Track)
         track.name = self.name
@@ -208,7 +208,7 @@ class Track:
 
     def sample(
         self, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold", translation: str = "linear",
-    ) -> "Track":
+    ) -> Track:
         """Resample at `times`, returning a new Track.
 
         Parameters
@@ -237,7 +237,7 @@ class Track:
         except interpolate.KeySpacingError as exc:
             raise InvalidDataError(str(exc), Location(track=self.name, key=exc.key, field="times")) from None
 
-    def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> "Track":
+    def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> Track:
         """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
         lookup = self._lookup(grid, extrapolate)
         rot = None
@@ -360,7 +360,7 @@ class Animation:
         that a writer can round-trip it.
     """
 
-    __slots__ = ("tracks", "time_codes_per_second", "metadata", "source")
+    __slots__ = ("metadata", "source", "time_codes_per_second", "tracks")
 
     def __init__(
         self, tracks: Iterable[Track], time_codes_per_second: float = 24.0,
@@ -384,7 +384,7 @@ class Animation:
         self.metadata = dict(metadata or {})
         self.source = dict(source or {})
 
-    def replace_tracks(self, tracks: Iterable[Track]) -> "Animation":
+    def replace_tracks(self, tracks: Iterable[Track]) -> Animation:
         """The same animation (time base, metadata, source) with other tracks."""
         return Animation(tracks, self.time_codes_per_second, self.metadata, self.source)
 
@@ -459,7 +459,7 @@ class Animation:
         self, step: float | None = None, fps: float | None = None, start: float | None = None,
         end: float | None = None, method: str = "slerp", extrapolate: str = "hold",
         translation: str = "linear", times: ArrayLike | None = None, keep_end: bool = True,
-    ) -> "Animation":
+    ) -> Animation:
         """Resample every track on one grid (see :meth:`grid`), or on explicit `times`."""
         if times is None:
             grid = _frozen(self.grid(step, fps, start, end, keep_end=keep_end))
@@ -477,7 +477,7 @@ class Animation:
             for t in self.tracks if t.rotations is not None
         }
 
-    def select(self, patterns: Sequence[str]) -> "Animation":
+    def select(self, patterns: Sequence[str]) -> Animation:
         """Only the tracks whose names match any of the glob `patterns`."""
         from fnmatch import fnmatchcase
 

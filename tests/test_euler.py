@@ -77,11 +77,11 @@ def test_bad_sequence_is_refused():
 def _lecture_factors(alpha, beta, gamma):
     """The three matrices as printed in the lecture (rotations-and-quaternions.txt, lines 8-20)."""
     ca, sa, cb, sb, cg, sg = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
-    # "R(α, β, γ) = cosα sinα 0 / − sinα cosα 0 / 0 0 1"
+    # "R(α, β, γ) = cosα sinα 0 / − sinα cosα 0 / 0 0 1"  # noqa: RUF003 - quoted as printed
     rz = np.array([[ca, sa, 0.0], [-sa, ca, 0.0], [0.0, 0.0, 1.0]])
-    # "cosβ 0 − sinβ / 0 1 0 / sinβ 0 cosβ"
+    # "cosβ 0 − sinβ / 0 1 0 / sinβ 0 cosβ"  # noqa: RUF003 - quoted as printed
     ry = np.array([[cb, 0.0, -sb], [0.0, 1.0, 0.0], [sb, 0.0, cb]])
-    # "1 0 0 / 0 cos γ sin γ / 0 − sin γ cos γ"
+    # "1 0 0 / 0 cos γ sin γ / 0 − sin γ cos γ"  # noqa: RUF003 - quoted as printed
     rx = np.array([[1.0, 0.0, 0.0], [0.0, cg, sg], [0.0, -sg, cg]])
     return rz, ry, rx
 

@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from quatanim import quat
 from quatanim.interpolate import (
-    EXTRAPOLATIONS, METHODS, OutOfRangeError, locate, sample_rotations, sample_translations,
+    EXTRAPOLATIONS, METHODS, OutOfRangeError, angular_velocities, locate, sample_rotations, sample_translations,
 )
 
 from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
@@ -355,10 +355,14 @@ def test_squad_control_warnings_flag_far_controls_only(rng):
     keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (4, 1)), np.radians([0.0, 100.0, 101.0, 200.0]))
     flagged = squad_control_warnings(times, keys)
     assert flagged.size and set(flagged.tolist()) <= {1, 2}
-    # Continuous all the same.
+    # Continuous all the same, and still C1 at the flagged keys: their controls' logs are below pi.
     fine = np.linspace(0, 20, 40001)
     q = sample_rotations(times, keys, fine, "squad")
     assert step_angles(q).max() < 0.2 * step_angles(sample_rotations(times, keys, fine[::10], "squad")).max()
+    h = 1e-9
+    for t in times[1:3]:
+        w = angular_velocities(times, keys, np.array([t - h, t]), "squad")
+        assert np.linalg.norm(w[0] - w[1]) <= 1e-5 * np.linalg.norm(w[1]), t
 
 
 # --- holds ---------------------------------------------------------------------------------
@@ -455,8 +459,6 @@ def test_spline_matches_scipy_rotation_spline(rng, n):
 
 
 def test_spline_angular_velocity_matches_rotation_spline(rng):
-    from quatanim.interpolate import angular_velocities
-
     keys = random_quats(rng, 9)
     times = np.cumsum(rng.uniform(0.2, 3.0, 9))
     grid = np.linspace(times[0], times[-1], 997)[:-1]
@@ -467,8 +469,6 @@ def test_spline_angular_velocity_matches_rotation_spline(rng):
 
 
 def test_slerp_angular_velocity_is_the_closed_form():
-    from quatanim.interpolate import angular_velocities
-
     axis = np.array([0.0, 0.6, 0.8])
     times = np.array([0.0, 2.0, 2.5])
     keys = quat.from_axis_angle(np.tile(axis, (3, 1)), np.array([0.0, 1.0, 0.4]))
@@ -481,8 +481,6 @@ def test_slerp_angular_velocity_is_the_closed_form():
 
 @pytest.mark.parametrize("method", ["squad", "nlerp", "spline"])
 def test_angular_velocity_matches_finite_differences(rng, method):
-    from quatanim.interpolate import angular_velocities
-
     times, keys = random_keys(rng, 8, spread=1.0)
     grid = np.linspace(times[0] + 0.01, times[-1] - 0.01, 301)
     grid = grid[np.min(np.abs(grid[:, None] - times[None, :]), axis=1) > 1e-3]
@@ -502,8 +500,6 @@ def test_turntable_closed_loop_is_c1_across_the_seam():
     times = np.array([0.0, 6.0, 14.0, 18.0, 24.0])
     keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (5, 1)), angles)
     assert np.dot(quat.make_continuous(keys)[-1], keys[0]) < 0
-    from quatanim.interpolate import angular_velocities
-
     h = 1e-6
     for method in ("squad",):
         w = angular_velocities(times, keys, np.array([24.0 - h, 24.0 + h]), method, "cycle")
