@@ -626,6 +626,10 @@ def sample_translations(
 
 # --- angular velocity --------------------------------------------------------------------
 
+# A velocity kernel is prepared once per track and returns velocity(segment, offset) -> (m, 3),
+# parent-frame angular velocities in radians per time code.
+VelocityEvaluator = Callable[[NDArray[np.intp], Array], Array]
+
 
 def _without_virtual_segment(key_times: Array, lookup: Lookup) -> Lookup:
     """The lookup with samples at the last key moved from the virtual segment onto a real one.
@@ -645,48 +649,77 @@ def _without_virtual_segment(key_times: Array, lookup: Lookup) -> Lookup:
     return Lookup(segment, offset, lookup.inverse_span, lookup.extrapolate)
 
 
-def _segment_velocities(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Array:
-    """SLERP's parent-frame angular velocity per segment (rad per time code), shape (N, 3); constant in each."""
+def _velocity_slerp(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
+    """Closed form: constant per segment, ``2 log(q_{i+1} q_i⁻¹) / Δ_i`` (parent frame)."""
     start, end = _held_keys(keys, holds)
-    logs = quat.log(quat.multiply(end, quat.conjugate(start)))[:, 1:]  # q_{i+1} q_i⁻¹ = exp(ω Δ / 2), parent frame
-    return 2.0 * logs * lookup.inverse_span[:, None]
+    table = 2.0 * quat.log(quat.multiply(end, quat.conjugate(start)))[:, 1:] * lookup.inverse_span[:, None]
+    return lambda segment, offset: np.take(table, segment, axis=0)
 
 
-def _nlerp_velocity(keys: Array, lookup: Lookup, holds: NDArray[np.bool_], rotations: Array) -> Array:
+def _velocity_nlerp(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
     start, end = _held_keys(keys, holds)
-    seg = lookup.segment
-    u = lookup.u[:, None]
-    chord = np.take(end - start, seg, axis=0)
-    blend = np.take(start, seg, axis=0) * (1.0 - u) + np.take(end, seg, axis=0) * u
-    length = np.sqrt(np.einsum("ij,ij->i", blend, blend))[:, None]
-    unit = blend / length
-    # d(p/|p|)/du = (p' - q (q·p')) / |p|, then dq/dt = ½ ω q gives ω = 2 (dq/dt) q̄.
-    dq = (chord - unit * np.einsum("ij,ij->i", unit, chord)[:, None]) / length
-    dq *= lookup.inverse_span.take(seg)[:, None]
-    return 2.0 * quat.multiply(dq, quat.conjugate(unit))[:, 1:]
+    chords = end - start
+    inverse_span = lookup.inverse_span
+
+    def velocity(segment: NDArray[np.intp], offset: Array) -> Array:
+        rate = inverse_span.take(segment)[:, None]
+        chord = np.take(chords, segment, axis=0)
+        blend = np.take(start, segment, axis=0) + chord * (offset[:, None] * rate)
+        length = np.sqrt(np.einsum("ij,ij->i", blend, blend))[:, None]
+        unit = blend / length
+        # d(p/|p|)/du = (p' - q (q·p')) / |p|; dq/dt = ½ ω q gives ω = 2 (dq/dt) q̄.
+        dq = (chord - unit * np.einsum("ij,ij->i", unit, chord)[:, None]) * (rate / length)
+        return 2.0 * quat.multiply(dq, quat.conjugate(unit))[:, 1:]
+
+    return velocity
 
 
-def _squad_velocity(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_],
-                    rotations: Array) -> Array:
-    """SQUAD's angular velocity by a central difference of the segment's own formula.
+def _velocity_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
+    """A central difference of each sample's own segment formula.
 
-    Each sample's segment formula is smooth in ``u`` beyond ``[0, 1]``, so the
-    difference uses the same segment on both sides, even at a key (giving the
-    velocity of the segment that starts there). With a step of ``1e-5`` of the
-    segment, truncation and rounding errors are both near 1e-10 relative.
+    The formula is smooth in ``u`` a little beyond ``[0, 1]``, so both sides use
+    the same segment, even at a key (giving the velocity of the segment that
+    starts there). With a step of 1e-5 of the segment, truncation and rounding
+    errors are both about 1e-10 relative.
     """
     evaluate = _rotations_squad(key_times, keys, lookup, holds)
-    seg = lookup.segment
-    span = 1.0 / np.where(lookup.inverse_span > 0, lookup.inverse_span, 1.0)
-    h = 1e-5 * span.take(seg)
-    ahead, behind = np.empty((seg.shape[0], 4)), np.empty((seg.shape[0], 4))
-    evaluate(seg, lookup.offset + h, ahead)
-    evaluate(seg, lookup.offset - h, behind)
-    here = np.empty((seg.shape[0], 4))
-    evaluate(seg, lookup.offset, here)
-    dq = (ahead - behind) / (2.0 * h)[:, None]
-    omega = 2.0 * quat.multiply(dq, quat.conjugate(here))[:, 1:]
-    return omega
+    half_step = 1e-5 / np.where(lookup.inverse_span > 0, lookup.inverse_span, 1.0)
+
+    def velocity(segment: NDArray[np.intp], offset: Array) -> Array:
+        h = half_step.take(segment)
+        ahead, behind, here = (np.empty((segment.shape[0], 4)) for _ in range(3))
+        evaluate(segment, offset + h, ahead)
+        evaluate(segment, offset - h, behind)
+        evaluate(segment, offset, here)
+        ahead -= behind
+        ahead /= (2.0 * h)[:, None]
+        return 2.0 * quat.multiply(ahead, quat.conjugate(here))[:, 1:]
+
+    return velocity
+
+
+def _velocity_spline(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
+    from .rotation_spline import RotationSplinePlan
+
+    plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span)
+
+    def velocity(segment: NDArray[np.intp], offset: Array) -> Array:
+        return plan.angular_velocity(segment, offset, plan.evaluate(segment, offset, np.empty((segment.shape[0], 4))))
+
+    return velocity
+
+
+def _velocity_step(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
+    return lambda segment, offset: np.zeros((segment.shape[0], 3))
+
+
+_VELOCITY_KERNELS: dict[str, Callable[[Array, Array, Lookup, NDArray[np.bool_]], VelocityEvaluator]] = {
+    "slerp": _velocity_slerp,
+    "squad": _velocity_squad,
+    "spline": _velocity_spline,
+    "nlerp": _velocity_nlerp,
+    "step": _velocity_step,
+}
 
 
 def angular_velocities(
@@ -704,7 +737,7 @@ def angular_velocities(
 
     Per method: ``slerp`` in closed form (constant per segment), ``nlerp`` and
     ``spline`` analytically, ``step`` zero, ``squad`` by a central difference of
-    each segment's formula (relative error about 1e-10).
+    each segment's own formula (relative error about 1e-10).
 
     Parameters
     ----------
@@ -721,23 +754,17 @@ def angular_velocities(
     """
     keys, lookup, holds = _prepared(key_times, keys, times, method, extrapolate, lookup)
     count = lookup.segment.shape[0]
-    if keys.shape[0] == 1 or method == "step":
-        return np.zeros((count, 3))
+    out = np.zeros((count, 3))
+    if keys.shape[0] == 1:
+        return out
+    if method == "squad" and keys.shape[0] == 2:
+        method = "slerp"  # SQUAD on two keys is SLERP
     lookup = _without_virtual_segment(key_times, lookup)
-    if method == "slerp" or (method == "squad" and keys.shape[0] == 2):
-        omega = np.take(_segment_velocities(key_times, keys, lookup, holds), lookup.segment, axis=0)
-    else:
-        rotations = sample_rotations(key_times, keys, times, method, extrapolate, lookup=lookup)
-        if method == "nlerp":
-            omega = _nlerp_velocity(keys, lookup, holds, rotations)
-        elif method == "squad":
-            omega = _squad_velocity(key_times, keys, lookup, holds, rotations)
-        else:
-            from .rotation_spline import RotationSplinePlan
-
-            plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span)
-            omega = plan.angular_velocity(lookup.segment, lookup.offset, rotations)
+    velocity = _VELOCITY_KERNELS[method](key_times, keys, lookup, holds)
+    for low in range(0, count, _BLOCK):
+        high = min(low + _BLOCK, count)
+        out[low:high] = velocity(lookup.segment[low:high], lookup.offset[low:high])
     if lookup.extrapolate == "hold":
         times = np.asarray(times, dtype=np.float64)
-        omega[(times < key_times[0]) | (times > key_times[-1])] = 0.0
-    return omega
+        out[(times < key_times[0]) | (times > key_times[-1])] = 0.0
+    return out
