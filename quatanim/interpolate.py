@@ -675,25 +675,46 @@ def _velocity_nlerp(key_times: Array, keys: Array, lookup: Lookup, holds: NDArra
 
 
 def _velocity_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
-    """A central difference of each sample's own segment formula.
+    """SQUAD's angular velocity in closed form, by the chain rule through its three slerps.
 
-    The formula is smooth in ``u`` a little beyond ``[0, 1]``, so both sides use
-    the same segment, even at a key (giving the velocity of the segment that
-    starts there). With a step of 1e-5 of the segment, truncation and rounding
-    errors are both about 1e-10 relative.
+    With ``P = q_i exp(u L_1)``, ``S = a_i exp(u L_2)`` (the arcs as given) and
+    ``Q = P exp(w L)``, ``L = log(P̄ S)``, ``w = 2u(1 - u)``, the body rates
+    ``ρ = 2 R̄ dR/du`` compose as::
+
+        ρ_P = 2 L_1,  ρ_S = 2 L_2,  ρ_Y = ρ_S - Ȳ ρ_P Y  (Y = P̄ S)
+        dL/du = ½ A(2L) ρ_Y,  ρ_X = J(2wL) · 2(w' L + w dL/du)  (X = exp(wL))
+        ρ_Q = X̄ ρ_P X + ρ_X
+
+    where ``J`` maps a rotation vector's derivative to the body rate and ``A``
+    is its inverse (:mod:`quatanim.rotation_spline`). The parent-frame velocity
+    is ``Q ρ_Q Q̄ / Δ_i``.
     """
-    evaluate = _rotations_squad(key_times, keys, lookup, holds)
-    half_step = 1e-5 / np.where(lookup.inverse_span > 0, lookup.inverse_span, 1.0)
+    from .rotation_spline import rate_to_rotvec_dot, rotvec_dot_to_rate
+
+    a, b = _squad_tables(key_times, keys, lookup, holds)
+    start, end = _held_keys(keys, holds)
+    inverse_span = lookup.inverse_span
+    on_arc_at = _slerp_plan(start, end, inverse_span)
+    inner_at = _slerp_plan(a, b, inverse_span)
+    rate_p = 2.0 * quat.log(quat.multiply(quat.conjugate(start), end))[:, 1:]
+    rate_s = 2.0 * quat.log(quat.multiply(quat.conjugate(a), b))[:, 1:]
 
     def velocity(segment: NDArray[np.intp], offset: Array) -> Array:
-        h = half_step.take(segment)
-        ahead, behind, here = (np.empty((segment.shape[0], 4)) for _ in range(3))
-        evaluate(segment, offset + h, ahead)
-        evaluate(segment, offset - h, behind)
-        evaluate(segment, offset, here)
-        ahead -= behind
-        ahead /= (2.0 * h)[:, None]
-        return 2.0 * quat.multiply(ahead, quat.conjugate(here))[:, 1:]
+        p = on_arc_at(segment, offset, np.empty((segment.shape[0], 4)))
+        s = inner_at(segment, offset, np.empty((segment.shape[0], 4)))
+        u = offset * inverse_span.take(segment)
+        w, w_du = (2.0 * u * (1.0 - u))[:, None], (2.0 - 4.0 * u)[:, None]
+        y = quat.multiply(quat.conjugate(p), s)
+        log_y = quat.log(y)[:, 1:]
+        rho_p = np.take(rate_p, segment, axis=0)
+        rho_y = np.take(rate_s, segment, axis=0) - quat.rotate(quat.conjugate(y), rho_p)
+        log_y_du = 0.5 * rate_to_rotvec_dot(2.0 * log_y, rho_y)
+        x = quat.exp(np.concatenate([np.zeros((u.shape[0], 1)), w * log_y], axis=1))
+        rho_x = rotvec_dot_to_rate(2.0 * w * log_y, 2.0 * (w_du * log_y + w * log_y_du))
+        rho_q = quat.rotate(quat.conjugate(x), rho_p) + rho_x
+        omega = quat.rotate(quat.multiply(p, x), rho_q)
+        omega *= inverse_span.take(segment)[:, None]
+        return omega
 
     return velocity
 
@@ -735,9 +756,9 @@ def angular_velocities(
     period's start). Samples outside the key range under ``extrapolate='hold'``
     are still (ω = 0).
 
-    Per method: ``slerp`` in closed form (constant per segment), ``nlerp`` and
-    ``spline`` analytically, ``step`` zero, ``squad`` by a central difference of
-    each segment's own formula (relative error about 1e-10).
+    Per method, in closed form: ``slerp`` constant per segment, ``nlerp``,
+    ``squad`` (the chain rule through its three slerps) and ``spline`` (scipy's
+    ``RotationSpline(t, 1)``, rotated into the parent frame); ``step`` zero.
 
     Parameters
     ----------

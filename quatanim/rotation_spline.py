@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from . import quat
 
-__all__ = ["RotationSplinePlan"]
+__all__ = ["RotationSplinePlan", "key_rates", "rate_to_rotvec_dot", "rotvec_dot_to_rate"]
 
 Array = NDArray[np.float64]
 
@@ -44,7 +44,7 @@ def _norms(v: Array) -> Array:
     return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
-def _rate_to_rotvec_dot(r: Array, w: Array) -> Array:
+def rate_to_rotvec_dot(r: Array, w: Array) -> Array:
     """``ṙ = A(r) ω``: rotation-vector derivative from a body angular rate, both (n, 3)."""
     n = _norms(r)
     small = n <= _SMALL
@@ -54,7 +54,7 @@ def _rate_to_rotvec_dot(r: Array, w: Array) -> Array:
     return w + 0.5 * cross + k[:, None] * np.cross(r, cross)
 
 
-def _rotvec_dot_to_rate(r: Array, rdot: Array) -> Array:
+def rotvec_dot_to_rate(r: Array, rdot: Array) -> Array:
     """``ω = J(r) ṙ``: body angular rate from a rotation-vector derivative, both (n, 3)."""
     n = _norms(r)
     small = n <= _SMALL
@@ -81,8 +81,8 @@ def _nonlinear_term(r: Array, rdot: Array) -> Array:
 def _matrices(r: Array) -> tuple[Array, Array]:
     """``A(r)`` and ``J(r)`` as (n, 3, 3) stacks, by applying them to the unit vectors."""
     eye = np.eye(3)
-    a = np.stack([_rate_to_rotvec_dot(r, np.broadcast_to(e, r.shape)) for e in eye], axis=-1)
-    j = np.stack([_rotvec_dot_to_rate(r, np.broadcast_to(e, r.shape)) for e in eye], axis=-1)
+    a = np.stack([rate_to_rotvec_dot(r, np.broadcast_to(e, r.shape)) for e in eye], axis=-1)
+    j = np.stack([rotvec_dot_to_rate(r, np.broadcast_to(e, r.shape)) for e in eye], axis=-1)
     return a, j
 
 
@@ -140,7 +140,7 @@ def key_rates(key_times: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_
         rhs = base.copy()
         with np.errstate(all="ignore"):
             rhs[1:-1] -= np.where(free[1:-1, None],
-                                  _nonlinear_term(rotvecs[:-1], _rate_to_rotvec_dot(rotvecs[:-1], rates[1:-1])), 0.0)
+                                  _nonlinear_term(rotvecs[:-1], rate_to_rotvec_dot(rotvecs[:-1], rates[1:-1])), 0.0)
         if not np.isfinite(rhs).all():
             break  # keys so unevenly spaced that the iteration runs away: keep the last finite rates
         new = _solve_banded(ab, rhs)
@@ -183,7 +183,7 @@ class RotationSplinePlan:
         guess[:-1][holds] = 0.0
         guess[1:][holds] = 0.0
         rates = guess if n == 2 else key_rates(key_times, rotvecs, fixed, guess)
-        end_dot = _rate_to_rotvec_dot(rotvecs, rates[1:])
+        end_dot = rate_to_rotvec_dot(rotvecs, rates[1:])
         start_rate = rates[:-1]
         coeff = np.zeros((3, n, 3))  # the virtual last segment holds the last key: all zero
         coeff[0, :-1] = (-2.0 * rotvecs + dt * start_rate + dt * end_dot) / dt**3
@@ -210,4 +210,4 @@ class RotationSplinePlan:
     def angular_velocity(self, segment: NDArray[np.intp], offset: Array, rotations: Array) -> Array:
         """Parent-frame angular velocity (rad per time code) at samples whose rotations are given."""
         r, rdot = self.rotvecs(segment, offset)
-        return quat.rotate(rotations, _rotvec_dot_to_rate(r, rdot))
+        return quat.rotate(rotations, rotvec_dot_to_rate(r, rdot))
