@@ -29,8 +29,8 @@ from numpy.typing import ArrayLike, NDArray
 from . import quat
 
 __all__ = [
-    "GimbalLockWarning",
     "SEQUENCES",
+    "GimbalLockWarning",
     "from_euler",
     "is_valid_sequence",
     "lecture_matrix",
@@ -77,7 +77,7 @@ def _as_angles(angles: ArrayLike, degrees: bool) -> Array:
 
 
 def _elementary(axis: int, angle: Array) -> Array:
-    q = np.zeros(angle.shape + (4,))
+    q = np.zeros((*angle.shape, 4))
     q[..., 0] = np.cos(0.5 * angle)
     q[..., 1 + axis] = np.sin(0.5 * angle)
     return q
@@ -263,7 +263,7 @@ def _settle_gimbal_locks(angles: Array, seq: str) -> None:
 
     same_with_plus = quat.angle(locked_rotation(0.5, 0.5), locked_rotation(0.0, 0.0)) < 1e-9
     signs = np.where(same_with_plus, 1.0, -1.0)
-    for index, sign in zip(locked, signs):
+    for index, sign in zip(locked, signs, strict=True):
         previous = angles[index - 1]
         da = _wrap(previous[0] - angles[index, 0])
         dc = _wrap(previous[2] - angles[index, 2])

@@ -679,15 +679,15 @@ def _velocity_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArra
 
     With ``P = q_i exp(u L_1)``, ``S = a_i exp(u L_2)`` (the arcs as given) and
     ``Q = P exp(w L)``, ``L = log(P̄ S)``, ``w = 2u(1 - u)``, the body rates
-    ``ρ = 2 R̄ dR/du`` compose as::
+    ``ω = 2 R̄ dR/du`` compose as::
 
-        ρ_P = 2 L_1,  ρ_S = 2 L_2,  ρ_Y = ρ_S - Ȳ ρ_P Y  (Y = P̄ S)
-        dL/du = ½ A(2L) ρ_Y,  ρ_X = J(2wL) · 2(w' L + w dL/du)  (X = exp(wL))
-        ρ_Q = X̄ ρ_P X + ρ_X
+        ω_P = 2 L_1,  ω_S = 2 L_2,  ω_Y = ω_S - Ȳ ω_P Y  (Y = P̄ S)
+        dL/du = ½ A(2L) ω_Y,  ω_X = J(2wL) · 2(w' L + w dL/du)  (X = exp(wL))
+        ω_Q = X̄ ω_P X + ω_X
 
     where ``J`` maps a rotation vector's derivative to the body rate and ``A``
     is its inverse (:mod:`quatanim.rotation_spline`). The parent-frame velocity
-    is ``Q ρ_Q Q̄ / Δ_i``.
+    is ``Q ω_Q Q̄ / Δ_i``.
     """
     from .rotation_spline import rate_to_rotvec_dot, rotvec_dot_to_rate
 

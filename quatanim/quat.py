@@ -71,7 +71,7 @@ def _pack(w, x, y, z) -> Array:
 
 def identity(shape: tuple[int, ...] = ()) -> Array:
     """Identity rotations ``(1, 0, 0, 0)`` of the given batch shape."""
-    out = np.zeros(tuple(shape) + (4,))
+    out = np.zeros((*tuple(shape), 4))
     out[..., 0] = 1.0
     return out
 
@@ -255,7 +255,7 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Array:
     unit = axis / n[..., None]
     batch = np.broadcast_shapes(axis.shape[:-1], angle.shape)
     scalar = np.broadcast_to(np.cos(half), batch)[..., None]
-    vector = np.broadcast_to(np.sin(half)[..., None] * unit, batch + (3,))
+    vector = np.broadcast_to(np.sin(half)[..., None] * unit, (*batch, 3))
     return np.concatenate([scalar, vector], axis=-1)
 
 
@@ -335,12 +335,14 @@ def from_matrix(m: ArrayLike) -> Array:
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     trace = m00 + m11 + m22
     # Four candidate (unnormalized) quaternions, each accurate when its pivot is large.
+    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
+    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
     candidates = np.stack(
         [
-            _pack(1 + trace, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]),
-            _pack(m[..., 2, 1] - m[..., 1, 2], 1 + m00 - m11 - m22, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]),
-            _pack(m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 - m00 + m11 - m22, m[..., 1, 2] + m[..., 2, 1]),
-            _pack(m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 - m00 - m11 + m22),
+            _pack(1 + trace, d21, d02, d10),
+            _pack(d21, 1 + m00 - m11 - m22, s01, s02),
+            _pack(d02, s01, 1 - m00 + m11 - m22, s12),
+            _pack(d10, s02, s12, 1 - m00 - m11 + m22),
         ],
         axis=-2,
     )
@@ -532,5 +534,5 @@ def rotations_between(a: ArrayLike, b: ArrayLike, angles: ArrayLike) -> Array:
     q0 = rotation_between(a, b)
     b = _as_vectors(b, "b")
     angles = np.asarray(angles, dtype=np.float64)
-    spin = from_axis_angle(np.broadcast_to(b, angles.shape + (3,)), angles)
+    spin = from_axis_angle(np.broadcast_to(b, (*angles.shape, 3)), angles)
     return multiply(spin, q0)

@@ -10,7 +10,7 @@ from quatanim import quat
 
 from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
-ONE, I, J, K = np.eye(4)
+ONE, I, J, K = np.eye(4)  # noqa: E741 - the quaternion units are named i, j, k
 
 
 @pytest.mark.parametrize(
@@ -314,7 +314,7 @@ def test_products_match_gf_quatd(rng):
 def test_rotation_matches_gf_rotation(rng):
     from pxr import Gf
 
-    for q, v in zip(random_quats(rng, 50), rng.normal(size=(50, 3))):
+    for q, v in zip(random_quats(rng, 50), rng.normal(size=(50, 3)), strict=True):
         gf = Gf.Rotation(_gf_quat(q))
         np.testing.assert_allclose(quat.rotate(q, v), gf.TransformDir(Gf.Vec3d(*v)), atol=1e-13)
         axis, angle = quat.to_axis_angle(q)
@@ -328,7 +328,7 @@ def test_rotation_matches_gf_rotation(rng):
 def test_slerp_matches_gf_slerp(rng):
     from pxr import Gf
 
-    for p, q, u in zip(random_quats(rng, 40), random_quats(rng, 40), rng.uniform(0, 1, 40)):
+    for p, q, u in zip(random_quats(rng, 40), random_quats(rng, 40), rng.uniform(0, 1, 40), strict=True):
         ref = _from_gf(Gf.Slerp(float(u), _gf_quat(p), _gf_quat(q)))
         assert rotation_angle_between(quat.slerp(p, q, u), ref) < 1e-12
 
