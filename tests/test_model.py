@@ -236,3 +236,49 @@ def test_json_writer_adds_angular_velocities_per_track():
     np.testing.assert_allclose(doc["tracks"][0]["angular_velocities"], [[0, 0, np.pi]] * 3, atol=1e-12)
     assert "angular_velocities" not in json.loads(jsonio.dumps(anim))["tracks"][0]
     jsonio.loads(jsonio.dumps(anim, angular_velocities=omega))  # the field reads back (and is ignored)
+
+
+@pytest.mark.parametrize(("times", "flags", "message"), [
+    ([-1e308, 0.0, 1e308], [], "span a finite range"),
+    ([1e16, 1e16 + 2, 1e16 + 4], [], "below the time resolution at 1e+16"),
+    ([5e-324, 1e-323], ["--step", "5e-324"], "too close to interpolate"),
+])
+def test_numbers_at_the_edges_are_file_errors_on_the_command_line(tmp_path, times, flags, message):
+    import json
+
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    source = tmp_path / "edge.json"
+    rotations = [[1.0, 0.0, 0.0, 0.0]] * len(times)
+    source.write_text(json.dumps({"format": "quatanim", "version": 1, "time_codes_per_second": 24,
+                                  "tracks": [{"name": "a", "times": times, "rotations": rotations}]}))
+    result = CliRunner().invoke(main, ["resample", str(source), "-o", str(tmp_path / "out.json"), *flags])
+    assert result.exit_code == 1, result.output
+    assert str(source) in result.output and message in result.output
+    assert "--" not in result.output.split(str(source))[1]  # the message names no flag
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_tolerated_rounding_and_huge_ranges_on_the_command_line(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    source = tmp_path / "in.json"
+    source.write_text(json.dumps({"format": "quatanim", "version": 1, "time_codes_per_second": 24, "tracks": [
+        {"name": "a", "times": [0, 0.1, 0.3], "rotations": [[1, 0, 0, 0], [0.9, 0.1, 0, 0], [0, 1, 0, 0]]}]}))
+    out = tmp_path / "out.json"
+    result = CliRunner().invoke(main, ["resample", str(source), "-o", str(out), "--step", "0.1",
+                                       "--extrapolate", "error"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(out.read_text())["tracks"][0]["times"] == [0.0, 0.1, 0.2, 0.3]
+    result = CliRunner().invoke(main, ["resample", str(source), "-o", str(out), "--start", "-1e308",
+                                       "--end", "1e308", "--step", "1e306"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(out.read_text())["tracks"][0]
+    assert len(doc["times"]) == 201 and doc["times"][-1] == 1e308
+    assert np.all(np.isfinite(doc["rotations"]))
