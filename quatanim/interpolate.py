@@ -487,7 +487,8 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArr
 def _rotations_spline(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:
     from .rotation_spline import RotationSplinePlan
 
-    plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span)
+    wrap = lookup.extrapolate == "cycle" and _closed_loop(keys, rotations=True)
+    plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span, wrap=wrap)
     return plan.evaluate
 
 
@@ -722,7 +723,8 @@ def _velocity_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArra
 def _velocity_spline(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> VelocityEvaluator:
     from .rotation_spline import RotationSplinePlan
 
-    plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span)
+    wrap = lookup.extrapolate == "cycle" and _closed_loop(keys, rotations=True)
+    plan = RotationSplinePlan(key_times, keys, holds, lookup.inverse_span, wrap=wrap)
 
     def velocity(segment: NDArray[np.intp], offset: Array) -> Array:
         return plan.angular_velocity(segment, offset, plan.evaluate(segment, offset, np.empty((segment.shape[0], 4))))

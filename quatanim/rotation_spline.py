@@ -38,6 +38,8 @@ _SMALL = 1e-4
 # Rates beyond this (rad per time code) mean the fixed-point iteration is running away; their
 # squares, in the next right-hand side, would overflow.
 _RUNAWAY = 1e100
+#: Keys borrowed from the other end on each side of a closed loop: 0.27**24 < 1e-13.
+WRAP_KEYS = 24
 
 
 def _norms(v: Array) -> Array:
@@ -108,12 +110,13 @@ def _solve_banded(ab: Array, b: Array) -> Array:
     return solve_banded((5, 5), ab, b.ravel()).reshape(-1, 3)
 
 
-def key_rates(key_times: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rates: Array) -> Array:
+def key_rates(spans: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rates: Array) -> Array:
     """Body angular rates at the keys that make the spline C2, shape (N, 3).
 
     Parameters
     ----------
-    key_times : ndarray, shape (N,)
+    spans : ndarray, shape (N - 1,)
+        ``t_{i+1} - t_i``.
     rotvecs : ndarray, shape (N - 1, 3)
         ``2 log(q_i⁻¹ q_{i+1})`` per segment.
     fixed : ndarray of bool, shape (N,)
@@ -121,8 +124,8 @@ def key_rates(key_times: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_
     fixed_rates : ndarray, shape (N, 3)
         The given rates where `fixed`, and the first guess elsewhere.
     """
-    dt = np.diff(key_times)
-    n = key_times.shape[0]
+    dt = spans
+    n = spans.shape[0] + 1
     a, j = _matrices(rotvecs)
     free = ~fixed
     eye = np.broadcast_to(np.eye(3), (n, 3, 3))
@@ -153,6 +156,32 @@ def key_rates(key_times: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_
     return rates
 
 
+def _coefficients(spans: Array, keys: Array, holds: NDArray[np.bool_]) -> Array:
+    """Cubic coefficients ``(c0, c1, ω_i)`` of each segment's rotation vector, shape (3, N - 1, 3)."""
+    n = keys.shape[0]
+    dt = spans[:, None]
+    rotvecs = 2.0 * quat.log(quat.multiply(quat.conjugate(keys[:-1]), keys[1:]))[:, 1:]
+    rotvecs[holds] = 0.0
+    secants = rotvecs / dt
+    fixed = np.zeros(n, dtype=bool)
+    fixed[0] = fixed[-1] = True
+    fixed[:-1] |= holds
+    fixed[1:] |= holds
+    # First guess as scipy: each key's incoming secant; the ends keep their end secants.
+    guess = np.concatenate([secants[:1], secants])
+    guess[-1] = secants[-1]
+    guess[:-1][holds] = 0.0
+    guess[1:][holds] = 0.0
+    rates = guess if n == 2 else key_rates(spans, rotvecs, fixed, guess)
+    end_dot = rate_to_rotvec_dot(rotvecs, rates[1:])
+    start_rate = rates[:-1]
+    return np.stack([
+        (-2.0 * rotvecs + dt * start_rate + dt * end_dot) / dt**3,
+        (3.0 * rotvecs - 2.0 * dt * start_rate - dt * end_dot) / dt**2,
+        start_rate,
+    ])
+
+
 class RotationSplinePlan:
     """Per-segment cubic coefficients of the rotation vector, and evaluation on a lookup.
 
@@ -165,31 +194,29 @@ class RotationSplinePlan:
         Segments to hold exactly (their keys are the same rotation).
     inverse_span : ndarray, shape (N,)
         From the :class:`~quatanim.interpolate.Lookup` (only its shape is used).
+    wrap : bool, default False
+        The keys are a closed loop (the last key is the first rotation) that
+        repeats (``extrapolate='cycle'``): the spline is solved on the loop
+        extended by :data:`WRAP_KEYS` keys from the other end on each side, so
+        that it is C2 across the seam too (the end conditions' influence decays
+        geometrically, by a factor of about 0.27 per key).
     """
 
-    def __init__(self, key_times: Array, keys: Array, holds: NDArray[np.bool_], inverse_span: Array):
+    def __init__(self, key_times: Array, keys: Array, holds: NDArray[np.bool_], inverse_span: Array,
+                 wrap: bool = False):
         n = keys.shape[0]
-        dt = np.diff(key_times)[:, None]
-        rotvecs = 2.0 * quat.log(quat.multiply(quat.conjugate(keys[:-1]), keys[1:]))[:, 1:]
-        rotvecs[holds] = 0.0
-        secants = rotvecs / dt
-        fixed = np.zeros(n, dtype=bool)
-        fixed[0] = fixed[-1] = True
-        fixed[:-1] |= holds
-        fixed[1:] |= holds
-        # First guess as scipy: each key's incoming secant; the ends keep their end secants.
-        guess = np.concatenate([secants[:1], secants])
-        guess[-1] = secants[-1]
-        guess[:-1][holds] = 0.0
-        guess[1:][holds] = 0.0
-        rates = guess if n == 2 else key_rates(key_times, rotvecs, fixed, guess)
-        end_dot = rate_to_rotvec_dot(rotvecs, rates[1:])
-        start_rate = rates[:-1]
+        spans = np.diff(key_times)
         coeff = np.zeros((3, n, 3))  # the virtual last segment holds the last key: all zero
-        coeff[0, :-1] = (-2.0 * rotvecs + dt * start_rate + dt * end_dot) / dt**3
-        coeff[1, :-1] = (3.0 * rotvecs - 2.0 * dt * start_rate - dt * end_dot) / dt**2
-        coeff[2, :-1] = start_rate
-        self.keys = keys
+        if wrap and n >= 3:
+            period = n - 1  # keys per period: the last is the first again
+            index = np.arange(-WRAP_KEYS, period + WRAP_KEYS + 1) % period
+            ext_keys = quat.make_continuous(keys[index])
+            segments = index[:-1]
+            coeff[:, :-1] = _coefficients(spans[segments], ext_keys, holds[segments])[:, WRAP_KEYS:WRAP_KEYS + period]
+            self.keys = np.concatenate([ext_keys[WRAP_KEYS:WRAP_KEYS + period], keys[-1:]])
+        else:
+            coeff[:, :-1] = _coefficients(spans, keys, holds)
+            self.keys = keys
         self.coeff = coeff
 
     def rotvecs(self, segment: NDArray[np.intp], offset: Array) -> tuple[Array, Array]:

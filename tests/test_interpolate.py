@@ -501,12 +501,29 @@ def test_turntable_closed_loop_is_c1_across_the_seam():
     keys = quat.from_axis_angle(np.tile([0.0, 0.0, 1.0], (5, 1)), angles)
     assert np.dot(quat.make_continuous(keys)[-1], keys[0]) < 0
     h = 1e-6
-    for method in ("squad",):
+    for method in ("squad", "spline"):
         w = angular_velocities(times, keys, np.array([24.0 - h, 24.0 + h]), method, "cycle")
         assert abs(w[0, 2] - w[1, 2]) <= 1e-5 * abs(w[0, 2]), (method, w)
     p = sample_translations(times, np.column_stack([np.cos(angles), np.sin(angles), times * 0]),
                             np.array([24 - h, 24.0, 24 + h]), "cubic", "cycle")
     np.testing.assert_allclose((p[1] - p[0]) / h, (p[2] - p[1]) / h, rtol=1e-4, atol=1e-4)
+
+
+def test_spline_closed_loop_is_c2_across_the_seam(rng):
+    keys = random_quats(rng, 7)
+    keys[-1] = -keys[0]
+    times = np.cumsum(rng.uniform(0.5, 3.0, 7))
+    seam, h = times[-1], 1e-4
+    w = angular_velocities(times, keys, seam + np.array([-2 * h, -h, 0.0, h, 2 * h]), "spline", "cycle")
+    # Angular velocity continuous, and its slope (the angular acceleration) too.
+    assert np.linalg.norm(w[1] - w[3]) <= 1e-3 * np.linalg.norm(w[2])
+    left, right = (w[1] - w[0]) / h, (w[4] - w[3]) / h
+    assert np.linalg.norm(left - right) <= 1e-2 * np.linalg.norm(left) + 1e-6
+    # Inside the loop it still passes through every key; without cycle it is scipy's spline again.
+    assert rotation_angle_between(sample_rotations(times, keys, times, "spline", "cycle"), keys).max() < 1e-12
+    grid = np.linspace(times[0], times[-1], 999)
+    ref = xyzw_to_wxyz(scipy_spline(times, keys)(grid).as_quat())
+    assert rotation_angle_between(sample_rotations(times, keys, grid, "spline"), ref).max() <= 1e-9
 
 
 # --- numbers at the edges -------------------------------------------------------------------
