@@ -23,7 +23,7 @@ import time
 import numpy as np
 import quaternion as npq
 import scipy
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 import quatanim
 from quatanim import quat
@@ -113,6 +113,9 @@ def main() -> None:
     def npq_squad():
         return npq.as_float_array(npq.squad(R, times, grid))
 
+    def scipy_spline():
+        return RotationSpline(times, Rotation.from_quat(xyzw))(grid).as_quat()[:, [3, 0, 1, 2]]
+
     contenders = {
         "quatanim slerp": lambda: sample_rotations(times, q, grid, "slerp"),
         "quatanim nlerp": lambda: sample_rotations(times, q, grid, "nlerp"),
@@ -120,9 +123,12 @@ def main() -> None:
         "scipy Slerp": scipy_slerp,
         "numpy-quaternion slerp": npq_slerp,
         "numpy-quaternion squad": npq_squad,
+        "quatanim spline": lambda: sample_rotations(times, q, grid, "spline"),
+        "scipy RotationSpline": scipy_spline,
     }
     wall, cpu, results = interleaved(contenders, args.repeat)
-    for peer, ours in (("scipy Slerp", "quatanim slerp"), ("numpy-quaternion slerp", "quatanim slerp")):
+    for peer, ours in (("scipy Slerp", "quatanim slerp"), ("numpy-quaternion slerp", "quatanim slerp"),
+                       ("scipy RotationSpline", "quatanim spline")):
         error = angle_error(results[peer], results[ours])
         assert error < 1e-8, f"{peer} and {ours} disagree by {error:.3g} rad"
     error, torn, segments = squad_agreement(times, grid, results["quatanim squad"], results["numpy-quaternion squad"],
@@ -140,7 +146,8 @@ def main() -> None:
         print(f"  {name:26s} {args.samples / wall[name] / 1e6:9.2f} {args.samples / cpu[name] / 1e6:9.2f}")
     print("ratios (wall; cpu):")
     pairs = (("quatanim slerp", "scipy Slerp", 12.0), ("quatanim slerp", "numpy-quaternion slerp", None),
-             ("quatanim nlerp", "scipy Slerp", None), ("quatanim squad", "numpy-quaternion squad", 4.0))
+             ("quatanim nlerp", "scipy Slerp", None), ("quatanim squad", "numpy-quaternion squad", 4.0),
+             ("quatanim spline", "scipy RotationSpline", None))
     for ours, peer, target in pairs:
         goal = f"  (target >= {target:g}x)" if target else ""
         print(f"  {ours} / {peer}: {wall[peer] / wall[ours]:6.2f}x; {cpu[peer] / cpu[ours]:6.2f}x{goal}")
