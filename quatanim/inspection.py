@@ -11,14 +11,14 @@ code                       meaning
 ``large-step``             two keys nearly a half turn apart: the turn's direction is ambiguous
 ``sign-flip``              keys on the opposite hemisphere of the key before
 ``non-unit``               keys whose quaternion norm is not 1 (they are normalized on read)
-``squad-control``          segments where SQUAD's inner controls flip hemisphere
+``squad-control``          keys whose SQUAD control lies more than 90° from the key
 ``non-positive-scale``     keys with a zero or negative scale component
 ``outside-stage-range``    keys outside the file's start/end time codes
 =========================  ============================================================
 
 Every record has ``code``, ``severity`` (``"note"`` or ``"warning"``) and
 ``message``; most also name ``keys`` (``[first, last]``, inclusive) and a
-``count``; ``squad-control`` lists its ``segments`` (``[k, k + 1]`` pairs).
+``count``; ``squad-control`` lists its ``key_indices``.
 """
 
 from __future__ import annotations
@@ -154,24 +154,22 @@ def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, 
 
 
 def _squad_controls(times: np.ndarray, q: np.ndarray) -> list[dict[str, Any]]:
-    """Segments whose SQUAD inner controls a_i, b_i lie on opposite hemispheres.
+    """Keys whose SQUAD control lies more than 90° from the key (:func:`~quatanim.interpolate.squad_control_warnings`).
 
-    There SQUAD's inner slerp has to flip b_i, and the curve swings well away
-    from the slerp path (near half turns, or very uneven key spacing).
+    There the curve swings the long way round between keys (very uneven key
+    spacing while turning fast), and past a half turn of the control even
+    Shoemake's definition loses C1 at the key.
     """
-    if len(times) < 3:
-        return []
-    from .interpolate import squad_controls
+    from .interpolate import squad_control_warnings
 
-    a, b = squad_controls(times, quat.make_continuous(q))
-    bad = np.flatnonzero(np.einsum("ij,ij->i", a, b) < 0)
+    bad = squad_control_warnings(times, q)
     if not bad.size:
         return []
+    shown = ", ".join(str(int(k)) for k in bad[:10]) + (", ..." if bad.size > 10 else "")
     return [_finding(
-        "squad-control", f"squad's inner controls flip hemisphere on {bad.size} segment(s) (keys "
-        f"{_segment_list(bad)}): squad swings wide there; use slerp, or add keys / even out their spacing",
-        keys=[int(bad[0]), int(bad[-1]) + 1], count=int(bad.size),
-        segments=[[int(k), int(k) + 1] for k in bad])]
+        "squad-control", f"squad's control points lie more than 90° from {bad.size} key(s) ({shown}): squad "
+        "swings the long way round there; use slerp or spline, or add keys / even out their spacing",
+        keys=[int(bad[0]), int(bad[-1])], count=int(bad.size), key_indices=[int(k) for k in bad])]
 
 
 def _vector_report(track: Track, entry: dict[str, Any]) -> list[dict[str, Any]]:

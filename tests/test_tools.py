@@ -12,6 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from quatanim import quat
+from quatanim.model import Track
 from quatanim.cli import main
 from quatanim.inspection import report
 from quatanim.model import Animation, Track
@@ -58,9 +59,10 @@ def test_inspect_json_report(tmp_path):
     assert speed["degrees_per_time_code"] == pytest.approx(175.0 / 12)
     assert speed["degrees_per_second"] == pytest.approx(175.0)
     assert a["translations_range"] == {"min": [0, 0, 0], "max": [2, 0, 0]}
-    assert codes(a) == ["large-step", "sign-flip", "non-unit", "squad-control", "hold", "hold"]
-    large, flip, non_unit, squad, hold01, hold23 = a["warnings"]
-    assert squad["segments"] == [[1, 2]]  # squad swings 90 degrees off the 175-degree arc there
+    # Holds on both sides of the 175-degree step: squad's tangents are clamped to zero there, so it
+    # follows the slerp arc and has nothing to warn of.
+    assert codes(a) == ["large-step", "sign-flip", "non-unit", "hold", "hold"]
+    large, flip, non_unit, hold01, hold23 = a["warnings"]
     assert large["keys"] == [1, 2] and large["degrees"] == pytest.approx(175.0)
     assert "175.0 degrees apart" in large["message"] and "add a key in between" in large["message"]
     assert flip["keys"] == [1, 2] and flip["count"] == 2 and flip["severity"] == "warning"
@@ -109,24 +111,32 @@ def test_inspect_shows_scales_as_a_channel(tmp_path):
     assert "  scales: min (-1, 0, 1), max (2, 1, 3)" in run("inspect", src).stdout
 
 
-def test_inspect_squad_control_flags_the_segments_squad_swings_wide_on(tmp_path):
-    """glTF STEP baked as hold + one-frame jump (as InterpolationTest's Cube_003): squad
-    wanders during some holds. numpy-quaternion's squad is the independent reference."""
-    quaternion = pytest.importorskip("quaternion")
+def test_inspect_squad_control_flags_the_key_where_squad_swings_wide(tmp_path):
+    """Very uneven spacing while turning fast puts a control point past 90° from its key:
+    squad then swings far off the slerp path in that segment, and only there."""
+    times = np.array([0.0, 0.05, 0.1, 5.1])
+    keys = quat.from_axis_angle([0, 0, 1], np.radians([0, 56.9, 103.4, 172.8]))
+    samples = np.linspace(0, 5.1, 5101)
+    squad = Track("t", times, keys).sample(samples, method="squad").rotations
+    slerp = Track("t", times, keys).sample(samples, method="slerp").rotations
+    off = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(squad * slerp, axis=1)), 0, 1)))
+    segment = np.minimum(np.searchsorted(times, samples, "right") - 1, 2)
+    assert off[segment == 2].max() > 90 and off[segment < 2].max() < 5
+    src = write(tmp_path / "fast.json", [{"name": "t", "times": times.tolist(), "rotations": keys.tolist()}])
+    (track,) = json.loads(run("inspect", src, "--json").stdout)["tracks"]
+    (control,) = [w for w in track["warnings"] if w["code"] == "squad-control"]
+    assert control["key_indices"] == [2] and "(2)" in control["message"]
+
+
+def test_inspect_step_baked_holds_are_not_squad_warnings(tmp_path):
+    """Hold + one-frame jump (InterpolationTest's Cube_003): squad holds exactly, nothing to warn of."""
     times = np.array([0, 9, 10, 20, 21, 29, 30, 40, 41.0])
     keys = quat.from_axis_angle([0, 0, 1], np.radians([0, 0, 45, 45, 90, 90, 135, 135, 180]))
-    samples = np.linspace(0, 41, 4101)
-    reference = quaternion.as_float_array(quaternion.squad(quaternion.as_quat_array(keys), times, samples))
-    on_slerp = np.stack([quat.slerp(keys[k], keys[k + 1], (t - times[k]) / (times[k + 1] - times[k]))
-                         for t in samples for k in [min(int(np.searchsorted(times, t, "right")) - 1, 7)]])
-    off = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(reference * on_slerp, axis=1)), 0, 1)))
-    segment = np.minimum(np.searchsorted(times, samples, "right") - 1, 7)
-    wide = [[k, k + 1] for k in range(8) if off[segment == k].max() > 45]
     src = write(tmp_path / "step.json", [{"name": "cube", "times": times.tolist(), "rotations": keys.tolist()}])
     (cube,) = json.loads(run("inspect", src, "--json").stdout)["tracks"]
-    (control,) = [w for w in cube["warnings"] if w["code"] == "squad-control"]
-    assert control["segments"] == wide == [[2, 3], [6, 7]]
-    assert "(keys 2-3, 6-7)" in control["message"]
+    assert [w for w in cube["warnings"] if w["code"] == "squad-control"] == []
+    held = Track("c", times, keys).sample(np.linspace(10, 20, 101), method="squad").rotations
+    assert np.abs(np.abs(held @ keys[2]) - 1).max() <= 1e-12
 
 
 def test_inspect_usd_stage_timing_and_keys_outside_its_range():
