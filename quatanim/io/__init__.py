@@ -32,6 +32,8 @@ FORMATS: dict[str, str] = {
     ".usda": "quatanim.io.usdio",
     ".usdc": "quatanim.io.usdio",
     ".usdz": "quatanim.io.usdio",
+    ".gltf": "quatanim.io.gltf",
+    ".glb": "quatanim.io.gltf",
 }
 
 #: The path that means standard input or output.

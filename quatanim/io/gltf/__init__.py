@@ -1,0 +1,91 @@
+"""glTF 2.0 (``.gltf`` text, ``.glb`` binary): node animation in and out.
+
+Reading
+-------
+Every animation is a clip. Its node ``rotation``, ``translation`` and ``scale``
+channels become tracks; ``weights`` (morph targets) and channels without a node
+are kept untouched for the writer but not read. Samplers follow the glTF 2.0
+specification: ``STEP``, ``LINEAR`` (slerp along the shorter arc for rotations)
+and ``CUBICSPLINE`` (Hermite with in and out tangents times the key spacing,
+rotations normalized after evaluation). Accessors may be float or normalized
+(unsigned) byte or short, strided or sparse; buffers may be data URIs, external
+files beside the asset, or the GLB binary chunk.
+
+Track names
+    A track is named after its node's path from the root of the node hierarchy:
+    ``/Armature/Hips``. A ``/`` inside a node name becomes ``_``. A node without a
+    name, or whose name repeats among its siblings, gets ``#<node index>`` appended
+    to its segment: ``/Armature/#4``, ``/Armature/Bone#7``. Names do not depend on
+    the order of the channels, so they stay stable when a file is re-exported.
+    When the channels of one node have different key times, each becomes its own
+    track, named ``<path>:rotation``, ``<path>:translation`` or ``<path>:scale``.
+
+Time
+    glTF keeps time in seconds: clips are read with ``time_codes_per_second = 1``
+    and key times are the float32 values of the file, exactly (CesiumMan's first
+    key is 0.041666668 s). ``source["frames_per_second"]`` is 30, gltfpack's rate,
+    so :meth:`Animation.grid` steps 1/30 s by default. The default grid starts at
+    the clip's first key exactly and ends at the last grid time at or before the
+    clip's last key, so an off-grid last key is not sampled unless `end` is given.
+
+Resampling
+    quatanim's kernels do not include glTF's cubic, so the reader keeps every
+    channel's values and tangents in ``Track.source["gltf"]`` and :func:`resample`
+    (or :func:`sample_track`) evaluates each sampler as the specification does.
+    :meth:`Animation.resample` on a glTF clip applies quatanim's kernels to the
+    keys instead, which is exact for ``LINEAR`` with ``slerp`` only.
+
+Writing
+-------
+A clip read from glTF is written back into its own asset: only the resampled
+channels' samplers and accessors change (see :mod:`._write`). Any other animation
+creates a file with one node per track, arranged as ``source["hierarchy"]`` says
+when it is present. Rotations are stored unit and sign-continuous; input accessors
+get ``min`` and ``max``; the output is deterministic, byte for byte.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+from ...model import Animation
+from ._evaluate import cubic_spline, resample, sample_track
+from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, read, read_clips
+from ._write import INTERPOLATION_OPTIONS, encode
+
+__all__ = [
+    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "cubic_spline",
+    "dumps", "read", "read_clips", "resample", "sample_track", "write",
+]
+
+SUFFIXES = (".gltf", ".glb")
+
+
+def _as_list(animations: Animation | Sequence[Animation]) -> list[Animation]:
+    return [animations] if isinstance(animations, Animation) else list(animations)
+
+
+def write(animations: Animation | Sequence[Animation], path: str, interpolation: str = "LINEAR") -> None:
+    """Write one clip or a list of clips to `path` (``.glb`` binary, otherwise ``.gltf`` text).
+
+    Parameters
+    ----------
+    animations : Animation or sequence of Animation
+        Clips read from one glTF file are written back into it; others create new nodes.
+    path : str
+    interpolation : {'LINEAR', 'STEP'}
+        Of the samplers written (``STEP`` for ``step`` resampling; other methods are baked as ``LINEAR``).
+    """
+    binary = path.lower().endswith(".glb")
+    data = encode(_as_list(animations), binary, os.path.dirname(os.path.abspath(path)), interpolation)
+    with open(path, "wb") as handle:
+        handle.write(data)
+
+
+def dumps(animations: Animation | Sequence[Animation], interpolation: str = "LINEAR") -> bytes:
+    """The ``.gltf`` text of `animations` (buffers embedded as data URIs)."""
+    return encode(_as_list(animations), False, os.getcwd(), interpolation)
+
+
+

@@ -1,0 +1,124 @@
+"""Evaluating glTF samplers as the specification defines them (Appendix C).
+
+quatanim's kernels know slerp, squad, nlerp and step; glTF's ``CUBICSPLINE`` is a
+different curve (Hermite on the raw components with authored tangents, normalized
+afterwards for rotations), so resampling a glTF clip exactly goes through here:
+
+- ``STEP`` holds each key until the next (quatanim's ``step`` kernel).
+- ``LINEAR`` takes `method` for rotations (``slerp`` is the spec's LINEAR) and
+  `translation` for translations and scales (``linear`` is the spec's).
+- ``CUBICSPLINE`` is evaluated from the key values and tangents kept in the track's
+  ``source["gltf"]`` record, whatever `method` says: the file defines the curve.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ... import interpolate, quat
+from ...errors import InvalidDataError, Location
+from ...model import Animation, Track
+from ._read import CHANNELS, GltfChannel
+
+Array = NDArray[np.float64]
+
+
+def cubic_spline(channel: GltfChannel, lookup: interpolate.Lookup) -> Array:
+    """The glTF cubic Hermite spline of `channel` at the samples of `lookup`, shape (M, k).
+
+    ``p(t) = (2s³ - 3s² + 1) v_k + t_d (s³ - 2s² + s) b_k + (-2s³ + 3s²) v_{k+1} + t_d (s³ - s²) a_{k+1}``
+    with ``t_d`` the key spacing and ``s`` the position in the segment.
+    """
+    values = channel.values
+    a = channel.in_tangents if channel.in_tangents is not None else values  # both are set for CUBICSPLINE
+    b = channel.out_tangents if channel.out_tangents is not None else values
+    seg = lookup.segment
+    nxt = np.minimum(seg + 1, values.shape[0] - 1)
+    spans = np.concatenate([np.diff(channel.times), [0.0]]).take(seg)[:, None]
+    s = lookup.u[:, None]
+    s2 = s * s
+    s3 = s2 * s
+    return ((2 * s3 - 3 * s2 + 1) * values.take(seg, axis=0) + spans * (s3 - 2 * s2 + s) * b.take(seg, axis=0)
+            + (-2 * s3 + 3 * s2) * values.take(nxt, axis=0) + spans * (s3 - s2) * a.take(nxt, axis=0))
+
+
+def _record_matches(track: Track, channel: GltfChannel) -> bool:
+    """The record still describes this track's keys (not a resampled or edited copy)."""
+    return channel.times is track.times or (channel.times.shape == track.times.shape
+                                            and np.array_equal(channel.times, track.times))
+
+
+def _sample_channel(track: Track, attribute: str, channel: GltfChannel | None, grid: Array,
+                    lookup: interpolate.Lookup, method: str, translation: str) -> Array:
+    keys = getattr(track, attribute)
+    interpolation = channel.interpolation if channel is not None else "LINEAR"
+    if interpolation == "CUBICSPLINE" and channel is not None:
+        out = cubic_spline(channel, lookup)
+        if attribute == "rotations":
+            out = quat.make_continuous(quat.normalize(out))
+        return out
+    if attribute == "rotations":
+        kernel = "step" if interpolation == "STEP" else method
+        return interpolate.sample_rotations(track.times, keys, grid, kernel, lookup=lookup)
+    mode = "linear" if interpolation == "STEP" else translation
+    if interpolation == "STEP":
+        return np.take(keys, lookup.segment, axis=0)
+    return interpolate.sample_translations(track.times, keys, grid, mode, lookup=lookup)
+
+
+def sample_track(track: Track, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
+                 translation: str = "linear") -> Track:
+    """:meth:`Track.sample` that follows the glTF sampler each channel came from.
+
+    Parameters
+    ----------
+    track : Track
+        A track read by :func:`read` (others are sampled as by :meth:`Track.sample`).
+    times : array_like, shape (M,)
+        Strictly increasing sample times (seconds for glTF tracks).
+    method, extrapolate, translation
+        As for :meth:`Track.sample`; `method` and `translation` apply to ``LINEAR`` channels only.
+
+    Returns
+    -------
+    Track
+        Same name, metadata and source, keyed at `times`.
+    """
+    record = track.source.get("gltf")
+    if record is None:
+        return track.sample(times, method, extrapolate, translation)
+    grid = np.array(times, dtype=np.float64)
+    if grid.ndim != 1 or grid.size == 0 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
+        return track.sample(grid, method, extrapolate, translation)  # its validation reports the problem
+    try:
+        lookup = interpolate.locate(track.times, grid, extrapolate)
+    except interpolate.OutOfRangeError as exc:
+        raise InvalidDataError(str(exc), Location(track=track.name)) from None
+    arrays = []
+    for path in ("rotation", "translation", "scale"):
+        attribute = CHANNELS[path][0]
+        if getattr(track, attribute) is None:
+            arrays.append(None)
+            continue
+        channel = record.channel(path)
+        if channel is not None and not _record_matches(track, channel):
+            channel = None
+        arrays.append(_sample_channel(track, attribute, channel, grid, lookup, method, translation))
+    grid.flags.writeable = False
+    return track._trusted(grid, *arrays)
+
+
+def resample(animation: Animation, step: float | None = None, fps: float | None = None,
+             start: float | None = None, end: float | None = None, method: str = "slerp",
+             extrapolate: str = "hold", translation: str = "linear", times: ArrayLike | None = None) -> Animation:
+    """:meth:`Animation.resample` for a clip read from glTF: every sampler as the spec evaluates it.
+
+    Same parameters as :meth:`Animation.resample`. Tracks without a glTF record are
+    resampled by quatanim's kernels. A clip without node tracks (only morph weights) is
+    returned as it is.
+    """
+    if not animation.tracks:
+        return animation
+    grid = animation.grid(step, fps, start, end) if times is None else times
+    return animation.replace_tracks(sample_track(t, grid, method, extrapolate, translation) for t in animation)

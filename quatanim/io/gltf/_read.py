@@ -1,0 +1,325 @@
+"""glTF animations -> quatanim Animations (one per clip), with records for the writer."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...errors import InvalidDataError, Location, QuatanimError
+from ...model import Animation, Hierarchy, Joint, Track
+from ._accessors import read_accessor
+from ._document import Document, fail, load
+
+#: glTF channel path -> (Track attribute, components).
+CHANNELS = {"rotation": ("rotations", 4), "translation": ("translations", 3), "scale": ("scales", 3)}
+INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
+#: The default rate of a glTF source: gltfpack's resampling rate.
+DEFAULT_FPS = 30.0
+_WXYZ = [3, 0, 1, 2]
+
+
+@dataclass(frozen=True)
+class GltfSource:
+    """Where a clip came from: kept in ``Animation.source["gltf"]`` for the writer.
+
+    Attributes
+    ----------
+    path : str
+        The file, absolute.
+    clip_index : int
+        Index in the file's ``animations``.
+    clip_name : str or None
+        The animation's ``name``, if it has one.
+    size, mtime_ns : int
+        The file's size and modification time when read (the writer refuses a changed file).
+    """
+
+    path: str
+    clip_index: int
+    clip_name: str | None
+    size: int
+    mtime_ns: int
+
+
+@dataclass(frozen=True, eq=False)
+class GltfChannel:
+    """One glTF channel behind a track's rotation, translation or scale.
+
+    ``times`` are the sampler's input (seconds, float32 values as float64). ``values``
+    are the outputs as stored (rotations reordered to w, x, y, z but not normalized), and
+    for ``CUBICSPLINE`` ``in_tangents`` and ``out_tangents`` likewise, each (N, k); the
+    evaluator needs them because the spec evaluates the cubic before normalizing.
+    """
+
+    path: str
+    channel: int
+    sampler: int
+    interpolation: str
+    times: NDArray[np.float64]
+    values: NDArray[np.float64]
+    in_tangents: NDArray[np.float64] | None = None
+    out_tangents: NDArray[np.float64] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class GltfTrack:
+    """``Track.source["gltf"]``: the node a track animates and the channels it came from."""
+
+    node: int
+    channels: tuple[GltfChannel, ...]
+
+    def channel(self, path: str) -> GltfChannel | None:
+        return next((c for c in self.channels if c.path == path), None)
+
+
+# --- node names --------------------------------------------------------------------------------
+
+
+def node_parents(doc: Document) -> list[int]:
+    """Parent index of every node (-1 for roots); refuses cycles and shared children."""
+    nodes = doc.items("nodes")
+    parents = [-1] * len(nodes)
+    for index, node in enumerate(nodes):
+        children = node.get("children", []) if isinstance(node, dict) else []
+        for child in children if isinstance(children, list) else []:
+            doc.item("nodes", child, f"nodes[{index}].children")
+            if parents[child] != -1 or child == index:
+                raise fail(doc.path, f"nodes[{index}].children", f"node {child} has more than one parent")
+            parents[child] = index
+    for start in range(len(nodes)):
+        seen, at = set(), start
+        while at != -1:
+            if at in seen:
+                raise fail(doc.path, f"nodes[{start}]", "the node hierarchy has a cycle")
+            seen.add(at)
+            at = parents[at]
+    return parents
+
+
+def node_paths(doc: Document, parents: list[int]) -> list[str]:
+    """Track names: ``/Root/Child`` node paths, unique (see the package docs)."""
+    nodes = doc.items("nodes")
+    segments = []
+    for node in nodes:
+        name = node.get("name") if isinstance(node, dict) else None
+        segments.append(name.replace("/", "_") if isinstance(name, str) else "")
+    siblings: dict[tuple[int, str], int] = {}
+    for index, segment in enumerate(segments):
+        siblings[(parents[index], segment)] = siblings.get((parents[index], segment), 0) + 1
+    for index, segment in enumerate(segments):
+        if not segment or siblings[(parents[index], segment)] > 1:
+            segments[index] = f"{segment}#{index}"
+    paths: list[str | None] = [None] * len(nodes)
+
+    def path_of(index: int) -> str:
+        chain = []
+        at = index
+        while at != -1 and paths[at] is None:
+            chain.append(at)
+            at = parents[at]
+        prefix = "" if at == -1 else paths[at]
+        for node in reversed(chain):
+            prefix = f"{prefix}/{segments[node]}"
+            paths[node] = prefix
+        return paths[index]  # type: ignore[return-value]
+
+    return [path_of(i) for i in range(len(nodes))]
+
+
+# --- clips -------------------------------------------------------------------------------------
+
+
+def clip_label(index: int, spec: Any) -> str:
+    name = spec.get("name") if isinstance(spec, dict) else None
+    return f"{index} {name!r}" if isinstance(name, str) else f"{index} (unnamed)"
+
+
+def select_clips(doc: Document, selectors: Sequence[str]) -> list[int]:
+    """Clip indices for `selectors` (names or decimal indices), in the order given."""
+    specs = doc.items("animations")
+    chosen: list[int] = []
+    for selector in selectors:
+        text = str(selector)
+        matches = [i for i, s in enumerate(specs) if isinstance(s, dict) and s.get("name") == text]
+        if not matches and text.isdigit() and int(text) < len(specs):
+            matches = [int(text)]
+        if not matches:
+            known = ", ".join(clip_label(i, s) for i, s in enumerate(specs)) or "none"
+            raise InvalidDataError(f"no animation {text!r} in the file (animations: {known})",
+                                   Location(path=doc.path))
+        chosen.extend(m for m in matches if m not in chosen)
+    return chosen
+
+
+def _sampler_data(doc: Document, clip: int, sampler_index: Any, where: str) -> tuple[NDArray, NDArray, str]:
+    samplers = doc.tree["animations"][clip].get("samplers", [])
+    count = len(samplers) if isinstance(samplers, list) else 0
+    if isinstance(sampler_index, bool) or not isinstance(sampler_index, int) or not 0 <= sampler_index < count:
+        raise fail(doc.path, where, f"sampler index {sampler_index!r} is out of range (the animation has {count})")
+    place = f"animations[{clip}].samplers[{sampler_index}]"
+    sampler = samplers[sampler_index]
+    if not isinstance(sampler, dict):
+        raise fail(doc.path, place, "expected an object")
+    interpolation = sampler.get("interpolation", "LINEAR")
+    if interpolation not in INTERPOLATIONS:
+        raise fail(doc.path, place, f"unknown interpolation {interpolation!r}")
+    times, spec = read_accessor(doc, sampler.get("input"), f"{place}.input")
+    if spec.get("type") != "SCALAR" or spec.get("componentType") != 5126:
+        raise fail(doc.path, f"{place}.input", "expected a SCALAR float accessor of times")
+    times = times[:, 0]
+    if times.size == 0:
+        raise fail(doc.path, f"{place}.input", "has no keys")
+    if not np.isfinite(times).all():
+        raise fail(doc.path, f"{place}.input", "times must be finite")
+    steps = np.diff(times)
+    if (steps <= 0).any():
+        key = int(np.flatnonzero(steps <= 0)[0]) + 1
+        raise fail(doc.path, f"{place}.input",
+                   f"times must increase, got {times[key]:.9g} after {times[key - 1]:.9g} at key {key}")
+    values, _ = read_accessor(doc, sampler.get("output"), f"{place}.output")
+    return times, values, interpolation
+
+
+def _channel(doc: Document, clip: int, index: int, channel: dict[str, Any]) -> tuple[int, GltfChannel] | None:
+    where = f"animations[{clip}].channels[{index}]"
+    target = channel.get("target")
+    if not isinstance(target, dict):
+        raise fail(doc.path, where, "expected a target object")
+    path = target.get("path")
+    if path not in CHANNELS or "node" not in target:
+        return None  # weights, KHR_animation_pointer and the like: kept untouched by the writer
+    node = target["node"]
+    doc.item("nodes", node, f"{where}.target.node")
+    sampler_index = channel.get("sampler")
+    times, values, interpolation = _sampler_data(doc, clip, sampler_index, where)
+    place = f"animations[{clip}].samplers[{sampler_index}].output"
+    width = CHANNELS[path][1]
+    if values.shape[1] != width:
+        raise fail(doc.path, place, f"expected a VEC{width} accessor for {path}, got {values.shape[1]} components")
+    per_key = 3 if interpolation == "CUBICSPLINE" else 1
+    if values.shape[0] != per_key * times.size:
+        expected = "3 x" if per_key == 3 else "the same as"
+        raise fail(doc.path, place, f"{interpolation} output has {values.shape[0]} elements, expected {expected} "
+                                    f"the input's {times.size}")
+    if path == "rotation":
+        values = values[:, _WXYZ]
+    tangents: tuple[NDArray | None, NDArray | None] = (None, None)
+    if per_key == 3:
+        triples = values.reshape(times.size, 3, width)
+        tangents = (triples[:, 0], triples[:, 2])
+        values = triples[:, 1]
+    record = GltfChannel(path, index, sampler_index, interpolation, times, values, *tangents)
+    return node, record
+
+
+def _node_tracks(doc: Document, clip: int) -> dict[int, list[GltfChannel]]:
+    spec = doc.tree["animations"][clip]
+    channels = spec.get("channels", [])
+    if not isinstance(channels, list):
+        raise fail(doc.path, f"animations[{clip}].channels", "expected an array")
+    by_node: dict[int, list[GltfChannel]] = {}
+    for index, channel in enumerate(channels):
+        if not isinstance(channel, dict):
+            raise fail(doc.path, f"animations[{clip}].channels[{index}]", "expected an object")
+        found = _channel(doc, clip, index, channel)
+        if found is None:
+            continue
+        node, record = found
+        if any(c.path == record.path for c in by_node.get(node, [])):
+            raise fail(doc.path, f"animations[{clip}].channels[{index}]",
+                       f"node {node} {record.path} is animated twice in one animation")
+        by_node.setdefault(node, []).append(record)
+    return by_node
+
+
+def _tracks(doc: Document, clip: int, names: list[str]) -> list[Track]:
+    tracks = []
+    for node, channels in sorted(_node_tracks(doc, clip).items()):
+        shared = all(np.array_equal(c.times, channels[0].times) for c in channels)
+        groups = [channels] if shared else [[c] for c in channels]
+        for group in groups:
+            name = names[node] if shared else f"{names[node]}:{group[0].path}"
+            arrays = {CHANNELS[c.path][0]: c.values for c in group}
+            try:
+                track = Track(name, group[0].times, source={"gltf": GltfTrack(node, tuple(group))}, **arrays)
+            except QuatanimError as exc:
+                first = group[0]
+                raise exc.at(path=doc.path, field=f"animations[{clip}].samplers[{first.sampler}]") from None
+            tracks.append(track)
+    return tracks
+
+
+def _rest_offset(node: dict[str, Any]) -> tuple[float, float, float]:
+    if "translation" in node:
+        x, y, z = (float(v) for v in node["translation"])
+        return (x, y, z)
+    if "matrix" in node:
+        m = node["matrix"]
+        return (float(m[12]), float(m[13]), float(m[14]))
+    return (0.0, 0.0, 0.0)
+
+
+def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: list[str]) -> Hierarchy:
+    """The animated nodes and their ancestors, parent before child (for BVH and USD writers)."""
+    track_of = {}
+    for track in tracks:
+        track_of.setdefault(track.source["gltf"].node, track.name)
+    keep: set[int] = set()
+    for node in track_of:
+        while node != -1 and node not in keep:
+            keep.add(node)
+            node = parents[node]
+    order = sorted(keep, key=lambda n: names[n].count("/"))  # depth first: parents precede children
+    position = {node: i for i, node in enumerate(order)}
+    nodes = doc.items("nodes")
+    return Hierarchy(tuple(
+        Joint(names[n], position.get(parents[n], -1), _rest_offset(nodes[n]), track_of.get(n)) for n in order
+    ))
+
+
+def _clips(doc: Document, animations: Sequence[str]) -> list[Animation]:
+    specs = doc.items("animations")
+    indices = select_clips(doc, animations) if animations else list(range(len(specs)))
+    parents = node_parents(doc)
+    names = node_paths(doc, parents)
+    stat = os.stat(doc.path)
+    clips = []
+    for index in indices:
+        if not isinstance(specs[index], dict):
+            raise fail(doc.path, f"animations[{index}]", "expected an object")
+        tracks = _tracks(doc, index, names)
+        name = specs[index].get("name") if isinstance(specs[index].get("name"), str) else None
+        source = {
+            "format": "gltf",
+            "gltf": GltfSource(os.path.abspath(doc.path), index, name, stat.st_size, stat.st_mtime_ns),
+            "clip": name if name is not None else str(index),
+            "frames_per_second": DEFAULT_FPS,
+            "hierarchy": _hierarchy(doc, tracks, parents, names),
+        }
+        clips.append(Animation(tracks, time_codes_per_second=1.0, source=source))
+    return clips
+
+
+def read_clips(path: str, animations: Sequence[str] = ()) -> list[Animation]:
+    """Every clip of `path`, or those named or numbered in `animations` (see the package docs)."""
+    return _clips(load(path), animations)
+
+
+def read(path: str, animations: Sequence[str] = ()) -> Animation:
+    """One clip of `path`: the only one, or the one `animations` selects."""
+    doc = load(path)
+    specs = doc.items("animations")
+    if not specs:
+        raise InvalidDataError("the file has no animations", Location(path=path))
+    clips = _clips(doc, animations)
+    if len(clips) != 1:
+        chosen = "selects" if animations else "has"
+        known = ", ".join(clip_label(i, s) for i, s in enumerate(specs))
+        raise InvalidDataError(f"the file {chosen} {len(clips)} animations; choose one with `animations` "
+                               f"(animations: {known})", Location(path=path))
+    return clips[0]

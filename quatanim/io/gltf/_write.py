@@ -1,0 +1,335 @@
+"""Writing glTF: rewriting a source asset in place of its resampled channels, or creating one.
+
+glTF -> glTF reloads the source file named in ``source["gltf"]`` and changes only what
+the resampling changed: each resampled channel gets a new sampler with new accessors;
+samplers, accessors and bufferViews that nothing references any more are dropped, every
+reference is renumbered, and the remaining bytes are repacked into one buffer (4-byte
+aligned, no orphaned bytes). Everything else (meshes, skins, materials, cameras, other
+clips, weight channels, extensions, extras, unknown properties) is written back as read.
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+import struct
+from typing import Any
+from collections.abc import Callable, Iterator, Sequence
+
+import numpy as np
+import orjson
+from numpy.typing import NDArray
+
+from ... import quat
+from ..._version import __version__
+from ...errors import InvalidDataError, Location, OutputError
+from ...model import Animation, Track
+from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, load
+from ._evaluate import _record_matches
+from ._read import CHANNELS, GltfSource
+
+INTERPOLATION_OPTIONS = ("LINEAR", "STEP")
+_XYZW = [1, 2, 3, 0]
+_ALIGN = 4
+
+
+class _Packer:
+    """New accessors and their bytes, appended after the kept ones."""
+
+    def __init__(self, tree: dict[str, Any]):
+        self.tree = tree
+        self.blobs: list[bytes] = []  # one per new bufferView, in order
+        self.first_view = len(tree.setdefault("bufferViews", []))
+        self._inputs: dict[bytes, int] = {}
+
+    def view(self, data: bytes, extra: dict[str, Any] | None = None) -> int:
+        views = self.tree["bufferViews"]
+        views.append({"buffer": 0, "byteLength": len(data), **(extra or {})})
+        self.blobs.append(data)
+        return len(views) - 1
+
+    def accessor(self, values: NDArray[np.float32], kind: str, bounds: bool = False) -> int:
+        spec: dict[str, Any] = {"bufferView": self.view(values.tobytes()), "componentType": 5126,
+                                "count": int(values.shape[0]), "type": kind}
+        if bounds:
+            spec["min"] = values.min(axis=0).astype(np.float64).tolist()
+            spec["max"] = values.max(axis=0).astype(np.float64).tolist()
+        accessors = self.tree.setdefault("accessors", [])
+        accessors.append(spec)
+        return len(accessors) - 1
+
+    def times(self, seconds: NDArray[np.float64], track: str) -> int:
+        stored = seconds.astype(np.float32)
+        if stored.size > 1 and not (np.diff(stored) > 0).all():
+            raise OutputError(f"track {track!r}: sample times collide when stored as float32 seconds; "
+                              "use a larger step", Location(track=track))
+        key = stored.tobytes()
+        if key not in self._inputs:
+            self._inputs[key] = self.accessor(stored.reshape(-1, 1), "SCALAR", bounds=True)
+        return self._inputs[key]
+
+
+def _channel_values(track: Track, attribute: str) -> tuple[NDArray[np.float32], str]:
+    values = getattr(track, attribute)
+    if attribute == "rotations":
+        unit = quat.make_continuous(quat.normalize(values))
+        return np.ascontiguousarray(unit[:, _XYZW], dtype=np.float32), "VEC4"
+    return np.ascontiguousarray(values, dtype=np.float32), "VEC3"
+
+
+def _new_sampler(packer: _Packer, animation: Animation, track: Track, attribute: str, interpolation: str) -> dict:
+    seconds = track.times / animation.time_codes_per_second
+    values, kind = _channel_values(track, attribute)
+    return {"input": packer.times(seconds, track.name), "interpolation": interpolation,
+            "output": packer.accessor(values, kind)}
+
+
+# --- references, for dropping and renumbering ------------------------------------------------------
+
+
+def _slots(tree: dict[str, Any], refs: Sequence[tuple[str, ...]]) -> Iterator[tuple[Any, Any]]:
+    """(container, key) for every value found at the paths in `refs` (``*`` = every item or key)."""
+    def walk(node: Any, parts: tuple[str, ...]) -> Iterator[tuple[Any, Any]]:
+        if not parts or not isinstance(node, (dict, list)):
+            return
+        head, rest = parts[0], parts[1:]
+        if head == "*":
+            keys: Any = range(len(node)) if isinstance(node, list) else list(node)
+        else:
+            keys = [head] if isinstance(node, dict) and head in node else []
+        for key in keys:
+            if rest:
+                yield from walk(node[key], rest)
+            elif isinstance(node[key], int) and not isinstance(node[key], bool):
+                yield node, key
+
+    for ref in refs:
+        yield from walk(tree, ref)
+
+
+_ACCESSOR_REFS = (
+    ("meshes", "*", "primitives", "*", "attributes", "*"), ("meshes", "*", "primitives", "*", "indices"),
+    ("meshes", "*", "primitives", "*", "targets", "*", "*"), ("skins", "*", "inverseBindMatrices"),
+    ("animations", "*", "samplers", "*", "input"), ("animations", "*", "samplers", "*", "output"),
+    ("nodes", "*", "extensions", "EXT_mesh_gpu_instancing", "attributes", "*"),
+)
+_VIEW_REFS = (
+    ("accessors", "*", "bufferView"), ("accessors", "*", "sparse", "indices", "bufferView"),
+    ("accessors", "*", "sparse", "values", "bufferView"), ("images", "*", "bufferView"),
+    ("meshes", "*", "primitives", "*", "extensions", "KHR_draco_mesh_compression", "bufferView"),
+)
+
+
+def _referenced(tree: dict[str, Any], refs: Sequence[tuple[str, ...]]) -> set[int]:
+    return {container[key] for container, key in _slots(tree, refs)}
+
+
+def _drop(tree: dict[str, Any], key: str, refs: Sequence[tuple[str, ...]], dropped: set[int]) -> None:
+    """Remove ``tree[key][i]`` for i in `dropped` and renumber every reference to the rest."""
+    if not dropped:
+        return
+    items = tree[key]
+    remap, kept = {}, []
+    for index, item in enumerate(items):
+        if index not in dropped:
+            remap[index] = len(kept)
+            kept.append(item)
+    tree[key] = kept
+    for container, slot in _slots(tree, refs):
+        container[slot] = remap[container[slot]]
+
+
+# --- glTF -> glTF ------------------------------------------------------------------------------------
+
+
+def _source_of(animations: Sequence[Animation]) -> GltfSource | None:
+    sources = [a.source.get("gltf") if a.source.get("format") == "gltf" else None for a in animations]
+    if all(s is None for s in sources):
+        return None
+    paths = {s.path if isinstance(s, GltfSource) else None for s in sources}
+    if len(paths) != 1:
+        raise OutputError("cannot write clips from different files (or glTF with other formats) into one glTF")
+    return sources[0]  # type: ignore[return-value]
+
+
+def _replace_channels(tree: dict[str, Any], animation: Animation, packer: _Packer, interpolation: str,
+                      new_node: Callable[[Track], int]) -> None:
+    clip = tree["animations"][animation.source["gltf"].clip_index]
+    samplers, channels = clip.setdefault("samplers", []), clip.setdefault("channels", [])
+    for track in animation:
+        record = track.source.get("gltf")
+        node = record.node if record is not None else new_node(track)
+        for path, (attribute, _) in CHANNELS.items():
+            if getattr(track, attribute) is None:
+                continue
+            channel = record.channel(path) if record is not None else None
+            if channel is not None and _record_matches(track, channel):
+                continue  # not resampled: the authored sampler stays
+            samplers.append(_new_sampler(packer, animation, track, attribute, interpolation))
+            if channel is not None:
+                channels[channel.channel]["sampler"] = len(samplers) - 1
+            else:
+                channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": path}})
+    used = sorted({c["sampler"] for c in channels if isinstance(c, dict) and isinstance(c.get("sampler"), int)})
+    remap = {old: new for new, old in enumerate(used)}
+    clip["samplers"] = [samplers[i] for i in used]
+    for channel in channels:
+        channel["sampler"] = remap[channel["sampler"]]
+
+
+def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation: str) -> tuple[Document, _Packer]:
+    try:
+        stat = os.stat(source.path)
+    except OSError:
+        raise OutputError("the glTF file the animation was read from is gone", Location(path=source.path)) from None
+    if (stat.st_size, stat.st_mtime_ns) != (source.size, source.mtime_ns):
+        raise OutputError("the glTF file the animation was read from changed since it was read",
+                          Location(path=source.path))
+    doc = load(source.path)
+    tree = doc.tree
+    animation_accessors = _referenced(tree, _ACCESSOR_REFS[4:6])
+    views_before = _referenced(tree, _VIEW_REFS)
+    packer = _Packer(tree)
+    nodes = tree.setdefault("nodes", [])
+
+    def new_node(track: Track) -> int:
+        nodes.append({"name": track.name})
+        return len(nodes) - 1
+
+    for animation in animations:
+        _replace_channels(tree, animation, packer, interpolation, new_node)
+    still = _referenced(tree, _ACCESSOR_REFS)
+    _drop(tree, "accessors", _ACCESSOR_REFS, animation_accessors - still)
+    orphaned = views_before - _referenced(tree, _VIEW_REFS)
+    packer.first_view -= len({v for v in orphaned if v < packer.first_view})
+    _drop(tree, "bufferViews", _VIEW_REFS, orphaned)
+    return doc, packer
+
+
+# --- creating --------------------------------------------------------------------------------------
+
+
+def _node_name(name: str) -> str:
+    if name.startswith("/"):  # a glTF node path read earlier: its last segment is the node's name
+        name = name.rsplit("/", 1)[-1].split(":", 1)[0]
+        base, _, index = name.rpartition("#")
+        if index.isdigit():
+            name = base
+    return name
+
+
+def _hierarchy_nodes(hierarchy: Any, nodes: list[dict[str, Any]], roots: list[int]) -> dict[str, int]:
+    """One node per joint of `hierarchy` (if any), children under parents; returns track name -> node."""
+    node_of: dict[str, int] = {}
+    for joint in getattr(hierarchy, "joints", ()):
+        node: dict[str, Any] = {"name": _node_name(joint.name)}
+        if any(joint.offset):
+            node["translation"] = [float(v) for v in joint.offset]
+        nodes.append(node)
+        index = len(nodes) - 1
+        if joint.parent < 0:
+            roots.append(index)
+        else:
+            nodes[joint.parent].setdefault("children", []).append(index)
+        if joint.track is not None:
+            node_of[joint.track] = index
+    return node_of
+
+
+def _create(animations: Sequence[Animation], interpolation: str) -> tuple[Document, _Packer]:
+    tree: dict[str, Any] = {"asset": {"generator": f"quatanim {__version__}", "version": "2.0"}, "scene": 0,
+                            "scenes": [{"nodes": []}], "nodes": [], "animations": []}
+    nodes, roots = tree["nodes"], tree["scenes"][0]["nodes"]
+    node_of = _hierarchy_nodes(animations[0].source.get("hierarchy"), nodes, roots)
+    packer = _Packer(tree)
+    for number, animation in enumerate(animations):
+        clip: dict[str, Any] = {"name": str(animation.source.get("clip", f"clip{number}")), "channels": [],
+                                "samplers": []}
+        for track in animation:
+            if track.name not in node_of:
+                nodes.append({"name": _node_name(track.name)})
+                node_of[track.name] = len(nodes) - 1
+                roots.append(len(nodes) - 1)
+            for path, (attribute, _) in CHANNELS.items():
+                if getattr(track, attribute) is not None:
+                    clip["samplers"].append(_new_sampler(packer, animation, track, attribute, interpolation))
+                    clip["channels"].append({"sampler": len(clip["samplers"]) - 1,
+                                             "target": {"node": node_of[track.name], "path": path}})
+        if clip["channels"]:
+            tree["animations"].append(clip)
+    if not tree["animations"]:
+        raise OutputError("nothing to write: no track has keys")
+    return Document("", tree), packer
+
+
+# --- bytes -----------------------------------------------------------------------------------------
+
+
+def _embed_images(doc: Document, packer: _Packer, binary: bool, out_dir: str) -> None:
+    """Data-URI images go into the binary chunk of a .glb; relative image URIs follow the new location."""
+    base = os.path.dirname(os.path.abspath(doc.path)) if doc.path else out_dir
+    for index, image in enumerate(doc.tree.get("images", [])):
+        uri = image.get("uri") if isinstance(image, dict) else None
+        if not isinstance(uri, str):
+            continue
+        if uri.startswith("data:"):
+            if binary:
+                mime = uri[5:].split(";", 1)[0].split(",", 1)[0] or "application/octet-stream"
+                image["bufferView"] = packer.view(decode_data_uri(uri, doc.path, f"images[{index}]"))
+                image["mimeType"] = image.get("mimeType", mime)
+                del image["uri"]
+        elif "://" not in uri and not os.path.isabs(uri) and base != out_dir:
+            from urllib.parse import quote, unquote
+
+            target = os.path.join(base, unquote(uri))
+            image["uri"] = quote(os.path.relpath(target, out_dir).replace(os.sep, "/"))
+
+
+def _pack(doc: Document, packer: _Packer) -> bytes:
+    """One buffer holding every bufferView's bytes, 4-byte aligned, and the views pointed into it."""
+    views = doc.tree["bufferViews"]
+    parts, offset = [], 0
+    for index, view in enumerate(views):
+        if index < packer.first_view:
+            start = view.get("byteOffset", 0)
+            data = bytes(doc.buffer(view["buffer"], f"bufferViews[{index}]")[start:start + view["byteLength"]])
+        else:
+            data = packer.blobs[index - packer.first_view]
+        padding = -offset % _ALIGN
+        parts.append(b"\0" * padding)
+        offset += padding
+        view["buffer"] = 0
+        view["byteOffset"] = offset
+        parts.append(data)
+        offset += len(data)
+    return b"".join(parts)
+
+
+def _buffer_spec(doc: Document, length: int) -> dict[str, Any]:
+    old = doc.tree.get("buffers") or [{}]
+    spec = {k: v for k, v in old[0].items() if k not in ("uri", "byteLength")} if isinstance(old[0], dict) else {}
+    return {**spec, "byteLength": length}
+
+
+def encode(animations: Sequence[Animation], binary: bool, out_dir: str, interpolation: str = "LINEAR") -> bytes:
+    """The bytes of a .glb (`binary`) or .gltf file holding `animations`."""
+    if interpolation not in INTERPOLATION_OPTIONS:
+        raise InvalidDataError(f"Expected `interpolation` to be one of 'LINEAR', 'STEP', got {interpolation!r}.")
+    if not animations:
+        raise OutputError("nothing to write: no animation")
+    source = _source_of(animations)
+    doc, packer = _rewrite(source, animations, interpolation) if source else _create(animations, interpolation)
+    _embed_images(doc, packer, binary, out_dir)
+    blob = _pack(doc, packer)
+    buffer = _buffer_spec(doc, len(blob))
+    if not binary:
+        buffer["uri"] = "data:application/octet-stream;base64," + base64.b64encode(blob).decode("ascii")
+    doc.tree["buffers"] = [buffer]
+    if binary:
+        text = orjson.dumps(doc.tree)
+        text += b" " * (-len(text) % 4)
+        blob += b"\0" * (-len(blob) % 4)
+        total = 12 + 8 + len(text) + 8 + len(blob)
+        return b"".join([struct.pack("<4sII", GLB_MAGIC, 2, total), struct.pack("<II", len(text), CHUNK_JSON), text,
+                         struct.pack("<II", len(blob), CHUNK_BIN), blob])
+    return orjson.dumps(doc.tree, option=orjson.OPT_INDENT_2) + b"\n"
