@@ -248,8 +248,9 @@ def _tracks(doc: Document, clip: int, names: list[str]) -> list[Track]:
             try:
                 track = Track(name, group[0].times, source={"gltf": GltfTrack(node, tuple(group))}, **arrays)
             except QuatanimError as exc:
-                first = group[0]
-                raise exc.at(path=doc.path, field=f"animations[{clip}].samplers[{first.sampler}]") from None
+                bad = next((c for c in group if CHANNELS[c.path][0] == exc.location.field), group[0])
+                raise type(exc)(f"animations[{clip}].samplers[{bad.sampler}].output: {exc.message}",
+                                Location(path=doc.path, track=name, key=exc.location.key)) from None
             tracks.append(track)
     return tracks
 

@@ -1,0 +1,677 @@
+"""glTF 2.0 reading and writing, checked against the spec's formulas, three.js and Khronos' glTF-Validator."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import pickle
+import shutil
+import struct
+import subprocess
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import rotation_angle_between, xyzw_to_wxyz
+from gltf_builder import Builder
+
+from quatanim import io as qio
+from quatanim.errors import InvalidDataError
+from quatanim.io import gltf
+from quatanim.model import Animation, Hierarchy, Joint, Track
+
+ROOT = Path(__file__).resolve().parent.parent
+ASSETS = Path(os.environ.get("QUATANIM_TEST_ASSETS", ROOT.parent / "shared" / "assets"))
+NODE_DIR = Path.home() / ".cache" / "quatanim-tests" / "gltf-node"
+JS = Path(__file__).resolve().parent / "js"
+
+
+def asset(*parts: str) -> Path:
+    path = ASSETS.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"shared test assets not present ({path}); set QUATANIM_TEST_ASSETS")
+    return path
+
+
+# --- node tools ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def node_tools() -> Path:
+    """gltf-validator and three installed into a cache folder, with the scripts beside them."""
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        pytest.skip("node and npm are needed for the validator and three.js checks")
+    NODE_DIR.mkdir(parents=True, exist_ok=True)
+    modules = NODE_DIR / "node_modules"
+    if not ((modules / "gltf-validator").is_dir() and (modules / "three").is_dir()):
+        result = subprocess.run(
+            ["npm", "install", "--prefix", str(NODE_DIR), "--no-audit", "--no-fund", "gltf-validator", "three"],
+            capture_output=True, text=True, timeout=300, check=False,
+        )
+        if result.returncode != 0:
+            pytest.skip(f"npm install failed (offline?): {result.stderr.strip()[-300:]}")
+    for script in JS.glob("*.mjs"):
+        shutil.copyfile(script, NODE_DIR / script.name)  # ES modules resolve packages from their own folder
+    return NODE_DIR
+
+
+def validate(tools: Path, path: Path) -> dict:
+    result = subprocess.run(["node", "validate.mjs", str(path)], cwd=tools, capture_output=True, text=True,
+                            timeout=120, check=True)
+    return json.loads(result.stdout)["issues"]
+
+
+def issue_codes(report: dict) -> set[tuple[str, int]]:
+    """Errors and warnings (severity 0 and 1) by code."""
+    return {(m["code"], m["severity"]) for m in report["messages"] if m["severity"] <= 1}
+
+
+def three_sample(tools: Path, path: Path, times: dict[int, np.ndarray], tmp_path: Path) -> dict:
+    spec = tmp_path / "times.json"
+    spec.write_text(json.dumps({str(k): [float(t) for t in v] for k, v in times.items()}))
+    result = subprocess.run(["node", "three_sample.mjs", str(path), str(spec)], cwd=tools, capture_output=True,
+                            text=True, timeout=120, check=True)
+    return json.loads(result.stdout)
+
+
+def dense_times(clip: Animation, count: int = 157) -> np.ndarray:
+    first, last = min(t.times[0] for t in clip), max(t.times[-1] for t in clip)
+    inside = np.linspace(first, last, count)
+    keys = np.concatenate([t.times for t in clip])
+    return np.unique(np.concatenate([inside, keys, [first - 0.25, last + 0.25]]))
+
+
+def assert_matches_three(clip: Animation, three_clip: dict, times: np.ndarray, rotation_tol: float,
+                         vector_tol: float) -> int:
+    """quatanim's glTF evaluation vs three.js's, channel by channel; returns the channels compared."""
+    ours = gltf.resample(clip, times=times)
+    by_target = {}
+    for track in ours:
+        for channel in track.source["gltf"].channels:
+            by_target[(track.source["gltf"].node, channel.path)] = track
+    compared = 0
+    for channel in three_clip["channels"]:
+        track = by_target.pop((channel["node"], channel["path"]))
+        theirs = np.array(channel["values"], dtype=np.float64)
+        if channel["path"] == "rotation":
+            theirs = xyzw_to_wxyz(theirs / np.linalg.norm(theirs, axis=1, keepdims=True))
+            angles = rotation_angle_between(track.rotations, theirs)
+            assert angles.max() <= rotation_tol, (track.name, float(angles.max()))
+        else:
+            values = track.translations if channel["path"] == "translation" else track.scales
+            scale = max(1.0, float(np.abs(theirs).max()))
+            np.testing.assert_allclose(values, theirs, rtol=0, atol=vector_tol * scale, err_msg=track.name)
+        compared += 1
+    assert not by_target, f"channels three.js did not report: {sorted(by_target)}"
+    return compared
+
+
+# three.js evaluates in float32: a unit quaternion's components round by 6e-8, an angle by about 2.4e-7;
+# its NLERP shortcut for segments under about 3.6 degrees departs from slerp by up to 1.01e-6 rad.
+ROTATION_TOL = 1.01e-6 + 5e-7
+VECTOR_TOL = 2e-7
+
+
+# --- reading -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["InterpolationTest.glb", "InterpolationTest.from-glb.gltf", "BoxAnimated.gltf",
+                                  "RiggedSimple.gltf", "RiggedFigure.glb", "RiggedFigure.from-glb.gltf"])
+def test_sampling_matches_three_js(node_tools, tmp_path, name):
+    path = asset("gltf", name)
+    clips = gltf.read_clips(str(path))
+    times = {c.source["gltf"].clip_index: dense_times(c) for c in clips if c.tracks}
+    report = three_sample(node_tools, path, times, tmp_path)
+    compared = 0
+    for three_clip in report["clips"]:
+        clip = next(c for c in clips if c.source["gltf"].clip_index == three_clip["index"])
+        compared += assert_matches_three(clip, three_clip, times[three_clip["index"]], ROTATION_TOL, VECTOR_TOL)
+    assert compared == sum(len(t.source["gltf"].channels) for c in clips for t in c)
+
+
+def test_interpolation_test_covers_every_sampler_kind():
+    clips = gltf.read_clips(str(asset("gltf", "InterpolationTest.glb")))
+    kinds = {(c.interpolation, c.path) for clip in clips for t in clip for c in t.source["gltf"].channels}
+    assert kinds == {(i, p) for i in ("STEP", "LINEAR", "CUBICSPLINE") for p in ("rotation", "translation", "scale")}
+
+
+def test_keys_are_the_stored_float32_values(tmp_path):
+    b = Builder()
+    node = b.node("arm")
+    times = np.array([0.041666, 0.5, 1.0], dtype=np.float32)
+    rotations = np.array([[0, 0, 0, 1], [0, 0.6, 0, 0.8], [0.6, 0, 0, 0.8]], dtype=np.float32)
+    b.channel(b.animation("walk"), node, "rotation", times, rotations)
+    clip = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))
+    track = clip["/arm"]
+    assert clip.time_codes_per_second == 1.0
+    np.testing.assert_array_equal(track.times, times.astype(np.float64))
+    assert track.times[0] == float(np.float32(0.041666)) != 0.041666
+    expected = xyzw_to_wxyz(rotations.astype(np.float64))
+    np.testing.assert_allclose(track.rotations, expected / np.linalg.norm(expected, axis=1, keepdims=True),
+                               rtol=0, atol=1e-15)
+    assert clip.source["clip"] == "walk" and clip.source["frames_per_second"] == 30
+
+
+def test_default_grid_is_30_fps_from_the_first_key(tmp_path):
+    b = Builder()
+    node = b.node("arm")
+    b.channel(b.animation(), node, "translation", [0.041666, 1.0], np.array([[0, 0, 0], [1, 0, 0]], np.float32))
+    clip = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))
+    grid = clip.grid()
+    start = float(np.float32(0.041666))
+    np.testing.assert_allclose(grid, start + np.arange(len(grid)) / 30.0, rtol=0, atol=1e-15)
+    assert grid[-1] <= 1.0 < grid[-1] + 1 / 30  # the off-grid last key is not sampled
+
+
+@pytest.mark.parametrize(("dtype", "divisor"), [(np.int8, 127.0), (np.int16, 32767.0)])
+def test_normalized_signed_rotations_follow_the_spec(tmp_path, dtype, divisor):
+    raw = np.array([[0, 0, 0, int(divisor)], [-int(divisor) - 1, 0, 0, 0], [int(divisor) // 2, 0, 0, 40]], dtype)
+    b = Builder()
+    node = b.node("n")
+    b.channel(b.animation(), node, "rotation", [0, 1, 2], raw, normalized=True)
+    track = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))["/n"]
+    decoded = np.maximum(raw.astype(np.float64) / divisor, -1.0)  # spec 3.11: max(c / (2^(b-1) - 1), -1)
+    expected = xyzw_to_wxyz(decoded / np.linalg.norm(decoded, axis=1, keepdims=True))
+    np.testing.assert_allclose(track.rotations, expected, rtol=0, atol=1e-15)
+
+
+def test_normalized_unsigned_and_strided_accessors(tmp_path):
+    raw = np.array([[0, 255, 10], [128, 7, 255]], np.uint8)
+    b = Builder()
+    node = b.node("n")
+    b.channel(b.animation(), node, "scale", [0, 1], raw, normalized=True, stride=8)
+    track = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))["/n"]
+    np.testing.assert_array_equal(track.scales, raw / 255.0)
+
+
+def test_sparse_accessor_substitutes_values(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    base = np.zeros((4, 3), np.float32)
+    clip = b.animation()
+    b.channel(clip, node, "translation", [0, 1, 2, 3], base)
+    output = b.tree["accessors"][clip["samplers"][0]["output"]]
+    indices = b.view(np.array([1, 3], np.uint16).tobytes())
+    values = b.view(np.array([[1, 2, 3], [4, 5, 6]], np.float32).tobytes())
+    output["sparse"] = {"count": 2, "indices": {"bufferView": indices, "componentType": 5123},
+                        "values": {"bufferView": values}}
+    track = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))["/n"]
+    np.testing.assert_array_equal(track.translations, [[0, 0, 0], [1, 2, 3], [0, 0, 0], [4, 5, 6]])
+
+
+def test_external_bin_and_glb_give_the_same_keys(tmp_path):
+    def build():
+        b = Builder()
+        node = b.node("n")
+        b.channel(b.animation(), node, "translation", [0, 1], np.array([[0, 1, 2], [3, 4, 5]], np.float32))
+        return b
+
+    external = gltf.read(str(build().write_gltf(tmp_path / "a.gltf", bin_name="a data.bin")))
+    binary = gltf.read(str(build().write_glb(tmp_path / "b.glb")))
+    np.testing.assert_array_equal(external["/n"].translations, binary["/n"].translations)
+    np.testing.assert_array_equal(binary["/n"].translations, [[0, 1, 2], [3, 4, 5]])
+
+
+def _hermite_reference(times, values, a, b, t):
+    """glTF Appendix C cubic spline, written out per sample for the test."""
+    out = []
+    for x in t:
+        k = min(max(np.searchsorted(times, x, side="right") - 1, 0), len(times) - 1)
+        if k == len(times) - 1 or x <= times[0]:
+            out.append(values[k] if x >= times[0] else values[0])
+            continue
+        td = times[k + 1] - times[k]
+        s = (x - times[k]) / td
+        out.append((2 * s**3 - 3 * s**2 + 1) * values[k] + td * (s**3 - 2 * s**2 + s) * b[k]
+                   + (-2 * s**3 + 3 * s**2) * values[k + 1] + td * (s**3 - s**2) * a[k + 1])
+    return np.array(out)
+
+
+def test_cubic_spline_matches_the_spec_formula(tmp_path, rng):
+    times = np.array([0.0, 0.3, 1.1, 2.0], np.float32)
+    triples = rng.normal(size=(4, 3, 4)).astype(np.float32)
+    vectors = rng.normal(size=(4, 3, 3)).astype(np.float32)
+    b = Builder()
+    node = b.node("n")
+    clip = b.animation()
+    b.channel(clip, node, "rotation", times, triples.reshape(-1, 4), "CUBICSPLINE")
+    b.channel(clip, node, "translation", times, vectors.reshape(-1, 3), "CUBICSPLINE")
+    read = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))
+    t = np.linspace(-0.5, 2.5, 301)
+    track = gltf.resample(read, times=t)["/n"]
+    tt = times.astype(np.float64)
+    q = _hermite_reference(tt, *(triples[:, i].astype(np.float64) for i in (1, 0, 2)), t)
+    q = xyzw_to_wxyz(q / np.linalg.norm(q, axis=1, keepdims=True))
+    assert rotation_angle_between(track.rotations, q).max() < 1e-12
+    assert (np.sum(track.rotations[1:] * track.rotations[:-1], axis=1) >= 0).all()
+    v = _hermite_reference(tt, *(vectors[:, i].astype(np.float64) for i in (1, 0, 2)), t)
+    np.testing.assert_allclose(track.translations, v, rtol=0, atol=1e-12)
+    # Reading gives the key values exactly; Animation.resample would not follow the tangents.
+    np.testing.assert_array_equal(read["/n"].translations, vectors[:, 1])
+
+
+def test_step_holds_each_key_until_the_next(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    b.channel(b.animation(), node, "translation", [0, 1, 2], np.array([[0, 0, 0], [5, 0, 0], [9, 0, 0]], np.float32),
+              "STEP")
+    clip = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))
+    track = gltf.resample(clip, times=[0, 0.5, 0.999, 1, 1.5, 2, 3])["/n"]
+    np.testing.assert_array_equal(track.translations[:, 0], [0, 0, 0, 5, 5, 9, 9])
+
+
+def test_resample_keeps_linear_slerp_equal_to_animation_resample():
+    clip = gltf.read(str(asset("gltf", "RiggedSimple.gltf")))
+    grid = clip.grid()
+    ours, plain = gltf.resample(clip, times=grid), clip.resample(times=grid)
+    for a, b in zip(ours, plain):
+        np.testing.assert_array_equal(a.rotations, b.rotations)
+        np.testing.assert_array_equal(a.translations, b.translations)
+
+
+# --- names and clips ---------------------------------------------------------------------------------
+
+
+def test_track_names_are_node_paths_unique_for_unnamed_and_repeated(tmp_path):
+    b = Builder()
+    root = b.node("Armature")
+    hips = b.node("Hips", root)
+    twin_a, twin_b = b.node("Bone", hips), b.node("Bone", hips)
+    unnamed = b.node(None, hips)
+    slash = b.node("a/b", root)
+    clip = b.animation()
+    for node in (hips, twin_a, twin_b, unnamed, slash):
+        b.channel(clip, node, "translation", [0, 1], np.zeros((2, 3), np.float32))
+    names = {t.name for t in gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))}
+    assert names == {"/Armature/Hips", "/Armature/Hips/Bone#2", "/Armature/Hips/Bone#3", "/Armature/Hips/#4",
+                     "/Armature/a_b"}
+
+
+def test_channels_with_different_times_become_separate_tracks(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    clip = b.animation()
+    b.channel(clip, node, "translation", [0, 1], np.zeros((2, 3), np.float32))
+    b.channel(clip, node, "rotation", [0, 2], np.array([[0, 0, 0, 1]] * 2, np.float32))
+    names = sorted(t.name for t in gltf.read(str(b.write_gltf(tmp_path / "a.gltf"))))
+    assert names == ["/n:rotation", "/n:translation"]
+
+
+def test_track_selection_uses_the_names():
+    clip = gltf.read(str(asset("gltf", "BoxAnimated.gltf")))
+    assert [t.name for t in clip.select(["/#0/*"])] == ["/#0/#1/#2"]
+
+
+def test_read_refuses_several_clips_and_lists_them():
+    path = str(asset("gltf", "InterpolationTest.glb"))
+    with pytest.raises(InvalidDataError) as info:
+        gltf.read(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: the file has 9 animations; choose one with `animations`")
+    assert "0 'Step Scale'" in message and "8 'Linear Translation'" in message
+
+
+def test_clips_by_name_or_index():
+    path = str(asset("gltf", "InterpolationTest.glb"))
+    by_name = gltf.read(path, animations=["CubicSpline Rotation"])
+    by_index = gltf.read(path, animations=["4"])
+    assert by_name.source["gltf"].clip_index == by_index.source["gltf"].clip_index == 4
+    assert [c.source["clip"] for c in gltf.read_clips(path, ["8", "Step Scale"])] == ["Linear Translation",
+                                                                                    "Step Scale"]
+    with pytest.raises(InvalidDataError, match="no animation 'Run' in the file"):
+        gltf.read_clips(path, ["Run"])
+
+
+def test_source_records_are_picklable():
+    clip = gltf.read(str(asset("gltf", "InterpolationTest.glb")), animations=["CubicSpline Rotation"])
+    copy = pickle.loads(pickle.dumps(clip))
+    assert copy.source["gltf"] == clip.source["gltf"]
+    resampled = gltf.resample(copy, times=np.linspace(0, 3, 7))
+    np.testing.assert_array_equal(resampled.tracks[0].rotations,
+                                  gltf.resample(clip, times=np.linspace(0, 3, 7)).tracks[0].rotations)
+
+
+def test_hierarchy_of_the_animated_nodes():
+    clip = gltf.read(str(asset("gltf", "RiggedSimple.gltf")))
+    joints = clip.source["hierarchy"].joints
+    assert [j.name for j in joints] == ["/#0", "/#0/#4", "/#0/#4/#2", "/#0/#4/#2/#3"]
+    assert [j.parent for j in joints] == [-1, 0, 1, 2]
+    assert [j.track for j in joints] == [None, None, "/#0/#4/#2", "/#0/#4/#2/#3"]
+
+
+def test_registry_routes_the_suffixes():
+    assert qio.format_module("x.gltf") is gltf and qio.format_module("x.GLB") is gltf
+
+
+# --- writing -----------------------------------------------------------------------------------------
+
+
+def _resampled_clips(path: Path) -> list[Animation]:
+    return [gltf.resample(c) for c in gltf.read_clips(str(path))]
+
+
+REWRITE_ASSETS = ["BoxAnimated.gltf", "InterpolationTest.glb", "InterpolationTest.from-glb.gltf", "RiggedSimple.gltf",
+                  "RiggedFigure.glb", "AnimatedMorphCube/AnimatedMorphCube.gltf"]
+
+
+@pytest.mark.parametrize("name", REWRITE_ASSETS)
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_rewritten_files_add_no_validator_issues(node_tools, tmp_path, name, suffix):
+    source = asset("gltf", *name.split("/"))
+    out = tmp_path / f"out{suffix}"
+    gltf.write(_resampled_clips(source), str(out))
+    before, after = validate(node_tools, source), validate(node_tools, out)
+    assert issue_codes(after) <= issue_codes(before)
+    assert after["numErrors"] <= before["numErrors"] and after["numWarnings"] <= before["numWarnings"]
+
+
+def _untouched_parts(tree: dict) -> dict:
+    """Everything but the binary data, with accessor numbers (renumbered by the repacking) left out."""
+    keep = json.loads(json.dumps(
+        {k: v for k, v in tree.items() if k not in ("animations", "accessors", "bufferViews", "buffers", "images")}))
+    for skin in keep.get("skins", []):
+        skin.pop("inverseBindMatrices", None)
+    for primitive in (p for m in keep.get("meshes", []) for p in m["primitives"]):
+        primitive["attributes"] = sorted(primitive["attributes"])
+        primitive.pop("indices", None)
+        primitive["targets"] = [sorted(t) for t in primitive.get("targets", [])]
+    return keep
+
+
+def _load_tree(path: Path) -> dict:
+    data = path.read_bytes()
+    if data[:4] == b"glTF":
+        length = struct.unpack_from("<I", data, 12)[0]
+        return json.loads(data[20:20 + length])
+    return json.loads(data)
+
+
+@pytest.mark.parametrize("name", ["RiggedSimple.gltf", "RiggedFigure.glb", "InterpolationTest.glb"])
+def test_rewrite_keeps_everything_the_resampling_did_not_change(tmp_path, name):
+    source = asset("gltf", name)
+    out = tmp_path / "out.glb"
+    gltf.write(_resampled_clips(source), str(out))
+    before, after = _load_tree(source), _load_tree(out)
+    assert _untouched_parts(after) == _untouched_parts(before)
+    doc_before, doc_after = gltf._document.load(str(source)), gltf._document.load(str(out))
+    for mesh_before, mesh_after in zip(before.get("meshes", []), after["meshes"]):
+        for prim_before, prim_after in zip(mesh_before["primitives"], mesh_after["primitives"]):
+            for key, index in prim_before["attributes"].items():
+                old, _ = gltf._accessors.read_accessor(doc_before, index, "")
+                new, _ = gltf._accessors.read_accessor(doc_after, prim_after["attributes"][key], "")
+                np.testing.assert_array_equal(old, new)
+    for skin_before, skin_after in zip(before.get("skins", []), after.get("skins", [])):
+        old, _ = gltf._accessors.read_accessor(doc_before, skin_before["inverseBindMatrices"], "")
+        new, _ = gltf._accessors.read_accessor(doc_after, skin_after["inverseBindMatrices"], "")
+        np.testing.assert_array_equal(old, new)
+
+
+def test_rewrite_keeps_other_clips_and_weight_channels(tmp_path):
+    source = asset("gltf", "InterpolationTest.glb")
+    chosen = [gltf.resample(c) for c in gltf.read_clips(str(source), ["Linear Rotation"])]
+    out = tmp_path / "out.gltf"
+    gltf.write(chosen, str(out))
+    before, after = gltf.read_clips(str(source)), gltf.read_clips(str(out))
+    for old, new in zip(before, after):
+        if old.source["clip"] == "Linear Rotation":
+            assert len(new.tracks[0]) == len(chosen[0].tracks[0]) != len(old.tracks[0])
+            continue
+        for a, b in zip(old, new):  # untouched clips: same keys, same interpolation
+            np.testing.assert_array_equal(a.times, b.times)
+            assert [c.interpolation for c in a.source["gltf"].channels] == \
+                [c.interpolation for c in b.source["gltf"].channels]
+    morph = asset("gltf", "AnimatedMorphCube", "AnimatedMorphCube.gltf")
+    gltf.write(gltf.read_clips(str(morph)), str(tmp_path / "morph.glb"))
+    tree_before, tree_after = _load_tree(morph), _load_tree(tmp_path / "morph.glb")
+    assert tree_after["animations"] == tree_before["animations"]
+
+
+def test_buffers_are_repacked_without_orphans(tmp_path):
+    source = asset("gltf", "RiggedFigure.glb")
+    out = tmp_path / "out.glb"
+    gltf.write(_resampled_clips(source), str(out))
+    tree = _load_tree(out)
+    views = sorted(tree["bufferViews"], key=lambda v: v["byteOffset"])
+    assert len(tree["buffers"]) == 1
+    end = 0
+    for view in views:
+        assert 0 <= view["byteOffset"] - end < 4  # only alignment padding between views
+        end = view["byteOffset"] + view["byteLength"]
+    assert tree["buffers"][0]["byteLength"] == end
+    referenced = {a["bufferView"] for a in tree["accessors"] if "bufferView" in a}
+    referenced |= {i["bufferView"] for i in tree.get("images", []) if "bufferView" in i}
+    assert referenced == set(range(len(tree["bufferViews"])))
+    used = {s[k] for a in tree["animations"] for s in a["samplers"] for k in ("input", "output")}
+    used |= {v for m in tree["meshes"] for p in m["primitives"] for v in p["attributes"].values()}
+    used |= {p["indices"] for m in tree["meshes"] for p in m["primitives"] if "indices" in p}
+    used |= {s["inverseBindMatrices"] for s in tree.get("skins", [])}
+    assert used == set(range(len(tree["accessors"])))
+    for sampler in (s for a in tree["animations"] for s in a["samplers"]):
+        accessor = tree["accessors"][sampler["input"]]
+        assert "min" in accessor and "max" in accessor
+        assert "byteStride" not in tree["bufferViews"][accessor["bufferView"]]
+
+
+def _png() -> bytes:
+    """A 1x1 grey PNG (built here so the test needs no image file)."""
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    header = struct.pack(">IIBBBBB", 1, 1, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\0\x80")) + \
+        chunk(b"IEND", b"")
+
+
+def test_data_uri_images_move_into_the_glb_chunk(node_tools, tmp_path):
+    b = _simple(tmp_path)
+    b.tree["images"] = [{"uri": "data:image/png;base64," + base64.b64encode(_png()).decode()}]
+    b.tree["textures"] = [{"source": 0}]
+    b.tree["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]
+    source = b.write_gltf(tmp_path / "in.gltf")
+    out = tmp_path / "out.glb"
+    gltf.write(_resampled_clips(source), str(out))
+    image = _load_tree(out)["images"][0]
+    assert "uri" not in image and image["mimeType"] == "image/png"
+    assert gltf._document.load(str(out)).glb_bin[_load_tree(out)["bufferViews"][image["bufferView"]]["byteOffset"]:][
+        :len(_png())] == _png()
+    assert "DATA_URI_GLB" not in {code for code, _ in issue_codes(validate(node_tools, out))}
+
+
+def test_glb_output_is_byte_deterministic(tmp_path):
+    source = asset("gltf", "RiggedSimple.gltf")
+    gltf.write(_resampled_clips(source), str(tmp_path / "a.glb"))
+    gltf.write(_resampled_clips(source), str(tmp_path / "b.glb"))
+    assert (tmp_path / "a.glb").read_bytes() == (tmp_path / "b.glb").read_bytes()
+
+
+@pytest.mark.parametrize("name", ["InterpolationTest.glb", "RiggedSimple.gltf", "BoxAnimated.gltf"])
+def test_three_js_reads_our_samples_back(node_tools, tmp_path, name):
+    clips = _resampled_clips(asset("gltf", name))
+    out = tmp_path / "out.glb"
+    gltf.write(clips, str(out))
+    written = gltf.read_clips(str(out))
+    times = {c.source["gltf"].clip_index: c.tracks[0].times for c in written if c.tracks}
+    report = three_sample(node_tools, out, times, tmp_path)
+    for three_clip in report["clips"]:
+        expected = next(c for c in clips if c.source["gltf"].clip_index == three_clip["index"])
+        by_node = {t.source["gltf"].node: t for t in expected}
+        for channel in three_clip["channels"]:
+            track = by_node[channel["node"]]
+            theirs = np.array(channel["values"])
+            if channel["path"] == "rotation":
+                theirs = xyzw_to_wxyz(theirs / np.linalg.norm(theirs, axis=1, keepdims=True))
+                assert rotation_angle_between(track.rotations, theirs).max() < 5e-7
+            else:
+                values = track.translations if channel["path"] == "translation" else track.scales
+                np.testing.assert_allclose(values, theirs, rtol=2e-7, atol=1e-7)
+
+
+def _created_animation() -> Animation:
+    angles = np.linspace(0, 3.0, 7)
+    rotations = np.stack([np.cos(angles / 2), np.zeros(7), np.sin(angles / 2), np.zeros(7)], axis=1)
+    rotations[3] *= -1  # a sign flip in the input: the file must still be sign-continuous
+    hips = Track("hips", np.arange(7.0), rotations=rotations, translations=np.outer(np.arange(7.0), [1, 0, 0]))
+    knee = Track("knee", np.arange(7.0), rotations=rotations[::-1].copy())
+    loose = Track("prop", [0.0, 6.0], scales=[[1, 1, 1], [2, 2, 2]])
+    hierarchy = Hierarchy((Joint("root", -1, (0, 1, 0)), Joint("hips", 0, (0, 0.5, 0), "hips"),
+                           Joint("knee", 1, (0, -0.4, 0), "knee")))
+    return Animation([hips, knee, loose], time_codes_per_second=24.0, source={"hierarchy": hierarchy})
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf"])
+def test_created_file_is_valid_and_reads_back(node_tools, tmp_path, suffix):
+    animation = _created_animation()
+    out = tmp_path / f"new{suffix}"
+    gltf.write(animation, str(out))
+    report = validate(node_tools, out)
+    assert report["numErrors"] == 0, report["messages"]
+    back = gltf.read(str(out))
+    assert sorted(t.name for t in back) == ["/prop", "/root/hips", "/root/hips/knee"]
+    hips = back["/root/hips"]
+    np.testing.assert_allclose(hips.times, np.arange(7.0) / 24.0, rtol=1e-7)  # seconds preserved
+    assert rotation_angle_between(hips.rotations, animation["hips"].rotations).max() < 2e-7
+    stored = hips.rotations * hips.rotation_norms[:, None]
+    assert np.abs(hips.rotation_norms - 1).max() < 1e-7
+    assert (np.sum(stored[1:] * stored[:-1], axis=1) >= 0).all()
+    tree = _load_tree(out)
+    assert tree["nodes"][0] == {"name": "root", "translation": [0.0, 1.0, 0.0], "children": [1]}
+
+
+def test_step_interpolation_option(tmp_path):
+    out = tmp_path / "step.gltf"
+    gltf.write(_created_animation(), str(out), interpolation="STEP")
+    assert {s["interpolation"] for s in _load_tree(out)["animations"][0]["samplers"]} == {"STEP"}
+    with pytest.raises(InvalidDataError, match="`interpolation`"):
+        gltf.write(_created_animation(), str(tmp_path / "x.gltf"), interpolation="CUBIC")
+
+
+def test_dumps_is_the_gltf_text(tmp_path):
+    animation = _created_animation()
+    gltf.write(animation, str(tmp_path / "a.gltf"))
+    assert gltf.dumps(animation) == (tmp_path / "a.gltf").read_bytes()
+
+
+def test_unresampled_clip_is_written_back_unchanged(tmp_path):
+    source = asset("gltf", "InterpolationTest.glb")
+    out = tmp_path / "same.glb"
+    gltf.write(gltf.read_clips(str(source)), str(out))
+    assert _load_tree(out)["animations"] == _load_tree(source)["animations"]
+
+
+# --- bad glTF ------------------------------------------------------------------------------------------
+
+
+def _simple(tmp_path: Path, **change) -> Builder:
+    b = Builder()
+    node = b.node("n")
+    b.channel(b.animation(), node, "translation", [0, 1, 2], np.zeros((3, 3), np.float32),
+              change.get("interpolation", "LINEAR"))
+    return b
+
+
+def _expect(path: Path, pattern: str) -> None:
+    with pytest.raises(InvalidDataError) as info:
+        gltf.read(str(path))
+    assert str(info.value).startswith(f"{path}: "), str(info.value)
+    assert pattern in str(info.value), str(info.value)
+
+
+def test_truncated_glb(tmp_path):
+    path = _simple(tmp_path).write_glb(tmp_path / "a.glb")
+    path.write_bytes(path.read_bytes()[:-10])
+    _expect(path, "GLB header: truncated: the header declares")
+
+
+def test_accessor_index_out_of_range(tmp_path):
+    b = _simple(tmp_path)
+    b.tree["animations"][0]["samplers"][0]["output"] = 99
+    _expect(b.write_gltf(tmp_path / "a.gltf"), "animations[0].samplers[0].output: accessors index 99 is out of range")
+
+
+def test_buffer_view_index_out_of_range(tmp_path):
+    b = _simple(tmp_path)
+    b.tree["accessors"][1]["bufferView"] = 7
+    _expect(b.write_gltf(tmp_path / "a.gltf"), "accessors[1]: bufferViews index 7 is out of range (the file has 2)")
+
+
+def test_byte_stride_overrun(tmp_path):
+    b = _simple(tmp_path)
+    b.tree["bufferViews"][1]["byteStride"] = 20
+    _expect(b.write_gltf(tmp_path / "a.gltf"), "accessors[1]: 3 elements of 12 bytes (byteStride 20) from byteOffset "
+                                               "0 need 52 bytes; bufferViews[1] has 36")
+
+
+def test_input_and_output_counts_disagree(tmp_path):
+    b = _simple(tmp_path)
+    b.tree["accessors"][1]["count"] = 2
+    _expect(b.write_gltf(tmp_path / "a.gltf"),
+            "animations[0].samplers[0].output: LINEAR output has 2 elements, expected the same as the input's 3")
+
+
+def test_cubic_spline_output_not_three_times_input(tmp_path):
+    b = _simple(tmp_path, interpolation="CUBICSPLINE")
+    _expect(b.write_gltf(tmp_path / "a.gltf"),
+            "animations[0].samplers[0].output: CUBICSPLINE output has 3 elements, expected 3 x the input's 3")
+
+
+def test_times_that_do_not_increase(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    b.channel(b.animation(), node, "translation", [0, 1, 1], np.zeros((3, 3), np.float32))
+    _expect(b.write_gltf(tmp_path / "a.gltf"), "animations[0].samplers[0].input: times must increase, got 1 after 1")
+
+
+def test_invalid_base64(tmp_path):
+    path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf")
+    tree = json.loads(path.read_text())
+    tree["buffers"][0]["uri"] = "data:application/octet-stream;base64,AAA*"
+    path.write_text(json.dumps(tree))
+    _expect(path, "buffers[0]: invalid base64 in the data URI")
+
+
+def test_missing_bin(tmp_path):
+    path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf", bin_name="a.bin")
+    (tmp_path / "a.bin").unlink()
+    _expect(path, "buffers[0]: cannot read 'a.bin': no such file beside the asset")
+
+
+def test_short_buffer(tmp_path):
+    path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf", bin_name="a.bin")
+    (tmp_path / "a.bin").write_bytes(b"\0" * 8)
+    _expect(path, "buffers[0]: byteLength is 48 but the data holds only 8 bytes")
+
+
+def test_not_a_glb(tmp_path):
+    path = tmp_path / "a.glb"
+    path.write_bytes(b"GLTF" + bytes(20))
+    _expect(path, "GLB header: expected the magic b'glTF'")
+
+
+def test_invalid_json(tmp_path):
+    path = tmp_path / "a.gltf"
+    path.write_text('{"asset": {"version": "2.0"},')
+    with pytest.raises(InvalidDataError, match="invalid JSON"):
+        gltf.read(str(path))
+
+
+def test_rotation_with_zero_norm_names_the_sampler(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    b.channel(b.animation(), node, "rotation", [0, 1], np.zeros((2, 4), np.float32))
+    _expect(b.write_gltf(tmp_path / "a.gltf"), 'track "/n", key 0: animations[0].samplers[0].output: Expected a nonzero quaternion')
+
+
+def test_changed_source_is_refused_at_write(tmp_path):
+    path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf")
+    clip = gltf.resample(gltf.read(str(path)), times=[0, 0.5, 1])
+    path.write_text(path.read_text() + " ")
+    with pytest.raises(OSError, match="changed since it was read"):
+        gltf.write(clip, str(tmp_path / "b.gltf"))
+
+
+def test_bad_input_is_not_base64_padding_tolerant():
+    with pytest.raises(InvalidDataError):
+        gltf._document.decode_data_uri("data:application/octet-stream;base64," + base64.b64encode(b"ab").decode()[:-1],
+                                       "x.gltf", "buffers[0]")
