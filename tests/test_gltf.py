@@ -266,7 +266,7 @@ def test_resample_keeps_linear_slerp_equal_to_animation_resample():
     clip = gltf.read(str(asset("gltf", "RiggedSimple.gltf")))
     grid = clip.grid()
     ours, plain = gltf.resample(clip, times=grid), clip.resample(times=grid)
-    for a, b in zip(ours, plain):
+    for a, b in zip(ours, plain, strict=True):
         np.testing.assert_array_equal(a.rotations, b.rotations)
         np.testing.assert_array_equal(a.translations, b.translations)
 
@@ -396,13 +396,13 @@ def test_rewrite_keeps_everything_the_resampling_did_not_change(tmp_path, name):
     before, after = _load_tree(source), _load_tree(out)
     assert _untouched_parts(after) == _untouched_parts(before)
     doc_before, doc_after = gltf._document.load(str(source)), gltf._document.load(str(out))
-    for mesh_before, mesh_after in zip(before.get("meshes", []), after["meshes"]):
-        for prim_before, prim_after in zip(mesh_before["primitives"], mesh_after["primitives"]):
+    for mesh_before, mesh_after in zip(before.get("meshes", []), after["meshes"], strict=True):
+        for prim_before, prim_after in zip(mesh_before["primitives"], mesh_after["primitives"], strict=True):
             for key, index in prim_before["attributes"].items():
                 old, _ = gltf._accessors.read_accessor(doc_before, index, "")
                 new, _ = gltf._accessors.read_accessor(doc_after, prim_after["attributes"][key], "")
                 np.testing.assert_array_equal(old, new)
-    for skin_before, skin_after in zip(before.get("skins", []), after.get("skins", [])):
+    for skin_before, skin_after in zip(before.get("skins", []), after.get("skins", []), strict=True):
         old, _ = gltf._accessors.read_accessor(doc_before, skin_before["inverseBindMatrices"], "")
         new, _ = gltf._accessors.read_accessor(doc_after, skin_after["inverseBindMatrices"], "")
         np.testing.assert_array_equal(old, new)
@@ -414,11 +414,11 @@ def test_rewrite_keeps_other_clips_and_weight_channels(tmp_path):
     out = tmp_path / "out.gltf"
     gltf.write(chosen, str(out))
     before, after = gltf.read_clips(str(source)), gltf.read_clips(str(out))
-    for old, new in zip(before, after):
+    for old, new in zip(before, after, strict=True):
         if old.source["clip"] == "Linear Rotation":
             assert len(new.tracks[0]) == len(chosen[0].tracks[0]) != len(old.tracks[0])
             continue
-        for a, b in zip(old, new):  # untouched clips: same keys, same interpolation
+        for a, b in zip(old, new, strict=True):  # untouched clips: same keys, same interpolation
             np.testing.assert_array_equal(a.times, b.times)
             assert [c.interpolation for c in a.source["gltf"].channels] == \
                 [c.interpolation for c in b.source["gltf"].channels]
@@ -660,7 +660,8 @@ def test_rotation_with_zero_norm_names_the_sampler(tmp_path):
     b = Builder()
     node = b.node("n")
     b.channel(b.animation(), node, "rotation", [0, 1], np.zeros((2, 4), np.float32))
-    _expect(b.write_gltf(tmp_path / "a.gltf"), 'track "/n", key 0: animations[0].samplers[0].output: Expected a nonzero quaternion')
+    _expect(b.write_gltf(tmp_path / "a.gltf"),
+            'track "/n", key 0: animations[0].samplers[0].output: Expected a nonzero quaternion')
 
 
 def test_changed_source_is_refused_at_write(tmp_path):

@@ -126,7 +126,7 @@ def _parse_glb(data: bytes, path: str) -> tuple[dict[str, Any], bytes | None]:
         raise fail(path, "GLB header", f"expected container version 2, got {version}")
     if length > len(data):
         raise fail(path, "GLB header", f"truncated: the header declares {length} bytes, the file has {len(data)}")
-    offset, chunks = _HEADER.size, []
+    offset, chunks = _HEADER.size, list[tuple[int, bytes]]()
     while offset < length:
         if offset + _CHUNK.size > length:
             raise fail(path, f"GLB chunk {len(chunks)}", f"truncated chunk header at byte {offset}")

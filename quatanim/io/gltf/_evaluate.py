@@ -45,13 +45,15 @@ def cubic_spline(channel: GltfChannel, lookup: interpolate.Lookup) -> Array:
 
 def _record_matches(track: Track, channel: GltfChannel) -> bool:
     """The record still describes this track's keys (not a resampled or edited copy)."""
-    return channel.times is track.times or (channel.times.shape == track.times.shape
-                                            and np.array_equal(channel.times, track.times))
+    times: Array = np.asarray(track.times)
+    return channel.times is track.times or (channel.times.shape == times.shape
+                                            and np.array_equal(channel.times, times))
 
 
 def _sample_channel(track: Track, attribute: str, channel: GltfChannel | None, grid: Array,
                     lookup: interpolate.Lookup, method: str, translation: str) -> Array:
     keys = getattr(track, attribute)
+    key_times: Array = np.asarray(track.times)
     interpolation = channel.interpolation if channel is not None else "LINEAR"
     if interpolation == "CUBICSPLINE" and channel is not None:
         out = cubic_spline(channel, lookup)
@@ -60,11 +62,10 @@ def _sample_channel(track: Track, attribute: str, channel: GltfChannel | None, g
         return out
     if attribute == "rotations":
         kernel = "step" if interpolation == "STEP" else method
-        return interpolate.sample_rotations(track.times, keys, grid, kernel, lookup=lookup)
-    mode = "linear" if interpolation == "STEP" else translation
+        return interpolate.sample_rotations(key_times, keys, grid, kernel, lookup=lookup)
     if interpolation == "STEP":
         return np.take(keys, lookup.segment, axis=0)
-    return interpolate.sample_translations(track.times, keys, grid, mode, lookup=lookup)
+    return interpolate.sample_translations(key_times, keys, grid, translation, lookup=lookup)
 
 
 def sample_track(track: Track, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
@@ -92,10 +93,10 @@ def sample_track(track: Track, times: ArrayLike, method: str = "slerp", extrapol
     if grid.ndim != 1 or grid.size == 0 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
         return track.sample(grid, method, extrapolate, translation)  # its validation reports the problem
     try:
-        lookup = interpolate.locate(track.times, grid, extrapolate)
+        lookup = interpolate.locate(np.asarray(track.times), grid, extrapolate)
     except interpolate.OutOfRangeError as exc:
         raise InvalidDataError(str(exc), Location(track=track.name)) from None
-    arrays = []
+    arrays: list[Array | None] = []
     for path in ("rotation", "translation", "scale"):
         attribute = CHANNELS[path][0]
         if getattr(track, attribute) is None:

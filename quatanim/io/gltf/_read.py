@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 from collections.abc import Sequence
 
 import numpy as np
@@ -213,7 +213,7 @@ def _channel(doc: Document, clip: int, index: int, channel: dict[str, Any]) -> t
         triples = values.reshape(times.size, 3, width)
         tangents = (triples[:, 0], triples[:, 2])
         values = triples[:, 1]
-    record = GltfChannel(path, index, sampler_index, interpolation, times, values, *tangents)
+    record = GltfChannel(path, index, cast(int, sampler_index), interpolation, times, values, *tangents)
     return node, record
 
 
@@ -244,7 +244,7 @@ def _tracks(doc: Document, clip: int, names: list[str]) -> list[Track]:
         groups = [channels] if shared else [[c] for c in channels]
         for group in groups:
             name = names[node] if shared else f"{names[node]}:{group[0].path}"
-            arrays = {CHANNELS[c.path][0]: c.values for c in group}
+            arrays: dict[str, Any] = {CHANNELS[c.path][0]: c.values for c in group}
             try:
                 track = Track(name, group[0].times, source={"gltf": GltfTrack(node, tuple(group))}, **arrays)
             except QuatanimError as exc:
@@ -267,7 +267,7 @@ def _rest_offset(node: dict[str, Any]) -> tuple[float, float, float]:
 
 def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: list[str]) -> Hierarchy:
     """The animated nodes and their ancestors, parent before child (for BVH and USD writers)."""
-    track_of = {}
+    track_of: dict[int, str] = {}
     for track in tracks:
         track_of.setdefault(track.source["gltf"].node, track.name)
     keep: set[int] = set()

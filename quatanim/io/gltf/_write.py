@@ -78,7 +78,7 @@ def _channel_values(track: Track, attribute: str) -> tuple[NDArray[np.float32], 
 
 
 def _new_sampler(packer: _Packer, animation: Animation, track: Track, attribute: str, interpolation: str) -> dict:
-    seconds = track.times / animation.time_codes_per_second
+    seconds = np.asarray(track.times) / animation.time_codes_per_second
     values, kind = _channel_values(track, attribute)
     return {"input": packer.times(seconds, track.name), "interpolation": interpolation,
             "output": packer.accessor(values, kind)}
@@ -129,7 +129,8 @@ def _drop(tree: dict[str, Any], key: str, refs: Sequence[tuple[str, ...]], dropp
     if not dropped:
         return
     items = tree[key]
-    remap, kept = {}, []
+    remap: dict[int, int] = {}
+    kept: list[Any] = []
     for index, item in enumerate(items):
         if index not in dropped:
             remap[index] = len(kept)
