@@ -676,3 +676,81 @@ def test_bad_input_is_not_base64_padding_tolerant():
     with pytest.raises(InvalidDataError):
         gltf._document.decode_data_uri("data:application/octet-stream;base64," + base64.b64encode(b"ab").decode()[:-1],
                                        "x.gltf", "buffers[0]")
+
+
+def test_meshopt_files_are_refused_rather_than_broken(tmp_path):
+    b = _simple(tmp_path)
+    b.tree["extensionsUsed"] = ["EXT_meshopt_compression"]
+    path = b.write_gltf(tmp_path / "a.gltf")
+    clip = gltf.resample(gltf.read(str(path)), times=[0, 1])
+    with pytest.raises(OSError, match="cannot rewrite a glTF that uses EXT_meshopt_compression"):
+        gltf.write(clip, str(tmp_path / "b.gltf"))
+
+
+def _float_accessor(tree: dict, blob: bytes, index: int) -> np.ndarray:
+    """A tightly packed float accessor, decoded here with plain numpy (independently of quatanim)."""
+    accessor = tree["accessors"][index]
+    view = tree["bufferViews"][accessor["bufferView"]]
+    width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[accessor["type"]]
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    return np.frombuffer(blob, "<f4", accessor["count"] * width, start).reshape(-1, width)
+
+
+def test_non_unit_keys_match_three_js_once_normalized(node_tools, tmp_path):
+    """AnimatedTriangle stores keys with |q| - 1 = 1.5e-4; three.js slerps them as stored, quatanim normalizes."""
+    tree = json.loads(asset("AnimatedTriangle.gltf").read_text())
+    blobs = [base64.b64decode(b["uri"].split(",", 1)[1]) for b in tree["buffers"]]
+    sampler = tree["animations"][0]["samplers"][0]
+    view_of = lambda i: tree["bufferViews"][tree["accessors"][i]["bufferView"]]["buffer"]  # noqa: E731
+    times = _float_accessor(tree, blobs[view_of(sampler["input"])], sampler["input"])[:, 0]
+    keys = _float_accessor(tree, blobs[view_of(sampler["output"])], sampler["output"]).astype(np.float64)
+    assert np.abs(np.linalg.norm(keys, axis=1) - 1).max() > 1e-4
+    b = Builder()
+    node = b.node("triangle")
+    b.channel(b.animation(), node, "rotation", times, (keys / np.linalg.norm(keys, axis=1, keepdims=True)).astype(
+        np.float32))
+    normalized = b.write_gltf(tmp_path / "normalized.gltf")
+    clip = gltf.read(str(asset("AnimatedTriangle.gltf")))
+    grid = dense_times(clip, 401)
+    report = three_sample(node_tools, normalized, {0: grid}, tmp_path)
+    theirs = np.array(report["clips"][0]["channels"][0]["values"])
+    theirs = xyzw_to_wxyz(theirs / np.linalg.norm(theirs, axis=1, keepdims=True))
+    assert rotation_angle_between(gltf.resample(clip, times=grid).tracks[0].rotations, theirs).max() < ROTATION_TOL
+
+
+def test_external_images_keep_pointing_at_their_file(tmp_path):
+    source_dir, out_dir = tmp_path / "src", tmp_path / "out"
+    source_dir.mkdir()
+    out_dir.mkdir()
+    b = _simple(tmp_path)
+    b.tree["images"] = [{"uri": "tex%20a.png"}]
+    (source_dir / "tex a.png").write_bytes(_png())
+    source = b.write_gltf(source_dir / "in.gltf", bin_name="in.bin")
+    gltf.write(_resampled_clips(source), str(out_dir / "out.gltf"))
+    tree = _load_tree(out_dir / "out.gltf")
+    assert tree["images"] == [{"uri": "../src/tex%20a.png"}]
+    assert tree["buffers"][0]["uri"].startswith("data:application/octet-stream;base64,")  # no file beside it
+
+
+def test_several_input_buffers_are_merged_into_one(tmp_path):
+    b = _simple(tmp_path)
+    tree = b.finish()
+    tree["buffers"][0]["uri"] = "in.bin"
+    (tmp_path / "in.bin").write_bytes(bytes(b.blob))
+    extra = np.arange(6, dtype=np.float32).reshape(2, 3)
+    tree["buffers"].append({"byteLength": extra.nbytes,
+                            "uri": "data:application/octet-stream;base64," + base64.b64encode(extra.tobytes()).decode()})
+    tree["bufferViews"].append({"buffer": 1, "byteLength": extra.nbytes})
+    tree["accessors"].append({"bufferView": len(tree["bufferViews"]) - 1, "componentType": 5126, "count": 2,
+                              "type": "VEC3", "min": [0, 1, 2], "max": [3, 4, 5]})
+    tree["meshes"] = [{"primitives": [{"attributes": {"POSITION": len(tree["accessors"]) - 1}, "mode": 0}]}]
+    tree["nodes"][0]["mesh"] = 0
+    source = tmp_path / "in.gltf"
+    source.write_text(json.dumps(tree))
+    out = tmp_path / "out.glb"
+    gltf.write(_resampled_clips(source), str(out))
+    after = _load_tree(out)
+    assert len(after["buffers"]) == 1 and {v["buffer"] for v in after["bufferViews"]} == {0}
+    doc = gltf._document.load(str(out))
+    positions, _ = gltf._accessors.read_accessor(doc, after["meshes"][0]["primitives"][0]["attributes"]["POSITION"], "")
+    np.testing.assert_array_equal(positions, extra)

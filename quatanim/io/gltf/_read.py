@@ -307,12 +307,38 @@ def _clips(doc: Document, animations: Sequence[str]) -> list[Animation]:
 
 
 def read_clips(path: str, animations: Sequence[str] = ()) -> list[Animation]:
-    """Every clip of `path`, or those named or numbered in `animations` (see the package docs)."""
+    """Every clip of `path`, or those that `animations` selects.
+
+    Parameters
+    ----------
+    path : str
+        A ``.gltf`` or ``.glb`` file (told apart by content).
+    animations : sequence of str, optional
+        Animation names, or decimal indices into the file's ``animations``, in the
+        order wanted. Empty: every clip, in file order.
+
+    Returns
+    -------
+    list of Animation
+        One per clip, ``time_codes_per_second = 1`` (key times in seconds), with
+        ``source["format"] = "gltf"``, ``source["clip"]`` (name, or index when unnamed),
+        ``source["gltf"]`` (:class:`GltfSource`), ``source["frames_per_second"] = 30``
+        and ``source["hierarchy"]``. A clip that animates only morph weights has no tracks.
+
+    Raises
+    ------
+    InvalidDataError
+        ``file: where: what``, e.g. ``a.gltf: animations[0].samplers[2].input: times must increase ...``.
+    """
     return _clips(load(path), animations)
 
 
 def read(path: str, animations: Sequence[str] = ()) -> Animation:
-    """One clip of `path`: the only one, or the one `animations` selects."""
+    """One clip of `path`: the only one, or the one `animations` selects.
+
+    As :func:`read_clips`, but a file with several clips and no selection (or a
+    selection of several) is refused, and the message lists the clips.
+    """
     doc = load(path)
     specs = doc.items("animations")
     if not specs:

@@ -31,6 +31,7 @@ from ._read import CHANNELS, GltfSource
 INTERPOLATION_OPTIONS = ("LINEAR", "STEP")
 _XYZW = [1, 2, 3, 0]
 _ALIGN = 4
+_UNREPACKABLE = {"EXT_meshopt_compression", "KHR_meshopt_compression"}
 
 
 class _Packer:
@@ -188,6 +189,11 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation:
                           Location(path=source.path))
     doc = load(source.path)
     tree = doc.tree
+    unsafe = sorted(set(tree.get("extensionsUsed") or ()) & _UNREPACKABLE)
+    if unsafe:
+        # Their bufferViews point into a second, compressed buffer: merging buffers would break them.
+        raise OutputError(f"cannot rewrite a glTF that uses {', '.join(unsafe)}; decompress it first",
+                          Location(path=source.path))
     animation_accessors = _referenced(tree, _ACCESSOR_REFS[4:6])
     views_before = _referenced(tree, _VIEW_REFS)
     packer = _Packer(tree)
