@@ -738,8 +738,8 @@ def test_several_input_buffers_are_merged_into_one(tmp_path):
     tree["buffers"][0]["uri"] = "in.bin"
     (tmp_path / "in.bin").write_bytes(bytes(b.blob))
     extra = np.arange(6, dtype=np.float32).reshape(2, 3)
-    tree["buffers"].append({"byteLength": extra.nbytes,
-                            "uri": "data:application/octet-stream;base64," + base64.b64encode(extra.tobytes()).decode()})
+    uri = "data:application/octet-stream;base64," + base64.b64encode(extra.tobytes()).decode()
+    tree["buffers"].append({"byteLength": extra.nbytes, "uri": uri})
     tree["bufferViews"].append({"buffer": 1, "byteLength": extra.nbytes})
     tree["accessors"].append({"bufferView": len(tree["bufferViews"]) - 1, "componentType": 5126, "count": 2,
                               "type": "VEC3", "min": [0, 1, 2], "max": [3, 4, 5]})
@@ -754,3 +754,44 @@ def test_several_input_buffers_are_merged_into_one(tmp_path):
     doc = gltf._document.load(str(out))
     positions, _ = gltf._accessors.read_accessor(doc, after["meshes"][0]["primitives"][0]["attributes"]["POSITION"], "")
     np.testing.assert_array_equal(positions, extra)
+
+
+def test_huge_implicit_accessor_is_refused_without_allocating(tmp_path):
+    b = _simple(tmp_path)
+    accessor = b.tree["accessors"][1]
+    del accessor["bufferView"]
+    accessor["count"] = 1 << 60
+    _expect(b.write_gltf(tmp_path / "a.gltf"), "accessors[1]: count 1152921504606846976 without a bufferView is more")
+
+
+def test_cli_reports_bad_gltf_in_one_line_and_writes_nothing(tmp_path):
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    path = _simple(tmp_path).write_gltf(tmp_path / "bad.gltf", bin_name="bad.bin")
+    (tmp_path / "bad.bin").unlink()
+    out = tmp_path / "out.glb"
+    result = CliRunner().invoke(main, ["resample", str(path), "-o", str(out)], catch_exceptions=False)
+    assert result.exit_code == 1
+    assert result.output == (f"quatanim: error: {path}: buffers[0]: cannot read 'bad.bin': no such file beside "
+                             "the asset\n")
+    assert not out.exists()
+
+
+def test_cli_converts_gltf_to_json_in_seconds(tmp_path):
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    out, source = tmp_path / "out.json", asset("gltf", "RiggedSimple.gltf")
+    result = CliRunner().invoke(main, ["resample", str(source), "-o", str(out)],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    document = json.loads(out.read_text())
+    assert document["time_codes_per_second"] == 1.0
+    times = np.array(document["tracks"][0]["times"])
+    np.testing.assert_allclose(np.diff(times), 1 / 30, rtol=1e-12)  # the glTF default rate
+    first_key = json.loads(source.read_text())["accessors"][
+        json.loads(source.read_text())["animations"][0]["samplers"][0]["input"]]["min"][0]
+    assert times[0] == float(np.float32(first_key))  # the float32 key, exactly: the grid starts on it

@@ -23,6 +23,8 @@ COMPONENT_TYPES: dict[int, np.dtype] = {
 TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _NORMALIZED_DIVISOR = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 _INDEX_TYPES = (5121, 5123, 5125)
+#: Components an accessor without a bufferView (all zeros, maybe sparse) may have.
+_MAX_IMPLICIT = 1 << 27
 
 
 def _int_field(spec: dict[str, Any], key: str, default: int | None, path: str, where: str) -> int:
@@ -81,6 +83,9 @@ def read_accessor(doc: Document, index: Any, where: str) -> tuple[NDArray[np.flo
                        width, place)
         values = np.array(raw, dtype=dtype)
     else:
+        if count * width > _MAX_IMPLICIT:  # zeros cost memory the file never paid for: bound them
+            raise fail(doc.path, place, f"count {count} without a bufferView is more than quatanim allocates "
+                                        f"({_MAX_IMPLICIT:,} components)")
         values = np.zeros((count, width), dtype=dtype)
     if "sparse" in spec:
         _apply_sparse(doc, spec["sparse"], values, dtype, width, f"{place}.sparse")
