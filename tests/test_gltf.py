@@ -795,3 +795,24 @@ def test_cli_converts_gltf_to_json_in_seconds(tmp_path):
     first_key = json.loads(source.read_text())["accessors"][
         json.loads(source.read_text())["animations"][0]["samplers"][0]["input"]]["min"][0]
     assert times[0] == float(np.float32(first_key))  # the float32 key, exactly: the grid starts on it
+
+
+def test_resample_clips_puts_each_clip_on_its_own_grid(tmp_path):
+    b = Builder()
+    arm, leg = b.node("arm"), b.node("leg")
+    b.channel(b.animation("early"), arm, "translation", [0.5, 1.0], np.zeros((2, 3), np.float32))
+    late = b.animation("late")
+    b.channel(late, arm, "translation", [2.0, 3.0], np.zeros((2, 3), np.float32))
+    b.channel(late, leg, "scale", [2.0, 2.5], np.ones((2, 3), np.float32))
+    path = b.write_gltf(tmp_path / "a.gltf")
+    early, late_clip = gltf.resample_clips(gltf.read_clips(str(path)), fps=10)
+    np.testing.assert_allclose(early["/arm"].times, np.arange(6) / 10 + 0.5)
+    np.testing.assert_allclose(late_clip["/leg"].times, np.arange(11) / 10 + 2.0)  # the clip's range, not the track's
+    only_leg = gltf.resample_clips(gltf.read_clips(str(path)), tracks=["/leg"], fps=10)
+    assert [len(c) for c in only_leg] == [0, 1]
+    gltf.write(only_leg, str(tmp_path / "out.gltf"))
+    back = gltf.read_clips(str(tmp_path / "out.gltf"))
+    np.testing.assert_array_equal(back[1]["/arm"].times, [2.0, 3.0])  # not selected: kept as authored
+    assert len(back[1]["/leg"]) == 11
+    with pytest.raises(InvalidDataError, match="no track matches '/hand' in any animation"):
+        gltf.resample_clips(gltf.read_clips(str(path)), tracks=["/hand"])

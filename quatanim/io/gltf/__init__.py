@@ -50,13 +50,13 @@ import os
 from collections.abc import Sequence
 
 from ...model import Animation
-from ._evaluate import cubic_spline, resample, sample_track
+from ._evaluate import cubic_spline, resample, resample_clips, sample_track
 from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, read, read_clips
 from ._write import INTERPOLATION_OPTIONS, encode
 
 __all__ = [
     "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "cubic_spline",
-    "dumps", "read", "read_clips", "resample", "sample_track", "write",
+    "dumps", "read", "read_clips", "resample", "resample_clips", "sample_track", "write",
 ]
 
 SUFFIXES = (".gltf", ".glb")

@@ -13,6 +13,8 @@ afterwards for rotations), so resampling a glTF clip exactly goes through here:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -123,3 +125,41 @@ def resample(animation: Animation, step: float | None = None, fps: float | None 
         return animation
     grid = animation.grid(step, fps, start, end) if times is None else times
     return animation.replace_tracks(sample_track(t, grid, method, extrapolate, translation) for t in animation)
+
+
+def resample_clips(clips: Sequence[Animation], tracks: Sequence[str] = (), step: float | None = None,
+                   fps: float | None = None, start: float | None = None, end: float | None = None,
+                   method: str = "slerp", extrapolate: str = "hold", translation: str = "linear") -> list[Animation]:
+    """Resample every clip on its own grid over its own key range (glTF -> glTF).
+
+    Parameters
+    ----------
+    clips : sequence of Animation
+        From :func:`read_clips`.
+    tracks : sequence of str, optional
+        Glob patterns: only matching tracks are resampled; the channels of the
+        others stay as authored when the clips are written back.
+    step, fps, start, end, method, extrapolate, translation
+        As for :func:`resample`, applied to each clip. The default range is the
+        clip's whole key range, even when `tracks` selects some of its tracks.
+        Clips with no (matching) tracks are returned without tracks.
+
+    Raises
+    ------
+    InvalidDataError
+        If `tracks` matches no track of any clip.
+    """
+    out = []
+    matched = False
+    for clip in clips:
+        chosen = clip.select(tracks) if tracks else clip
+        matched = matched or bool(chosen.tracks)
+        if not chosen.tracks:
+            out.append(chosen)
+            continue
+        # A glTF animation has one clock: its grid spans all its channels, selected or not.
+        grid = clip.grid(step, fps, start, end)
+        out.append(resample(chosen, method=method, extrapolate=extrapolate, translation=translation, times=grid))
+    if tracks and not matched:
+        raise InvalidDataError(f"no track matches {', '.join(map(repr, tracks))} in any animation")
+    return out
