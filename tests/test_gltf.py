@@ -816,3 +816,24 @@ def test_resample_clips_puts_each_clip_on_its_own_grid(tmp_path):
     assert len(back[1]["/leg"]) == 11
     with pytest.raises(InvalidDataError, match="no track matches '/hand' in any animation"):
         gltf.resample_clips(gltf.read_clips(str(path)), tracks=["/hand"])
+
+
+def test_gltf_names_survive_a_trip_through_json(tmp_path):
+    b = Builder()
+    root = b.node("Armature")
+    hips = b.node("Hips", root)
+    knee = b.node("Knee", hips)
+    clip = b.animation()
+    for node in (hips, knee):
+        b.channel(clip, node, "rotation", [0, 1], np.array([[0, 0, 0, 1], [0, 0.6, 0, 0.8]], np.float32))
+    read = gltf.resample(gltf.read(str(b.write_gltf(tmp_path / "a.gltf"))))
+    qio.save(read, tmp_path / "a.json")
+    from_json = qio.load(tmp_path / "a.json")
+    with_hierarchy = Animation(from_json.tracks, 1.0, source={"hierarchy": read.source["hierarchy"]})
+    gltf.write(with_hierarchy, str(tmp_path / "c.gltf"))
+    assert [t.name for t in gltf.read(str(tmp_path / "c.gltf"))] == ["/Armature/Hips", "/Armature/Hips/Knee"]
+    gltf.write(from_json, str(tmp_path / "flat.gltf"))  # no hierarchy in JSON: one root node per track
+    assert _load_tree(tmp_path / "flat.gltf")["nodes"] == [{"name": "Hips"}, {"name": "Knee"}]
+    unnamed = gltf.resample(gltf.read(str(asset("gltf", "RiggedSimple.gltf"))))
+    gltf.write(Animation(unnamed.tracks, 1.0), str(tmp_path / "unnamed.gltf"))
+    assert _load_tree(tmp_path / "unnamed.gltf")["nodes"] == [{}, {}]  # unnamed nodes stay unnamed

@@ -216,20 +216,21 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation:
 # --- creating --------------------------------------------------------------------------------------
 
 
-def _node_name(name: str) -> str:
-    if name.startswith("/"):  # a glTF node path read earlier: its last segment is the node's name
+def _named(name: str) -> dict[str, Any]:
+    """A new node named after a track or joint; a glTF node path read earlier gives its last segment."""
+    if name.startswith("/"):
         name = name.rsplit("/", 1)[-1].split(":", 1)[0]
         base, _, index = name.rpartition("#")
         if index.isdigit():
             name = base
-    return name
+    return {"name": name} if name else {}  # an unnamed node read earlier stays unnamed
 
 
 def _hierarchy_nodes(hierarchy: Any, nodes: list[dict[str, Any]], roots: list[int]) -> dict[str, int]:
     """One node per joint of `hierarchy` (if any), children under parents; returns track name -> node."""
     node_of: dict[str, int] = {}
     for joint in getattr(hierarchy, "joints", ()):
-        node: dict[str, Any] = {"name": _node_name(joint.name)}
+        node = _named(joint.name)
         if any(joint.offset):
             node["translation"] = [float(v) for v in joint.offset]
         nodes.append(node)
@@ -254,7 +255,7 @@ def _create(animations: Sequence[Animation], interpolation: str) -> tuple[Docume
                                 "samplers": []}
         for track in animation:
             if track.name not in node_of:
-                nodes.append({"name": _node_name(track.name)})
+                nodes.append(_named(track.name))
                 node_of[track.name] = len(nodes) - 1
                 roots.append(len(nodes) - 1)
             for path, (attribute, _) in CHANNELS.items():
