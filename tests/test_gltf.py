@@ -837,3 +837,25 @@ def test_gltf_names_survive_a_trip_through_json(tmp_path):
     unnamed = gltf.resample(gltf.read(str(asset("gltf", "RiggedSimple.gltf"))))
     gltf.write(Animation(unnamed.tracks, 1.0), str(tmp_path / "unnamed.gltf"))
     assert _load_tree(tmp_path / "unnamed.gltf")["nodes"] == [{}, {}]  # unnamed nodes stay unnamed
+
+
+def test_extensions_extras_and_unknown_properties_are_kept(tmp_path):
+    b = _simple(tmp_path)
+    tree = b.tree
+    tree["extensionsUsed"] = ["KHR_lights_punctual"]
+    tree["extensions"] = {"KHR_lights_punctual": {"lights": [{"type": "point", "intensity": 2}]}}
+    tree["extras"] = {"pipeline": {"shot": 42}}
+    tree["x_custom"] = [1, 2, 3]
+    tree["nodes"][0].update({"extensions": {"KHR_lights_punctual": {"light": 0}}, "extras": {"tag": "hero"},
+                             "rotation": [0, 0, 0, 1]})
+    tree["cameras"] = [{"type": "perspective", "perspective": {"yfov": 0.8, "znear": 0.01}}]
+    tree["animations"][0].update({"name": "take 1", "extras": {"take": 1}})
+    tree["animations"][0]["channels"][0]["extras"] = {"note": "kept"}
+    source = b.write_gltf(tmp_path / "in.gltf")
+    out = tmp_path / "out.gltf"
+    gltf.write(_resampled_clips(source), str(out))
+    before, after = _load_tree(source), _load_tree(out)
+    for key in ("extensionsUsed", "extensions", "extras", "x_custom", "nodes", "cameras", "scenes", "asset"):
+        assert after[key] == before[key], key
+    assert after["animations"][0]["extras"] == {"take": 1} and after["animations"][0]["name"] == "take 1"
+    assert after["animations"][0]["channels"][0]["extras"] == {"note": "kept"}

@@ -42,6 +42,9 @@ channels' samplers and accessors change (see :mod:`._write`). Any other animatio
 creates a file with one node per track, arranged as ``source["hierarchy"]`` says
 when it is present. Rotations are stored unit and sign-continuous; input accessors
 get ``min`` and ``max``; the output is deterministic, byte for byte.
+
+The document model is the JSON tree itself (orjson), not pygltflib, whose round
+trip drops properties it has no field for and adds default values.
 """
 
 from __future__ import annotations
