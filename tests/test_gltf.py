@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from conftest import rotation_angle_between, xyzw_to_wxyz
 from gltf_builder import Builder
 
@@ -491,21 +493,30 @@ def test_three_js_reads_our_samples_back(node_tools, tmp_path, name):
     clips = _resampled_clips(asset("gltf", name))
     out = tmp_path / "out.glb"
     gltf.write(clips, str(out))
-    written = gltf.read_clips(str(out))
-    times = {c.source["gltf"].clip_index: c.tracks[0].times for c in written if c.tracks}
-    report = three_sample(node_tools, out, times, tmp_path)
-    for three_clip in report["clips"]:
-        expected = next(c for c in clips if c.source["gltf"].clip_index == three_clip["index"])
-        by_node = {t.source["gltf"].node: t for t in expected}
-        for channel in three_clip["channels"]:
-            track = by_node[channel["node"]]
-            theirs = np.array(channel["values"])
-            if channel["path"] == "rotation":
-                theirs = xyzw_to_wxyz(theirs / np.linalg.norm(theirs, axis=1, keepdims=True))
-                assert rotation_angle_between(track.rotations, theirs).max() < 5e-7
-            else:
-                values = track.translations if channel["path"] == "translation" else track.scales
-                np.testing.assert_allclose(values, theirs, rtol=2e-7, atol=1e-7)
+    written = {c.source["gltf"].clip_index: c for c in gltf.read_clips(str(out))}
+    keys = {i: c.tracks[0].times for i, c in written.items() if c.tracks}
+    between = {i: (t[1:] + t[:-1]) / 2 for i, t in keys.items()}
+    at_keys = three_sample(node_tools, out, keys, tmp_path)["clips"]
+    at_midpoints = three_sample(node_tools, out, between, tmp_path)["clips"]
+    for clip in clips:  # at the written keys three.js gives quatanim's samples, to float32 rounding
+        three_clip = next(c for c in at_keys if c["index"] == clip.source["gltf"].clip_index)
+        assert_matches_three(clip, three_clip, clip.tracks[0].times, 3e-7, VECTOR_TOL)
+    for three_clip in at_midpoints:  # between them, both interpolate the written samplers alike
+        index = three_clip["index"]
+        assert_matches_three(written[index], three_clip, between[index], ROTATION_TOL, VECTOR_TOL)
+
+
+def test_rewritten_rotations_are_unit_and_sign_continuous(tmp_path):
+    out = tmp_path / "out.gltf"
+    gltf.write(_resampled_clips(asset("gltf", "RiggedFigure.glb")), str(out))
+    tree = _load_tree(out)
+    blob = base64.b64decode(tree["buffers"][0]["uri"].split(",", 1)[1])
+    rotations = [c["sampler"] for c in tree["animations"][0]["channels"] if c["target"]["path"] == "rotation"]
+    assert rotations
+    for sampler in rotations:
+        q = _float_accessor(tree, blob, tree["animations"][0]["samplers"][sampler]["output"]).astype(np.float64)
+        assert np.abs(np.linalg.norm(q, axis=1) - 1).max() < 2e-7
+        assert (np.sum(q[1:] * q[:-1], axis=1) >= 0).all()
 
 
 def _created_animation() -> Animation:
@@ -859,3 +870,43 @@ def test_extensions_extras_and_unknown_properties_are_kept(tmp_path):
         assert after[key] == before[key], key
     assert after["animations"][0]["extras"] == {"take": 1} and after["animations"][0]["name"] == "take 1"
     assert after["animations"][0]["channels"][0]["extras"] == {"note": "kept"}
+
+
+_INTEGER_KINDS = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_any_accessor_layout_decodes_per_the_spec(tmp_path, data):
+    """Random component type, normalization, stride padding and sparse substitution vs the spec's formulas."""
+    kind = data.draw(st.sampled_from([np.float32, *_INTEGER_KINDS]))
+    count = data.draw(st.integers(1, 40))
+    info = np.finfo(kind) if kind is np.float32 else np.iinfo(kind)
+    low, high = (-1e6, 1e6) if kind is np.float32 else (info.min, info.max)
+    raw = np.array(data.draw(st.lists(st.lists(st.floats(low, high, width=32) if kind is np.float32 else
+                                               st.integers(low, high), min_size=3, max_size=3),
+                                      min_size=count, max_size=count)), dtype=kind)
+    element = raw.itemsize * 3
+    stride = data.draw(st.sampled_from([None, element + (-element % 4) + 4 * data.draw(st.integers(0, 2))]))
+    b = Builder()
+    node = b.node("n")
+    clip = b.animation()
+    b.channel(clip, node, "scale", np.arange(count), raw, normalized=kind is not np.float32, stride=stride)
+    expected = raw.astype(np.float64)
+    if kind is not np.float32:
+        expected = np.maximum(expected / _INTEGER_KINDS[kind], -1.0)
+    if data.draw(st.booleans()):
+        rows = sorted(data.draw(st.sets(st.integers(0, count - 1), min_size=1)))
+        replacement = raw[::-1][: len(rows)].copy()
+        output = b.tree["accessors"][clip["samplers"][0]["output"]]
+        output["sparse"] = {"count": len(rows),
+                            "indices": {"bufferView": b.view(np.array(rows, np.uint32).tobytes()), "componentType": 5125},
+                            "values": {"bufferView": b.view(replacement.tobytes())}}
+        substituted = replacement.astype(np.float64)
+        if kind is not np.float32:
+            substituted = np.maximum(substituted / _INTEGER_KINDS[kind], -1.0)
+        expected[rows] = substituted
+    folder = Path(tmp_path) / f"case{data.draw(st.integers(0, 10**9))}"
+    folder.mkdir(exist_ok=True)
+    track = gltf.read(str(b.write_glb(folder / "a.glb")))["/n"]
+    np.testing.assert_array_equal(track.scales, expected)
