@@ -899,8 +899,8 @@ def test_any_accessor_layout_decodes_per_the_spec(tmp_path, data):
         rows = sorted(data.draw(st.sets(st.integers(0, count - 1), min_size=1)))
         replacement = raw[::-1][: len(rows)].copy()
         output = b.tree["accessors"][clip["samplers"][0]["output"]]
-        output["sparse"] = {"count": len(rows),
-                            "indices": {"bufferView": b.view(np.array(rows, np.uint32).tobytes()), "componentType": 5125},
+        indices = b.view(np.array(rows, np.uint32).tobytes())
+        output["sparse"] = {"count": len(rows), "indices": {"bufferView": indices, "componentType": 5125},
                             "values": {"bufferView": b.view(replacement.tobytes())}}
         substituted = replacement.astype(np.float64)
         if kind is not np.float32:
