@@ -537,7 +537,7 @@ def test_created_file_is_valid_and_reads_back(node_tools, tmp_path, suffix):
     out = tmp_path / f"new{suffix}"
     gltf.write(animation, str(out))
     report = validate(node_tools, out)
-    assert report["numErrors"] == 0, report["messages"]
+    assert report["numErrors"] == report["numWarnings"] == 0, report["messages"]
     back = gltf.read(str(out))
     assert sorted(t.name for t in back) == ["/prop", "/root/hips", "/root/hips/knee"]
     hips = back["/root/hips"]
@@ -910,3 +910,9 @@ def test_any_accessor_layout_decodes_per_the_spec(tmp_path, data):
     folder.mkdir(exist_ok=True)
     track = gltf.read(str(b.write_glb(folder / "a.glb")))["/n"]
     np.testing.assert_array_equal(track.scales, expected)
+
+
+def test_times_that_collide_in_float32_are_refused(tmp_path):
+    track = Track("t", [1000.0, 1000.00001], translations=np.zeros((2, 3)))
+    with pytest.raises(OSError, match='track "t": sample times collide when stored as float32 seconds'):
+        gltf.write(Animation([track], 1.0), str(tmp_path / "a.glb"))

@@ -62,8 +62,8 @@ class _Packer:
     def times(self, seconds: NDArray[np.float64], track: str) -> int:
         stored = seconds.astype(np.float32)
         if stored.size > 1 and not (np.diff(stored) > 0).all():
-            raise OutputError(f"track {track!r}: sample times collide when stored as float32 seconds; "
-                              "use a larger step", Location(track=track))
+            raise OutputError("sample times collide when stored as float32 seconds; use a larger step",
+                              Location(track=track))
         key = stored.tobytes()
         if key not in self._inputs:
             self._inputs[key] = self.accessor(stored.reshape(-1, 1), "SCALAR", bounds=True)
