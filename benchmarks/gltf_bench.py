@@ -84,14 +84,15 @@ def main() -> None:
             results["gltf"].append(timed(gltf_run))
     print(f"CPU: {cpu_model()}; Python {sys.version.split()[0]}; numpy {np.__version__}")
     print(f"{args.tracks} tracks x {args.keys} keys -> {samples:,} samples per run, median of {args.runs} interleaved")
-    medians = {}
+    medians, cpus = {}, {}
     for name, runs in results.items():
         wall = statistics.median(r[0] for r in runs)
         cpu = statistics.median(r[1] for r in runs)
-        medians[name] = wall
+        medians[name], cpus[name] = wall, cpu
         print(f"  {name:5} -> {name:5}: wall {wall * 1e3:8.1f} ms  cpu {cpu * 1e3:8.1f} ms  "
               f"{wall / samples * 1e9:7.1f} ns/sample")
-    print(f"  glTF time / JSON time: {medians['gltf'] / medians['json']:.3f} (below 1: glTF is faster)")
+    print(f"  glTF / JSON: wall {medians['gltf'] / medians['json']:.3f}, cpu {cpus['gltf'] / cpus['json']:.3f} "
+          "(below 1: glTF is faster)")
 
 
 if __name__ == "__main__":
