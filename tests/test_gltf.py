@@ -916,3 +916,25 @@ def test_times_that_collide_in_float32_are_refused(tmp_path):
     track = Track("t", [1000.0, 1000.00001], translations=np.zeros((2, 3)))
     with pytest.raises(OSError, match='track "t": sample times collide when stored as float32 seconds'):
         gltf.write(Animation([track], 1.0), str(tmp_path / "a.glb"))
+
+
+def test_non_finite_output_names_the_element(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    values = np.zeros((9, 3), np.float32)
+    values[6, 0] = np.inf  # an in-tangent of the last key
+    b.channel(b.animation(), node, "translation", [0, 1, 2], values, "CUBICSPLINE")
+    _expect(b.write_gltf(tmp_path / "a.gltf"), "animations[0].samplers[0].output: element 6 is not finite")
+
+
+def test_cubic_rotation_through_zero_is_reported_not_crashed(tmp_path):
+    b = Builder()
+    node = b.node("n")
+    # values (0,0,0,1) and (0,0,0,-1) with zero tangents: the cubic crosses zero half-way
+    triples = np.array([[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, -1], [0, 0, 0, 0]],
+                       np.float32)
+    b.channel(b.animation(), node, "rotation", [0, 1], triples, "CUBICSPLINE")
+    clip = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))
+    with pytest.raises(InvalidDataError, match=r'track "/n": the CUBICSPLINE rotation of samplers\[0\] passes '
+                                               r"through a zero quaternion at t = 0.5 s"):
+        gltf.resample(clip, times=[0, 0.25, 0.5, 1])

@@ -27,6 +27,10 @@ _INDEX_TYPES = (5121, 5123, 5125)
 _MAX_IMPLICIT = 1 << 27
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def _int_field(spec: dict[str, Any], key: str, default: int | None, path: str, where: str) -> int:
     value = spec.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
@@ -34,7 +38,7 @@ def _int_field(spec: dict[str, Any], key: str, default: int | None, path: str, w
     return value
 
 
-def _view_bytes(doc: Document, index: Any, where: str) -> tuple[memoryview, int | None]:
+def view_bytes(doc: Document, index: Any, where: str) -> tuple[memoryview, int | None]:
     """The bytes of ``bufferViews[index]`` (checked against its buffer) and its byteStride."""
     view = doc.item("bufferViews", index, where)
     place = f"bufferViews[{index}]"
@@ -51,7 +55,7 @@ def _view_bytes(doc: Document, index: Any, where: str) -> tuple[memoryview, int 
 
 def _strided(doc: Document, view_index: Any, byte_offset: int, count: int, dtype: np.dtype, width: int,
              where: str, allow_stride: bool = True) -> NDArray:
-    data, stride = _view_bytes(doc, view_index, where)
+    data, stride = view_bytes(doc, view_index, where)
     element = dtype.itemsize * width
     if stride is None or not allow_stride:
         stride = element
@@ -71,10 +75,10 @@ def read_accessor(doc: Document, index: Any, where: str) -> tuple[NDArray[np.flo
     spec = doc.item("accessors", index, where)
     place = f"accessors[{index}]"
     ctype = spec.get("componentType")
-    if ctype not in COMPONENT_TYPES:
+    if not _is_int(ctype) or ctype not in COMPONENT_TYPES:
         raise fail(doc.path, place, f"unknown componentType {ctype!r}")
     kind = spec.get("type")
-    if kind not in TYPE_SIZES:
+    if not isinstance(kind, str) or kind not in TYPE_SIZES:
         raise fail(doc.path, place, f"unknown type {kind!r}")
     width, dtype = TYPE_SIZES[kind], COMPONENT_TYPES[ctype]
     count = _int_field(spec, "count", None, doc.path, place)
@@ -105,7 +109,7 @@ def _apply_sparse(doc: Document, sparse: Any, values: NDArray, dtype: np.dtype, 
     count = _int_field(sparse, "count", None, doc.path, place)
     indices_spec, values_spec = sparse["indices"], sparse["values"]
     itype = indices_spec.get("componentType")
-    if itype not in _INDEX_TYPES:
+    if not _is_int(itype) or itype not in _INDEX_TYPES:
         raise fail(doc.path, f"{place}.indices", f"expected componentType 5121, 5123 or 5125, got {itype!r}")
     indices = _strided(doc, indices_spec.get("bufferView"),
                        _int_field(indices_spec, "byteOffset", 0, doc.path, f"{place}.indices"), count,

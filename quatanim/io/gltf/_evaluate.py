@@ -59,9 +59,16 @@ def _sample_channel(track: Track, attribute: str, channel: GltfChannel | None, g
     interpolation = channel.interpolation if channel is not None else "LINEAR"
     if interpolation == "CUBICSPLINE" and channel is not None:
         out = cubic_spline(channel, lookup)
+        bad = ~np.isfinite(out).all(axis=1)
         if attribute == "rotations":
-            out = quat.make_continuous(quat.normalize(out))
-        return out
+            out, norms = quat.scaled_unit(out)
+            bad |= ~(norms >= quat.MIN_NORM)
+        if bad.any():
+            at = float(grid[np.flatnonzero(bad)[0]])
+            what = "passes through a zero quaternion" if attribute == "rotations" else "is not finite"
+            raise InvalidDataError(f"the CUBICSPLINE {channel.path} of samplers[{channel.sampler}] {what} at "
+                                   f"t = {at:.9g} s", Location(track=track.name))
+        return quat.make_continuous(out) if attribute == "rotations" else out
     if attribute == "rotations":
         kernel = "step" if interpolation == "STEP" else method
         return interpolate.sample_rotations(key_times, keys, grid, kernel, lookup=lookup)

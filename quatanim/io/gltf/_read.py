@@ -166,7 +166,7 @@ def _sampler_data(doc: Document, clip: int, sampler_index: Any, where: str) -> t
     if not isinstance(sampler, dict):
         raise fail(doc.path, place, "expected an object")
     interpolation = sampler.get("interpolation", "LINEAR")
-    if interpolation not in INTERPOLATIONS:
+    if not isinstance(interpolation, str) or interpolation not in INTERPOLATIONS:
         raise fail(doc.path, place, f"unknown interpolation {interpolation!r}")
     times, spec = read_accessor(doc, sampler.get("input"), f"{place}.input")
     if spec.get("type") != "SCALAR" or spec.get("componentType") != 5126:
@@ -191,7 +191,7 @@ def _channel(doc: Document, clip: int, index: int, channel: dict[str, Any]) -> t
     if not isinstance(target, dict):
         raise fail(doc.path, where, "expected a target object")
     path = target.get("path")
-    if path not in CHANNELS or "node" not in target:
+    if not isinstance(path, str) or path not in CHANNELS or "node" not in target:
         return None  # weights, KHR_animation_pointer and the like: kept untouched by the writer
     node = target["node"]
     doc.item("nodes", node, f"{where}.target.node")
@@ -206,6 +206,9 @@ def _channel(doc: Document, clip: int, index: int, channel: dict[str, Any]) -> t
         expected = "3 x" if per_key == 3 else "the same as"
         raise fail(doc.path, place, f"{interpolation} output has {values.shape[0]} elements, expected {expected} "
                                     f"the input's {times.size}")
+    finite = np.isfinite(values).all(axis=1)
+    if not finite.all():
+        raise fail(doc.path, place, f"element {int(np.flatnonzero(~finite)[0])} is not finite")
     if path == "rotation":
         values = values[:, _WXYZ]
     tangents: tuple[NDArray | None, NDArray | None] = (None, None)
@@ -255,14 +258,23 @@ def _tracks(doc: Document, clip: int, names: list[str]) -> list[Track]:
     return tracks
 
 
-def _rest_offset(node: dict[str, Any]) -> tuple[float, float, float]:
+def _numbers(node: dict[str, Any], key: str, count: int, path: str, where: str) -> list[float]:
+    value = node[key]
+    if not isinstance(value, list) or len(value) != count or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise fail(path, f"{where}.{key}", f"expected {count} numbers")
+    return [float(v) for v in value]
+
+
+def _rest_offset(node: dict[str, Any], path: str, where: str) -> tuple[float, float, float]:
+    """The node's rest translation (its ``translation``, or the translation column of its ``matrix``)."""
     if "translation" in node:
-        x, y, z = (float(v) for v in node["translation"])
-        return (x, y, z)
-    if "matrix" in node:
-        m = node["matrix"]
-        return (float(m[12]), float(m[13]), float(m[14]))
-    return (0.0, 0.0, 0.0)
+        x, y, z = _numbers(node, "translation", 3, path, where)
+    elif "matrix" in node:
+        x, y, z = _numbers(node, "matrix", 16, path, where)[12:15]
+    else:
+        x = y = z = 0.0
+    return (x, y, z)
 
 
 def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: list[str]) -> Hierarchy:
@@ -279,7 +291,8 @@ def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: li
     position = {node: i for i, node in enumerate(order)}
     nodes = doc.items("nodes")
     return Hierarchy(tuple(
-        Joint(names[n], position.get(parents[n], -1), _rest_offset(nodes[n]), track_of.get(n)) for n in order
+        Joint(names[n], position.get(parents[n], -1), _rest_offset(nodes[n], doc.path, f"nodes[{n}]"), track_of.get(n))
+        for n in order
     ))
 
 

@@ -24,7 +24,8 @@ from ... import quat
 from ..._version import __version__
 from ...errors import InvalidDataError, Location, OutputError
 from ...model import Animation, Track
-from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, load
+from ._accessors import view_bytes
+from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, fail, load
 from ._evaluate import _record_matches
 from ._read import CHANNELS, GltfSource
 
@@ -125,10 +126,11 @@ def _referenced(tree: dict[str, Any], refs: Sequence[tuple[str, ...]]) -> set[in
     return {container[key] for container, key in _slots(tree, refs)}
 
 
-def _drop(tree: dict[str, Any], key: str, refs: Sequence[tuple[str, ...]], dropped: set[int]) -> None:
+def _drop(doc: Document, key: str, refs: Sequence[tuple[str, ...]], dropped: set[int]) -> None:
     """Remove ``tree[key][i]`` for i in `dropped` and renumber every reference to the rest."""
     if not dropped:
         return
+    tree = doc.tree
     items = tree[key]
     remap: dict[int, int] = {}
     kept: list[Any] = []
@@ -136,6 +138,10 @@ def _drop(tree: dict[str, Any], key: str, refs: Sequence[tuple[str, ...]], dropp
         if index not in dropped:
             remap[index] = len(kept)
             kept.append(item)
+    for container, slot in _slots(tree, refs):
+        if container[slot] not in remap:
+            raise fail(doc.path, key, f"a reference to {key} index {container[slot]} is out of range "
+                                      f"(the file has {len(items)})")
     tree[key] = kept
     for container, slot in _slots(tree, refs):
         container[slot] = remap[container[slot]]
@@ -206,10 +212,10 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation:
     for animation in animations:
         _replace_channels(tree, animation, packer, interpolation, new_node)
     still = _referenced(tree, _ACCESSOR_REFS)
-    _drop(tree, "accessors", _ACCESSOR_REFS, animation_accessors - still)
+    _drop(doc, "accessors", _ACCESSOR_REFS, animation_accessors - still)
     orphaned = views_before - _referenced(tree, _VIEW_REFS)
     packer.first_view -= len({v for v in orphaned if v < packer.first_view})
-    _drop(tree, "bufferViews", _VIEW_REFS, orphaned)
+    _drop(doc, "bufferViews", _VIEW_REFS, orphaned)
     return doc, packer
 
 
@@ -299,8 +305,7 @@ def _pack(doc: Document, packer: _Packer) -> bytes:
     parts, offset = [], 0
     for index, view in enumerate(views):
         if index < packer.first_view:
-            start = view.get("byteOffset", 0)
-            data = bytes(doc.buffer(view["buffer"], f"bufferViews[{index}]")[start:start + view["byteLength"]])
+            data = bytes(view_bytes(doc, index, f"bufferViews[{index}]")[0])
         else:
             data = packer.blobs[index - packer.first_view]
         padding = -offset % _ALIGN
