@@ -938,3 +938,52 @@ def test_cubic_rotation_through_zero_is_reported_not_crashed(tmp_path):
     with pytest.raises(InvalidDataError, match=r'track "/n": the CUBICSPLINE rotation of samplers\[0\] passes '
                                                r"through a zero quaternion at t = 0.5 s"):
         gltf.resample(clip, times=[0, 0.25, 0.5, 1])
+
+
+def _json_paths(node, prefix=()):
+    yield prefix
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for key, value in items:
+        yield from _json_paths(value, (*prefix, key))
+
+
+_ODD_VALUES = [None, -1, 0, 1, 2, 99, 1.5, "x", [], {}, [1], True, 10**20, "data:,"]
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_damaged_documents_fail_only_with_quatanim_errors(tmp_path, data):
+    """Any value anywhere replaced or removed: a clean error or a valid result, never a crash."""
+    from quatanim.errors import QuatanimError
+
+    b = Builder()
+    root = b.node("root", translation=[0, 1, 0])
+    child = b.node(None, root)
+    clip = b.animation("a")
+    b.channel(clip, child, "rotation", [0, 1], np.array([[0, 0, 0, 1], [0, 1, 0, 0]], np.float32))
+    b.channel(clip, root, "scale", [0, 1, 2], np.ones((9, 3), np.float32), "CUBICSPLINE")
+    tree = b.finish()
+    tree["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(b.blob)).decode()
+    paths = [p for p in _json_paths(tree) if p]
+    for _ in range(data.draw(st.integers(1, 3))):
+        path = data.draw(st.sampled_from(paths))
+        parent = tree
+        try:
+            for key in path[:-1]:
+                parent = parent[key]
+            if isinstance(parent, dict) and data.draw(st.booleans()):
+                parent.pop(path[-1], None)
+            else:
+                parent[path[-1]] = data.draw(st.sampled_from(_ODD_VALUES))
+        except (KeyError, IndexError, TypeError):
+            continue
+    folder = Path(tmp_path) / f"case{data.draw(st.integers(0, 10**9))}"
+    folder.mkdir(exist_ok=True)
+    source = folder / "a.gltf"
+    source.write_text(json.dumps(tree))
+    try:
+        clips = gltf.resample_clips(gltf.read_clips(str(source)), fps=4)
+        gltf.write(clips, str(folder / "out.glb"))
+    except QuatanimError:
+        return
+    assert gltf.read_clips(str(folder / "out.glb"))  # what was written reads back
