@@ -987,3 +987,17 @@ def test_damaged_documents_fail_only_with_quatanim_errors(tmp_path, data):
     except QuatanimError:
         return
     assert gltf.read_clips(str(folder / "out.glb"))  # what was written reads back
+
+
+def test_check_writable_refuses_before_any_work(tmp_path):
+    path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf")
+    clip = gltf.read(str(path))
+    gltf.check_writable(clip, str(tmp_path / "b.glb"))
+    other = _simple(tmp_path).write_gltf(tmp_path / "other.gltf")
+    with pytest.raises(OSError, match="cannot write clips from different files"):
+        gltf.check_writable([clip, gltf.read(str(other))], str(tmp_path / "b.glb"))
+    with pytest.raises(InvalidDataError, match="`interpolation`"):
+        gltf.check_writable(clip, str(tmp_path / "b.glb"), interpolation="cubic")
+    path.unlink()
+    with pytest.raises(OSError, match="the glTF file the animation was read from is gone"):
+        gltf.check_writable(clip, str(tmp_path / "b.glb"))

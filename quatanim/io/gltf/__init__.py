@@ -55,11 +55,11 @@ from collections.abc import Sequence
 from ...model import Animation
 from ._evaluate import cubic_spline, resample, resample_clips, sample_track
 from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, read, read_clips
-from ._write import INTERPOLATION_OPTIONS, encode
+from ._write import INTERPOLATION_OPTIONS, check, encode
 
 __all__ = [
-    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "cubic_spline",
-    "dumps", "read", "read_clips", "resample", "resample_clips", "sample_track", "write",
+    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "check_writable",
+    "cubic_spline", "dumps", "read", "read_clips", "resample", "resample_clips", "sample_track", "write",
 ]
 
 SUFFIXES = (".gltf", ".glb")
@@ -84,6 +84,19 @@ def write(animations: Animation | Sequence[Animation], path: str, interpolation:
     data = encode(_as_list(animations), binary, os.path.dirname(os.path.abspath(path)), interpolation)
     with open(path, "wb") as handle:
         handle.write(data)
+
+
+def check_writable(animations: Animation | Sequence[Animation], path: str, interpolation: str = "LINEAR") -> None:
+    """Refuse, before any work, what :func:`write` would refuse without reading the source asset.
+
+    Raises
+    ------
+    InvalidDataError
+        An unknown `interpolation`.
+    OutputError
+        No animation, clips of different files, or a source asset gone or changed since it was read.
+    """
+    check(_as_list(animations), interpolation)
 
 
 def dumps(animations: Animation | Sequence[Animation], interpolation: str = "LINEAR") -> bytes:

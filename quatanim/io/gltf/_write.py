@@ -185,7 +185,7 @@ def _replace_channels(tree: dict[str, Any], animation: Animation, packer: _Packe
         channel["sampler"] = remap[channel["sampler"]]
 
 
-def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation: str) -> tuple[Document, _Packer]:
+def _check_source(source: GltfSource) -> None:
     try:
         stat = os.stat(source.path)
     except OSError:
@@ -193,6 +193,21 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation:
     if (stat.st_size, stat.st_mtime_ns) != (source.size, source.mtime_ns):
         raise OutputError("the glTF file the animation was read from changed since it was read",
                           Location(path=source.path))
+
+
+def check(animations: Sequence[Animation], interpolation: str = "LINEAR") -> GltfSource | None:
+    """Refuse what cannot be written, before any work; return the source asset to rewrite, if any."""
+    if interpolation not in INTERPOLATION_OPTIONS:
+        raise InvalidDataError(f"Expected `interpolation` to be one of 'LINEAR', 'STEP', got {interpolation!r}.")
+    if not animations:
+        raise OutputError("nothing to write: no animation")
+    source = _source_of(animations)
+    if source is not None:
+        _check_source(source)
+    return source
+
+
+def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation: str) -> tuple[Document, _Packer]:
     doc = load(source.path)
     tree = doc.tree
     unsafe = sorted(set(tree.get("extensionsUsed") or ()) & _UNREPACKABLE)
@@ -326,11 +341,7 @@ def _buffer_spec(doc: Document, length: int) -> dict[str, Any]:
 
 def encode(animations: Sequence[Animation], binary: bool, out_dir: str, interpolation: str = "LINEAR") -> bytes:
     """The bytes of a .glb (`binary`) or .gltf file holding `animations`."""
-    if interpolation not in INTERPOLATION_OPTIONS:
-        raise InvalidDataError(f"Expected `interpolation` to be one of 'LINEAR', 'STEP', got {interpolation!r}.")
-    if not animations:
-        raise OutputError("nothing to write: no animation")
-    source = _source_of(animations)
+    source = check(animations, interpolation)
     doc, packer = _rewrite(source, animations, interpolation) if source else _create(animations, interpolation)
     _embed_images(doc, packer, binary, out_dir)
     blob = _pack(doc, packer)
