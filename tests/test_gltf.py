@@ -16,7 +16,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from conftest import rotation_angle_between, xyzw_to_wxyz
+try:  # the shared helpers move from conftest.py to helpers.py on the core branch
+    from helpers import rotation_angle_between, xyzw_to_wxyz
+except ImportError:
+    from conftest import rotation_angle_between, xyzw_to_wxyz
 from gltf_builder import Builder
 
 from quatanim import io as qio
