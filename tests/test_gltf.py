@@ -346,8 +346,9 @@ def test_hierarchy_of_the_animated_nodes():
     assert [j.track for j in joints] == [None, None, "/#0/#4/#2", "/#0/#4/#2/#3"]
 
 
-def test_registry_routes_the_suffixes():
-    assert qio.format_module("x.gltf") is gltf and qio.format_module("x.GLB") is gltf
+def test_registry_routes_the_suffixes(tmp_path):
+    for path in (_simple(tmp_path).write_gltf(tmp_path / "a.gltf"), _simple(tmp_path).write_glb(tmp_path / "B.GLB")):
+        assert qio.load(str(path)).source["format"] == "gltf"
 
 
 # --- writing -----------------------------------------------------------------------------------------
