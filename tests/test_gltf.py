@@ -1005,3 +1005,53 @@ def test_check_writable_refuses_before_any_work(tmp_path):
     path.unlink()
     with pytest.raises(OSError, match="the glTF file the animation was read from is gone"):
         gltf.check_writable(clip, str(tmp_path / "b.glb"))
+
+
+# --- the CLI with the glTF pipeline wiring (changes/h15-pipeline.patch) ------------------------------
+
+
+def _cli(*args: str):
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    return CliRunner().invoke(main, ["resample", *map(str, args)], catch_exceptions=False)
+
+
+@pytest.fixture
+def wired() -> None:
+    from quatanim import pipeline
+
+    if not hasattr(pipeline, "_resample_gltf_clips"):
+        pytest.skip("the pipeline's glTF wiring (changes/h15-pipeline.patch) is not merged yet")
+
+
+def test_cli_gltf_to_gltf_resamples_every_clip_on_its_own_grid(wired, tmp_path):
+    source = asset("gltf", "InterpolationTest.glb")
+    result = _cli(source, "-o", tmp_path / "out.glb")
+    assert result.exit_code == 0, result.output
+    for old, new in zip(gltf.read_clips(str(source)), gltf.read_clips(str(tmp_path / "out.glb")), strict=True):
+        first, last = old.tracks[0].times[0], old.tracks[0].times[-1]
+        expected = gltf.resample(old, times=old.grid())
+        np.testing.assert_allclose(new.tracks[0].times, np.float32(expected.tracks[0].times), rtol=0, atol=0)
+        assert new.tracks[0].times[0] == first and new.tracks[0].times[-1] <= last
+        assert {c.interpolation for c in new.tracks[0].source["gltf"].channels} == {"LINEAR"}
+
+
+def test_cli_cubic_spline_to_json_follows_the_spec_curve(wired, tmp_path):
+    source = asset("gltf", "InterpolationTest.glb")
+    out = tmp_path / "out.json"
+    result = _cli(source, "-o", out, "--animation", "CubicSpline Translation", "--fps", "60")
+    assert result.exit_code == 0, result.output
+    track = json.loads(out.read_text())["tracks"][0]
+    clip = gltf.read(str(source), ["CubicSpline Translation"])
+    exact = gltf.resample(clip, fps=60).tracks[0]
+    np.testing.assert_allclose(track["translations"], exact.translations, rtol=0, atol=1e-12)
+    assert np.abs(clip.resample(fps=60).tracks[0].translations - exact.translations).max() > 1e-3  # not the kernel
+
+
+def test_cli_step_method_writes_step_samplers(wired, tmp_path):
+    result = _cli(asset("gltf", "RiggedSimple.gltf"), "-o", tmp_path / "out.gltf", "--method", "step")
+    assert result.exit_code == 0, result.output
+    samplers = _load_tree(tmp_path / "out.gltf")["animations"][0]["samplers"]
+    assert {s["interpolation"] for s in samplers} == {"STEP"}
