@@ -1055,3 +1055,12 @@ def test_cli_step_method_writes_step_samplers(wired, tmp_path):
     assert result.exit_code == 0, result.output
     samplers = _load_tree(tmp_path / "out.gltf")["animations"][0]["samplers"]
     assert {s["interpolation"] for s in samplers} == {"STEP"}
+
+
+def test_negative_times_are_refused_for_gltf(tmp_path):
+    track = Track("t", [-24.0, 0.0, 24.0], translations=np.zeros((3, 3)))
+    with pytest.raises(OSError, match='track "t": glTF times must be at least 0 s, got -1 s'):
+        gltf.write(Animation([track], 24.0), str(tmp_path / "a.glb"))
+    shifted = Track("t", [-0.0, 24.0], translations=np.zeros((2, 3)))
+    gltf.write(Animation([shifted], 24.0), str(tmp_path / "b.glb"))
+    assert not np.signbit(gltf.read(str(tmp_path / "b.glb")).tracks[0].times[0])  # -0.0 is stored as 0

@@ -61,7 +61,10 @@ class _Packer:
         return len(accessors) - 1
 
     def times(self, seconds: NDArray[np.float64], track: str) -> int:
-        stored = seconds.astype(np.float32)
+        stored = seconds.astype(np.float32) + np.float32(0.0)  # -0.0 would count as negative
+        if stored[0] < 0:
+            raise OutputError(f"glTF times must be at least 0 s, got {float(stored[0]):.9g} s; resample from a start "
+                              "at or after 0", Location(track=track))
         if stored.size > 1 and not (np.diff(stored) > 0).all():
             raise OutputError("sample times collide when stored as float32 seconds; use a larger step",
                               Location(track=track))
