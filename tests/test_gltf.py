@@ -1064,3 +1064,32 @@ def test_negative_times_are_refused_for_gltf(tmp_path):
     shifted = Track("t", [-0.0, 24.0], translations=np.zeros((2, 3)))
     gltf.write(Animation([shifted], 24.0), str(tmp_path / "b.glb"))
     assert not np.signbit(gltf.read(str(tmp_path / "b.glb")).tracks[0].times[0])  # -0.0 is stored as 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_created_files_validate_and_three_js_agrees(node_tools, tmp_path, seed):
+    rng = np.random.default_rng(seed)
+    tracks = []
+    for index in range(int(rng.integers(1, 6))):
+        count = int(rng.integers(1, 30))
+        times = np.cumsum(rng.uniform(0.5, 3.0, count))
+        channels = {}
+        if rng.random() < 0.8:
+            q = rng.normal(size=(count, 4))
+            channels["rotations"] = q * rng.choice([-1, 1], size=(count, 1))
+        if rng.random() < 0.5 or not channels:
+            channels["translations"] = rng.normal(size=(count, 3)) * 10
+        if rng.random() < 0.3:
+            channels["scales"] = rng.uniform(0.1, 3, size=(count, 3))
+        tracks.append(Track(f"t{index}", times, **channels))
+    animation = Animation(tracks, time_codes_per_second=float(rng.choice([1.0, 24.0, 30.0])))
+    out = tmp_path / "random.glb"
+    gltf.write(animation, str(out))
+    report = validate(node_tools, out)
+    assert report["numErrors"] == report["numWarnings"] == 0, report["messages"]
+    back = gltf.read(str(out))
+    for ours, written in zip(animation, sorted(back, key=lambda t: int(t.name[2:])), strict=True):
+        np.testing.assert_allclose(written.times, ours.times / animation.time_codes_per_second, rtol=1e-7)
+    grid = dense_times(back, 211)
+    clip = three_sample(node_tools, out, {0: grid}, tmp_path)["clips"][0]
+    assert_matches_three(back, clip, grid, ROTATION_TOL, 1e-6)
