@@ -1093,3 +1093,28 @@ def test_random_created_files_validate_and_three_js_agrees(node_tools, tmp_path,
     grid = dense_times(back, 211)
     clip = three_sample(node_tools, out, {0: grid}, tmp_path)["clips"][0]
     assert_matches_three(back, clip, grid, ROTATION_TOL, 1e-6)
+
+
+def test_deep_and_cyclic_hierarchies(tmp_path):
+    b = Builder()
+    parent = b.node("n0")
+    for index in range(1, 20000):
+        parent = b.node(f"n{index}", parent)
+    b.channel(b.animation(), 999, "translation", [0, 1], np.zeros((2, 3), np.float32))
+    path = b.write_gltf(tmp_path / "deep.gltf")
+    assert gltf.read(str(path)).tracks[0].name.count("/") == 1000  # 20,000 nodes, only the animated ones named
+    tree = json.loads(path.read_text())
+    tree["animations"][0]["channels"][0]["target"]["node"] = 1000
+    path.write_text(json.dumps(tree))
+    _expect(path, "nodes[1000]: the node hierarchy is more than 1000 levels deep")
+    tree["nodes"][5]["children"] = [2]
+    tree["nodes"][1].pop("children")
+    path.write_text(json.dumps(tree))
+    _expect(path, "the node hierarchy has a cycle")
+
+
+def test_unicode_digits_are_not_clip_indices(tmp_path):
+    path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf")
+    with pytest.raises(InvalidDataError, match="no animation '²' in the file"):
+        gltf.read(str(path), ["²"])
+    assert gltf.read(str(path), ["0"]).source["clip"] == "0"

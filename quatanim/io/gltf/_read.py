@@ -91,44 +91,61 @@ def node_parents(doc: Document) -> list[int]:
             if parents[child] != -1 or child == index:
                 raise fail(doc.path, f"nodes[{index}].children", f"node {child} has more than one parent")
             parents[child] = index
+    acyclic: set[int] = set()  # nodes whose chain of parents is known to end at a root
     for start in range(len(nodes)):
-        seen, at = set(), start
-        while at != -1:
-            if at in seen:
+        chain: set[int] = set()
+        at = start
+        while at != -1 and at not in acyclic:
+            if at in chain:
                 raise fail(doc.path, f"nodes[{start}]", "the node hierarchy has a cycle")
-            seen.add(at)
+            chain.add(at)
             at = parents[at]
+        acyclic |= chain
     return parents
 
 
-def node_paths(doc: Document, parents: list[int]) -> list[str]:
-    """Track names: ``/Root/Child`` node paths, unique (see the package docs)."""
-    nodes = doc.items("nodes")
-    segments = []
-    for node in nodes:
-        name = node.get("name") if isinstance(node, dict) else None
-        segments.append(name.replace("/", "_") if isinstance(name, str) else "")
-    siblings: dict[tuple[int, str], int] = {}
-    for index, segment in enumerate(segments):
-        siblings[(parents[index], segment)] = siblings.get((parents[index], segment), 0) + 1
-    for index, segment in enumerate(segments):
-        if not segment or siblings[(parents[index], segment)] > 1:
-            segments[index] = f"{segment}#{index}"
-    paths: list[str | None] = [None] * len(nodes)
+#: Deeper node hierarchies are refused: every level repeats in the names below it.
+MAX_DEPTH = 1000
 
-    def path_of(index: int) -> str:
+
+class NodePaths:
+    """Track names: ``/Root/Child`` node paths, unique (see the package docs), made on demand.
+
+    Only the animated nodes and their ancestors are ever named, so a file with many
+    nodes costs memory in proportion to what is animated.
+    """
+
+    def __init__(self, doc: Document, parents: list[int]):
+        self.path, self.parents = doc.path, parents
+        segments = []
+        for node in doc.items("nodes"):
+            name = node.get("name") if isinstance(node, dict) else None
+            segments.append(name.replace("/", "_") if isinstance(name, str) else "")
+        siblings: dict[tuple[int, str], int] = {}
+        for index, segment in enumerate(segments):
+            siblings[(parents[index], segment)] = siblings.get((parents[index], segment), 0) + 1
+        self.segments = [segment if segment and siblings[(parents[index], segment)] == 1 else f"{segment}#{index}"
+                         for index, segment in enumerate(segments)]
+        self._paths: dict[int, str] = {}
+        self._depths: dict[int, int] = {}
+
+    def __getitem__(self, index: int) -> str:
         chain = []
         at = index
-        while at != -1 and paths[at] is None:
+        while at != -1 and at not in self._paths:
             chain.append(at)
-            at = parents[at]
-        prefix = "" if at == -1 else paths[at]
+            at = self.parents[at]
+        prefix, depth = ("", 0) if at == -1 else (self._paths[at], self._depths[at])
+        if depth + len(chain) > MAX_DEPTH:
+            raise fail(self.path, f"nodes[{index}]", f"the node hierarchy is more than {MAX_DEPTH} levels deep")
         for node in reversed(chain):
-            prefix = f"{prefix}/{segments[node]}"
-            paths[node] = prefix
-        return paths[index]  # type: ignore[return-value]
+            prefix, depth = f"{prefix}/{self.segments[node]}", depth + 1
+            self._paths[node], self._depths[node] = prefix, depth
+        return self._paths[index]
 
-    return [path_of(i) for i in range(len(nodes))]
+    def depth(self, index: int) -> int:
+        self[index]
+        return self._depths[index]
 
 
 # --- clips -------------------------------------------------------------------------------------
@@ -146,7 +163,7 @@ def select_clips(doc: Document, selectors: Sequence[str]) -> list[int]:
     for selector in selectors:
         text = str(selector)
         matches = [i for i, s in enumerate(specs) if isinstance(s, dict) and s.get("name") == text]
-        if not matches and text.isdigit() and int(text) < len(specs):
+        if not matches and text.isascii() and text.isdigit() and int(text) < len(specs):
             matches = [int(text)]
         if not matches:
             known = ", ".join(clip_label(i, s) for i, s in enumerate(specs)) or "none"
@@ -240,7 +257,7 @@ def _node_tracks(doc: Document, clip: int) -> dict[int, list[GltfChannel]]:
     return by_node
 
 
-def _tracks(doc: Document, clip: int, names: list[str]) -> list[Track]:
+def _tracks(doc: Document, clip: int, names: NodePaths) -> list[Track]:
     tracks = []
     for node, channels in sorted(_node_tracks(doc, clip).items()):
         shared = all(np.array_equal(c.times, channels[0].times) for c in channels)
@@ -277,7 +294,7 @@ def _rest_offset(node: dict[str, Any], path: str, where: str) -> tuple[float, fl
     return (x, y, z)
 
 
-def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: list[str]) -> Hierarchy:
+def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: NodePaths) -> Hierarchy:
     """The animated nodes and their ancestors, parent before child (for BVH and USD writers)."""
     track_of: dict[int, str] = {}
     for track in tracks:
@@ -287,7 +304,7 @@ def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: li
         while node != -1 and node not in keep:
             keep.add(node)
             node = parents[node]
-    order = sorted(keep, key=lambda n: names[n].count("/"))  # depth first: parents precede children
+    order = sorted(keep, key=names.depth)  # by depth, so parents precede children
     position = {node: i for i, node in enumerate(order)}
     nodes = doc.items("nodes")
     return Hierarchy(tuple(
@@ -300,7 +317,7 @@ def _clips(doc: Document, animations: Sequence[str]) -> list[Animation]:
     specs = doc.items("animations")
     indices = select_clips(doc, animations) if animations else list(range(len(specs)))
     parents = node_parents(doc)
-    names = node_paths(doc, parents)
+    names = NodePaths(doc, parents)
     stat = os.stat(doc.path)
     clips = []
     for index in indices:
