@@ -127,7 +127,7 @@ def _parse_glb(data: bytes, path: str) -> tuple[dict[str, Any], bytes | None]:
     if length > len(data):
         raise fail(path, "GLB header", f"truncated: the header declares {length} bytes, the file has {len(data)}")
     offset, chunks = _HEADER.size, list[tuple[int, bytes]]()
-    while offset < length:
+    while offset < length and len(chunks) < 2:  # JSON, then BIN; the spec has later chunks ignored
         if offset + _CHUNK.size > length:
             raise fail(path, f"GLB chunk {len(chunks)}", f"truncated chunk header at byte {offset}")
         size, kind = _CHUNK.unpack_from(data, offset)
