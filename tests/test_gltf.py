@@ -166,8 +166,11 @@ def test_default_grid_is_30_fps_from_the_first_key(tmp_path):
     clip = gltf.read(str(b.write_gltf(tmp_path / "a.gltf")))
     grid = clip.grid()
     start = float(np.float32(0.041666))
-    np.testing.assert_allclose(grid, start + np.arange(len(grid)) / 30.0, rtol=0, atol=1e-15)
-    assert grid[-1] <= 1.0 < grid[-1] + 1 / 30  # the off-grid last key is not sampled
+    np.testing.assert_allclose(grid[:-1], start + np.arange(len(grid) - 1) / 30.0, rtol=0, atol=1e-15)
+    assert grid[-1] == float(np.float32(1.0))  # the off-grid last key is kept as one last sample
+    assert grid[-2] < 1.0 < grid[-2] + 1 / 30
+    strict = clip.grid(keep_end=False)
+    np.testing.assert_array_equal(strict, grid[:-1])
 
 
 @pytest.mark.parametrize(("dtype", "divisor"), [(np.int8, 127.0), (np.int16, 32767.0)])
@@ -806,7 +809,8 @@ def test_cli_converts_gltf_to_json_in_seconds(tmp_path):
     document = json.loads(out.read_text())
     assert document["time_codes_per_second"] == 1.0
     times = np.array(document["tracks"][0]["times"])
-    np.testing.assert_allclose(np.diff(times), 1 / 30, rtol=1e-12)  # the glTF default rate
+    np.testing.assert_allclose(np.diff(times[:-1]), 1 / 30, rtol=1e-12)  # the glTF default rate
+    assert 0 < times[-1] - times[-2] <= 1 / 30  # and the last key's time, kept as the last sample
     first_key = json.loads(source.read_text())["accessors"][
         json.loads(source.read_text())["animations"][0]["samplers"][0]["input"]]["min"][0]
     assert times[0] == float(np.float32(first_key))  # the float32 key, exactly: the grid starts on it
