@@ -28,6 +28,7 @@ __all__ = ["FORMATS", "STDIO", "check_output", "format_module", "load", "save"]
 #: that JSON work never imports pxr.
 FORMATS: dict[str, str] = {
     ".json": "quatanim.io.jsonio",
+    ".bvh": "quatanim.io.bvh",
     ".usd": "quatanim.io.usdio",
     ".usda": "quatanim.io.usdio",
     ".usdc": "quatanim.io.usdio",

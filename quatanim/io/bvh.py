@@ -1,0 +1,827 @@
+"""BVH (Biovision Hierarchy) motion capture, read and written.
+
+::
+
+    HIERARCHY
+    ROOT Hips
+    {
+        OFFSET 0 0 0
+        CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+        JOINT Spine
+        {
+            OFFSET 0 9.9 -1.2
+            CHANNELS 3 Zrotation Yrotation Xrotation
+            End Site
+            {
+                OFFSET 0 11.6 -1.4
+            }
+        }
+    }
+    MOTION
+    Frames: 2
+    Frame Time: 0.033333
+    0 90 0 10 20 30 1 2 3
+    0 91 0 11 21 31 1 2 3
+
+Reading
+-------
+* Each ``ROOT``/``JOINT`` becomes one :class:`~quatanim.model.Track` named
+  after the joint (names must be unique). ``CHANNELS`` lists 3 rotations,
+  3 positions or all six, in any order.
+* The rotation is the product of the rotation channels in the order listed,
+  ``R = R_c1 · R_c2 · R_c3``, acting on column vectors (Biovision's, Blender's
+  and MotionBuilder's convention): the intrinsic sequence of those axes in
+  :mod:`quatanim.euler`, e.g. ``"ZYX"`` for ``Zrotation Yrotation Xrotation``.
+  Angles are in degrees. A joint without rotation channels has no rotations.
+* The translation is the joint's ``OFFSET``, except that an axis with a
+  position channel takes that channel's value instead (not the sum: some
+  exporters store absolute positions in 6-channel joints).
+* Frame ``k`` is at time code ``k``; ``time_codes_per_second`` is
+  ``1 / Frame Time``, read as exactly ``n`` when ``Frame Time`` is within
+  1e-4 (relative) of ``1/n`` for a whole number ``n`` (``0.016667`` is 60).
+* ``animation.source`` holds ``"format": "bvh"``, ``"frames_per_second"``,
+  ``"hierarchy"``, a :class:`~quatanim.model.Hierarchy` (parents, OFFSETs as
+  ``Joint.offset``, ``Joint.track`` = the joint's name) for the writers of
+  other formats, and ``"bvh"``, a :class:`BvhLayout`: the channel list and
+  End Sites of every joint and the Frame Time as written, so that BVH → BVH
+  keeps the file's layout.
+
+The MOTION numbers are parsed without Python work per value (see
+:func:`parse_numbers`).
+
+Writing
+-------
+BVH needs ``source["hierarchy"]`` and one uniform time grid shared by every
+track (resample first). Each joint's rotation channels are computed from its
+quaternions in the joint's own channel order and unwrapped
+(:func:`quatanim.euler.unwrap`) so that no channel jumps by 360°; with a
+:class:`BvhLayout` the first frame starts from the Euler triple nearest the
+angles the file was read with, so angles beyond ±180° come back as they
+were. Numbers are written with the shortest digits that round-trip exactly.
+``Frame Time`` is the grid step in seconds (the file's own text when the
+rate is unchanged).
+
+Without ``source["bvh"]`` (a skeleton from USD or glTF) the layout is:
+roots get ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``;
+other joints ``Zrotation Xrotation Yrotation``, with the three positions
+first when their translation moves away from their offset; and every leaf
+gets an ``End Site`` at its own offset (a last bone as long as the one before).
+
+A joint whose track moves in a way its channels cannot express (a
+translation away from the OFFSET without position channels, a rotation
+without rotation channels, or a scale other than 1) is refused rather than
+silently dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import orjson
+from numpy.typing import NDArray
+
+from ..errors import InvalidDataError, Location, OutputError
+from ..model import Animation, Hierarchy, Joint, Track
+
+__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "dumps", "loads", "parse_numbers", "read", "write"]
+
+SUFFIXES = (".bvh",)
+
+Vector = tuple[float, float, float]
+
+_AXES = "XYZ"
+_CHANNEL_NAMES = tuple(f"{axis}{kind}" for kind in ("position", "rotation") for axis in _AXES)
+#: Relative distance from 1/n within which a Frame Time means exactly n frames per second.
+FRAME_TIME_SNAP = 1e-4
+#: Motion blocks are parsed in pieces of about this many bytes: memory stays bounded, and the
+#: working arrays stay in the CPU cache (twice as fast as pieces of megabytes).
+CHUNK_BYTES = 1 << 18
+_DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+_DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
+_DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+# How far a written channel may drift from what the hierarchy can express (relative to the skeleton's size).
+_WRITE_TOLERANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class BvhJoint:
+    """One joint's layout in a BVH file (a plain, picklable record).
+
+    Attributes
+    ----------
+    name : str
+        The joint's name, also its track's name.
+    channels : tuple of str
+        Its CHANNELS in file order, such as ``("Zrotation", "Yrotation", "Xrotation")``.
+    end_sites : tuple of (float, float, float)
+        OFFSETs of its End Sites (written after its child joints).
+    reference_angles : tuple of float
+        Its rotation channels in the first frame read, in degrees (empty without
+        rotation channels): the writer starts its unwrapping from the Euler triple
+        nearest these, so angles beyond ±180° are written back as they were read.
+    """
+
+    name: str
+    channels: tuple[str, ...]
+    end_sites: tuple[Vector, ...] = ()
+    reference_angles: tuple[float, ...] = ()
+
+    @property
+    def rotation_order(self) -> str:
+        """The intrinsic sequence of the rotation channels, e.g. ``"ZYX"`` (empty without rotations)."""
+        return "".join(c[0] for c in self.channels if c.endswith("rotation"))
+
+
+@dataclass(frozen=True)
+class BvhLayout:
+    """What a BVH file says beyond the tracks, kept in ``Animation.source["bvh"]``.
+
+    Attributes
+    ----------
+    joints : tuple of BvhJoint
+        In the order of ``source["hierarchy"].joints`` (the file's order).
+    frame_time : float
+        The ``Frame Time`` as written, in seconds (``0.016667``, not 1/60).
+    """
+
+    joints: tuple[BvhJoint, ...]
+    frame_time: float
+
+
+# --------------------------------------------------------------------------- numbers
+
+_POW10_INT = 10 ** np.arange(19, dtype=np.int64)
+_POW10_FLOAT = 10.0 ** np.arange(23)
+# Up to 15 digits a decimal mantissa is below 2**53, so mantissa / 10**k is one
+# correctly rounded division: exactly float(text) (Clinger's fast path).
+_FAST_DIGITS = 15
+_NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_DIGIT, _DOT, _MINUS, _PLUS = 48, 46, 45, 43
+
+
+def _token_bounds(b: NDArray[np.uint8]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Starts and (exclusive) ends of the whitespace-separated tokens of `b`."""
+    blank = np.empty(b.size + 2, dtype=bool)
+    blank[0] = blank[-1] = True
+    np.less_equal(b, 32, out=blank[1:-1])
+    edges = np.flatnonzero(blank[1:] != blank[:-1])
+    return edges[0::2], edges[1::2]
+
+
+def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]):
+    """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
+
+    Works on whole arrays: digits are weighted by their power of ten within
+    their token and summed per token with one ``reduceat``.
+    """
+    digit = b - np.uint8(_DIGIT)
+    is_digit = digit < 10
+    before = np.zeros(b.size + 1, dtype=np.int32)  # before[i]: digits in b[:i]; a piece is < 2**31 bytes
+    np.cumsum(is_digit, out=before[1:])
+    first = before[starts]
+    count = before[ends] - first
+    # Power of ten of each digit: how many digits of its token follow it.
+    power = np.repeat(before[ends] - 1, count) - np.arange(before[-1], dtype=np.int32)
+    np.minimum(power, _POW10_INT.size - 1, out=power)  # only long (slow-path) tokens are clipped
+    weighted = _POW10_INT[power] * digit[is_digit]
+    has_digits = count > 0
+    mantissa = np.zeros(starts.size, dtype=np.int64)
+    if weighted.size:
+        mantissa[has_digits] = np.add.reduceat(weighted, first[has_digits])
+    is_dot = b == _DOT
+    dots_before = np.zeros(b.size + 1, dtype=np.int32)
+    np.cumsum(is_dot, out=dots_before[1:])
+    dots = dots_before[ends] - dots_before[starts]
+    fraction = np.zeros(starts.size, dtype=np.int32)
+    dotted = dots > 0
+    if dotted.any():
+        dot_at = np.flatnonzero(is_dot)[dots_before[starts[dotted]]]  # each token's first dot
+        fraction[dotted] = before[ends[dotted]] - before[dot_at + 1]
+    lead = b[starts]
+    negative = lead == _MINUS
+    signed = negative | (lead == _PLUS)
+    plain = (ends - starts == count + dots + signed) & (dots <= 1) & has_digits & (count <= _FAST_DIGITS)
+    values = mantissa / _POW10_FLOAT[np.minimum(fraction, _POW10_FLOAT.size - 1)]
+    np.negative(values, out=values, where=negative)
+    return values, plain
+
+
+def _slow_numbers(chunk: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
+                  plain: NDArray[np.bool_], values: NDArray[np.float64]) -> int | None:
+    """Fill in the tokens the fast path left (exponents, long mantissas); the index of a bad one, else None."""
+    for index in np.flatnonzero(~plain).tolist():
+        text = chunk[starts[index]:ends[index]]
+        if not _NUMBER.fullmatch(text):
+            return index
+        values[index] = float(text)
+    return None
+
+
+def parse_numbers(data: bytes) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """All whitespace-separated numbers of `data`, and where each starts.
+
+    Plain decimals are converted by array arithmetic, exactly as ``float`` would;
+    others (exponents, more than 15 digits) by ``float`` one by one. The text is
+    processed in pieces of about :data:`CHUNK_BYTES`, cut at line ends, so the
+    working memory stays a small multiple of one piece.
+
+    Parameters
+    ----------
+    data : bytes
+
+    Returns
+    -------
+    values : ndarray, shape (T,)
+    starts : ndarray, shape (T,)
+        Byte offset of each number in `data`.
+
+    Raises
+    ------
+    ValueError
+        With ``args[1]`` the byte offset of the first token that is not a
+        finite decimal number (``nan``, ``inf``, ``1_0`` and the like are refused).
+    """
+    all_values, all_starts = [], []
+    offset = 0
+    while offset < len(data):
+        stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
+        if stop <= 0:
+            stop = len(data)
+        chunk = data[offset:stop]
+        b = np.frombuffer(chunk, dtype=np.uint8)
+        starts, ends = _token_bounds(b)
+        values, plain = _fast_decimals(b, starts, ends)
+        if not plain.all():
+            bad = _slow_numbers(chunk, starts, ends, plain, values)
+            if bad is None and not np.isfinite(values).all():
+                bad = int(np.flatnonzero(~np.isfinite(values))[0])
+            if bad is not None:
+                text = chunk[starts[bad]:ends[bad]].decode("utf-8", "replace")
+                raise ValueError(text, offset + int(starts[bad]))
+        all_values.append(values)
+        all_starts.append(starts + offset)
+        offset = stop
+    if not all_values:
+        return np.empty(0), np.empty(0, dtype=np.intp)
+    return np.concatenate(all_values), np.concatenate(all_starts)
+
+
+# --------------------------------------------------------------------------- hierarchy
+
+
+@dataclass
+class _JointDraft:
+    name: str
+    parent: int
+    line: int
+    offset: Vector | None = None
+    channels: tuple[str, ...] | None = None
+    end_sites: tuple[Vector, ...] = ()
+
+
+class _HierarchyParser:
+    """Reads the HIERARCHY section token by token; errors name the line."""
+
+    def __init__(self, text: str, path: str):
+        self.path = path
+        # (token, line number, index of its line in self.lines, index within that line)
+        self.tokens: list[tuple[str, int, int, int]] = []
+        self.lines: list[list[str]] = []
+        for number, line in enumerate(text.splitlines(), 1):
+            words = line.split()
+            self.tokens.extend((word, number, len(self.lines), k) for k, word in enumerate(words))
+            self.lines.append(words)
+        self.position = 0
+        self.last_line = max(1, len(self.lines))
+
+    def error(self, message: str, line: int | None = None) -> InvalidDataError:
+        return InvalidDataError(message, Location(path=self.path, line=line))
+
+    def take(self, what: str) -> tuple[str, int]:
+        if self.position >= len(self.tokens):
+            raise self.error(f"the file ends inside HIERARCHY, where {what} should follow", self.last_line)
+        token, line, _, _ = self.tokens[self.position]
+        self.position += 1
+        return token, line
+
+    def expect(self, keyword: str) -> int:
+        token, line = self.take(repr(keyword))
+        if token != keyword:
+            raise self.error(f"expected {keyword!r}, got {token!r}", line)
+        return line
+
+    def name(self, keyword: str, line: int) -> str:
+        """The rest of the keyword's line (names may hold spaces), without a trailing ``{``."""
+        _, _, index, word = self.tokens[self.position - 1]
+        words = self.lines[index][word + 1:]
+        if words and words[-1] == "{":
+            words = words[:-1]
+        self.position += len(words)
+        if not words:
+            raise self.error(f"{keyword} without a name", line)
+        return " ".join(words)
+
+    def number(self, what: str) -> float:
+        token, line = self.take(what)
+        try:
+            value = float(token)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value) or not _NUMBER.fullmatch(token.encode()):
+            raise self.error(f"expected a number for {what}, got {token!r}", line)
+        return value
+
+    def offset(self) -> Vector:
+        return (self.number("OFFSET x"), self.number("OFFSET y"), self.number("OFFSET z"))
+
+    def channels(self) -> tuple[str, ...]:
+        token, line = self.take("the channel count")
+        if token not in ("3", "6"):
+            raise self.error(f"expected CHANNELS 3 or CHANNELS 6, got CHANNELS {token!r}", line)
+        names = []
+        for _ in range(int(token)):
+            name, where = self.take("a channel name")
+            canonical = name[:1].upper() + name[1:].lower()
+            if canonical not in _CHANNEL_NAMES:
+                raise self.error(f"unknown channel {name!r} (expected one of: {', '.join(_CHANNEL_NAMES)})", where)
+            if canonical in names:
+                raise self.error(f"channel {canonical} is listed twice", where)
+            names.append(canonical)
+        rotations = sum(n.endswith("rotation") for n in names)
+        if len(names) == 3 and rotations not in (0, 3):
+            raise self.error("expected 3 rotation channels or 3 position channels, got a mix of both", line)
+        return tuple(names)
+
+    def parse(self, complete: bool) -> list[_JointDraft]:  # noqa: C901 - one flat state machine reads best as one function
+        self.expect("HIERARCHY")
+        joints: list[_JointDraft] = []
+        seen: dict[str, int] = {}
+        stack: list[int] = []  # open blocks: a joint index, or -1 for an End Site
+        opened: list[int] = []  # the line of each open block
+        while self.position < len(self.tokens):
+            token, line = self.take("a keyword")
+            top = stack[-1] if stack else None
+            if token in ("ROOT", "JOINT"):
+                if (token == "ROOT") != (top is None) or top == -1:
+                    where = "at the top level" if top is None else ("in an End Site" if top == -1 else "in a joint")
+                    raise self.error(f"unexpected {token} {where}", line)
+                name = self.name(token, line)
+                if name in seen:
+                    raise self.error(f"joint name {name!r} repeats the one on line {seen[name]} "
+                                     "(track names must be unique)", line)
+                seen[name] = line
+                joints.append(_JointDraft(name, -1 if top is None else top, line))
+                self.expect("{")
+                stack.append(len(joints) - 1)
+                opened.append(line)
+            elif top is None:
+                if token == "}":
+                    raise self.error("unbalanced braces: this '}' closes no block", line)
+                raise self.error(f"expected ROOT, got {token!r}", line)
+            elif token == "End":
+                if top == -1:
+                    raise self.error("unexpected End Site inside an End Site", line)
+                self.expect("Site")
+                self.expect("{")
+                self.expect("OFFSET")
+                site = self.offset()
+                self.expect("}")
+                joints[top].end_sites += (site,)
+            elif token == "OFFSET":
+                if joints[top].offset is not None:
+                    raise self.error(f"joint {joints[top].name!r} has a second OFFSET", line)
+                joints[top].offset = self.offset()
+            elif token == "CHANNELS":
+                if joints[top].channels is not None:
+                    raise self.error(f"joint {joints[top].name!r} has a second CHANNELS", line)
+                joints[top].channels = self.channels()
+            elif token == "}":
+                joint = joints[top]
+                for part, value in (("OFFSET", joint.offset), ("CHANNELS", joint.channels)):
+                    if value is None:
+                        raise self.error(f"joint {joint.name!r} has no {part}", line)
+                stack.pop()
+                opened.pop()
+            elif token == "MOTION":
+                break
+            else:
+                raise self.error(f"unexpected {token!r} in joint {joints[top].name!r}", line)
+        if stack:
+            where = "at MOTION" if complete else "at the end of the file (is it truncated?)"
+            raise self.error(f"unbalanced braces: {len(stack)} block(s) still open {where}; the innermost "
+                             f"opened on line {opened[-1]}", self.last_line)
+        if not joints:
+            raise self.error("HIERARCHY has no ROOT", self.last_line)
+        return joints
+
+
+# --------------------------------------------------------------------------- reading
+
+_MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE)
+_FRAMES = re.compile(r"\s*Frames\s*:\s*(\S*)\s*")
+_FRAME_TIME = re.compile(r"\s*Frame\s+Time\s*:\s*(\S*)\s*")
+
+
+def frame_rate(frame_time: float) -> float:
+    """``1 / frame_time``, snapped to a whole number n when within :data:`FRAME_TIME_SNAP` of ``1/n``."""
+    rate = 1.0 / frame_time
+    whole = round(rate)
+    if whole >= 1 and abs(frame_time * whole - 1.0) <= FRAME_TIME_SNAP:
+        return float(whole)
+    return rate
+
+
+def _decode(data: bytes, path: str) -> str:
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise InvalidDataError("the file is not valid UTF-8 text", Location(path=path, line=line)) from None
+
+
+def _motion_header(data: bytes, start: int, line: int, path: str) -> tuple[int, float, int, int, int]:
+    """Parse the lines after MOTION: (frames, frame time, offset of the data, Frames line, Frame Time line)."""
+    found: list[tuple[str, int]] = []
+    position = start
+    while len(found) < 2:
+        if position >= len(data):
+            what = "Frames:" if not found else "Frame Time:"
+            raise InvalidDataError(f"the file ends before the {what} line of MOTION; is it truncated?",
+                                   Location(path=path, line=line))
+        stop = data.find(b"\n", position)
+        stop = len(data) if stop < 0 else stop + 1
+        text = _decode(data[position:stop], path).strip()
+        line += 1
+        position = stop
+        if text:
+            found.append((text, line))
+    (frames_text, frames_line), (time_text, time_line) = found
+    match = _FRAMES.fullmatch(frames_text)
+    if not match:
+        raise InvalidDataError(f"expected 'Frames: N' after MOTION, got {frames_text!r}",
+                               Location(path=path, line=frames_line))
+    if not match.group(1).isdigit() or int(match.group(1)) < 1:
+        raise InvalidDataError(f"expected Frames to be a whole number >= 1, got {match.group(1)!r}",
+                               Location(path=path, line=frames_line))
+    match_time = _FRAME_TIME.fullmatch(time_text)
+    if not match_time:
+        raise InvalidDataError(f"expected 'Frame Time: SECONDS' after Frames, got {time_text!r}",
+                               Location(path=path, line=time_line))
+    try:
+        frame_time = float(match_time.group(1))
+    except ValueError:
+        frame_time = math.nan
+    if not (math.isfinite(frame_time) and frame_time > 0) or not _NUMBER.fullmatch(match_time.group(1).encode()):
+        raise InvalidDataError(f"expected Frame Time to be a number of seconds > 0, got {match_time.group(1)!r}",
+                               Location(path=path, line=time_line))
+    return int(match.group(1)), frame_time, position, frames_line, time_line
+
+
+def _motion_values(block: bytes, frames: int, width: int, first_line: int, frames_line: int,
+                   path: str) -> NDArray[np.float64]:
+    """The MOTION numbers as a (frames, width) array, every line checked for its count."""
+    try:
+        values, starts = parse_numbers(block)
+    except ValueError as exc:
+        text, offset = exc.args
+        line_start = block.rfind(b"\n", 0, offset) + 1
+        line = first_line + block.count(b"\n", 0, offset)
+        raise InvalidDataError(f"expected a number, got {text!r}",
+                               Location(path=path, line=line, column=offset - line_start + 1)) from None
+    newlines = np.flatnonzero(np.frombuffer(block, dtype=np.uint8) == 10)
+    per_line = np.diff(np.searchsorted(starts, newlines), prepend=0, append=starts.size)
+    wrong = np.flatnonzero((per_line != width) & (per_line != 0))
+    if wrong.size:
+        index = int(wrong[0])
+        raise InvalidDataError(
+            f"a frame has {per_line[index]} values, expected {width} (one per channel in HIERARCHY)",
+            Location(path=path, line=first_line + index))
+    lines = int(np.count_nonzero(per_line))
+    if lines != frames:
+        raise InvalidDataError(f"Frames says {frames}, but {lines} frame line(s) follow",
+                               Location(path=path, line=frames_line))
+    return values.reshape(frames, width)
+
+
+def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
+    """One track per joint, the rotations of all joints with one channel order converted at once."""
+    from ..euler import from_euler
+
+    frames = motion.shape[0]
+    offsets = np.array([d.offset for d in drafts], dtype=np.float64)
+    translations = np.broadcast_to(offsets, (frames, len(drafts), 3)).copy()
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
+    column = 0
+    position_joint, position_axis, position_column = [], [], []
+    for index, draft in enumerate(drafts):
+        rotation_columns = []
+        for name in draft.channels or ():
+            if name.endswith("position"):
+                position_joint.append(index)
+                position_axis.append(_AXES.index(name[0]))
+                position_column.append(column)
+            else:
+                rotation_columns.append(column)
+            column += 1
+        if rotation_columns:
+            order = "".join(c[0] for c in draft.channels or () if c.endswith("rotation"))
+            joints, columns = by_order.setdefault(order, ([], []))
+            joints.append(index)
+            columns.append(rotation_columns)
+    translations[:, position_joint, position_axis] = motion[:, position_column]
+    rotations: dict[int, NDArray[np.float64]] = {}
+    for order, (joints, columns) in by_order.items():
+        quats = from_euler(motion[:, np.array(columns)], order, degrees=True)  # (frames, joints, 4)
+        rotations.update((joint, quats[:, k]) for k, joint in enumerate(joints))
+    times = np.arange(frames, dtype=np.float64)
+    return [Track(d.name, times, rotations.get(i), translations[:, i]) for i, d in enumerate(drafts)]
+
+
+def _layout(drafts: list[_JointDraft], motion: NDArray[np.float64], frame_time: float) -> BvhLayout:
+    joints, column = [], 0
+    for draft in drafts:
+        channels = draft.channels or ()
+        first = motion[0, column:column + len(channels)].tolist()
+        reference = tuple(v for v, c in zip(first, channels, strict=False) if c.endswith("rotation"))
+        joints.append(BvhJoint(draft.name, channels, draft.end_sites, reference))
+        column += len(channels)
+    return BvhLayout(tuple(joints), frame_time)
+
+
+def loads(data: bytes, path: str = "<string>") -> Animation:
+    """Parse the bytes of a BVH file (see the module docstring).
+
+    Raises
+    ------
+    InvalidDataError
+        Naming `path`, the line and what is wrong.
+    """
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    motion_at = _MOTION.search(data)
+    header = data[:motion_at.start()] if motion_at else data
+    drafts = _HierarchyParser(_decode(header, path), path).parse(complete=motion_at is not None)
+    if motion_at is None:
+        raise InvalidDataError("there is no MOTION section after HIERARCHY",
+                               Location(path=path, line=header.count(b"\n") + 1))
+    motion_line = header.count(b"\n") + 1
+    frames, frame_time, start, frames_line, time_line = _motion_header(data, motion_at.end() + 1, motion_line, path)
+    width = sum(len(d.channels or ()) for d in drafts)
+    motion = _motion_values(data[start:], frames, width, time_line + 1, frames_line, path)
+    tracks = _tracks(drafts, motion)
+    rate = frame_rate(frame_time)
+    hierarchy = Hierarchy(tuple(Joint(d.name, d.parent, d.offset or (0.0, 0.0, 0.0), d.name) for d in drafts))
+    source = {"format": "bvh", "frames_per_second": rate, "hierarchy": hierarchy,
+              "bvh": _layout(drafts, motion, frame_time)}
+    return Animation(tracks, rate, source=source)
+
+
+def read(path: str) -> Animation:
+    """Read a BVH file."""
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read()
+    except OSError as exc:
+        raise InvalidDataError(f"cannot read: {exc.strerror or exc}", Location(path=path)) from None
+    return loads(data, path)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _refuse(message: str, track: str | None = None) -> OutputError:
+    return OutputError(message, Location(track=track))
+
+
+def _default_layout(hierarchy: Hierarchy, tracks: dict[str, Track], frame_time: float) -> BvhLayout:
+    has_child = {j.parent for j in hierarchy.joints}
+    joints = []
+    for index, joint in enumerate(hierarchy.joints):
+        channels: tuple[str, ...]
+        if joint.parent < 0:
+            channels = _DEFAULT_ROOT_CHANNELS
+        else:
+            track = tracks.get(joint.track) if joint.track is not None else None
+            moves = track is not None and track.translations is not None and not np.allclose(
+                track.translations, joint.offset, rtol=0, atol=_WRITE_TOLERANCE * (1 + max(map(abs, joint.offset))))
+            channels = (_DEFAULT_POSITION_CHANNELS if moves else ()) + _DEFAULT_ROTATION_CHANNELS
+        end_sites: tuple[Vector, ...] = () if index in has_child else (joint.offset,)
+        joints.append(BvhJoint(joint.name, channels, end_sites))
+    return BvhLayout(tuple(joints), frame_time)
+
+
+def _writable_layout(animation: Animation, hierarchy: Hierarchy, tracks: dict[str, Track],
+                     frame_time: float) -> BvhLayout:
+    layout = animation.source.get("bvh")
+    if isinstance(layout, BvhLayout) and [j.name for j in layout.joints] == [j.name for j in hierarchy.joints]:
+        return layout
+    return _default_layout(hierarchy, tracks, frame_time)
+
+
+def _joint_tracks(animation: Animation, hierarchy: Hierarchy) -> dict[str, Track]:
+    tracks = {t.name: t for t in animation.tracks}
+    wanted = {j.track for j in hierarchy.joints if j.track is not None}
+    for joint in hierarchy.joints:
+        if joint.track is not None and joint.track not in tracks:
+            raise _refuse(f"joint {joint.name!r} is animated by a track that is not in the animation; "
+                          "BVH writes every joint of the hierarchy", joint.track)
+    for name in tracks:
+        if name not in wanted:
+            raise _refuse("the track animates no joint of the hierarchy, and BVH has nowhere to put it", name)
+    return tracks
+
+
+def _frame_grid(tracks: dict[str, Track]) -> NDArray[np.float64]:
+    """The key times every track shares, checked to be evenly spaced."""
+    if not tracks:
+        raise _refuse("no joint has a track: there is no motion to write")
+    first, *others = tracks.values()
+    times: NDArray[np.float64] = np.asarray(first.times)
+    for track in others:
+        if not np.array_equal(np.asarray(track.times), times):
+            raise _refuse(f"the track has other key times than {first.name!r}; BVH stores every joint on one "
+                          "frame grid: resample first (with a step or fps)", track.name)
+    if times.size > 2:
+        step = (times[-1] - times[0]) / (times.size - 1)
+        error = np.abs(np.diff(times) - step)
+        if error.max() > 1e-9 * step:
+            key = int(np.argmax(error)) + 1
+            raise _refuse(f"the key times are not evenly spaced (key {key} is {times[key] - times[key - 1]:.17g} "
+                          f"after the one before, the average step is {step:.17g}); BVH stores one frame per "
+                          "Frame Time: resample on a uniform grid first (with a step or fps)", first.name)
+    return times
+
+
+def _frame_time(animation: Animation, times: NDArray[np.float64]) -> float:
+    layout = animation.source.get("bvh")
+    tcps = animation.time_codes_per_second
+    step = (times[-1] - times[0]) / (times.size - 1) if times.size > 1 else 1.0
+    frame_time = step / tcps
+    if isinstance(layout, BvhLayout) and (
+        times.size == 1 or abs(frame_time * frame_rate(layout.frame_time) - 1.0) <= 1e-12
+    ):
+        return layout.frame_time  # unchanged rate: keep the file's own spelling (0.016667, not 1/60)
+    return frame_time
+
+
+def _rotation_columns(track: Track | None, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
+    """The joint's rotation channels (frames, 3), in degrees, unwrapped from its reference angles."""
+    from ..euler import to_euler, unwrap
+
+    order = joint.rotation_order
+    if track is None or track.rotations is None:
+        return np.zeros((frames, 3))
+    angles = to_euler(track.rotations, order, degrees=True, warn=False)
+    if len(joint.reference_angles) == 3:
+        anchored = unwrap(np.vstack([joint.reference_angles, angles]), order, degrees=True)
+        return _hold_through_gimbal_lock(anchored, track.rotations, order, anchored[0, 0])[1:]
+    return _hold_through_gimbal_lock(unwrap(angles, order, degrees=True), track.rotations, order, None)
+
+
+def _hold_through_gimbal_lock(angles: NDArray[np.float64], rotations: NDArray[np.float64], order: str,
+                              reference: float | None) -> NDArray[np.float64]:
+    """At gimbal lock keep the first angle where it was and let the third carry the turn.
+
+    There only a combination of the first and third angles is defined. Holding
+    the first is what mocap exporters do (iClone's eye joints sit at Y = -90°
+    with Z = 0 throughout), so BVH -> BVH writes such channels back as read.
+    `angles` (N, 3) in degrees may start with the reference row (then
+    `rotations` has one row less). A frame is changed only where the held
+    triple is the same rotation to 1e-12 radians.
+    """
+    from ..euler import from_euler
+    from ..quat import angle, conjugate, multiply
+
+    offset = angles.shape[0] - rotations.shape[0]
+    locked = np.abs(np.cos(np.radians(angles[offset:, 1]))) <= 1e-7
+    if not locked.any():
+        return angles
+    index = np.arange(locked.size)
+    free_before = np.maximum.accumulate(np.where(locked, -1, index))
+    first = angles[offset:, 0]
+    held = np.where(free_before >= 0, first[np.maximum(free_before, 0)],
+                    first[0] if reference is None else reference)
+    rows = np.flatnonzero(locked)
+    q = rotations[rows]
+    start = from_euler(np.column_stack([held[rows], angles[offset + rows, 1], np.zeros(rows.size)]), order,
+                       degrees=True)
+    rest = multiply(conjugate(start), q)  # a turn about the third axis only, where the lock is exact
+    axis = 1 + _AXES.index(order[2])
+    third = np.degrees(2 * np.arctan2(rest[:, axis], rest[:, 0]))
+    current = angles[offset + rows, 2]
+    third += 360.0 * np.round((current - third) / 360.0)
+    triple = np.column_stack([held[rows], angles[offset + rows, 1], third])
+    same = angle(from_euler(triple, order, degrees=True), q) <= 1e-12
+    out = angles.copy()
+    out[offset + rows[same]] = triple[same]
+    return out
+
+
+def _check_expressible(track: Track | None, joint: Joint, bvh_joint: BvhJoint, scale: float) -> None:
+    if track is None:
+        return
+    if track.scales is not None and np.abs(track.scales - 1.0).max() > _WRITE_TOLERANCE:
+        raise _refuse("BVH has no scale channels, and the track scales its joint", track.name)
+    positions = {c[0] for c in bvh_joint.channels if c.endswith("position")}
+    fixed = [_AXES.index(a) for a in _AXES if a not in positions]
+    if track.translations is not None and fixed:
+        drift = np.abs(track.translations[:, fixed] - np.asarray(joint.offset)[fixed]).max()
+        if drift > _WRITE_TOLERANCE * scale:
+            raise _refuse(f"the track moves joint {joint.name!r} {drift:.6g} away from its OFFSET on an axis "
+                          "without a position channel", track.name)
+    if not bvh_joint.rotation_order and track.rotations is not None:
+        turned = np.linalg.norm(track.rotations[:, 1:], axis=1).max()  # sin of half the angle
+        if turned > _WRITE_TOLERANCE:
+            raise _refuse(f"the track rotates joint {joint.name!r}, which has no rotation channels", track.name)
+
+
+def _motion(hierarchy: Hierarchy, layout: BvhLayout, tracks: dict[str, Track], frames: int) -> NDArray[np.float64]:
+    scale = 1.0 + max((abs(c) for j in hierarchy.joints for c in j.offset), default=0.0)
+    columns = []
+    for joint, bvh_joint in zip(hierarchy.joints, layout.joints, strict=True):
+        track = tracks.get(joint.track) if joint.track is not None else None
+        _check_expressible(track, joint, bvh_joint, scale)
+        rotation = iter(_rotation_columns(track, bvh_joint, frames).T) if bvh_joint.rotation_order else iter(())
+        for name in bvh_joint.channels:
+            if name.endswith("rotation"):
+                columns.append(next(rotation))
+            elif track is None or track.translations is None:
+                columns.append(np.full(frames, joint.offset[_AXES.index(name[0])]))
+            else:
+                columns.append(track.translations[:, _AXES.index(name[0])])
+    return np.column_stack(columns) if columns else np.empty((frames, 0))
+
+
+def _number(value: float) -> str:
+    return orjson.dumps(float(value)).decode()
+
+
+def _header_lines(hierarchy: Hierarchy, layout: BvhLayout) -> Iterator[str]:
+    children: dict[int, list[int]] = {}
+    for index, joint in enumerate(hierarchy.joints):
+        children.setdefault(joint.parent, []).append(index)
+    yield "HIERARCHY"
+    # Depth-first with an explicit stack: a deep chain must not hit Python's recursion limit.
+    stack: list[tuple[Any, int]] = [(index, 0) for index in reversed(children.get(-1, []))]
+    while stack:
+        item, depth = stack.pop()
+        pad = "\t" * depth
+        if isinstance(item, str):
+            yield pad + item
+            continue
+        joint, bvh_joint = hierarchy.joints[item], layout.joints[item]
+        if "\n" in joint.name or "\r" in joint.name or "{" in joint.name or "}" in joint.name:
+            raise _refuse(f"joint name {joint.name!r} cannot be written in BVH (line breaks or braces)")
+        yield f"{pad}{'ROOT' if joint.parent < 0 else 'JOINT'} {joint.name}"
+        yield pad + "{"
+        yield f"{pad}\tOFFSET {' '.join(map(_number, joint.offset))}"
+        yield f"{pad}\tCHANNELS {len(bvh_joint.channels)} {' '.join(bvh_joint.channels)}"
+        later: list[tuple[Any, int]] = [(pad + "}", 0)]
+        for site in reversed(bvh_joint.end_sites):
+            later.append((f"{pad}\t}}", 0))
+            later.append((f"{pad}\t\tOFFSET {' '.join(map(_number, site))}", 0))
+            later.append((f"{pad}\t{{", 0))
+            later.append((f"{pad}\tEnd Site", 0))
+        later.extend((child, depth + 1) for child in reversed(children.get(item, [])))
+        stack.extend(later)
+
+
+def _motion_text(values: NDArray[np.float64]) -> bytes:
+    # orjson writes every float with its shortest round-trip digits, in C; rows become lines.
+    text = orjson.dumps(np.ascontiguousarray(values), option=orjson.OPT_SERIALIZE_NUMPY)
+    return text[2:-2].replace(b"],[", b"\n").replace(b",", b" ") + b"\n"
+
+
+def dumps(animation: Animation) -> bytes:
+    """The BVH file for `animation` (see the module docstring), as bytes.
+
+    Raises
+    ------
+    OutputError
+        If the animation has no hierarchy, its tracks are not on one uniform
+        grid, or they move in ways the BVH channels cannot express.
+    """
+    hierarchy = animation.source.get("hierarchy")
+    if not isinstance(hierarchy, Hierarchy):
+        raise _refuse("BVH needs a joint hierarchy, and this animation has none (read it from a BVH, a USD "
+                      "skeleton or glTF nodes to keep one)")
+    tracks = _joint_tracks(animation, hierarchy)
+    times = _frame_grid(tracks)
+    frame_time = _frame_time(animation, times)
+    layout = _writable_layout(animation, hierarchy, tracks, frame_time)
+    values = _motion(hierarchy, layout, tracks, times.size)
+    header = "\n".join(_header_lines(hierarchy, layout))
+    motion = f"\nMOTION\nFrames: {times.size}\nFrame Time: {_number(frame_time)}\n".encode()
+    return header.encode() + motion + (_motion_text(values) if values.shape[1] else b"\n" * times.size)
+
+
+def write(animation: Animation, path: str) -> None:
+    """Write a BVH file at `path` (see :func:`dumps`)."""
+    data = dumps(animation)
+    with open(path, "wb") as handle:
+        handle.write(data)

@@ -1,0 +1,570 @@
+"""BVH in and out, against forward kinematics computed independently with scipy.
+
+The reference side never touches quatanim.io.bvh: `naive_bvh` below parses a
+file token by token in plain Python, and `scipy_fk` turns its channel values
+into global joint positions with scipy's Rotation (uppercase = intrinsic, the
+BVH convention R = R_c1 R_c2 R_c3).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from quatanim import io
+from quatanim.cli import main
+from quatanim.errors import InvalidDataError, OutputError
+from quatanim.io import bvh, jsonio
+from quatanim.model import Animation, Hierarchy, Joint, Track
+
+from conftest import DATA, ROOT
+
+ASSETS = Path(os.environ.get("QUATANIM_TEST_ASSETS", ROOT.parent / "shared" / "assets"))
+SHARED_CLIPS = ["cmu_002_01.bvh", "cmu_002_02.bvh", "cmu_003_01.bvh", "bvhtools_test3.bvh",
+                "bvhtoolbox_test_freebvh.bvh"]
+ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
+LOCAL_FILES = [f"order_{o}.bvh" for o in ORDERS] + ["positions6.bvh", "walk120.bvh", "crlf_tabs.bvh"]
+
+
+def shared_clip(name: str) -> Path:
+    path = ASSETS / "bvh" / name
+    if not path.exists():
+        pytest.skip(f"shared BVH clips not present ({ASSETS / 'bvh'} is absent; set QUATANIM_TEST_ASSETS)")
+    return path
+
+
+def clip_path(name: str) -> Path:
+    return DATA / name if (DATA / name).exists() else shared_clip(name)
+
+
+# --------------------------------------------------------------------------- independent reference
+
+
+def naive_bvh(text: str):
+    """Plain-Python BVH parser: joints as dicts (name, parent, offset, channels) and the frames."""
+    tokens = text.split()
+    joints, stack, i = [], [], 0
+    assert tokens[0] == "HIERARCHY"
+    i = 1
+    while tokens[i] != "MOTION":
+        tok = tokens[i]
+        if tok in ("ROOT", "JOINT"):
+            joints.append({"name": tokens[i + 1], "parent": stack[-1] if stack else -1})
+            stack.append(len(joints) - 1)
+            i += 3  # name, "{"
+        elif tok == "End":
+            stack.append(None)
+            i += 3  # "Site", "{"
+        elif tok == "OFFSET":
+            offset = [float(v) for v in tokens[i + 1:i + 4]]
+            if stack[-1] is not None:
+                joints[stack[-1]]["offset"] = offset
+            i += 4
+        elif tok == "CHANNELS":
+            n = int(tokens[i + 1])
+            joints[stack[-1]]["channels"] = tokens[i + 2:i + 2 + n]
+            i += 2 + n
+        elif tok == "}":
+            stack.pop()
+            i += 1
+        else:
+            raise AssertionError(tok)
+    assert tokens[i + 1] == "Frames:" and tokens[i + 3] == "Frame"
+    frames, frame_time = int(tokens[i + 2]), float(tokens[i + 5])
+    values = [float(v) for v in tokens[i + 6:]]
+    width = sum(len(j["channels"]) for j in joints)
+    assert len(values) == frames * width
+    return joints, np.array(values).reshape(frames, width), frame_time
+
+
+def scipy_fk(joints, frames):
+    """Global joint positions (frames, joints, 3) straight from the channel values."""
+    count = frames.shape[0]
+    rotations, positions = [], []
+    column = 0
+    for joint in joints:
+        translation = np.tile(joint["offset"], (count, 1))
+        order, angles = "", []
+        for name in joint["channels"]:
+            if name.endswith("position"):
+                translation[:, "XYZ".index(name[0])] = frames[:, column]
+            else:
+                order += name[0]
+                angles.append(frames[:, column])
+            column += 1
+        local = Rotation.from_euler(order, np.column_stack(angles), degrees=True) if order else Rotation.identity(count)
+        if joint["parent"] < 0:
+            rotations.append(local)
+            positions.append(translation)
+        else:
+            parent_rot, parent_pos = rotations[joint["parent"]], positions[joint["parent"]]
+            rotations.append(parent_rot * local)
+            positions.append(parent_pos + parent_rot.apply(translation))
+    return np.stack(positions, axis=1)
+
+
+def quatanim_fk(animation: Animation) -> np.ndarray:
+    """Global joint positions from the tracks and source["hierarchy"] (quaternions -> matrices by hand)."""
+    hierarchy = animation.source["hierarchy"]
+    matrices, positions = [], []
+    for joint in hierarchy.joints:
+        track = animation[joint.track]
+        count = len(track)
+        if track.rotations is None:
+            local = np.broadcast_to(np.eye(3), (count, 3, 3))
+        else:
+            w, x, y, z = track.rotations.T
+            local = np.stack([
+                np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+            ], -2)
+        translation = track.translations if track.translations is not None else np.tile(joint.offset, (count, 1))
+        if joint.parent < 0:
+            matrices.append(local)
+            positions.append(translation)
+        else:
+            parent_m, parent_p = matrices[joint.parent], positions[joint.parent]
+            matrices.append(parent_m @ local)
+            positions.append(parent_p + np.einsum("nij,nj->ni", parent_m, translation))
+    return np.stack(positions, axis=1)
+
+
+def relative_error(a, b) -> float:
+    return float(np.abs(a - b).max() / max(1.0, np.abs(b).max()))
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@pytest.mark.parametrize("name", LOCAL_FILES + SHARED_CLIPS)
+def test_forward_kinematics_matches_scipy(name):
+    path = clip_path(name)
+    joints, frames, _ = naive_bvh(path.read_text())
+    animation = bvh.read(str(path))
+    assert [t.name for t in animation.tracks] == [j["name"] for j in joints]
+    assert relative_error(quatanim_fk(animation), scipy_fk(joints, frames)) <= 1e-9
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_local_rotation_is_the_channel_product(order):
+    """R = R_c1 R_c2 R_c3 on column vectors, checked per joint against scipy's matrices."""
+    path = DATA / f"order_{order}.bvh"
+    _, frames, _ = naive_bvh(path.read_text())
+    animation = bvh.read(str(path))
+    spine = animation["Spine"]
+    column = 6 + 0  # the root has 6 channels; Spine comes next
+    angles = np.radians(frames[:, column:column + 3])
+    elementary = {"X": lambda a: Rotation.from_rotvec(np.outer(a, [1, 0, 0])),
+                  "Y": lambda a: Rotation.from_rotvec(np.outer(a, [0, 1, 0])),
+                  "Z": lambda a: Rotation.from_rotvec(np.outer(a, [0, 0, 1]))}
+    first, second, third = (elementary[axis](angles[:, k]) for k, axis in enumerate(order))
+    product = first * second * third
+    got = Rotation.from_quat(spine.rotations[:, [1, 2, 3, 0]])
+    assert np.abs((got.inv() * product).magnitude()).max() < 1e-12
+
+
+def test_position_channels_replace_the_offset():
+    _, frames, _ = naive_bvh((DATA / "positions6.bvh").read_text())
+    animation = bvh.read(str(DATA / "positions6.bvh"))
+    # Joint b: CHANNELS 6 Zposition Xposition Yposition ...; its columns start after root (6) and a (6).
+    b = animation["b"]
+    np.testing.assert_array_equal(b.translations, frames[:, [13, 14, 12]])
+    # Joint e: rotations only, so its translation is its OFFSET.
+    np.testing.assert_array_equal(animation["e"].translations, np.tile([-3.0, 1.0, 0.0], (9, 1)))
+    assert animation["c"].rotations is None  # positions only
+
+
+def test_hierarchy_and_layout_are_kept_and_picklable():
+    animation = bvh.read(str(DATA / "positions6.bvh"))
+    hierarchy = animation.source["hierarchy"]
+    assert [(j.name, j.parent, j.offset, j.track) for j in hierarchy.joints][:3] == [
+        ("root", -1, (1.0, 2.0, 3.0), "root"), ("a", 0, (0.0, 5.0, 0.0), "a"), ("b", 1, (0.0, 4.0, 1.0), "b")]
+    assert [j.parent for j in hierarchy.joints] == [-1, 0, 1, 2, 3, 0]
+    layout = animation.source["bvh"]
+    assert layout.joints[4].channels == ("Yrotation", "Xposition", "Zrotation", "Zposition", "Xrotation", "Yposition")
+    assert layout.joints[4].rotation_order == "YZX"
+    assert layout.joints[4].end_sites == ((1.0, 1.0, 1.0),)
+    assert layout.frame_time == 0.041667
+    again = pickle.loads(pickle.dumps(animation.source))
+    assert again["hierarchy"] == hierarchy and again["bvh"] == layout
+
+
+@pytest.mark.parametrize(("frame_time", "rate"), [
+    ("0.016667", 60.0), ("0.0333333", 30.0), ("0.041667", 24.0), ("0.008333", 120.0), ("0.04", 25.0),
+    ("1", 1.0), ("0.0123", 1 / 0.0123), ("2.5", 0.4), ("0.0166", 1 / 0.0166),
+])
+def test_frame_time_snaps_to_whole_rates(frame_time, rate):
+    text = (DATA / "walk120.bvh").read_text().replace("Frame Time: 0.008333", f"Frame Time: {frame_time}")
+    animation = bvh.loads(text.encode())
+    assert animation.time_codes_per_second == rate
+    np.testing.assert_array_equal(animation.tracks[0].times, np.arange(41.0))
+
+
+def test_crlf_and_tabs_are_accepted():
+    path = DATA / "crlf_tabs.bvh"
+    assert b"\r\n" in path.read_bytes() and b"\t" in path.read_bytes()
+    animation = bvh.read(str(path))
+    unix = bvh.loads(path.read_bytes().replace(b"\r\n", b"\n").replace(b"\t", b" "))
+    for a, b in zip(animation.tracks, unix.tracks, strict=True):
+        np.testing.assert_array_equal(a.rotations, b.rotations)
+        np.testing.assert_array_equal(a.translations, b.translations)
+    assert animation.time_codes_per_second == 30.0
+
+
+def test_joint_names_may_hold_spaces_and_colons():
+    text = (DATA / "walk120.bvh").read_text().replace("JOINT thigh", "JOINT mixamorig:Left Up Leg")
+    animation = bvh.loads(text.encode())
+    assert [t.name for t in animation.tracks] == ["pelvis", "mixamorig:Left Up Leg", "shin"]
+
+
+def test_bvh_to_json_writes_one_track_per_joint():
+    animation = bvh.read(str(DATA / "positions6.bvh"))
+    doc = jsonio.loads(jsonio.dumps(animation))
+    assert [t.name for t in doc.tracks] == ["root", "a", "b", "c", "d", "e"]
+    np.testing.assert_allclose(doc["d"].rotations, animation["d"].rotations, rtol=0, atol=1e-15)  # renormalized
+    np.testing.assert_array_equal(doc["d"].translations, animation["d"].translations)
+
+
+# --------------------------------------------------------------------------- numbers
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.decimals(allow_nan=False, allow_infinity=False, places=6).map(str),
+    st.integers(-10**20, 10**20).map(str),
+    st.builds(lambda s, a, b: f"{s}{a}.{b}", st.sampled_from(["", "-", "+"]),
+              st.text("0123456789", max_size=12), st.text("0123456789", min_size=1, max_size=12)),
+), min_size=1, max_size=40), st.sampled_from([" ", "\t", "\n", "\r\n", "  \t "]))
+def test_parse_numbers_equals_float(words, separator):
+    data = (separator.join(words) + separator).encode()
+    values, starts = bvh.parse_numbers(data)
+    expected = np.array([float(w) for w in words])
+    np.testing.assert_array_equal(values, expected)
+    np.testing.assert_array_equal(np.signbit(values), np.signbit(expected))
+    assert [data[s:s + len(w)].decode() for s, w in zip(starts.tolist(), words, strict=True)] == words
+
+
+def test_parse_numbers_across_pieces(monkeypatch):
+    monkeypatch.setattr(bvh, "CHUNK_BYTES", 64)
+    rng = np.random.default_rng(5)
+    rows = rng.uniform(-200, 200, size=(50, 7)).round(6)
+    data = "\n".join(" ".join(f"{v:.6f}" for v in row) for row in rows).encode()
+    values, _ = bvh.parse_numbers(data)
+    np.testing.assert_array_equal(values, rows.ravel())
+
+
+@pytest.mark.parametrize("word", ["nan", "inf", "-Infinity", "1_0", "1e999", "1.2.3", "--1", "12a", "0x10", "."])
+def test_parse_numbers_refuses(word):
+    with pytest.raises(ValueError) as caught:
+        bvh.parse_numbers(f"1 2 {word} 4".encode())
+    assert caught.value.args == (word, 4)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def write_and_parse(animation):
+    return naive_bvh(bvh.dumps(animation).decode())
+
+
+@pytest.mark.parametrize("name", LOCAL_FILES + SHARED_CLIPS)
+def test_bvh_round_trip_keeps_channels_to_1e9_degrees(name):
+    path = clip_path(name)
+    joints, frames, frame_time = naive_bvh(path.read_text())
+    animation = bvh.read(str(path))
+    out_joints, out_frames, out_time = write_and_parse(animation)
+    assert [(j["name"], j["parent"], j["channels"]) for j in out_joints] == [
+        (j["name"], j["parent"], j["channels"]) for j in joints]
+    np.testing.assert_array_equal([j["offset"] for j in out_joints], [j["offset"] for j in joints])
+    assert out_time == frame_time  # the rate is unchanged: the file's own Frame Time
+    assert np.abs(out_frames - frames).max() <= 1e-9
+    # And the text reads back to the same animation.
+    again = bvh.loads(bvh.dumps(animation))
+    assert relative_error(quatanim_fk(again), scipy_fk(joints, frames)) <= 1e-9
+
+
+def test_end_sites_are_written_back():
+    text = bvh.dumps(bvh.read(str(DATA / "positions6.bvh"))).decode()
+    sites = re.findall(r"End Site\s*\{\s*OFFSET ([^\n]*)", text)
+    assert sites == ["1.0 1.0 1.0", "0.0 -2.0 0.0"]
+
+
+@pytest.mark.parametrize(("name", "fps", "every"), [("walk120.bvh", 30, 4), ("walk120.bvh", 60, 2),
+                                                   ("cmu_002_01.bvh", 30, 2), ("bvhtools_test3.bvh", 12, 2)])
+def test_downsampling_keeps_every_nth_frame(name, fps, every):
+    path = clip_path(name)
+    _, frames, _ = naive_bvh(path.read_text())
+    animation = bvh.read(str(path))
+    resampled = animation.resample(fps=fps)
+    _, out_frames, out_time = write_and_parse(resampled)
+    kept = frames[::every]
+    assert out_frames.shape == kept.shape
+    assert np.abs(out_frames - kept).max() <= 1e-9
+    assert out_time == pytest.approx(1 / fps, rel=1e-15)
+    assert bvh.loads(bvh.dumps(resampled)).time_codes_per_second == fps
+
+
+def test_cli_resample_bvh_to_30_fps(tmp_path):
+    path = shared_clip("cmu_002_01.bvh")
+    out = tmp_path / "take30.bvh"
+    result = CliRunner().invoke(main, ["resample", str(path), "-o", str(out), "--fps", "30"],
+                                catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    _, frames, _ = naive_bvh(path.read_text())
+    _, out_frames, out_time = naive_bvh(out.read_text())
+    assert out_frames.shape[0] == 86 and out_time == 1 / 30
+    assert np.abs(out_frames - frames[::2]).max() <= 1e-9
+
+
+def spinning_animation(turns: float, order: str = "ZXY") -> Animation:
+    """A root spinning `turns` times about Y, written with a default layout (no source["bvh"])."""
+    times = np.arange(0.0, 73.0)
+    angle = np.radians(times * 360.0 * turns / 72)
+    rotations = np.column_stack([np.cos(angle / 2), 0 * angle, np.sin(angle / 2), 0 * angle])
+    translations = np.column_stack([times, np.zeros_like(times), np.zeros_like(times)])
+    nod = Rotation.from_euler("x", 30 * np.sin(times)[:, None], degrees=True).as_quat()[:, [3, 0, 1, 2]]
+    child = Track("arm", times, nod, np.tile([0.0, 1.0, 0.0], (73, 1)))
+    hierarchy = Hierarchy((Joint("hips", -1, (0.0, 0.0, 0.0), "hips"), Joint("arm", 0, (0.0, 1.0, 0.0), "arm")))
+    return Animation([Track("hips", times, rotations, translations), child], 24,
+                     source={"format": "json", "hierarchy": hierarchy})
+
+
+def test_written_angles_are_unwrapped_past_360_degrees():
+    joints, frames, frame_time = write_and_parse(spinning_animation(2.0))
+    assert joints[0]["channels"] == ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
+    assert joints[1]["channels"] == ["Zrotation", "Xrotation", "Yrotation"]
+    yaw = frames[:, 5]
+    assert np.abs(np.diff(frames, axis=0)).max() < 180
+    np.testing.assert_allclose(yaw, np.arange(73) * 10.0, atol=1e-9)  # 0 .. 720 degrees, no wrap
+    assert frame_time == 1 / 24
+
+
+def test_default_layout_round_trips_forward_kinematics():
+    animation = spinning_animation(1.5)
+    again = bvh.loads(bvh.dumps(animation))
+    assert relative_error(quatanim_fk(again), quatanim_fk(animation)) <= 1e-12
+    text = bvh.dumps(animation).decode()
+    assert "End Site" in text  # the leaf gets one, at its own offset
+
+
+def test_default_layout_adds_positions_to_a_moving_joint():
+    animation = spinning_animation(1.0)
+    arm = animation["arm"]
+    moved = Track("arm", arm.times, arm.rotations, np.add(arm.translations, [0.0, 0.0, 0.5]))
+    animation = animation.replace_tracks([animation["hips"], moved])
+    joints, _, _ = write_and_parse(animation)
+    assert joints[1]["channels"] == ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
+    assert relative_error(quatanim_fk(bvh.loads(bvh.dumps(animation))), quatanim_fk(animation)) <= 1e-12
+
+
+def test_write_refuses_an_animation_without_hierarchy():
+    animation = Animation([Track("a", [0, 1], [[1, 0, 0, 0], [1, 0, 0, 0]])])
+    with pytest.raises(OutputError, match="BVH needs a joint hierarchy, and this animation has none"):
+        bvh.dumps(animation)
+
+
+def test_write_refuses_a_non_uniform_grid():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    resampled = animation.resample(times=[0, 1, 2, 4, 5])
+    with pytest.raises(OutputError, match=r"key times are not evenly spaced \(key 3 is 2 after"):
+        bvh.dumps(resampled)
+
+
+def test_write_refuses_tracks_on_different_grids():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    shin = animation["shin"].sample([0, 2, 4])
+    with pytest.raises(OutputError, match="other key times than 'pelvis'"):
+        bvh.dumps(animation.replace_tracks([animation["pelvis"], animation["thigh"], shin]))
+
+
+def test_write_refuses_a_missing_joint_track():
+    animation = bvh.read(str(DATA / "walk120.bvh")).select(["pelvis", "thigh"])
+    with pytest.raises(OutputError, match="BVH writes every joint") as caught:
+        bvh.dumps(animation)
+    assert caught.value.location.track == "shin"
+
+
+def test_write_refuses_a_translation_without_position_channels():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    shin = animation["shin"]
+    moved = Track("shin", shin.times, shin.rotations, shin.translations + 0.25)
+    with pytest.raises(OutputError, match="away from its OFFSET on an axis without a position channel"):
+        bvh.dumps(animation.replace_tracks([animation["pelvis"], animation["thigh"], moved]))
+
+
+def test_write_refuses_scales():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    shin = animation["shin"]
+    scaled = Track("shin", shin.times, shin.rotations, shin.translations, scales=np.full((41, 3), 2.0))
+    with pytest.raises(OutputError, match="BVH has no scale channels"):
+        bvh.dumps(animation.replace_tracks([animation["pelvis"], animation["thigh"], scaled]))
+
+
+def test_cli_refuses_json_to_bvh_with_one_line(tmp_path):
+    source = tmp_path / "a.json"
+    source.write_bytes(jsonio.dumps(Animation([Track("a", [0, 1], [[1, 0, 0, 0], [1, 0, 0, 0]])])))
+    result = CliRunner().invoke(main, ["resample", str(source), "-o", str(tmp_path / "a.bvh")])
+    assert result.exit_code == 1
+    assert result.output.count("\n") == 1 and "BVH needs a joint hierarchy" in result.output
+    assert not (tmp_path / "a.bvh").exists()
+
+
+# --------------------------------------------------------------------------- bad input
+
+GOOD = (DATA / "walk120.bvh").read_text()
+GOOD_LINES = GOOD.splitlines()
+MOTION_LINE = GOOD_LINES.index("MOTION") + 1  # 1-based
+
+
+def bad(text: str, tmp_path: Path) -> InvalidDataError:
+    path = tmp_path / "bad.bvh"
+    path.write_bytes(text.encode() if isinstance(text, str) else text)
+    with pytest.raises(InvalidDataError) as caught:
+        io.load(str(path))
+    assert caught.value.location.path == str(path)
+    return caught.value
+
+
+def with_line(line: int, new: str) -> str:
+    lines = list(GOOD_LINES)
+    lines[line - 1] = new
+    return "\n".join(lines) + "\n"
+
+
+def test_missing_motion(tmp_path):
+    error = bad(GOOD[:GOOD.index("MOTION")], tmp_path)
+    assert error.message == "there is no MOTION section after HIERARCHY"
+
+
+def test_frame_with_the_wrong_count(tmp_path):
+    line = MOTION_LINE + 5
+    error = bad(with_line(line, GOOD_LINES[line - 1] + " 1.5"), tmp_path)
+    assert (error.location.line, error.message) == (
+        line, "a frame has 13 values, expected 12 (one per channel in HIERARCHY)")
+
+
+def test_non_number_in_motion(tmp_path):
+    line = MOTION_LINE + 4
+    words = GOOD_LINES[line - 1].split(" ")
+    words[3] = "12,5"
+    error = bad(with_line(line, " ".join(words)), tmp_path)
+    assert error.message == "expected a number, got '12,5'"
+    assert (error.location.line, error.location.column) == (line, len(" ".join(words[:3])) + 2)
+
+
+def test_nan_in_motion(tmp_path):
+    line = MOTION_LINE + 3
+    error = bad(with_line(line, "nan " + GOOD_LINES[line - 1].split(" ", 1)[1]), tmp_path)
+    assert (error.location.line, error.location.column, error.message) == (line, 1, "expected a number, got 'nan'")
+
+
+def test_non_number_in_offset(tmp_path):
+    error = bad(GOOD.replace("OFFSET 0.100000", "OFFSET zero"), tmp_path)
+    assert error.message == "expected a number for OFFSET x, got 'zero'"
+    assert error.location.line == 8
+
+
+@pytest.mark.parametrize("frames", ["40", "42"])
+def test_frames_count_disagrees_with_the_lines(tmp_path, frames):
+    error = bad(GOOD.replace("Frames: 41", f"Frames: {frames}"), tmp_path)
+    assert (error.location.line, error.message) == (
+        MOTION_LINE + 1, f"Frames says {frames}, but 41 frame line(s) follow")
+
+
+@pytest.mark.parametrize("frames", ["0", "-3", "4.5", "many", ""])
+def test_frames_not_a_count(tmp_path, frames):
+    error = bad(GOOD.replace("Frames: 41", f"Frames: {frames}"), tmp_path)
+    assert error.message == f"expected Frames to be a whole number >= 1, got {frames!r}"
+
+
+@pytest.mark.parametrize("value", ["0", "-0.008333", "nan", "inf", "fast"])
+def test_frame_time_not_positive(tmp_path, value):
+    error = bad(GOOD.replace("Frame Time: 0.008333", f"Frame Time: {value}"), tmp_path)
+    assert (error.location.line, error.message) == (
+        MOTION_LINE + 2, f"expected Frame Time to be a number of seconds > 0, got {value!r}")
+
+
+def test_unknown_channel_name(tmp_path):
+    error = bad(GOOD.replace("CHANNELS 3 Zrotation Yrotation Xrotation", "CHANNELS 3 Zrotation Wrotation Xrotation", 1),
+                tmp_path)
+    assert error.message.startswith("unknown channel 'Wrotation' (expected one of: Xposition,")
+    assert error.location.line == 9
+
+
+@pytest.mark.parametrize(("channels", "message"), [
+    ("CHANNELS 4 Zrotation Yrotation Xrotation Xposition", "expected CHANNELS 3 or CHANNELS 6, got CHANNELS '4'"),
+    ("CHANNELS 3 Zrotation Zrotation Xrotation", "channel Zrotation is listed twice"),
+    ("CHANNELS 3 Zrotation Yposition Xrotation", "expected 3 rotation channels or 3 position channels, got a mix"),
+])
+def test_bad_channel_lists(tmp_path, channels, message):
+    error = bad(GOOD.replace("CHANNELS 3 Zrotation Yrotation Xrotation", channels, 1), tmp_path)
+    assert error.message.startswith(message)
+
+
+def test_repeated_joint_names(tmp_path):
+    error = bad(GOOD.replace("JOINT shin", "JOINT thigh"), tmp_path)
+    assert (error.location.line, error.message) == (
+        10, "joint name 'thigh' repeats the one on line 6 (track names must be unique)")
+
+
+def test_unbalanced_braces_extra_close(tmp_path):
+    text = GOOD.replace("MOTION", "}\nMOTION")
+    error = bad(text, tmp_path)
+    assert error.message == "unbalanced braces: this '}' closes no block"
+
+
+def test_unbalanced_braces_missing_close(tmp_path):
+    lines = list(GOOD_LINES)
+    del lines[MOTION_LINE - 2]  # the root's closing brace
+    error = bad("\n".join(lines) + "\n", tmp_path)
+    assert error.message == "unbalanced braces: 1 block(s) still open at MOTION; the innermost opened on line 2"
+
+
+def test_truncated_in_the_hierarchy(tmp_path):
+    error = bad(GOOD[:GOOD.index("End Site") + 3], tmp_path)
+    assert (error.location.line, error.message) == (14, "the file ends inside HIERARCHY, where 'Site' should follow")
+    error = bad(GOOD[:GOOD.index("End Site")], tmp_path)
+    assert error.message == (
+        "unbalanced braces: 3 block(s) still open at the end of the file (is it truncated?); "
+        "the innermost opened on line 10")
+
+
+def test_truncated_in_the_motion(tmp_path):
+    data = GOOD.encode()
+    error = bad(data[:len(data) - 30], tmp_path)
+    assert error.location.line == len(GOOD_LINES)
+    assert error.message.startswith("a frame has ")
+
+
+def test_truncated_after_motion(tmp_path):
+    error = bad(GOOD[:GOOD.index("Frames")], tmp_path)
+    assert error.message == "the file ends before the Frames: line of MOTION; is it truncated?"
+
+
+def test_not_utf8(tmp_path):
+    error = bad(GOOD.replace("JOINT shin", "JOINT sh\xffin").encode("latin-1"), tmp_path)
+    assert (error.location.line, error.message) == (10, "the file is not valid UTF-8 text")
+
+
+def test_empty_file(tmp_path):
+    error = bad("", tmp_path)
+    assert error.message == "the file ends inside HIERARCHY, where 'HIERARCHY' should follow"
+
+
+def test_cli_reports_bad_bvh_on_one_line(tmp_path):
+    path = tmp_path / "bad.bvh"
+    path.write_text(GOOD.replace("Frames: 41", "Frames: 40"))
+    result = CliRunner().invoke(main, ["resample", str(path), "-o", str(tmp_path / "out.bvh")])
+    assert result.exit_code == 1
+    assert result.output == f"quatanim: error: {path}:{MOTION_LINE + 1}: Frames says 40, but 41 frame line(s) follow\n"
