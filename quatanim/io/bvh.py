@@ -181,21 +181,22 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
     """
     digit = b - np.uint8(_DIGIT)
     is_digit = digit < 10
+    # Counts as cumulative sums; summing the bytes of a bool view is several times faster than the bools.
     before = np.zeros(b.size + 1, dtype=np.int32)  # before[i]: digits in b[:i]; a piece is < 2**31 bytes
-    np.cumsum(is_digit, out=before[1:])
+    np.cumsum(is_digit.view(np.uint8), out=before[1:])
     first = before[starts]
     count = before[ends] - first
     # Power of ten of each digit: how many digits of its token follow it.
     power = np.repeat(before[ends] - 1, count) - np.arange(before[-1], dtype=np.int32)
     np.minimum(power, _POW10_INT.size - 1, out=power)  # only long (slow-path) tokens are clipped
-    weighted = _POW10_INT[power] * digit[is_digit]
+    weighted = _POW10_INT[power] * digit.take(np.flatnonzero(is_digit))
     has_digits = count > 0
     mantissa = np.zeros(starts.size, dtype=np.int64)
     if weighted.size:
         mantissa[has_digits] = np.add.reduceat(weighted, first[has_digits])
     is_dot = b == _DOT
     dots_before = np.zeros(b.size + 1, dtype=np.int32)
-    np.cumsum(is_dot, out=dots_before[1:])
+    np.cumsum(is_dot.view(np.uint8), out=dots_before[1:])
     dots = dots_before[ends] - dots_before[starts]
     fraction = np.zeros(starts.size, dtype=np.int32)
     dotted = dots > 0
@@ -423,8 +424,8 @@ class _HierarchyParser:
 # --------------------------------------------------------------------------- reading
 
 _MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE)
-_FRAMES = re.compile(r"\s*Frames\s*:\s*(\S*)\s*")
-_FRAME_TIME = re.compile(r"\s*Frame\s+Time\s*:\s*(\S*)\s*")
+_FRAMES = re.compile(r"\s*Frames\s*:\s*(\S*)\s*", re.IGNORECASE)
+_FRAME_TIME = re.compile(r"\s*Frame\s+Time\s*:\s*(\S*)\s*", re.IGNORECASE)
 
 
 def frame_rate(frame_time: float) -> float:
@@ -791,10 +792,13 @@ def _header_lines(hierarchy: Hierarchy, layout: BvhLayout) -> Iterator[str]:
         stack.extend(later)
 
 
+_COMMA_TO_SPACE = bytes.maketrans(b",", b" ")
+
+
 def _motion_text(values: NDArray[np.float64]) -> bytes:
     # orjson writes every float with its shortest round-trip digits, in C; rows become lines.
     text = orjson.dumps(np.ascontiguousarray(values), option=orjson.OPT_SERIALIZE_NUMPY)
-    return text[2:-2].replace(b"],[", b"\n").replace(b",", b" ") + b"\n"
+    return text[2:-2].replace(b"],[", b"\n").translate(_COMMA_TO_SPACE) + b"\n"
 
 
 def dumps(animation: Animation) -> bytes:

@@ -1,0 +1,168 @@
+"""BVH parse speed: quatanim.io.bvh against BVH readers from PyPI, in one process.
+
+    pip install ".[bench]"          # bvhio and bvh are benchmark references only
+    python benchmarks/bvh_bench.py [--repeat R] [FILE.bvh ...]
+
+Default clips: the shared CMU/bvhtools/bvhtoolbox clips (``$QUATANIM_TEST_ASSETS/bvh``,
+default ``<repo>/../shared/assets/bvh``).
+
+Contenders, each reading the file from disk:
+
+* ``quatanim read``: the full reader, giving one quaternion track per joint and
+  the hierarchy (what ``quatanim resample`` uses);
+* ``bvhio.readAsBvh``: bvhio's reader, the like-for-like: a joint tree whose
+  keyframes hold a position and a quaternion (converted from the Euler channels);
+* ``bvhio.readAsHierarchy``: the same, then bvhio's transform hierarchy built on it;
+* ``bvh``: the ``bvh`` package's ``Bvh(text)`` plus ``float`` of every frame
+  value (it only tokenizes by itself).
+
+Before timing, every contender's root positions are checked against
+quatanim's, so a fast wrong answer cannot win. Timing: R rounds, each running
+every contender once in turn (interleaved, so load on a shared machine hits all
+alike); the medians of wall and CPU time are reported, with MB/s and frames/s
+from the wall median, and quatanim's speed as a multiple of each peer's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from quatanim.io import bvh as qbvh
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def default_clips() -> list[Path]:
+    assets = Path(os.environ.get("QUATANIM_TEST_ASSETS", ROOT.parent / "shared" / "assets")) / "bvh"
+    return sorted(assets.glob("*.bvh"))
+
+
+def quatanim_read(path: str):
+    animation = qbvh.read(path)
+    root = animation.tracks[0]
+    return len(root), root.translations
+
+
+def bvhio_hierarchy(path: str):
+    import bvhio
+
+    root = bvhio.readAsHierarchy(path)
+    keys = root.Keyframes
+    # Local positions of the root per frame (bvhio keeps the OFFSET + channel sum in Position for the root).
+    return len(keys), np.array([list(k[1].Position) for k in keys])
+
+
+def bvhio_raw(path: str):
+    import bvhio
+
+    container = bvhio.readAsBvh(path)
+    keys = container.Root.Keyframes
+    return len(keys), np.array([list(k.Position) for k in keys])
+
+
+def bvh_package(path: str):
+    import bvh
+
+    with open(path) as handle:
+        mocap = bvh.Bvh(handle.read())
+    frames = [[float(v) for v in frame] for frame in mocap.frames]
+    return len(frames), np.array(frames)[:, :3]
+
+
+CONTENDERS = {
+    "quatanim read": quatanim_read,
+    "bvhio.readAsBvh": bvhio_raw,
+    "bvhio.readAsHierarchy": bvhio_hierarchy,
+    "bvh": bvh_package,
+}
+
+
+def check(path: Path) -> list[str]:
+    """Contenders whose frame count and root positions agree with quatanim's (others are left out)."""
+    frames, positions = quatanim_read(str(path))
+    agreed = []
+    for name, read in CONTENDERS.items():
+        try:
+            count, theirs = read(str(path))
+        except Exception as exc:  # a peer that cannot read a clip is reported, not fatal
+            print(f"  {name}: cannot read {path.name} ({type(exc).__name__}: {exc})")
+            continue
+        if count != frames:
+            print(f"  {name}: {count} frames, quatanim {frames}; left out")
+            continue
+        # bvhio adds the OFFSET to the root's position channels; the bvh package reports raw channels.
+        offset = np.asarray(qbvh.read(str(path)).source["hierarchy"].joints[0].offset)
+        if not (np.allclose(theirs, positions, atol=1e-4) or np.allclose(theirs, positions + offset, atol=1e-4)):
+            print(f"  {name}: root positions differ from quatanim's on {path.name}; left out")
+            continue
+        agreed.append(name)
+    return agreed
+
+
+def measure(path: Path, names: list[str], repeat: int) -> dict[str, tuple[float, float]]:
+    wall: dict[str, list[float]] = {n: [] for n in names}
+    cpu: dict[str, list[float]] = {n: [] for n in names}
+    for _ in range(repeat):
+        for name in names:
+            start_wall, start_cpu = time.perf_counter(), time.process_time()
+            CONTENDERS[name](str(path))
+            cpu[name].append(time.process_time() - start_cpu)
+            wall[name].append(time.perf_counter() - start_wall)
+    return {n: (statistics.median(wall[n]), statistics.median(cpu[n])) for n in names}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("files", nargs="*", type=Path)
+    parser.add_argument("--repeat", type=int, default=7)
+    args = parser.parse_args()
+    clips = args.files or default_clips()
+    if not clips:
+        raise SystemExit("no BVH clips found: give files, or set QUATANIM_TEST_ASSETS")
+    import bvhio
+
+    print(f"CPU: {cpu_model()}; Python {platform.python_version()}, numpy {np.__version__}, "
+          f"bvhio {getattr(bvhio, '__version__', '?')}; median of {args.repeat} interleaved rounds")
+    totals: dict[str, list[float]] = {}
+    print(f"{'clip':30s} {'reader':24s} {'wall ms':>9s} {'cpu ms':>9s} {'MB/s':>8s} {'frames/s':>10s} "
+          f"{'quatanim x':>11s}")
+    for path in clips:
+        names = check(path)
+        frames = quatanim_read(str(path))[0]
+        megabytes = path.stat().st_size / 1e6
+        results = measure(path, names, args.repeat)
+        ours = results["quatanim read"][0]
+        for name, (wall, cpu) in results.items():
+            ratio = "" if name == "quatanim read" else f"{wall / ours:10.1f}x"
+            print(f"{path.name:30s} {name:24s} {wall * 1e3:9.2f} {cpu * 1e3:9.2f} {megabytes / wall:8.1f} "
+                  f"{frames / wall:10.0f} {ratio:>11s}")
+            totals.setdefault(name, [0.0, 0.0, 0.0])
+            totals[name][0] += wall
+            totals[name][1] += megabytes
+            totals[name][2] += frames
+    print()
+    ours_total = totals["quatanim read"][0]
+    for name, (wall, megabytes, frames) in totals.items():
+        ratio = "" if name == "quatanim read" else f" -> quatanim is {wall / ours_total:.1f}x faster"
+        print(f"all clips  {name:24s} {megabytes / wall:8.1f} MB/s {frames / wall:10.0f} frames/s{ratio}")
+
+
+if __name__ == "__main__":
+    main()
