@@ -12,7 +12,6 @@ Contenders, each reading the file from disk:
   the hierarchy (what ``quatanim resample`` uses);
 * ``bvhio.readAsBvh``: bvhio's reader, the like-for-like: a joint tree whose
   keyframes hold a position and a quaternion (converted from the Euler channels);
-* ``bvhio.readAsHierarchy``: the same, then bvhio's transform hierarchy built on it;
 * ``bvh``: the ``bvh`` package's ``Bvh(text)`` plus ``float`` of every frame
   value (it only tokenizes by itself).
 
@@ -60,15 +59,6 @@ def quatanim_read(path: str):
     return len(root), root.translations
 
 
-def bvhio_hierarchy(path: str):
-    import bvhio
-
-    root = bvhio.readAsHierarchy(path)
-    keys = root.Keyframes
-    # Local positions of the root per frame (bvhio keeps the OFFSET + channel sum in Position for the root).
-    return len(keys), np.array([list(k[1].Position) for k in keys])
-
-
 def bvhio_raw(path: str):
     import bvhio
 
@@ -89,7 +79,6 @@ def bvh_package(path: str):
 CONTENDERS = {
     "quatanim read": quatanim_read,
     "bvhio.readAsBvh": bvhio_raw,
-    "bvhio.readAsHierarchy": bvhio_hierarchy,
     "bvh": bvh_package,
 }
 
@@ -107,7 +96,7 @@ def check(path: Path) -> list[str]:
         if count != frames:
             print(f"  {name}: {count} frames, quatanim {frames}; left out")
             continue
-        # bvhio adds the OFFSET to the root's position channels; the bvh package reports raw channels.
+        # Both peers report the root's raw position channels; allow for a reader that adds the OFFSET.
         offset = np.asarray(qbvh.read(str(path)).source["hierarchy"].joints[0].offset)
         if not (np.allclose(theirs, positions, atol=1e-4) or np.allclose(theirs, positions + offset, atol=1e-4)):
             print(f"  {name}: root positions differ from quatanim's on {path.name}; left out")

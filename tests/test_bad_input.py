@@ -132,7 +132,7 @@ def test_existing_output_survives_a_failed_run(tmp_path):
 GOOD = json.dumps({"tracks": [GOOD_TRACK]}).encode()
 
 PATH_CASES = [
-    ("unknown-input-suffix", "in.txt", "out.json", "unknown file type (suffix '.txt'); known suffixes: .json, .usd, .usda, .usdc, .usdz"),
+    ("unknown-input-suffix", "in.txt", "out.json", "unknown file type (suffix '.txt'); known suffixes: .json, .usd, .usda, .usdc, .usdz, .bvh"),
     ("missing-input", "missing.json", "out.json", "missing.json: no such file"),
     ("input-is-directory", "indir.json", "out.json", "is a directory, not a file"),
     ("missing-output-directory", "in.json", "nowhere/out.json", "the output folder does not exist"),

@@ -568,3 +568,55 @@ def test_cli_reports_bad_bvh_on_one_line(tmp_path):
     result = CliRunner().invoke(main, ["resample", str(path), "-o", str(tmp_path / "out.bvh")])
     assert result.exit_code == 1
     assert result.output == f"quatanim: error: {path}:{MOTION_LINE + 1}: Frames says 40, but 41 frame line(s) follow\n"
+
+
+# --------------------------------------------------------------------------- properties
+
+
+def chain_text(orders, angles, positions, frame_time="0.0333333"):
+    """A chain of joints, one per order, each with 6 channels: positions, then rotations in its order."""
+    lines, depth = ["HIERARCHY"], 0
+    for index, order in enumerate(orders):
+        pad = "\t" * depth
+        lines += [f"{pad}{'ROOT' if index == 0 else 'JOINT'} j{index}", pad + "{", f"{pad}\tOFFSET 0 1 0",
+                  f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {' '.join(a + 'rotation' for a in order)}"]
+        depth += 1
+    pad = "\t" * depth
+    lines += [f"{pad}End Site", pad + "{", f"{pad}\tOFFSET 0 1 0", pad + "}"]
+    lines += ["\t" * d + "}" for d in reversed(range(depth))]
+    frames = np.concatenate([np.concatenate([positions[:, k], angles[:, k]], axis=1) for k in range(len(orders))],
+                            axis=1)
+    lines += ["MOTION", f"Frames: {frames.shape[0]}", f"Frame Time: {frame_time}"]
+    lines += [" ".join(repr(float(v)) for v in row) for row in frames]
+    return "\n".join(lines) + "\n"
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.sampled_from(ORDERS), min_size=1, max_size=4), st.integers(2, 12), st.integers(0, 2**32 - 1))
+def test_written_rotations_read_back_to_the_same_rotations(orders, frames, seed):
+    rng = np.random.default_rng(seed)
+    steps = rng.normal(0, 40, size=(frames, len(orders), 3))
+    angles = rng.uniform(-400, 400, size=(1, len(orders), 3)) + np.cumsum(steps, axis=0)
+    positions = rng.normal(size=(frames, len(orders), 3))
+    animation = bvh.loads(chain_text(orders, angles, positions).encode())
+    _, written, _ = naive_bvh(bvh.dumps(animation).decode())
+    again = bvh.loads(bvh.dumps(animation))
+    for before, after in zip(animation.tracks, again.tracks, strict=True):
+        dots = np.abs(np.sum(before.rotations * after.rotations, axis=1))
+        assert np.all(dots > 1 - 1e-15)
+        np.testing.assert_array_equal(before.translations, after.translations)
+    rotation_columns = written.reshape(frames, len(orders), 6)[:, :, 3:]
+    assert np.abs(np.diff(rotation_columns, axis=0)).max(initial=0) <= 180 + 1e-9  # unwrapped: no 360° jumps
+    # The first frame starts from the angles read, even far beyond ±180°.
+    np.testing.assert_allclose(rotation_columns[0], angles[0], rtol=0, atol=1e-9)
+
+
+def test_gimbal_lock_channels_are_written_back_as_read():
+    """Y at -90° throughout, Z held at 0, X turning: the layout iClone writes for eye joints."""
+    count = 30
+    angles = np.zeros((count, 1, 3))
+    angles[:, 0, 1] = -90.0
+    angles[:, 0, 2] = 170 + np.arange(count) * 1.5
+    text = chain_text(["ZYX"], angles, np.zeros((count, 1, 3)))
+    _, written, _ = naive_bvh(bvh.dumps(bvh.loads(text.encode())).decode())
+    np.testing.assert_allclose(written[:, 3:], angles[:, 0], rtol=0, atol=1e-9)

@@ -28,11 +28,11 @@ __all__ = ["FORMATS", "STDIO", "check_output", "format_module", "load", "save"]
 #: that JSON work never imports pxr.
 FORMATS: dict[str, str] = {
     ".json": "quatanim.io.jsonio",
-    ".bvh": "quatanim.io.bvh",
     ".usd": "quatanim.io.usdio",
     ".usda": "quatanim.io.usdio",
     ".usdc": "quatanim.io.usdio",
     ".usdz": "quatanim.io.usdio",
+    ".bvh": "quatanim.io.bvh",
 }
 
 #: The path that means standard input or output.
