@@ -620,3 +620,14 @@ def test_gimbal_lock_channels_are_written_back_as_read():
     text = chain_text(["ZYX"], angles, np.zeros((count, 1, 3)))
     _, written, _ = naive_bvh(bvh.dumps(bvh.loads(text.encode())).decode())
     np.testing.assert_allclose(written[:, 3:], angles[:, 0], rtol=0, atol=1e-9)
+
+
+def test_a_deep_chain_reads_and_writes_without_recursion():
+    depth = 3000  # deeper than Python's default recursion limit
+    orders = ["ZXY"] * depth
+    angles = np.zeros((2, depth, 3))
+    angles[1] = 1.0
+    text = chain_text(orders, angles, np.zeros((2, depth, 3)))
+    animation = bvh.loads(text.encode())
+    assert len(animation.tracks) == depth and animation.source["hierarchy"].joints[-1].parent == depth - 2
+    assert bvh.dumps(animation).count(b"JOINT") == depth - 1

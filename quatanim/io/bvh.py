@@ -223,8 +223,8 @@ def _slow_numbers(chunk: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp]
     return None
 
 
-def parse_numbers(data: bytes) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    """All whitespace-separated numbers of `data`, and where each starts.
+def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """All whitespace-separated numbers of ``data[start:]``, and where each starts.
 
     Plain decimals are converted by array arithmetic, exactly as ``float`` would;
     others (exponents, more than 15 digits) by ``float`` one by one. The text is
@@ -234,12 +234,14 @@ def parse_numbers(data: bytes) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     Parameters
     ----------
     data : bytes
+    start : int
+        Where the numbers begin (the rest of `data` is not copied).
 
     Returns
     -------
     values : ndarray, shape (T,)
     starts : ndarray, shape (T,)
-        Byte offset of each number in `data`.
+        Byte offset of each number from `start`.
 
     Raises
     ------
@@ -248,7 +250,7 @@ def parse_numbers(data: bytes) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
         finite decimal number (``nan``, ``inf``, ``1_0`` and the like are refused).
     """
     all_values, all_starts = [], []
-    offset = 0
+    offset = start
     while offset < len(data):
         stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
         if stop <= 0:
@@ -263,9 +265,9 @@ def parse_numbers(data: bytes) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
                 bad = int(np.flatnonzero(~np.isfinite(values))[0])
             if bad is not None:
                 text = chunk[starts[bad]:ends[bad]].decode("utf-8", "replace")
-                raise ValueError(text, offset + int(starts[bad]))
+                raise ValueError(text, offset - start + int(starts[bad]))
         all_values.append(values)
-        all_starts.append(starts + offset)
+        all_starts.append(starts + (offset - start))
         offset = stop
     if not all_values:
         return np.empty(0), np.empty(0, dtype=np.intp)
@@ -423,9 +425,22 @@ class _HierarchyParser:
 
 # --------------------------------------------------------------------------- reading
 
-_MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE)
+# Searched from the keyword, not from the line start: a leading `[ \t]*` would rescan deep
+# indentation at every line and turn a deeply nested HIERARCHY quadratic.
+_MOTION = re.compile(rb"MOTION[ \t]*\r?$", re.MULTILINE)
 _FRAMES = re.compile(r"\s*Frames\s*:\s*(\S*)\s*", re.IGNORECASE)
 _FRAME_TIME = re.compile(r"\s*Frame\s+Time\s*:\s*(\S*)\s*", re.IGNORECASE)
+
+
+def _find_motion(data: bytes) -> re.Match[bytes] | None:
+    """The line that holds only ``MOTION`` (maybe indented), or None."""
+    for match in _MOTION.finditer(data):
+        start = match.start()
+        while start > 0 and data[start - 1] in (32, 9):
+            start -= 1
+        if start == 0 or data[start - 1] == 10:
+            return match
+    return None
 
 
 def frame_rate(frame_time: float) -> float:
@@ -483,18 +498,19 @@ def _motion_header(data: bytes, start: int, line: int, path: str) -> tuple[int, 
     return int(match.group(1)), frame_time, position, frames_line, time_line
 
 
-def _motion_values(block: bytes, frames: int, width: int, first_line: int, frames_line: int,
+def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
-    """The MOTION numbers as a (frames, width) array, every line checked for its count."""
+    """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count."""
     try:
-        values, starts = parse_numbers(block)
+        values, starts = parse_numbers(data, start)
     except ValueError as exc:
         text, offset = exc.args
-        line_start = block.rfind(b"\n", 0, offset) + 1
-        line = first_line + block.count(b"\n", 0, offset)
+        offset += start
+        line_start = data.rfind(b"\n", start, offset) + 1 or start
+        line = first_line + data.count(b"\n", start, offset)
         raise InvalidDataError(f"expected a number, got {text!r}",
                                Location(path=path, line=line, column=offset - line_start + 1)) from None
-    newlines = np.flatnonzero(np.frombuffer(block, dtype=np.uint8) == 10)
+    newlines = np.flatnonzero(np.frombuffer(data, dtype=np.uint8, offset=start) == 10)
     per_line = np.diff(np.searchsorted(starts, newlines), prepend=0, append=starts.size)
     wrong = np.flatnonzero((per_line != width) & (per_line != 0))
     if wrong.size:
@@ -564,7 +580,7 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
     """
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
-    motion_at = _MOTION.search(data)
+    motion_at = _find_motion(data)
     header = data[:motion_at.start()] if motion_at else data
     drafts = _HierarchyParser(_decode(header, path), path).parse(complete=motion_at is not None)
     if motion_at is None:
@@ -573,7 +589,7 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
     motion_line = header.count(b"\n") + 1
     frames, frame_time, start, frames_line, time_line = _motion_header(data, motion_at.end() + 1, motion_line, path)
     width = sum(len(d.channels or ()) for d in drafts)
-    motion = _motion_values(data[start:], frames, width, time_line + 1, frames_line, path)
+    motion = _motion_values(data, start, frames, width, time_line + 1, frames_line, path)
     tracks = _tracks(drafts, motion)
     rate = frame_rate(frame_time)
     hierarchy = Hierarchy(tuple(Joint(d.name, d.parent, d.offset or (0.0, 0.0, 0.0), d.name) for d in drafts))
