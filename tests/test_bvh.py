@@ -155,6 +155,16 @@ def test_forward_kinematics_matches_scipy(name):
     assert relative_error(quatanim_fk(animation), scipy_fk(joints, frames)) <= 1e-9
 
 
+def test_read_rotations_are_sign_continuous_across_wrapped_angles():
+    angles = np.zeros((6, 1, 3))
+    angles[:, 0, 0] = [170, 179, -179, -170, 175, -175]  # wrapped at ±180: the quaternions' signs flip
+    animation = bvh.loads(chain_text(["ZXY"], angles, np.zeros((6, 1, 3))).encode())
+    q = animation.tracks[0].rotations
+    assert (np.sum(q[1:] * q[:-1], axis=1) > 0).all()
+    expected = Rotation.from_euler("ZXY", angles[:, 0], degrees=True)
+    assert (Rotation.from_quat(q[:, [1, 2, 3, 0]]).inv() * expected).magnitude().max() < 1e-12
+
+
 @pytest.mark.parametrize("order", ORDERS)
 def test_local_rotation_is_the_channel_product(order):
     """R = R_c1 R_c2 R_c3 on column vectors, checked per joint against scipy's matrices."""

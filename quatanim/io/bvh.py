@@ -33,6 +33,7 @@ Reading
   and MotionBuilder's convention): the intrinsic sequence of those axes in
   :mod:`quatanim.euler`, e.g. ``"ZYX"`` for ``Zrotation Yrotation Xrotation``.
   Angles are in degrees. A joint without rotation channels has no rotations.
+  The quaternions are made sign-continuous from frame to frame.
 * The translation is the joint's ``OFFSET``, except that an axis with a
   position channel takes that channel's value instead (not the sum: some
   exporters store absolute positions in 6-channel joints).
@@ -528,6 +529,7 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
 def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
     """One track per joint, the rotations of all joints with one channel order converted at once."""
     from ..euler import from_euler
+    from ..quat import make_continuous_in_place
 
     frames = motion.shape[0]
     offsets = np.array([d.offset for d in drafts], dtype=np.float64)
@@ -554,6 +556,8 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
     rotations: dict[int, NDArray[np.float64]] = {}
     for order, (joints, columns) in by_order.items():
         quats = from_euler(motion[:, np.array(columns)], order, degrees=True)  # (frames, joints, 4)
+        # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
+        make_continuous_in_place(quats)
         rotations.update((joint, quats[:, k]) for k, joint in enumerate(joints))
     times = np.arange(frames, dtype=np.float64)
     return [Track(d.name, times, rotations.get(i), translations[:, i]) for i, d in enumerate(drafts)]
