@@ -274,11 +274,33 @@ def test_parse_numbers_across_pieces(monkeypatch):
     np.testing.assert_array_equal(values, rows.ravel())
 
 
-@pytest.mark.parametrize("word", ["nan", "inf", "-Infinity", "1_0", "1e999", "1.2.3", "--1", "12a", "0x10", "."])
+BAD_WORDS = ["nan", "inf", "-Infinity", "1_0", "1e999", "1.2.3", "--1", "12a", "0x10", ".", "1e", "e5", "1-2"]
+
+
+@pytest.mark.parametrize("word", BAD_WORDS)
 def test_parse_numbers_refuses(word):
     with pytest.raises(ValueError) as caught:
         bvh.parse_numbers(f"1 2 {word} 4".encode())
     assert caught.value.args == (word, 4)
+
+
+def test_parse_numbers_in_bulk_equals_float():
+    """Many 17-digit numbers (as quatanim writes them) take the one-call path; same values."""
+    rng = np.random.default_rng(7)
+    words = [repr(v) for v in rng.normal(0, 100, 500).tolist()] + ["1e-300", "-2.5E+10", "7"]
+    data = " ".join(words).encode()
+    values, _ = bvh.parse_numbers(data)
+    np.testing.assert_array_equal(values, [float(w) for w in words])
+
+
+@pytest.mark.parametrize("word", BAD_WORDS)
+def test_parse_numbers_in_bulk_refuses(word):
+    words = [repr(v) for v in np.random.default_rng(8).normal(0, 100, 300).tolist()]
+    words[200] = word
+    data = " ".join(words).encode()
+    with pytest.raises(ValueError) as caught:
+        bvh.parse_numbers(data)
+    assert caught.value.args == (word, len(" ".join(words[:200])) + 1)
 
 
 # --------------------------------------------------------------------------- writing

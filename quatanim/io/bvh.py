@@ -224,6 +224,28 @@ def _slow_numbers(chunk: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp]
     return None
 
 
+# Above this many slow-path tokens in a piece (files written with 17 significant digits, as
+# quatanim writes them), converting the whole piece in one call beats one token at a time.
+_BULK_AFTER = 64
+_NUMBER_BYTES = np.zeros(256, dtype=bool)
+_NUMBER_BYTES[[*range(_DIGIT, _DIGIT + 10), _DOT, _MINUS, _PLUS, ord("e"), ord("E"), *range(33)]] = True
+
+
+def _bulk_numbers(chunk: bytes, b: NDArray[np.uint8], count: int) -> NDArray[np.float64] | None:
+    """Every token of `chunk` through ``float`` at once, or None if one is not a number.
+
+    Only digits, signs, dots and exponents may occur, so that ``float``'s extras
+    (``nan``, ``inf``, ``1_0``) are refused as the regular expression refuses them.
+    """
+    if not _NUMBER_BYTES[b].all():
+        return None
+    try:
+        values = np.array(chunk.split(), dtype=np.float64)
+    except ValueError:
+        return None
+    return values if values.size == count else None
+
+
 def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """All whitespace-separated numbers of ``data[start:]``, and where each starts.
 
@@ -261,7 +283,13 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
         starts, ends = _token_bounds(b)
         values, plain = _fast_decimals(b, starts, ends)
         if not plain.all():
-            bad = _slow_numbers(chunk, starts, ends, plain, values)
+            bulk = None
+            if np.count_nonzero(~plain) > _BULK_AFTER:
+                bulk = _bulk_numbers(chunk, b, starts.size)
+            if bulk is not None:
+                values, bad = bulk, None
+            else:  # few slow tokens, or a bad one to find
+                bad = _slow_numbers(chunk, starts, ends, plain, values)
             if bad is None and not np.isfinite(values).all():
                 bad = int(np.flatnonzero(~np.isfinite(values))[0])
             if bad is not None:
