@@ -25,6 +25,7 @@ from the wall median, and quatanim's speed as a multiple of each peer's.
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import platform
 import statistics
@@ -117,6 +118,43 @@ def measure(path: Path, names: list[str], repeat: int) -> dict[str, tuple[float,
     return {n: (statistics.median(wall[n]), statistics.median(cpu[n])) for n in names}
 
 
+def motion_block(path: Path) -> bytes:
+    data = path.read_bytes()
+    time_line = data.index(b"Frame Time")
+    return data[data.index(b"\n", time_line) + 1:]
+
+
+NUMBER_PARSERS = {
+    "quatanim parse_numbers": lambda block: qbvh.parse_numbers(block)[0],
+    "np.array(split, float)": lambda block: np.array(block.split(), dtype=np.float64),
+    "np.loadtxt": lambda block: np.loadtxt(io.BytesIO(block), dtype=np.float64).ravel(),
+}
+
+
+def measure_numbers(clips: list[Path], repeat: int) -> None:
+    """The MOTION numbers alone, to one flat array: the choice of conversion (all must agree exactly)."""
+    blocks = [motion_block(p) for p in clips]
+    for block in blocks:
+        reference = NUMBER_PARSERS["np.array(split, float)"](block)
+        for name, parse in NUMBER_PARSERS.items():
+            if not np.array_equal(parse(block), reference):
+                raise SystemExit(f"{name} disagrees with float() on the MOTION numbers")
+    cpu: dict[str, list[float]] = {n: [] for n in NUMBER_PARSERS}
+    for _ in range(repeat):
+        for name, parse in NUMBER_PARSERS.items():
+            start = time.process_time()
+            for block in blocks:
+                parse(block)
+            cpu[name].append(time.process_time() - start)
+    megabytes = sum(len(b) for b in blocks) / 1e6
+    ours = statistics.median(cpu["quatanim parse_numbers"])
+    print(f"\nMOTION numbers only, all clips ({megabytes:.1f} MB), median CPU time:")
+    for name, times in cpu.items():
+        median = statistics.median(times)
+        print(f"  {name:24s} {median * 1e3:8.1f} ms {megabytes / median:8.1f} MB/s  "
+              f"({median / ours:.1f}x quatanim's time)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("files", nargs="*", type=Path)
@@ -125,10 +163,10 @@ def main() -> None:
     clips = args.files or default_clips()
     if not clips:
         raise SystemExit("no BVH clips found: give files, or set QUATANIM_TEST_ASSETS")
-    import bvhio
+    from importlib.metadata import version
 
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}, numpy {np.__version__}, "
-          f"bvhio {getattr(bvhio, '__version__', '?')}; median of {args.repeat} interleaved rounds")
+          f"bvhio {version('bvhio')}, bvh {version('bvh')}; median of {args.repeat} interleaved rounds")
     totals: dict[str, list[float]] = {}
     print(f"{'clip':30s} {'reader':24s} {'wall ms':>9s} {'cpu ms':>9s} {'MB/s':>8s} {'frames/s':>10s} "
           f"{'quatanim x':>11s}")
@@ -142,15 +180,18 @@ def main() -> None:
             ratio = "" if name == "quatanim read" else f"{wall / ours:10.1f}x"
             print(f"{path.name:30s} {name:24s} {wall * 1e3:9.2f} {cpu * 1e3:9.2f} {megabytes / wall:8.1f} "
                   f"{frames / wall:10.0f} {ratio:>11s}")
-            totals.setdefault(name, [0.0, 0.0, 0.0])
+            totals.setdefault(name, [0.0, 0.0, 0.0, 0.0])
             totals[name][0] += wall
-            totals[name][1] += megabytes
-            totals[name][2] += frames
+            totals[name][1] += cpu
+            totals[name][2] += megabytes
+            totals[name][3] += frames
     print()
-    ours_total = totals["quatanim read"][0]
-    for name, (wall, megabytes, frames) in totals.items():
-        ratio = "" if name == "quatanim read" else f" -> quatanim is {wall / ours_total:.1f}x faster"
+    ours_wall, ours_cpu = totals["quatanim read"][:2]
+    for name, (wall, cpu, megabytes, frames) in totals.items():
+        ratio = "" if name == "quatanim read" else (
+            f" -> quatanim {wall / ours_wall:.1f}x faster (wall), {cpu / ours_cpu:.1f}x (CPU)")
         print(f"all clips  {name:24s} {megabytes / wall:8.1f} MB/s {frames / wall:10.0f} frames/s{ratio}")
+    measure_numbers(clips, args.repeat)
 
 
 if __name__ == "__main__":

@@ -400,6 +400,27 @@ def test_default_layout_adds_positions_to_a_moving_joint():
     assert relative_error(quatanim_fk(bvh.loads(bvh.dumps(animation))), quatanim_fk(animation)) <= 1e-12
 
 
+def test_a_joint_without_track_is_written_at_rest():
+    animation = spinning_animation(1.0)
+    joints = animation.source["hierarchy"].joints
+    tip = Joint("tip", 1, (0.0, 0.5, 0.25), None)
+    source = {**animation.source, "hierarchy": Hierarchy((*joints, tip))}
+    text = bvh.dumps(Animation(animation.tracks, 24, source=source))
+    joints_read, frames, _ = naive_bvh(text.decode())
+    assert joints_read[2]["name"] == "tip" and joints_read[2]["offset"] == [0.0, 0.5, 0.25]
+    np.testing.assert_array_equal(frames[:, -3:], 0.0)  # its rotation channels: the rest pose
+    again = bvh.loads(text)
+    np.testing.assert_array_equal(again["tip"].translations, np.tile([0.0, 0.5, 0.25], (73, 1)))
+
+
+def test_write_refuses_a_track_that_animates_no_joint():
+    animation = spinning_animation(1.0)
+    extra = Track("prop", animation["hips"].times, animation["hips"].rotations)
+    with pytest.raises(OutputError, match="animates no joint of the hierarchy") as caught:
+        bvh.dumps(animation.replace_tracks([*animation.tracks, extra]))
+    assert caught.value.location.track == "prop"
+
+
 def test_write_refuses_an_animation_without_hierarchy():
     animation = Animation([Track("a", [0, 1], [[1, 0, 0, 0], [1, 0, 0, 0]])])
     with pytest.raises(OutputError, match="BVH needs a joint hierarchy, and this animation has none"):

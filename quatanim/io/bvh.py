@@ -310,7 +310,6 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
 class _JointDraft:
     name: str
     parent: int
-    line: int
     offset: Vector | None = None
     channels: tuple[str, ...] | None = None
     end_sites: tuple[Vector, ...] = ()
@@ -407,7 +406,7 @@ class _HierarchyParser:
                     raise self.error(f"joint name {name!r} repeats the one on line {seen[name]} "
                                      "(track names must be unique)", line)
                 seen[name] = line
-                joints.append(_JointDraft(name, -1 if top is None else top, line))
+                joints.append(_JointDraft(name, -1 if top is None else top))
                 self.expect("{")
                 stack.append(len(joints) - 1)
                 opened.append(line)
