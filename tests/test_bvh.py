@@ -421,6 +421,15 @@ def test_write_refuses_a_track_that_animates_no_joint():
     assert caught.value.location.track == "prop"
 
 
+def test_options_are_refused_by_name():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    with pytest.raises(OutputError, match="BVH output takes no writer options, got rotation_format"):
+        bvh.dumps(animation, rotation_format="euler:XYZ", override=False)
+    assert bvh.dumps(animation, rotation_format=None) == bvh.dumps(animation)
+    with pytest.raises(InvalidDataError, match="BVH input takes no reader options, got animations"):
+        bvh.read(str(DATA / "walk120.bvh"), animations=("0",))
+
+
 def test_write_refuses_an_animation_without_hierarchy():
     animation = Animation([Track("a", [0, 1], [[1, 0, 0, 0], [1, 0, 0, 0]])])
     with pytest.raises(OutputError, match="BVH needs a joint hierarchy, and this animation has none"):

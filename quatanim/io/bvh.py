@@ -629,8 +629,11 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
     return Animation(tracks, rate, source=source)
 
 
-def read(path: str) -> Animation:
-    """Read a BVH file."""
+def read(path: str, **options: Any) -> Animation:
+    """Read a BVH file (BVH has no reader options; any that is set is refused)."""
+    given = sorted(name for name, value in options.items() if value not in (None, False, ()))
+    if given:
+        raise InvalidDataError(f"BVH input takes no reader options, got {', '.join(given)}", Location(path=path))
     try:
         with open(path, "rb") as handle:
             data = handle.read()
@@ -848,8 +851,17 @@ def _motion_text(values: NDArray[np.float64]) -> bytes:
     return text[2:-2].replace(b"],[", b"\n").translate(_COMMA_TO_SPACE) + b"\n"
 
 
-def dumps(animation: Animation) -> bytes:
+def _no_options(options: dict[str, Any]) -> None:
+    given = sorted(name for name, value in options.items() if value not in (None, False))
+    if given:
+        raise OutputError(f"BVH output takes no writer options, got {', '.join(given)}")
+
+
+def dumps(animation: Animation, **options: Any) -> bytes:
     """The BVH file for `animation` (see the module docstring), as bytes.
+
+    `options` are accepted for the common writer interface; BVH has none, so
+    any that is set (not None or False) is refused.
 
     Raises
     ------
@@ -857,6 +869,7 @@ def dumps(animation: Animation) -> bytes:
         If the animation has no hierarchy, its tracks are not on one uniform
         grid, or they move in ways the BVH channels cannot express.
     """
+    _no_options(options)
     hierarchy = animation.source.get("hierarchy")
     if not isinstance(hierarchy, Hierarchy):
         raise _refuse("BVH needs a joint hierarchy, and this animation has none (read it from a BVH, a USD "
@@ -871,8 +884,8 @@ def dumps(animation: Animation) -> bytes:
     return header.encode() + motion + (_motion_text(values) if values.shape[1] else b"\n" * times.size)
 
 
-def write(animation: Animation, path: str) -> None:
+def write(animation: Animation, path: str, **options: Any) -> None:
     """Write a BVH file at `path` (see :func:`dumps`)."""
-    data = dumps(animation)
+    data = dumps(animation, **options)
     with open(path, "wb") as handle:
         handle.write(data)
