@@ -593,6 +593,16 @@ def test_unbalanced_braces_missing_close(tmp_path):
     assert error.message == "unbalanced braces: 1 block(s) still open at MOTION; the innermost opened on line 2"
 
 
+def test_motion_not_alone_on_its_line(tmp_path):
+    error = bad(GOOD.replace("}\nMOTION\n", "} MOTION\n"), tmp_path)
+    assert (error.location.line, error.message) == (20, "MOTION must stand alone on its line")
+
+
+def test_joint_outside_a_root(tmp_path):
+    error = bad(GOOD.replace("ROOT pelvis", "JOINT pelvis"), tmp_path)
+    assert (error.location.line, error.message) == (2, "unexpected JOINT at the top level")
+
+
 def test_truncated_in_the_hierarchy(tmp_path):
     error = bad(GOOD[:GOOD.index("End Site") + 3], tmp_path)
     assert (error.location.line, error.message) == (14, "the file ends inside HIERARCHY, where 'Site' should follow")

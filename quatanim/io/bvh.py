@@ -392,15 +392,14 @@ class _HierarchyParser:
         self.expect("HIERARCHY")
         joints: list[_JointDraft] = []
         seen: dict[str, int] = {}
-        stack: list[int] = []  # open blocks: a joint index, or -1 for an End Site
-        opened: list[int] = []  # the line of each open block
+        stack: list[int] = []  # the open joints, innermost last (an End Site is read whole)
+        opened: list[int] = []  # the line of each open joint
         while self.position < len(self.tokens):
             token, line = self.take("a keyword")
             top = stack[-1] if stack else None
             if token in ("ROOT", "JOINT"):
-                if (token == "ROOT") != (top is None) or top == -1:
-                    where = "at the top level" if top is None else ("in an End Site" if top == -1 else "in a joint")
-                    raise self.error(f"unexpected {token} {where}", line)
+                if (token == "ROOT") != (top is None):
+                    raise self.error(f"unexpected {token} {'at the top level' if top is None else 'in a joint'}", line)
                 name = self.name(token, line)
                 if name in seen:
                     raise self.error(f"joint name {name!r} repeats the one on line {seen[name]} "
@@ -413,10 +412,10 @@ class _HierarchyParser:
             elif top is None:
                 if token == "}":
                     raise self.error("unbalanced braces: this '}' closes no block", line)
+                if token == "MOTION":
+                    raise self.error("MOTION must stand alone on its line", line)
                 raise self.error(f"expected ROOT, got {token!r}", line)
             elif token == "End":
-                if top == -1:
-                    raise self.error("unexpected End Site inside an End Site", line)
                 self.expect("Site")
                 self.expect("{")
                 self.expect("OFFSET")
@@ -438,8 +437,6 @@ class _HierarchyParser:
                         raise self.error(f"joint {joint.name!r} has no {part}", line)
                 stack.pop()
                 opened.pop()
-            elif token == "MOTION":
-                break
             else:
                 raise self.error(f"unexpected {token!r} in joint {joints[top].name!r}", line)
         if stack:
