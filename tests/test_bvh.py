@@ -703,3 +703,21 @@ def test_a_deep_chain_reads_and_writes_without_recursion():
     animation = bvh.loads(text.encode())
     assert len(animation.tracks) == depth and animation.source["hierarchy"].joints[-1].parent == depth - 2
     assert bvh.dumps(animation).count(b"JOINT") == depth - 1
+
+
+@pytest.mark.parametrize("name", ["positions6.bvh", "order_YZX.bvh", "cmu_002_01.bvh"])
+def test_bvhio_reads_what_quatanim_writes(tmp_path, name):
+    """Another reader (bvhio, float32) sees the same joints and rotations in the written file as in the source."""
+    bvhio = pytest.importorskip("bvhio", reason="bvhio (bench extra) is not installed")
+    source = clip_path(name)
+    written = tmp_path / "out.bvh"
+    written.write_bytes(bvh.dumps(bvh.read(str(source))))
+
+    def joints(path):
+        return bvhio.readAsBvh(str(path)).Root.layout()
+
+    for (original, *_), (ours, *_) in zip(joints(source), joints(written), strict=True):
+        assert ours.Name == original.Name and ours.Channels == original.Channels
+        q0 = np.array([list(k.Rotation) for k in original.Keyframes])
+        q1 = np.array([list(k.Rotation) for k in ours.Keyframes])
+        assert np.abs(np.abs(np.sum(q0 * q1, axis=1)) - 1).max() < 1e-6
