@@ -34,6 +34,7 @@ FORMATS: dict[str, str] = {
     ".usdz": "quatanim.io.usdio",
     ".gltf": "quatanim.io.gltf",
     ".glb": "quatanim.io.gltf",
+    ".bvh": "quatanim.io.bvh",
 }
 
 #: The path that means standard input or output.
