@@ -369,7 +369,7 @@ def test_public_assets_orient_matches_usd(tmp_path, name):
     baked = anim.resample(times=grid)
     checked = 0
     for track in baked:
-        orient = stage.GetPrimAtPath(track.source["prim"]).GetAttribute("xformOp:orient")
+        orient = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:orient")
         if track.rotations is not None and orient:
             # Gf's own slerp of the normalized keys is the exact reference. USD's value resolution
             # slerps the keys as stored; these assets store keys such as (0.707, 0, 0, 0.707), so it
@@ -384,13 +384,13 @@ def test_public_assets_orient_matches_usd(tmp_path, name):
             assert np.all(np.sum(track.rotations[1:] * track.rotations[:-1], axis=1) >= 0)
             checked += 1
         if track.translations is not None:
-            translate = stage.GetPrimAtPath(track.source["prim"]).GetAttribute("xformOp:translate")
+            translate = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:translate")
             np.testing.assert_allclose(track.translations, [translate.Get(t) for t in grid], atol=1e-6)
             checked += 1
     assert checked >= 1
     out = tmp_path / "baked.usdc"
     assert run("resample", path, "-o", out).exit_code == 0
-    assert Usd.Stage.Open(str(out)).GetPrimAtPath(baked.tracks[0].source["prim"])
+    assert Usd.Stage.Open(str(out)).GetPrimAtPath(baked.tracks[0].source["usd"].prim)
 
 
 @pytest.mark.parametrize("parts", [("RiggedSimple.usdz",), ("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda")])
@@ -402,8 +402,8 @@ def test_public_skel_assets(tmp_path, parts):
     grid = anim.grid(step=0.5)
     baked = anim.resample(times=grid)
     for track in baked:
-        attr = stage.GetPrimAtPath(track.source["prim"]).GetAttribute("rotations")
-        j = track.source["joint_index"]
+        attr = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("rotations")
+        j = track.source["usd"].joint_index
         key_times = attr.GetTimeSamples()
         ref = gf_slerp_reference(key_times, [attr.Get(t)[j] for t in key_times], grid)
         assert rotation_angle_between(track.rotations, ref).max() <= QUATF_TOLERANCE
@@ -414,7 +414,7 @@ def test_public_skel_assets(tmp_path, parts):
     out = tmp_path / "baked.usda"
     assert run("resample", local, "-o", out, "--step", "0.5").exit_code == 0
     out_stage = Usd.Stage.Open(str(out))
-    out_attr = out_stage.GetPrimAtPath(baked.tracks[0].source["prim"]).GetAttribute("rotations")
+    out_attr = out_stage.GetPrimAtPath(baked.tracks[0].source["usd"].prim).GetAttribute("rotations")
     assert out_attr.GetTimeSamples() == list(grid) and str(out_attr.GetTypeName()) == "quatf[]"
 
 

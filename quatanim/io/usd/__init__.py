@@ -1,0 +1,82 @@
+"""USD (``.usd``, ``.usda``, ``.usdc``, ``.usdz``): xformOps and UsdSkel animations.
+
+Reading
+-------
+The stage is composed by USD, so sublayer offsets and scales apply and every
+time is a stage time. The reader runs in a child process (:mod:`.isolation`):
+a crash inside USD becomes ``USD crashed while reading this file``. After
+composition and before any time-sample query, every layer the stage uses is
+checked for a ``timeCodesPerSecond`` or ``framesPerSecond`` that is not
+finite and > 0 (USD's time queries hang on them; :mod:`.stage`).
+
+Tracks:
+
+* **Transforms** (:mod:`.xformops`). Every ``UsdGeom.Xformable`` prim with
+  time-sampled ``xformOp:orient`` (quatf, quatd, quath), ``rotateXYZ`` …
+  ``rotateZYX``, ``rotateX|Y|Z``, ``translate``, ``scale``, or a rigid
+  ``transform``. The unsuffixed ops of a prim form the track named by the prim
+  path (``/World/arm``), ops with a suffix the track ``/World/arm:pivot``.
+  A matrix op with scale or shear is left as it is, with a warning.
+* **Skeletal animations** (:mod:`.skel`). Each joint of a ``UsdSkel.Animation``
+  with time-sampled ``rotations``, ``translations`` and/or ``scales`` is a track
+  named ``<animation prim path>[<joint path>]``.
+
+An attribute whose value type is not the one its op or schema holds (an
+``xformOp:orient`` of float3, say) is refused, naming it. So is a value block
+(``None``) among time samples: quatanim cannot resample a blocked interval
+and does not invent values for it.
+
+The stage's ``timeCodesPerSecond`` becomes the animation's; an authored
+``startTimeCode``/``endTimeCode`` becomes the default grid range (with a
+warning when composed keys fall outside it) and an authored
+``framesPerSecond`` the default grid rate. The stage's time metadata is kept
+in ``animation.source["usd"]``, a :class:`~.records.StageSource`.
+
+Writing
+-------
+See :mod:`.writing`: a flattened copy of the input stage with the resampled
+samples (or, with ``override=True``, a layer of ``over`` opinions that
+sublayers it), or a new stage for other inputs; ``.usdz`` is the flattened
+copy packaged, byte-deterministic, its root layer named after the output.
+
+pxr is imported only when a USD file is read or written.
+"""
+
+from __future__ import annotations
+
+from ...model import Animation
+from .diagnostics import QuatanimWarning, UsdWarning
+from .reading import OutsideStageRangeWarning
+from .records import OpSource, SkelSource, StageSource, XformSource
+from .writing import dumps, write
+
+__all__ = [
+    "SUFFIXES", "OpSource", "OutsideStageRangeWarning", "QuatanimWarning", "SkelSource", "StageSource",
+    "UsdWarning", "XformSource", "dumps", "read", "write",
+]
+
+SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
+def read(path: str, isolate: bool = True) -> Animation:
+    """Read every animated transform and skeletal animation of the USD stage at `path`.
+
+    Parameters
+    ----------
+    path : str
+    isolate : bool, default True
+        Read in a child process, so that a crash inside USD raises
+        :class:`~quatanim.errors.InvalidDataError` instead of killing this
+        process (see :mod:`.isolation`).
+
+    Returns
+    -------
+    Animation
+        Picklable: provenance is kept by file path (``animation.source["usd"]``).
+    """
+    from .isolation import isolation_enabled, run_isolated
+    from .reading import read_stage
+
+    if isolate and isolation_enabled():
+        return run_isolated(read_stage, (path,), path)
+    return read_stage(path)

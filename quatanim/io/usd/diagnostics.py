@@ -1,0 +1,82 @@
+"""USD's own diagnostics, kept off stderr and turned into quatanim's one-line messages.
+
+USD posts warnings and status messages from C++; left alone it prints them on
+stderr, several lines each, which would break the one-line error contract.
+While a :func:`usd_diagnostics` block runs, a ``UsdUtils.CoalescingDiagnosticDelegate``
+receives them instead (a delegate replaces Tf's printing). Python's own
+``warnings`` are untouched, so quatanim's warnings still reach the user. USD's
+errors arrive as ``Tf.ErrorException`` and become :class:`InvalidDataError`
+through :func:`usd_failure`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import warnings
+from collections.abc import Iterator
+
+from ...errors import InvalidDataError, Location
+
+__all__ = ["QuatanimWarning", "UsdWarning", "report_usd_warnings", "tf_message", "usd_diagnostics", "usd_failure"]
+
+
+class QuatanimWarning(UserWarning):
+    """Something in the input was left as it is rather than resampled, or needs the user's attention."""
+
+
+class UsdWarning(QuatanimWarning):
+    """USD itself warned while reading or writing a file (summarized in one line)."""
+
+
+@contextlib.contextmanager
+def usd_diagnostics() -> Iterator[list[str]]:
+    """Collect USD's diagnostics (one line each) instead of letting USD print them.
+
+    Yields a list that is filled with the messages when the block ends.
+    Blocks may nest: every active delegate receives every message.
+    """
+    from pxr import UsdUtils
+
+    messages: list[str] = []
+    delegate = UsdUtils.CoalescingDiagnosticDelegate()
+    try:
+        yield messages
+    finally:
+        messages.extend(" ".join(str(item.commentary).split()) for item in delegate.TakeUncoalescedDiagnostics())
+        del delegate  # unregisters it
+
+
+def report_usd_warnings(messages: list[str], display: str) -> None:
+    """One :class:`UsdWarning` for everything USD said, or nothing if it said nothing."""
+    messages = [m for m in messages if m]
+    if not messages:
+        return
+    more = f" (and {len(messages) - 1} more)" if len(messages) > 1 else ""
+    warnings.warn(f"{display}: USD: {_without_path(messages[0], display)}{more}", UsdWarning, stacklevel=2)
+
+
+_TF_MESSAGE = re.compile(r"Error in '[^']*' at line \d+ in file .*? : '(.*?)'\s*$", re.M | re.S)
+
+
+def tf_message(exc: BaseException) -> str:
+    """The useful sentence inside a ``Tf.ErrorException``, without C++ file names."""
+    text = str(exc)
+    found = _TF_MESSAGE.findall(text)
+    message = found[0] if found else text.strip().splitlines()[-1] if text.strip() else type(exc).__name__
+    return " ".join(message.split())
+
+
+def _without_path(message: str, path: str) -> str:
+    # USD often starts its message with the file's own path: the caller says it once.
+    for prefix in (os.path.abspath(path), path):
+        if message.startswith(prefix):
+            return message[len(prefix):].lstrip(":").strip()
+    return message
+
+
+def usd_failure(path: str, exc: BaseException, what: str) -> InvalidDataError:
+    """An :class:`InvalidDataError` for `path` saying `what` failed, with USD's reason."""
+    message = _without_path(tf_message(exc), path)
+    return InvalidDataError(f"{what}: {message}" if message else what, Location(path=path))

@@ -1,0 +1,73 @@
+"""Reading a stage into an Animation (the part that runs in the isolated child)."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+from ...errors import QuatanimError
+from ...model import Animation, Track
+from .diagnostics import QuatanimWarning, report_usd_warnings, usd_diagnostics
+from .records import StageSource
+from .skel import skel_tracks
+from .stage import check_clip_layers, open_stage, stage_source
+from .xformops import xform_tracks
+
+__all__ = ["OutsideStageRangeWarning", "read_stage"]
+
+
+class OutsideStageRangeWarning(QuatanimWarning):
+    """Composed keys lie outside the stage's startTimeCode..endTimeCode, so the default grid leaves them out."""
+
+
+def _tracks(stage, display: str) -> list[Track]:
+    from pxr import UsdGeom, UsdSkel
+
+    tracks: list[Track] = []
+    for prim in stage.Traverse():
+        if prim.HasAuthoredMetadata("clips"):
+            check_clip_layers(prim, display)  # before any of its (or its descendants') values are read
+        if prim.IsA(UsdSkel.Animation):
+            tracks.extend(skel_tracks(prim, display, UsdSkel))
+        elif prim.IsA(UsdGeom.Xformable):
+            tracks.extend(xform_tracks(prim, display, UsdGeom))
+    return tracks
+
+
+def _warn_outside_range(tracks: list[Track], source: StageSource, display: str) -> None:
+    start, end = source.start_time_code, source.end_time_code
+    if start is None or end is None or not tracks:
+        return
+    outside = sum(int(np.count_nonzero((t.times < start) | (t.times > end))) for t in tracks)
+    if not outside:
+        return
+    total = sum(len(t) for t in tracks)
+    first = min(float(t.times[0]) for t in tracks)
+    last = max(float(t.times[-1]) for t in tracks)
+    warnings.warn(
+        f"{display}: {outside} of {total} keys lie outside the stage's range {start:g} to {end:g} "
+        f"(startTimeCode, endTimeCode), so the default grid leaves them out; the keys run from {first:g} to "
+        f"{last:g}: give start and end (--start {first:g} --end {last:g}) to include them",
+        OutsideStageRangeWarning, stacklevel=2,
+    )
+
+
+def read_stage(path: str) -> Animation:
+    """Every animated transform and skeletal animation of the stage at `path`, in this process."""
+    with usd_diagnostics() as said:
+        stage = open_stage(path)
+        tracks = _tracks(stage, path)
+    report_usd_warnings(said, path)
+    record = stage_source(stage, path)
+    source: dict[str, Any] = {"format": "usd", "usd": record}
+    if record.start_time_code is not None and record.end_time_code is not None:
+        source["time_range"] = (record.start_time_code, record.end_time_code)
+    if record.frames_per_second is not None:
+        source["frames_per_second"] = record.frames_per_second
+    _warn_outside_range(tracks, record, path)
+    try:
+        return Animation(tracks, record.time_codes_per_second, source=source)
+    except QuatanimError as exc:
+        raise exc.at(path=path) from None

@@ -1,0 +1,227 @@
+"""UsdSkel: SkelAnimation joints as tracks, and back; a Hierarchy as a new SkelRoot.
+
+Each joint of a ``UsdSkel.Animation`` with time-sampled ``rotations``,
+``translations`` and/or ``scales`` is a track named
+``<animation prim path>[<joint path>]``, e.g. ``/Root/Skeleton/Animation[joint1/joint2]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import InvalidDataError, Location, QuatanimError
+from ...model import Animation, Hierarchy, Track
+from .records import SkelSource
+from .vt import VECTOR3_TYPES, vt_array, xyzw
+from .xformops import attribute_values
+
+__all__ = ["author_skel_animation", "skel_tracks"]
+
+#: channel -> (width, types allowed by the UsdSkel schema and its precisions)
+_CHANNELS = {
+    "rotations": (4, frozenset({"quatf[]", "quatd[]", "quath[]"})),
+    "translations": (3, frozenset(f"{t}[]" for t in VECTOR3_TYPES)),
+    "scales": (3, frozenset(f"{t}[]" for t in VECTOR3_TYPES)),
+}
+
+
+def _animated_channels(anim, display: str) -> dict:
+    channels = {}
+    for channel, attr in (("rotations", anim.GetRotationsAttr()), ("translations", anim.GetTranslationsAttr()),
+                          ("scales", anim.GetScalesAttr())):
+        if not attr or attr.GetNumTimeSamples() == 0:
+            continue
+        type_name = str(attr.GetTypeName())
+        if type_name not in _CHANNELS[channel][1]:
+            raise InvalidDataError(
+                f"{attr.GetPath()} has values of type {type_name}; "
+                f"a SkelAnimation's {channel} are {', '.join(sorted(_CHANNELS[channel][1]))}",
+                Location(path=display),
+            )
+        channels[channel] = attr
+    return channels
+
+
+def _samples(attr, times: list[float], width: int, joint_count: int, display: str) -> np.ndarray:
+    """(T, J, width) float64 values of an array attribute at `times`."""
+    samples = []
+    for t, value in zip(times, attribute_values(attr, times, display), strict=True):
+        arr = np.asarray(value, dtype=np.float64)  # Vt arrays read as numpy
+        if arr.size != joint_count * width:
+            raise InvalidDataError(
+                f"{attr.GetPath()} at time {t:g} has {arr.size // width} entries for {joint_count} joints",
+                Location(path=display),
+            )
+        samples.append(arr.reshape(joint_count, width))
+    return np.stack(samples)
+
+
+def skel_tracks(prim, display: str, UsdSkel) -> list[Track]:
+    """One track per joint of a SkelAnimation with animated channels."""
+    anim = UsdSkel.Animation(prim)
+    joints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
+    channels = _animated_channels(anim, display)
+    if not channels or not joints:
+        return []
+    times = sorted({t for attr in channels.values() for t in attr.GetTimeSamples()})
+    arrays = {}
+    for channel, attr in channels.items():
+        arrays[channel] = _samples(attr, times, _CHANNELS[channel][0], len(joints), display)
+    if "rotations" in arrays:
+        arrays["rotations"] = arrays["rotations"][..., [3, 0, 1, 2]]
+    types = tuple((c, str(a.GetTypeName())) for c, a in channels.items())
+    prim_path = str(prim.GetPath())
+
+    def column(channel: str, index: int) -> np.ndarray | None:
+        return arrays[channel][:, index] if channel in arrays else None
+
+    tracks = []
+    for index, joint in enumerate(joints):
+        record = SkelSource(prim_path, joint, index, len(joints), types)
+        try:
+            tracks.append(Track(
+                f"{prim_path}[{joint}]", np.asarray(times, dtype=np.float64),
+                rotations=column("rotations", index), translations=column("translations", index),
+                scales=column("scales", index), source={"usd": record},
+            ))
+        except QuatanimError as exc:
+            raise exc.at(path=display) from None
+    return tracks
+
+
+def _same_grid(tracks: list[Track]) -> None:
+    for track in tracks[1:]:
+        if len(track) != len(tracks[0]) or not np.array_equal(track.times, tracks[0].times):
+            raise InvalidDataError(
+                "the joints of one SkelAnimation must share their sample times", Location(track=track.name)
+            )
+
+
+def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: str) -> None:
+    """Replace the samples of one SkelAnimation by its joints' tracks (all on one grid).
+
+    Joints left out (by a track selection) keep USD's own values at the new times.
+    `spec_for(layer, prim, name, type_name)` returns the cleared attribute path.
+    """
+    _same_grid(tracks)
+    record: SkelSource = tracks[0].source["usd"]
+    times = tracks[0].times
+    count = record.joint_count
+    for channel, type_name in record.types:
+        width = _CHANNELS[channel][0]
+        values = np.zeros((len(times), count, width))
+        present = np.zeros(count, dtype=bool)
+        for track in tracks:
+            data = getattr(track, channel)
+            if data is not None:
+                index = track.source["usd"].joint_index
+                values[:, index] = xyzw(data) if channel == "rotations" else data
+                present[index] = True
+        if not present.all():
+            attr = stage.GetPrimAtPath(record.prim).GetAttribute(channel)
+            # Vt arrays of quaternions are (x, y, z, w), like `values`.
+            values[:, ~present] = _samples(attr, times.tolist(), width, count, display)[:, ~present]
+        path = spec_for(layer, record.prim, channel, type_name)
+        set_sample = layer.SetTimeSample
+        for t, frame in zip(times.tolist(), values, strict=True):
+            set_sample(path, t, vt_array(type_name, frame))
+
+
+# --- a Hierarchy as a new skeleton ------------------------------------------------------------
+
+
+def joint_paths(hierarchy: Hierarchy) -> list[str]:
+    """UsdSkel joint paths (``hip/knee``) from the joint names, made valid identifiers and unique per parent."""
+    from pxr import Tf
+
+    paths: list[str] = []
+    used: set[str] = set()
+    for joint in hierarchy.joints:
+        base = Tf.MakeValidIdentifier(joint.name)
+        stem = base if joint.parent < 0 else f"{paths[joint.parent]}/{base}"
+        unique, n = stem, 1
+        while unique in used:
+            n += 1
+            unique = f"{stem}_{n}"
+        used.add(unique)
+        paths.append(unique)
+    return paths
+
+
+def _rest_matrices(hierarchy: Hierarchy) -> np.ndarray:
+    """Local rest transforms (J, 4, 4), row-vector USD matrices: the offsets as translations."""
+    offsets = np.array([joint.offset for joint in hierarchy.joints], dtype=np.float64).reshape(-1, 3)
+    matrices = np.tile(np.eye(4), (len(hierarchy.joints), 1, 1))
+    matrices[:, 3, :3] = offsets
+    return matrices
+
+
+def _world_matrices(hierarchy: Hierarchy, local: np.ndarray) -> np.ndarray:
+    world = np.empty_like(local)
+    for index, joint in enumerate(hierarchy.joints):  # one product per joint, not per sample
+        world[index] = local[index] if joint.parent < 0 else local[index] @ world[joint.parent]
+    return world
+
+
+def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarray) -> dict[str, np.ndarray]:
+    """(T, J, width) rotations (x, y, z, w), translations and scales for every joint."""
+    count = len(hierarchy.joints)
+    rotations = np.zeros((len(times), count, 4))
+    rotations[..., 3] = 1.0
+    translations = np.broadcast_to(np.array([j.offset for j in hierarchy.joints], dtype=np.float64),
+                                   (len(times), count, 3)).copy()
+    scales = np.ones((len(times), count, 3))
+    has_scales = False
+    by_name = {track.name: track for track in animation.tracks}
+    for index, joint in enumerate(hierarchy.joints):
+        track = by_name.get(joint.track) if joint.track is not None else None
+        if track is None:
+            continue
+        if len(track) != len(times) or not np.array_equal(track.times, times):
+            raise InvalidDataError("the joints of a skeleton must share their sample times", Location(track=track.name))
+        if track.rotations is not None:
+            rotations[:, index] = xyzw(track.rotations)
+        if track.translations is not None:
+            translations[:, index] = track.translations
+        if track.scales is not None:
+            scales[:, index] = track.scales
+            has_scales = True
+    channels = {"rotations": rotations, "translations": translations}
+    if has_scales:
+        channels["scales"] = scales
+    return channels
+
+
+def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> None:
+    """``/Root`` as a SkelRoot with ``Skeleton`` and ``Skeleton/Animation`` for `hierarchy`.
+
+    Joint paths come from the hierarchy, rest and bind transforms from its
+    offsets, and the SkelAnimation holds every joint's rotations and
+    translations (and scales, when a track has them) on the tracks' grid.
+    """
+    times = animation.tracks[0].times if animation.tracks else np.zeros(0)
+    paths = joint_paths(hierarchy)
+    rest = _rest_matrices(hierarchy)
+    root = layer.GetPrimAtPath("/Root")
+    root.typeName = "SkelRoot"
+    skeleton = Sdf.PrimSpec(root, "Skeleton", Sdf.SpecifierDef, "Skeleton")
+    skeleton.SetInfo("apiSchemas", Sdf.TokenListOp.CreateExplicit(["SkelBindingAPI"]))
+    anim = Sdf.PrimSpec(skeleton, "Animation", Sdf.SpecifierDef, "SkelAnimation")
+
+    def uniform(spec, name: str, type_name, value) -> None:
+        attr = Sdf.AttributeSpec(spec, name, type_name, variability=Sdf.VariabilityUniform)
+        attr.default = value
+
+    uniform(skeleton, "joints", Sdf.ValueTypeNames.TokenArray, paths)
+    uniform(skeleton, "restTransforms", Sdf.ValueTypeNames.Matrix4dArray, vt_array("matrix4d", rest))
+    uniform(skeleton, "bindTransforms", Sdf.ValueTypeNames.Matrix4dArray,
+            vt_array("matrix4d", _world_matrices(hierarchy, rest)))
+    rel = Sdf.RelationshipSpec(skeleton, "skel:animationSource")
+    rel.targetPathList.explicitItems = [anim.path]
+    uniform(anim, "joints", Sdf.ValueTypeNames.TokenArray, paths)
+    for channel, values in _joint_channels(animation, hierarchy, times).items():
+        type_name = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}[channel]
+        attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))
+        set_sample = layer.SetTimeSample
+        for t, frame in zip(times.tolist(), values, strict=True):
+            set_sample(attr.path, t, vt_array(type_name, frame))

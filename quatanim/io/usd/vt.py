@@ -1,0 +1,54 @@
+"""Vt arrays to and from numpy, in the attribute's own precision.
+
+Quaternions cross this boundary in Vt's order (x, y, z, w); callers reorder
+to quatanim's (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import UnsupportedFormatError
+
+__all__ = ["VECTOR3_TYPES", "to_numpy", "vt_array", "vt_type", "xyzw"]
+
+_VT_TYPES = {
+    "quatf": ("QuatfArray", np.float32), "quatd": ("QuatdArray", np.float64), "quath": ("QuathArray", np.float16),
+    "float3": ("Vec3fArray", np.float32), "double3": ("Vec3dArray", np.float64), "half3": ("Vec3hArray", np.float16),
+    "vector3f": ("Vec3fArray", np.float32), "vector3d": ("Vec3dArray", np.float64),
+    "vector3h": ("Vec3hArray", np.float16),
+    "point3f": ("Vec3fArray", np.float32), "point3d": ("Vec3dArray", np.float64), "point3h": ("Vec3hArray", np.float16),
+    "float": ("FloatArray", np.float32), "double": ("DoubleArray", np.float64), "half": ("HalfArray", np.float16),
+    "matrix4d": ("Matrix4dArray", np.float64),
+}
+
+#: The value types of a 3-vector, in every precision.
+VECTOR3_TYPES = frozenset(name for name, (vt, _) in _VT_TYPES.items() if vt.startswith("Vec3"))
+
+
+def vt_type(type_name: str):
+    """The Vt array class and numpy dtype of an attribute type (array or not)."""
+    from pxr import Vt
+
+    base = type_name.removesuffix("[]")
+    if base not in _VT_TYPES:
+        raise UnsupportedFormatError(f"cannot handle USD values of type {type_name}")
+    name, dtype = _VT_TYPES[base]
+    return getattr(Vt, name), dtype
+
+
+def vt_array(type_name: str, values: np.ndarray):
+    """A Vt array of the attribute's own precision, from float64 `values` of shape (N, ...)."""
+    array_type, dtype = vt_type(type_name)
+    return array_type.FromNumpy(np.ascontiguousarray(values, dtype=dtype))
+
+
+def to_numpy(values: list, type_name: str) -> np.ndarray:
+    """float64 array of the Gf values read from an attribute of `type_name` (quaternions x, y, z, w)."""
+    array_type, _ = vt_type(type_name)
+    return np.asarray(array_type(values), dtype=np.float64)
+
+
+def xyzw(rotations: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) -> Vt's (x, y, z, w), shape (..., 4)."""
+    return rotations[..., [1, 2, 3, 0]]
