@@ -31,7 +31,10 @@ def _animated_channels(anim, display: str) -> dict:
                           ("scales", anim.GetScalesAttr())):
         if not attr or attr.GetNumTimeSamples() == 0:
             continue
-        type_name = str(attr.GetTypeName())
+        # The schema declares the type, so GetTypeName() is quatf[] even where a file authors float3[]:
+        # the strongest opinion's own type is what the values have.
+        stack = attr.GetPropertyStack()
+        type_name = str(stack[0].typeName) if stack else str(attr.GetTypeName())
         if type_name not in _CHANNELS[channel][1]:
             raise InvalidDataError(
                 f"{attr.GetPath()} has values of type {type_name}; "

@@ -122,14 +122,14 @@ def _derived_layer(animation: Animation, source: StageSource, path: str, overrid
 def _check_names(animation: Animation, display: str) -> None:
     for track in animation.tracks:
         if "\0" in track.name:
-            raise OutputError(
+            raise UnsupportedFormatError(
                 "USD strings cannot hold a NUL character (USD would cut the track name there); rename the track",
                 Location(path=display, track=track.name),
             )
         try:
             track.name.encode("utf-8")
         except UnicodeEncodeError:
-            raise OutputError("the track name is not valid Unicode (a lone surrogate); USD stores UTF-8",
+            raise UnsupportedFormatError("the track name is not valid Unicode (a lone surrogate); USD stores UTF-8",
                               Location(path=display, track=track.name)) from None
 
 
@@ -246,9 +246,8 @@ def _check_fps(frames_per_second: float | None) -> None:
         raise InvalidDataError(f"Expected `frames_per_second` to be a finite number > 0, got {frames_per_second!r}.")
 
 
-def _layer_for(animation: Animation, path: str, override: bool, frames_per_second: float | None):
+def _layer_for(animation: Animation, path: str, override: bool, frames_per_second: float | None, display: str):
     _check_fps(frames_per_second)
-    display = final_path(path)
     source = animation.source.get("usd") if animation.source.get("format") == "usd" else None
     if isinstance(source, StageSource):
         layer = _derived_layer(animation, source, path, override)
@@ -296,7 +295,7 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
                                          Location(path=display))
         _write_usdz(animation, path, display, frames_per_second)
         return
-    _export(_layer_for(animation, path, override, frames_per_second), path, display)
+    _export(_layer_for(animation, path, override, frames_per_second, display), path, display)
 
 
 def _write_usdz(animation: Animation, path: str, display: str, frames_per_second: float | None) -> None:
@@ -306,7 +305,7 @@ def _write_usdz(animation: Animation, path: str, display: str, frames_per_second
     stem = os.path.splitext(os.path.basename(display))[0] or "animation"
     with tempfile.TemporaryDirectory(prefix="quatanim-usdz-") as folder:
         inner = os.path.join(folder, f"{stem}.usdc")
-        _export(_layer_for(animation, inner, False, frames_per_second), inner, display)
+        _export(_layer_for(animation, inner, False, frames_per_second, display), inner, display)
         with usd_diagnostics() as said:
             ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(inner), path)
         if not ok:
@@ -316,4 +315,4 @@ def _write_usdz(animation: Animation, path: str, display: str, frames_per_second
 
 def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> bytes:
     """The stage as usda text (for ``-o -`` with ``--format usda``)."""
-    return _layer_for(animation, "-.usda", override, frames_per_second).ExportToString().encode("utf-8")
+    return _layer_for(animation, "-.usda", override, frames_per_second, "-").ExportToString().encode("utf-8")
