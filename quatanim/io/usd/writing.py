@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import time
 
 import numpy as np
 
@@ -298,14 +299,24 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
     _export(_layer_for(animation, path, override, frames_per_second, display), path, display)
 
 
+#: The zip time stamp of every file in a .usdz: USD takes it from the file's mtime, in local time, so a fixed
+#: local time gives the same bytes on every machine and in every run.
+_USDZ_TIME = (2000, 1, 1, 0, 0, 0, 0, 0, -1)
+
+
 def _write_usdz(animation: Animation, path: str, display: str, frames_per_second: float | None) -> None:
-    """The layer as usdc in a private folder, named after the output, packaged into `path`."""
+    """The layer as usdc in a private folder, named after the output (``arm.usdz`` holds ``arm.usdc``), packaged.
+
+    Byte-deterministic: the same content, name and time stamp in every run.
+    """
     from pxr import Sdf, UsdUtils
 
     stem = os.path.splitext(os.path.basename(display))[0] or "animation"
     with tempfile.TemporaryDirectory(prefix="quatanim-usdz-") as folder:
         inner = os.path.join(folder, f"{stem}.usdc")
         _export(_layer_for(animation, inner, False, frames_per_second, display), inner, display)
+        stamp = time.mktime(_USDZ_TIME)
+        os.utime(inner, (stamp, stamp))
         with usd_diagnostics() as said:
             ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(inner), path)
         if not ok:
