@@ -578,3 +578,103 @@ def test_new_stage_writes_scales_as_a_scale_op(tmp_path):
     m = np.array(xf.ComputeLocalToWorldTransform(2))  # USD composes scale, then orient, then translate
     np.testing.assert_allclose(m[:3, :3].T, quat.to_matrix([0, 1, 0, 0]) @ np.diag([2, 3, 4]), atol=1e-12)
     np.testing.assert_array_equal(quatanim.load(tmp_path / "o.usda")["s"].scales, [[1, 1, 1], [1.5, 2, 2.5], [2, 3, 4]])
+
+
+# --- a Hierarchy becomes a UsdSkel skeleton ----------------------------------------------------
+
+
+def skeleton_animation(rng, tcps=30.0):
+    from quatanim.model import Hierarchy, Joint
+
+    hierarchy = Hierarchy((
+        Joint("Hips", -1, (0.0, 1.0, 0.0), "Hips"),
+        Joint("Spine", 0, (0.0, 0.5, 0.0), "Spine"),
+        Joint("Head", 1, (0.0, 0.3, 0.1), None),  # no track: holds its rest pose
+        Joint("Left Leg", 0, (0.2, -0.1, 0.0), "LeftLeg"),
+    ))
+    times = np.arange(11.0)
+    tracks = [
+        quatanim.Track("Hips", times, random_quats(rng, 11, signs=False), rng.normal(size=(11, 3))),
+        quatanim.Track("Spine", times, random_quats(rng, 11, signs=False)),
+        quatanim.Track("LeftLeg", times, random_quats(rng, 11, signs=False), np.tile([0.2, -0.1, 0.0], (11, 1))),
+    ]
+    return quatanim.Animation(tracks, tcps, source={"format": "bvh", "hierarchy": hierarchy}), hierarchy
+
+
+def local_matrices(rotation, translation):
+    """Row-vector USD local transforms from (w, x, y, z) and a translation."""
+    m = np.eye(4)
+    m[:3, :3] = quat.to_matrix(rotation).T
+    m[3, :3] = translation
+    return m
+
+
+def test_hierarchy_is_written_as_a_valid_usd_skeleton(tmp_path, rng):
+    anim, hierarchy = skeleton_animation(rng)
+    out = tmp_path / "skel.usda"
+    quatanim.save(anim, out)
+    stage = Usd.Stage.Open(str(out))
+    assert validation_errors(stage) == set()
+    assert stage.GetPrimAtPath("/Root").IsA(UsdSkel.Root)
+    skeleton = UsdSkel.Skeleton(stage.GetPrimAtPath("/Root/Skeleton"))
+    assert list(skeleton.GetJointsAttr().Get()) == ["Hips", "Hips/Spine", "Hips/Spine/Head", "Hips/Left_Leg"]
+    rest = np.array(skeleton.GetRestTransformsAttr().Get())
+    np.testing.assert_array_equal(rest[:, 3, :3], [j.offset for j in hierarchy.joints])
+    bind = np.array(skeleton.GetBindTransformsAttr().Get())
+    np.testing.assert_allclose(bind[:, 3, :3], [[0, 1, 0], [0, 1.5, 0], [0, 1.8, 0.1], [0.2, 0.9, 0]], atol=1e-15)
+    # USD's own skeleton query evaluates the animation as quatanim meant it.
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath("/Root")), Usd.PrimDefaultPredicate)
+    query = cache.GetSkelQuery(skeleton)
+    assert query and query.GetAnimQuery()
+    by_name = {t.name: t for t in anim}
+    for t in (0.0, 4.0, 10.0):
+        local = np.array(query.ComputeJointLocalTransforms(t))
+        k = int(t)
+        expected = [
+            local_matrices(by_name["Hips"].rotations[k], by_name["Hips"].translations[k]),
+            local_matrices(by_name["Spine"].rotations[k], hierarchy.joints[1].offset),
+            local_matrices([1, 0, 0, 0], hierarchy.joints[2].offset),
+            local_matrices(by_name["LeftLeg"].rotations[k], by_name["LeftLeg"].translations[k]),
+        ]
+        np.testing.assert_allclose(local, expected, atol=2e-6)  # quatf and float3, as the schema stores them
+
+
+def test_hierarchy_skeleton_reads_back_with_the_same_values(tmp_path, rng):
+    anim, _ = skeleton_animation(rng)
+    quatanim.save(anim, tmp_path / "skel.usdc")
+    back = quatanim.load(tmp_path / "skel.usdc")
+    assert [t.name for t in back] == ["Hips", "Spine", "Head", "LeftLeg"]
+    for track in anim:
+        got = back[track.name]
+        np.testing.assert_array_equal(got.times, track.times)
+        assert rotation_angle_between(got.rotations, track.rotations).max() <= QUATF_TOLERANCE
+    np.testing.assert_allclose(back["Hips"].translations, anim["Hips"].translations, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(back["Head"].translations, np.tile([0.0, 0.3, 0.1], (11, 1)), atol=1e-7)
+
+
+def test_time_in_seconds_gets_integer_time_codes(tmp_path):
+    # glTF keeps time in seconds (tcps = 1); a 30 fps grid starting at 1/24 s.
+    grid = 1 / 24 + np.arange(31) / 30
+    anim = quatanim.Animation([quatanim.Track("n", grid, translations=np.c_[grid, grid, grid])], 1.0)
+    quatanim.save(anim, tmp_path / "o.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
+    assert stage.GetTimeCodesPerSecond() == 30 and stage.GetFramesPerSecond() == 30
+    times = np.array(stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples())
+    np.testing.assert_allclose(times / 30, grid, rtol=0, atol=1e-15)  # seconds preserved
+    np.testing.assert_array_equal(times[1:] - times[:-1], np.ones(30))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (times[0], times[-1])
+    on_frames = 2 + np.arange(10) / 30
+    quatanim.save(quatanim.Animation([quatanim.Track("n", on_frames, translations=np.zeros((10, 3)))], 1.0),
+                  tmp_path / "f.usda")
+    frames_stage = Usd.Stage.Open(str(tmp_path / "f.usda"))
+    frames = frames_stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples()
+    assert frames == list(range(60, 70))  # exactly integer
+
+
+def test_time_in_seconds_off_a_uniform_grid_is_kept_as_is(tmp_path):
+    anim = quatanim.Animation([quatanim.Track("n", [0, 0.5, 2], translations=np.zeros((3, 3)))], 1.0)
+    quatanim.save(anim, tmp_path / "o.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
+    assert stage.GetTimeCodesPerSecond() == 1
+    assert stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples() == [0, 0.5, 2]

@@ -15,6 +15,9 @@ from .records import SkelSource
 from .vt import VECTOR3_TYPES, vt_array, xyzw
 from .xformops import attribute_values
 
+#: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
+NAMES_KEY = "quatanim:trackNames"
+
 __all__ = ["author_skel_animation", "skel_tracks"]
 
 #: channel -> (width, types allowed by the UsdSkel schema and its precisions)
@@ -74,6 +77,10 @@ def skel_tracks(prim, display: str, UsdSkel) -> list[Track]:
         arrays["rotations"] = arrays["rotations"][..., [3, 0, 1, 2]]
     types = tuple((c, str(a.GetTypeName())) for c, a in channels.items())
     prim_path = str(prim.GetPath())
+    names = [f"{prim_path}[{joint}]" for joint in joints]
+    custom = prim.GetCustomData().get(NAMES_KEY)  # GetCustomDataByKey would split the key at ":"
+    if custom is not None and len(custom) == len(joints) and len(set(custom)) == len(joints) and all(custom):
+        names = [str(name) for name in custom]
 
     def column(channel: str, index: int) -> np.ndarray | None:
         return arrays[channel][:, index] if channel in arrays else None
@@ -83,7 +90,7 @@ def skel_tracks(prim, display: str, UsdSkel) -> list[Track]:
         record = SkelSource(prim_path, joint, index, len(joints), types)
         try:
             tracks.append(Track(
-                f"{prim_path}[{joint}]", np.asarray(times, dtype=np.float64),
+                names[index], np.asarray(times, dtype=np.float64),
                 rotations=column("rotations", index), translations=column("translations", index),
                 scales=column("scales", index), source={"usd": record},
             ))
@@ -167,14 +174,13 @@ def _world_matrices(hierarchy: Hierarchy, local: np.ndarray) -> np.ndarray:
 
 
 def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarray) -> dict[str, np.ndarray]:
-    """(T, J, width) rotations (x, y, z, w), translations and scales for every joint."""
+    """(T, J, width) rotations (x, y, z, w), translations and scales for every joint (rest pose where untracked)."""
     count = len(hierarchy.joints)
     rotations = np.zeros((len(times), count, 4))
     rotations[..., 3] = 1.0
     translations = np.broadcast_to(np.array([j.offset for j in hierarchy.joints], dtype=np.float64),
                                    (len(times), count, 3)).copy()
     scales = np.ones((len(times), count, 3))
-    has_scales = False
     by_name = {track.name: track for track in animation.tracks}
     for index, joint in enumerate(hierarchy.joints):
         track = by_name.get(joint.track) if joint.track is not None else None
@@ -188,11 +194,8 @@ def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarra
             translations[:, index] = track.translations
         if track.scales is not None:
             scales[:, index] = track.scales
-            has_scales = True
-    channels = {"rotations": rotations, "translations": translations}
-    if has_scales:
-        channels["scales"] = scales
-    return channels
+    # UsdSkel poses a joint only when all three channels are there: scales of 1 are written too.
+    return {"rotations": rotations, "translations": translations, "scales": scales}
 
 
 def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> None:
@@ -200,9 +203,15 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
 
     Joint paths come from the hierarchy, rest and bind transforms from its
     offsets, and the SkelAnimation holds every joint's rotations and
-    translations (and scales, when a track has them) on the tracks' grid.
+    translations and scales on the tracks' grid (scales of 1 where tracks have none: UsdSkel needs all three). A
+    joint without a track holds its rest pose. The track names are kept in the
+    SkelAnimation's ``customData["quatanim:trackNames"]`` and read back from there.
     """
-    times = animation.tracks[0].times if animation.tracks else np.zeros(0)
+    from pxr import Vt
+
+    by_name = {track.name: track for track in animation.tracks}
+    animated = [by_name[j.track] for j in hierarchy.joints if j.track in by_name]
+    times = animated[0].times if animated else np.zeros(1)  # a pose without animation: one sample at 0
     paths = joint_paths(hierarchy)
     rest = _rest_matrices(hierarchy)
     root = layer.GetPrimAtPath("/Root")
@@ -219,9 +228,10 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
     uniform(skeleton, "restTransforms", Sdf.ValueTypeNames.Matrix4dArray, vt_array("matrix4d", rest))
     uniform(skeleton, "bindTransforms", Sdf.ValueTypeNames.Matrix4dArray,
             vt_array("matrix4d", _world_matrices(hierarchy, rest)))
-    rel = Sdf.RelationshipSpec(skeleton, "skel:animationSource")
+    rel = Sdf.RelationshipSpec(skeleton, "skel:animationSource", custom=False)
     rel.targetPathList.explicitItems = [anim.path]
     uniform(anim, "joints", Sdf.ValueTypeNames.TokenArray, paths)
+    anim.SetInfo("customData", {NAMES_KEY: Vt.StringArray([j.track or j.name for j in hierarchy.joints])})
     for channel, values in _joint_channels(animation, hierarchy, times).items():
         type_name = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}[channel]
         attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))

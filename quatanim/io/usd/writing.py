@@ -217,17 +217,19 @@ def _in_time_codes(animation: Animation, frames_per_second: float | None) -> tup
     """A seconds-timed animation on a uniform grid, retimed so its samples fall on integer time codes."""
     if animation.time_codes_per_second != 1.0:
         return animation, frames_per_second
-    rate = frames_per_second or _uniform_rate(animation)
-    if rate is None:
+    rate = _uniform_rate(animation)
+    if rate is None or (frames_per_second is not None and frames_per_second != rate):
         return animation, frames_per_second
     tracks = []
     for track in animation.tracks:
-        times = track.times * rate
-        nearest = np.round(times)
-        times = np.where(np.abs(times - nearest) <= 1e-9 * np.maximum(1.0, np.abs(nearest)), nearest, times)
-        tracks.append(track._trusted(times, track.rotations, track.translations, track.scales))
-    retimed = Animation(tracks, rate, animation.metadata, animation.source)
-    return retimed, frames_per_second or rate
+        # The first sample where it falls, then exactly one time code per sample: start*rate + k.
+        first = float(track.times[0]) * rate
+        if abs(first - round(first)) <= 1e-9 * max(1.0, abs(first)):
+            first = float(round(first))
+        times = first + np.round((track.times - track.times[0]) * rate)
+        tracks.append(Track(track.name, times, track.rotations, track.translations, track.metadata, track.source,
+                            track.scales))
+    return Animation(tracks, rate, animation.metadata, animation.source), rate
 
 
 def _set_time_metadata(layer, animation: Animation, frames_per_second: float | None) -> None:
