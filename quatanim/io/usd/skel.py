@@ -12,7 +12,7 @@ import numpy as np
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Track
 from .records import SkelSource
-from .vt import VECTOR3_TYPES, vt_array, xyzw
+from .vt import VECTOR3_TYPES, set_samples, vt_array, xyzw
 from .xformops import attribute_values
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
@@ -132,9 +132,7 @@ def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: 
             # Vt arrays of quaternions are (x, y, z, w), like `values`.
             values[:, ~present] = _samples(attr, times.tolist(), width, count, display)[:, ~present]
         path = spec_for(layer, record.prim, channel, type_name)
-        set_sample = layer.SetTimeSample
-        for t, frame in zip(times.tolist(), values, strict=True):
-            set_sample(path, t, vt_array(type_name, frame))
+        set_samples(layer, path, times, [vt_array(type_name, frame) for frame in values])
 
 
 # --- a Hierarchy as a new skeleton ------------------------------------------------------------
@@ -235,6 +233,4 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
     for channel, values in _joint_channels(animation, hierarchy, times).items():
         type_name = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}[channel]
         attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))
-        set_sample = layer.SetTimeSample
-        for t, frame in zip(times.tolist(), values, strict=True):
-            set_sample(attr.path, t, vt_array(type_name, frame))
+        set_samples(layer, attr.path, times, [vt_array(type_name, frame) for frame in values])

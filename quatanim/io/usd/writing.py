@@ -37,7 +37,7 @@ from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
 from .records import SkelSource, StageSource, XformSource
 from .skel import author_skel_animation, author_skeleton
 from .stage import reopen_stage
-from .vt import vt_array, xyzw
+from .vt import set_samples, vt_array, xyzw
 from .xformops import NAME_KEY, op_values
 
 __all__ = ["dumps", "final_path", "write"]
@@ -63,13 +63,6 @@ def _spec_for(layer, prim_path: str, name: str, type_name: str):
         spec = Sdf.AttributeSpec(prim_spec, name, Sdf.ValueTypeNames.Find(type_name))
     spec.ClearInfo("timeSamples")
     return path
-
-
-def set_samples(layer, attr_path, times: np.ndarray, values) -> None:
-    """Author `values` (a Vt array, one element per time) at `times`."""
-    set_sample = layer.SetTimeSample
-    for t, v in zip(times.tolist(), values, strict=True):
-        set_sample(attr_path, t, v)
 
 
 def _author_xform(layer, track: Track, record: XformSource) -> None:
