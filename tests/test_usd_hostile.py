@@ -126,6 +126,34 @@ def test_tcps_zero_in_a_payload_is_refused(tmp_path):
                          "(USD cannot map time codes to seconds otherwise)")
 
 
+def test_tcps_zero_in_a_value_clip_is_refused_before_its_values_are_read(tmp_path):
+    clip = tmp_path / "clip.usda"
+    clip.write_text('#usda 1.0\n(\n    timeCodesPerSecond = 0\n)\ndef "a"\n{\n'
+                    "    double3 xformOp:translate.timeSamples = { 0: (0, 0, 0), 10: (1, 2, 3) }\n}\n")
+    root = tmp_path / "root.usda"
+    root.write_text("""#usda 1.0
+def Xform "a" (
+    clips = {
+        dictionary default = {
+            asset[] assetPaths = [@./clip.usda@]
+            string primPath = "/a"
+            double2[] active = [(0, 0)]
+            double2[] times = [(0, 0), (10, 10)]
+        }
+    }
+)
+{
+    double3 xformOp:translate
+    uniform token[] xformOpOrder = ["xformOp:translate"]
+}
+""")
+    assert_refused(cli("resample", root, "-o", tmp_path / "o.json"),
+                   f"{root}: layer @clip.usda@: timeCodesPerSecond is 0; it must be finite and > 0 "
+                   "(USD cannot map time codes to seconds otherwise)")
+    clip.write_text(clip.read_text().replace("timeCodesPerSecond = 0", "timeCodesPerSecond = 24"))
+    assert cli("resample", root, "-o", tmp_path / "o.json").returncode == 0  # the clip's values are read
+
+
 # --- wrongly typed and blocked attributes ------------------------------------------------------
 
 
