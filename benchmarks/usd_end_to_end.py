@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from end_to_end import USD_BASELINE, make_usd  # noqa: E402
+from end_to_end import USD_BASELINE, make_usd
 
 FLOOR = textwrap.dedent('''
     import sys, time
@@ -94,7 +94,7 @@ def authoring(runs: int) -> dict:
                                                 ("xformOp:translate", Sdf.ValueTypeNames.Double3, vectors)):
                     path = Sdf.AttributeSpec(spec, name, type_name).path
                     if method == "loop":
-                        for t, v in zip(times, values):
+                        for t, v in zip(times, values, strict=True):
                             layer.SetTimeSample(path, t, v)
                     else:
                         any(map(layer.SetTimeSample, repeat(path, frames), times, values))
@@ -124,9 +124,10 @@ def main() -> None:
         small = os.path.join(folder, "small.usda")
         with open(small, "w") as handle:
             handle.write('#usda 1.0\ndef Xform "a"\n{\n    double3 xformOp:translate.timeSamples = '
-                         '{ 0: (0, 0, 0), 10: (1, 2, 3) }\n    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n')
+                         '{ 0: (0, 0, 0), 10: (1, 2, 3) }\n'
+                         '    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n')
         ours = os.path.join(folder, "ours.usdc")
-        subprocess.run(quatanim + ["resample", usd, "-o", ours], check=True)
+        subprocess.run([*quatanim, "resample", usd, "-o", ours], check=True)
         scripts = {}
         for name, text in (("floor.py", FLOOR), ("native.py", USD_BASELINE)):
             scripts[name] = os.path.join(folder, name)
@@ -134,16 +135,16 @@ def main() -> None:
                 handle.write(text)
         no_isolation = {**os.environ, "QUATANIM_USD_ISOLATION": "0"}
         contenders = {
-            "quatanim usd->usdc": (quatanim + ["resample", usd, "-o", os.path.join(folder, "o.usdc")], None),
+            "quatanim usd->usdc": ([*quatanim, "resample", usd, "-o", os.path.join(folder, "o.usdc")], None),
             "floor process (open + export)": ([sys.executable, scripts["floor.py"], ours,
                                                os.path.join(folder, "f.usdc")], None),
             "USD-native Get+Set script": ([sys.executable, scripts["native.py"], usd,
                                            os.path.join(folder, "n.usdc")], None),
-            "usd->json isolated": (quatanim + ["resample", usd, "-o", os.path.join(folder, "o.json")], None),
-            "usd->json in-process": (quatanim + ["resample", usd, "-o", os.path.join(folder, "p.json")],
+            "usd->json isolated": ([*quatanim, "resample", usd, "-o", os.path.join(folder, "o.json")], None),
+            "usd->json in-process": ([*quatanim, "resample", usd, "-o", os.path.join(folder, "p.json")],
                                      no_isolation),
-            "small usd->json isolated": (quatanim + ["resample", small, "-o", os.path.join(folder, "s.json")], None),
-            "small usd->json in-process": (quatanim + ["resample", small, "-o", os.path.join(folder, "t.json")],
+            "small usd->json isolated": ([*quatanim, "resample", small, "-o", os.path.join(folder, "s.json")], None),
+            "small usd->json in-process": ([*quatanim, "resample", small, "-o", os.path.join(folder, "t.json")],
                                            no_isolation),
         }
         wall: dict[str, list[float]] = {name: [] for name in contenders}

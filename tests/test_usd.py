@@ -42,10 +42,12 @@ def build_stage(folder, rng, tcps=30.0):
                                  ("/World/D", UsdGeom.XformOp.PrecisionDouble),
                                  ("/World/H", UsdGeom.XformOp.PrecisionHalf)):
         xf = UsdGeom.Xform.Define(stage, prim_path)
-        translate = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionFloat if precision != UsdGeom.XformOp.PrecisionDouble else UsdGeom.XformOp.PrecisionDouble)
+        double = precision == UsdGeom.XformOp.PrecisionDouble
+        translate = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble if double else UsdGeom.XformOp.PrecisionFloat)
         orient = xf.AddOrientOp(precision)
-        gf = {UsdGeom.XformOp.PrecisionFloat: Gf.Quatf, UsdGeom.XformOp.PrecisionDouble: Gf.Quatd, UsdGeom.XformOp.PrecisionHalf: Gf.Quath}[precision]
-        for t, q, p in zip(key_times, keys, rng.normal(size=(5, 3))):
+        gf = {UsdGeom.XformOp.PrecisionFloat: Gf.Quatf, UsdGeom.XformOp.PrecisionDouble: Gf.Quatd,
+              UsdGeom.XformOp.PrecisionHalf: Gf.Quath}[precision]
+        for t, q, p in zip(key_times, keys, rng.normal(size=(5, 3)), strict=True):
             orient.Set(gf(float(q[0]), *map(float, q[1:])), t)
             translate.Set(tuple(map(float, p)), t)
     euler_prim = UsdGeom.Xform.Define(stage, "/World/E")
@@ -58,7 +60,7 @@ def build_stage(folder, rng, tcps=30.0):
         zyx.Set(Gf.Vec3d(*map(float, rng.uniform(-60, 60, 3))), t)
     matrix_prim = UsdGeom.Xform.Define(stage, "/World/M")
     matrix_op = matrix_prim.AddTransformOp()
-    for t, q in zip(key_times, random_quats(rng, 5)):
+    for t, q in zip(key_times, random_quats(rng, 5), strict=True):
         m = np.eye(4)
         m[:3, :3] = quat.to_matrix(q).T
         m[3, :3] = rng.normal(size=3)
@@ -66,7 +68,8 @@ def build_stage(folder, rng, tcps=30.0):
     skel = UsdSkel.Animation.Define(stage, "/World/Skel/Anim")
     skel.GetJointsAttr().Set(["hip", "hip/knee", "hip/knee/ankle"])
     for t in key_times:
-        skel.GetRotationsAttr().Set(Vt.QuatfArray.FromNumpy(random_quats(rng, 3)[:, [1, 2, 3, 0]].astype(np.float32)), t)
+        rotations = random_quats(rng, 3)[:, [1, 2, 3, 0]].astype(np.float32)
+        skel.GetRotationsAttr().Set(Vt.QuatfArray.FromNumpy(rotations), t)
         skel.GetTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(rng.normal(size=(3, 3)).astype(np.float32)), t)
     anim_layer.Save()
 
@@ -151,7 +154,7 @@ def test_euler_ops_read_with_usd_meaning_and_slerped_between(shot):
                        ("/World/E/Pivoted:pivot", "/World/E/Pivoted.xformOp:rotateZYX:pivot")):
         track = anim[name]
         op = UsdGeom.XformOp(source.GetAttributeAtPath(attr))
-        for t, q in zip(track.times, track.rotations):
+        for t, q in zip(track.times, track.rotations, strict=True):
             usd_matrix = np.array(op.GetOpTransform(t))[:3, :3].T  # USD: row vectors
             np.testing.assert_allclose(quat.to_matrix(q), usd_matrix, atol=1e-6)
     grid = np.linspace(12, 32, 41)
@@ -166,7 +169,7 @@ def test_euler_ops_read_with_usd_meaning_and_slerped_between(shot):
 def test_matrix_op_is_decomposed(shot):
     source = Usd.Stage.Open(str(shot))
     track = quatanim.load(shot)["/World/M"]
-    for t, q, p in zip(track.times, track.rotations, track.translations):
+    for t, q, p in zip(track.times, track.rotations, track.translations, strict=True):
         m = np.array(source.GetAttributeAtPath("/World/M.xformOp:transform").Get(t))
         np.testing.assert_allclose(quat.to_matrix(q), m[:3, :3].T, atol=1e-12)
         np.testing.assert_allclose(p, m[3, :3], atol=1e-12)
@@ -179,7 +182,7 @@ def test_skel_animation_joints_become_tracks(shot):
     source = Usd.Stage.Open(str(shot))
     rotations = source.GetAttributeAtPath("/World/Skel/Anim.rotations")
     for j, name in enumerate(names):
-        for t, q in zip(anim[name].times, anim[name].rotations):
+        for t, q in zip(anim[name].times, anim[name].rotations, strict=True):
             assert rotation_angle_between(q, gf_quat_to_wxyz(rotations.Get(t)[j])) < 1e-7
 
 
@@ -201,7 +204,8 @@ def test_usd_to_usd_keeps_everything_else_and_matches_usd(shot, tmp_path):
         for attr in prim.GetAttributes():
             assert str(attr.GetTypeName()) == str(src.GetAttribute(attr.GetName()).GetTypeName())
         if prim.IsA(UsdGeom.Xformable):
-            assert UsdGeom.Xformable(prim).GetXformOpOrderAttr().Get() == UsdGeom.Xformable(src).GetXformOpOrderAttr().Get()
+            order = UsdGeom.Xformable(prim).GetXformOpOrderAttr().Get()
+            assert order == UsdGeom.Xformable(src).GetXformOpOrderAttr().Get()
     grid = 12 + 0.5 * np.arange(41)
     for prim, tolerance in (("/World/F", QUATF_TOLERANCE), ("/World/D", QUATF_TOLERANCE), ("/World/H", 2e-3)):
         attr = f"{prim}.xformOp:orient"
@@ -262,7 +266,8 @@ def test_outputs_add_no_validation_errors(shot, tmp_path):
 def test_json_to_usd_is_valid_and_exact(tmp_path):
     src = tmp_path / "in.json"
     src.write_text(json.dumps({"time_codes_per_second": 25, "tracks": [
-        {"name": "arm L", "times": [0, 10], "rotations": [[1, 0, 0, 0], [0, 0, 1, 0]], "translations": [[0, 0, 0], [1, 2, 3]]},
+        {"name": "arm L", "times": [0, 10], "rotations": [[1, 0, 0, 0], [0, 0, 1, 0]],
+         "translations": [[0, 0, 0], [1, 2, 3]]},
         {"name": "arm-L", "times": [5, 6], "rotations": [[1, 0, 0, 0], [0.5, 0.5, 0.5, 0.5]]},
         {"name": "/rig/2hand", "times": [0], "translations": [[1, 1, 1]]},
     ]}))
@@ -278,7 +283,7 @@ def test_json_to_usd_is_valid_and_exact(tmp_path):
     baked = quatanim.load(src).resample(step=0.5)
     attr = stage.GetAttributeAtPath("/Root/arm_L.xformOp:orient")
     assert str(attr.GetTypeName()) == "quatd"
-    for t, q in zip(baked["arm L"].times, baked["arm L"].rotations):
+    for t, q in zip(baked["arm L"].times, baked["arm L"].rotations, strict=True):
         np.testing.assert_array_equal(gf_quat_to_wxyz(attr.Get(t)), q)  # double precision, bit for bit
     xf = UsdGeom.Xformable(stage.GetPrimAtPath("/Root/arm_L"))
     m = np.array(xf.ComputeLocalToWorldTransform(10.0))
