@@ -81,6 +81,24 @@ def test_crash_in_usd_in_a_batch_names_the_file_and_the_rest_go_on(tmp_path, job
     assert sorted(p.name for p in out.iterdir()) == ["good.json"]
 
 
+def test_deep_static_nesting_is_read_in_linear_time(tmp_path):
+    # 5 * 10^4 levels open fine in USD; asking each prim for its path string would cost O(depth^2).
+    deep = nested_xforms(tmp_path / "deep.usda", depth=50_000)
+    proc = cli("resample", deep, "-o", tmp_path / "out.json")
+    assert proc.returncode == 1 and len(proc.stderr.splitlines()) == 1
+    assert proc.stderr.startswith(f"quatanim: error: {deep}: ") and "no keys" in proc.stderr
+
+
+def test_deep_animated_nesting_is_refused(tmp_path):
+    depth = 1_200
+    body = '    double3 xformOp:translate.timeSamples = { 0: (0, 0, 0), 1: (1, 1, 1) }\n' \
+           '    uniform token[] xformOpOrder = ["xformOp:translate"]\n'
+    path = tmp_path / "deep.usda"
+    path.write_text("#usda 1.0\n" + "".join(f'def Xform "x{i}" {{\n{body}' for i in range(depth)) + "}\n" * depth)
+    assert_refused(cli("resample", path, "-o", tmp_path / "out.json"),
+                   f"{path}: an animated prim is nested 1001 levels deep; quatanim reads at most 1000 levels")
+
+
 def test_crash_in_usd_from_python_raises(tmp_path):
     bad = nested_xforms(tmp_path / "deep.usda")
     with pytest.raises(InvalidDataError, match="USD crashed while reading this file"):

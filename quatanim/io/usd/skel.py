@@ -13,7 +13,7 @@ from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Track
 from .records import SkelSource
 from .vt import VECTOR3_TYPES, set_samples, vt_array, xyzw
-from .xformops import attribute_values
+from .xformops import attribute_values, check_depth
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
 NAMES_KEY = "quatanim:trackNames"
@@ -69,6 +69,7 @@ def skel_tracks(prim, display: str, UsdSkel) -> list[Track]:
     channels = _animated_channels(anim, display)
     if not channels or not joints:
         return []
+    check_depth(prim, display)
     times = sorted({t for attr in channels.values() for t in attr.GetTimeSamples()})
     arrays = {}
     for channel, attr in channels.items():

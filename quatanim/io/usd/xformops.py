@@ -31,6 +31,8 @@ _EULER_OPS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 _AXIS_OPS = ("X", "Y", "Z")
 _RIGID_TOLERANCE = 1e-5
 NAME_KEY = "quatanim:trackName"
+#: The deepest animated prim quatanim reads (real rigs nest tens of levels).
+MAX_DEPTH = 1000
 
 #: The value types USD's xformOp schema allows, per kind of op.
 _ALLOWED_TYPES = {
@@ -128,13 +130,13 @@ def _rigid_parts(matrices: np.ndarray, attr: str, display: str) -> tuple[np.ndar
 def _groups(prim, display: str, UsdGeom) -> dict[str, dict[str, tuple]]:
     """suffix -> channel -> (op, OpSource) for the prim's animated ops that quatanim resamples."""
     groups: dict[str, dict[str, tuple]] = {}
-    prim_path = str(prim.GetPath())
     for op in UsdGeom.Xformable(prim).GetOrderedXformOps():
         if op.IsInverseOp() or op.GetNumTimeSamples() == 0:
             continue
         source = _op_source(op, UsdGeom)
         if source is None:
             continue
+        prim_path = str(prim.GetPath())
         _check_type(source, prim_path, display)
         channel = _CHANNEL[source.kind]
         suffix = source.attr.split(":", 2)[2] if source.attr.count(":") >= 2 else ""
@@ -155,12 +157,27 @@ def _groups(prim, display: str, UsdGeom) -> dict[str, dict[str, tuple]]:
     return groups
 
 
+def check_depth(prim, display: str) -> None:
+    """Refuse an animated prim nested absurdly deep: its path (the track's name) would cost O(depth) memory
+    per track, O(depth²) for a chain of them, from a file of O(depth) bytes."""
+    depth = prim.GetPath().pathElementCount
+    if depth > MAX_DEPTH:
+        raise InvalidDataError(
+            f"an animated prim is nested {depth} levels deep; quatanim reads at most {MAX_DEPTH} levels",
+            Location(path=display),
+        )
+
+
 def xform_tracks(prim, display: str, UsdGeom) -> list[Track]:
     """The tracks of one Xformable prim: one per op suffix with animated ops."""
+    groups = _groups(prim, display, UsdGeom)
+    if not groups:
+        return []  # nothing else is asked of a static prim: its path string costs O(depth)
+    check_depth(prim, display)
     tracks = []
     custom_name = prim.GetCustomData().get(NAME_KEY)  # GetCustomDataByKey would split the key at ":"
     prim_path = str(prim.GetPath())
-    for suffix, group in _groups(prim, display, UsdGeom).items():
+    for suffix, group in groups.items():
         name = prim_path + (f":{suffix}" if suffix else "")
         if isinstance(custom_name, str) and custom_name and not suffix:
             name = custom_name
