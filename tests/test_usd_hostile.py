@@ -21,13 +21,17 @@ from quatanim.errors import InvalidDataError, UnsupportedFormatError  # noqa: E4
 TIMEOUT = 60
 
 
-def cli(*args, cwd=None):
+def cli(*args, cwd=None, env=None):
     return subprocess.run([sys.executable, "-m", "quatanim", *map(str, args)], capture_output=True, text=True,
-                          timeout=TIMEOUT, cwd=cwd)
+                          timeout=TIMEOUT, cwd=cwd, env=None if env is None else {**os.environ, **env})
+
+
+#: The reader's thread gets a small stack, so that 10^5 nested prims overflow it: a real crash inside USD.
+SMALL_STACK = {"QUATANIM_USD_STACK_MB": "8"}
 
 
 def nested_xforms(path, depth=100_000):
-    """10^5 nested `def Xform` blocks: USD's recursive parser runs out of stack (SIGSEGV)."""
+    """10^5 nested `def Xform` blocks: USD's recursive parser overflows an 8 MiB stack (SIGSEGV)."""
     path.write_text("#usda 1.0\n" + "".join(f'def Xform "x{i}" {{\n' for i in range(depth)) + "}\n" * depth)
     return path
 
@@ -63,7 +67,7 @@ def assert_refused(proc, message, outputs=()):
 
 def test_crash_in_usd_is_one_line_and_exit_1(tmp_path):
     bad = nested_xforms(tmp_path / "deep.usda")
-    proc = cli("resample", bad, "-o", tmp_path / "out.json")
+    proc = cli("resample", bad, "-o", tmp_path / "out.json", env=SMALL_STACK)
     assert_refused(proc, f"{bad}: USD crashed while reading this file", [tmp_path / "out.json"])
     assert [p.name for p in tmp_path.iterdir()] == ["deep.usda"]
 
@@ -74,19 +78,37 @@ def test_crash_in_usd_in_a_batch_names_the_file_and_the_rest_go_on(tmp_path, job
     good = good_usda(tmp_path / "good.usda")
     out = tmp_path / "baked"
     out.mkdir()
-    proc = cli("resample", bad, good, "--output-dir", out, "--format", "json", "--jobs", jobs, "-q")
+    proc = cli("resample", bad, good, "--output-dir", out, "--format", "json", "--jobs", jobs, "-q",
+               env=SMALL_STACK)
     assert proc.returncode == 1
     assert f"quatanim: error: {bad}: USD crashed while reading this file" in proc.stderr.splitlines()
     assert "Traceback" not in proc.stderr and "BrokenProcessPool" not in proc.stderr
     assert sorted(p.name for p in out.iterdir()) == ["good.json"]
 
 
-def test_deep_static_nesting_is_read_in_linear_time(tmp_path):
-    # 5 * 10^4 levels open fine in USD; asking each prim for its path string would cost O(depth^2).
-    deep = nested_xforms(tmp_path / "deep.usda", depth=50_000)
+def test_deep_static_nesting_is_read(tmp_path):
+    # With the reader's large stack, USD opens 10^5 levels; asking each prim for its path string would then
+    # cost O(depth^2) time. Nothing is animated, so the grid has no keys to span.
+    deep = nested_xforms(tmp_path / "deep.usda")
     proc = cli("resample", deep, "-o", tmp_path / "out.json")
     assert proc.returncode == 1 and len(proc.stderr.splitlines()) == 1
     assert proc.stderr.startswith(f"quatanim: error: {deep}: ") and "no keys" in proc.stderr
+
+
+def test_crash_in_usd_while_writing_is_one_line_and_leaves_nothing(tmp_path):
+    # One animated prim above 10^5 static levels: read fine, but flattening it for the output crashes USD.
+    body = '    double3 xformOp:translate.timeSamples = { 0: (0, 0, 0), 1: (1, 1, 1) }\n' \
+           '    uniform token[] xformOpOrder = ["xformOp:translate"]\n'
+    depth = 100_000
+    path = tmp_path / "deep.usda"
+    levels = "".join(f'def Xform "x{i}" {{\n' for i in range(depth))
+    path.write_text("#usda 1.0\n" + f'def Xform "top" {{\n{body}' + levels + "}\n" * (depth + 1))
+    out = tmp_path / "out.usdc"
+    proc = cli("resample", path, "-o", out)
+    if proc.returncode == 0:
+        pytest.skip("this USD build flattens 10^5 nested prims without crashing")
+    assert_refused(proc, f"{out}: USD crashed while writing this file", [out])
+    assert [p.name for p in tmp_path.iterdir()] == ["deep.usda"]
 
 
 def test_deep_animated_nesting_is_refused(tmp_path):
@@ -99,7 +121,8 @@ def test_deep_animated_nesting_is_refused(tmp_path):
                    f"{path}: an animated prim is nested 1001 levels deep; quatanim reads at most 1000 levels")
 
 
-def test_crash_in_usd_from_python_raises(tmp_path):
+def test_crash_in_usd_from_python_raises(tmp_path, monkeypatch):
+    monkeypatch.setenv("QUATANIM_USD_STACK_MB", "8")
     bad = nested_xforms(tmp_path / "deep.usda")
     with pytest.raises(InvalidDataError, match="USD crashed while reading this file"):
         quatanim.load(bad)
@@ -170,6 +193,24 @@ def Xform "a" (
                    "(USD cannot map time codes to seconds otherwise)")
     clip.write_text(clip.read_text().replace("timeCodesPerSecond = 0", "timeCodesPerSecond = 24"))
     assert cli("resample", root, "-o", tmp_path / "o.json").returncode == 0  # the clip's values are read
+
+
+@pytest.mark.parametrize("kind", ["FIFO", "device"])
+def test_a_dependency_that_is_not_a_regular_file_is_refused_not_read(tmp_path, kind):
+    if kind == "FIFO":
+        target = tmp_path / "pipe.usda"
+        os.mkfifo(target)  # USD would block forever opening it
+        asset, shown, what = "./pipe.usda", str(target), "a FIFO"
+    else:
+        asset = shown = "/dev/zero"
+        what = "a device"
+    sub = tmp_path / "sub.usda"
+    sub.write_text(f'#usda 1.0\ndef Xform "a" (\n    references = @{asset}@\n)\n{{\n}}\n')
+    root = tmp_path / "root.usda"
+    root.write_text('#usda 1.0\n(\n    expressionVariables = { string S = "sub" }\n'
+                    '    subLayers = [@`"${S}.usda"`@]\n)\n')
+    assert_refused(cli("resample", root, "-o", tmp_path / "o.json"),
+                   f"{root}: layer @sub.usda@ names @{shown}@, which is {what}, not a USD file")
 
 
 # --- wrongly typed and blocked attributes ------------------------------------------------------

@@ -48,7 +48,7 @@ from ...model import Animation
 from .diagnostics import QuatanimWarning, UsdWarning
 from .reading import OutsideStageRangeWarning
 from .records import OpSource, SkelSource, StageSource, XformSource
-from .writing import dumps, write
+from . import writing
 
 __all__ = [
     "SUFFIXES", "OpSource", "OutsideStageRangeWarning", "QuatanimWarning", "SkelSource", "StageSource",
@@ -80,3 +80,41 @@ def read(path: str, isolate: bool = True) -> Animation:
     if isolate and isolation_enabled():
         return run_isolated(read_stage, (path,), path)
     return read_stage(path)
+
+
+def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None,
+          isolate: bool = True) -> None:
+    """Write `animation` as USD at `path`; its suffix picks usda, usdc or usdz (see :mod:`.writing`).
+
+    Parameters
+    ----------
+    animation : Animation
+    path : str
+        Usually the temporary path :func:`quatanim.io.save` renames afterwards.
+    override : bool
+        USD input only: write a layer of ``over`` opinions that sublayers the input.
+    frames_per_second : float, optional
+        The baked rate, authored as ``framesPerSecond``.
+    isolate : bool, default True
+        Write in a child process: the writer reopens the input stage, and builds
+        prims from track names, either of which can crash USD (``USD crashed
+        while writing this file``).
+    """
+    from .isolation import isolation_enabled, run_isolated
+
+    args = (animation, path, override, frames_per_second)
+    if isolate and isolation_enabled():
+        run_isolated(writing.write, args, writing.final_path(path), "writing")
+    else:
+        writing.write(*args)
+
+
+def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None,
+          isolate: bool = True) -> bytes:
+    """The stage as usda text (for ``-o -`` with ``--format usda``), in a child process like :func:`write`."""
+    from .isolation import isolation_enabled, run_isolated
+
+    args = (animation, override, frames_per_second)
+    if isolate and isolation_enabled():
+        return run_isolated(writing.dumps, args, "-", "writing")
+    return writing.dumps(*args)

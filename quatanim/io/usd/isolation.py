@@ -1,7 +1,8 @@
-"""Reading untrusted USD in a child process, so that a crash inside USD cannot kill quatanim.
+"""Running USD in a child process, so that a crash inside USD cannot kill quatanim.
 
 USD is C++: a hostile file (10^5 nested prims, for one) can crash it with
-SIGSEGV, which no ``try`` catches. :func:`run_isolated` runs the reader in a
+SIGSEGV, which no ``try`` catches. :func:`run_isolated` runs the reader (and
+the writer, which reopens the input or builds prims from track names) in a
 child process and gets the picklable Animation back through a pipe. The
 child is a plain fork while this process has not imported pxr (the cheapest
 way), else a fork of a ``multiprocessing`` fork server that preloads numpy and
@@ -14,6 +15,9 @@ raised, which the parent raises again. The child's own stdout and stderr go to
 ``/dev/null``: nothing USD prints can reach the user's terminal or a ``-o -``
 stream.
 
+The reader runs in a thread with a 512 MiB stack (``QUATANIM_USD_STACK_MB``):
+USD's parser and composition recurse once per nesting level of prims.
+
 Set ``QUATANIM_USD_ISOLATION=0`` to read in-process (for debugging).
 """
 
@@ -22,6 +26,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -30,6 +35,8 @@ from ...errors import InvalidDataError, Location, QuatanimError
 
 __all__ = ["isolation_enabled", "run_isolated"]
 
+#: Stack of the thread that reads in the child, MiB (``QUATANIM_USD_STACK_MB`` overrides it).
+_STACK_MB = 512
 _PRELOAD = ["quatanim.io.usd.reading", "pxr.Usd", "pxr.UsdGeom", "pxr.UsdSkel", "pxr.UsdUtils", "pxr.Sdf"]
 
 
@@ -42,7 +49,26 @@ def isolation_enabled() -> bool:
     return not multiprocessing.current_process().daemon
 
 
-def _child(connection, function: Callable[..., Any], args: tuple) -> None:
+def _stack_bytes() -> int:
+    try:
+        megabytes = int(os.environ.get("QUATANIM_USD_STACK_MB", _STACK_MB))
+    except ValueError:
+        megabytes = _STACK_MB
+    return max(megabytes, 1) * 1024 * 1024
+
+
+def _call(function: Callable[..., Any], args: tuple) -> tuple:
+    try:
+        return ("ok", function(*args))
+    except QuatanimError as exc:
+        return ("error", type(exc), exc.message, exc.location)
+    except MemoryError:
+        return ("memory",)
+    except Exception as exc:  # reported by the parent as an internal error
+        return ("internal", type(exc).__name__, " ".join(str(exc).split()))
+
+
+def _child(connection, function: Callable[..., Any], args: tuple, stack_bytes: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
     for name in ("SIGTERM", "SIGHUP"):  # not the parent's handlers (they clean up the parent's files)
         if hasattr(signal, name):
@@ -50,17 +76,16 @@ def _child(connection, function: Callable[..., Any], args: tuple) -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
+    result: dict[str, tuple] = {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        try:
-            outcome: tuple = ("ok", function(*args))
-        except QuatanimError as exc:
-            outcome = ("error", type(exc), exc.message, exc.location)
-        except MemoryError:
-            outcome = ("memory",)
-        except Exception as exc:  # reported by the parent as an internal error
-            outcome = ("internal", type(exc).__name__, " ".join(str(exc).split()))
-    connection.send((outcome, [(str(w.message), w.category) for w in caught]))
+        # USD's parser and composition recurse once per nesting level: a large stack (reserved, touched only
+        # as deep as the file goes) reads 10^5 nested prims that overflow the default 8 MiB.
+        threading.stack_size(stack_bytes)
+        worker = threading.Thread(target=lambda: result.update(outcome=_call(function, args)))
+        worker.start()
+        worker.join()
+    connection.send((result["outcome"], [(str(w.message), w.category) for w in caught]))
     connection.close()
 
 
@@ -100,18 +125,19 @@ def _wait(receiver, process):
             return None
 
 
-def run_isolated(function: Callable[..., Any], args: tuple, display: str) -> Any:
+def run_isolated(function: Callable[..., Any], args: tuple, display: str, action: str = "reading") -> Any:
     """``function(*args)`` in a child process; its result, errors and warnings as if run here.
 
     Raises
     ------
     InvalidDataError
-        ``USD crashed while reading this file`` when the child dies (a signal,
+        ``USD crashed while <action> this file`` when the child dies (a signal,
         or an exit without an answer), naming `display`.
     """
     context = _context()
     receiver, sender = context.Pipe(duplex=False)
-    process = context.Process(target=_child, args=(sender, function, args), daemon=True)
+    # The stack size is read here: a fork server's children see the server's environment, not ours.
+    process = context.Process(target=_child, args=(sender, function, args, _stack_bytes()), daemon=True)
     process.start()
     sender.close()
     message = None
@@ -123,7 +149,7 @@ def run_isolated(function: Callable[..., Any], args: tuple, display: str) -> Any
             process.kill()
         process.join()
     if message is None:
-        raise InvalidDataError("USD crashed while reading this file", Location(path=display))
+        raise InvalidDataError(f"USD crashed while {action} this file", Location(path=display))
     outcome, raised = message
     for text, category in raised:
         warnings.warn(text, category, stacklevel=3)

@@ -9,12 +9,17 @@ every layer the composed stage uses (``stage.GetUsedLayers()``), and before
 any time-sample query. Value clips open their layers lazily, at the first
 query; :func:`check_clip_layers` checks a prim's clip layers before its
 attributes are read.
+
+Before composition, :func:`check_dependencies` follows every layer's asset
+dependencies (expression variables evaluated) and refuses one that is not a
+regular file: USD would block forever reading a FIFO, or read a device without end.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import stat
 
 from ...errors import InvalidDataError, Location
 from .diagnostics import usd_diagnostics, usd_failure
@@ -54,6 +59,71 @@ def check_clip_layers(prim, display: str) -> None:
                 check_layer_timing(layer, display, "")
 
 
+def _resolved_paths(layer, variables: dict) -> list[str]:
+    """Absolute paths of the files `layer` names as sublayers, references, payloads (in every variant)."""
+    from pxr import Sdf
+
+    paths = []
+    for dependency in layer.GetCompositionAssetDependencies():
+        asset = str(dependency)
+        if Sdf.VariableExpression.IsExpression(asset):
+            result = Sdf.VariableExpression(asset).Evaluate(variables)
+            if result.errors or not isinstance(result.value, str):
+                continue  # composition reports it
+            asset = result.value
+        if asset:
+            paths.append(layer.ComputeAbsolutePath(asset))
+    return paths
+
+
+def _special_file(path: str) -> str | None:
+    """'a FIFO', 'a device'... if `path` (outside a package's brackets) is not a regular file, else None."""
+    outer = path.split("[", 1)[0]  # package-relative paths: the package itself is the file
+    try:
+        mode = os.stat(outer).st_mode
+    except (OSError, ValueError):
+        return None  # missing or unresolved: composition reports it
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a directory" if stat.S_ISDIR(mode) else "not a regular file"
+
+
+def check_dependencies(root, display: str) -> list:
+    """Refuse a layer dependency that is not a regular file, before USD opens it; return the layers opened.
+
+    The returned layers must be kept alive until the stage is open, so that USD reuses them.
+    """
+    from pxr import Sdf
+
+    variables = dict(root.expressionVariables)
+    opened, seen, pending = [root], {root.identifier}, [root]
+    while pending:
+        layer = pending.pop()
+        for path in _resolved_paths(layer, {**dict(layer.expressionVariables), **variables}):
+            if path in seen:
+                continue
+            seen.add(path)
+            kind = _special_file(path)
+            if kind is not None:
+                raise InvalidDataError(
+                    f"layer @{os.path.basename(layer.identifier)}@ names @{path}@, which is {kind}, "
+                    "not a USD file", Location(path=display))
+            try:
+                child = Sdf.Layer.FindOrOpen(path)
+            except Exception:  # composition reports what cannot be opened
+                child = None
+            if child is not None:
+                opened.append(child)
+                pending.append(child)
+    return opened
+
+
 def open_stage(path: str):
     """The composed stage of `path`, every used layer's time metadata checked.
 
@@ -64,6 +134,9 @@ def open_stage(path: str):
     """
     from pxr import Sdf, Tf, Usd
 
+    kind = _special_file(path)
+    if kind is not None:
+        raise InvalidDataError(f"is {kind}, not a USD file", Location(path=path))
     with usd_diagnostics():
         try:
             root = Sdf.Layer.FindOrOpen(path)
@@ -71,10 +144,12 @@ def open_stage(path: str):
             raise usd_failure(path, exc, "not a readable USD file") from None
         if root is None:
             raise InvalidDataError("not a readable USD file", Location(path=path))
+        layers = check_dependencies(root, path)
         try:
             stage = Usd.Stage.Open(root, Usd.Stage.LoadAll)
         except Tf.ErrorException as exc:
             raise usd_failure(path, exc, "cannot open the stage") from None
+    del layers  # the stage holds the ones it uses
     errors = stage.GetCompositionErrors()
     if errors:
         raise InvalidDataError(f"composition error: {' '.join(str(errors[0]).split())}", Location(path=path))
