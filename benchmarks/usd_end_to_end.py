@@ -12,8 +12,8 @@ of wall time and of CPU time (user + system of the process and its children).
   the same samples) and exports it again; the ``Export`` call alone is timed
   inside it, and the whole process outside.
 * USD-native script: ``Get`` at every frame and ``Set`` on a new stage.
-* isolation: quatanim reading USD in a child process (the default) against
-  ``QUATANIM_USD_ISOLATION=0``, USD -> JSON, on the same input and on a small one.
+* isolation: quatanim running USD in child processes (the default) against
+  ``QUATANIM_USD_ISOLATION=0``: USD -> USD, and USD -> JSON on the same input and on a small one.
 * authoring: in one process, ``layer.SetTimeSample`` in a Python loop against
   ``map()`` over the same Vt arrays (outputs compared byte for byte).
 """
@@ -136,6 +136,8 @@ def main() -> None:
         no_isolation = {**os.environ, "QUATANIM_USD_ISOLATION": "0"}
         contenders = {
             "quatanim usd->usdc": ([*quatanim, "resample", usd, "-o", os.path.join(folder, "o.usdc")], None),
+            "quatanim usd->usdc in-process": ([*quatanim, "resample", usd, "-o", os.path.join(folder, "i.usdc")],
+                                              no_isolation),
             "floor process (open + export)": ([sys.executable, scripts["floor.py"], ours,
                                                os.path.join(folder, "f.usdc")], None),
             "USD-native Get+Set script": ([sys.executable, scripts["native.py"], usd,
@@ -174,6 +176,8 @@ def main() -> None:
     native_w = statistics.median(wall["USD-native Get+Set script"])
     print(f"quatanim / export floor: {q / floor_w:.2f}x wall, {qc / floor_c:.2f}x cpu (goal <= 1.3x); "
           f"/ floor process: {q / process_w:.2f}x wall; USD-native script / quatanim: {native_w / q:.2f}x")
+    usd_in = statistics.median(wall["quatanim usd->usdc in-process"])
+    print(f"isolation overhead, usd->usdc: {(q - usd_in) * 1e3:+.0f} ms wall ({q:.3f} s vs {usd_in:.3f} s)")
     for size in ("", "small "):
         iso = statistics.median(wall[f"{size}usd->json isolated"])
         inproc = statistics.median(wall[f"{size}usd->json in-process"])
