@@ -10,6 +10,7 @@ import pickle
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 pxr = pytest.importorskip("pxr")
@@ -290,6 +291,14 @@ def test_nul_name_refused_from_python_too(tmp_path):
     with pytest.raises(UnsupportedFormatError, match="NUL"):
         quatanim.save(anim, tmp_path / "o.usda")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_non_finite_samples_never_reach_a_usd_file(tmp_path):
+    track = quatanim.Track("t", [0, 1], translations=[[0, 0, 0], [1, 1, 1]])
+    bad = track._trusted(np.array([0.0, 1.0]), None, np.array([[0, 0, 0], [np.nan, 1, 1]]))  # as a kernel might
+    with pytest.raises(InvalidDataError, match="`translations` is not finite") as info:
+        quatanim.save(quatanim.Animation([bad]), tmp_path / "o.usda")
+    assert info.value.location.key == 1 and list(tmp_path.iterdir()) == []
 
 
 # --- provenance is picklable -------------------------------------------------------------------

@@ -3,11 +3,13 @@
 Reading
 -------
 The stage is composed by USD, so sublayer offsets and scales apply and every
-time is a stage time. The reader runs in a child process (:mod:`.isolation`):
-a crash inside USD becomes ``USD crashed while reading this file``. After
-composition and before any time-sample query, every layer the stage uses is
-checked for a ``timeCodesPerSecond`` or ``framesPerSecond`` that is not
-finite and > 0 (USD's time queries hang on them; :mod:`.stage`).
+time is a stage time. Reading and writing run in a child process
+(:mod:`.isolation`): a crash inside USD becomes ``USD crashed while reading
+this file`` (or writing). Before composition, a layer dependency that is not a
+regular file (a FIFO, a device) is refused; after composition and before any
+time-sample query, every layer the stage uses is checked for a
+``timeCodesPerSecond`` or ``framesPerSecond`` that is not finite and > 0
+(USD's time queries hang on them; :mod:`.stage`).
 
 Tracks:
 

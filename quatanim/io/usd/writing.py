@@ -237,13 +237,26 @@ def _set_time_metadata(layer, animation: Animation, frames_per_second: float | N
 def _check_fps(frames_per_second: float | None) -> None:
     if frames_per_second is None:
         return
-    if isinstance(frames_per_second, bool) or not isinstance(frames_per_second, (int, float, np.floating)) or \
-            not (np.isfinite(frames_per_second) and frames_per_second > 0):
+    number = isinstance(frames_per_second, (int, float, np.integer, np.floating))
+    if isinstance(frames_per_second, bool) or not number or not (np.isfinite(frames_per_second)
+                                                                  and frames_per_second > 0):
         raise InvalidDataError(f"Expected `frames_per_second` to be a finite number > 0, got {frames_per_second!r}.")
+
+
+def _check_finite(animation: Animation, display: str) -> None:
+    """No NaN or infinity reaches a file (the model refuses them in input; a sampler could still make one)."""
+    for track in animation.tracks:
+        for field in ("times", "rotations", "translations", "scales"):
+            values = getattr(track, field)
+            if values is not None and not np.isfinite(values).all():
+                key = int(np.flatnonzero(~np.isfinite(values).reshape(len(values), -1).all(axis=1))[0])
+                raise InvalidDataError(f"`{field}` is not finite; nothing was written",
+                                       Location(path=display, track=track.name, key=key))
 
 
 def _layer_for(animation: Animation, path: str, override: bool, frames_per_second: float | None, display: str):
     _check_fps(frames_per_second)
+    _check_finite(animation, display)
     source = animation.source.get("usd") if animation.source.get("format") == "usd" else None
     if isinstance(source, StageSource):
         layer = _derived_layer(animation, source, path, override)
