@@ -68,7 +68,25 @@ def _call(function: Callable[..., Any], args: tuple) -> tuple:
         return ("internal", type(exc).__name__, " ".join(str(exc).split()))
 
 
-def _child(connection, function: Callable[..., Any], args: tuple, stack_bytes: int) -> None:
+def _die_with_parent(parent: int | None) -> None:
+    """Linux: be killed when the parent dies, so that a killed quatanim leaves no child writing its files.
+
+    A fork server's child has the server as its parent; the server ends when quatanim does.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if parent is not None and os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _child(connection, function: Callable[..., Any], args: tuple, stack_bytes: int, parent: int | None) -> None:
+    _die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt means
     for name in ("SIGTERM", "SIGHUP"):  # not the parent's handlers (they clean up the parent's files)
         if hasattr(signal, name):
@@ -137,7 +155,8 @@ def run_isolated(function: Callable[..., Any], args: tuple, display: str, action
     context = _context()
     receiver, sender = context.Pipe(duplex=False)
     # The stack size is read here: a fork server's children see the server's environment, not ours.
-    process = context.Process(target=_child, args=(sender, function, args, _stack_bytes()), daemon=True)
+    parent = os.getpid() if context.get_start_method() == "fork" else None
+    process = context.Process(target=_child, args=(sender, function, args, _stack_bytes(), parent), daemon=True)
     process.start()
     sender.close()
     message = None
