@@ -2,6 +2,7 @@
 
 import json
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -683,3 +684,46 @@ def test_time_in_seconds_off_a_uniform_grid_is_kept_as_is(tmp_path):
     stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
     assert stage.GetTimeCodesPerSecond() == 1
     assert stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples() == [0, 0.5, 2]
+
+
+@pytest.mark.parametrize("parts", [("RiggedSimple.usdz",), ("testUsdSkelRoot", "root.usda"), ("skinnedArm.usda",)])
+def test_usd_skeleton_is_read_as_a_hierarchy(parts):
+    path = shared_asset(*parts)
+    anim = quatanim.load(path)
+    hierarchy = anim.source["hierarchy"]
+    stage = Usd.Stage.Open(str(path))
+    skeleton = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+    joints = [str(j) for j in skeleton.GetJointsAttr().Get()]
+    assert [j.name for j in hierarchy.joints] == joints
+    assert [j.parent for j in hierarchy.joints] == list(UsdSkel.Topology(joints).GetParentIndices())
+    rest = np.array(skeleton.GetRestTransformsAttr().Get())
+    np.testing.assert_array_equal([j.offset for j in hierarchy.joints], rest[:, 3, :3])
+    names = {t.name for t in anim}
+    assert {j.track for j in hierarchy.joints if j.track} <= names
+    assert pickle.loads(pickle.dumps(anim)).source["hierarchy"] == hierarchy
+
+
+def test_usd_skeleton_through_another_format_comes_back_as_usd_poses_it(tmp_path):
+    path = shared_asset("RiggedSimple.usdz")
+    anim = quatanim.load(path)
+    # As if read from a format without USD provenance (glTF, BVH): only the hierarchy travels.
+    foreign = quatanim.Animation([quatanim.Track(t.name, t.times, t.rotations, t.translations, scales=t.scales)
+                                  for t in anim], anim.time_codes_per_second,
+                                 source={"hierarchy": anim.source["hierarchy"]})
+    quatanim.save(foreign, tmp_path / "rebuilt.usda")
+    ours_stage, theirs_stage = Usd.Stage.Open(str(tmp_path / "rebuilt.usda")), Usd.Stage.Open(str(path))
+    assert validation_errors(ours_stage) == set()
+
+    def poses(stage, times):
+        cache = UsdSkel.Cache()
+        root = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Root))
+        cache.Populate(UsdSkel.Root(root), Usd.PrimDefaultPredicate)
+        skel = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+        query = cache.GetSkelQuery(UsdSkel.Skeleton(skel))
+        return [str(j) for j in query.GetJointOrder()], [np.array(query.ComputeJointLocalTransforms(t)) for t in times]
+
+    times = [1.0, 13.5, 25.0, 50.0]
+    ours_joints, ours = poses(ours_stage, times)
+    theirs_joints, theirs = poses(theirs_stage, times)
+    assert ours_joints == theirs_joints == ["Bone", "Bone/Bone_001"]
+    np.testing.assert_allclose(ours, theirs, atol=1e-5)

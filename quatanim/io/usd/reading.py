@@ -11,7 +11,7 @@ from ...errors import QuatanimError
 from ...model import Animation, Track
 from .diagnostics import QuatanimWarning, report_usd_warnings, usd_diagnostics
 from .records import StageSource
-from .skel import skel_tracks
+from .skel import skel_tracks, skeleton_hierarchy
 from .stage import check_clip_layers, open_stage, stage_source
 from .xformops import xform_tracks
 
@@ -22,18 +22,22 @@ class OutsideStageRangeWarning(QuatanimWarning):
     """Composed keys lie outside the stage's startTimeCode..endTimeCode, so the default grid leaves them out."""
 
 
-def _tracks(stage, display: str) -> list[Track]:
+def _tracks(stage, display: str) -> tuple[list[Track], list]:
+    """The tracks, and the Skeleton prims met on the way."""
     from pxr import UsdGeom, UsdSkel
 
     tracks: list[Track] = []
+    skeletons = []
     for prim in stage.Traverse():
         if prim.HasAuthoredMetadata("clips"):
             check_clip_layers(prim, display)  # before any of its (or its descendants') values are read
         if prim.IsA(UsdSkel.Animation):
             tracks.extend(skel_tracks(prim, display, UsdSkel))
+        elif prim.IsA(UsdSkel.Skeleton):
+            skeletons.append(prim)
         elif prim.IsA(UsdGeom.Xformable):
             tracks.extend(xform_tracks(prim, display, UsdGeom))
-    return tracks
+    return tracks, skeletons
 
 
 def _warn_outside_range(tracks: list[Track], source: StageSource, display: str) -> None:
@@ -58,7 +62,8 @@ def read_stage(path: str) -> Animation:
     """Every animated transform and skeletal animation of the stage at `path`, in this process."""
     with usd_diagnostics() as said:
         stage = open_stage(path)
-        tracks = _tracks(stage, path)
+        tracks, skeletons = _tracks(stage, path)
+        hierarchy = skeleton_hierarchy(skeletons, tracks)
     report_usd_warnings(said, path)
     record = stage_source(stage, path)
     source: dict[str, Any] = {"format": "usd", "usd": record}
@@ -66,6 +71,8 @@ def read_stage(path: str) -> Animation:
         source["time_range"] = (record.start_time_code, record.end_time_code)
     if record.frames_per_second is not None:
         source["frames_per_second"] = record.frames_per_second
+    if hierarchy is not None:
+        source["hierarchy"] = hierarchy
     _warn_outside_range(tracks, record, path)
     try:
         return Animation(tracks, record.time_codes_per_second, source=source)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import InvalidDataError, Location, QuatanimError
-from ...model import Animation, Hierarchy, Track
+from ...model import Animation, Hierarchy, Joint, Track
 from .records import SkelSource
 from .vt import VECTOR3_TYPES, set_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
@@ -18,7 +18,7 @@ from .xformops import attribute_values, check_depth
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
 NAMES_KEY = "quatanim:trackNames"
 
-__all__ = ["author_skel_animation", "skel_tracks"]
+__all__ = ["author_skel_animation", "author_skeleton", "skel_tracks", "skeleton_hierarchy"]
 
 #: channel -> (width, types allowed by the UsdSkel schema and its precisions)
 _CHANNELS = {
@@ -140,13 +140,16 @@ def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: 
 
 
 def joint_paths(hierarchy: Hierarchy) -> list[str]:
-    """UsdSkel joint paths (``hip/knee``) from the joint names, made valid identifiers and unique per parent."""
+    """UsdSkel joint paths (``hip/knee``) from the joint names, made valid identifiers and unique per parent.
+
+    A name that is already a joint path (read from USD) contributes its last element.
+    """
     from pxr import Tf
 
     paths: list[str] = []
     used: set[str] = set()
     for joint in hierarchy.joints:
-        base = Tf.MakeValidIdentifier(joint.name)
+        base = Tf.MakeValidIdentifier(joint.name.rsplit("/", 1)[-1] or joint.name)
         stem = base if joint.parent < 0 else f"{paths[joint.parent]}/{base}"
         unique, n = stem, 1
         while unique in used:
@@ -235,3 +238,46 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
         type_name = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}[channel]
         attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))
         set_samples(layer, attr.path, times, [vt_array(type_name, frame) for frame in values])
+
+
+# --- a Skeleton as a Hierarchy ----------------------------------------------------------------
+
+
+def skeleton_hierarchy(skeletons: list, tracks: list[Track]) -> Hierarchy | None:
+    """The :class:`Hierarchy` of the one Skeleton whose animation the tracks came from, else None.
+
+    Joint names are the skeleton's joint paths (``hip/knee``: unique where last names repeat), parents come
+    from those paths, offsets are the translations of the rest transforms (``bindTransforms`` relative to
+    the parent where no ``restTransforms`` are authored is not attempted: the joint then has no offset),
+    and each joint names the track its SkelAnimation gives it. Several skeletons, a topology whose parents
+    do not come before their children, or no animation read from: None.
+    """
+    from pxr import UsdSkel
+
+    by_joint: dict[tuple[str, str], str] = {}
+    for track in tracks:
+        record = track.source.get("usd")
+        if isinstance(record, SkelSource):
+            by_joint[(record.prim, record.joint)] = track.name
+    bound = []
+    for prim in skeletons:
+        anim = UsdSkel.BindingAPI(prim).GetInheritedAnimationSource()
+        if anim and any(key[0] == str(anim.GetPath()) for key in by_joint):
+            bound.append((prim, str(anim.GetPath())))
+    if len(bound) != 1:
+        return None
+    prim, anim_path = bound[0]
+    skeleton = UsdSkel.Skeleton(prim)
+    joints = [str(j) for j in (skeleton.GetJointsAttr().Get() or [])]
+    topology = UsdSkel.Topology(joints)
+    valid, _ = topology.Validate()
+    parents = list(topology.GetParentIndices())
+    if not valid or any(parent >= index for index, parent in enumerate(parents)):
+        return None
+    rest = skeleton.GetRestTransformsAttr().Get()
+    offsets = np.asarray(rest, dtype=np.float64)[:, 3, :3] if rest is not None and len(rest) == len(joints) \
+        else np.zeros((len(joints), 3))
+    return Hierarchy(tuple(
+        Joint(joint, int(parent), (float(x), float(y), float(z)), by_joint.get((anim_path, joint)))
+        for joint, parent, (x, y, z) in zip(joints, parents, offsets, strict=True)
+    ))
