@@ -247,10 +247,10 @@ def skeleton_hierarchy(skeletons: list, tracks: list[Track]) -> Hierarchy | None
     """The :class:`Hierarchy` of the one Skeleton whose animation the tracks came from, else None.
 
     Joint names are the skeleton's joint paths (``hip/knee``: unique where last names repeat), parents come
-    from those paths, offsets are the translations of the rest transforms (``bindTransforms`` relative to
-    the parent where no ``restTransforms`` are authored is not attempted: the joint then has no offset),
-    and each joint names the track its SkelAnimation gives it. Several skeletons, a topology whose parents
-    do not come before their children, or no animation read from: None.
+    from those paths, offsets are the translations of the ``restTransforms`` (zero where none are
+    authored; rest rotations are not kept, as :class:`~quatanim.model.Joint` has none), and each joint names
+    the track its SkelAnimation gives it. Several bound skeletons, a topology whose parents do not come
+    before their children, or no animation read from: None.
     """
     from pxr import UsdSkel
 
