@@ -60,9 +60,11 @@ def xyzw(rotations: np.ndarray) -> np.ndarray:
 def set_samples(layer, attr_path, times: np.ndarray, values) -> None:
     """Author `values` (a Vt array or a list, one element per time) at `times`.
 
-    ``map`` drives ``layer.SetTimeSample`` from C: measured 1.4x faster than a
-    Python loop over the same calls, with byte-identical output
-    (benchmarks/usd_end_to_end.py). USD has no bulk time-sample setter in Python.
+    ``map`` drives ``layer.SetTimeSample`` from C: measured 1.1-1.4x faster than
+    a Python loop over the same calls, with identical output
+    (benchmarks/usd_end_to_end.py). USD's Python bindings have no bulk
+    time-sample setter (``SetInfo("timeSamples", dict)`` is refused), and
+    ``Usd.Attribute.Set`` costs 2.5x more per sample.
     """
     if len(values) != len(times):
         raise ValueError(f"Expected one value per time ({len(times)}), got {len(values)}.")
