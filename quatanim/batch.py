@@ -347,9 +347,9 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
                 by_handle[conn] = by_handle[process.sentinel] = slot
             for handle in wait(list(by_handle)):
                 slot = by_handle[handle]
-                if slot not in held:
-                    continue  # both its pipe and its sentinel were ready
                 process, conn = pool.workers[slot]
+                if slot not in held or handle not in (conn, process.sentinel):
+                    continue  # the other handle of a worker already dealt with in this round
                 index, task = held[slot]
                 try:
                     outcome = conn.recv() if conn.poll() else None
