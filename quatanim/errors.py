@@ -20,6 +20,7 @@ __all__ = [
     "InvalidDataError",
     "UnsupportedFormatError",
     "OutputError",
+    "OptionError",
     "describe_track",
 ]
 
@@ -74,7 +75,7 @@ class QuatanimError(Exception):
         self.message = message
         self.location = location or Location()
 
-    def at(self, **where) -> "QuatanimError":
+    def at(self, **where: object) -> QuatanimError:
         """Fill in location parts that are still unknown (inner details win)."""
         current = self.location
         updates = {k: v for k, v in where.items() if getattr(current, k) is None}
@@ -96,3 +97,16 @@ class UnsupportedFormatError(QuatanimError, ValueError):
 
 class OutputError(QuatanimError, OSError):
     """An output cannot be written where it was asked for."""
+
+
+class OptionError(QuatanimError, ValueError):
+    """An option (a function parameter such as ``step`` or ``method``) has a value that cannot work.
+
+    `parameter` names the library parameter (``"step"``, ``"fps"``, ``"start"``,
+    ``"end"``, ``"method"`` ...), never a command-line flag: the CLI maps it to
+    the flag the user gave. It is None when no single parameter is to blame.
+    """
+
+    def __init__(self, message: str, parameter: str | None = None, location: Location | None = None):
+        super().__init__(message, location)
+        self.parameter = parameter

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import quat
+from .errors import InvalidDataError, OptionError
 
 __all__ = [
     "GimbalLockWarning",
@@ -63,16 +64,17 @@ def is_valid_sequence(seq: str) -> bool:
 
 def _check_sequence(seq: str) -> None:
     if not isinstance(seq, str) or not is_valid_sequence(seq):
-        raise ValueError(
+        raise OptionError(
             "Expected `seq` to be three axes from 'xyz' (extrinsic) or 'XYZ' (intrinsic) "
-            f"with no axis twice in a row, got {seq!r}."
+            f"with no axis twice in a row, got {seq!r}.",
+            "seq",
         )
 
 
 def _as_angles(angles: ArrayLike, degrees: bool) -> Array:
     arr = np.asarray(angles, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 3:
-        raise ValueError(f"Expected `angles` to have shape (..., 3), got {arr.shape}.")
+        raise InvalidDataError(f"Expected `angles` to have shape (..., 3), got {arr.shape}.")
     return np.deg2rad(arr) if degrees else arr
 
 
@@ -214,7 +216,7 @@ def unwrap(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
     _check_sequence(seq)
     rad = _as_angles(angles, degrees)
     if rad.ndim != 2:
-        raise ValueError(f"Expected `angles` to have shape (N, 3), got {rad.shape}.")
+        raise InvalidDataError(f"Expected `angles` to have shape (N, 3), got {rad.shape}.")
     if rad.shape[0] < 2:
         return np.array(angles, dtype=np.float64)
     candidates = np.stack([rad, _equivalent(rad, seq)])  # (2, N, 3)
@@ -304,10 +306,14 @@ def parse_rotation_format(text: str) -> tuple[str, bool]:
     """
     parts = text.split(":")
     if len(parts) not in (2, 3) or parts[0] != "euler" or not is_valid_sequence(parts[1]):
-        raise ValueError(
-            f"expected 'quat' or 'euler:ORDER[:degrees|radians]' with ORDER such as XYZ or xyz, got {text!r}"
+        raise OptionError(
+            f"Expected `rotation_format` to be 'quat' or 'euler:ORDER[:degrees|radians]' with ORDER such as XYZ "
+            f"or xyz, got {text!r}.",
+            "rotation_format",
         )
     unit = parts[2] if len(parts) == 3 else "degrees"
     if unit not in ("degrees", "radians"):
-        raise ValueError(f"expected the unit 'degrees' or 'radians', got {unit!r}")
+        raise OptionError(
+            f"Expected the unit in `rotation_format` to be 'degrees' or 'radians', got {unit!r}.", "rotation_format"
+        )
     return parts[1], unit == "degrees"

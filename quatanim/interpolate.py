@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import quat
+from .errors import OptionError, QuatanimError
 
 __all__ = [
     "EXTRAPOLATIONS",
@@ -41,7 +42,7 @@ TRANSLATION_MODES = ("linear", "cubic")
 _CLOSED_LOOP_TOLERANCE = 1e-9
 
 
-class OutOfRangeError(ValueError):
+class OutOfRangeError(QuatanimError, ValueError):
     """A sample time lies outside the key range while extrapolation is ``error``."""
 
     def __init__(self, first: float, last: float, low: float, high: float):
@@ -86,7 +87,7 @@ class Lookup:
 
 def _check_choice(value: str, name: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        raise ValueError(f"Expected `{name}` to be one of {', '.join(map(repr, choices))}, got {value!r}.")
+        raise OptionError(f"Expected `{name}` to be one of {', '.join(map(repr, choices))}, got {value!r}.", name)
 
 
 def _segments_of(key_times: Array, times: Array) -> NDArray[np.intp]:

@@ -364,7 +364,7 @@ class Animation:
                 first, last = self.source["time_range"]
                 if first > last:
                     raise timegrid.GridError(
-                        f"the file's start time ({first:g}) is after its end time ({last:g}); give --start and --end"
+                        f"the file's start time ({first:g}) is after its end time ({last:g}); give `start` and `end`"
                     )
             else:
                 first, last = timegrid.key_range(t.times for t in self.tracks)

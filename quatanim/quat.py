@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InvalidDataError
+
 __all__ = [
     "MIN_NORM",
     "angle",
@@ -54,14 +56,14 @@ def as_quat(q: ArrayLike, name: str = "q") -> Array:
     """Return `q` as a float64 array of shape (..., 4), refusing anything else."""
     arr = np.asarray(q, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 4:
-        raise ValueError(f"Expected `{name}` to have shape (..., 4), got {arr.shape}.")
+        raise InvalidDataError(f"Expected `{name}` to have shape (..., 4), got {arr.shape}.")
     return arr
 
 
 def _as_vectors(v: ArrayLike, name: str) -> Array:
     arr = np.asarray(v, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 3:
-        raise ValueError(f"Expected `{name}` to have shape (..., 3), got {arr.shape}.")
+        raise InvalidDataError(f"Expected `{name}` to have shape (..., 3), got {arr.shape}.")
     return arr
 
 
@@ -136,7 +138,7 @@ def check_norms(norms: NDArray[np.float64], name: str = "q") -> None:
         where = np.argwhere(bad)[0] if np.ndim(norms) else np.array([], dtype=int)
         at = f" at index {tuple(int(i) for i in where)}" if where.size else ""
         value = float(norms[tuple(where)]) if where.size else float(norms)
-        raise ValueError(
+        raise InvalidDataError(
             f"Expected `{name}` to have finite nonzero norm, got {value:.3g}{at}: "
             f"a quaternion needs a norm of at least {MIN_NORM:.3g} to be normalized."
         )
@@ -250,7 +252,7 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Array:
     angle = np.asarray(angle, dtype=np.float64)
     n = np.linalg.norm(axis, axis=-1)
     if np.any(~(n > 0)) or not np.all(np.isfinite(n)):
-        raise ValueError("Expected `axis` to be finite and nonzero.")
+        raise InvalidDataError("Expected `axis` to be finite and nonzero.")
     half = 0.5 * angle
     unit = axis / n[..., None]
     batch = np.broadcast_shapes(axis.shape[:-1], angle.shape)
@@ -329,9 +331,9 @@ def from_matrix(m: ArrayLike) -> Array:
     """
     m = np.asarray(m, dtype=np.float64)
     if m.ndim < 2 or m.shape[-2:] != (3, 3):
-        raise ValueError(f"Expected `m` to have shape (..., 3, 3), got {m.shape}.")
+        raise InvalidDataError(f"Expected `m` to have shape (..., 3, 3), got {m.shape}.")
     if not np.all(np.isfinite(m)):
-        raise ValueError("Expected `m` to be finite.")
+        raise InvalidDataError("Expected `m` to be finite.")
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     trace = m00 + m11 + m22
     # Four candidate (unnormalized) quaternions, each accurate when its pivot is large.
@@ -486,7 +488,7 @@ def rotation_between(a: ArrayLike, b: ArrayLike) -> Array:
     na = np.linalg.norm(a, axis=-1)
     nb = np.linalg.norm(b, axis=-1)
     if np.any(~(na > 0)) or np.any(~(nb > 0)):
-        raise ValueError("Expected `a` and `b` to be nonzero vectors.")
+        raise InvalidDataError("Expected `a` and `b` to be nonzero vectors.")
     a_unit = a / na[..., None]
     b_unit = b / nb[..., None]
     a_unit, b_unit = np.broadcast_arrays(a_unit, b_unit)

@@ -8,6 +8,8 @@ from typing import Iterable
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import OptionError
+
 __all__ = ["MAX_SAMPLES", "GridError", "check_range", "key_range", "make_grid", "resolve_step"]
 
 #: Refuse grids larger than this: a typo in --step should fail, not exhaust memory.
@@ -18,18 +20,18 @@ MAX_SAMPLES = 100_000_000
 _END_SLACK = 1e-9
 
 
-class GridError(ValueError):
-    """The grid parameters are inconsistent (a usage problem, not bad data)."""
+class GridError(OptionError):
+    """The grid parameters are inconsistent.
 
-    def __init__(self, message: str, option: str | None = None):
-        super().__init__(message)
-        self.option = option
+    `parameter` names the parameter at fault (``step``, ``fps``, ``start``,
+    ``end``), or is None when the file's own time range is the problem.
+    """
 
 
 def _finite(value: float, option: str) -> float:
     value = float(value)
     if not math.isfinite(value):
-        raise GridError(f"Expected {option} to be finite, got {value}.", option)
+        raise GridError(f"Expected `{option}` to be finite, got {value}.", option)
     return value
 
 
@@ -40,16 +42,16 @@ def resolve_step(time_codes_per_second: float, step: float | None = None, fps: f
     of ``time_codes_per_second / fps``. With neither, one sample per time code.
     """
     if step is not None and fps is not None:
-        raise GridError("Give either a step or a frame rate, not both.", "--step")
+        raise GridError("Give either a step or a frame rate, not both.", "step")
     if step is not None:
-        step = _finite(step, "--step")
+        step = _finite(step, "step")
         if step <= 0:
-            raise GridError(f"Expected --step to be > 0, got {step:g}.", "--step")
+            raise GridError(f"Expected `step` to be > 0, got {step:g}.", "step")
         return step
     if fps is not None:
-        fps = _finite(fps, "--fps")
+        fps = _finite(fps, "fps")
         if fps <= 0:
-            raise GridError(f"Expected --fps to be > 0, got {fps:g}.", "--fps")
+            raise GridError(f"Expected `fps` to be > 0, got {fps:g}.", "fps")
         return time_codes_per_second / fps
     return 1.0
 
@@ -57,11 +59,11 @@ def resolve_step(time_codes_per_second: float, step: float | None = None, fps: f
 def check_range(start: float | None, end: float | None) -> None:
     """Refuse a non-finite start or end, or an end before the start."""
     if start is not None:
-        start = _finite(start, "--start")
+        start = _finite(start, "start")
     if end is not None:
-        end = _finite(end, "--end")
+        end = _finite(end, "end")
     if start is not None and end is not None and end < start:
-        raise GridError(f"Expected --end ({end:g}) to be at or after --start ({start:g}).", "--end")
+        raise GridError(f"Expected `end` ({end:g}) to be at or after `start` ({start:g}).", "end")
 
 
 def key_range(key_times: Iterable[NDArray[np.float64]]) -> tuple[float, float]:
@@ -83,21 +85,21 @@ def make_grid(start: float, end: float, step: float) -> NDArray[np.float64]:
     """
     check_range(start, end)
     start, end = float(start), float(end)
-    step = _finite(step, "--step")
+    step = _finite(step, "step")
     if step <= 0:
-        raise GridError(f"Expected --step to be > 0, got {step:g}.", "--step")
+        raise GridError(f"Expected `step` to be > 0, got {step:g}.", "step")
     count = (end - start) / step + _END_SLACK
     if not count < MAX_SAMPLES:  # also catches an overflowing span (inf)
         raise GridError(
             f"The grid from {start:g} to {end:g} every {step:g} would have more than the limit of "
             f"{MAX_SAMPLES:,} samples; use a larger step.",
-            "--step",
+            "step",
         )
     last_index = math.floor(count)
     if last_index + 1 > MAX_SAMPLES:
         raise GridError(
             f"The grid from {start:g} to {end:g} every {step:g} would have {last_index + 1:,} samples, "
             f"more than the limit of {MAX_SAMPLES:,}; use a larger step.",
-            "--step",
+            "step",
         )
     return start + np.arange(last_index + 1, dtype=np.float64) * step

@@ -81,13 +81,13 @@ def test_grid_is_multiplied_not_accumulated():
 def test_grid_refusals():
     from quatanim.timegrid import GridError, make_grid, resolve_step
 
-    with pytest.raises(GridError, match="--step to be > 0"):
+    with pytest.raises(GridError, match="`step` to be > 0"):
         make_grid(0, 1, 0)
-    with pytest.raises(GridError, match=r"--end \(0\) to be at or after --start \(1\)"):
+    with pytest.raises(GridError, match=r"`end` \(0\) to be at or after `start` \(1\)"):
         make_grid(1, 0, 1)
     with pytest.raises(GridError, match="more than the limit"):
         make_grid(0, 1e9, 1e-3)
-    with pytest.raises(GridError, match="--fps to be > 0"):
+    with pytest.raises(GridError, match="`fps` to be > 0"):
         resolve_step(24, fps=0)
     with pytest.raises(GridError, match="finite"):
         resolve_step(24, step=float("nan"))
