@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import quat
+from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES  # defined without numpy, for the CLI's --help
 from .errors import OptionError, QuatanimError
 
 __all__ = [
@@ -34,9 +35,6 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-METHODS = ("slerp", "squad", "nlerp", "step")
-EXTRAPOLATIONS = ("hold", "cycle", "error")
-TRANSLATION_MODES = ("linear", "cubic")
 
 # A loop is closed (its last key repeats its first) when they differ by less than this.
 _CLOSED_LOOP_TOLERANCE = 1e-9

@@ -5,18 +5,48 @@ from __future__ import annotations
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
-from . import io
-from .errors import Location, OutputError, QuatanimError
-from .timegrid import GridError
+from . import io, timegrid
+from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
+from .errors import InvalidDataError, Location, OptionError, OutputError, QuatanimError, UnsupportedFormatError
 
 __all__ = ["Settings", "batch_outputs", "resample_file", "resample_many"]
+
+# When the library blames a parameter the caller did not set, the caller set
+# the other one of its pair (fps instead of step, start instead of end) or
+# neither, and then the file's own range is at fault.
+_RELATED = {"step": ("step", "fps"), "fps": ("fps", "step"), "start": ("start", "end"), "end": ("end", "start")}
 
 
 @dataclass(frozen=True)
 class Settings:
-    """Everything ``resample`` needs besides the input and output paths."""
+    """Everything ``resample`` needs besides the input and output paths, checked at construction.
+
+    Parameters
+    ----------
+    step, fps : float, optional
+        The grid step in time codes, or samples per second; at most one.
+    start, end : float, optional
+        The grid's range (default: the file's range, else its keys').
+    method, extrapolate, translation : str
+        One of :data:`quatanim.METHODS`, ``EXTRAPOLATIONS`` and ``TRANSLATION_MODES``.
+    tracks : tuple of str
+        Track names or glob patterns to keep (default: all).
+    output_format : str, optional
+        A name from :func:`quatanim.io.format_names` overriding the output suffix.
+    writer_options : dict
+        Options for the output format's writer (``rotation_format``, ``override``).
+    animations : tuple of str
+        Multi-clip inputs (glTF): the clips to read, by name or decimal index.
+
+    Raises
+    ------
+    OptionError
+        A value that cannot work; ``.parameter`` names the field.
+    UnsupportedFormatError
+        An unknown output format or writer option.
+    """
 
     step: float | None = None
     fps: float | None = None
@@ -27,7 +57,62 @@ class Settings:
     translation: str = "linear"
     tracks: tuple[str, ...] = ()
     output_format: str | None = None
-    writer_options: dict = field(default_factory=dict)
+    writer_options: dict[str, Any] = field(default_factory=dict)
+    animations: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.step is not None and self.fps is not None:
+            raise OptionError("Give either `step` or `fps`, not both.", "fps")
+        timegrid.resolve_step(24.0, step=self.step, fps=self.fps)
+        timegrid.check_range(self.start, self.end)
+        check_choice(self.method, "method", METHODS)
+        check_choice(self.extrapolate, "extrapolate", EXTRAPOLATIONS)
+        check_choice(self.translation, "translation", TRANSLATION_MODES)
+        for name in ("tracks", "animations"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(item, str) for item in value):
+                raise OptionError(f"Expected `{name}` to be a tuple of strings, got {value!r}.", name)
+            object.__setattr__(self, name, tuple(value))
+        if self.output_format is not None and self.output_format.lower() not in io.format_names():
+            raise UnsupportedFormatError(
+                f"Expected `output_format` to be one of {', '.join(io.format_names())}, got {self.output_format!r}.")
+        options = dict(self.writer_options)
+        known = {name for fmt in io.FORMATS for name in fmt.writer_options}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise UnsupportedFormatError(f"no writer has the option {', '.join(map(repr, unknown))}")
+        if options.get("rotation_format") in (None, "quat"):
+            options.pop("rotation_format", None)  # quaternions are every writer's default
+        else:
+            from . import euler
+
+            euler.parse_rotation_format(options["rotation_format"])
+        if not options.get("override", True):
+            del options["override"]
+        object.__setattr__(self, "writer_options", options)
+
+    def check_output(self, output_path: str, inputs: tuple[str, ...] = ()) -> io.Format:
+        """Refuse `output_path` (and writer options its format does not take) before any work."""
+        fmt = io.check_output(output_path, inputs, self.output_format)
+        io.check_writer_options(fmt, self.writer_options, output_path)
+        return fmt
+
+    def blame(self, exc: OptionError, input_path: str) -> QuatanimError:
+        """`exc` as the caller's error if it set the parameter at fault, else as the input file's."""
+        for name in _RELATED.get(exc.parameter or "", ()):
+            if getattr(self, name) is not None:
+                if name != exc.parameter:
+                    return OptionError(exc.message, name, exc.location)
+                return exc
+        if exc.parameter is None:
+            return InvalidDataError(exc.message, Location(path=input_path))
+        if exc.parameter in _RELATED:
+            # Nothing the caller gave: the range or rate comes from the file.
+            inner = exc.message.replace("`", "").rstrip(".")
+            hint = "give `step` or `fps`" if exc.parameter in ("step", "fps") else "give `start` and `end`"
+            return InvalidDataError(f"the file's own time range and rate give no usable grid "
+                                    f"({inner[:1].lower()}{inner[1:]}); {hint}", Location(path=input_path))
+        return exc
 
 
 def resample_file(input_path: str, output_path: str, settings: Settings) -> None:
@@ -37,26 +122,27 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     ------
     QuatanimError
         Bad input or unwritable output.
-    GridError
-        Grid options that cannot work (raised before any file is written).
+    OptionError
+        Settings that cannot work for this file, when the caller gave the
+        parameter at fault (raised before any file is written). When the
+        caller did not (a file whose keys span 1e308), the error is the file's,
+        an :class:`InvalidDataError` naming it.
     """
-    io.check_output(output_path, (input_path,), settings.output_format)
-    animation = io.load(input_path)
+    settings.check_output(output_path, (input_path,))
+    animation = io.load(input_path, animations=settings.animations)
     if settings.tracks:
         animation = animation.select(settings.tracks)
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
     try:
         grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
-    except GridError as exc:
-        if exc.option is None:  # the file has no usable range: the file's problem
-            raise QuatanimError(str(exc), Location(path=input_path)) from None
-        raise
+    except OptionError as exc:
+        raise settings.blame(exc, input_path) from None
     try:
         result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
                                     translation=settings.translation)
     except QuatanimError as exc:
-        raise exc.at(path=input_path)
+        raise exc.at(path=input_path) from None
     io.save(result, output_path, settings.output_format, **settings.writer_options)
 
 
@@ -67,10 +153,11 @@ def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | N
     """
     if not os.path.isdir(output_dir):
         raise OutputError("the output folder does not exist", Location(path=output_dir))
-    pairs, claimed = [], {}
+    pairs: list[tuple[str, str]] = []
+    claimed: dict[str, str] = {}
     for source in inputs:
-        stem, suffix = os.path.splitext(os.path.basename(source))
-        suffix = f".{output_format}" if output_format else suffix.lower()
+        stem = os.path.splitext(os.path.basename(source))[0]
+        _, suffix = io.find_format(source, output_format)
         target = os.path.join(output_dir, stem + suffix)
         if target in claimed:
             raise OutputError(f"both {claimed[target]} and {source} would be written here", Location(path=target))
@@ -83,7 +170,7 @@ def _run_one(job: tuple[str, str, Settings]) -> tuple[str, str | None]:
     source, target, settings = job
     try:
         resample_file(source, target, settings)
-    except (QuatanimError, GridError) as exc:
+    except QuatanimError as exc:
         return source, " ".join(str(exc).split())
     except MemoryError:
         return source, f"{source}: out of memory"

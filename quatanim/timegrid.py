@@ -92,14 +92,14 @@ def make_grid(start: float, end: float, step: float) -> NDArray[np.float64]:
     if not count < MAX_SAMPLES:  # also catches an overflowing span (inf)
         raise GridError(
             f"The grid from {start:g} to {end:g} every {step:g} would have more than the limit of "
-            f"{MAX_SAMPLES:,} samples; use a larger step.",
+            f"{MAX_SAMPLES:,} samples; use a coarser grid (a larger step or a lower fps).",
             "step",
         )
     last_index = math.floor(count)
     if last_index + 1 > MAX_SAMPLES:
         raise GridError(
             f"The grid from {start:g} to {end:g} every {step:g} would have {last_index + 1:,} samples, "
-            f"more than the limit of {MAX_SAMPLES:,}; use a larger step.",
+            f"more than the limit of {MAX_SAMPLES:,}; use a coarser grid (a larger step or a lower fps).",
             "step",
         )
     return start + np.arange(last_index + 1, dtype=np.float64) * step

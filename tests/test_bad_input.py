@@ -49,7 +49,7 @@ JSON_CASES = [
     ("times-string", track(times=[0, "1"]), 'key 1, `times`: expected a number, got a string'),
     ("times-bool", track(times=[0, True]), "key 1, `times`: expected a number, got true"),
     ("times-null", track(times=[None, 1]), "key 0, `times`: expected a number, got null"),
-    ("times-decreasing", track(times=[1, 0]), "key 1, `times`: Expected `times` to be strictly increasing"),
+    ("times-decreasing", track(times=[1, 0]), "key 1, `times`: expected `times` to be strictly increasing"),
     ("times-duplicate", track(times=[1, 1]), "strictly increasing, got 1 after 1"),
     ("times-nested", track(times=[[0], [1]]), "key 0, `times`: expected a number, got an array"),
     ("rotation-short", track(rotations=[[1, 0, 0, 0], [0, 1, 0]]), "key 1, `rotations`: expected an array of 4 numbers, got 3 entries"),
@@ -58,7 +58,7 @@ JSON_CASES = [
     ("rotation-bool", track(rotations=[[1, 0, 0, 0], [False, 1, 0, 0]]), "key 1, `rotations`: expected a number, got false"),
     ("rotation-not-array", track(rotations=[[1, 0, 0, 0], 1]), "key 1, `rotations`: expected an array of 4 numbers, got a number"),
     ("rotation-count", track(rotations=[[1, 0, 0, 0]]), "one entry of `rotations` per key time (2), got 1"),
-    ("rotation-zero", track(rotations=[[1, 0, 0, 0], [0, 0, 0, 0]]), "key 1, `rotations`: Expected a nonzero quaternion, got norm 0"),
+    ("rotation-zero", track(rotations=[[1, 0, 0, 0], [0, 0, 0, 0]]), "key 1, `rotations`: expected a nonzero quaternion, got norm 0"),
     ("rotation-tiny-norm", track(rotations=[[1, 0, 0, 0], [1e-300, 0, 0, 0]]), "too small to normalize"),
     ("nan-literal", b'{"tracks": [{"name": "a", "times": [0, NaN], "translations": [[0,0,0],[0,0,0]]}]}', "invalid JSON"),
     ("infinity-literal", b'{"tracks": [{"name": "a", "times": [0, 1], "translations": [[0,0,0],[Infinity,0,0]]}]}', "invalid JSON"),
@@ -160,17 +160,22 @@ def test_bad_paths(tmp_path, case, source, target, fragment):
 
 
 FLAG_CASES = [
-    (["--fps", "0"], "Expected --fps to be > 0"),
-    (["--fps", "-24"], "Expected --fps to be > 0"),
-    (["--step", "-1"], "Expected --step to be > 0"),
-    (["--step", "nan"], "Expected --step to be finite"),
+    (["--fps", "0"], "invalid value for --fps: expected --fps to be > 0, got 0"),
+    (["--fps", "-24"], "invalid value for --fps: expected --fps to be > 0, got -24"),
+    (["--step", "-1"], "invalid value for --step: expected --step to be > 0, got -1"),
+    (["--step", "nan"], "invalid value for --step: expected --step to be finite, got nan"),
     (["--fps", "24", "--step", "1"], "--fps and --step are mutually exclusive"),
-    (["--start", "10", "--end", "0"], "Expected --end (0) to be at or after --start (10)"),
-    (["--step", "1e-12"], "more than the limit"),
-    (["--method", "bezier"], "Invalid value for '--method'"),
-    (["--extrapolate", "mirror"], "Invalid value for '--extrapolate'"),
-    (["--rotation-format", "euler:XXZ"], "Invalid value for '--rotation-format'"),
-    (["--fps", "fast"], "Invalid value for '--fps'"),
+    (["--start", "10", "--end", "0"], "invalid value for --end: expected --end (0) to be at or after --start (10)"),
+    (["--step", "1e-12"], "invalid value for --step: the grid from 0 to 1 every 1e-12 would have more than the limit"),
+    (["--fps", "1e15"], "invalid value for --fps: the grid from 0 to 1 every 2.4e-14 would have more than the limit"),
+    (["--method", "bezier"], "invalid value for '--method': 'bezier' is not one of"),
+    (["--extrapolate", "mirror"], "invalid value for '--extrapolate'"),
+    (["--rotation-format", "euler:XXZ"], "invalid value for '--rotation-format': expected --rotation-format to be "
+                                         "'quat' or 'euler:ORDER[:degrees|radians]'"),
+    (["--rotation-format", "euler:XYZ:grads"], "expected the unit in --rotation-format to be 'degrees' or 'radians'"),
+    (["--fps", "fast"], "invalid value for '--fps'"),
+    (["--animation", "walk"], "in.json: invalid value for --animation: json files hold one animation, so "
+                              "--animation ('walk') cannot select clips"),
 ]
 
 
@@ -180,16 +185,17 @@ def test_bad_flags_exit_2(tmp_path, flags, fragment):
     src.write_bytes(GOOD)
     result = run(["resample", src, "-o", tmp_path / "out.json", *flags])
     assert result.exit_code == 2, result.output
-    assert fragment in " ".join(result.stderr.split())
+    assert result.stderr.startswith("quatanim: error: ") and len(result.stderr.splitlines()) == 1, result.stderr
+    assert fragment in result.stderr
     assert "Traceback" not in result.output
     assert not (tmp_path / "out.json").exists()
 
 
 def test_missing_output_flag_is_a_usage_error(tmp_path):
     result = run(["resample", tmp_path / "in.json"])
-    assert result.exit_code == 2 and "Give exactly one of -o/--output and --output-dir." in result.stderr
+    assert result.exit_code == 2 and "give exactly one of -o/--output and --output-dir" in result.stderr
     result = run(["resample", tmp_path / "a.json", tmp_path / "b.json", "-o", tmp_path / "o.json"])
-    assert result.exit_code == 2 and "Several inputs need --output-dir, not -o." in result.stderr
+    assert result.exit_code == 2 and "several inputs need --output-dir, not -o" in result.stderr
 
 
 def test_extrapolate_error_names_the_track(tmp_path):

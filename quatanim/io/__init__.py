@@ -1,114 +1,465 @@
-"""Readers and writers, one module per format, chosen by file suffix.
+"""Readers and writers: one module per format, one row per format in :data:`FORMATS`.
 
-Every format module offers the same functions:
+Every format module (an *adapter*) offers the same functions:
 
-``read(path) -> Animation``
+``read(path, **options) -> Animation``
     Parse a file. Errors are :class:`~quatanim.errors.QuatanimError` naming the
-    file and the place.
+    file and the place. A multi-clip format takes ``animations=`` (names or
+    decimal indices) and refuses a file with several clips when none is chosen.
+``read_clips(path, animations=()) -> list[Animation]``
+    Multi-clip formats only: every (or every selected) clip, its name in
+    ``animation.source["clip"]``.
 ``write(animation, path, **options) -> None``
-    Write a file at `path` (called on a temporary path; see :func:`save`).
+    Write a file at `path`, which is a temporary path beside the destination
+    (see :func:`save`); a multi-clip writer also accepts a list of Animations.
 ``dumps(animation, **options) -> bytes``
-    The file's bytes, for ``-o -`` (text formats only).
+    Text formats only: the file's bytes, for standard output (``-o -``).
+``loads(data, path) -> Animation``
+    Optional: parse bytes, which lets the format be read from standard input.
+``check_writable(animation, path, **options) -> None``
+    Optional: refuse, before any file is created, what the format cannot store.
+
+A new format is one such module plus one :class:`Format` row below. Modules
+are imported on first use, so that JSON work never imports pxr.
 """
 
 from __future__ import annotations
 
 import importlib
 import os
+import stat
 import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
-from ..errors import InvalidDataError, Location, OutputError, UnsupportedFormatError
-from ..model import Animation
+from ..errors import InvalidDataError, Location, OptionError, OutputError, UnsupportedFormatError
 from .atomic import atomic_path
 
-__all__ = ["FORMATS", "STDIO", "check_output", "format_module", "load", "save"]
+if TYPE_CHECKING:  # the CLI reads the table for --help, which must not import numpy
+    from ..model import Animation
 
-#: File suffix -> module implementing the format. Imported on first use, so
-#: that JSON work never imports pxr.
-FORMATS: dict[str, str] = {
-    ".json": "quatanim.io.jsonio",
-    ".usd": "quatanim.io.usdio",
-    ".usda": "quatanim.io.usdio",
-    ".usdc": "quatanim.io.usdio",
-    ".usdz": "quatanim.io.usdio",
-}
+__all__ = [
+    "FORMATS",
+    "STDIO",
+    "STDIO_FORMAT",
+    "Format",
+    "check_input",
+    "check_output",
+    "check_writer_options",
+    "find_format",
+    "format_names",
+    "load",
+    "load_clips",
+    "save",
+]
 
 #: The path that means standard input or output.
 STDIO = "-"
 
+#: The module of the USD adapter, in one place so that moving it is a one-line change.
+USD_MODULE = "quatanim.io.usdio"
 
-def suffix_of(path: str, format: str | None = None) -> str:
-    """The format suffix for `path`, or for an explicit `format` name such as ``usda``."""
+
+@dataclass(frozen=True)
+class Format:
+    """One file format: which suffixes it has, which module handles it, what it can do.
+
+    Attributes
+    ----------
+    name : str
+        The format's name, as ``--format`` takes it (``json``, ``usd``).
+    suffixes : tuple of str
+        File suffixes, lower case with the dot; the first is the default one.
+        Each suffix (without the dot) is also accepted by ``--format``.
+    module : str
+        The adapter module, imported on first use.
+    readable, writable : bool
+        Whether the adapter reads, and writes, the format.
+    binary : tuple of str
+        The suffixes whose files are binary, so they cannot go to standard output.
+    writer_options : tuple of str
+        The keyword options the writer takes; any other is refused.
+    multi_clip : bool
+        Whether a file holds several animations (clips), read with ``read_clips``.
+    title : str
+        The name shown in messages (``JSON``, ``USD``).
+    forbidden_in_names : str
+        Characters the format cannot store in a track name (refused at write time).
+    bytes_in_memory_per_byte : float
+        Rough memory needed per byte of file while reading, to refuse inputs
+        that could not fit before reading them.
+    """
+
+    name: str
+    suffixes: tuple[str, ...]
+    module: str
+    readable: bool = True
+    writable: bool = True
+    binary: tuple[str, ...] = ()
+    writer_options: tuple[str, ...] = ()
+    multi_clip: bool = False
+    title: str = ""
+    forbidden_in_names: str = ""
+    bytes_in_memory_per_byte: float = 1.0
+
+    def adapter(self) -> ModuleType:
+        """The format's module (imported now if it was not yet)."""
+        return importlib.import_module(self.module)
+
+
+#: Every format quatanim reads or writes.
+FORMATS: tuple[Format, ...] = (
+    # Parsed JSON holds Python floats and lists (~32 bytes per number of ~10 characters).
+    Format("json", (".json",), "quatanim.io.jsonio", writer_options=("rotation_format",),
+           title="JSON", bytes_in_memory_per_byte=4.0),
+    # USD truncates names at NUL (a C string), so it could not read back its own output.
+    Format("usd", (".usd", ".usda", ".usdc", ".usdz"), USD_MODULE, binary=(".usdc", ".usdz"),
+           writer_options=("override",), title="USD", forbidden_in_names="\0"),
+)
+
+#: Standard input and output carry this format unless told otherwise.
+STDIO_FORMAT = "json"
+
+
+def format_names() -> tuple[str, ...]:
+    """Every name ``--format`` accepts: format names, then suffixes without the dot."""
+    names = [fmt.name for fmt in FORMATS]
+    names += [suffix[1:] for fmt in FORMATS for suffix in fmt.suffixes if suffix[1:] not in names]
+    return tuple(names)
+
+
+def find_format(path: str, format: str | None = None) -> tuple[Format, str]:
+    """The format of `path` (by its suffix) or of the named `format`, with the suffix it implies.
+
+    ``format`` is a format name (``usd``) or a suffix without the dot (``usda``).
+    Standard input and output (``-``) are JSON unless `format` says otherwise.
+    """
     if format:
         suffix = f".{format.lower().lstrip('.')}"
     elif path == STDIO:
-        suffix = ".json"  # Standard input and output carry JSON unless told otherwise.
+        suffix = f".{STDIO_FORMAT}"
     else:
         suffix = os.path.splitext(path)[1].lower()
-    if suffix not in FORMATS:
-        known = ", ".join(FORMATS)
-        what = f"format {format!r}" if format else (f"suffix {suffix!r}" if suffix else "no suffix")
-        raise UnsupportedFormatError(f"unknown file type ({what}); known suffixes: {known}", Location(path=path))
-    return suffix
+    for fmt in FORMATS:
+        if suffix[1:] == fmt.name:
+            return fmt, fmt.suffixes[0]
+        if suffix in fmt.suffixes:
+            return fmt, suffix
+    known = ", ".join(suffix for fmt in FORMATS for suffix in fmt.suffixes)
+    what = f"format {format!r}" if format else (f"suffix {suffix!r}" if suffix else "no suffix")
+    raise UnsupportedFormatError(f"unknown file type ({what}); known suffixes: {known}", Location(path=path))
 
 
-def format_module(path: str, format: str | None = None) -> ModuleType:
-    """The module that handles `path` (by its suffix) or the named `format`."""
-    return importlib.import_module(FORMATS[suffix_of(path, format)])
+def _file_kind(mode: int) -> str | None:
+    """What a non-regular file is, for the message refusing it (None for a regular file)."""
+    for test, kind in ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return None if stat.S_ISREG(mode) else "not a regular file"
 
 
-def load(path: "str | os.PathLike[str]", format: str | None = None) -> Animation:
-    """Read an animation from a file (``-`` reads JSON from standard input)."""
-    path = os.fspath(path)
-    if path == STDIO:
-        from . import jsonio
+def available_memory() -> int:
+    """Bytes of memory available to this process now (physical memory if unknown)."""
+    try:
+        with open("/proc/meminfo", "rb") as handle:
+            for line in handle:
+                if line.startswith(b"MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return sys.maxsize
 
-        return jsonio.loads(sys.stdin.buffer.read(), "<stdin>")
-    module = format_module(path, format)
-    if not os.path.exists(path):
-        raise InvalidDataError("no such file", Location(path=path))
-    if os.path.isdir(path):
+
+def _refuse_size(size: int, fmt: Format, path: str) -> None:
+    needed = size * fmt.bytes_in_memory_per_byte
+    available = available_memory()
+    if needed > available:
+        raise InvalidDataError(
+            f"the file is {size / 2**30:.1f} GiB, and reading it would need about {needed / 2**30:.1f} GiB of "
+            f"memory, more than the {available / 2**30:.1f} GiB available",
+            Location(path=path),
+        )
+
+
+def check_input(path: str, fmt: Format) -> None:
+    """Refuse, before opening it, an input that is missing, not a regular file, or too large to read.
+
+    Opening a FIFO blocks until a writer comes, and a device such as
+    ``/dev/zero`` never ends, so anything but a regular file is refused at once.
+    """
+    try:
+        info = os.stat(path)  # follows symbolic links: /dev/zero linked as zero.json is a device
+    except FileNotFoundError:
+        raise InvalidDataError("no such file", Location(path=path)) from None
+    except OSError as exc:
+        raise InvalidDataError(f"cannot read: {exc.strerror or exc}", Location(path=path)) from None
+    if stat.S_ISDIR(info.st_mode):
         raise InvalidDataError("is a directory, not a file", Location(path=path))
-    return module.read(path)
+    kind = _file_kind(info.st_mode)
+    if kind is not None:
+        raise InvalidDataError(f"is {kind}, not a regular file; give a file (or '-' for standard input)",
+                               Location(path=path))
+    _refuse_size(info.st_size, fmt, path)
 
 
-def check_output(path: str, inputs: tuple[str, ...] = (), format: str | None = None) -> ModuleType:
-    """Refuse an output path before any work is done; return its format module."""
-    module = format_module(path, format)
+def _read_stdin(fmt: Format) -> bytes:
+    """All of standard input, refused as soon as it outgrows the memory available."""
+    where = "<stdin>"
+    limit = int(available_memory() / fmt.bytes_in_memory_per_byte)
+    stream = sys.stdin.buffer
+    try:
+        info = os.fstat(stream.fileno())
+    except (OSError, ValueError):
+        info = None
+    if info is not None and stat.S_ISREG(info.st_mode):
+        _refuse_size(info.st_size, fmt, where)
+    chunks, total = [], 0
+    while True:
+        chunk = stream.read(1 << 20)
+        if not chunk:
+            return b"".join(chunks)
+        total += len(chunk)
+        if total > limit:
+            raise InvalidDataError(f"standard input holds more than the {limit / 2**30:.1f} GiB that memory allows",
+                                   Location(path=where))
+        chunks.append(chunk)
+
+
+def _readable(path: str, format: str | None) -> tuple[Format, ModuleType]:
+    fmt, _ = find_format(path, format)
+    if not fmt.readable:
+        raise UnsupportedFormatError(f"quatanim cannot read {fmt.name} files", Location(path=path))
     if path == STDIO:
-        if not hasattr(module, "dumps"):
-            raise OutputError("this format cannot be written to standard output", Location(path=path))
-        return module
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise OutputError("the output folder does not exist", Location(path=path))
+        module = fmt.adapter()
+        if not hasattr(module, "loads"):
+            raise UnsupportedFormatError(f"{fmt.name} cannot be read from standard input; give a file",
+                                         Location(path="<stdin>"))
+        return fmt, module
+    check_input(path, fmt)
+    return fmt, fmt.adapter()
+
+
+def _selection(animations: Sequence[str]) -> tuple[str, ...]:
+    if isinstance(animations, str):  # a lone name would otherwise be taken letter by letter
+        return (animations,)
+    return tuple(str(a) for a in animations)
+
+
+def _refuse_selection(fmt: Format, path: str, animations: tuple[str, ...]) -> None:
+    if animations and not fmt.multi_clip:
+        raise OptionError(
+            f"{fmt.name} files hold one animation, so `animations` ({', '.join(map(repr, animations))}) "
+            "cannot select clips",
+            "animations", Location(path=path),
+        )
+
+
+def load(path: str | os.PathLike[str], format: str | None = None, animations: Sequence[str] = ()) -> Animation:
+    """Read an animation from a file (``-`` reads standard input, JSON unless `format` says otherwise).
+
+    Parameters
+    ----------
+    path : str or path-like
+    format : str, optional
+        A format name or suffix (``json``, ``usda``) overriding the path's suffix.
+    animations : sequence of str, optional
+        Multi-clip formats: the clip to read, by name or decimal index. A file
+        with several clips needs one. Refused for single-clip formats.
+
+    Raises
+    ------
+    InvalidDataError
+        The file is missing, not a regular file, too large, or invalid.
+    UnsupportedFormatError
+        The format is unknown or cannot be read.
+    OptionError
+        `animations` given for a single-clip format.
+    """
+    path = os.fspath(path)
+    selection = _selection(animations)
+    fmt, module = _readable(path, format)
+    _refuse_selection(fmt, path, selection)
+    options: dict[str, Any] = {"animations": selection} if fmt.multi_clip else {}
+    if path == STDIO:
+        animation: Animation = module.loads(_read_stdin(fmt), "<stdin>", **options)
+        return animation
+    animation = module.read(path, **options)
+    return animation
+
+
+def load_clips(path: str | os.PathLike[str], animations: Sequence[str] = (),
+               format: str | None = None) -> list[Animation]:
+    """Read every clip of a file (or the selected `animations`), one Animation each.
+
+    A single-clip format gives ``[load(path)]``, and refuses a selection.
+    """
+    path = os.fspath(path)
+    selection = _selection(animations)
+    fmt, module = _readable(path, format)
+    _refuse_selection(fmt, path, selection)
+    if not fmt.multi_clip:
+        return [load(path, format)]
+    if path == STDIO:
+        raise UnsupportedFormatError(f"{fmt.name} clips cannot be read from standard input; give a file",
+                                     Location(path="<stdin>"))
+    clips: list[Animation] = module.read_clips(path, animations=selection)
+    return clips
+
+
+def _refuse_folder_path(path: str) -> None:
+    if path.endswith(("/", os.sep)):
+        raise OutputError("the output path ends in a slash, which names a folder; give a file name",
+                          Location(path=path))
     if os.path.isdir(path):
         raise OutputError("is a directory; give a file name", Location(path=path))
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.exists(directory):
+        raise OutputError("the output folder does not exist", Location(path=path))
+    if not os.path.isdir(directory):
+        raise OutputError(f"{os.path.dirname(path) or directory} is a file, not a folder", Location(path=path))
+
+
+def check_output(path: str, inputs: Sequence[str] = (), format: str | None = None) -> Format:
+    """Refuse an output path before any work is done; return its format.
+
+    Raises
+    ------
+    OutputError
+        The path names a folder, its folder is missing, or it is one of the `inputs`.
+    UnsupportedFormatError
+        The format is unknown, cannot be written, or is binary and `path` is ``-``.
+    """
+    if path != STDIO:
+        _refuse_folder_path(path)
+    fmt, suffix = find_format(path, format)
+    if not fmt.writable:
+        raise UnsupportedFormatError(f"quatanim cannot write {fmt.name} files", Location(path=path))
+    if path == STDIO:
+        if suffix in fmt.binary:
+            raise UnsupportedFormatError(
+                f"{suffix[1:]} is a binary format and cannot be written to standard output; write a file",
+                Location(path=path))
+        return fmt
     for source in inputs:
         if source != STDIO and os.path.exists(path) and os.path.exists(source) and os.path.samefile(path, source):
             raise OutputError("the output is the input file; write somewhere else", Location(path=path))
-    return module
+    return fmt
 
 
-def save(animation: Animation, path: "str | os.PathLike[str]", format: str | None = None, **options) -> None:
-    """Write `animation` to `path`, atomically (``-`` writes to standard output).
+def check_writer_options(fmt: Format, options: dict[str, Any], path: str) -> None:
+    """Refuse writer `options` that `fmt`'s writer does not take."""
+    unknown = sorted(set(options) - set(fmt.writer_options))
+    if unknown:
+        takes = ", ".join(fmt.writer_options) or "none"
+        raise UnsupportedFormatError(
+            f"the {fmt.name} writer has no option {', '.join(map(repr, unknown))} (its options: {takes})",
+            Location(path=path))
 
-    `options` go to the format's writer (for JSON, ``rotation_format``).
+
+def _check_names(fmt: Format, animations: list[Animation], path: str) -> None:
+    for animation in animations:
+        for track in animation.tracks:
+            bad = [c for c in fmt.forbidden_in_names if c in track.name]
+            if bad:
+                raise OutputError(
+                    f"{fmt.name} cannot store the character U+{ord(bad[0]):04X} in a track name; rename the track",
+                    Location(path=path, track=track.name))
+
+
+def _check_finite(animations: list[Animation], path: str) -> None:
+    """No output may hold NaN or infinity (JSON would even write them as null)."""
+    import numpy as np
+
+    for animation in animations:
+        for track in animation.tracks:
+            for field in ("times", "rotations", "translations", "scales"):
+                values = getattr(track, field)
+                if values is not None and not np.isfinite(values).all():
+                    raise OutputError(f"the result holds non-finite {field}; nothing was written",
+                                      Location(path=path, track=track.name))
+
+
+def _clips(animation: Animation | Sequence[Animation], fmt: Format, path: str) -> list[Animation]:
+    from ..model import Animation
+
+    clips = [animation] if isinstance(animation, Animation) else list(animation)
+    for index, clip in enumerate(clips):
+        if not isinstance(clip, Animation):
+            raise InvalidDataError(f"Expected an Animation, got {type(clip).__name__} at index {index}.",
+                                   Location(path=path))
+    if len(clips) != 1 and not fmt.multi_clip:
+        raise UnsupportedFormatError(f"{fmt.name} files hold one animation, got {len(clips)}", Location(path=path))
+    return clips
+
+
+def _write_stdout(data: bytes) -> None:
+    """Write to file descriptor 1 directly: a failed write leaves nothing buffered to fail again at exit."""
+    sys.stdout.flush()
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError):  # a stand-in stream (a test runner's): no descriptor to write to
+        fd = None
+    view = memoryview(data)
+    try:
+        if fd is None:
+            sys.stdout.buffer.write(data)
+            sys.stdout.buffer.flush()
+        while fd is not None and view:
+            view = view[os.write(fd, view):]
+    except BrokenPipeError:
+        raise  # the reader went away (``| head``): the CLI ends quietly
+    except OSError as exc:
+        raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path="<stdout>")) from None
+
+
+def save(animation: Animation | Sequence[Animation], path: str | os.PathLike[str], format: str | None = None,
+         **options: Any) -> None:
+    """Write `animation` to `path`, atomically (``-`` writes standard output).
+
+    Parameters
+    ----------
+    animation : Animation, or a list of Animations
+        A list is for multi-clip formats (one clip each); other formats take one.
+    path : str or path-like
+    format : str, optional
+        A format name or suffix overriding the path's suffix.
+    **options
+        The format's writer options (JSON: ``rotation_format``; USD: ``override``).
 
     The file is written under a temporary name in the same folder and renamed
-    over `path` only when complete, so a failure or a kill never leaves a
-    partial or damaged output, and an existing file stays as it was.
+    over `path` only when complete, so a failure, SIGINT, SIGTERM or SIGHUP
+    never leaves a partial or damaged output, and an existing file stays as it was.
+
+    Raises
+    ------
+    UnsupportedFormatError
+        Unknown format or writer option; a binary format to standard output;
+        several animations for a single-clip format.
+    OutputError
+        The output cannot be written, or holds what the format cannot store.
     """
     path = os.fspath(path)
-    module = check_output(path, format=format)
+    fmt = check_output(path, format=format)
+    check_writer_options(fmt, options, path)
+    clips = _clips(animation, fmt, path)
+    _check_names(fmt, clips, path)
+    _check_finite(clips, path)
+    module = fmt.adapter()
+    payload: Animation | list[Animation] = clips if fmt.multi_clip else clips[0]
+    if hasattr(module, "check_writable"):
+        module.check_writable(payload, path, **options)
     if path == STDIO:
-        data = module.dumps(animation, **options)
-        sys.stdout.buffer.write(data)
-        sys.stdout.buffer.flush()
+        _write_stdout(module.dumps(payload, **options))
         return
-    with atomic_path(path) as temp:
+    _, suffix = find_format(path, format)
+    with atomic_path(path, suffix) as temp:
         try:
-            module.write(animation, temp, **options)
+            module.write(payload, temp, **options)
         except OSError as exc:
             raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=path)) from None

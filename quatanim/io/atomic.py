@@ -4,12 +4,58 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import tempfile
-from typing import Iterator
+import threading
+from collections.abc import Iterator
+from types import FrameType
 
 from ..errors import Location, OutputError
 
-__all__ = ["atomic_path"]
+__all__ = ["Terminated", "atomic_path"]
+
+# Signals whose default action would kill the process with the temporary file in place.
+_FATAL_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+class Terminated(SystemExit):
+    """SIGTERM or SIGHUP arrived while an output was being written.
+
+    A ``SystemExit`` with the shell's status for the signal (128 + number), so
+    that ``finally`` clauses run (removing the temporary file) and the program
+    ends as the signal would have ended it, unless a caller catches it.
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(128 + signum)
+        self.signum = signum
+        self.signal_name = signal.Signals(signum).name
+
+
+def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def _terminate_by_exception() -> Iterator[None]:
+    """Turn SIGTERM and SIGHUP into :class:`Terminated` while the body runs.
+
+    Only where Python can install handlers (the main thread) and only for
+    signals still at their default action: a program that handles them keeps
+    its own handler.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+    for signum in _FATAL_SIGNALS:
+        if signal.getsignal(signum) is signal.SIG_DFL:
+            previous[signum] = signal.signal(signum, _raise_terminated)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _umask() -> int:
@@ -32,24 +78,31 @@ def _fsync_directory(directory: str) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str) -> Iterator[str]:
+def atomic_path(path: str, suffix: str | None = None) -> Iterator[str]:
     """Yield a temporary path beside `path`; on success, move it over `path`.
 
     The temporary file lives in the destination folder (so the final rename
-    never crosses file systems), keeps `path`'s suffix (USD picks its file
-    format by suffix), is fsynced before the rename, and is removed if the
-    body raises. A killed process leaves at most a hidden ``.name.*.tmp``
-    file, never a partial file under `path`.
+    never crosses file systems), ends in `suffix` (default: `path`'s own; USD
+    picks its file format by suffix), is fsynced before the rename, and is
+    removed if the body raises, or on SIGINT, SIGTERM or SIGHUP (which then
+    raise :class:`Terminated`). Only SIGKILL or a crash can leave a hidden
+    ``.name.*.tmp`` file behind, and never a partial file under `path`.
     """
+    with _terminate_by_exception():
+        yield from _atomic_path(path, suffix)
+
+
+def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
     directory = os.path.dirname(os.path.abspath(path))
     base = os.path.basename(path)
-    stem, suffix = os.path.splitext(base)
+    stem, own_suffix = os.path.splitext(base)
+    suffix = own_suffix if suffix is None else suffix
     try:
         fd, temp = tempfile.mkstemp(prefix=f".{stem}.", suffix=f".tmp{suffix}", dir=directory)
     except OSError as exc:
         raise OutputError(f"cannot write in {directory}: {exc.strerror or exc}", Location(path=path)) from None
-    os.close(fd)
     try:
+        os.close(fd)
         yield temp
         try:
             mode = os.stat(path).st_mode & 0o7777

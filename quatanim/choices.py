@@ -1,0 +1,22 @@
+"""The names of the interpolation choices, importable without numpy.
+
+The command line builds its ``--help`` from these tuples, and ``--help`` must
+not pay for importing numpy; :mod:`quatanim.interpolate` re-exports them.
+"""
+
+__all__ = ["EXTRAPOLATIONS", "METHODS", "TRANSLATION_MODES"]
+
+#: Rotation interpolation methods (``method``).
+METHODS = ("slerp", "squad", "nlerp", "step")
+#: What happens outside a track's keys (``extrapolate``).
+EXTRAPOLATIONS = ("hold", "cycle", "error")
+#: Translation (and scale) interpolation (``translation``).
+TRANSLATION_MODES = ("linear", "cubic")
+
+
+def check_choice(value: str, name: str, choices: tuple[str, ...]) -> None:
+    """Refuse `value` unless it is one of `choices`, naming the parameter `name`."""
+    if value not in choices:
+        from .errors import OptionError
+
+        raise OptionError(f"Expected `{name}` to be one of {', '.join(map(repr, choices))}, got {value!r}.", name)
