@@ -15,7 +15,7 @@ import os
 import re
 import sys
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
@@ -84,11 +84,12 @@ class CommandError(click.ClickException):
 class _Group(click.Group):
     """Every error, flag errors included, is one line: ``quatanim: error: ...``."""
 
-    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:  # type: ignore[override]
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
         if not standalone_mode:
-            return super().main(*args, standalone_mode=False, **kwargs)
+            return super().main(args, prog_name, complete_var, False, **extra)
         try:
-            result = super().main(*args, standalone_mode=False, **kwargs)
+            result = super().main(args, prog_name, complete_var, False, **extra)
         except click.ClickException as exc:
             message = _one_line(exc.format_message())
             if isinstance(exc, click.UsageError) and exc.ctx is not None:
@@ -161,7 +162,7 @@ def reports_errors(command: F) -> F:
             os._exit(1)
         except MemoryError:
             raise CommandError("out of memory: the input or the result is too large for this machine") from None
-        except Exception as exc:  # noqa: BLE001 - the last line of defence against tracebacks
+        except Exception as exc:  # the last line of defence against tracebacks
             if os.environ.get("QUATANIM_DEBUG"):
                 raise
             raise CommandError(
@@ -220,7 +221,8 @@ def grid_options(command: F) -> F:
         click.option("--fps", type=float, help="Samples per second: a step of time_codes_per_second / FPS."),
         click.option("--step", type=float,
                      help="Grid step in time codes (default 1, or one frame for USD with framesPerSecond)."),
-        click.option("--start", type=float, help="First sample time (default: the earliest key, or the stage's start)."),
+        click.option("--start", type=float,
+                     help="First sample time (default: the earliest key, or the stage's start)."),
         click.option("--end", type=float, help="Last sample time (default: the latest key, or the stage's end)."),
         click.option("--method", type=click.Choice(METHODS), default=METHODS[0], show_default=True,
                      help="Rotation interpolation."),
@@ -349,7 +351,8 @@ def _run_batch(pairs: list[tuple[str, str]], settings: Any, jobs: int, quiet: bo
         def done(source: str, message: str | None) -> None:
             if message is not None:
                 failures.append(message)
-                click.echo(("\n" if show else "") + f"quatanim: error: {_as_flags(message, _GRID_PARAMETERS)}", err=True)
+                line = f"quatanim: error: {_as_flags(message, _GRID_PARAMETERS)}"
+                click.echo(("\n" if show else "") + line, err=True)
             bar.update(1)
 
         pipeline.resample_many(pairs, settings, jobs, done)

@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
+from typing import Any
 
 __all__ = [
-    "Location",
-    "QuatanimError",
     "InvalidDataError",
-    "UnsupportedFormatError",
-    "OutputError",
+    "Location",
     "OptionError",
+    "OutputError",
+    "QuatanimError",
+    "UnsupportedFormatError",
     "describe_track",
 ]
 
@@ -75,7 +76,7 @@ class QuatanimError(Exception):
         self.message = message
         self.location = location or Location()
 
-    def at(self, **where: object) -> QuatanimError:
+    def at(self, **where: Any) -> QuatanimError:
         """Fill in location parts that are still unknown (inner details win)."""
         current = self.location
         updates = {k: v for k, v in where.items() if getattr(current, k) is None}

@@ -5,7 +5,8 @@ from __future__ import annotations
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
+from collections.abc import Callable, Iterable, Iterator
 
 from . import io, timegrid
 from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
@@ -174,7 +175,7 @@ def _run_one(job: tuple[str, str, Settings]) -> tuple[str, str | None]:
         return source, " ".join(str(exc).split())
     except MemoryError:
         return source, f"{source}: out of memory"
-    except Exception as exc:  # noqa: BLE001 - one bad input must not stop the others
+    except Exception as exc:  # one bad input must not stop the others
         return source, f"{source}: internal error ({type(exc).__name__}: {' '.join(str(exc).split())})"
     return source, None
 

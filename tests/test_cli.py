@@ -66,7 +66,7 @@ def test_resample_matches_scipy(tmp_path, rng, order, grid_flags):
     start = min(t["times"][0] for t in tracks)
     end = max(t["times"][-1] for t in tracks)
     np.testing.assert_array_equal(grid, start + np.arange(int(np.floor((end - start) / step + 1e-9)) + 1) * step)
-    for track_in, track_out in zip(tracks, out["tracks"]):
+    for track_in, track_out in zip(tracks, out["tracks"], strict=True):
         assert track_out["times"] == out["tracks"][0]["times"]  # one grid for all tracks
         got = np.array(track_out["rotations"])
         if order == "xyzw":

@@ -219,7 +219,8 @@ def _read_stdin(fmt: Format) -> bytes:
         info = None
     if info is not None and stat.S_ISREG(info.st_mode):
         _refuse_size(info.st_size, fmt, where)
-    chunks, total = [], 0
+    chunks: list[bytes] = []
+    total = 0
     while True:
         chunk = stream.read(1 << 20)
         if not chunk:
