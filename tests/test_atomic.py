@@ -11,7 +11,7 @@ import pytest
 import quatanim
 from quatanim.io import jsonio
 
-from conftest import SAMPLES
+from helpers import SAMPLES
 
 
 def test_failed_write_leaves_existing_output_and_no_temporary(tmp_path, monkeypatch):

@@ -8,6 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from quatanim.cli import main
+from quatanim.errors import QuatanimError
 
 GOOD_TRACK = {"name": "arm", "times": [0, 1], "rotations": [[1, 0, 0, 0], [0, 1, 0, 0]]}
 
@@ -145,8 +146,8 @@ PATH_CASES = [
 
 
 @pytest.mark.parametrize("case, source, target, fragment", PATH_CASES, ids=[c[0] for c in PATH_CASES])
-def test_bad_paths(tmp_path, case, source, target, fragment):
-    os.chdir(tmp_path)
+def test_bad_paths(tmp_path, monkeypatch, case, source, target, fragment):
+    monkeypatch.chdir(tmp_path)
     (tmp_path / "in.json").write_bytes(GOOD)
     (tmp_path / "in.txt").write_bytes(GOOD)
     (tmp_path / "indir.json").mkdir()
@@ -259,3 +260,35 @@ def test_bad_usd(tmp_path, case, name, make, fragment):
         assert_clean_failure(result, src, fragment)
     assert list(out_dir.iterdir()) == []
     assert src.read_bytes() == content
+
+
+# What JSON Schema cannot say: relations between values (order, counts, uniqueness, norms) and
+# things below the JSON data model (syntax, encoding, repeated keys, number range).
+BEYOND_THE_SCHEMA = {
+    "times-decreasing", "times-duplicate", "rotation-count", "rotation-zero", "rotation-tiny-norm",
+    "name-duplicate", "multiline-name", "duplicate-key-in-track", "duplicate-top-key", "huge-integer",
+    "overflowing-number", "overflowing-negative",
+}
+
+
+def _parsed(content):
+    try:
+        return json.loads(content.decode("utf-8"), parse_constant=lambda name: pytest.fail(f"{name} parsed"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+
+
+@pytest.mark.parametrize("case, content, fragment", JSON_CASES, ids=[c[0] for c in JSON_CASES])
+def test_schema_agrees_with_the_reader(case, content, fragment):
+    """The reader refuses every case; the shipped schema refuses each one it can express."""
+    import jsonschema
+
+    from quatanim.io import jsonio
+
+    validator = jsonschema.Draft202012Validator(json.loads(jsonio.schema()))
+    with pytest.raises(QuatanimError):
+        jsonio.loads(content, "in.json")
+    document = None if case in ("nan-literal", "infinity-literal") else _parsed(content)
+    if document is None:
+        return  # not JSON at all (syntax, encoding, NaN literals, depth): no schema applies
+    assert validator.is_valid(document) == (case in BEYOND_THE_SCHEMA), case

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from quatanim import __version__
 from quatanim.cli import main
 
-from conftest import SAMPLES, random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
+from helpers import SAMPLES, random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
 
 def run(*args, input=None):

@@ -12,7 +12,7 @@ from quatanim import euler, quat
 from quatanim.cli import main
 from quatanim.euler import GimbalLockWarning
 
-from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
+from helpers import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
 
 def test_there_are_24_sequences():

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from quatanim import quat
 from quatanim.interpolate import OutOfRangeError, locate, sample_rotations, sample_translations
 
-from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
+from helpers import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
 
 def random_keys(rng, n, spread=1.0):

@@ -9,7 +9,7 @@ import pytest
 import quatanim
 from quatanim.io import jsonio
 
-from conftest import SAMPLES
+from helpers import SAMPLES
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from quatanim import quat
 
-from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
+from helpers import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
 ONE, I, J, K = np.eye(4)
 

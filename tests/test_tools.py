@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from quatanim import quat
 from quatanim.cli import main
 
-from conftest import SAMPLES
+from helpers import SAMPLES
 
 
 def run(*args, **kwargs):

@@ -16,7 +16,7 @@ import quatanim  # noqa: E402
 from quatanim import quat  # noqa: E402
 from quatanim.cli import main  # noqa: E402
 
-from conftest import SAMPLES, random_quats, rotation_angle_between, shared_asset  # noqa: E402
+from helpers import SAMPLES, random_quats, rotation_angle_between, shared_asset  # noqa: E402
 
 QUATF_TOLERANCE = 2e-6  # radians, what float32 quaternions can hold
 
