@@ -87,6 +87,18 @@ class QuatanimError(Exception):
         prefix = str(self.location)
         return f"{prefix}: {self.message}" if prefix else self.message
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Pickled with its location and attributes (an error crosses to and from worker
+        # processes), whatever the subclass's __init__ takes.
+        return _rebuild, (type(self), self.message, dict(self.__dict__))
+
+
+def _rebuild(cls: type[QuatanimError], message: str, state: dict[str, Any]) -> QuatanimError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
+
 
 class InvalidDataError(QuatanimError, ValueError):
     """The content of an input (a file, or arrays given to the API) is invalid."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import stat
 import sys
 from collections.abc import Sequence
@@ -90,6 +91,9 @@ class Format:
     bytes_in_memory_per_byte : float
         Rough memory needed per byte of file while reading, to refuse inputs
         that could not fit before reading them.
+    library_errors : tuple of str
+        Packages (such as ``pxr``) whose exceptions, raised while writing, are
+        write failures (a full disk, a file size limit) rather than bugs.
     """
 
     name: str
@@ -103,6 +107,7 @@ class Format:
     title: str = ""
     forbidden_in_names: str = ""
     bytes_in_memory_per_byte: float = 1.0
+    library_errors: tuple[str, ...] = ()
 
     def adapter(self) -> ModuleType:
         """The format's module (imported now if it was not yet)."""
@@ -116,7 +121,8 @@ FORMATS: tuple[Format, ...] = (
            title="JSON", bytes_in_memory_per_byte=4.0),
     # USD truncates names at NUL (a C string), so it could not read back its own output.
     Format("usd", (".usd", ".usda", ".usdc", ".usdz"), USD_MODULE, binary=(".usdc", ".usdz"),
-           writer_options=("override",), title="USD", forbidden_in_names="\0"),
+           writer_options=("override",), title="USD", forbidden_in_names="\0",
+           library_errors=("pxr",)),
 )
 
 #: Standard input and output carry this format unless told otherwise.
@@ -464,3 +470,18 @@ def save(animation: Animation | Sequence[Animation], path: str | os.PathLike[str
             module.write(payload, temp, **options)
         except OSError as exc:
             raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=path)) from None
+        except Exception as exc:
+            if not type(exc).__module__.startswith(fmt.library_errors or ("\0",)):
+                raise
+            raise OutputError(f"cannot write: {_library_message(exc)}", Location(path=path)) from None
+
+
+# USD's Tf errors read "Error in 'Function' at line N in file F : 'what happened'".
+_QUOTED_REASON = re.compile(r" : '(.*?)'(?=\s*(?:Error in |$))", re.S)
+
+
+def _library_message(exc: Exception) -> str:
+    """The sentences a C++ library's exception holds, without its source file names."""
+    reasons = list(dict.fromkeys(" ".join(r.split()) for r in _QUOTED_REASON.findall(str(exc))))
+    text = reasons[0] if reasons else " ".join(str(exc).split()) or type(exc).__name__  # the first is the cause
+    return text if len(text) <= 300 else text[:297] + "..."
