@@ -57,7 +57,7 @@ def _check_times(times: Array, name: str | None) -> None:
             f"Expected `times` to be strictly increasing, got {times[key]:.17g} after {times[key - 1]:.17g}.",
             Location(track=name, key=key, field="times"),
         )
-    if steps.size and not np.isfinite(times[-1] - times[0]):
+    if steps.size and not math.isfinite(float(times[-1]) - float(times[0])):  # Python floats: no overflow warning
         raise InvalidDataError(
             f"Expected `times` to span a finite range, got {times[0]:.17g} to {times[-1]:.17g}: "
             "their difference overflows.",

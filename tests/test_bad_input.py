@@ -3,6 +3,8 @@ no traceback, no output written, and the input left byte for byte as it was."""
 
 import json
 import os
+import subprocess
+import sys
 
 import pytest
 from click.testing import CliRunner
@@ -142,6 +144,10 @@ PATH_CASES = [
     ("unknown-output-suffix", "in.json", "out.fbx", "unknown file type (suffix '.fbx')"),
     ("no-output-suffix", "in.json", "out", "unknown file type (no suffix)"),
     ("unwritable-output", "in.json", "/proc/quatanim-out.json", "cannot write in /proc"),
+    ("output-trailing-slash", "in.json", "new.json/", "the output path ends in a slash, which names a folder"),
+    ("output-dir-trailing-slash", "in.json", "outdir.json/", "the output path ends in a slash"),
+    ("output-through-a-file", "in.json", "in.txt/out.json", "in.txt is a file, not a folder"),
+    ("output-directory-no-suffix", "in.json", "plain", "plain: is a directory; give a file name"),
 ]
 
 
@@ -152,6 +158,7 @@ def test_bad_paths(tmp_path, monkeypatch, case, source, target, fragment):
     (tmp_path / "in.txt").write_bytes(GOOD)
     (tmp_path / "indir.json").mkdir()
     (tmp_path / "outdir.json").mkdir()
+    (tmp_path / "plain").mkdir()
     before = {p.name for p in tmp_path.iterdir()}
     result = run(["resample", source, "-o", target])
     reported = target if "output" in case and case != "unknown-input-suffix" else source
@@ -292,3 +299,177 @@ def test_schema_agrees_with_the_reader(case, content, fragment):
     if document is None:
         return  # not JSON at all (syntax, encoding, NaN literals, depth): no schema applies
     assert validator.is_valid(document) == (case in BEYOND_THE_SCHEMA), case
+
+
+# --- inputs that are not regular files, faults while writing, names a format cannot store --------------------
+
+SAMPLE = os.path.join(os.path.dirname(__file__), "..", "samples", "arm.json")
+
+
+def quatanim_process(*args, timeout=20, **kwargs):
+    """The CLI in a real process: a hang fails the test (a timeout) instead of hanging it."""
+    if "stdout" not in kwargs:
+        kwargs["capture_output"] = True
+    return subprocess.run([sys.executable, "-m", "quatanim", *map(str, args)], text=True, timeout=timeout, **kwargs)
+
+
+def assert_one_line(proc, start, fragment, status=1):
+    assert proc.returncode == status, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"quatanim: error: {start}"), proc.stderr
+    assert fragment in lines[0], lines[0]
+
+
+def test_fifo_input_is_refused_at_once(tmp_path):
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    proc = quatanim_process("resample", fifo, "-o", tmp_path / "out.json")
+    assert_one_line(proc, fifo, "is a named pipe (FIFO), not a regular file")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe.json"]
+
+
+def test_device_linked_as_json_is_refused_before_reading(tmp_path):
+    if not os.path.exists("/dev/zero"):
+        pytest.skip("no /dev/zero")
+    link = tmp_path / "zero.json"
+    link.symlink_to("/dev/zero")
+    proc = quatanim_process("resample", link, "-o", tmp_path / "out.json")
+    assert_one_line(proc, link, "is a character device, not a regular file")
+
+
+def test_socket_input_is_refused(tmp_path, monkeypatch):
+    import socket
+
+    monkeypatch.chdir(tmp_path)  # a socket path must be short
+    with socket.socket(socket.AF_UNIX) as server:
+        server.bind("sock.json")
+        result = run(["resample", "sock.json", "-o", "out.json"])
+    assert_clean_failure(result, "sock.json", "is a socket, not a regular file")
+
+
+def test_input_larger_than_memory_is_refused_before_reading(tmp_path, monkeypatch):
+    import quatanim.io
+
+    src = tmp_path / "in.json"
+    src.write_bytes(GOOD)
+    opened = []
+    monkeypatch.setattr(quatanim.io, "available_memory", lambda: 100)
+    from quatanim.io import jsonio
+
+    monkeypatch.setattr(jsonio, "read", lambda *a, **k: opened.append(a))
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert_clean_failure(result, src, "GiB of memory, more than the 0.0 GiB available")
+    assert opened == []
+
+
+def test_stdin_larger_than_memory_is_refused(tmp_path, monkeypatch):
+    import quatanim.io
+
+    monkeypatch.setattr(quatanim.io, "available_memory", lambda: 4 * 1024)
+    result = run(["resample", "-", "-o", tmp_path / "out.json"], input=b" " * (2 << 20) + GOOD)
+    assert_clean_failure(result, "<stdin>", "standard input holds more than")
+
+
+@pytest.mark.parametrize("fmt", ["json", "usda"])
+def test_stdout_on_a_full_device(fmt):
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    if fmt != "json":
+        pytest.importorskip("pxr")
+    with open("/dev/full", "w") as full:
+        proc = quatanim_process("resample", SAMPLE, "-o", "-", "--format", fmt, stdout=full, stderr=subprocess.PIPE)
+    assert_one_line(proc, "<stdout>", "cannot write: No space left on device")
+
+
+def _limit_file_size():
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+
+@pytest.mark.parametrize("suffix", [".json", ".usda", ".usdc", ".usdz"])
+def test_file_size_limit_while_writing(tmp_path, suffix):
+    if suffix != ".json":
+        pytest.importorskip("pxr")
+    out = tmp_path / f"out{suffix}"
+    out.write_bytes(b"precious")
+    proc = quatanim_process("resample", SAMPLE, "-o", out, "--fps", "500", preexec_fn=_limit_file_size)
+    assert_one_line(proc, out, "cannot write")
+    assert "File too large" in proc.stderr
+    assert out.read_bytes() == b"precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no temporary left behind
+
+
+SLOW_WRITE = """
+import sys, time
+from quatanim.io import jsonio
+
+write = jsonio.write
+
+def slow(animation, path, **options):
+    write(animation, path, **options)
+    print("writing", flush=True)  # the temporary file exists now
+    time.sleep(60)
+
+jsonio.write = slow
+from quatanim.cli import main
+main(["resample", sys.argv[1], "-o", sys.argv[2]], prog_name="quatanim")
+"""
+
+
+@pytest.mark.parametrize("signame, status", [("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)])
+def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status):
+    import signal
+
+    out = tmp_path / "out.json"
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_WRITE, SAMPLE, str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "writing\n"
+        assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]  # the temporary exists
+        proc.send_signal(getattr(signal, signame))
+        _, stderr = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == status, stderr
+    assert len(stderr.splitlines()) == 1 and "Traceback" not in stderr, stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_nul_in_a_track_name_is_refused_for_usd_and_kept_by_json(tmp_path):
+    pytest.importorskip("pxr")
+    src = tmp_path / "in.json"
+    src.write_bytes(track(name="arm\u0000left"))
+    result = run(["resample", src, "-o", tmp_path / "out.usda"])
+    assert_clean_failure(result, tmp_path / "out.usda",
+                         'track "arm\\u0000left": usd cannot store the character U+0000 in a track name')
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.json"]
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert result.exit_code == 0
+    assert json.loads((tmp_path / "out.json").read_text())["tracks"][0]["name"] == "arm\u0000left"
+
+
+@pytest.mark.parametrize("times, fragment", [
+    ([-1e308, 1e308], "expected `times` to span a finite range"),
+    ([0, 1e308], "would have more than the limit of 100,000,000 samples"),
+])
+def test_a_file_whose_span_cannot_be_gridded_is_a_data_error(tmp_path, times, fragment):
+    src = tmp_path / "in.json"
+    src.write_bytes(track(times=times))
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert result.exit_code == 1, result.stderr
+    assert result.stderr.startswith(f"quatanim: error: {src}: ") and fragment in result.stderr
+    assert "invalid value for" not in result.stderr  # no flag was given, so none is blamed
+
+
+def test_nan_start_time_code_is_a_data_error_naming_start_and_end(tmp_path):
+    pytest.importorskip("pxr")
+    src = tmp_path / "in.usda"
+    src.write_text('#usda 1.0\n(\n    startTimeCode = nan\n    endTimeCode = 10\n)\ndef Xform "A" {\n'
+                   '    double3 xformOp:translate.timeSamples = { 0: (0, 0, 0), 1: (1, 0, 0) }\n'
+                   '    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n')
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert_clean_failure(result, src, "the file's own time range and rate give no usable grid "
+                                      "(expected start to be finite, got nan); give --start and --end")
+    assert run(["resample", src, "-o", tmp_path / "out.json", "--start", "0", "--end", "1"]).exit_code == 0
