@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -142,3 +143,224 @@ def test_json_resample_does_not_import_pxr(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+# --- start-up, the format registry, option rules in the library -------------------------------------------
+
+HELP_PROBE = """
+import sys
+from quatanim.cli import main
+try:
+    main(sys.argv[1:], prog_name="quatanim")
+except SystemExit:
+    pass
+heavy = sorted(name for name in ("numpy", "pxr", "scipy", "pygltflib") if name in sys.modules)
+print("heavy:", ",".join(heavy))
+"""
+
+
+@pytest.mark.parametrize("args", [["--help"], ["resample", "--help"], ["--version"]])
+def test_help_imports_neither_numpy_nor_pxr(args):
+    proc = subprocess.run([sys.executable, "-c", HELP_PROBE, *args], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[-1] == "heavy: "
+
+
+def test_import_quatanim_is_lazy_and_names_resolve():
+    code = ("import sys, quatanim\nprint('numpy' in sys.modules)\n"
+            "print(quatanim.Animation.__module__, quatanim.load.__module__, quatanim.OptionError.__mro__[1].__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.split() == ["False", "quatanim.model", "quatanim.io", "QuatanimError"]
+
+
+def test_unknown_top_level_name_is_an_attribute_error():
+    import quatanim
+
+    with pytest.raises(AttributeError, match="has no attribute 'Animtion'"):
+        quatanim.Animtion  # noqa: B018
+
+
+@pytest.mark.parametrize("fmt", ["usdc", "usdz"])
+def test_binary_format_to_stdout_is_refused_before_any_work(tmp_path, fmt):
+    missing = tmp_path / "not-read.json"  # never opened: the refusal comes first
+    result = run("resample", missing, "-o", "-", "--format", fmt)
+    assert result.exit_code == 2
+    assert result.stdout == ""
+    assert result.stderr == (f"quatanim: error: {fmt} is a binary format and cannot be written to standard output; "
+                             f"give -o FILE.{fmt} (see 'main resample --help')\n")
+
+
+def test_binary_format_to_stdout_is_refused_by_the_library():
+    import quatanim
+    from quatanim.errors import UnsupportedFormatError
+
+    anim = quatanim.load(SAMPLES / "arm.json")
+    with pytest.raises(UnsupportedFormatError, match="usdz is a binary format and cannot be written to standard"):
+        quatanim.save(anim, "-", format="usdz")
+
+
+def test_unknown_writer_option_is_an_unsupported_format_error(tmp_path):
+    import quatanim
+    from quatanim.errors import UnsupportedFormatError
+
+    anim = quatanim.load(SAMPLES / "arm.json")
+    with pytest.raises(UnsupportedFormatError, match=r"the json writer has no option 'override' \(its options: "
+                                                     r"rotation_format\)"):
+        quatanim.save(anim, tmp_path / "o.json", override=True)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_registry_drives_suffixes_and_format_choices():
+    from quatanim import io
+
+    names = io.format_names()
+    assert names == ("json", "usd", "usda", "usdc", "usdz")  # every row's name, then its suffixes
+    assert len({fmt.name for fmt in io.FORMATS}) == len(io.FORMATS)
+    suffixes = [s for fmt in io.FORMATS for s in fmt.suffixes]
+    assert len(suffixes) == len(set(suffixes))
+    for fmt in io.FORMATS:
+        for suffix in fmt.suffixes:
+            assert io.find_format(f"shot{suffix.upper()}") == (fmt, suffix)
+        assert io.find_format("-", fmt.name) == (fmt, fmt.suffixes[0])
+        assert set(fmt.binary) <= set(fmt.suffixes)
+    assert io.find_format("-")[0].name == io.STDIO_FORMAT
+    help_text = run("resample", "--help").output
+    assert "[json|usd|usda|usdc|usdz]" in help_text
+
+
+def test_every_writable_format_has_a_writer_taking_its_options():
+    import inspect as pyinspect
+
+    from quatanim import io
+
+    for fmt in io.FORMATS:
+        module = fmt.adapter()
+        assert callable(module.read) == fmt.readable
+        if fmt.writable:
+            taken = set(pyinspect.signature(module.write).parameters) - {"animation", "path"}
+            assert taken == set(fmt.writer_options), fmt.name
+        if len(fmt.binary) < len(fmt.suffixes):  # some suffix is text: it must go to stdout
+            assert callable(module.dumps)
+
+
+def test_batch_output_names_come_from_the_registry(tmp_path):
+    from quatanim import pipeline
+
+    pairs = pipeline.batch_outputs(["a/x.JSON", "b/y.usda"], str(tmp_path), "usd")
+    assert pairs == [("a/x.JSON", str(tmp_path / "x.usd")), ("b/y.usda", str(tmp_path / "y.usd"))]
+    pairs = pipeline.batch_outputs(["a/x.JSON", "b/y.usda"], str(tmp_path), None)
+    assert [target for _, target in pairs] == [str(tmp_path / "x.json"), str(tmp_path / "y.usda")]
+
+
+def test_json_holds_one_animation():
+    import quatanim
+    from quatanim.errors import OptionError
+
+    clips = quatanim.load_clips(SAMPLES / "arm.json")
+    assert len(clips) == 1 and [t.name for t in clips[0]] == [t.name for t in quatanim.load(SAMPLES / "arm.json")]
+    with pytest.raises(OptionError, match=r"json files hold one animation, so `animations` \('walk'\) cannot") as info:
+        quatanim.load(SAMPLES / "arm.json", animations=["walk"])
+    assert info.value.parameter == "animations"
+    with pytest.raises(OptionError):
+        quatanim.load_clips(SAMPLES / "arm.json", animations=("0",))
+
+
+SETTINGS_REFUSALS = [
+    ({"step": 1, "fps": 24}, "OptionError", "fps", "Give either `step` or `fps`, not both."),
+    ({"step": 0}, "GridError", "step", "Expected `step` to be > 0, got 0."),
+    ({"fps": float("inf")}, "GridError", "fps", "Expected `fps` to be finite, got inf."),
+    ({"start": 5, "end": 1}, "GridError", "end", "Expected `end` (1) to be at or after `start` (5)."),
+    ({"start": float("nan")}, "GridError", "start", "Expected `start` to be finite, got nan."),
+    ({"method": "cubic"}, "OptionError", "method", "Expected `method` to be one of"),
+    ({"extrapolate": "mirror"}, "OptionError", "extrapolate", "Expected `extrapolate` to be one of 'hold', 'cycle'"),
+    ({"translation": "bezier"}, "OptionError", "translation", "Expected `translation` to be one of 'linear'"),
+    ({"writer_options": {"rotation_format": "euler:XXY"}}, "OptionError", "rotation_format",
+     "Expected `rotation_format` to be 'quat' or 'euler:ORDER[:degrees|radians]'"),
+    ({"tracks": "arm"}, "OptionError", "tracks", "Expected `tracks` to be a tuple of strings, got 'arm'."),
+    ({"animations": (0,)}, "OptionError", "animations", "Expected `animations` to be a tuple of strings"),
+    ({"output_format": "fbx"}, "UnsupportedFormatError", None, "Expected `output_format` to be one of json, usd"),
+    ({"writer_options": {"compress": True}}, "UnsupportedFormatError", None, "no writer has the option 'compress'"),
+]
+
+
+@pytest.mark.parametrize("options, error, parameter, message", SETTINGS_REFUSALS,
+                         ids=[" ".join(map(str, o)) for o, *_ in SETTINGS_REFUSALS])
+def test_settings_refuse_bad_options_from_python(options, error, parameter, message):
+    from quatanim import interpolate
+    from quatanim.errors import QuatanimError
+    from quatanim.pipeline import Settings
+
+    with pytest.raises(QuatanimError) as info:
+        Settings(**options)
+    assert type(info.value).__name__ == error
+    assert isinstance(info.value, ValueError)
+    assert getattr(info.value, "parameter", None) == parameter
+    assert str(info.value).startswith(message)
+    if options.get("method"):
+        assert str(info.value).endswith(f"{', '.join(map(repr, interpolate.METHODS))}, got 'cubic'.")
+
+
+def test_settings_accept_and_normalise_good_options():
+    import pickle
+
+    from quatanim.pipeline import Settings
+
+    settings = Settings(fps=60, tracks=["arm"], animations=["walk"], writer_options={"rotation_format": "quat"})
+    assert settings.tracks == ("arm",) and settings.animations == ("walk",)
+    assert settings.writer_options == {}  # quaternions are the default: nothing for the writer
+    assert pickle.loads(pickle.dumps(settings)) == settings  # settings travel to worker processes
+
+
+def test_cli_choices_are_the_library_tuples():
+    from quatanim import cli, interpolate
+
+    choices = {p.name: tuple(p.type.choices) for p in cli.resample.params if isinstance(p.type, click.Choice)}
+    assert choices["method"] == interpolate.METHODS
+    assert choices["extrapolate"] == interpolate.EXTRAPOLATIONS
+    assert choices["translation"] == interpolate.TRANSLATION_MODES
+
+
+def test_a_flag_is_blamed_only_when_given(tmp_path):
+    src = write_doc(tmp_path / "in.json", {"tracks": [{"name": "a", "times": [0, 1e12], "translations": [[0] * 3] * 2}]})
+    result = run("resample", src, "-o", tmp_path / "o.json")
+    assert result.exit_code == 1
+    assert result.stderr.startswith(f"quatanim: error: {src}: the file's own time range and rate give no usable grid")
+    assert result.stderr.rstrip().endswith("; give --step or --fps")
+    result = run("resample", src, "-o", tmp_path / "o.json", "--fps", "1e9")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("quatanim: error: invalid value for --fps: the grid from 0 to 1e+12 every 2.4e-08")
+
+
+def test_library_errors_pickle_with_their_location():
+    import pickle
+
+    from quatanim.errors import InvalidDataError, Location, OptionError
+    from quatanim.interpolate import OutOfRangeError
+
+    for error in (InvalidDataError("bad", Location(path="a.json", track="arm", key=3)),
+                  OptionError("Expected `fps` to be > 0, got 0.", "fps", Location(path="a.json")),
+                  OutOfRangeError(0, 1, -1, 2)):
+        back = pickle.loads(pickle.dumps(error))
+        assert type(back) is type(error) and str(back) == str(error) and back.location == error.location
+        assert getattr(back, "parameter", None) == getattr(error, "parameter", None)
+
+
+def test_messages_start_lower_case_after_the_prefix(tmp_path):
+    src = write_doc(tmp_path / "in.json", {"tracks": [{"name": "a", "times": [1, 0], "translations": [[0] * 3] * 2}]})
+    cases = [
+        ["resample", src, "-o", tmp_path / "o.json"],
+        ["resample", src, "-o", tmp_path / "o.json", "--step", "0"],
+        ["resample", src, "-o", tmp_path / "o.json", "--bogus"],
+        ["resample", src],
+        ["resample", SAMPLES / "arm.json", "-o", tmp_path],
+    ]
+    for args in cases:
+        result = run(*args)
+        assert result.exit_code in (1, 2)
+        line = result.stderr.rstrip("\n")
+        assert "\n" not in line and line.startswith("quatanim: error: "), line
+        message = line[len("quatanim: error: "):]
+        for part in message.split(": ")[:3]:
+            assert not part[:1].isupper() or part[1:2].isupper(), line
+    assert run("resample", SAMPLES / "arm.json", "-o", tmp_path).stderr == (
+        f"quatanim: error: {tmp_path}: is a directory; give a file name\n")
