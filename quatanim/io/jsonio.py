@@ -28,11 +28,10 @@ import orjson
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
 
-__all__ = ["FORMAT", "SUFFIXES", "VERSION", "dumps", "loads", "read", "schema", "write"]
+__all__ = ["FORMAT", "VERSION", "dumps", "loads", "read", "schema", "write"]
 
 FORMAT = "quatanim"
 VERSION = 1
-SUFFIXES = (".json",)
 QUATERNION_ORDERS = ("wxyz", "xyzw")
 
 _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_order", "tracks", "metadata")
