@@ -30,8 +30,8 @@ from . import quat
 from .errors import InvalidDataError, OptionError
 
 __all__ = [
-    "GimbalLockWarning",
     "SEQUENCES",
+    "GimbalLockWarning",
     "from_euler",
     "is_valid_sequence",
     "lecture_matrix",

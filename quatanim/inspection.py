@@ -10,7 +10,7 @@ import numpy as np
 from . import quat
 from .model import Animation, Track
 
-__all__ = ["NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "report", "format_report"]
+__all__ = ["NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "format_report", "report"]
 
 #: A step between keys above this is nearly a half turn: which way it turns is ambiguous.
 NEAR_HALF_TURN_DEGREES = 170.0

@@ -13,7 +13,7 @@ sign-continuous (consecutive samples have a non-negative dot product).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray

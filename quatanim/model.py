@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Iterator, Mapping, Sequence
+from typing import Any
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -135,7 +136,7 @@ class Track:
         Naming the track, key and field of the first problem.
     """
 
-    __slots__ = ("name", "times", "rotations", "translations", "scales", "metadata", "source", "rotation_norms")
+    __slots__ = ("metadata", "name", "rotation_norms", "rotations", "scales", "source", "times", "translations")
 
     #: The vector channels, interpolated component-wise (``translation`` mode).
     VECTOR_CHANNELS = ("translations", "scales")
@@ -174,7 +175,7 @@ class Track:
         self.source = dict(source or {})
         self.rotation_norms = _frozen(norms)
 
-    def _trusted(self, times, rotations, translations, scales=None) -> "Track":
+    def _trusted(self, times, rotations, translations, scales=None) -> Track:
         """A sibling of this track built from arrays the kernels produced, unvalidated."""
         track = Track.__new__(Track)
         track.name = self.name
@@ -196,7 +197,7 @@ class Track:
 
     def sample(
         self, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold", translation: str = "linear",
-    ) -> "Track":
+    ) -> Track:
         """Resample at `times`, returning a new Track.
 
         Parameters
@@ -215,7 +216,7 @@ class Track:
         """
         return self._sample_on(_sample_times(times, self.name), method, extrapolate, translation)
 
-    def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> "Track":
+    def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> Track:
         """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
         try:
             lookup = interpolate.locate(self.times, grid, extrapolate)
@@ -300,7 +301,7 @@ class Animation:
         that a writer can round-trip it.
     """
 
-    __slots__ = ("tracks", "time_codes_per_second", "metadata", "source")
+    __slots__ = ("metadata", "source", "time_codes_per_second", "tracks")
 
     def __init__(
         self, tracks: Iterable[Track], time_codes_per_second: float = 24.0,
@@ -324,7 +325,7 @@ class Animation:
         self.metadata = dict(metadata or {})
         self.source = dict(source or {})
 
-    def replace_tracks(self, tracks: Iterable[Track]) -> "Animation":
+    def replace_tracks(self, tracks: Iterable[Track]) -> Animation:
         """The same animation (time base, metadata, source) with other tracks."""
         return Animation(tracks, self.time_codes_per_second, self.metadata, self.source)
 
@@ -376,7 +377,7 @@ class Animation:
         self, step: float | None = None, fps: float | None = None, start: float | None = None,
         end: float | None = None, method: str = "slerp", extrapolate: str = "hold",
         translation: str = "linear", times: ArrayLike | None = None,
-    ) -> "Animation":
+    ) -> Animation:
         """Resample every track on one grid (or on explicit `times`)."""
         if times is None:
             grid = _frozen(self.grid(step, fps, start, end))
@@ -385,7 +386,7 @@ class Animation:
             grid = _sample_times(times, self.tracks[0].name if self.tracks else None)
         return self.replace_tracks(t._sample_on(grid, method, extrapolate, translation) for t in self.tracks)
 
-    def select(self, patterns: Sequence[str]) -> "Animation":
+    def select(self, patterns: Sequence[str]) -> Animation:
         """Only the tracks whose names match any of the glob `patterns`."""
         from fnmatch import fnmatchcase
 

@@ -20,7 +20,8 @@ import re
 from collections import Counter
 from importlib import resources
 from itertools import chain
-from typing import Any, Iterator
+from typing import Any
+from collections.abc import Iterator
 
 import numpy as np
 import orjson
