@@ -473,3 +473,18 @@ def test_nan_start_time_code_is_a_data_error_naming_start_and_end(tmp_path):
     assert_clean_failure(result, src, "the file's own time range and rate give no usable grid "
                                       "(expected start to be finite, got nan); give --start and --end")
     assert run(["resample", src, "-o", tmp_path / "out.json", "--start", "0", "--end", "1"]).exit_code == 0
+
+
+@pytest.mark.parametrize("suffix", [".json", ".usda"])
+def test_a_lone_surrogate_in_a_track_name_is_refused_by_every_writer(tmp_path, suffix):
+    import quatanim
+    from quatanim.errors import OutputError
+
+    if suffix != ".json":
+        pytest.importorskip("pxr")
+    anim = quatanim.Animation([quatanim.Track("arm\ud800", [0, 1], [[1, 0, 0, 0], [0, 1, 0, 0]])])
+    with pytest.raises(OutputError, match=r"holds U\+D800, a lone surrogate that is not valid Unicode text"):
+        quatanim.save(anim, tmp_path / f"out{suffix}")
+    with pytest.raises(OutputError, match="lone surrogate"):
+        quatanim.save(anim, "-", format=suffix[1:])
+    assert list(tmp_path.iterdir()) == []

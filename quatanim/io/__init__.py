@@ -398,8 +398,16 @@ def check_writer_options(fmt: Format, options: dict[str, Any], path: str) -> Non
 
 
 def _check_names(fmt: Format, animations: list[Animation], path: str) -> None:
+    """Refuse track names `fmt` cannot store, so that quatanim can read back what it writes."""
     for animation in animations:
         for track in animation.tracks:
+            try:
+                track.name.encode("utf-8")
+            except UnicodeEncodeError as exc:  # a lone surrogate: no file format stores it
+                raise OutputError(
+                    f"the track name holds U+{ord(track.name[exc.start]):04X}, a lone surrogate that is not "
+                    "valid Unicode text; rename the track",
+                    Location(path=path, track=track.name.encode("utf-8", "backslashreplace").decode())) from None
             bad = [c for c in fmt.forbidden_in_names if c in track.name]
             if bad:
                 raise OutputError(
