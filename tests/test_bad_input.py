@@ -488,3 +488,33 @@ def test_a_lone_surrogate_in_a_track_name_is_refused_by_every_writer(tmp_path, s
     with pytest.raises(OutputError, match="lone surrogate"):
         quatanim.save(anim, "-", format=suffix[1:])
     assert list(tmp_path.iterdir()) == []
+
+
+def test_output_that_is_a_device_or_a_fifo_is_never_replaced(tmp_path):
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    proc = quatanim_process("resample", SAMPLE, "-o", fifo)
+    assert_one_line(proc, fifo, "is a named pipe (FIFO), not a regular file; give a file name")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe.json"]
+    if os.path.exists("/dev/null"):
+        proc = quatanim_process("resample", SAMPLE, "-o", "/dev/null", "--format", "json")
+        assert_one_line(proc, "/dev/null", "is a character device, not a regular file")
+        assert not os.path.isfile("/dev/null")
+
+
+def test_output_through_a_symbolic_link_replaces_its_target_and_keeps_the_link(tmp_path):
+    target = tmp_path / "real.json"
+    target.write_text("{}")
+    link = tmp_path / "link.json"
+    link.symlink_to("real.json")
+    result = run(["resample", SAMPLE, "-o", link])
+    assert result.exit_code == 0, result.stderr
+    assert link.is_symlink() and os.readlink(link) == "real.json"
+    assert json.loads(target.read_text())["format"] == "quatanim"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "real.json"]
+
+
+def test_path_too_long_is_one_line(tmp_path):
+    out = tmp_path / ("a" * 300 + ".json")
+    result = run(["resample", SAMPLE, "-o", out])
+    assert_clean_failure(result, out, "cannot write: File name too long")

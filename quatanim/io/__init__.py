@@ -231,8 +231,8 @@ def check_input(path: str, fmt: Format) -> None:
         info = os.stat(path)  # follows symbolic links: /dev/zero linked as zero.json is a device
     except FileNotFoundError:
         raise InvalidDataError("no such file", Location(path=path)) from None
-    except OSError as exc:
-        raise InvalidDataError(f"cannot read: {exc.strerror or exc}", Location(path=path)) from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL in the path
+        raise InvalidDataError(f"cannot read: {getattr(exc, 'strerror', None) or exc}", Location(path=path)) from None
     if stat.S_ISDIR(info.st_mode):
         raise InvalidDataError("is a directory, not a file", Location(path=path))
     kind = _file_kind(info.st_mode)
@@ -353,6 +353,15 @@ def _refuse_folder_path(path: str) -> None:
                           Location(path=path))
     if os.path.isdir(path):
         raise OutputError("is a directory; give a file name", Location(path=path))
+    try:
+        kind = _file_kind(os.stat(path).st_mode)
+    except FileNotFoundError:
+        kind = None
+    except (OSError, ValueError) as exc:
+        raise OutputError(f"cannot write: {getattr(exc, 'strerror', None) or exc}", Location(path=path)) from None
+    if kind is not None:  # renaming over a device or a FIFO would replace it with a plain file
+        raise OutputError(f"is {kind}, not a regular file; give a file name (or '-' for standard output)",
+                          Location(path=path))
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.exists(directory):
         raise OutputError("the output folder does not exist", Location(path=path))
@@ -501,7 +510,9 @@ def save(animation: Animation | Sequence[Animation], path: str | os.PathLike[str
         _write_stdout(module.dumps(payload, **options))
         return
     _, suffix = find_format(path, format)
-    with atomic_path(path, suffix) as temp:
+    # Through a symbolic link, replace the file it points to, and keep the link.
+    target = os.path.realpath(path) if os.path.islink(path) else path
+    with atomic_path(target, suffix) as temp:
         try:
             module.write(payload, temp, **options)
         except OSError as exc:
