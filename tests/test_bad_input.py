@@ -517,4 +517,5 @@ def test_output_through_a_symbolic_link_replaces_its_target_and_keeps_the_link(t
 def test_path_too_long_is_one_line(tmp_path):
     out = tmp_path / ("a" * 300 + ".json")
     result = run(["resample", SAMPLE, "-o", out])
-    assert_clean_failure(result, out, "cannot write: File name too long")
+    assert result.exit_code == 1
+    assert result.stderr == f"quatanim: error: {out}: cannot write: File name too long\n"

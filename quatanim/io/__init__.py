@@ -347,12 +347,18 @@ def load_clips(path: str | os.PathLike[str], animations: Sequence[str] = (),
     return clips
 
 
-def _refuse_folder_path(path: str) -> None:
+def _refuse_output_path(path: str) -> None:
+    """Refuse an output path that names a folder, lies in no folder, or is not a regular file."""
     if path.endswith(("/", os.sep)):
         raise OutputError("the output path ends in a slash, which names a folder; give a file name",
                           Location(path=path))
     if os.path.isdir(path):
         raise OutputError("is a directory; give a file name", Location(path=path))
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.exists(directory):
+        raise OutputError("the output folder does not exist", Location(path=path))
+    if not os.path.isdir(directory):
+        raise OutputError(f"{os.path.dirname(path) or directory} is a file, not a folder", Location(path=path))
     try:
         kind = _file_kind(os.stat(path).st_mode)
     except FileNotFoundError:
@@ -362,11 +368,6 @@ def _refuse_folder_path(path: str) -> None:
     if kind is not None:  # renaming over a device or a FIFO would replace it with a plain file
         raise OutputError(f"is {kind}, not a regular file; give a file name (or '-' for standard output)",
                           Location(path=path))
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.exists(directory):
-        raise OutputError("the output folder does not exist", Location(path=path))
-    if not os.path.isdir(directory):
-        raise OutputError(f"{os.path.dirname(path) or directory} is a file, not a folder", Location(path=path))
 
 
 def check_output(path: str, inputs: Sequence[str] = (), format: str | None = None) -> Format:
@@ -380,7 +381,7 @@ def check_output(path: str, inputs: Sequence[str] = (), format: str | None = Non
         The format is unknown, cannot be written, or is binary and `path` is ``-``.
     """
     if path != STDIO:
-        _refuse_folder_path(path)
+        _refuse_output_path(path)
     fmt, suffix = find_format(path, format)
     if not fmt.writable:
         raise UnsupportedFormatError(f"quatanim cannot write {fmt.name} files", Location(path=path))
