@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, overload
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
@@ -33,7 +33,7 @@ def _first_bad_row(mask: NDArray[np.bool_]) -> int:
     return int(np.flatnonzero(rows)[0])
 
 
-def _check_finite(arr: Array, field: str, track: str) -> None:
+def _check_finite(arr: Array, field: str, track: str | None) -> None:
     finite = np.isfinite(arr)
     if not finite.all():
         key = _first_bad_row(~finite)
@@ -79,7 +79,7 @@ def _check_channel(arr: Array, field: str, width: int, count: int, name: str) ->
     _check_finite(arr, field, name)
 
 
-def _normalized_rotations(rotations: Array, name: str) -> Array:
+def _normalized_rotations(rotations: Array, name: str) -> tuple[Array, Array]:
     unit, norms = quat.scaled_unit(rotations)
     small = ~(norms >= quat.MIN_NORM)
     if small.any():
@@ -99,6 +99,10 @@ def _sample_times(times: ArrayLike, name: str | None) -> Array:
     return _frozen(grid)
 
 
+@overload
+def _frozen(arr: Array) -> Array: ...
+@overload
+def _frozen(arr: None) -> None: ...
 def _frozen(arr: Array | None) -> Array | None:
     if arr is not None:
         arr.flags.writeable = False
