@@ -81,6 +81,10 @@ class CommandError(click.ClickException):
         click.echo(f"quatanim: error: {self.format_message()}", err=True)
 
 
+class FlagError(click.UsageError):
+    """A library error blamed on a flag the user gave: exit status 2, message already in our words."""
+
+
 class _Group(click.Group):
     """Every error, flag errors included, is one line: ``quatanim: error: ...``."""
 
@@ -92,9 +96,11 @@ class _Group(click.Group):
             result = super().main(args, prog_name, complete_var, False, **extra)
         except click.ClickException as exc:
             message = _one_line(exc.format_message())
+            if not isinstance(exc, (CommandError, FlagError)):
+                message = _lower_first(message)  # click's words ("Invalid value"); ours may start with a path
             if isinstance(exc, click.UsageError) and exc.ctx is not None:
                 message = f"{message.rstrip('.')} (see '{exc.ctx.command_path} --help')"
-            click.echo(f"quatanim: error: {_lower_first(_one_line(message))}", err=True)
+            click.echo(f"quatanim: error: {message}", err=True)
             sys.exit(exc.exit_code)
         except click.Abort:
             click.echo("quatanim: interrupted", err=True)
@@ -104,7 +110,7 @@ class _Group(click.Group):
 
 def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
                   file: Any = None, line: str | None = None) -> None:
-    click.echo(f"quatanim: warning: {_lower_first(_one_line(_as_flags(str(message), _GRID_PARAMETERS)))}", err=True)
+    click.echo(f"quatanim: warning: {_one_line(_as_flags(str(message), _GRID_PARAMETERS))}", err=True)
 
 
 def _given(ctx: click.Context | None, parameter: str | None) -> bool:
@@ -125,13 +131,12 @@ def _library_error(exc: QuatanimError) -> click.ClickException:
 
     if isinstance(exc, OptionError) and _given(click.get_current_context(silent=True), exc.parameter):
         flag = FLAGS[exc.parameter or ""]
-        where = f"{exc.location}: " if str(exc.location) else ""
-        return click.UsageError(f"{where}invalid value for {flag}: {_lower_first(_as_flags(_one_line(exc.message)))}")
-    text = _one_line(exc)
+        where = f"{_one_line(exc.location)}: " if str(exc.location) else ""
+        return FlagError(f"{where}invalid value for {flag}: {_lower_first(_as_flags(_one_line(exc.message)))}")
     prefix = str(exc.location)
-    if prefix and text.startswith(prefix + ": "):  # lower-case the message, not the file name
-        text = f"{prefix}: {_lower_first(text[len(prefix) + 2:])}"
-    return CommandError(_as_flags(_lower_first(text), None if isinstance(exc, OptionError) else _GRID_PARAMETERS))
+    message = _lower_first(_one_line(exc.message))  # the message, never the file name before it
+    text = f"{prefix}: {message}" if prefix else message
+    return CommandError(_as_flags(text, None if isinstance(exc, OptionError) else _GRID_PARAMETERS))
 
 
 def reports_errors(command: F) -> F:

@@ -364,3 +364,14 @@ def test_messages_start_lower_case_after_the_prefix(tmp_path):
             assert not part[:1].isupper() or part[1:2].isupper(), line
     assert run("resample", SAMPLES / "arm.json", "-o", tmp_path).stderr == (
         f"quatanim: error: {tmp_path}: is a directory; give a file name\n")
+
+
+def test_a_file_name_keeps_its_case_in_messages(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write_doc(tmp_path / "Shot.json", {"tracks": [{"name": "a", "times": [1, 0], "translations": [[0] * 3] * 2}]})
+    result = run("resample", "Shot.json", "-o", "Out.json")
+    assert result.exit_code == 1
+    assert result.stderr.startswith('quatanim: error: Shot.json: track "a", key 1, `times`: expected `times`')
+    result = run("resample", "Shot.json", "-o", "Out.json", "--animation", "0")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("quatanim: error: Shot.json: invalid value for --animation: json files hold")
