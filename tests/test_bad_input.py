@@ -519,3 +519,9 @@ def test_path_too_long_is_one_line(tmp_path):
     result = run(["resample", SAMPLE, "-o", out])
     assert result.exit_code == 1
     assert result.stderr == f"quatanim: error: {out}: cannot write: File name too long\n"
+
+
+def test_closed_stdout_is_one_line():
+    proc = quatanim_process("resample", SAMPLE, "-o", "-", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: os.close(1))
+    assert_one_line(proc, "<stdout>", "standard output is closed")

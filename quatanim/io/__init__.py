@@ -453,6 +453,8 @@ def _clips(animation: Animation | Sequence[Animation], fmt: Format, path: str) -
 
 def _write_stdout(data: bytes) -> None:
     """Write to file descriptor 1 directly: a failed write leaves nothing buffered to fail again at exit."""
+    if sys.stdout is None:  # started with standard output closed (``>&-``)
+        raise OutputError("standard output is closed", Location(path="<stdout>"))
     sys.stdout.flush()
     try:
         fd = sys.stdout.fileno()
