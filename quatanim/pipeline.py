@@ -5,12 +5,13 @@ from __future__ import annotations
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from typing import Any
 from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 from . import io, timegrid
 from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
 from .errors import InvalidDataError, Location, OptionError, OutputError, QuatanimError, UnsupportedFormatError
+from .model import Animation
 
 __all__ = ["Settings", "batch_outputs", "resample_file", "resample_many"]
 
@@ -119,6 +120,10 @@ class Settings:
 def resample_file(input_path: str, output_path: str, settings: Settings) -> None:
     """Read, resample on one grid, write atomically. Errors name the input file.
 
+    From a multi-clip input (glTF) to a multi-clip output, every clip (or the
+    ones in ``settings.animations``) is resampled on its own grid; a
+    single-clip output takes the one clip selected.
+
     Raises
     ------
     QuatanimError
@@ -129,22 +134,32 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
         caller did not (a file whose keys span 1e308), the error is the file's,
         an :class:`InvalidDataError` naming it.
     """
-    settings.check_output(output_path, (input_path,))
-    animation = io.load(input_path, animations=settings.animations)
+    output = settings.check_output(output_path, (input_path,))
+    source, _ = io.find_format(input_path)
+    if source.multi_clip and output.multi_clip:
+        clips = io.load_clips(input_path, settings.animations)
+    else:
+        clips = [io.load(input_path, animations=settings.animations)]
     if settings.tracks:
-        animation = animation.select(settings.tracks)
-        if not animation.tracks:
+        clips = [clip.select(settings.tracks) for clip in clips]
+        clips = [clip for clip in clips if clip.tracks]
+        if not clips:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
+    results = [_resample(clip, input_path, settings) for clip in clips]
+    io.save(results if output.multi_clip else results[0], output_path, settings.output_format,
+            **settings.writer_options)
+
+
+def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:
     try:
         grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     try:
-        result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
-                                    translation=settings.translation)
+        return animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
+                                  translation=settings.translation)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
-    io.save(result, output_path, settings.output_format, **settings.writer_options)
 
 
 def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:

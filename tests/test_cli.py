@@ -375,3 +375,65 @@ def test_a_file_name_keeps_its_case_in_messages(tmp_path, monkeypatch):
     result = run("resample", "Shot.json", "-o", "Out.json", "--animation", "0")
     assert result.exit_code == 2
     assert result.stderr.startswith("quatanim: error: Shot.json: invalid value for --animation: json files hold")
+
+
+class FakeClips:
+    """A multi-clip adapter (clips of quatanim JSON in one JSON object), to test the registry's clip path."""
+
+    @staticmethod
+    def _clips(path):
+        from quatanim import Animation
+        from quatanim.io import jsonio
+
+        with open(path, "rb") as handle:
+            doc = json.load(handle)
+        clips = [(name, jsonio.loads(json.dumps(body).encode(), path)) for name, body in doc.items()]
+        return [Animation(anim.tracks, anim.time_codes_per_second, source={"clip": name}) for name, anim in clips]
+
+    @classmethod
+    def read_clips(cls, path, animations=()):
+        clips = cls._clips(path)
+        return [c for c in clips if not animations or c.source["clip"] in animations]
+
+    @classmethod
+    def read(cls, path, animations=()):
+        clips = cls.read_clips(path, animations)
+        if len(clips) != 1:
+            from quatanim.errors import InvalidDataError
+
+            raise InvalidDataError(f"{len(clips)} clips: choose one", None)
+        return clips[0]
+
+    @staticmethod
+    def write(animations, path):
+        from quatanim.io import jsonio
+
+        body = {clip.source["clip"]: json.loads(jsonio.dumps(clip)) for clip in animations}
+        with open(path, "w") as handle:
+            json.dump(body, handle)
+
+
+@pytest.fixture
+def clips_format(monkeypatch):
+    from quatanim import io
+
+    monkeypatch.setitem(sys.modules, "fake_clips_adapter", FakeClips)
+    row = io.Format("clips", (".clips",), "fake_clips_adapter", multi_clip=True, title="Clips")
+    monkeypatch.setattr(io, "FORMATS", (*io.FORMATS, row))
+    return row
+
+
+def test_multi_clip_file_to_file_resamples_every_clip(tmp_path, clips_format):
+    walk = {"tracks": [{"name": "hip", "times": [0, 4], "translations": [[0, 0, 0], [4, 0, 0]]}]}
+    run_ = {"tracks": [{"name": "hip", "times": [10, 12], "translations": [[0, 0, 0], [2, 0, 0]]}]}
+    src = write_doc(tmp_path / "in.clips", {"walk": walk, "run": run_})
+    result = run("resample", src, "-o", tmp_path / "out.clips", "--step", "2")
+    assert result.exit_code == 0, result.stderr
+    out = json.loads((tmp_path / "out.clips").read_text())
+    assert {name: clip["tracks"][0]["times"] for name, clip in out.items()} == {
+        "walk": [0.0, 2.0, 4.0], "run": [10.0, 12.0]}  # each clip on its own grid
+    result = run("resample", src, "-o", tmp_path / "run.json", "--animation", "run", "--step", "1")
+    assert result.exit_code == 0, result.stderr
+    assert json.loads((tmp_path / "run.json").read_text())["tracks"][0]["times"] == [10.0, 11.0, 12.0]
+    result = run("resample", src, "-o", tmp_path / "one.clips", "--animation", "walk")
+    assert list(json.loads((tmp_path / "one.clips").read_text())) == ["walk"]
