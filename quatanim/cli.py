@@ -133,10 +133,7 @@ def _library_error(exc: QuatanimError) -> click.ClickException:
         flag = FLAGS[exc.parameter or ""]
         where = f"{_one_line(exc.location)}: " if str(exc.location) else ""
         return FlagError(f"{where}invalid value for {flag}: {_lower_first(_as_flags(_one_line(exc.message)))}")
-    prefix = str(exc.location)
-    message = _lower_first(_one_line(exc.message))  # the message, never the file name before it
-    text = f"{prefix}: {message}" if prefix else message
-    return CommandError(_as_flags(text, None if isinstance(exc, OptionError) else _GRID_PARAMETERS))
+    return CommandError(_as_flags(exc.summary(), None if isinstance(exc, OptionError) else _GRID_PARAMETERS))
 
 
 def reports_errors(command: F) -> F:

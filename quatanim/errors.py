@@ -87,6 +87,14 @@ class QuatanimError(Exception):
         prefix = str(self.location)
         return f"{prefix}: {self.message}" if prefix else self.message
 
+    def summary(self) -> str:
+        """One line for a terminal: the location, then the message starting lower-case (acronyms kept)."""
+        message = " ".join(self.message.split())
+        if message[:1].isupper() and not message[1:2].isupper():
+            message = message[0].lower() + message[1:]
+        prefix = " ".join(str(self.location).split())
+        return f"{prefix}: {message}" if prefix else message
+
     def __reduce__(self) -> tuple[Any, ...]:
         # Pickled with its location and attributes (an error crosses to and from worker
         # processes), whatever the subclass's __init__ takes.

@@ -187,7 +187,7 @@ def _run_one(job: tuple[str, str, Settings]) -> tuple[str, str | None]:
     try:
         resample_file(source, target, settings)
     except QuatanimError as exc:
-        return source, " ".join(str(exc).split())
+        return source, exc.summary()
     except MemoryError:
         return source, f"{source}: out of memory"
     except Exception as exc:  # one bad input must not stop the others
