@@ -302,7 +302,7 @@ def _check_targets(targets: list[str], output_format: str | None, writer_options
                                    f"give -o FILE{suffix}")
         for option in writer_options:
             if option not in fmt.writer_options:
-                takers = " or ".join(f.title for f in io.FORMATS if option in f.writer_options)
+                takers = " or ".join(f.label for f in io.FORMATS if option in f.writer_options)
                 raise click.UsageError(f"{FLAGS[option]} applies to {takers} output only")
         if writer_options.get("override") and suffix == ".usdz":
             raise click.UsageError("--override writes a layer over the input; it cannot be packaged as .usdz")

@@ -182,7 +182,7 @@ FLAG_CASES = [
                                          "'quat' or 'euler:ORDER[:degrees|radians]'"),
     (["--rotation-format", "euler:XYZ:grads"], "expected the unit in --rotation-format to be 'degrees' or 'radians'"),
     (["--fps", "fast"], "invalid value for '--fps'"),
-    (["--animation", "walk"], "in.json: invalid value for --animation: json files hold one animation, so "
+    (["--animation", "walk"], "in.json: invalid value for --animation: JSON files hold one animation, so "
                               "--animation ('walk') cannot select clips"),
 ]
 
@@ -443,7 +443,7 @@ def test_nul_in_a_track_name_is_refused_for_usd_and_kept_by_json(tmp_path):
     src.write_bytes(track(name="arm\u0000left"))
     result = run(["resample", src, "-o", tmp_path / "out.usda"])
     assert_clean_failure(result, tmp_path / "out.usda",
-                         'track "arm\\u0000left": usd cannot store the character U+0000 in a track name')
+                         'track "arm\\u0000left": USD cannot store the character U+0000 in a track name')
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.json"]
     result = run(["resample", src, "-o", tmp_path / "out.json"])
     assert result.exit_code == 0

@@ -204,7 +204,7 @@ def test_unknown_writer_option_is_an_unsupported_format_error(tmp_path):
     from quatanim.errors import UnsupportedFormatError
 
     anim = quatanim.load(SAMPLES / "arm.json")
-    with pytest.raises(UnsupportedFormatError, match=r"the json writer has no option 'override' \(its options: "
+    with pytest.raises(UnsupportedFormatError, match=r"the JSON writer has no option 'override' \(its options: "
                                                      r"rotation_format\)"):
         quatanim.save(anim, tmp_path / "o.json", override=True)
     assert list(tmp_path.iterdir()) == []
@@ -258,7 +258,7 @@ def test_json_holds_one_animation():
 
     clips = quatanim.load_clips(SAMPLES / "arm.json")
     assert len(clips) == 1 and [t.name for t in clips[0]] == [t.name for t in quatanim.load(SAMPLES / "arm.json")]
-    with pytest.raises(OptionError, match=r"json files hold one animation, so `animations` \('walk'\) cannot") as info:
+    with pytest.raises(OptionError, match=r"JSON files hold one animation, so `animations` \('walk'\) cannot") as info:
         quatanim.load(SAMPLES / "arm.json", animations=["walk"])
     assert info.value.parameter == "animations"
     with pytest.raises(OptionError):
@@ -374,7 +374,7 @@ def test_a_file_name_keeps_its_case_in_messages(tmp_path, monkeypatch):
     assert result.stderr.startswith('quatanim: error: Shot.json: track "a", key 1, `times`: expected `times`')
     result = run("resample", "Shot.json", "-o", "Out.json", "--animation", "0")
     assert result.exit_code == 2
-    assert result.stderr.startswith("quatanim: error: Shot.json: invalid value for --animation: json files hold")
+    assert result.stderr.startswith("quatanim: error: Shot.json: invalid value for --animation: JSON files hold")
 
 
 class FakeClips:

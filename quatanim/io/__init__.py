@@ -109,6 +109,11 @@ class Format:
     bytes_in_memory_per_byte: float = 1.0
     library_errors: tuple[str, ...] = ()
 
+    @property
+    def label(self) -> str:
+        """The name for messages: `title`, else `name`."""
+        return self.title or self.name
+
     def adapter(self) -> ModuleType:
         """The format's module (imported now if it was not yet)."""
         return importlib.import_module(self.module)
@@ -269,11 +274,11 @@ def _read_stdin(fmt: Format) -> bytes:
 def _readable(path: str, format: str | None) -> tuple[Format, ModuleType]:
     fmt, _ = find_format(path, format)
     if not fmt.readable:
-        raise UnsupportedFormatError(f"quatanim cannot read {fmt.name} files", Location(path=path))
+        raise UnsupportedFormatError(f"quatanim cannot read {fmt.label} files", Location(path=path))
     if path == STDIO:
         module = fmt.adapter()
         if not hasattr(module, "loads"):
-            raise UnsupportedFormatError(f"{fmt.name} cannot be read from standard input; give a file",
+            raise UnsupportedFormatError(f"{fmt.label} cannot be read from standard input; give a file",
                                          Location(path="<stdin>"))
         return fmt, module
     check_input(path, fmt)
@@ -289,7 +294,7 @@ def _selection(animations: Sequence[str]) -> tuple[str, ...]:
 def _refuse_selection(fmt: Format, path: str, animations: tuple[str, ...]) -> None:
     if animations and not fmt.multi_clip:
         raise OptionError(
-            f"{fmt.name} files hold one animation, so `animations` ({', '.join(map(repr, animations))}) "
+            f"{fmt.label} files hold one animation, so `animations` ({', '.join(map(repr, animations))}) "
             "cannot select clips",
             "animations", Location(path=path),
         )
@@ -341,7 +346,7 @@ def load_clips(path: str | os.PathLike[str], animations: Sequence[str] = (),
     if not fmt.multi_clip:
         return [load(path, format)]
     if path == STDIO:
-        raise UnsupportedFormatError(f"{fmt.name} clips cannot be read from standard input; give a file",
+        raise UnsupportedFormatError(f"{fmt.label} clips cannot be read from standard input; give a file",
                                      Location(path="<stdin>"))
     clips: list[Animation] = module.read_clips(path, animations=selection)
     return clips
@@ -384,7 +389,7 @@ def check_output(path: str, inputs: Sequence[str] = (), format: str | None = Non
         _refuse_output_path(path)
     fmt, suffix = find_format(path, format)
     if not fmt.writable:
-        raise UnsupportedFormatError(f"quatanim cannot write {fmt.name} files", Location(path=path))
+        raise UnsupportedFormatError(f"quatanim cannot write {fmt.label} files", Location(path=path))
     if path == STDIO:
         if suffix in fmt.binary:
             raise UnsupportedFormatError(
@@ -403,7 +408,7 @@ def check_writer_options(fmt: Format, options: dict[str, Any], path: str) -> Non
     if unknown:
         takes = ", ".join(fmt.writer_options) or "none"
         raise UnsupportedFormatError(
-            f"the {fmt.name} writer has no option {', '.join(map(repr, unknown))} (its options: {takes})",
+            f"the {fmt.label} writer has no option {', '.join(map(repr, unknown))} (its options: {takes})",
             Location(path=path))
 
 
@@ -421,7 +426,7 @@ def _check_names(fmt: Format, animations: list[Animation], path: str) -> None:
             bad = [c for c in fmt.forbidden_in_names if c in track.name]
             if bad:
                 raise OutputError(
-                    f"{fmt.name} cannot store the character U+{ord(bad[0]):04X} in a track name; rename the track",
+                    f"{fmt.label} cannot store the character U+{ord(bad[0]):04X} in a track name; rename the track",
                     Location(path=path, track=track.name))
 
 
@@ -447,7 +452,7 @@ def _clips(animation: Animation | Sequence[Animation], fmt: Format, path: str) -
             raise InvalidDataError(f"Expected an Animation, got {type(clip).__name__} at index {index}.",
                                    Location(path=path))
     if len(clips) != 1 and not fmt.multi_clip:
-        raise UnsupportedFormatError(f"{fmt.name} files hold one animation, got {len(clips)}", Location(path=path))
+        raise UnsupportedFormatError(f"{fmt.label} files hold one animation, got {len(clips)}", Location(path=path))
     return clips
 
 
