@@ -525,3 +525,18 @@ def test_closed_stdout_is_one_line():
     proc = quatanim_process("resample", SAMPLE, "-o", "-", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             preexec_fn=lambda: os.close(1))
     assert_one_line(proc, "<stdout>", "standard output is closed")
+
+
+def _limit_address_space():
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (3 << 29, 3 << 29))  # 1.5 GiB, as `ulimit -v` would
+
+
+def test_a_file_too_large_for_ulimit_v_is_refused_before_reading(tmp_path):
+    big = tmp_path / "big.json"
+    with open(big, "wb") as handle:
+        handle.truncate(1 << 30)  # sparse: 1 GiB that costs no disk
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    proc = quatanim_process("resample", big, "-o", tmp_path / "out.json", preexec_fn=_limit_address_space, env=env)
+    assert_one_line(proc, big, "the file is 1.0 GiB, and reading it would need about 4.0 GiB of memory, more than")

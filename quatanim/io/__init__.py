@@ -199,14 +199,21 @@ def _cgroup_available() -> int | None:
 
 
 def _address_space_available() -> int | None:
-    """What ``ulimit -v`` leaves (roughly: the limit, as the process's own size is small)."""
+    """What ``ulimit -v`` leaves: the limit less the address space already mapped."""
     try:
         import resource
 
         soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     except (ImportError, OSError, ValueError):
         return None
-    return None if soft == resource.RLIM_INFINITY else soft
+    if soft == resource.RLIM_INFINITY:
+        return None
+    try:
+        with open("/proc/self/statm") as handle:
+            mapped = int(handle.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        mapped = 0
+    return max(soft - mapped, 0)
 
 
 def available_memory() -> int:
