@@ -167,6 +167,8 @@ def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | N
 
     Raises OutputError if the folder is missing or two inputs would write the same file.
     """
+    if not output_dir:
+        raise OutputError("the output folder's path is empty")
     if not os.path.isdir(output_dir):
         raise OutputError("the output folder does not exist", Location(path=output_dir))
     pairs: list[tuple[str, str]] = []

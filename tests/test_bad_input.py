@@ -148,6 +148,8 @@ PATH_CASES = [
     ("output-dir-trailing-slash", "in.json", "outdir.json/", "the output path ends in a slash"),
     ("output-through-a-file", "in.json", "in.txt/out.json", "in.txt is a file, not a folder"),
     ("output-directory-no-suffix", "in.json", "plain", "plain: is a directory; give a file name"),
+    ("empty-output-path", "in.json", "", "the output path is empty; give a file name"),
+    ("empty-input-path", "", "out.json", "the path is empty; give a file name"),
 ]
 
 

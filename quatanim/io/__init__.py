@@ -147,6 +147,8 @@ def find_format(path: str, format: str | None = None) -> tuple[Format, str]:
     ``format`` is a format name (``usd``) or a suffix without the dot (``usda``).
     Standard input and output (``-``) are JSON unless `format` says otherwise.
     """
+    if not path:
+        raise InvalidDataError("the path is empty; give a file name (or '-' for standard input or output)")
     if format:
         suffix = f".{format.lower().lstrip('.')}"
     elif path == STDIO:
@@ -392,6 +394,8 @@ def check_output(path: str, inputs: Sequence[str] = (), format: str | None = Non
     UnsupportedFormatError
         The format is unknown, cannot be written, or is binary and `path` is ``-``.
     """
+    if not path:
+        raise OutputError("the output path is empty; give a file name (or '-' for standard output)")
     if path != STDIO:
         _refuse_output_path(path)
     fmt, suffix = find_format(path, format)
