@@ -7,7 +7,7 @@ not pay for importing numpy; :mod:`quatanim.interpolate` re-exports them.
 __all__ = ["EXTRAPOLATIONS", "METHODS", "TRANSLATION_MODES"]
 
 #: Rotation interpolation methods (``method``).
-METHODS = ("slerp", "squad", "nlerp", "step")
+METHODS = ("slerp", "squad", "spline", "nlerp", "step")
 #: What happens outside a track's keys (``extrapolate``).
 EXTRAPOLATIONS = ("hold", "cycle", "error")
 #: Translation (and scale) interpolation (``translation``).

@@ -17,6 +17,7 @@ import sys
 import warnings
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
+from dataclasses import dataclass
 
 import click
 
@@ -38,6 +39,8 @@ Examples:
   quatanim resample shot.usda -o shot_over.usda --override
   quatanim resample in.json -o out.json --start 0 --end 48 --extrapolate cycle
   quatanim resample shots/*.usd --output-dir baked/ --format usdc --jobs 2
+  quatanim resample shots/*.json --output-dir baked/ --shard 3/16 --report shard3.jsonl
+  quatanim resample shots/*.usd --output-dir /net/baked --scheduler tcp://10.0.0.5:8786
 """
 
 #: Library parameter -> the flag that sets it. The library names parameters in
@@ -46,15 +49,16 @@ FLAGS = {
     "step": "--step", "fps": "--fps", "start": "--start", "end": "--end", "method": "--method",
     "extrapolate": "--extrapolate", "translation": "--translation", "rotation_format": "--rotation-format",
     "tracks": "--track", "animations": "--animation", "output_format": "--format", "override": "--override",
+    "shard": "--shard", "interpolation": "--method",
 }
 _PARAMETER = re.compile(r"`(\w+)`")
 
 
 def _lower_first(text: str) -> str:
-    """Messages start lower-case after ``quatanim: error:``, but acronyms (USD) stay."""
-    if text[:1].isupper() and not text[1:2].isupper():
-        return text[0].lower() + text[1:]
-    return text
+    """Messages start lower-case after ``quatanim: error:`` (see :func:`quatanim.errors.lower_first`)."""
+    from .errors import lower_first
+
+    return lower_first(text)
 
 
 # Data errors name fields in backquotes too (`tracks`, `times`); only these
@@ -136,11 +140,26 @@ def _library_error(exc: QuatanimError) -> click.ClickException:
     return CommandError(_as_flags(exc.summary(), None if isinstance(exc, OptionError) else _GRID_PARAMETERS))
 
 
+def _stopped(exc: BaseException) -> None:
+    """End on a signal: one line, and the shell's status for it (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP)."""
+    from .io.atomic import Terminated
+
+    if isinstance(exc, Terminated):
+        click.echo(f"quatanim: terminated by {exc.signal_name}", err=True)
+        sys.exit(exc.code)
+    if isinstance(exc, KeyboardInterrupt):
+        click.echo("quatanim: interrupted", err=True)
+        sys.exit(130)
+    click.echo(f"quatanim: interrupted ({exc})", err=True)  # batch.Interrupted: a signal during a batch
+    sys.exit(getattr(exc, "exit_status", 1))
+
+
 def reports_errors(command: F) -> F:
     """Turn library errors into one stderr line and an exit status; never a traceback."""
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from .batch import Interrupted
         from .errors import QuatanimError
         from .io.atomic import Terminated
 
@@ -153,12 +172,8 @@ def reports_errors(command: F) -> F:
             raise
         except QuatanimError as exc:
             raise _library_error(exc) from None
-        except KeyboardInterrupt:
-            click.echo("quatanim: interrupted", err=True)
-            sys.exit(130)
-        except Terminated as exc:
-            click.echo(f"quatanim: terminated by {exc.signal_name}", err=True)
-            sys.exit(exc.code)
+        except (KeyboardInterrupt, Terminated, Interrupted) as exc:
+            _stopped(exc)
         except BrokenPipeError:
             # The reader of our stdout went away (e.g. `| head`); nothing left to report.
             os._exit(1)
@@ -265,12 +280,21 @@ def output_options(command: F) -> F:
 
 
 def batch_options(command: F) -> F:
-    """Batch runs: --jobs, --quiet."""
+    """Batch runs: --jobs, --quiet, --shard, --report, --scheduler."""
     return _apply(
         command,
         click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
                      help="Batch: inputs resampled in parallel processes."),
         click.option("-q", "--quiet", is_flag=True, help="Batch: no progress bar."),
+        click.option("--shard", metavar="I/N",
+                     help="Batch: only the inputs whose position in the sorted input list, modulo N, is I "
+                          "(for farms)."),
+        click.option("--report", "report_path", type=click.Path(allow_dash=True), metavar="FILE",
+                     help="Batch: write one JSON line per input (input, output, status, message, tracks, keys, "
+                          "samples, seconds)."),
+        click.option("--scheduler", metavar="ADDRESS",
+                     help="Batch: run each input as a task on this Dask scheduler (e.g. tcp://10.0.0.5:8786); "
+                          "paths must be visible to its workers. Needs quatanim[distributed]."),
     )
 
 
@@ -316,7 +340,7 @@ def _check_targets(targets: list[str], output_format: str | None, writer_options
 @batch_options
 @reports_errors
 def resample(input_paths: tuple[str, ...], output_path: str | None, output_dir: str | None, jobs: int, quiet: bool,
-             **options: Any) -> None:
+             shard: str | None, report_path: str | None, scheduler: str | None, **options: Any) -> None:
     """Resample each INPUT's tracks on one time grid and write the result.
 
     The grid is START + k*STEP up to END, shared by every track. Keys are
@@ -331,56 +355,117 @@ def resample(input_paths: tuple[str, ...], output_path: str | None, output_dir: 
     if output_path is not None and len(input_paths) > 1:
         raise click.UsageError("several inputs need --output-dir, not -o")
     settings = _settings(options)  # refuses bad options before any file is touched
+    batch = BatchOptions(jobs, quiet, shard, report_path, scheduler, "resampling")
     from . import pipeline
 
     if output_path is not None:
+        if batch.shard or batch.report or batch.scheduler:
+            raise click.UsageError("--shard, --report and --scheduler apply to batch mode (--output-dir)")
         _check_targets([output_path], settings.output_format, settings.writer_options)
-        pipeline.resample_file(input_paths[0], output_path, settings)
-        return
-    if output_dir is not None:
-        pairs = pipeline.batch_outputs(input_paths, output_dir, settings.output_format)
-        _check_targets([target for _, target in pairs], settings.output_format, settings.writer_options)
-        _run_batch(pairs, settings, jobs, quiet)
+        summary = pipeline.resample_file(input_paths[0], output_path, settings)
+        if summary.status == "unchanged":
+            click.echo(f"quatanim: {input_paths[0]}: no animation; written unchanged", err=True)
+    elif output_dir is not None:
+        _run_batch(pipeline.resample_file, input_paths, output_dir, settings, batch)
 
 
-def _run_batch(pairs: list[tuple[str, str]], settings: Any, jobs: int, quiet: bool) -> None:
-    from . import pipeline
+@dataclass(frozen=True)
+class BatchOptions:
+    """How a batch runs: the flags shared by batch commands."""
 
-    show = not quiet and sys.stderr.isatty() and len(pairs) > 1
-    failures = []
-    with click.progressbar(length=len(pairs), label="resampling", file=sys.stderr,
-                           hidden=not show) as bar:
-        def done(source: str, message: str | None) -> None:
-            if message is not None:
-                failures.append(message)
-                line = f"quatanim: error: {_as_flags(message, _GRID_PARAMETERS)}"
-                click.echo(("\n" if show else "") + line, err=True)
+    jobs: int = 1
+    quiet: bool = False
+    shard: str | None = None
+    report: str | None = None
+    scheduler: str | None = None
+    label: str = "working"
+
+
+def _run_batch(job: Callable[..., Any], input_paths: Sequence[str], output_dir: str, settings: Any,
+               options: BatchOptions) -> None:
+    """Pair inputs with outputs, run them locally or on a cluster, report, and exit 1 if any failed."""
+    from . import batch
+
+    tasks = _batch_tasks(input_paths, output_dir, settings, options)
+    show = not options.quiet and sys.stderr.isatty() and len(tasks) > 1
+    outcomes: list[Any] = []
+    with click.progressbar(length=len(tasks), label=options.label, file=sys.stderr, hidden=not show) as bar:
+        def done(outcome: Any) -> None:
+            outcomes.append(outcome)
+            if outcome.failed:
+                message = _as_flags(outcome.message or "", _GRID_PARAMETERS)
+                click.echo(("\n" if show else "") + f"quatanim: error: {message}", err=True)
+            elif outcome.status == "unchanged" and not options.quiet:
+                click.echo(("\n" if show else "") + f"quatanim: {outcome.input}: no animation; written unchanged",
+                           err=True)
             bar.update(1)
 
-        pipeline.resample_many(pairs, settings, jobs, done)
+        try:
+            if options.scheduler:
+                results = batch.run_dask(job, tasks, settings, options.scheduler, done)
+            else:
+                results = batch.run_local(job, tasks, settings, options.jobs, done)
+        except BaseException:
+            if options.report:  # what finished is still worth a record
+                batch.write_report(options.report, outcomes)
+            raise
+    if options.report:
+        batch.write_report(options.report, results)
+    failures = sum(outcome.failed for outcome in results)
     if failures:
-        click.echo(f"quatanim: {len(failures)} of {len(pairs)} inputs failed", err=True)
+        click.echo(f"quatanim: {failures} of {len(tasks)} inputs failed", err=True)
         sys.exit(1)
+
+
+def _batch_tasks(input_paths: Sequence[str], output_dir: str, settings: Any, options: BatchOptions) -> list[Any]:
+    """This shard's inputs paired with their outputs, every output refused before any work if it cannot be."""
+    from . import batch, pipeline
+
+    inputs = list(input_paths)
+    if options.shard:
+        inputs = batch.select_shard(inputs, *batch.parse_shard(options.shard))
+    if options.report and options.report != "-":
+        io.check_report_path(options.report)
+    pairs = pipeline.batch_outputs(inputs, output_dir, settings.output_format)
+    _check_targets([target for _, target in pairs], settings.output_format, settings.writer_options)
+    return [batch.Task(source, target) for source, target in pairs]
+
+
+def _selected(animation, patterns, input_path):
+    """`animation`'s tracks named by `patterns`, refused as `resample` refuses it when none is."""
+    from .errors import Location, QuatanimError
+
+    if not patterns:
+        return animation
+    animation = animation.select(patterns)
+    if not animation.tracks:
+        raise QuatanimError(f"no track matches {', '.join(map(repr, patterns))}", Location(path=input_path))
+    return animation
 
 
 @main.command()
 @click.argument("input_path", metavar="FILE", type=click.Path(allow_dash=True))
 @click.option("--json", "as_json", is_flag=True, help="The report as a JSON document.")
-@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN", help="Only matching tracks; repeatable.")
+@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
+              help="Only this track (its exact name) or the tracks matching this glob; repeatable.")
 @reports_errors
 def inspect(input_path, as_json, track_patterns) -> None:
     """Report FILE's tracks and what is wrong with their keys.
 
-    Per track: key count, time range in time codes and seconds, channels,
-    hemisphere flips, non-unit keys, the largest step and highest angular
-    speed between keys, and warnings for near half turns and duplicate keys.
+    First the stage's start, end, frames and time codes per second (where the
+    file has them), then per track: key count, channels, time range in time
+    codes and seconds, hemisphere flips, non-unit keys, the largest step and
+    highest angular speed between keys, translation and scale ranges, and
+    findings, each with a stable code (in --json: warnings[].code):
+
+    \b
+      hold, large-step, sign-flip, non-unit, squad-control,
+      non-positive-scale, outside-stage-range
     """
     from . import io
     from .inspection import format_report, report
 
-    animation = io.load(input_path)
-    if track_patterns:
-        animation = animation.select(track_patterns)
+    animation = _selected(io.load(input_path), track_patterns, input_path)
     data = report(animation, input_path)
     if as_json:
         import json
@@ -397,18 +482,27 @@ def inspect(input_path, as_json, track_patterns) -> None:
 @click.option("--method", "methods", multiple=True, type=click.Choice(METHODS),
               help="Method to draw; repeat it to compare methods on one figure (default slerp).")
 @click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
-              help="Only matching tracks (at most six are drawn); repeatable.")
+              help="Only this track (its exact name) or the tracks matching this glob (at most six are drawn); "
+                   "repeatable.")
 @click.option("--step", type=float, help="Sample step in time codes (default: fine enough for smooth curves).")
+@click.option("--translation", type=click.Choice(TRANSLATION_MODES), default=TRANSLATION_MODES[0], show_default=True,
+              help="Translation and scale interpolation.")
 @click.option("--width", type=click.IntRange(min=1200), default=1400, show_default=True, help="Pixels.")
 @click.option("--height", type=click.IntRange(min=800), default=900, show_default=True, help="Pixels.")
 @reports_errors
-def plot(input_path, output_path, methods, track_patterns, step, width, height) -> None:
-    """Draw FILE's quaternion components and angular speed over time, keys marked.
+def plot(input_path, output_path, methods, track_patterns, step, translation, width, height) -> None:
+    """Draw FILE's curves over time, keys marked.
 
-    Needs matplotlib: pip install 'quatanim[plot]'.
+    One column per track (at most six), with rows for quaternion components,
+    angular speed, translations and scales; repeat --method to compare methods.
+
+    The top axis reads in seconds, the bottom one in time codes. A spike in
+    angular speed (such as a --method step jump) is clipped at a robust
+    percentile and the clipped samples are marked. Needs matplotlib:
+    pip install "quatanim[plot]" (from a clone: pip install ".[plot]").
     """
     from . import io
-    from .errors import Location, OutputError
+    from .errors import InvalidDataError, Location, OutputError
     from .io.atomic import atomic_path
     from .plotting import plot as draw
 
@@ -417,14 +511,19 @@ def plot(input_path, output_path, methods, track_patterns, step, width, height) 
         raise click.BadParameter("the image must end in .png, .svg or .pdf", param_hint="-o")
     if not os.path.isdir(os.path.dirname(os.path.abspath(output_path))):
         raise OutputError("the output folder does not exist", Location(path=output_path))
-    animation = io.load(input_path)
-    if track_patterns:
-        animation = animation.select(track_patterns)
-        if not animation.tracks:
-            raise CommandError(f"{input_path}: no track matches {', '.join(map(repr, track_patterns))}")
+    animation = _selected(io.load(input_path), track_patterns, input_path)
+    if not animation.tracks:
+        raise InvalidDataError("the file has no track to plot", Location(path=input_path))
     grid = animation.grid(step=step) if step else None
+    title = "stdin" if input_path == io.STDIO else os.path.basename(input_path)
+    hint = "choose tracks with --track NAME or --track 'GLOB' (repeatable)"
     with atomic_path(output_path) as temp:
-        draw(animation, temp, methods or ("slerp",), grid, width, height)
+        left_out = draw(animation, temp, methods or ("slerp",), grid, width, height, title=title,
+                        translation=translation, hint=hint)
+    if left_out:
+        shown = ", ".join(map(repr, left_out[:8])) + (", ..." if len(left_out) > 8 else "")
+        click.echo(f"quatanim: warning: drew {len(animation.tracks) - len(left_out)} of {len(animation.tracks)} "
+                   f"tracks; left out {shown}; {hint}", err=True)
 
 
 @main.command()

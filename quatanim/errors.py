@@ -68,6 +68,19 @@ class Location:
         return ": ".join(parts)
 
 
+# The words a sentence-case message starts with ("Expected ..., got ..."). Only these are
+# lower-cased: a message may also start with a name from a file (a BVH keyword, a prim).
+_SENTENCE_STARTS = frozenset({
+    "Expected", "Give", "The", "There", "No", "Invalid", "Cannot", "Missing", "Got", "Both", "Only", "Error",
+})
+
+
+def lower_first(text: str) -> str:
+    """`text` with its first word lower-cased if it is an ordinary sentence start such as "Expected"."""
+    word = text.split(" ", 1)[0].rstrip(":,.")
+    return text[0].lower() + text[1:] if word in _SENTENCE_STARTS else text
+
+
 class QuatanimError(Exception):
     """Base class of every error quatanim raises on purpose."""
 
@@ -88,10 +101,8 @@ class QuatanimError(Exception):
         return f"{prefix}: {self.message}" if prefix else self.message
 
     def summary(self) -> str:
-        """One line for a terminal: the location, then the message starting lower-case (acronyms kept)."""
-        message = " ".join(self.message.split())
-        if message[:1].isupper() and not message[1:2].isupper():
-            message = message[0].lower() + message[1:]
+        """One line for a terminal: the location, then the message starting lower-case."""
+        message = lower_first(" ".join(self.message.split()))
         prefix = " ".join(str(self.location).split())
         return f"{prefix}: {message}" if prefix else message
 

@@ -1,19 +1,19 @@
-"""File to file: the steps behind ``quatanim resample``, for one input or many in parallel."""
+"""File to file: the steps behind ``quatanim resample``, for one input or many (see :mod:`quatanim.batch`)."""
 
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from . import io, timegrid
+from .batch import Outcome, Summary, Task, run_local
 from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
 from .errors import InvalidDataError, Location, OptionError, OutputError, QuatanimError, UnsupportedFormatError
 from .model import Animation
 
-__all__ = ["Settings", "batch_outputs", "resample_file", "resample_many"]
+__all__ = ["Settings", "Summary", "batch_outputs", "resample_file", "resample_many"]
 
 # When the library blames a parameter the caller did not set, the caller set
 # the other one of its pair (fps instead of step, start instead of end) or
@@ -117,12 +117,13 @@ class Settings:
         return exc
 
 
-def resample_file(input_path: str, output_path: str, settings: Settings) -> None:
+def resample_file(input_path: str, output_path: str, settings: Settings) -> Summary:
     """Read, resample on one grid, write atomically. Errors name the input file.
 
-    From a multi-clip input (glTF) to a multi-clip output, every clip (or the
-    ones in ``settings.animations``) is resampled on its own grid; a
-    single-clip output takes the one clip selected.
+    An input with no animated track at all is written through unchanged
+    (converted if the output format differs): a static asset in a bake step is
+    not an error. Its summary's status is ``"unchanged"``. From glTF to glTF,
+    every clip (or those in ``settings.animations``) is resampled on its own grid.
 
     Raises
     ------
@@ -134,20 +135,22 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
         caller did not (a file whose keys span 1e308), the error is the file's,
         an :class:`InvalidDataError` naming it.
     """
-    output = settings.check_output(output_path, (input_path,))
-    source, _ = io.find_format(input_path)
-    if source.multi_clip and output.multi_clip:
-        clips = io.load_clips(input_path, settings.animations)
-    else:
-        clips = [io.load(input_path, animations=settings.animations)]
+    fmt = settings.check_output(output_path, (input_path,))
+    source = io.find_format(input_path)[0]
+    if fmt.multi_clip and source.multi_clip:
+        return _resample_clips(input_path, output_path, settings, fmt, source)
+    animation = io.load(input_path, animations=settings.animations)
+    if not animation.tracks:
+        io.save(animation, output_path, settings.output_format, **_writer_options(fmt, settings))
+        return Summary("unchanged")
     if settings.tracks:
-        clips = [clip.select(settings.tracks) for clip in clips]
-        clips = [clip for clip in clips if clip.tracks]
-        if not clips:
+        animation = animation.select(settings.tracks)
+        if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
-    results = [_resample(clip, input_path, settings) for clip in clips]
-    io.save(results if output.multi_clip else results[0], output_path, settings.output_format,
-            **settings.writer_options)
+    result = _resample(animation, input_path, settings)
+    io.save(result, output_path, settings.output_format, **_writer_options(fmt, settings))
+    return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks),
+                   sum(len(t) for t in result.tracks))
 
 
 def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:
@@ -155,22 +158,67 @@ def _resample(animation: Animation, input_path: str, settings: Settings) -> Anim
         grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
+    except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
+        raise exc.at(path=input_path) from None
     try:
-        return animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
+        return _resampler(animation)(animation, times=grid, method=settings.method, extrapolate=settings.extrapolate,
                                   translation=settings.translation)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
 
 
+def _resampler(animation: Animation) -> Callable[..., Animation]:
+    """The adapter's own ``resample`` for what it read (glTF samplers as the spec evaluates them), if it has one."""
+    for fmt in io.FORMATS:
+        if fmt.name == animation.source.get("format"):
+            resample: Callable[..., Animation] = getattr(fmt.adapter(), "resample", Animation.resample)
+            return resample
+    return Animation.resample
+
+
+def _writer_options(fmt: io.Format, settings: Settings) -> dict[str, Any]:
+    if fmt.name != "gltf":
+        return settings.writer_options
+    return {"interpolation": "STEP" if settings.method == "step" else "LINEAR", **settings.writer_options}
+
+
+def _resample_clips(input_path: str, output_path: str, settings: Settings, fmt: io.Format,
+                    source: io.Format) -> Summary:
+    """Multi-clip to multi-clip (glTF -> glTF): every selected clip (all by default) on its own grid."""
+    clips = io.load_clips(input_path, settings.animations)
+    module = source.adapter()
+    try:
+        if hasattr(module, "resample_clips"):  # the adapter's own rule for a clip's grid and kept channels
+            result = module.resample_clips(clips, settings.tracks, settings.step, settings.fps, settings.start,
+                                           settings.end, settings.method, settings.extrapolate, settings.translation)
+        else:
+            chosen = [clip.select(settings.tracks) if settings.tracks else clip for clip in clips]
+            if settings.tracks and not any(clip.tracks for clip in chosen):
+                raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}")
+            result = [_resample(clip, input_path, settings) if clip.tracks else clip for clip in chosen]
+    except OptionError as exc:
+        raise settings.blame(exc, input_path) from None
+    except QuatanimError as exc:
+        raise exc.at(path=input_path) from None
+    io.save(result, output_path, settings.output_format, **_writer_options(fmt, settings))
+    return Summary("ok", sum(len(c.tracks) for c in result), sum(len(t) for c in clips for t in c.tracks),
+                   sum(len(t) for c in result for t in c.tracks))
+
+
 def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:
     """Pair each input with ``output_dir/<its name>``, in `output_format` or its own format.
 
-    Raises OutputError if the folder is missing or two inputs would write the same file.
+    The folder is created, with its parents, when missing.
+
+    Raises
+    ------
+    OutputError
+        If the folder cannot be created, or two inputs would write the same file.
     """
     if not output_dir:
         raise OutputError("the output folder's path is empty")
-    if not os.path.isdir(output_dir):
-        raise OutputError("the output folder does not exist", Location(path=output_dir))
+    if os.path.exists(output_dir) and not os.path.isdir(output_dir):
+        raise OutputError("is not a folder; --output-dir needs a folder", Location(path=output_dir))
     pairs: list[tuple[str, str]] = []
     claimed: dict[str, str] = {}
     for source in inputs:
@@ -181,45 +229,15 @@ def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | N
             raise OutputError(f"both {claimed[target]} and {source} would be written here", Location(path=target))
         claimed[target] = source
         pairs.append((source, target))
+    try:
+        os.makedirs(output_dir, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"cannot create the output folder: {exc.strerror or exc}",
+                          Location(path=output_dir)) from None
     return pairs
 
 
-def _run_one(job: tuple[str, str, Settings]) -> tuple[str, str | None]:
-    source, target, settings = job
-    try:
-        resample_file(source, target, settings)
-    except QuatanimError as exc:
-        return source, exc.summary()
-    except MemoryError:
-        return source, f"{source}: out of memory"
-    except Exception as exc:  # one bad input must not stop the others
-        return source, f"{source}: internal error ({type(exc).__name__}: {' '.join(str(exc).split())})"
-    return source, None
-
-
 def resample_many(pairs: list[tuple[str, str]], settings: Settings, jobs: int = 1,
-                  on_done: Callable[[str, str | None], None] | None = None) -> list[tuple[str, str | None]]:
-    """Resample every (input, output) pair; a failure is reported and the rest go on.
-
-    Returns ``(input, error message or None)`` in input order. With ``jobs > 1`` the
-    inputs run in that many worker processes (spawned: USD's thread pools do not
-    survive a fork safely).
-    """
-    work = [(source, target, settings) for source, target in pairs]
-    results: dict[str, str | None] = {}
-
-    def finished(outcomes: Iterator[tuple[str, str | None]]) -> None:
-        for source, message in outcomes:
-            results[source] = message
-            if on_done is not None:
-                on_done(source, message)
-
-    if jobs <= 1 or len(work) <= 1:
-        finished(map(_run_one, work))
-    else:
-        import multiprocessing
-
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_run_one, job) for job in work]
-            finished(future.result() for future in as_completed(futures))
-    return [(source, results[source]) for source, _ in pairs]
+                  on_done: Callable[[Outcome], None] | None = None) -> list[Outcome]:
+    """Resample every (input, output) pair in `jobs` processes; a failure is reported and the rest go on."""
+    return run_local(resample_file, [Task(source, target) for source, target in pairs], settings, jobs, on_done)

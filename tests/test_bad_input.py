@@ -135,7 +135,7 @@ def test_existing_output_survives_a_failed_run(tmp_path):
 GOOD = json.dumps({"tracks": [GOOD_TRACK]}).encode()
 
 PATH_CASES = [
-    ("unknown-input-suffix", "in.txt", "out.json", "unknown file type (suffix '.txt'); known suffixes: .json, .usd, .usda, .usdc, .usdz"),
+    ("unknown-input-suffix", "in.txt", "out.json", "unknown file type (suffix '.txt'); known suffixes: .json, .usd, .usda, .usdc, .usdz, .gltf, .glb, .bvh"),
     ("missing-input", "missing.json", "out.json", "missing.json: no such file"),
     ("input-is-directory", "indir.json", "out.json", "is a directory, not a file"),
     ("missing-output-directory", "in.json", "nowhere/out.json", "the output folder does not exist"),
@@ -424,8 +424,11 @@ def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status):
     import signal
 
     out = tmp_path / "out.json"
+    def default_disposition():  # as from a shell; an inherited SIG_IGN (nohup) is rightly left alone
+        signal.signal(getattr(signal, signame), signal.SIG_DFL)
+
     proc = subprocess.Popen([sys.executable, "-c", SLOW_WRITE, SAMPLE, str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_disposition)
     try:
         assert proc.stdout.readline() == "writing\n"
         assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]  # the temporary exists

@@ -66,7 +66,10 @@ def test_resample_matches_scipy(tmp_path, rng, order, grid_flags):
     step = {"": 1.0, "--fps": 30 / 60, "--step": 0.37}[grid_flags[0] if grid_flags else ""]
     start = min(t["times"][0] for t in tracks)
     end = max(t["times"][-1] for t in tracks)
-    np.testing.assert_array_equal(grid, start + np.arange(int(np.floor((end - start) / step + 1e-9)) + 1) * step)
+    k = np.arange(int(np.floor((end - start) / step + 1e-9)) + 1)
+    uniform = start + (k * 30) / 60 if grid_flags[:1] == ["--fps"] else start + k * step  # exact times with fps
+    expected = uniform if np.isclose(uniform[-1], end, rtol=0, atol=1e-9 * step) else np.append(uniform, end)
+    np.testing.assert_array_equal(grid, expected)  # the end pose is kept
     for track_in, track_out in zip(tracks, out["tracks"], strict=True):
         assert track_out["times"] == out["tracks"][0]["times"]  # one grid for all tracks
         got = np.array(track_out["rotations"])
@@ -205,7 +208,7 @@ def test_unknown_writer_option_is_an_unsupported_format_error(tmp_path):
 
     anim = quatanim.load(SAMPLES / "arm.json")
     with pytest.raises(UnsupportedFormatError, match=r"the JSON writer has no option 'override' \(its options: "
-                                                     r"rotation_format\)"):
+                                                     r"rotation_format, angular_velocities\)"):
         quatanim.save(anim, tmp_path / "o.json", override=True)
     assert list(tmp_path.iterdir()) == []
 
@@ -214,7 +217,7 @@ def test_registry_drives_suffixes_and_format_choices():
     from quatanim import io
 
     names = io.format_names()
-    assert names == ("json", "usd", "usda", "usdc", "usdz")  # every row's name, then its suffixes
+    assert names == ("json", "usd", "gltf", "bvh", "usda", "usdc", "usdz", "glb")  # names, then other suffixes
     assert len({fmt.name for fmt in io.FORMATS}) == len(io.FORMATS)
     suffixes = [s for fmt in io.FORMATS for s in fmt.suffixes]
     assert len(suffixes) == len(set(suffixes))
@@ -225,7 +228,7 @@ def test_registry_drives_suffixes_and_format_choices():
         assert set(fmt.binary) <= set(fmt.suffixes)
     assert io.find_format("-")[0].name == io.STDIO_FORMAT
     help_text = run("resample", "--help").output
-    assert "[json|usd|usda|usdc|usdz]" in help_text
+    assert "[json|usd|gltf|bvh|usda|usdc|usdz|glb]" in help_text
 
 
 def test_every_writable_format_has_a_writer_taking_its_options():
@@ -237,7 +240,8 @@ def test_every_writable_format_has_a_writer_taking_its_options():
         module = fmt.adapter()
         assert callable(module.read) == fmt.readable
         if fmt.writable:
-            taken = set(pyinspect.signature(module.write).parameters) - {"animation", "path"}
+            params = list(pyinspect.signature(module.write).parameters.values())[2:]  # after (animation, path)
+            taken = {p.name for p in params if p.kind is not p.VAR_KEYWORD}
             assert taken == set(fmt.writer_options), fmt.name
         if len(fmt.binary) < len(fmt.suffixes):  # some suffix is text: it must go to stdout
             assert callable(module.dumps)

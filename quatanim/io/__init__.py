@@ -48,6 +48,7 @@ __all__ = [
     "Format",
     "check_input",
     "check_output",
+    "check_report_path",
     "check_writer_options",
     "find_format",
     "format_names",
@@ -122,12 +123,15 @@ class Format:
 #: Every format quatanim reads or writes.
 FORMATS: tuple[Format, ...] = (
     # Parsed JSON holds Python floats and lists (~32 bytes per number of ~10 characters).
-    Format("json", (".json",), "quatanim.io.jsonio", writer_options=("rotation_format",),
+    Format("json", (".json",), "quatanim.io.jsonio", writer_options=("rotation_format", "angular_velocities"),
            title="JSON", bytes_in_memory_per_byte=4.0),
     # USD truncates names at NUL (a C string), so it could not read back its own output.
     Format("usd", (".usd", ".usda", ".usdc", ".usdz"), USD_MODULE, binary=(".usdc", ".usdz"),
            writer_options=("override",), title="USD", forbidden_in_names="\0",
            library_errors=("pxr",)),
+    Format("gltf", (".gltf", ".glb"), "quatanim.io.gltf", binary=(".glb",), writer_options=("interpolation",),
+           multi_clip=True, title="glTF"),
+    Format("bvh", (".bvh",), "quatanim.io.bvh", title="BVH"),
 )
 
 #: Standard input and output carry this format unless told otherwise.
@@ -382,6 +386,14 @@ def _refuse_output_path(path: str) -> None:
     if kind is not None:  # renaming over a device or a FIFO would replace it with a plain file
         raise OutputError(f"is {kind}, not a regular file; give a file name (or '-' for standard output)",
                           Location(path=path))
+
+
+def check_report_path(path: str) -> None:
+    """Refuse a side file (such as a batch report) that cannot be written, before any work."""
+    if os.path.isdir(path) or path.endswith(os.sep):
+        raise OutputError("is a directory; give a file name", Location(path=path))
+    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+        raise OutputError("the folder for this file does not exist", Location(path=path))
 
 
 def check_output(path: str, inputs: Sequence[str] = (), format: str | None = None) -> Format:
