@@ -12,7 +12,6 @@ import pytest
 from click.testing import CliRunner
 
 from quatanim import quat
-from quatanim.model import Track
 from quatanim.cli import main
 from quatanim.inspection import report
 from quatanim.model import Animation, Track

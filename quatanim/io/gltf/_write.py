@@ -160,7 +160,7 @@ def _source_of(animations: Sequence[Animation]) -> GltfSource | None:
     paths = {s.path if isinstance(s, GltfSource) else None for s in sources}
     if len(paths) != 1:
         raise OutputError("cannot write clips from different files (or glTF with other formats) into one glTF")
-    return sources[0]  # type: ignore[return-value]
+    return sources[0]
 
 
 def _replace_channels(tree: dict[str, Any], animation: Animation, packer: _Packer, interpolation: str,
