@@ -49,7 +49,8 @@ FLAGS = {
     "step": "--step", "fps": "--fps", "start": "--start", "end": "--end", "method": "--method",
     "extrapolate": "--extrapolate", "translation": "--translation", "rotation_format": "--rotation-format",
     "tracks": "--track", "animations": "--animation", "output_format": "--format", "override": "--override",
-    "shard": "--shard", "interpolation": "--method",
+    "shard": "--shard", "interpolation": "--method", "angular_velocities": "--angular-velocity",
+    "keep_end": "--keep-end",
 }
 _PARAMETER = re.compile(r"`(\w+)`")
 
@@ -247,6 +248,9 @@ def grid_options(command: F) -> F:
                      show_default=True, help="Outside a track's keys: hold the ends, loop, or refuse."),
         click.option("--translation", type=click.Choice(TRANSLATION_MODES), default=TRANSLATION_MODES[0],
                      show_default=True, help="Translation and scale interpolation."),
+        click.option("--keep-end/--no-keep-end", default=True, show_default=True,
+                     help="Add one last sample at END when it is off the grid (the end pose), or keep the grid "
+                          "strictly uniform."),
     )
 
 
@@ -276,6 +280,8 @@ def output_options(command: F) -> F:
                           "':radians' is added, e.g. euler:XYZ."),
         click.option("--override", is_flag=True,
                      help="USD to USD: write an over layer that sublayers the input, not a flattened copy."),
+        click.option("--angular-velocity", is_flag=True,
+                     help="JSON output: each rotating track also gets `angular_velocities`, rad/s per sample."),
     )
 
 
@@ -311,12 +317,16 @@ def _settings(options: dict[str, Any]) -> Any:
         step=options["step"], fps=options["fps"], start=options["start"], end=options["end"],
         method=options["method"], extrapolate=options["extrapolate"], translation=options["translation"],
         tracks=tuple(options["tracks"]), output_format=options["output_format"], writer_options=writer_options,
-        animations=tuple(options["animations"]),
+        animations=tuple(options["animations"]), keep_end=options["keep_end"],
+        angular_velocity=options["angular_velocity"],
     )
 
 
 def _check_targets(targets: list[str], output_format: str | None, writer_options: dict[str, Any]) -> None:
     """Refuse, before any work, outputs that cannot take the options given (exit 2)."""
+    click_ctx = click.get_current_context(silent=True)
+    if click_ctx is not None and click_ctx.params.get("angular_velocity"):
+        writer_options = {**writer_options, "angular_velocities": True}
     for target in targets:
         if target != io.STDIO:
             io.check_output(target, format=output_format)  # a folder, a missing folder: exit 1, naming it

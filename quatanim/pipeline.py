@@ -41,6 +41,10 @@ class Settings:
         Options for the output format's writer (``rotation_format``, ``override``).
     animations : tuple of str
         Multi-clip inputs (glTF): the clips to read, by name or decimal index.
+    keep_end : bool
+        Keep the end pose: add one last sample at `end` when it is off the grid.
+    angular_velocity : bool
+        JSON output: each rotating track also gets its angular velocity per sample.
 
     Raises
     ------
@@ -61,6 +65,8 @@ class Settings:
     output_format: str | None = None
     writer_options: dict[str, Any] = field(default_factory=dict)
     animations: tuple[str, ...] = ()
+    keep_end: bool = True
+    angular_velocity: bool = False
 
     def __post_init__(self) -> None:
         if self.step is not None and self.fps is not None:
@@ -148,14 +154,23 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
     result = _resample(animation, input_path, settings)
-    io.save(result, output_path, settings.output_format, **_writer_options(fmt, settings))
+    options = _writer_options(fmt, settings)
+    if settings.angular_velocity and result.tracks:
+        try:
+            # Of the input's curves at the grid times, not of the resampled samples.
+            options["angular_velocities"] = animation.angular_velocities(
+                result.tracks[0].times, settings.method, settings.extrapolate)
+        except QuatanimError as exc:
+            raise exc.at(path=input_path) from None
+    io.save(result, output_path, settings.output_format, **options)
     return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks),
                    sum(len(t) for t in result.tracks))
 
 
 def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:
     try:
-        grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
+        grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
+                              keep_end=settings.keep_end)
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
@@ -178,7 +193,7 @@ def _resampler(animation: Animation) -> Callable[..., Animation]:
 
 def _writer_options(fmt: io.Format, settings: Settings) -> dict[str, Any]:
     if fmt.name != "gltf":
-        return settings.writer_options
+        return dict(settings.writer_options)
     return {"interpolation": "STEP" if settings.method == "step" else "LINEAR", **settings.writer_options}
 
 

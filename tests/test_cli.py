@@ -441,3 +441,22 @@ def test_multi_clip_file_to_file_resamples_every_clip(tmp_path, clips_format):
     assert json.loads((tmp_path / "run.json").read_text())["tracks"][0]["times"] == [10.0, 11.0, 12.0]
     result = run("resample", src, "-o", tmp_path / "one.clips", "--animation", "walk")
     assert list(json.loads((tmp_path / "one.clips").read_text())) == ["walk"]
+
+
+def test_angular_velocity_flag_writes_the_closed_form_rate(tmp_path):
+    half = np.sqrt(0.5)
+    src = write_doc(tmp_path / "in.json", {"time_codes_per_second": 24, "tracks": [
+        {"name": "spin", "times": [0, 24], "rotations": [[1, 0, 0, 0], [half, 0, 0, half]]}]})  # 90° about z in 1 s
+    result = run("resample", src, "-o", tmp_path / "o.json", "--step", "6", "--angular-velocity")
+    assert result.exit_code == 0, result.stderr
+    rates = np.array(json.loads((tmp_path / "o.json").read_text())["tracks"][0]["angular_velocities"])
+    np.testing.assert_allclose(rates, np.tile([0, 0, np.pi / 2], (5, 1)), atol=1e-12)
+    result = run("resample", src, "-o", tmp_path / "o.usda", "--angular-velocity")
+    assert result.exit_code == 2 and "--angular-velocity applies to JSON output only" in result.stderr
+
+
+def test_keep_end_adds_the_end_pose_unless_told_not_to(tmp_path):
+    src = write_doc(tmp_path / "in.json", {"tracks": [{"name": "a", "times": [0, 10], "translations": [[0] * 3] * 2}]})
+    for flags, times in ((), [0.0, 4.0, 8.0, 10.0]), (("--no-keep-end",), [0.0, 4.0, 8.0]):
+        assert run("resample", src, "-o", tmp_path / "o.json", "--step", "4", *flags).exit_code == 0
+        assert json.loads((tmp_path / "o.json").read_text())["tracks"][0]["times"] == times
