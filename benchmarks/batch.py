@@ -106,11 +106,11 @@ def main() -> None:
         runs: dict[str, list[tuple[float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
         for _ in range(args.repeat):
             runs["loop"].append(timed(script=loop_script))
-            runs["jobs2"].append(timed(quatanim + ["resample", *inputs, "--output-dir", os.path.join(root, "j"),
-                                                   "--jobs", "2", "--quiet"]))
+            runs["jobs2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
+                                        "--jobs", "2", "--quiet"]))
             if cluster is not None:
-                runs["dask2"].append(timed(quatanim + ["resample", *inputs, "--output-dir", os.path.join(root, "d"),
-                                                       "--scheduler", cluster.scheduler_address, "--quiet"]))
+                runs["dask2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "d"),
+                                            "--scheduler", cluster.scheduler_address, "--quiet"]))
         results = [summary("shell loop", len(loop_inputs), runs["loop"]),
                    summary("--jobs 2", len(inputs), runs["jobs2"])]
         if runs["dask2"]:
