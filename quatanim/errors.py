@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, replace
+from typing import Any
 
 __all__ = [
-    "Location",
-    "QuatanimError",
     "InvalidDataError",
-    "UnsupportedFormatError",
-    "OutputError",
+    "Location",
     "OptionError",
+    "OutputError",
+    "QuatanimError",
+    "UnsupportedFormatError",
     "describe_track",
 ]
 
@@ -67,6 +68,19 @@ class Location:
         return ": ".join(parts)
 
 
+# The words a sentence-case message starts with ("Expected ..., got ..."). Only these are
+# lower-cased: a message may also start with a name from a file (a BVH keyword, a prim).
+_SENTENCE_STARTS = frozenset({
+    "Expected", "Give", "The", "There", "No", "Invalid", "Cannot", "Missing", "Got", "Both", "Only", "Error",
+})
+
+
+def lower_first(text: str) -> str:
+    """`text` with its first word lower-cased if it is an ordinary sentence start such as "Expected"."""
+    word = text.split(" ", 1)[0].rstrip(":,.")
+    return text[0].lower() + text[1:] if word in _SENTENCE_STARTS else text
+
+
 class QuatanimError(Exception):
     """Base class of every error quatanim raises on purpose."""
 
@@ -75,7 +89,7 @@ class QuatanimError(Exception):
         self.message = message
         self.location = location or Location()
 
-    def at(self, **where) -> "QuatanimError":
+    def at(self, **where: Any) -> QuatanimError:
         """Fill in location parts that are still unknown (inner details win)."""
         current = self.location
         updates = {k: v for k, v in where.items() if getattr(current, k) is None}
@@ -85,6 +99,24 @@ class QuatanimError(Exception):
     def __str__(self) -> str:
         prefix = str(self.location)
         return f"{prefix}: {self.message}" if prefix else self.message
+
+    def summary(self) -> str:
+        """One line for a terminal: the location, then the message starting lower-case."""
+        message = lower_first(" ".join(self.message.split()))
+        prefix = " ".join(str(self.location).split())
+        return f"{prefix}: {message}" if prefix else message
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Pickled with its location and attributes (an error crosses to and from worker
+        # processes), whatever the subclass's __init__ takes.
+        return _rebuild, (type(self), self.message, dict(self.__dict__))
+
+
+def _rebuild(cls: type[QuatanimError], message: str, state: dict[str, Any]) -> QuatanimError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
 
 
 class InvalidDataError(QuatanimError, ValueError):
@@ -100,7 +132,12 @@ class OutputError(QuatanimError, OSError):
 
 
 class OptionError(QuatanimError, ValueError):
-    """An option's value cannot work; `parameter` names it (the CLI maps it to its flag)."""
+    """An option (a function parameter such as ``step`` or ``method``) has a value that cannot work.
+
+    `parameter` names the library parameter (``"step"``, ``"fps"``, ``"start"``,
+    ``"end"``, ``"method"`` ...), never a command-line flag: the CLI maps it to
+    the flag the user gave. It is None when no single parameter is to blame.
+    """
 
     def __init__(self, message: str, parameter: str | None = None, location: Location | None = None):
         super().__init__(message, location)

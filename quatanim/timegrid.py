@@ -8,6 +8,8 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import OptionError
+
 __all__ = ["MAX_SAMPLES", "GridError", "check_range", "key_range", "make_grid", "resolve_step"]
 
 #: Refuse grids larger than this: a typo in --step should fail, not exhaust memory.
@@ -18,18 +20,18 @@ MAX_SAMPLES = 100_000_000
 _END_SLACK = 1e-9
 
 
-class GridError(ValueError):
-    """The grid parameters are inconsistent (a usage problem, not bad data)."""
+class GridError(OptionError):
+    """The grid parameters are inconsistent.
 
-    def __init__(self, message: str, option: str | None = None):
-        super().__init__(message)
-        self.option = option
+    `parameter` names the parameter at fault (``step``, ``fps``, ``start``,
+    ``end``), or is None when the times themselves are the problem.
+    """
 
 
 def _finite(value: float, option: str) -> float:
     value = float(value)
     if not math.isfinite(value):
-        raise GridError(f"Expected {option} to be finite, got {value}.", option)
+        raise GridError(f"Expected `{option}` to be finite, got {value}.", option)
     return value
 
 
@@ -40,16 +42,16 @@ def resolve_step(time_codes_per_second: float, step: float | None = None, fps: f
     of ``time_codes_per_second / fps``. With neither, one sample per time code.
     """
     if step is not None and fps is not None:
-        raise GridError("Give either a step or a frame rate, not both.", "--step")
+        raise GridError("Give either a step or a frame rate, not both.", "step")
     if step is not None:
-        step = _finite(step, "--step")
+        step = _finite(step, "step")
         if step <= 0:
-            raise GridError(f"Expected --step to be > 0, got {step:g}.", "--step")
+            raise GridError(f"Expected `step` to be > 0, got {step:g}.", "step")
         return step
     if fps is not None:
-        fps = _finite(fps, "--fps")
+        fps = _finite(fps, "fps")
         if fps <= 0:
-            raise GridError(f"Expected --fps to be > 0, got {fps:g}.", "--fps")
+            raise GridError(f"Expected `fps` to be > 0, got {fps:g}.", "fps")
         return time_codes_per_second / fps
     return 1.0
 
@@ -57,11 +59,11 @@ def resolve_step(time_codes_per_second: float, step: float | None = None, fps: f
 def check_range(start: float | None, end: float | None) -> None:
     """Refuse a non-finite start or end, or an end before the start."""
     if start is not None:
-        start = _finite(start, "--start")
+        start = _finite(start, "start")
     if end is not None:
-        end = _finite(end, "--end")
+        end = _finite(end, "end")
     if start is not None and end is not None and end < start:
-        raise GridError(f"Expected --end ({end:g}) to be at or after --start ({start:g}).", "--end")
+        raise GridError(f"Expected `end` ({end:g}) to be at or after `start` ({start:g}).", "end")
 
 
 def key_range(key_times: Iterable[NDArray[np.float64]]) -> tuple[float, float]:
@@ -105,14 +107,14 @@ def _grid_step(step: float | None, fps: float | None,
                time_codes_per_second: float | None) -> tuple[float, tuple[float, float] | None]:
     """The step in time codes, and ``(time_codes_per_second, fps)`` on the frame-rate path."""
     if fps is None:
-        step = _finite(1.0 if step is None else step, "--step")
+        step = _finite(1.0 if step is None else step, "step")
         if step <= 0:
-            raise GridError(f"Expected --step to be > 0, got {step:g}.", "--step")
+            raise GridError(f"Expected `step` to be > 0, got {step:g}.", "step")
         return step, None
     if step is not None:
-        raise GridError("Give either a step or a frame rate, not both.", "--step")
+        raise GridError("Give either a step or a frame rate, not both.", "step")
     if time_codes_per_second is None:
-        raise GridError("Expected time_codes_per_second with fps, got None.", "--fps")
+        raise GridError("Expected time_codes_per_second with fps, got None.", "fps")
     tcps = float(time_codes_per_second)
     return resolve_step(tcps, fps=fps), (tcps, float(fps))
 
@@ -169,7 +171,7 @@ def make_grid(
     GridError
         Inconsistent parameters, more than :data:`MAX_SAMPLES` samples, or a
         step below the float64 time resolution at the grid's magnitude (the
-        last with ``option`` None: it is a property of the times, not of a
+        last with ``parameter`` None: it is a property of the times, not of a
         parameter).
     """
     check_range(start, end)
@@ -183,8 +185,8 @@ def make_grid(
     if size > MAX_SAMPLES:
         raise GridError(
             f"The grid from {start:g} to {end:g} every {step:g} would have more than the limit of "
-            f"{MAX_SAMPLES:,} samples; use a larger step.",
-            "--step",
+            f"{MAX_SAMPLES:,} samples; use a coarser grid (a larger step or a lower fps).",
+            "step",
         )
     grid = _times(start, np.arange(size, dtype=np.float64), step, frame)
     if off_grid or keep_end or last > end:

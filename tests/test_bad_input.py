@@ -3,11 +3,14 @@ no traceback, no output written, and the input left byte for byte as it was."""
 
 import json
 import os
+import subprocess
+import sys
 
 import pytest
 from click.testing import CliRunner
 
 from quatanim.cli import main
+from quatanim.errors import QuatanimError
 
 GOOD_TRACK = {"name": "arm", "times": [0, 1], "rotations": [[1, 0, 0, 0], [0, 1, 0, 0]]}
 
@@ -49,7 +52,7 @@ JSON_CASES = [
     ("times-string", track(times=[0, "1"]), 'key 1, `times`: expected a number, got a string'),
     ("times-bool", track(times=[0, True]), "key 1, `times`: expected a number, got true"),
     ("times-null", track(times=[None, 1]), "key 0, `times`: expected a number, got null"),
-    ("times-decreasing", track(times=[1, 0]), "key 1, `times`: Expected `times` to be strictly increasing"),
+    ("times-decreasing", track(times=[1, 0]), "key 1, `times`: expected `times` to be strictly increasing"),
     ("times-duplicate", track(times=[1, 1]), "strictly increasing, got 1 after 1"),
     ("times-nested", track(times=[[0], [1]]), "key 0, `times`: expected a number, got an array"),
     ("rotation-short", track(rotations=[[1, 0, 0, 0], [0, 1, 0]]), "key 1, `rotations`: expected an array of 4 numbers, got 3 entries"),
@@ -58,7 +61,7 @@ JSON_CASES = [
     ("rotation-bool", track(rotations=[[1, 0, 0, 0], [False, 1, 0, 0]]), "key 1, `rotations`: expected a number, got false"),
     ("rotation-not-array", track(rotations=[[1, 0, 0, 0], 1]), "key 1, `rotations`: expected an array of 4 numbers, got a number"),
     ("rotation-count", track(rotations=[[1, 0, 0, 0]]), "one entry of `rotations` per key time (2), got 1"),
-    ("rotation-zero", track(rotations=[[1, 0, 0, 0], [0, 0, 0, 0]]), "key 1, `rotations`: Expected a nonzero quaternion, got norm 0"),
+    ("rotation-zero", track(rotations=[[1, 0, 0, 0], [0, 0, 0, 0]]), "key 1, `rotations`: expected a nonzero quaternion, got norm 0"),
     ("rotation-tiny-norm", track(rotations=[[1, 0, 0, 0], [1e-300, 0, 0, 0]]), "too small to normalize"),
     ("nan-literal", b'{"tracks": [{"name": "a", "times": [0, NaN], "translations": [[0,0,0],[0,0,0]]}]}', "invalid JSON"),
     ("infinity-literal", b'{"tracks": [{"name": "a", "times": [0, 1], "translations": [[0,0,0],[Infinity,0,0]]}]}', "invalid JSON"),
@@ -141,16 +144,23 @@ PATH_CASES = [
     ("unknown-output-suffix", "in.json", "out.fbx", "unknown file type (suffix '.fbx')"),
     ("no-output-suffix", "in.json", "out", "unknown file type (no suffix)"),
     ("unwritable-output", "in.json", "/proc/quatanim-out.json", "cannot write in /proc"),
+    ("output-trailing-slash", "in.json", "new.json/", "the output path ends in a slash, which names a folder"),
+    ("output-dir-trailing-slash", "in.json", "outdir.json/", "the output path ends in a slash"),
+    ("output-through-a-file", "in.json", "in.txt/out.json", "in.txt is a file, not a folder"),
+    ("output-directory-no-suffix", "in.json", "plain", "plain: is a directory; give a file name"),
+    ("empty-output-path", "in.json", "", "the output path is empty; give a file name"),
+    ("empty-input-path", "", "out.json", "the path is empty; give a file name"),
 ]
 
 
 @pytest.mark.parametrize("case, source, target, fragment", PATH_CASES, ids=[c[0] for c in PATH_CASES])
-def test_bad_paths(tmp_path, case, source, target, fragment):
-    os.chdir(tmp_path)
+def test_bad_paths(tmp_path, monkeypatch, case, source, target, fragment):
+    monkeypatch.chdir(tmp_path)
     (tmp_path / "in.json").write_bytes(GOOD)
     (tmp_path / "in.txt").write_bytes(GOOD)
     (tmp_path / "indir.json").mkdir()
     (tmp_path / "outdir.json").mkdir()
+    (tmp_path / "plain").mkdir()
     before = {p.name for p in tmp_path.iterdir()}
     result = run(["resample", source, "-o", target])
     reported = target if "output" in case and case != "unknown-input-suffix" else source
@@ -160,17 +170,22 @@ def test_bad_paths(tmp_path, case, source, target, fragment):
 
 
 FLAG_CASES = [
-    (["--fps", "0"], "Expected --fps to be > 0"),
-    (["--fps", "-24"], "Expected --fps to be > 0"),
-    (["--step", "-1"], "Expected --step to be > 0"),
-    (["--step", "nan"], "Expected --step to be finite"),
+    (["--fps", "0"], "invalid value for --fps: expected --fps to be > 0, got 0"),
+    (["--fps", "-24"], "invalid value for --fps: expected --fps to be > 0, got -24"),
+    (["--step", "-1"], "invalid value for --step: expected --step to be > 0, got -1"),
+    (["--step", "nan"], "invalid value for --step: expected --step to be finite, got nan"),
     (["--fps", "24", "--step", "1"], "--fps and --step are mutually exclusive"),
-    (["--start", "10", "--end", "0"], "Expected --end (0) to be at or after --start (10)"),
-    (["--step", "1e-12"], "more than the limit"),
-    (["--method", "bezier"], "Invalid value for '--method'"),
-    (["--extrapolate", "mirror"], "Invalid value for '--extrapolate'"),
-    (["--rotation-format", "euler:XXZ"], "Invalid value for '--rotation-format'"),
-    (["--fps", "fast"], "Invalid value for '--fps'"),
+    (["--start", "10", "--end", "0"], "invalid value for --end: expected --end (0) to be at or after --start (10)"),
+    (["--step", "1e-12"], "invalid value for --step: the grid from 0 to 1 every 1e-12 would have more than the limit"),
+    (["--fps", "1e15"], "invalid value for --fps: the grid from 0 to 1 every 2.4e-14 would have more than the limit"),
+    (["--method", "bezier"], "invalid value for '--method': 'bezier' is not one of"),
+    (["--extrapolate", "mirror"], "invalid value for '--extrapolate'"),
+    (["--rotation-format", "euler:XXZ"], "invalid value for '--rotation-format': expected --rotation-format to be "
+                                         "'quat' or 'euler:ORDER[:degrees|radians]'"),
+    (["--rotation-format", "euler:XYZ:grads"], "expected the unit in --rotation-format to be 'degrees' or 'radians'"),
+    (["--fps", "fast"], "invalid value for '--fps'"),
+    (["--animation", "walk"], "in.json: invalid value for --animation: JSON files hold one animation, so "
+                              "--animation ('walk') cannot select clips"),
 ]
 
 
@@ -180,16 +195,17 @@ def test_bad_flags_exit_2(tmp_path, flags, fragment):
     src.write_bytes(GOOD)
     result = run(["resample", src, "-o", tmp_path / "out.json", *flags])
     assert result.exit_code == 2, result.output
-    assert fragment in " ".join(result.stderr.split())
+    assert result.stderr.startswith("quatanim: error: ") and len(result.stderr.splitlines()) == 1, result.stderr
+    assert fragment in result.stderr
     assert "Traceback" not in result.output
     assert not (tmp_path / "out.json").exists()
 
 
 def test_missing_output_flag_is_a_usage_error(tmp_path):
     result = run(["resample", tmp_path / "in.json"])
-    assert result.exit_code == 2 and "Give exactly one of -o/--output and --output-dir." in result.stderr
+    assert result.exit_code == 2 and "give exactly one of -o/--output and --output-dir" in result.stderr
     result = run(["resample", tmp_path / "a.json", tmp_path / "b.json", "-o", tmp_path / "o.json"])
-    assert result.exit_code == 2 and "Several inputs need --output-dir, not -o." in result.stderr
+    assert result.exit_code == 2 and "several inputs need --output-dir, not -o" in result.stderr
 
 
 def test_extrapolate_error_names_the_track(tmp_path):
@@ -253,3 +269,279 @@ def test_bad_usd(tmp_path, case, name, make, fragment):
         assert_clean_failure(result, src, fragment)
     assert list(out_dir.iterdir()) == []
     assert src.read_bytes() == content
+
+
+# What JSON Schema cannot say: relations between values (order, counts, uniqueness, norms) and
+# things below the JSON data model (syntax, encoding, repeated keys, number range).
+BEYOND_THE_SCHEMA = {
+    "times-decreasing", "times-duplicate", "rotation-count", "rotation-zero", "rotation-tiny-norm",
+    "name-duplicate", "multiline-name", "duplicate-key-in-track", "duplicate-top-key", "huge-integer",
+    "overflowing-number", "overflowing-negative",
+}
+
+
+def _parsed(content):
+    try:
+        return json.loads(content.decode("utf-8"), parse_constant=lambda name: pytest.fail(f"{name} parsed"))
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+
+
+@pytest.mark.parametrize("case, content, fragment", JSON_CASES, ids=[c[0] for c in JSON_CASES])
+def test_schema_agrees_with_the_reader(case, content, fragment):
+    """The reader refuses every case; the shipped schema refuses each one it can express."""
+    import jsonschema
+
+    from quatanim.io import jsonio
+
+    validator = jsonschema.Draft202012Validator(json.loads(jsonio.schema()))
+    with pytest.raises(QuatanimError):
+        jsonio.loads(content, "in.json")
+    document = None if case in ("nan-literal", "infinity-literal") else _parsed(content)
+    if document is None:
+        return  # not JSON at all (syntax, encoding, NaN literals, depth): no schema applies
+    assert validator.is_valid(document) == (case in BEYOND_THE_SCHEMA), case
+
+
+# --- inputs that are not regular files, faults while writing, names a format cannot store --------------------
+
+SAMPLE = os.path.join(os.path.dirname(__file__), "..", "samples", "arm.json")
+
+
+def quatanim_process(*args, timeout=20, **kwargs):
+    """The CLI in a real process: a hang fails the test (a timeout) instead of hanging it."""
+    if "stdout" not in kwargs:
+        kwargs["capture_output"] = True
+    return subprocess.run([sys.executable, "-m", "quatanim", *map(str, args)], text=True, timeout=timeout, **kwargs)
+
+
+def assert_one_line(proc, start, fragment, status=1):
+    assert proc.returncode == status, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"quatanim: error: {start}"), proc.stderr
+    assert fragment in lines[0], lines[0]
+
+
+def test_fifo_input_is_refused_at_once(tmp_path):
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    proc = quatanim_process("resample", fifo, "-o", tmp_path / "out.json")
+    assert_one_line(proc, fifo, "is a named pipe (FIFO), not a regular file")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe.json"]
+
+
+def test_device_linked_as_json_is_refused_before_reading(tmp_path):
+    if not os.path.exists("/dev/zero"):
+        pytest.skip("no /dev/zero")
+    link = tmp_path / "zero.json"
+    link.symlink_to("/dev/zero")
+    proc = quatanim_process("resample", link, "-o", tmp_path / "out.json")
+    assert_one_line(proc, link, "is a character device, not a regular file")
+
+
+def test_socket_input_is_refused(tmp_path, monkeypatch):
+    import socket
+
+    monkeypatch.chdir(tmp_path)  # a socket path must be short
+    with socket.socket(socket.AF_UNIX) as server:
+        server.bind("sock.json")
+        result = run(["resample", "sock.json", "-o", "out.json"])
+    assert_clean_failure(result, "sock.json", "is a socket, not a regular file")
+
+
+def test_input_larger_than_memory_is_refused_before_reading(tmp_path, monkeypatch):
+    import quatanim.io
+
+    src = tmp_path / "in.json"
+    src.write_bytes(GOOD)
+    opened = []
+    monkeypatch.setattr(quatanim.io, "available_memory", lambda: 100)
+    from quatanim.io import jsonio
+
+    monkeypatch.setattr(jsonio, "read", lambda *a, **k: opened.append(a))
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert_clean_failure(result, src, "GiB of memory, more than the 0.0 GiB available")
+    assert opened == []
+
+
+def test_stdin_larger_than_memory_is_refused(tmp_path, monkeypatch):
+    import quatanim.io
+
+    monkeypatch.setattr(quatanim.io, "available_memory", lambda: 4 * 1024)
+    result = run(["resample", "-", "-o", tmp_path / "out.json"], input=b" " * (2 << 20) + GOOD)
+    assert_clean_failure(result, "<stdin>", "standard input holds more than")
+
+
+@pytest.mark.parametrize("fmt", ["json", "usda"])
+def test_stdout_on_a_full_device(fmt):
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full")
+    if fmt != "json":
+        pytest.importorskip("pxr")
+    with open("/dev/full", "w") as full:
+        proc = quatanim_process("resample", SAMPLE, "-o", "-", "--format", fmt, stdout=full, stderr=subprocess.PIPE)
+    assert_one_line(proc, "<stdout>", "cannot write: No space left on device")
+
+
+def _limit_file_size():
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+
+@pytest.mark.parametrize("suffix", [".json", ".usda", ".usdc", ".usdz"])
+def test_file_size_limit_while_writing(tmp_path, suffix):
+    if suffix != ".json":
+        pytest.importorskip("pxr")
+    out = tmp_path / f"out{suffix}"
+    out.write_bytes(b"precious")
+    proc = quatanim_process("resample", SAMPLE, "-o", out, "--fps", "500", preexec_fn=_limit_file_size)
+    assert_one_line(proc, out, "cannot write")
+    assert "File too large" in proc.stderr
+    assert out.read_bytes() == b"precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no temporary left behind
+
+
+SLOW_WRITE = """
+import sys, time
+from quatanim.io import jsonio
+
+write = jsonio.write
+
+def slow(animation, path, **options):
+    write(animation, path, **options)
+    print("writing", flush=True)  # the temporary file exists now
+    time.sleep(60)
+
+jsonio.write = slow
+from quatanim.cli import main
+main(["resample", sys.argv[1], "-o", sys.argv[2]], prog_name="quatanim")
+"""
+
+
+@pytest.mark.parametrize("signame, status", [("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)])
+def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status):
+    import signal
+
+    out = tmp_path / "out.json"
+    def default_disposition():  # as from a shell; an inherited SIG_IGN (nohup) is rightly left alone
+        signal.signal(getattr(signal, signame), signal.SIG_DFL)
+
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_WRITE, SAMPLE, str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_disposition)
+    try:
+        assert proc.stdout.readline() == "writing\n"
+        assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]  # the temporary exists
+        proc.send_signal(getattr(signal, signame))
+        _, stderr = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == status, stderr
+    assert len(stderr.splitlines()) == 1 and "Traceback" not in stderr, stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_nul_in_a_track_name_is_refused_for_usd_and_kept_by_json(tmp_path):
+    pytest.importorskip("pxr")
+    src = tmp_path / "in.json"
+    src.write_bytes(track(name="arm\u0000left"))
+    result = run(["resample", src, "-o", tmp_path / "out.usda"])
+    assert_clean_failure(result, tmp_path / "out.usda",
+                         'track "arm\\u0000left": USD cannot store the character U+0000 in a track name')
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.json"]
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert result.exit_code == 0
+    assert json.loads((tmp_path / "out.json").read_text())["tracks"][0]["name"] == "arm\u0000left"
+
+
+@pytest.mark.parametrize("times, fragment", [
+    ([-1e308, 1e308], "expected `times` to span a finite range"),
+    ([0, 1e308], "would have more than the limit of 100,000,000 samples"),
+])
+def test_a_file_whose_span_cannot_be_gridded_is_a_data_error(tmp_path, times, fragment):
+    src = tmp_path / "in.json"
+    src.write_bytes(track(times=times))
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert result.exit_code == 1, result.stderr
+    assert result.stderr.startswith(f"quatanim: error: {src}: ") and fragment in result.stderr
+    assert "invalid value for" not in result.stderr  # no flag was given, so none is blamed
+
+
+def test_nan_start_time_code_is_a_data_error_naming_start_and_end(tmp_path):
+    pytest.importorskip("pxr")
+    src = tmp_path / "in.usda"
+    src.write_text('#usda 1.0\n(\n    startTimeCode = nan\n    endTimeCode = 10\n)\ndef Xform "A" {\n'
+                   '    double3 xformOp:translate.timeSamples = { 0: (0, 0, 0), 1: (1, 0, 0) }\n'
+                   '    uniform token[] xformOpOrder = ["xformOp:translate"]\n}\n')
+    result = run(["resample", src, "-o", tmp_path / "out.json"])
+    assert_clean_failure(result, src, "the file's own time range and rate give no usable grid "
+                                      "(expected start to be finite, got nan); give --start and --end")
+    assert run(["resample", src, "-o", tmp_path / "out.json", "--start", "0", "--end", "1"]).exit_code == 0
+
+
+@pytest.mark.parametrize("suffix", [".json", ".usda"])
+def test_a_lone_surrogate_in_a_track_name_is_refused_by_every_writer(tmp_path, suffix):
+    import quatanim
+    from quatanim.errors import OutputError
+
+    if suffix != ".json":
+        pytest.importorskip("pxr")
+    anim = quatanim.Animation([quatanim.Track("arm\ud800", [0, 1], [[1, 0, 0, 0], [0, 1, 0, 0]])])
+    with pytest.raises(OutputError, match=r"holds U\+D800, a lone surrogate that is not valid Unicode text"):
+        quatanim.save(anim, tmp_path / f"out{suffix}")
+    with pytest.raises(OutputError, match="lone surrogate"):
+        quatanim.save(anim, "-", format=suffix[1:])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_output_that_is_a_device_or_a_fifo_is_never_replaced(tmp_path):
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    proc = quatanim_process("resample", SAMPLE, "-o", fifo)
+    assert_one_line(proc, fifo, "is a named pipe (FIFO), not a regular file; give a file name")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe.json"]
+    if os.path.exists("/dev/null"):
+        proc = quatanim_process("resample", SAMPLE, "-o", "/dev/null", "--format", "json")
+        assert_one_line(proc, "/dev/null", "is a character device, not a regular file")
+        assert not os.path.isfile("/dev/null")
+
+
+def test_output_through_a_symbolic_link_replaces_its_target_and_keeps_the_link(tmp_path):
+    target = tmp_path / "real.json"
+    target.write_text("{}")
+    link = tmp_path / "link.json"
+    link.symlink_to("real.json")
+    result = run(["resample", SAMPLE, "-o", link])
+    assert result.exit_code == 0, result.stderr
+    assert link.is_symlink() and os.readlink(link) == "real.json"
+    assert json.loads(target.read_text())["format"] == "quatanim"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "real.json"]
+
+
+def test_path_too_long_is_one_line(tmp_path):
+    out = tmp_path / ("a" * 300 + ".json")
+    result = run(["resample", SAMPLE, "-o", out])
+    assert result.exit_code == 1
+    assert result.stderr == f"quatanim: error: {out}: cannot write: File name too long\n"
+
+
+def test_closed_stdout_is_one_line():
+    proc = quatanim_process("resample", SAMPLE, "-o", "-", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: os.close(1))
+    assert_one_line(proc, "<stdout>", "standard output is closed")
+
+
+def _limit_address_space():
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (3 << 29, 3 << 29))  # 1.5 GiB, as `ulimit -v` would
+
+
+def test_a_file_too_large_for_ulimit_v_is_refused_before_reading(tmp_path):
+    big = tmp_path / "big.json"
+    with open(big, "wb") as handle:
+        handle.truncate(1 << 30)  # sparse: 1 GiB that costs no disk
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    proc = quatanim_process("resample", big, "-o", tmp_path / "out.json", preexec_fn=_limit_address_space, env=env)
+    assert_one_line(proc, big, "the file is 1.0 GiB, and reading it would need about 4.0 GiB of memory, more than")

@@ -16,10 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-try:  # the shared helpers move from conftest.py to helpers.py on the core branch
-    from helpers import rotation_angle_between, xyzw_to_wxyz
-except ImportError:
-    from conftest import rotation_angle_between, xyzw_to_wxyz
+from helpers import rotation_angle_between, xyzw_to_wxyz
 from gltf_builder import Builder
 
 from quatanim import io as qio
@@ -1026,7 +1023,7 @@ def _cli(*args: str):
 def wired() -> None:
     from quatanim import pipeline
 
-    if not hasattr(pipeline, "_resample_gltf_clips"):
+    if not hasattr(pipeline, "_resample_clips"):
         pytest.skip("the pipeline's glTF wiring (changes/h15-pipeline.patch) is not merged yet")
 
 

@@ -12,12 +12,11 @@ import pytest
 from click.testing import CliRunner
 
 from quatanim import quat
-from quatanim.model import Track
 from quatanim.cli import main
 from quatanim.inspection import report
 from quatanim.model import Animation, Track
 
-from conftest import SAMPLES, shared_asset
+from helpers import SAMPLES, shared_asset
 
 
 def run(*args, **kwargs):
