@@ -256,8 +256,9 @@ class _Pool:
 
     def _start(self) -> tuple[Any, Any]:
         parent_end, child_end = self._context.Pipe()
-        process = self._context.Process(target=_worker_main, args=(child_end, self._job, self._settings),
-                                        daemon=True)
+        # Not daemonic: a worker may need children of its own (USD reads run in a child process). A worker
+        # whose parent dies sees its pipe close and ends.
+        process = self._context.Process(target=_worker_main, args=(child_end, self._job, self._settings))
         # Started with SIGINT ignored, so that a Ctrl-C during a worker's start-up cannot print a traceback
         # (Python keeps an inherited SIG_IGN for SIGINT).
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None

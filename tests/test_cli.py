@@ -241,7 +241,8 @@ def test_every_writable_format_has_a_writer_taking_its_options():
         assert callable(module.read) == fmt.readable
         if fmt.writable:
             params = list(pyinspect.signature(module.write).parameters.values())[2:]  # after (animation, path)
-            taken = {p.name for p in params if p.kind is not p.VAR_KEYWORD}
+            # Keyword-only parameters are Python-only switches (such as USD's `isolate`), not writer options.
+            taken = {p.name for p in params if p.kind not in (p.VAR_KEYWORD, p.KEYWORD_ONLY)}
             assert taken == set(fmt.writer_options), fmt.name
         if len(fmt.binary) < len(fmt.suffixes):  # some suffix is text: it must go to stdout
             assert callable(module.dumps)

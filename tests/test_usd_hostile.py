@@ -17,7 +17,7 @@ pxr = pytest.importorskip("pxr")
 from pxr import Sdf, Tf, Usd  # noqa: E402
 
 import quatanim  # noqa: E402
-from quatanim.errors import InvalidDataError, UnsupportedFormatError  # noqa: E402
+from quatanim.errors import InvalidDataError, OutputError  # noqa: E402
 
 TIMEOUT = 60
 
@@ -89,11 +89,12 @@ def test_crash_in_usd_in_a_batch_names_the_file_and_the_rest_go_on(tmp_path, job
 
 def test_deep_static_nesting_is_read(tmp_path):
     # With the reader's large stack, USD opens 10^5 levels; asking each prim for its path string would then
-    # cost O(depth^2) time. Nothing is animated, so the grid has no keys to span.
+    # cost O(depth^2) time. Nothing is animated, so the file is written through unchanged (issue 13).
     deep = nested_xforms(tmp_path / "deep.usda")
     proc = cli("resample", deep, "-o", tmp_path / "out.json")
-    assert proc.returncode == 1 and len(proc.stderr.splitlines()) == 1
-    assert proc.stderr.startswith(f"quatanim: error: {deep}: ") and "no keys" in proc.stderr
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == f"quatanim: {deep}: no animation; written unchanged\n"
+    assert json.loads((tmp_path / "out.json").read_text())["tracks"] == []
 
 
 def test_crash_in_usd_while_writing_is_one_line_and_leaves_nothing(tmp_path):
@@ -273,8 +274,8 @@ def test_track_name_with_nul_is_refused_at_write_time(tmp_path, suffix):
     ]}))
     out = tmp_path / f"o.{suffix}"
     proc = cli("resample", src, "-o", out)
-    assert_refused(proc, f'{out}: track "arm\\u0000L": USD strings cannot hold a NUL character (USD would cut '
-                         "the track name there); rename the track", [out])
+    assert_refused(proc, f'{out}: track "arm\\u0000L": USD cannot store the character U+0000 in a track name; '
+                         "rename the track", [out])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.json"]
 
 
@@ -288,7 +289,7 @@ def test_names_usd_can_store_round_trip(tmp_path):
 
 def test_nul_name_refused_from_python_too(tmp_path):
     anim = quatanim.Animation([quatanim.Track("a\0b", [0, 1], translations=[[0, 0, 0], [1, 1, 1]])])
-    with pytest.raises(UnsupportedFormatError, match="NUL"):
+    with pytest.raises(OutputError, match="USD cannot store the character U\\+0000 in a track name"):
         quatanim.save(anim, tmp_path / "o.usda")
     assert list(tmp_path.iterdir()) == []
 
@@ -296,9 +297,9 @@ def test_nul_name_refused_from_python_too(tmp_path):
 def test_non_finite_samples_never_reach_a_usd_file(tmp_path):
     track = quatanim.Track("t", [0, 1], translations=[[0, 0, 0], [1, 1, 1]])
     bad = track._trusted(np.array([0.0, 1.0]), None, np.array([[0, 0, 0], [np.nan, 1, 1]]))  # as a kernel might
-    with pytest.raises(InvalidDataError, match="`translations` is not finite") as info:
+    with pytest.raises(OutputError, match="non-finite translations; nothing was written") as info:
         quatanim.save(quatanim.Animation([bad]), tmp_path / "o.usda")
-    assert info.value.location.key == 1 and list(tmp_path.iterdir()) == []
+    assert info.value.location.track == "t" and list(tmp_path.iterdir()) == []
 
 
 # --- provenance is picklable -------------------------------------------------------------------

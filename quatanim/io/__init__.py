@@ -61,7 +61,7 @@ __all__ = [
 STDIO = "-"
 
 #: The module of the USD adapter, in one place so that moving it is a one-line change.
-USD_MODULE = "quatanim.io.usdio"
+USD_MODULE = "quatanim.io.usd"
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ FORMATS: tuple[Format, ...] = (
            title="JSON", bytes_in_memory_per_byte=4.0),
     # USD truncates names at NUL (a C string), so it could not read back its own output.
     Format("usd", (".usd", ".usda", ".usdc", ".usdz"), USD_MODULE, binary=(".usdc", ".usdz"),
-           writer_options=("override",), title="USD", forbidden_in_names="\0",
+           writer_options=("override", "frames_per_second"), title="USD", forbidden_in_names="\0",
            library_errors=("pxr",)),
     Format("gltf", (".gltf", ".glb"), "quatanim.io.gltf", binary=(".glb",), writer_options=("interpolation",),
            multi_clip=True, title="glTF"),

@@ -84,7 +84,7 @@ def read(path: str, isolate: bool = True) -> Animation:
     return read_stage(path)
 
 
-def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None,
+def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None, *,
           isolate: bool = True) -> None:
     """Write `animation` as USD at `path`; its suffix picks usda, usdc or usdz (see :mod:`.writing`).
 
@@ -111,7 +111,7 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
         writing.write(*args)
 
 
-def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None,
+def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None, *,
           isolate: bool = True) -> bytes:
     """The stage as usda text (for ``-o -`` with ``--format usda``), in a child process like :func:`write`."""
     from .isolation import isolation_enabled, run_isolated
