@@ -7,8 +7,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Iterator
 
-from . import io
+from . import budget, io
 from .errors import Location, OutputError, QuatanimError
+from .resampled import ResampledAnimation
 from .timegrid import GridError
 
 __all__ = ["Settings", "batch_outputs", "resample_file", "resample_many"]
@@ -40,7 +41,7 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     GridError
         Grid options that cannot work (raised before any file is written).
     """
-    io.check_output(output_path, (input_path,), settings.output_format)
+    writer = io.check_output(output_path, (input_path,), settings.output_format)
     animation = io.load(input_path)
     if settings.tracks:
         animation = animation.select(settings.tracks)
@@ -52,12 +53,20 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
         if exc.option is None:  # the file has no usable range: the file's problem
             raise QuatanimError(str(exc), Location(path=input_path)) from None
         raise
+    streaming = getattr(writer, "STREAMS", False)
+    budget.check(animation.tracks, grid.shape[0], input_path, streaming, output_path)
     try:
-        result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
-                                    translation=settings.translation)
+        if streaming:  # the writer evaluates the samples block by block as it writes them
+            result = ResampledAnimation(animation, grid, settings.method, settings.extrapolate, settings.translation)
+        else:
+            result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
+                                        translation=settings.translation)
     except QuatanimError as exc:
         raise exc.at(path=input_path)
-    io.save(result, output_path, settings.output_format, **settings.writer_options)
+    try:
+        io.save(result, output_path, settings.output_format, **settings.writer_options)
+    except QuatanimError as exc:  # a streamed sample refused while writing names the input
+        raise exc.at(path=input_path)
 
 
 def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:

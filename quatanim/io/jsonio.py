@@ -20,15 +20,16 @@ import re
 from collections import Counter
 from importlib import resources
 from itertools import chain
-from typing import Any, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 import orjson
 
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
+from ..resampled import BLOCK, ResampledAnimation, ResampledTrack, nonfinite_error
 
-__all__ = ["FORMAT", "SUFFIXES", "VERSION", "dumps", "loads", "read", "schema", "write"]
+__all__ = ["FORMAT", "STREAMS", "SUFFIXES", "VERSION", "dumps", "loads", "read", "schema", "write"]
 
 FORMAT = "quatanim"
 VERSION = 1
@@ -41,6 +42,10 @@ _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
+_WRITE_SIZE = 1 << 20
+
+#: The writer takes a :class:`~quatanim.resampled.ResampledAnimation` and streams it.
+STREAMS = True
 
 
 def schema() -> str:
@@ -328,30 +333,77 @@ def _array(values: np.ndarray) -> bytes:
     return orjson.dumps(np.ascontiguousarray(values, dtype=np.float64), option=_NUMPY)
 
 
-def _track_fields(track: Track, order: str, rotation_format: str | None) -> list[tuple[str, bytes]]:
-    fields = [("name", orjson.dumps(track.name)), ("times", _array(track.times))]
-    if track.rotations is not None:
-        if rotation_format is not None:
-            from .. import euler
+def _checked(values: np.ndarray, offset: int, track: str, field: str) -> np.ndarray:
+    # orjson writes NaN and infinity as null: refuse them instead of writing a file that cannot be read.
+    error = nonfinite_error(values, offset, track, field)
+    if error is not None:
+        raise error
+    return values
 
-            seq, degrees = euler.parse_rotation_format(rotation_format)
-            angles = euler.unwrap(euler.to_euler(track.rotations, seq, degrees=degrees, warn=False), seq, degrees=degrees)
-            body = b'{"order": %s, "degrees": %s, "angles": %s}' % (
-                orjson.dumps(seq), b"true" if degrees else b"false", _array(angles))
-            fields.append(("euler", body))
+
+def _streamed(blocks: Iterable[np.ndarray], track: str, field: str,
+              convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterator[bytes]:
+    """One JSON array from consecutive blocks of rows, byte-identical to `_array` of their concatenation."""
+    yield b"["
+    offset = 0
+    for values in blocks:
+        if not values.shape[0]:
+            continue
+        _checked(values, offset, track, field)
+        body = _array(values if convert is None else convert(values))
+        yield (b"," if offset else b"") + body[1:-1]
+        offset += values.shape[0]
+    yield b"]"
+
+
+def _euler_body(rotations: np.ndarray, rotation_format: str) -> bytes:
+    from .. import euler
+
+    seq, degrees = euler.parse_rotation_format(rotation_format)
+    angles = euler.unwrap(euler.to_euler(rotations, seq, degrees=degrees, warn=False), seq, degrees=degrees)
+    return b'{"order": %s, "degrees": %s, "angles": %s}' % (
+        orjson.dumps(seq), b"true" if degrees else b"false", _array(angles))
+
+
+def _reorder(order: str) -> Callable[[np.ndarray], np.ndarray] | None:
+    return (lambda rotations: rotations[:, _XYZW_FROM_WXYZ]) if order == "xyzw" else None
+
+
+def _track_fields(track: Track | ResampledTrack, order: str,
+                  rotation_format: str | None) -> list[tuple[str, Iterable[bytes]]]:
+    """The fields of one track, each as pieces of bytes produced when iterated.
+
+    A :class:`ResampledTrack` is evaluated block by block as its fields are
+    written, so no field is ever held whole, in arrays or in text.
+    """
+    lazy = isinstance(track, ResampledTrack)
+
+    def field(name: str, convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterable[bytes]:
+        if isinstance(track, ResampledTrack):
+            return _streamed(track.blocks(name), track.name, name, convert)
+        # Serialized in blocks too, so that no field's text is ever one huge bytes object.
+        values = getattr(track, name)
+        return _streamed((values[low:low + BLOCK] for low in range(0, values.shape[0], BLOCK)),
+                         track.name, name, convert)
+
+    fields: list[tuple[str, Iterable[bytes]]] = [("name", [orjson.dumps(track.name)]), ("times", field("times"))]
+    if (track.rotations if lazy else track.rotations is not None):
+        if rotation_format is not None:
+            # Unwrapping is sequential over the whole curve: this one field is built in memory.
+            rotations = (np.concatenate(list(track.blocks("rotations"))) if isinstance(track, ResampledTrack)
+                         else track.rotations)
+            fields.append(("euler", [_euler_body(_checked(rotations, 0, track.name, "rotations"), rotation_format)]))
         else:
-            rotations = track.rotations[:, _XYZW_FROM_WXYZ] if order == "xyzw" else track.rotations
-            fields.append(("rotations", _array(rotations)))
-    if track.translations is not None:
-        fields.append(("translations", _array(track.translations)))
-    if track.scales is not None:
-        fields.append(("scales", _array(track.scales)))
+            fields.append(("rotations", field("rotations", _reorder(order))))
+    for name in Track.VECTOR_CHANNELS:
+        if (getattr(track, name) if lazy else getattr(track, name) is not None):
+            fields.append((name, field(name)))
     if track.metadata:
-        fields.append(("metadata", orjson.dumps(track.metadata)))
+        fields.append(("metadata", [orjson.dumps(track.metadata)]))
     return fields
 
 
-def _chunks(animation: Animation, rotation_format: str | None) -> Iterator[bytes]:
+def _chunks(animation: Animation | ResampledAnimation, rotation_format: str | None) -> Iterator[bytes]:
     order = animation.source.get("quaternion_order", "wxyz")
     head = [
         ("format", orjson.dumps(FORMAT)),
@@ -371,15 +423,15 @@ def _chunks(animation: Animation, rotation_format: str | None) -> Iterator[bytes
     for index, track in enumerate(animation.tracks):
         yield b"    {\n"
         fields = _track_fields(track, order, rotation_format)
-        for number, (key, value) in enumerate(fields):
+        for number, (key, pieces) in enumerate(fields):
             yield b'      "%s": ' % key.encode()
-            yield value
+            yield from pieces
             yield b",\n" if number < len(fields) - 1 else b"\n"
         yield b"    },\n" if index < len(animation.tracks) - 1 else b"    }\n"
     yield b"  ]\n}\n"
 
 
-def dumps(animation: Animation, rotation_format: str | None = None) -> bytes:
+def dumps(animation: Animation | ResampledAnimation, rotation_format: str | None = None) -> bytes:
     """Serialize to a quatanim JSON document (bytes, UTF-8, ending in a newline).
 
     The layout is one field per line and one array per line: readable in a
@@ -392,9 +444,21 @@ def dumps(animation: Animation, rotation_format: str | None = None) -> bytes:
     return b"".join(_chunks(animation, rotation_format))
 
 
-def write(animation: Animation, path: str, rotation_format: str | None = None) -> None:
-    """Write a quatanim JSON file at `path`."""
-    with open(path, "wb") as handle:
-        # Piece by piece: a large curve is never held twice in memory.
+def write(animation: Animation | ResampledAnimation, path: str, rotation_format: str | None = None) -> None:
+    """Write a quatanim JSON file at `path`.
+
+    `animation` may be a :class:`~quatanim.resampled.ResampledAnimation`: it is
+    then evaluated and written block by block, so memory does not grow with the
+    number of samples. The bytes are the same either way.
+    """
+    with open(path, "wb", buffering=0) as handle:
+        # Piece by piece, gathered into writes of about a megabyte: no field is held whole.
+        pending: list[bytes] = []
+        size = 0
         for chunk in _chunks(animation, rotation_format):
-            handle.write(chunk)
+            pending.append(chunk)
+            size += len(chunk)
+            if size >= _WRITE_SIZE:
+                handle.write(b"".join(pending))
+                pending, size = [], 0
+        handle.write(b"".join(pending))
