@@ -57,6 +57,7 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     budget.check(animation.tracks, grid.shape[0], input_path, streaming, output_path)
     try:
         if streaming:  # the writer evaluates the samples block by block as it writes them
+            grid.flags.writeable = False  # our own grid, valid by construction: shared, not copied
             result = ResampledAnimation(animation, grid, settings.method, settings.extrapolate, settings.translation)
         else:
             result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,

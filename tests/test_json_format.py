@@ -3,6 +3,7 @@
 import json
 
 import jsonschema
+import orjson
 import numpy as np
 import pytest
 
@@ -86,3 +87,156 @@ def test_schema_words_inside_strings_and_metadata_are_not_duplicates():
            "tracks": [{"name": "times", "times": [0], "translations": [[0, 0, 0]], "metadata": {"rotations": []}}]}
     anim = jsonio.loads(json.dumps(doc).encode())
     assert anim["times"].metadata == {"rotations": []}
+
+
+# --- large arrays parsed from the bytes (quatanim.io.jsonarrays) -------------------------------
+
+BIG = 20_000  # keys: every key array is well above jsonarrays.MIN_BYTES
+
+
+def big_doc(rng, n=BIG, **track_fields):
+    times = np.cumsum(rng.uniform(0.001, 1, n))
+    q = rng.normal(size=(n, 4))
+    track = {"name": "big", "times": times.tolist(), "rotations": q.tolist(),
+             "translations": (rng.normal(size=(n, 3)) * 1e7).tolist(), **track_fields}
+    return {"metadata": {"shot": "sq010"}, "tracks": [track]}
+
+
+def reference_arrays(doc):
+    """The document's arrays as Python's own float parsing gives them (an independent, correctly rounded parser)."""
+    track = doc["tracks"][0]
+    return {k: np.array(json.loads(json.dumps(track[k])), dtype=np.float64) for k in ("times", "rotations", "translations")}
+
+
+@pytest.mark.parametrize("indent", [None, 2], ids=["compact", "pretty"])
+def test_large_arrays_are_parsed_exactly(rng, indent):
+    doc = big_doc(rng)
+    data = json.dumps(doc, indent=indent).encode()
+    split = jsonio.jsonarrays.split(data)
+    assert split is not None and [c.field for c in split[1]] == ["times", "rotations", "translations"]
+    ref = reference_arrays(doc)
+    for cut in split[1]:
+        np.testing.assert_array_equal(cut.values, ref[cut.field])  # bit for bit
+    anim = jsonio.loads(data)
+    np.testing.assert_array_equal(anim["big"].times, ref["times"])
+    np.testing.assert_array_equal(anim["big"].translations, ref["translations"])
+    assert anim.metadata == {"shot": "sq010"}
+
+
+def test_large_arrays_with_integers_euler_and_xyzw(rng):
+    n = BIG
+    times = list(range(n))  # integers only
+    angles = rng.uniform(-3, 3, size=(n, 3))
+    doc = {"quaternion_order": "xyzw", "tracks": [
+        {"name": "e", "times": times, "euler": {"order": "XYZ", "angles": angles.tolist()}},
+        {"name": "q", "times": times, "rotations": [[0, 0, 0, 1]] * n, "scales": [[1, 2, 3]] * n}]}
+    anim = jsonio.loads(json.dumps(doc).encode())
+    from scipy.spatial.transform import Rotation
+
+    expected = Rotation.from_euler("XYZ", angles).as_quat()[:, [3, 0, 1, 2]]
+    dots = np.abs(np.sum(anim["e"].rotations * expected, axis=1))
+    np.testing.assert_allclose(dots, 1, atol=1e-12)
+    np.testing.assert_array_equal(anim["q"].rotations, np.tile([1.0, 0, 0, 0], (n, 1)))
+    np.testing.assert_array_equal(anim["q"].scales, np.tile([1.0, 2, 3], (n, 1)))
+    np.testing.assert_array_equal(anim["q"].times, np.arange(n, dtype=float))
+
+
+def _big_with(rng, field, key, value_text):
+    """A large document whose `field` has `value_text` spliced in as entry `key`."""
+    doc = big_doc(rng)
+    marker = 1234567.25
+    rows = doc["tracks"][0][field]
+    rows[key] = marker if field == "times" else [marker] * len(rows[key])
+    text = json.dumps(doc)
+    old = json.dumps(rows[key])
+    assert text.count(old) == 1
+    return text.replace(old, value_text).encode()
+
+
+@pytest.mark.parametrize("field, key, text, fragment", [
+    ("times", 15_000, "true", "key 15000, `times`: expected a number, got true"),
+    ("rotations", 12_345, "[1, 0, false, 0]", "key 12345, `rotations`: expected a number, got false"),
+    ("rotations", 19_000, "[1, 0, 0]", "key 19000, `rotations`: expected an array of 4 numbers, got 3 entries"),
+    ("translations", 7, "[0, 0, 0, 0]", "key 7, `translations`: expected an array of 3 numbers, got 4 entries"),
+    ("translations", 9_999, '[0, "0", 0]', "key 9999, `translations`: expected a number, got a string"),
+    ("translations", 100, "[0, {}, 0]", "key 100, `translations`: expected a number, got an object"),
+    ("translations", 101, "[0, null, 0]", "key 101, `translations`: expected a number, got null"),
+    ("times", 30, "NaN", "invalid JSON"),
+    ("times", 31, "Infinity", "invalid JSON"),
+    ("times", 32, "1e400", "invalid JSON: number is infinity"),
+    ("times", 33, "01", "invalid JSON"),
+    ("times", 34, "1.", "invalid JSON"),
+    ("times", 35, ".5", "invalid JSON"),
+    ("times", 36, "+1", "invalid JSON"),
+    ("times", 37, "1 2", "invalid JSON"),
+    ("rotations", 38, "[1, 0, 0, 0]]", "invalid JSON"),
+    ("rotations", 39, "[1, 0, 0, 0] 5", "invalid JSON"),
+    ("rotations", 40, "[1, 0,, 0, 0]", "invalid JSON"),
+])
+def test_large_arrays_are_refused_like_small_ones(rng, field, key, text, fragment):
+    data = _big_with(rng, field, key, text)
+    with pytest.raises(quatanim.QuatanimError) as info:
+        jsonio.loads(data, "big.json")
+    message = str(info.value)
+    assert fragment in message, message
+    if "invalid JSON" in fragment:  # the position of the offending text, as orjson reports it
+        with pytest.raises(orjson.JSONDecodeError) as reference:
+            orjson.loads(data)
+        assert message.startswith(f"big.json:{reference.value.lineno}:{reference.value.colno}: "), message
+
+
+def test_a_large_array_outside_a_track_field_stays_a_list(rng):
+    doc = big_doc(rng)
+    doc["metadata"] = {"times": doc["tracks"][0]["times"], 'a"times': doc["tracks"][0]["times"]}
+    anim = jsonio.loads(json.dumps(doc).encode())
+    assert anim.metadata["times"] == doc["tracks"][0]["times"]
+    assert isinstance(anim.metadata['a"times'], list)
+
+
+def test_marker_lookalikes_in_the_document_are_user_data(rng):
+    doc = big_doc(rng)
+    doc["metadata"] = {"note": "\0quatanim:0"}
+    data = json.dumps(doc).encode()
+    assert jsonio.jsonarrays.split(data) is None  # a NUL in a string disables the cut
+    assert jsonio.loads(data).metadata == {"note": "\0quatanim:0"}
+
+
+# --- repeated keys anywhere in the document ---------------------------------------------------
+
+def _position(data: bytes, needle: bytes, occurrence: int = 2) -> str:
+    """line:column of the `occurrence`-th `needle`, counted independently of the reader."""
+    index = -1
+    for _ in range(occurrence):
+        index = data.index(needle, index + 1)
+    before = data[:index].decode()
+    return f"{before.count(chr(10)) + 1}:{len(before) - (before.rfind(chr(10)) + 1) + 1}"
+
+
+@pytest.mark.parametrize("data, needle", [
+    (b'{"metadata": {"shot": "A", "shot": "B"}, "tracks": []}', b'"shot"'),
+    (b'{"tracks": [], "metadata": {"deep": [1, {"x": {"k": 1,\n  "k": 2}}]}}', b'"k"'),
+    (b'{"tracks": [{"name": "a", "times": [0], "translations": [[0,0,0]],\n "metadata": {"\\u00e9": 1, "\xc3\xa9": 2}}]}',
+     b'"\xc3\xa9"'),
+], ids=["metadata", "nested-in-a-list", "escaped-spelling"])
+def test_a_repeated_key_anywhere_is_refused_with_its_position(data, needle):
+    with pytest.raises(quatanim.InvalidDataError, match="appears twice in one object") as info:
+        jsonio.loads(data, "in.json")
+    occurrence = 1 if needle == b'"\xc3\xa9"' else 2
+    assert str(info.value).startswith(f"in.json:{_position(data, needle, occurrence)}: "), str(info.value)
+
+
+def test_a_repeated_key_after_large_arrays_is_located_in_the_file(rng):
+    doc = big_doc(rng)
+    text = json.dumps(doc).replace('"name": "big"', '"name": "big", "metadata": {"a": 1, "a": 2}', 1)
+    data = text.encode()
+    assert jsonio.jsonarrays.split(data) is not None
+    with pytest.raises(quatanim.InvalidDataError) as info:
+        jsonio.loads(data, "in.json")
+    where = _position(data, b'"a"')
+    assert str(info.value).startswith(f"in.json:{where}: "), str(info.value)
+
+
+def test_colons_inside_strings_are_not_repeated_keys():
+    doc = {"metadata": {"url": "http://x:80/a", "tc": "01:00:00:00", "k:": {"a:b": ":"}},
+           "tracks": [{"name": "a:b", "times": [0], "translations": [[0, 0, 0]]}]}
+    assert jsonio.loads(json.dumps(doc).encode()).metadata == doc["metadata"]

@@ -17,7 +17,6 @@ depth, and serializes float64 arrays with shortest round-trip digits.
 from __future__ import annotations
 
 import re
-from collections import Counter
 from importlib import resources
 from itertools import chain
 from typing import Any, Callable, Iterable, Iterator
@@ -25,6 +24,7 @@ from typing import Any, Callable, Iterable, Iterator
 import numpy as np
 import orjson
 
+from . import jsonarrays
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
 from ..resampled import BLOCK, ResampledAnimation, ResampledTrack, nonfinite_error
@@ -97,6 +97,8 @@ class _Reader:
 
     def number_array(self, value: Any, width: int | None, field: str, track: str) -> np.ndarray:
         """`value` as float64 of shape (N,) or (N, width), or the first offending entry."""
+        if isinstance(value, np.ndarray):  # parsed from the bytes already, rows checked (see jsonarrays)
+            return value
         if not isinstance(value, list):
             raise InvalidDataError(f"expected an array, got {_kind(value)}", self.location(track=track, field=field))
         if not value:
@@ -243,71 +245,167 @@ class _Reader:
 
 def loads(data: bytes, path: str = "<string>") -> Animation:
     """Parse a quatanim JSON document from bytes."""
+    return _load([data], path)
+
+
+def _load(holder: list[bytes], path: str) -> Animation:
+    """:func:`loads` of ``holder[0]``, which is dropped once parsed so that its memory is freed."""
+    data = holder.pop()
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]  # Editors on Windows add a UTF-8 byte order mark.
-    may_have_bools = _may_have_bools(data)
-    try:
-        doc = orjson.loads(data)
-    except orjson.JSONDecodeError as exc:
-        raise _syntax_error(exc, data, path) from None
-    _refuse_duplicate_keys(data, doc, path)
-    del data  # the parsed document is all we need; free the raw bytes early
+    doc, rest, cuts = _parse(data, path)
+    may_have_bools = _may_have_bools(rest)  # the cut arrays hold numbers only
+    _refuse_repeated_keys(rest, doc, data, cuts, path)
+    del data, rest  # the parsed document is all we need; free the raw bytes early
     return _Reader(may_have_bools, path).document(doc)
 
 
-_SCHEMA_KEYS = tuple(dict.fromkeys(_DOCUMENT_KEYS + _TRACK_KEYS + _EULER_KEYS))
-_KEY_TOKEN = re.compile(rb'"(' + b"|".join(k.encode() for k in _SCHEMA_KEYS) + rb')"\s*:')
+def _parse(data: bytes, path: str) -> tuple[Any, bytes, list[jsonarrays.Cut]]:
+    """The document, the text orjson parsed (`data` less its cut-out arrays) and the cuts."""
+    split = jsonarrays.split(data)
+    if split is not None:
+        rest, cuts = split
+        try:
+            doc = orjson.loads(rest)
+        except orjson.JSONDecodeError:
+            doc = None
+        if doc is not None and _put_back(doc, cuts):
+            return doc, rest, cuts
+        del rest, cuts, split
+    try:
+        return orjson.loads(data), data, []
+    except orjson.JSONDecodeError as exc:
+        raise _syntax_error(exc, data, path) from None
 
 
-def _schema_key_counts(doc: Any) -> Counter:
-    """How often each schema key occurs as a key in the parsed document, at any depth."""
-    counts: Counter = Counter()
+def _put_back(doc: Any, cuts: list[jsonarrays.Cut]) -> bool:
+    """Put each cut array back in its track field; False unless every one sits where the schema puts it."""
+    markers = {cut.marker: cut for cut in cuts}
+    placed = 0
+    tracks = doc.get("tracks") if isinstance(doc, dict) else None
+    for entry in tracks if isinstance(tracks, list) else ():
+        if not isinstance(entry, dict):
+            continue
+        spec = entry.get("euler")
+        slots = [(entry, name) for name in ("times", "rotations", *Track.VECTOR_CHANNELS)]
+        slots += [(spec, "angles")] if isinstance(spec, dict) else []
+        for owner, name in slots:
+            value = owner.get(name)
+            cut = markers.get(value) if isinstance(value, str) else None
+            if cut is not None and cut.field == name:
+                owner[name] = cut.values
+                placed += 1
+    return placed == len(cuts)
+
+
+def _pair_count(doc: Any) -> int:
+    """How many key-value pairs the parsed document holds, in every object at any depth.
+
+    Lists of numbers (key data, where no object can hide) are judged by their
+    first element and skipped. Skipping can only undercount, which makes the
+    caller run the strict check, never miss a repeated key.
+    """
+    count = 0
     stack = [doc]
     while stack:
         node = stack.pop()
         if isinstance(node, dict):
-            counts.update(k for k in node if k in _SCHEMA_KEYS)
+            count += len(node)
             stack.extend(v for v in node.values() if isinstance(v, (dict, list)))
         elif isinstance(node, list) and node and not _numeric_rows(node):
             stack.extend(v for v in node if isinstance(v, (dict, list)))
-    return counts
+    return count
 
 
 def _numeric_rows(node: list) -> bool:
-    """A list of numbers, or of lists of numbers: key data, where no object can hide.
-
-    Judged by the first element; anything else in such a list is refused later
-    by the type checks, so skipping it here loses nothing.
-    """
     first = node[0]
     if isinstance(first, list):
         return bool(first) and _is_number(first[0])
     return _is_number(first)
 
 
-def _refuse_duplicate_keys(data: bytes, doc: Any, path: str) -> None:
-    """Refuse an object with a repeated key: JSON parsers keep one value and drop the other.
+def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarrays.Cut], path: str) -> None:
+    """Refuse an object anywhere in the document with a repeated key: parsers keep one value and drop the other.
 
-    Cheap first: the schema's keys are counted in the raw bytes and in the parsed
-    document. Only when the counts differ (a repeated key, or such a word inside a
-    string) does a strict second parse confirm it and name the key.
+    Cheap first: every pair of every object has its own colon outside strings,
+    so if `text` holds no more colons than the parsed document holds pairs,
+    no pair was dropped. Only otherwise (a repeated key, or a colon inside a
+    string) does a strict second parse look, and only a repeated key found
+    there is located in the text for its line and column.
     """
-    if Counter(m.group(1).decode() for m in _KEY_TOKEN.finditer(data)) == _schema_key_counts(doc):
+    if text.count(b":") <= _pair_count(doc):
         return
-
-    def pairs(items: list[tuple[str, Any]]) -> dict:
-        seen = set()
-        for key, _ in items:
-            if key in seen:
-                owner = next((v for k, v in items if k == "name" and isinstance(v, str)), None)
-                raise InvalidDataError(f"the key {key!r} appears twice in one object; only one value would be kept",
-                                       Location(path=path, track=owner))
-            seen.add(key)
-        return dict(items)
-
     import json
 
-    json.loads(data, object_pairs_hook=pairs)
+    class Repeated(Exception):
+        pass
+
+    def pairs(items: list[tuple[str, Any]]) -> dict:
+        if len({key for key, _ in items}) < len(items):
+            raise Repeated
+        return dict(items)
+
+    try:
+        json.loads(text, object_pairs_hook=pairs)
+    except Repeated:
+        pass
+    else:
+        return
+    offset, key, owner = _first_repeated_key(text)
+    shift = 0
+    for cut in cuts:  # from the parsed text back to the file's bytes
+        if offset < cut.start - shift:
+            break
+        shift += cut.shrink
+    line, column = _line_column(data, offset + shift)
+    raise InvalidDataError(f"the key {key!r} appears twice in one object; only one value would be kept",
+                           Location(path=path, line=line, column=column, track=owner))
+
+
+_TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"|[{}\[\],:]')
+
+
+def _first_repeated_key(text: bytes) -> tuple[int, str, str | None]:
+    """Offset of the first repeated key (innermost object first), the key, and its object's "name".
+
+    A plain scan of strings and punctuation with an explicit stack (no
+    recursion, so any depth), run only once a repeated key is known to exist.
+    Numbers, literals and whitespace are skipped by the scan.
+    """
+    stack: list[dict | None] = []  # one record per open object, None per open array
+    for match in _TOKEN.finditer(text):
+        token = match.group()
+        top = stack[-1] if stack else None
+        if token in (b"{", b"["):
+            stack.append({"keys": set(), "expect_key": True, "repeat": None, "name": None, "last": None}
+                         if token == b"{" else None)
+        elif token in (b"}", b"]"):
+            if top is not None and top["repeat"] is not None:
+                offset, key = top["repeat"]
+                return offset, key, top["name"]
+            if stack:
+                stack.pop()
+        elif top is None:
+            continue
+        elif token == b",":
+            top["expect_key"] = True
+        elif token == b":":
+            top["expect_key"] = False
+        elif top["expect_key"]:
+            key = orjson.loads(token)
+            if key in top["keys"] and top["repeat"] is None:
+                top["repeat"] = (match.start(), key)
+            top["keys"].add(key)
+            top["last"] = key
+        elif top["last"] == "name" and top["name"] is None:
+            top["name"] = orjson.loads(token)
+    raise AssertionError("no repeated key found")  # unreachable: the strict parse found one
+
+
+def _line_column(data: bytes, offset: int) -> tuple[int, int]:
+    """1-based line and column (in characters) of byte `offset`, as orjson counts them."""
+    line_start = data.rfind(b"\n", 0, offset) + 1
+    return data.count(b"\n", 0, offset) + 1, len(data[line_start:offset].decode("utf-8", "replace")) + 1
 
 
 def _syntax_error(exc: orjson.JSONDecodeError, data: bytes, path: str) -> InvalidDataError:
@@ -323,8 +421,8 @@ def read(path: str) -> Animation:
     """Read a quatanim JSON file."""
     try:
         with open(path, "rb") as handle:
-            # Handed straight to loads, which drops the bytes once parsed.
-            return loads(handle.read(), path)
+            # Handed over in a list that the parser empties, so the bytes are freed once parsed.
+            return _load([handle.read()], path)
     except OSError as exc:
         raise InvalidDataError(f"cannot read: {exc.strerror or exc}", Location(path=path)) from None
 
