@@ -9,7 +9,10 @@
   script that calls USD's own `Get` at every frame and `Set` on a new stage.
 * Start-up: `quatanim --help` against a bare `python -c "import click, numpy"`.
 
-Every contender runs as a fresh process (imports included), best of R.
+Every contender runs as a fresh process (imports included), best of R. The JSON
+part runs its contenders interleaved (``--runs``, default 5) and prints the median
+and range of wall and CPU time (user + system, from ``wait4``). ``--only json``
+runs the JSON part alone.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -79,6 +83,49 @@ def best_of(command: list[str], repeat: int) -> float:
     return best
 
 
+def measured(command: list[str]) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system) of one fresh child process."""
+    start = time.perf_counter()
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL, cwd=tempfile.gettempdir())
+    _, status, usage = os.wait4(child.pid, 0)
+    if os.waitstatus_to_exitcode(status):
+        raise SystemExit(f"{command} failed")
+    return time.perf_counter() - start, usage.ru_utime + usage.ru_stime
+
+
+def interleaved(contenders: dict[str, list[str]], runs: int) -> dict[str, tuple[list[float], list[float]]]:
+    """Wall and CPU times of each contender over `runs` rounds, one run of each per round."""
+    times: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in contenders}
+    for _ in range(runs):
+        for name, command in contenders.items():
+            wall, cpu = measured(command)
+            times[name][0].append(wall)
+            times[name][1].append(cpu)
+    return times
+
+
+def spread(values: list[float]) -> str:
+    return f"{statistics.median(values):.2f} s [{min(values):.2f}-{max(values):.2f}]"
+
+
+def json_part(folder: str, quatanim: list[str], runs: int) -> None:
+    src = os.path.join(folder, "in.json")
+    make_json(src)
+    baseline = os.path.join(folder, "baseline_json.py")
+    with open(baseline, "w") as handle:
+        handle.write(JSON_BASELINE)
+    results = interleaved({
+        "quatanim": quatanim + ["resample", src, "-o", os.path.join(folder, "ours.json")],
+        "json + scipy script": [sys.executable, baseline, src, os.path.join(folder, "theirs.json")],
+    }, runs)
+    (ours_wall, ours_cpu), (theirs_wall, theirs_cpu) = results["quatanim"], results["json + scipy script"]
+    print(f"JSON 500k samples ({runs} interleaved runs, median [range]):")
+    print(f"  quatanim             wall {spread(ours_wall)}  cpu {spread(ours_cpu)}")
+    print(f"  json + scipy script  wall {spread(theirs_wall)}  cpu {spread(theirs_cpu)}")
+    print(f"  ratio: wall {statistics.median(theirs_wall) / statistics.median(ours_wall):.2f}x, "
+          f"cpu {statistics.median(theirs_cpu) / statistics.median(ours_cpu):.2f}x (target >= 3x)")
+
+
 def make_json(path: str) -> None:
     rng = np.random.default_rng(3)
     tracks = []
@@ -115,17 +162,15 @@ def make_usd(path: str, prims: int = 200, frames: int = 4000, keys: int = 40) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--runs", type=int, default=5, help="interleaved runs of the JSON contenders")
+    parser.add_argument("--only", choices=["json"], help="run only this part")
     args = parser.parse_args()
     quatanim = [sys.executable, "-m", "quatanim"]
     with tempfile.TemporaryDirectory() as folder:
-        src = os.path.join(folder, "in.json")
-        make_json(src)
+        json_part(folder, quatanim, args.runs)
+        if args.only == "json":
+            return
         baseline = os.path.join(folder, "baseline.py")
-        with open(baseline, "w") as handle:
-            handle.write(JSON_BASELINE)
-        ours = best_of(quatanim + ["resample", src, "-o", os.path.join(folder, "ours.json")], args.repeat)
-        theirs = best_of([sys.executable, baseline, src, os.path.join(folder, "theirs.json")], args.repeat)
-        print(f"JSON 500k samples: quatanim {ours:.2f} s, json + scipy script {theirs:.2f} s -> {theirs / ours:.2f}x (target >= 3x)")
 
         usd = os.path.join(folder, "shot.usdc")
         make_usd(usd)
