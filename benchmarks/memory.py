@@ -109,7 +109,7 @@ def summary(values: list[float], unit: str, digits: int) -> str:
 def report(title: str, results: dict[str, list[tuple[float, float, float]]]) -> None:
     print(title)
     for name, runs in results.items():
-        wall, cpu, peak = zip(*runs)
+        wall, cpu, peak = zip(*runs, strict=True)
         print(f"  {name:<34} wall {summary(list(wall), 's', 2)}  cpu {summary(list(cpu), 's', 2)}  "
               f"peak RSS {summary(list(peak), 'MiB', 0)}")
     first, *others = results

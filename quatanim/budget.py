@@ -13,7 +13,7 @@ import os
 import resource
 import shutil
 from dataclasses import dataclass
-from typing import Iterable
+from collections.abc import Iterable
 
 from .errors import Location, QuatanimError
 

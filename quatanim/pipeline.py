@@ -9,6 +9,7 @@ from typing import Callable, Iterable, Iterator
 
 from . import budget, io
 from .errors import Location, OutputError, QuatanimError
+from .model import Animation
 from .resampled import ResampledAnimation
 from .timegrid import GridError
 
@@ -56,6 +57,7 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     streaming = getattr(writer, "STREAMS", False)
     budget.check(animation.tracks, grid.shape[0], input_path, streaming, output_path)
     try:
+        result: Animation | ResampledAnimation
         if streaming:  # the writer evaluates the samples block by block as it writes them
             grid.flags.writeable = False  # our own grid, valid by construction: shared, not copied
             result = ResampledAnimation(animation, grid, settings.method, settings.extrapolate, settings.translation)

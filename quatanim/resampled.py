@@ -16,7 +16,8 @@ sign-continuous across block boundaries. The blocks, concatenated, equal
 from __future__ import annotations
 
 import copy
-from typing import Any, Iterator, Mapping
+from typing import Any
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,8 +53,9 @@ class ResampledTrack:
     name : str
     metadata, source : dict
         As on the source :class:`~quatanim.model.Track`.
-    rotations, translations, scales : bool
-        Which channels the track has (the arrays themselves come from :meth:`blocks`).
+    channels : tuple of str
+        The channels the track has, of ``'rotations'``, ``'translations'`` and
+        ``'scales'`` (their arrays come from :meth:`blocks`).
     """
 
     def __init__(self, track: Track, grid: Array, settings: tuple[str, str, str], block: int):
@@ -64,17 +66,14 @@ class ResampledTrack:
         self.name = track.name
         self.metadata = dict(track.metadata)
         self.source = dict(track.source)
-        self.rotations = track.rotations is not None
-        self.translations = track.translations is not None
-        self.scales = track.scales is not None
+        self.channels = tuple(c for c in _CHANNELS if getattr(track, c) is not None)
         self._cache: dict[tuple[str, int, int], Array] = {}
 
     def __len__(self) -> int:
         return self._grid.shape[0]
 
     def __repr__(self) -> str:
-        channels = [c for c in _CHANNELS if getattr(self, c)]
-        return f"ResampledTrack({self.name!r}, {len(self)} samples, {'+'.join(channels)}, lazy)"
+        return f"ResampledTrack({self.name!r}, {len(self)} samples, {'+'.join(self.channels)}, lazy)"
 
     def _evaluate(self, channel: str, low: int, high: int) -> Array:
         cached = self._cache.pop((channel, low, high), None)
@@ -91,13 +90,11 @@ class ResampledTrack:
         The first block is kept for :meth:`blocks`, so a one-block track is evaluated once.
         """
         count = len(self)
-        for channel in _CHANNELS:
-            if getattr(self, channel):
-                first = (channel, 0, min(self._block, count))
-                self._cache[first] = self._evaluate(*first)
-                if count > self._block:
-                    self._evaluate(channel, count - self._block, count)
-                return
+        channel = self.channels[0]
+        first = (channel, 0, min(self._block, count))
+        self._cache[first] = self._evaluate(*first)
+        if count > self._block:
+            self._evaluate(channel, count - self._block, count)
 
     def blocks(self, field: str) -> Iterator[Array]:
         """Consecutive blocks of `field` (``'times'`` or a channel): arrays of rows ``[lo, hi)``.
@@ -110,9 +107,9 @@ class ResampledTrack:
             for low in range(0, count, self._block):
                 yield self._grid[low:low + self._block]
             return
-        if field not in _CHANNELS or not getattr(self, field):
+        if field not in self.channels:
             raise KeyError(field)
-        previous = None
+        previous: Array | None = None
         for low in range(0, count, self._block):
             values = self._evaluate(field, low, min(low + self._block, count))
             if field == "rotations":

@@ -98,7 +98,7 @@ def test_materialize_equals_resample(rng):
     grid = anim.grid(step=0.3)
     lazy = ResampledAnimation(anim, grid, "squad").materialize()
     whole = anim.resample(times=grid, method="squad")
-    for a, b in zip(lazy, whole):
+    for a, b in zip(lazy, whole, strict=True):
         np.testing.assert_array_equal(a.rotations if a.rotations is not None else a.translations,
                                       b.rotations if b.rotations is not None else b.translations)
 
@@ -132,6 +132,7 @@ def test_work_that_cannot_fit_is_refused_naming_file_count_and_estimate(tmp_path
                           env={**os.environ})
     assert proc.returncode == 1, proc.stderr
     line = proc.stderr.strip()
-    assert line.startswith(f"quatanim: error: {src}: resampling to 50,000,001 samples per track would need about "), line
+    expected = f"quatanim: error: {src}: resampling to 50,000,001 samples per track would need about "
+    assert line.startswith(expected), line
     assert "available" in line and "\n" not in line
     assert not out.exists()

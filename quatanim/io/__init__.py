@@ -20,6 +20,7 @@ from types import ModuleType
 
 from ..errors import InvalidDataError, Location, OutputError, UnsupportedFormatError
 from ..model import Animation
+from ..resampled import ResampledAnimation
 from .atomic import atomic_path
 
 __all__ = ["FORMATS", "STDIO", "check_output", "format_module", "load", "save"]
@@ -91,7 +92,7 @@ def check_output(path: str, inputs: tuple[str, ...] = (), format: str | None = N
     return module
 
 
-def save(animation: Animation, path: "str | os.PathLike[str]", format: str | None = None, **options) -> None:
+def save(animation: "Animation | ResampledAnimation", path: "str | os.PathLike[str]", format: str | None = None, **options) -> None:
     """Write `animation` to `path`, atomically (``-`` writes to standard output).
 
     `options` go to the format's writer (for JSON, ``rotation_format``).

@@ -81,20 +81,22 @@ def _parsed_at(data: bytes, start: int, width: int | None) -> tuple[int, np.ndar
     # A compact file first (a fast byte search); if that guess is wrong the structure check fails,
     # and the first "]" followed by "]" across whitespace is tried.
     compact = data.find(b"]]", start) + 2
-    for end in (compact, None):
-        if end is None:
-            match = _END_OF_ROWS.search(data, start)
-            if match is None or match.end() == compact:
-                break
-            end = match.end()
+    for end in _row_ends(data, start, compact):
         if end - start < MIN_BYTES:
-            if end > start:
-                return end, None
-            continue
+            return end, None
         values = _parse_rows(data, start, end, width)
         if values is not None:
             return end, values
     return 0, None
+
+
+def _row_ends(data: bytes, start: int, compact: int) -> Iterator[int]:
+    """Candidate ends of an array of rows: the first "]]", then the first "]" and "]" across whitespace."""
+    if compact > start:
+        yield compact
+    match = _END_OF_ROWS.search(data, start)
+    if match is not None and match.end() != compact:
+        yield match.end()
 
 
 def _structure(rows: int, width: int) -> bytes:

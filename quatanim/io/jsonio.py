@@ -19,7 +19,8 @@ from __future__ import annotations
 import re
 from importlib import resources
 from itertools import chain
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
+from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 import orjson
@@ -103,13 +104,12 @@ class _Reader:
             raise InvalidDataError(f"expected an array, got {_kind(value)}", self.location(track=track, field=field))
         if not value:
             return np.empty((0,) if width is None else (0, width))
-        arr = None
         try:
             arr = np.array(value)
         except (ValueError, OverflowError):
-            pass
+            arr = np.empty(0, dtype=object)
         expected = (len(value),) if width is None else (len(value), width)
-        ok = arr is not None and arr.dtype.kind in "if" and arr.shape == expected
+        ok = arr.dtype.kind in "if" and arr.shape == expected
         if ok and self.may_have_bools and arr.size:
             items = value if width is None else chain.from_iterable(value)
             ok = bool not in set(map(type, items))
@@ -133,7 +133,7 @@ class _Reader:
         # Numbers numpy cannot hold as float64 (huge integers) end here.
         raise InvalidDataError("expected finite numbers", self.location(track=track, field=field))
 
-    def document(self, doc: Any) -> Animation:
+    def document(self, doc: Any) -> Animation:  # noqa: C901 - one check per top-level key, in the schema's order
         top = self.location()
         if not isinstance(doc, dict):
             raise InvalidDataError(f"expected the document to be a JSON object, got {_kind(doc)}", top)
@@ -164,7 +164,8 @@ class _Reader:
         order = doc.get("quaternion_order", "wxyz")
         if order not in QUATERNION_ORDERS:
             raise InvalidDataError(
-                f"expected 'wxyz' or 'xyzw', got {order!r}" if isinstance(order, str) else f"expected a string, got {_kind(order)}",
+                f"expected 'wxyz' or 'xyzw', got {order!r}" if isinstance(order, str)
+                else f"expected a string, got {_kind(order)}",
                 self.location(field="quaternion_order"),
             )
         metadata = doc.get("metadata", {})
@@ -185,7 +186,7 @@ class _Reader:
             parsed.append(track)
         return Animation(parsed, float(tcps), metadata, source={"format": "json", "quaternion_order": order})
 
-    def track(self, entry: Any, index: int, order: str) -> Track:
+    def track(self, entry: Any, index: int, order: str) -> Track:  # noqa: C901 - one check per track key
         where = self.location(field=f"tracks[{index}]")
         if not isinstance(entry, dict):
             raise InvalidDataError(f"expected a track object, got {_kind(entry)}", where)
@@ -211,7 +212,8 @@ class _Reader:
         scales = self.number_array(entry["scales"], 3, "scales", name) if "scales" in entry else None
         metadata = entry.get("metadata", {})
         if not isinstance(metadata, dict):
-            raise InvalidDataError(f"expected an object, got {_kind(metadata)}", self.location(track=name, field="metadata"))
+            raise InvalidDataError(f"expected an object, got {_kind(metadata)}",
+                                   self.location(track=name, field="metadata"))
         try:
             return Track(name, times, rotations, translations, metadata, scales=scales)
         except QuatanimError as exc:
@@ -232,7 +234,8 @@ class _Reader:
             )
         degrees = spec.get("degrees", False)
         if not isinstance(degrees, bool):
-            raise InvalidDataError(f"expected true or false, got {_kind(degrees)}", self.location(track=name, field="euler.degrees"))
+            raise InvalidDataError(f"expected true or false, got {_kind(degrees)}",
+                                   self.location(track=name, field="euler.degrees"))
         if "angles" not in spec:
             raise InvalidDataError("missing the required key 'angles'", where)
         angles = self.number_array(spec["angles"], 3, "euler.angles", name)
@@ -365,7 +368,7 @@ def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarr
 _TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"|[{}\[\],:]')
 
 
-def _first_repeated_key(text: bytes) -> tuple[int, str, str | None]:
+def _first_repeated_key(text: bytes) -> tuple[int, str, str | None]:  # noqa: C901 - one branch per token kind
     """Offset of the first repeated key (innermost object first), the key, and its object's "name".
 
     A plain scan of strings and punctuation with an explicit stack (no
@@ -474,7 +477,8 @@ def _track_fields(track: Track | ResampledTrack, order: str,
     A :class:`ResampledTrack` is evaluated block by block as its fields are
     written, so no field is ever held whole, in arrays or in text.
     """
-    lazy = isinstance(track, ResampledTrack)
+    channels = track.channels if isinstance(track, ResampledTrack) else [
+        c for c in ("rotations", *Track.VECTOR_CHANNELS) if getattr(track, c) is not None]
 
     def field(name: str, convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterable[bytes]:
         if isinstance(track, ResampledTrack):
@@ -485,17 +489,15 @@ def _track_fields(track: Track | ResampledTrack, order: str,
                          track.name, name, convert)
 
     fields: list[tuple[str, Iterable[bytes]]] = [("name", [orjson.dumps(track.name)]), ("times", field("times"))]
-    if (track.rotations if lazy else track.rotations is not None):
+    if "rotations" in channels:
         if rotation_format is not None:
             # Unwrapping is sequential over the whole curve: this one field is built in memory.
             rotations = (np.concatenate(list(track.blocks("rotations"))) if isinstance(track, ResampledTrack)
-                         else track.rotations)
+                         else np.asarray(track.rotations))
             fields.append(("euler", [_euler_body(_checked(rotations, 0, track.name, "rotations"), rotation_format)]))
         else:
             fields.append(("rotations", field("rotations", _reorder(order))))
-    for name in Track.VECTOR_CHANNELS:
-        if (getattr(track, name) if lazy else getattr(track, name) is not None):
-            fields.append((name, field(name)))
+    fields += [(name, field(name)) for name in Track.VECTOR_CHANNELS if name in channels]
     if track.metadata:
         fields.append(("metadata", [orjson.dumps(track.metadata)]))
     return fields
@@ -518,7 +520,8 @@ def _chunks(animation: Animation | ResampledAnimation, rotation_format: str | No
         yield b'  "tracks": []\n}\n'
         return
     yield b'  "tracks": [\n'
-    for index, track in enumerate(animation.tracks):
+    tracks: tuple[Track | ResampledTrack, ...] = animation.tracks
+    for index, track in enumerate(tracks):
         yield b"    {\n"
         fields = _track_fields(track, order, rotation_format)
         for number, (key, pieces) in enumerate(fields):
