@@ -6,6 +6,8 @@ import jsonschema
 import orjson
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import quatanim
 from quatanim.io import jsonio
@@ -240,3 +242,41 @@ def test_colons_inside_strings_are_not_repeated_keys():
     doc = {"metadata": {"url": "http://x:80/a", "tc": "01:00:00:00", "k:": {"a:b": ":"}},
            "tracks": [{"name": "a:b", "times": [0], "translations": [[0, 0, 0]]}]}
     assert jsonio.loads(json.dumps(doc).encode()).metadata == doc["metadata"]
+
+
+_MUTATIONS = ["true", "false", "null", '"x"', "{}", "[]", "[", "]", ",", " ", "\n", "NaN", "-Infinity", "1e400", "-", "01",
+              "1.", ".5", "+1", "1e", "0x10", "]]", "] ]", ":", "1 2", "18446744073709551616", "9223372036854775808",
+              "-0", "1E+2", "2.5e-3", '"times": [1]', "\\u0000", "\t"]
+
+
+def _outcome(data: bytes):
+    try:
+        anim = jsonio.loads(data, "f.json")
+    except quatanim.QuatanimError as exc:
+        return ("error", type(exc).__name__, str(exc))
+    return ("ok", anim.metadata, anim.source,
+            [(t.name, t.times.tobytes(), *(None if getattr(t, c) is None else getattr(t, c).tobytes()
+                                          for c in ("rotations", "translations", "scales"))) for t in anim])
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_cut_arrays_agree_with_the_whole_parse_on_mutated_documents(monkeypatch, data):
+    """The byte-level parse and orjson's whole-document parse give the same result or the same error."""
+    monkeypatch.setattr(jsonio.jsonarrays, "MIN_BYTES", 16)  # every key array is cut
+    n = data.draw(st.integers(2, 6))
+    doc = {"tracks": [{"name": "a", "times": list(range(n)), "rotations": [[1, 0, 0.5, -0.25]] * n,
+                       "translations": [[0.1, -2e-3, 3e10]] * n, "euler": None}]}
+    del doc["tracks"][0]["euler"]
+    if data.draw(st.booleans()):
+        doc["tracks"][0]["scales"] = [[1, 1, 2]] * n
+    text = json.dumps(doc, indent=data.draw(st.sampled_from([None, 1])))
+    first = text.index('"times"')
+    for _ in range(data.draw(st.integers(0, 2))):
+        at = data.draw(st.integers(first, len(text) - 3))
+        cut = data.draw(st.integers(0, 2))
+        text = text[:at] + data.draw(st.sampled_from(_MUTATIONS)) + text[at + cut:]
+    raw = text.encode()
+    fast = _outcome(raw)
+    monkeypatch.setattr(jsonio.jsonarrays, "split", lambda _data: None)  # the whole-document parse only
+    assert fast == _outcome(raw)
