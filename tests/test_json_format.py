@@ -280,3 +280,17 @@ def test_cut_arrays_agree_with_the_whole_parse_on_mutated_documents(monkeypatch,
     fast = _outcome(raw)
     monkeypatch.setattr(jsonio.jsonarrays, "split", lambda _data: None)  # the whole-document parse only
     assert fast == _outcome(raw)
+
+
+@pytest.mark.parametrize("repeat", [False, True])
+def test_repeated_keys_are_found_at_any_depth_orjson_accepts(repeat):
+    depth = 1000  # beyond Python's own json recursion limit, within orjson's 1024 levels
+    inner = b'1, "x": 2' if repeat else b"1"
+    data = b'{"metadata": {"a:b": ' + b'{"x": ' * depth + inner + b"}" * depth + b'}, "tracks": []}'
+    if not repeat:
+        assert jsonio.loads(data).metadata["a:b"]["x"]["x"]["x"]
+        return
+    with pytest.raises(quatanim.InvalidDataError, match="the key 'x' appears twice") as info:
+        jsonio.loads(data, "deep.json")
+    where = _position(data, b'"x": 2', 1)
+    assert str(info.value).startswith(f"deep.json:{where}: ")

@@ -352,9 +352,14 @@ def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarr
         json.loads(text, object_pairs_hook=pairs)
     except Repeated:
         pass
+    except RecursionError:
+        pass  # deeper than Python's json can go (orjson allows 1024 levels): the scan below has no limit
     else:
         return
-    offset, key, owner = _first_repeated_key(text)
+    found = _first_repeated_key(text)
+    if found is None:
+        return
+    offset, key, owner = found
     shift = 0
     for cut in cuts:  # from the parsed text back to the file's bytes
         if offset < cut.start - shift:
@@ -368,11 +373,11 @@ def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarr
 _TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"|[{}\[\],:]')
 
 
-def _first_repeated_key(text: bytes) -> tuple[int, str, str | None]:  # noqa: C901 - one branch per token kind
-    """Offset of the first repeated key (innermost object first), the key, and its object's "name".
+def _first_repeated_key(text: bytes) -> tuple[int, str, str | None] | None:  # noqa: C901 - a branch per token kind
+    """Offset of the first repeated key (innermost object first), the key, and its object's "name"; None if none.
 
     A plain scan of strings and punctuation with an explicit stack (no
-    recursion, so any depth), run only once a repeated key is known to exist.
+    recursion, so any depth), run only once a repeated key is suspected.
     Numbers, literals and whitespace are skipped by the scan.
     """
     stack: list[dict | None] = []  # one record per open object, None per open array
@@ -402,7 +407,7 @@ def _first_repeated_key(text: bytes) -> tuple[int, str, str | None]:  # noqa: C9
             top["last"] = key
         elif top["last"] == "name" and top["name"] is None:
             top["name"] = orjson.loads(token)
-    raise AssertionError("no repeated key found")  # unreachable: the strict parse found one
+    return None
 
 
 def _line_column(data: bytes, offset: int) -> tuple[int, int]:
