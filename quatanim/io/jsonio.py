@@ -331,31 +331,19 @@ def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarr
     """Refuse an object anywhere in the document with a repeated key: parsers keep one value and drop the other.
 
     Cheap first: every pair of every object has its own colon outside strings,
-    so if `text` holds no more colons than the parsed document holds pairs,
-    no pair was dropped. Only otherwise (a repeated key, or a colon inside a
-    string) does a strict second parse look, and only a repeated key found
-    there is located in the text for its line and column.
+    so if `text` holds no more colons than the parsed document holds pairs, no
+    pair was dropped. Otherwise (a repeated key, or a colon inside a string)
+    the keys are counted exactly, as strings followed by a colon, in one regex
+    pass that takes each string whole. Only a difference is then located, by
+    a scan that finds the repeated key's line and column.
     """
-    if text.count(b":") <= _pair_count(doc):
+    pairs = _pair_count(doc)
+    if text.count(b":") <= pairs:
         return
-    import json
-
-    class Repeated(Exception):
-        pass
-
-    def pairs(items: list[tuple[str, Any]]) -> dict:
-        if len({key for key, _ in items}) < len(items):
-            raise Repeated
-        return dict(items)
-
-    try:
-        json.loads(text, object_pairs_hook=pairs)
-    except Repeated:
-        pass
-    except RecursionError:
-        pass  # deeper than Python's json can go (orjson allows 1024 levels): the scan below has no limit
-    else:
+    tokens = _STRING_OR_OTHER.findall(text)
+    if len(tokens) - tokens.count(b"") <= pairs:
         return
+    del tokens
     found = _first_repeated_key(text)
     if found is None:
         return
@@ -370,6 +358,8 @@ def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarr
                            Location(path=path, line=line, column=column, track=owner))
 
 
+# A whole string, with the colon after it if it is a key; or a run of anything else.
+_STRING_OR_OTHER = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"([ \t\r\n]*:)?|[^"]+')
 _TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"|[{}\[\],:]')
 
 
