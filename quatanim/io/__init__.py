@@ -92,7 +92,9 @@ def check_output(path: str, inputs: tuple[str, ...] = (), format: str | None = N
     return module
 
 
-def save(animation: "Animation | ResampledAnimation", path: "str | os.PathLike[str]", format: str | None = None, **options) -> None:
+def save(
+    animation: "Animation | ResampledAnimation", path: "str | os.PathLike[str]", format: str | None = None, **options,
+) -> None:
     """Write `animation` to `path`, atomically (``-`` writes to standard output).
 
     `options` go to the format's writer (for JSON, ``rotation_format``).

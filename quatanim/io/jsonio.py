@@ -12,6 +12,13 @@ The JSON Schema ships as ``quatanim/schemas/quatanim-v1.schema.json``
 (``quatanim schema`` prints it). Parsing uses orjson: it is strict JSON (no
 NaN, Infinity or out-of-range numbers), reports line and column, bounds nesting
 depth, and serializes float64 arrays with shortest round-trip digits.
+
+Large key arrays are parsed from the bytes straight into float64 arrays
+(:mod:`quatanim.io.jsonarrays`), never held as Python floats, under the same
+strict rules. A repeated key anywhere in the document is refused with its line
+and column. The writer streams: given a
+:class:`~quatanim.resampled.ResampledAnimation`, it evaluates and writes each
+field block by block, with the same bytes as a whole resample.
 """
 
 from __future__ import annotations
