@@ -27,9 +27,6 @@ import tempfile
 import textwrap
 import time
 
-import numpy as np
-import orjson
-
 PLAIN_LOAD = textwrap.dedent("""
     import sys
     import numpy as np, orjson
@@ -61,7 +58,20 @@ WHOLE_WRITE = textwrap.dedent("""
 
 
 def make_input(path: str, keys: int) -> float:
-    """One track of `keys` keys; returns its time span."""
+    """One track of `keys` keys, written by a child process; returns its time span.
+
+    A child, so that this process stays small: Linux carries a process's peak RSS
+    over fork and exec into its children's ``ru_maxrss``.
+    """
+    out = subprocess.run([sys.executable, __file__, "--make-input", path, str(keys)], check=True,
+                         capture_output=True, text=True).stdout
+    return float(out)
+
+
+def _write_input(path: str, keys: int) -> float:
+    import numpy as np
+    import orjson
+
     rng = np.random.default_rng(1)
     times = np.cumsum(rng.uniform(0.5, 1.5, keys))
     q = rng.normal(size=(keys, 4))
@@ -136,7 +146,11 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--before", metavar="DIR",
                         help="also run the quatanim found in DIR (e.g. a `git worktree` of an older commit)")
+    parser.add_argument("--make-input", nargs=2, metavar=("PATH", "KEYS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.make_input:
+        print(_write_input(args.make_input[0], int(args.make_input[1])))
+        return
     python = sys.executable
     before = [f"PYTHONPATH={os.path.abspath(args.before)}", python] if args.before else None
     with tempfile.TemporaryDirectory() as folder:
