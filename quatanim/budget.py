@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import resource
-import shutil
 from dataclasses import dataclass
 from collections.abc import Iterable
 
@@ -192,13 +191,14 @@ def check(tracks: Iterable, samples: int, path: str, streaming: bool, output_pat
     if streaming and output_path not in (None, "-") and cost.output_floor > _DISK_CHECK_FROM:
         folder = os.path.dirname(os.path.abspath(output_path))
         try:
-            usage = shutil.disk_usage(folder)
+            stat = os.statvfs(folder)
         except OSError:
             return cost
-        if usage.total and cost.output_floor > usage.free:
+        free = stat.f_bavail * stat.f_frsize
+        if stat.f_blocks and cost.output_floor > free:
             raise QuatanimError(
                 f"resampling to {samples:,} samples per track would write at least {_size(cost.output_floor)} "
-                f"(about {_size(cost.output)}), more than the {_size(usage.free)} free in {folder}; "
+                f"(about {_size(cost.output)}), more than the {_size(free)} free in {folder}; "
                 "use a larger step or fewer tracks",
                 Location(path=path),
             )

@@ -50,7 +50,6 @@ _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
-_WRITE_SIZE = 1 << 20
 
 #: The writer takes a :class:`~quatanim.resampled.ResampledAnimation` and streams it.
 STREAMS = True
@@ -445,7 +444,7 @@ def _checked(values: np.ndarray, offset: int, track: str, field: str) -> np.ndar
 
 
 def _streamed(blocks: Iterable[np.ndarray], track: str, field: str,
-              convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterator[bytes]:
+              convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterator[bytes | memoryview]:
     """One JSON array from consecutive blocks of rows, byte-identical to `_array` of their concatenation."""
     yield b"["
     offset = 0
@@ -453,8 +452,10 @@ def _streamed(blocks: Iterable[np.ndarray], track: str, field: str,
         if not values.shape[0]:
             continue
         _checked(values, offset, track, field)
-        body = _array(values if convert is None else convert(values))
-        yield (b"," if offset else b"") + body[1:-1]
+        body = memoryview(_array(values if convert is None else convert(values)))
+        if offset:
+            yield b","
+        yield body[1:-1]  # the rows without their brackets, not copied
         offset += values.shape[0]
     yield b"]"
 
@@ -473,7 +474,7 @@ def _reorder(order: str) -> Callable[[np.ndarray], np.ndarray] | None:
 
 
 def _track_fields(track: Track | ResampledTrack, order: str,
-                  rotation_format: str | None) -> list[tuple[str, Iterable[bytes]]]:
+                  rotation_format: str | None) -> list[tuple[str, Iterable[bytes | memoryview]]]:
     """The fields of one track, each as pieces of bytes produced when iterated.
 
     A :class:`ResampledTrack` is evaluated block by block as its fields are
@@ -482,7 +483,9 @@ def _track_fields(track: Track | ResampledTrack, order: str,
     channels = track.channels if isinstance(track, ResampledTrack) else [
         c for c in ("rotations", *Track.VECTOR_CHANNELS) if getattr(track, c) is not None]
 
-    def field(name: str, convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterable[bytes]:
+    Convert = Callable[[np.ndarray], np.ndarray]
+
+    def field(name: str, convert: Convert | None = None) -> Iterable[bytes | memoryview]:
         if isinstance(track, ResampledTrack):
             return _streamed(track.blocks(name), track.name, name, convert)
         # Serialized in blocks too, so that no field's text is ever one huge bytes object.
@@ -490,7 +493,8 @@ def _track_fields(track: Track | ResampledTrack, order: str,
         return _streamed((values[low:low + BLOCK] for low in range(0, values.shape[0], BLOCK)),
                          track.name, name, convert)
 
-    fields: list[tuple[str, Iterable[bytes]]] = [("name", [orjson.dumps(track.name)]), ("times", field("times"))]
+    fields: list[tuple[str, Iterable[bytes | memoryview]]] = [
+        ("name", [orjson.dumps(track.name)]), ("times", field("times"))]
     if "rotations" in channels:
         if rotation_format is not None:
             # Unwrapping is sequential over the whole curve: this one field is built in memory.
@@ -505,7 +509,7 @@ def _track_fields(track: Track | ResampledTrack, order: str,
     return fields
 
 
-def _chunks(animation: Animation | ResampledAnimation, rotation_format: str | None) -> Iterator[bytes]:
+def _chunks(animation: Animation | ResampledAnimation, rotation_format: str | None) -> Iterator[bytes | memoryview]:
     order = animation.source.get("quaternion_order", "wxyz")
     head = [
         ("format", orjson.dumps(FORMAT)),
@@ -554,14 +558,7 @@ def write(animation: Animation | ResampledAnimation, path: str, rotation_format:
     then evaluated and written block by block, so memory does not grow with the
     number of samples. The bytes are the same either way.
     """
-    with open(path, "wb", buffering=0) as handle:
-        # Piece by piece, gathered into writes of about a megabyte: no field is held whole.
-        pending: list[bytes] = []
-        size = 0
+    with open(path, "wb") as handle:
+        # Piece by piece as produced: no field is ever held whole, in arrays or in text.
         for chunk in _chunks(animation, rotation_format):
-            pending.append(chunk)
-            size += len(chunk)
-            if size >= _WRITE_SIZE:
-                handle.write(b"".join(pending))
-                pending, size = [], 0
-        handle.write(b"".join(pending))
+            handle.write(chunk)
