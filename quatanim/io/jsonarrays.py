@@ -40,7 +40,7 @@ _END_OF_ROWS = re.compile(rb"\][ \t\r\n]*\]")
 _OTHER_VALUES = (b'"', b"{", b"t", b"f", b"n")
 _NOT_STRUCTURE = bytes(sorted(set(range(256)) - set(b"[],")))
 _BRACKETS_AS_SPACES = bytes.maketrans(b"[]", b"  ")
-# A string holding a NUL can only be spelled \u0000 in JSON: a document without that spelling
+# A string holding a NUL can only be spelled \u0000 in JSON: a text without that spelling
 # cannot contain a marker, so every marker found after parsing is one of ours.
 _NUL = b"\\u0000"
 _MARKER = b'"\\u0000quatanim:%d"'
@@ -172,7 +172,7 @@ def split(data: bytes) -> tuple[bytes, list[Cut]] | None:
         ``"\\u0000quatanim:<index>"``; None when there is nothing to cut or any
         candidate is not certainly a valid number array (then parse `data` as a whole).
     """
-    if len(data) < MIN_BYTES or _NUL in data:
+    if len(data) < MIN_BYTES:
         return None
     pieces: list[bytes] = []
     cuts: list[Cut] = []
@@ -192,4 +192,7 @@ def split(data: bytes) -> tuple[bytes, list[Cut]] | None:
     if not cuts:
         return None
     pieces.append(data[position:])
+    # The text between the cuts (numbers never hold a NUL) must not spell one: see _NUL.
+    if any(_NUL in piece for piece in pieces[::2]):
+        return None
     return b"".join(pieces), cuts
