@@ -12,7 +12,8 @@
 Every contender runs as a fresh process (imports included), best of R. The JSON
 part runs its contenders interleaved (``--runs``, default 5) and prints the median
 and range of wall and CPU time (user + system, from ``wait4``). ``--only json``
-runs the JSON part alone.
+runs the JSON part alone; ``--before DIR`` adds the quatanim found in DIR (say, a
+``git worktree`` of an older commit) to it, with a byte comparison of the outputs.
 """
 
 from __future__ import annotations
@@ -108,22 +109,33 @@ def spread(values: list[float]) -> str:
     return f"{statistics.median(values):.2f} s [{min(values):.2f}-{max(values):.2f}]"
 
 
-def json_part(folder: str, quatanim: list[str], runs: int) -> None:
+def json_part(folder: str, quatanim: list[str], runs: int, before: str | None = None) -> None:
     src = os.path.join(folder, "in.json")
     make_json(src)
     baseline = os.path.join(folder, "baseline_json.py")
     with open(baseline, "w") as handle:
         handle.write(JSON_BASELINE)
-    results = interleaved({
-        "quatanim": quatanim + ["resample", src, "-o", os.path.join(folder, "ours.json")],
+    contenders = {
+        "quatanim": [*quatanim, "resample", src, "-o", os.path.join(folder, "ours.json")],
         "json + scipy script": [sys.executable, baseline, src, os.path.join(folder, "theirs.json")],
-    }, runs)
+    }
+    if before:  # an older quatanim, from its own source folder
+        contenders["before"] = ["env", f"PYTHONPATH={os.path.abspath(before)}", *quatanim, "resample", src, "-o",
+                                os.path.join(folder, "before.json")]
+    results = interleaved(contenders, runs)
     (ours_wall, ours_cpu), (theirs_wall, theirs_cpu) = results["quatanim"], results["json + scipy script"]
     print(f"JSON 500k samples ({runs} interleaved runs, median [range]):")
     print(f"  quatanim             wall {spread(ours_wall)}  cpu {spread(ours_cpu)}")
     print(f"  json + scipy script  wall {spread(theirs_wall)}  cpu {spread(theirs_cpu)}")
     print(f"  ratio: wall {statistics.median(theirs_wall) / statistics.median(ours_wall):.2f}x, "
           f"cpu {statistics.median(theirs_cpu) / statistics.median(ours_cpu):.2f}x (target >= 3x)")
+    if before:
+        before_wall, before_cpu = results["before"]
+        with open(os.path.join(folder, "ours.json"), "rb") as a, open(os.path.join(folder, "before.json"), "rb") as b:
+            same = a.read() == b.read()
+        print(f"  --before             wall {spread(before_wall)}  cpu {spread(before_cpu)}  "
+              f"({'byte-identical output' if same else 'OUTPUT DIFFERS'}; "
+              f"before / now: cpu {statistics.median(before_cpu) / statistics.median(ours_cpu):.2f}x)")
 
 
 def make_json(path: str) -> None:
@@ -164,10 +176,11 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--runs", type=int, default=5, help="interleaved runs of the JSON contenders")
     parser.add_argument("--only", choices=["json"], help="run only this part")
+    parser.add_argument("--before", metavar="DIR", help="also run the JSON part with the quatanim in DIR")
     args = parser.parse_args()
     quatanim = [sys.executable, "-m", "quatanim"]
     with tempfile.TemporaryDirectory() as folder:
-        json_part(folder, quatanim, args.runs)
+        json_part(folder, quatanim, args.runs, args.before)
         if args.only == "json":
             return
         baseline = os.path.join(folder, "baseline.py")
