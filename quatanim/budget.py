@@ -12,12 +12,15 @@ from __future__ import annotations
 import os
 import resource
 from dataclasses import dataclass
+from types import ModuleType
 from collections.abc import Iterable
 
 from .errors import Location, QuatanimError
 
-__all__ = ["Estimate", "available_memory", "check", "estimate"]
+__all__ = ["DEFAULT_WRITER_BYTES", "Estimate", "available_memory", "check", "estimate"]
 
+#: Bytes per number a non-streaming writer is assumed to hold besides the samples (one float64 copy).
+DEFAULT_WRITER_BYTES = 8
 # Working set of the kernels for the track being sampled, per sample: the lookup (segment and
 # offset), the clamped times and a few temporaries of the widest channel.
 _KERNEL_BYTES = 96
@@ -63,7 +66,8 @@ def _widths(tracks: Iterable) -> list[int]:
     return widths
 
 
-def estimate(tracks: Iterable, samples: int, streaming: bool, to_memory: bool = False) -> Estimate:
+def estimate(tracks: Iterable, samples: int, streaming: bool, to_memory: bool = False,
+             writer_bytes: int = DEFAULT_WRITER_BYTES) -> Estimate:
     """Estimate the cost of resampling `tracks` to `samples` samples each.
 
     Parameters
@@ -75,6 +79,9 @@ def estimate(tracks: Iterable, samples: int, streaming: bool, to_memory: bool = 
         Otherwise every track's samples are held at once, and the writer copies them once more.
     to_memory : bool
         The output is built in memory (standard output): add the text, twice (pieces and joined).
+    writer_bytes : int
+        What a writer that does not stream holds per number of the samples it is given, beyond
+        the arrays themselves (a format module may say, as ``WRITER_BYTES_PER_NUMBER``).
     """
     widths = _widths(tracks)
     numbers = samples * sum(widths)
@@ -83,8 +90,8 @@ def estimate(tracks: Iterable, samples: int, streaming: bool, to_memory: bool = 
     if streaming:
         memory = grid + _STREAM_BYTES
     else:
-        arrays = 8 * samples * sum(w - 1 for w in widths)
-        memory = grid + 2 * arrays + _KERNEL_BYTES * samples
+        values = samples * sum(w - 1 for w in widths)
+        memory = grid + (8 + writer_bytes) * values + _KERNEL_BYTES * samples
     if to_memory:
         memory += 2 * output
     return Estimate(samples, memory, output, numbers * _MIN_NUMBER_TEXT)
@@ -156,7 +163,7 @@ def _size(count: int) -> str:
     return f"{count / 1024:.0f} KiB"
 
 
-def check(tracks: Iterable, samples: int, path: str, streaming: bool, output_path: str | None = None) -> Estimate:
+def check(tracks: Iterable, samples: int, path: str, writer: ModuleType, output_path: str | None = None) -> Estimate:
     """Refuse, before any allocation, work that cannot fit in memory or on the output's disk.
 
     Parameters
@@ -166,8 +173,10 @@ def check(tracks: Iterable, samples: int, path: str, streaming: bool, output_pat
         Samples per track on the grid.
     path : str
         The input file, named in the error.
-    streaming : bool
-        See :func:`estimate`.
+    writer : module
+        The output's format module: its ``STREAMS`` (it takes a
+        :class:`~quatanim.resampled.ResampledAnimation`) and ``WRITER_BYTES_PER_NUMBER``
+        (see :func:`estimate`), where it has them.
     output_path : str, optional
         The output file (``'-'`` for standard output); its file system's free space is checked
         for streaming (JSON) output.
@@ -178,8 +187,9 @@ def check(tracks: Iterable, samples: int, path: str, streaming: bool, output_pat
         Naming `path`, the sample count and the estimate.
     """
     tracks = list(tracks)
-    to_memory = output_path == "-"
-    cost = estimate(tracks, samples, streaming, to_memory)
+    streaming = bool(getattr(writer, "STREAMS", False))
+    writer_bytes = int(getattr(writer, "WRITER_BYTES_PER_NUMBER", DEFAULT_WRITER_BYTES))
+    cost = estimate(tracks, samples, streaming, output_path == "-", writer_bytes)
     available = available_memory()
     if available is not None and cost.memory > available:
         raise QuatanimError(

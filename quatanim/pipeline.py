@@ -54,8 +54,8 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
         if exc.option is None:  # the file has no usable range: the file's problem
             raise QuatanimError(str(exc), Location(path=input_path)) from None
         raise
+    budget.check(animation.tracks, grid.shape[0], input_path, writer, output_path)
     streaming = getattr(writer, "STREAMS", False)
-    budget.check(animation.tracks, grid.shape[0], input_path, streaming, output_path)
     try:
         result: Animation | ResampledAnimation
         if streaming:  # the writer evaluates the samples block by block as it writes them

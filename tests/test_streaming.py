@@ -113,6 +113,9 @@ def test_estimate_counts_channels_and_streaming():
     # 8 numbers a sample (time, 4 + 3 components): the floor is 4 bytes a number
     assert streamed.output_floor == 10_000_000 * 8 * 4
     assert budget.estimate([track], 10_000_000, streaming=True, to_memory=True).memory > 2 * streamed.output
+    # a writer that holds more per number (USD's time samples) raises the estimate by exactly that
+    heavy = budget.estimate([track], 10_000_000, streaming=False, writer_bytes=64)
+    assert heavy.memory - whole.memory == (64 - budget.DEFAULT_WRITER_BYTES) * 10_000_000 * 7
 
 
 def _limited(limit_bytes):
