@@ -294,3 +294,17 @@ def test_repeated_keys_are_found_at_any_depth_orjson_accepts(repeat):
         jsonio.loads(data, "deep.json")
     where = _position(data, b'"x": 2', 1)
     assert str(info.value).startswith(f"deep.json:{where}: ")
+
+
+def test_a_repeated_key_after_many_small_arrays_is_located(rng):
+    tracks = [{"name": f"j{i}", "times": [0, 1, 2], "rotations": rng.normal(size=(3, 4)).tolist(),
+               "metadata": {"k": [[1, 2], {"x": [3]}]}} for i in range(50)]
+    text = json.dumps({"tracks": tracks})
+    text = text.replace('"name": "j42"', '"name": "j42", "times": [5]', 1)
+    data = text.encode()
+    with pytest.raises(quatanim.InvalidDataError, match="the key 'times' appears twice") as info:
+        jsonio.loads(data, "in.json")
+    index = data.index(b'"times"', data.index(b'"name": "j42"'))
+    index = data.index(b'"times"', index + 1)  # the second one in that track is the repeat
+    before = data[:index].decode()
+    assert str(info.value).startswith(f"in.json:1:{len(before) + 1}: track \"j42\": "), str(info.value)

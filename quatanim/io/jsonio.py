@@ -366,6 +366,7 @@ def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarr
 
 # A whole string, with the colon after it if it is a key; or a run of anything else.
 _STRING_OR_OTHER = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"([ \t\r\n]*:)?|[^"]+')
+_NUMBER_RUN = re.compile(rb"(?:[-+.0-9eE\s,]+|\[[-+.0-9eE\s,]*\])+")
 _TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"|[{}\[\],:]')
 
 
@@ -374,10 +375,20 @@ def _first_repeated_key(text: bytes) -> tuple[int, str, str | None] | None:  # n
 
     A plain scan of strings and punctuation with an explicit stack (no
     recursion, so any depth), run only once a repeated key is suspected.
-    Numbers, literals and whitespace are skipped by the scan.
+    Numbers, literals and whitespace are skipped by the scan, and inside an
+    array so are whole runs of numbers and flat arrays of numbers (key data),
+    in one regex match each.
     """
     stack: list[dict | None] = []  # one record per open object, None per open array
-    for match in _TOKEN.finditer(text):
+    position = 0
+    while True:
+        if stack and stack[-1] is None:
+            run = _NUMBER_RUN.match(text, position)
+            position = run.end() if run else position
+        match = _TOKEN.search(text, position)
+        if match is None:
+            return None
+        position = match.end()
         token = match.group()
         top = stack[-1] if stack else None
         if token in (b"{", b"["):
@@ -403,7 +414,6 @@ def _first_repeated_key(text: bytes) -> tuple[int, str, str | None] | None:  # n
             top["last"] = key
         elif top["last"] == "name" and top["name"] is None:
             top["name"] = orjson.loads(token)
-    return None
 
 
 def _line_column(data: bytes, offset: int) -> tuple[int, int]:
