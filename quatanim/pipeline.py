@@ -69,7 +69,7 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> None
     try:
         io.save(result, output_path, settings.output_format, **settings.writer_options)
     except QuatanimError as exc:  # a streamed sample refused while writing names the input
-        raise exc.at(path=input_path)
+        raise exc.at(path=input_path) from None
 
 
 def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:

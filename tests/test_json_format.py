@@ -51,7 +51,8 @@ def test_floats_round_trip_exactly(rng):
 
 
 def test_xyzw_order_is_read_and_written_back():
-    doc = {"quaternion_order": "xyzw", "tracks": [{"name": "a", "times": [0, 1], "rotations": [[0, 0, 0, 1], [1, 0, 0, 0]]}]}
+    doc = {"quaternion_order": "xyzw",
+           "tracks": [{"name": "a", "times": [0, 1], "rotations": [[0, 0, 0, 1], [1, 0, 0, 0]]}]}
     anim = jsonio.loads(json.dumps(doc).encode())
     np.testing.assert_array_equal(anim["a"].rotations, [[1, 0, 0, 0], [0, 1, 0, 0]])
     out = json.loads(jsonio.dumps(anim))
@@ -80,7 +81,8 @@ def test_byte_order_mark_is_accepted():
 
 
 def test_integers_and_floats_mix():
-    anim = jsonio.loads(b'{"tracks": [{"name": "a", "times": [0, 1.5, 3], "rotations": [[1,0,0,0],[1,0,0,0.0],[0,1,0,0]]}]}')
+    anim = jsonio.loads(
+        b'{"tracks": [{"name": "a", "times": [0, 1.5, 3], "rotations": [[1,0,0,0],[1,0,0,0.0],[0,1,0,0]]}]}')
     assert anim["a"].times.dtype == np.float64
 
 
@@ -107,7 +109,8 @@ def big_doc(rng, n=BIG, **track_fields):
 def reference_arrays(doc):
     """The document's arrays as Python's own float parsing gives them (an independent, correctly rounded parser)."""
     track = doc["tracks"][0]
-    return {k: np.array(json.loads(json.dumps(track[k])), dtype=np.float64) for k in ("times", "rotations", "translations")}
+    fields = ("times", "rotations", "translations")
+    return {k: np.array(json.loads(json.dumps(track[k])), dtype=np.float64) for k in fields}
 
 
 @pytest.mark.parametrize("indent", [None, 2], ids=["compact", "pretty"])
@@ -217,7 +220,8 @@ def _position(data: bytes, needle: bytes, occurrence: int = 2) -> str:
 @pytest.mark.parametrize("data, needle", [
     (b'{"metadata": {"shot": "A", "shot": "B"}, "tracks": []}', b'"shot"'),
     (b'{"tracks": [], "metadata": {"deep": [1, {"x": {"k": 1,\n  "k": 2}}]}}', b'"k"'),
-    (b'{"tracks": [{"name": "a", "times": [0], "translations": [[0,0,0]],\n "metadata": {"\\u00e9": 1, "\xc3\xa9": 2}}]}',
+    (b'{"tracks": [{"name": "a", "times": [0], "translations": [[0,0,0]],\n '
+     b'"metadata": {"\\u00e9": 1, "\xc3\xa9": 2}}]}',
      b'"\xc3\xa9"'),
 ], ids=["metadata", "nested-in-a-list", "escaped-spelling"])
 def test_a_repeated_key_anywhere_is_refused_with_its_position(data, needle):
@@ -244,7 +248,8 @@ def test_colons_inside_strings_are_not_repeated_keys():
     assert jsonio.loads(json.dumps(doc).encode()).metadata == doc["metadata"]
 
 
-_MUTATIONS = ["true", "false", "null", '"x"', "{}", "[]", "[", "]", ",", " ", "\n", "NaN", "-Infinity", "1e400", "-", "01",
+_MUTATIONS = ["true", "false", "null", '"x"', "{}", "[]", "[", "]", ",", " ", "\n", "NaN", "-Infinity", "1e400", "-",
+              "01",
               "1.", ".5", "+1", "1e", "0x10", "]]", "] ]", ":", "1 2", "18446744073709551616", "9223372036854775808",
               "-0", "1E+2", "2.5e-3", '"times": [1]', "\\u0000", "\t"]
 
