@@ -25,13 +25,18 @@ from numpy.typing import NDArray
 from .errors import InvalidDataError, Location
 from .model import Animation, Track, _sample_times
 
-__all__ = ["BLOCK", "ResampledAnimation", "ResampledTrack"]
+__all__ = ["BLOCK", "BLOCK_PER_KEY", "ResampledAnimation", "ResampledTrack"]
 
 Array = NDArray[np.float64]
 
-#: Rows per block: large enough that per-block overhead vanishes (a multiple of the
+#: Rows per block, at least: large enough that per-block overhead vanishes (a multiple of the
 #: kernels' own cache block), small enough that a block of every channel stays a few MB.
 BLOCK = 65536
+#: Rows per block per key, at least. Every block prepares the kernels' per-key tables again
+#: (O(keys): SQUAD's controls cost about 2.3 samples' work per key), so a track with very many
+#: keys gets proportionally larger blocks: the repeated preparation then costs at most about
+#: half the evaluation (SQUAD; slerp about a quarter), and memory still follows the keys, not the samples.
+BLOCK_PER_KEY = 4
 
 _CHANNELS = ("rotations", "translations", "scales")
 
@@ -136,7 +141,9 @@ class ResampledAnimation:
     method, extrapolate, translation : str
         As for :meth:`Animation.resample`.
     block : int, default BLOCK
-        Rows per block.
+        Rows per block, at least.
+    block_per_key : int, default BLOCK_PER_KEY
+        Rows per block per key of a track, at least (see :data:`BLOCK_PER_KEY`).
 
     Raises
     ------
@@ -152,10 +159,12 @@ class ResampledAnimation:
 
     def __init__(
         self, animation: Animation, grid: Array, method: str = "slerp", extrapolate: str = "hold",
-        translation: str = "linear", block: int = BLOCK,
+        translation: str = "linear", block: int = BLOCK, block_per_key: int = BLOCK_PER_KEY,
     ):
         if not isinstance(block, int) or block < 1:
             raise ValueError(f"Expected `block` to be a positive integer, got {block!r}.")
+        if not isinstance(block_per_key, int) or block_per_key < 0:
+            raise ValueError(f"Expected `block_per_key` to be a non-negative integer, got {block_per_key!r}.")
         if not isinstance(grid, np.ndarray) or grid.flags.writeable:
             # Validated and frozen once for all tracks, as Animation.resample does.
             grid = _sample_times(grid, animation.tracks[0].name if animation.tracks else None)
@@ -163,8 +172,8 @@ class ResampledAnimation:
         self.metadata: dict[str, Any] = dict(animation.metadata)
         self.source: Mapping[str, Any] = dict(animation.source)
         self.grid = grid
-        self.tracks = tuple(ResampledTrack(t, grid, (method, extrapolate, translation), block)
-                            for t in animation.tracks)
+        self.tracks = tuple(ResampledTrack(t, grid, (method, extrapolate, translation),
+                                           max(block, block_per_key * len(t))) for t in animation.tracks)
         self._animation = animation
         for track in self.tracks:
             try:

@@ -29,19 +29,27 @@ def _animation(rng, n=40):
 
 @pytest.mark.parametrize("method", ["slerp", "squad", "nlerp", "step"])
 @pytest.mark.parametrize("extrapolate", ["hold", "cycle"])
-@pytest.mark.parametrize("block", [3, 1000, 65536])
-def test_blocks_write_the_same_bytes_as_a_whole_resample(rng, method, extrapolate, block):
+@pytest.mark.parametrize("block, per_key", [(3, 0), (3, 4), (1000, 0), (65536, 4)])
+def test_blocks_write_the_same_bytes_as_a_whole_resample(rng, method, extrapolate, block, per_key):
     anim = _animation(rng)
     grid = anim.grid(step=0.05, start=-20, end=110)
     whole = anim.resample(times=grid, method=method, extrapolate=extrapolate, translation="cubic")
-    lazy = ResampledAnimation(anim, grid, method, extrapolate, "cubic", block=block)
+    lazy = ResampledAnimation(anim, grid, method, extrapolate, "cubic", block=block, block_per_key=per_key)
     assert jsonio.dumps(lazy) == jsonio.dumps(whole)
     assert jsonio.dumps(lazy, rotation_format="euler:zyx") == jsonio.dumps(whole, rotation_format="euler:zyx")
 
 
+def test_tracks_with_many_keys_get_larger_blocks(rng):
+    anim = _animation(rng, n=40)
+    lazy = ResampledAnimation(anim, anim.grid(step=0.01), block=3, block_per_key=4)
+    sizes = [block.shape[0] for block in lazy.tracks[0].blocks("translations")]
+    assert sizes[:-1] == [160] * (len(sizes) - 1) and 0 < sizes[-1] <= 160
+
+
 def test_rotation_blocks_are_sign_continuous_across_boundaries(rng):
     anim = _animation(rng)
-    lazy = ResampledAnimation(anim, anim.grid(step=0.01, start=-50, end=200), "squad", "cycle", block=97)
+    lazy = ResampledAnimation(anim, anim.grid(step=0.01, start=-50, end=200), "squad", "cycle", block=97,
+                             block_per_key=0)
     rotations = np.concatenate(list(lazy.tracks[0].blocks("rotations")))
     assert (np.einsum("ij,ij->i", rotations[1:], rotations[:-1]) >= 0).all()
     # and every block is what the kernels give there, up to sign (an independent per-sample check)
@@ -52,7 +60,7 @@ def test_rotation_blocks_are_sign_continuous_across_boundaries(rng):
 def test_write_streams_to_a_file(rng, tmp_path):
     anim = _animation(rng)
     grid = anim.grid(step=0.01)
-    jsonio.write(ResampledAnimation(anim, grid, block=333), str(tmp_path / "o.json"))
+    jsonio.write(ResampledAnimation(anim, grid, block=333, block_per_key=0), str(tmp_path / "o.json"))
     assert (tmp_path / "o.json").read_bytes() == jsonio.dumps(anim.resample(times=grid))
     back = quatanim.load(tmp_path / "o.json")
     assert len(back["rot"]) == grid.shape[0] and back.metadata == {"shot": "x"}
@@ -79,7 +87,7 @@ def test_non_finite_samples_are_refused_not_written_as_null(rng, monkeypatch):
 
     monkeypatch.setattr(resampled.ResampledTrack, "_evaluate", broken)
     anim = _animation(rng)
-    lazy = ResampledAnimation(anim, anim.grid(step=0.5), block=10)
+    lazy = ResampledAnimation(anim, anim.grid(step=0.5), block=10, block_per_key=0)
     with pytest.raises(quatanim.InvalidDataError, match="non-finite value at sample 25") as info:
         jsonio.dumps(lazy)
     assert info.value.location.track == "rot" and info.value.location.field == "translations"

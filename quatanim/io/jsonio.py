@@ -458,15 +458,16 @@ def _streamed(blocks: Iterable[np.ndarray], track: str, field: str,
     """One JSON array from consecutive blocks of rows, byte-identical to `_array` of their concatenation."""
     yield b"["
     offset = 0
-    for values in blocks:
-        if not values.shape[0]:
-            continue
-        _checked(values, offset, track, field)
-        body = memoryview(_array(values if convert is None else convert(values)))
-        if offset:
-            yield b","
-        yield body[1:-1]  # the rows without their brackets, not copied
-        offset += values.shape[0]
+    for block in blocks:
+        _checked(block, offset, track, field)
+        # Serialized BLOCK rows at a time, however large the evaluated block: the text stays small.
+        for low in range(0, block.shape[0], BLOCK):
+            values = block[low:low + BLOCK]
+            body = memoryview(_array(values if convert is None else convert(values)))
+            if offset:
+                yield b","
+            yield body[1:-1]  # the rows without their brackets, not copied
+            offset += values.shape[0]
     yield b"]"
 
 
@@ -496,12 +497,8 @@ def _track_fields(track: Track | ResampledTrack, order: str,
     Convert = Callable[[np.ndarray], np.ndarray]
 
     def field(name: str, convert: Convert | None = None) -> Iterable[bytes | memoryview]:
-        if isinstance(track, ResampledTrack):
-            return _streamed(track.blocks(name), track.name, name, convert)
-        # Serialized in blocks too, so that no field's text is ever one huge bytes object.
-        values = getattr(track, name)
-        return _streamed((values[low:low + BLOCK] for low in range(0, values.shape[0], BLOCK)),
-                         track.name, name, convert)
+        blocks = track.blocks(name) if isinstance(track, ResampledTrack) else [getattr(track, name)]
+        return _streamed(blocks, track.name, name, convert)
 
     fields: list[tuple[str, Iterable[bytes | memoryview]]] = [
         ("name", [orjson.dumps(track.name)]), ("times", field("times"))]
