@@ -8,6 +8,8 @@ a fresh child process measured with ``wait4`` (its own peak RSS and CPU time):
 * **load**: a file with one track of N keys (default 1,000,000; rotations and
   translations, random signs, non-uniform times). quatanim's reader against
   ``orjson.loads`` + ``np.array`` per field, the straightforward script.
+* **resample**: the same file resampled by the CLI at its default step (about N
+  samples), against an older checkout with ``--before``.
 * **write**: one track of 1,000 keys resampled to about M samples (default
   10,000,000) and written as JSON by the CLI, against the same resample held
   whole in memory and written with one ``orjson.dumps`` per field (what the
@@ -169,6 +171,17 @@ def main() -> None:
         if before:
             contenders["quatanim.load (--before)"] = [*before, "-c", QUATANIM_LOAD, big]
         report("", interleaved(contenders, args.runs))
+
+        out = os.path.join(folder, "resampled.json")
+        contenders = {"quatanim resample": [python, "-m", "quatanim", "resample", big, "-o", out]}
+        if before:
+            contenders["quatanim resample (--before)"] = [*before, "-m", "quatanim", "resample", big, "-o",
+                                                          os.path.join(folder, "before.json")]
+        results = interleaved(contenders, args.runs)
+        same = not before or same_bytes(out, os.path.join(folder, "before.json"))
+        print(f"resample: the {args.keys:,}-key file at its default step, "
+              f"{'byte-identical' if same else 'OUTPUTS DIFFER'}, {args.runs} interleaved runs")
+        report("", results)
 
         small = os.path.join(folder, "small.json")
         span = make_input(small, 1000)
