@@ -7,11 +7,12 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from . import io, timegrid
+from . import budget, io, timegrid
 from .batch import Outcome, Summary, Task, run_local
 from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
 from .errors import InvalidDataError, Location, OptionError, OutputError, QuatanimError, UnsupportedFormatError
 from .model import Animation
+from .resampled import ResampledAnimation
 
 __all__ = ["Settings", "Summary", "batch_outputs", "resample_file", "resample_many"]
 
@@ -153,31 +154,50 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
         animation = animation.select(settings.tracks)
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
-    result = _resample(animation, input_path, settings)
+    grid = _grid(animation, input_path, settings)
+    writer = fmt.adapter()
+    budget.check(animation.tracks, grid.shape[0], input_path, writer, output_path)
     options = _writer_options(fmt, settings)
-    if settings.angular_velocity and result.tracks:
+    if settings.angular_velocity:
         try:
             # Of the input's curves at the grid times, not of the resampled samples.
-            options["angular_velocities"] = animation.angular_velocities(
-                result.tracks[0].times, settings.method, settings.extrapolate)
+            options["angular_velocities"] = animation.angular_velocities(grid, settings.method, settings.extrapolate)
         except QuatanimError as exc:
             raise exc.at(path=input_path) from None
-    io.save(result, output_path, settings.output_format, **options)
-    return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks),
-                   sum(len(t) for t in result.tracks))
-
-
-def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:
+    resampler = _resampler(animation)
     try:
-        grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
+        result: Animation | ResampledAnimation
+        if getattr(writer, "STREAMS", False) and resampler is Animation.resample:
+            # The writer evaluates the samples block by block as it writes them: memory does not grow with them.
+            grid.flags.writeable = False  # our own grid, valid by construction: shared, not copied
+            result = ResampledAnimation(animation, grid, settings.method, settings.extrapolate, settings.translation)
+        else:
+            result = resampler(animation, times=grid, method=settings.method, extrapolate=settings.extrapolate,
+                               translation=settings.translation)
+    except QuatanimError as exc:
+        raise exc.at(path=input_path) from None
+    try:
+        io.save(result, output_path, settings.output_format, **options)
+    except QuatanimError as exc:  # a streamed sample refused while writing names the input too
+        raise exc.at(path=input_path) from None
+    return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks), len(result.tracks) * grid.shape[0])
+
+
+def _grid(animation: Animation, input_path: str, settings: Settings):
+    try:
+        return animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
                               keep_end=settings.keep_end)
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
         raise exc.at(path=input_path) from None
+
+
+def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:
+    grid = _grid(animation, input_path, settings)
     try:
         return _resampler(animation)(animation, times=grid, method=settings.method, extrapolate=settings.extrapolate,
-                                  translation=settings.translation)
+                                     translation=settings.translation)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
 

@@ -35,11 +35,12 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
-from ..errors import InvalidDataError, Location, OptionError, OutputError, UnsupportedFormatError
+from ..errors import InvalidDataError, Location, OptionError, OutputError, QuatanimError, UnsupportedFormatError
 from .atomic import atomic_path
 
 if TYPE_CHECKING:  # the CLI reads the table for --help, which must not import numpy
     from ..model import Animation
+    from ..resampled import ResampledAnimation
 
 __all__ = [
     "FORMATS",
@@ -457,7 +458,11 @@ def _check_finite(animations: list[Animation], path: str) -> None:
     """No output may hold NaN or infinity (JSON would even write them as null)."""
     import numpy as np
 
+    from ..resampled import ResampledAnimation
+
     for animation in animations:
+        if isinstance(animation, ResampledAnimation):
+            continue  # its writer checks each block as it is evaluated
         for track in animation.tracks:
             for field in ("times", "rotations", "translations", "scales"):
                 values = getattr(track, field)
@@ -466,9 +471,16 @@ def _check_finite(animations: list[Animation], path: str) -> None:
                                       Location(path=path, track=track.name))
 
 
-def _clips(animation: Animation | Sequence[Animation], fmt: Format, path: str) -> list[Animation]:
+def _clips(animation: Animation | ResampledAnimation | Sequence[Animation], fmt: Format,
+           path: str) -> list[Animation]:
     from ..model import Animation
+    from ..resampled import ResampledAnimation
 
+    if isinstance(animation, ResampledAnimation):
+        if not getattr(fmt.adapter(), "STREAMS", False):
+            raise UnsupportedFormatError(f"the {fmt.label} writer cannot stream; give it a resampled Animation",
+                                         Location(path=path))
+        return [animation]  # type: ignore[list-item]  # evaluated, and checked finite, block by block
     clips = [animation] if isinstance(animation, Animation) else list(animation)
     for index, clip in enumerate(clips):
         if not isinstance(clip, Animation):
@@ -501,14 +513,16 @@ def _write_stdout(data: bytes) -> None:
         raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path="<stdout>")) from None
 
 
-def save(animation: Animation | Sequence[Animation], path: str | os.PathLike[str], format: str | None = None,
-         **options: Any) -> None:
+def save(animation: Animation | ResampledAnimation | Sequence[Animation], path: str | os.PathLike[str],
+         format: str | None = None, **options: Any) -> None:
     """Write `animation` to `path`, atomically (``-`` writes standard output).
 
     Parameters
     ----------
-    animation : Animation, or a list of Animations
+    animation : Animation, ResampledAnimation, or a list of Animations
         A list is for multi-clip formats (one clip each); other formats take one.
+        A :class:`~quatanim.resampled.ResampledAnimation` is evaluated block by
+        block as a streaming writer (``STREAMS = True``, such as JSON's) writes it.
     path : str or path-like
     format : str, optional
         A format name or suffix overriding the path's suffix.
@@ -546,6 +560,8 @@ def save(animation: Animation | Sequence[Animation], path: str | os.PathLike[str
     with atomic_path(target, suffix) as temp:
         try:
             module.write(payload, temp, **options)
+        except QuatanimError:
+            raise  # already says what and where (OutputError is also an OSError)
         except OSError as exc:
             raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=path)) from None
         except Exception as exc:

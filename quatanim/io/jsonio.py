@@ -12,25 +12,32 @@ The JSON Schema ships as ``quatanim/schemas/quatanim-v1.schema.json``
 (``quatanim schema`` prints it). Parsing uses orjson: it is strict JSON (no
 NaN, Infinity or out-of-range numbers), reports line and column, bounds nesting
 depth, and serializes float64 arrays with shortest round-trip digits.
+
+Large key arrays are parsed from the bytes straight into float64 arrays
+(:mod:`quatanim.io.jsonarrays`), never held as Python floats, under the same
+strict rules. A repeated key anywhere in the document is refused with its line
+and column. The writer streams: given a
+:class:`~quatanim.resampled.ResampledAnimation`, it evaluates and writes each
+field block by block, with the same bytes as a whole resample.
 """
 
 from __future__ import annotations
 
 import re
-from collections import Counter
-from collections.abc import Mapping
 from importlib import resources
 from itertools import chain
 from typing import Any
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 import orjson
 
+from . import jsonarrays
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
+from ..resampled import BLOCK, ResampledAnimation, ResampledTrack, nonfinite_error
 
-__all__ = ["FORMAT", "VERSION", "dumps", "loads", "read", "schema", "write"]
+__all__ = ["FORMAT", "STREAMS", "VERSION", "dumps", "loads", "read", "schema", "write"]
 
 FORMAT = "quatanim"
 VERSION = 1
@@ -43,6 +50,9 @@ _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
+
+#: The writer takes a :class:`~quatanim.resampled.ResampledAnimation` and streams it.
+STREAMS = True
 
 
 def schema() -> str:
@@ -94,17 +104,18 @@ class _Reader:
 
     def number_array(self, value: Any, width: int | None, field: str, track: str) -> np.ndarray:
         """`value` as float64 of shape (N,) or (N, width), or the first offending entry."""
+        if isinstance(value, np.ndarray):  # parsed from the bytes already, rows checked (see jsonarrays)
+            return value
         if not isinstance(value, list):
             raise InvalidDataError(f"expected an array, got {_kind(value)}", self.location(track=track, field=field))
         if not value:
             return np.empty((0,) if width is None else (0, width))
-        arr = None
         try:
             arr = np.array(value)
         except (ValueError, OverflowError):
-            pass
+            arr = np.empty(0, dtype=object)
         expected = (len(value),) if width is None else (len(value), width)
-        ok = arr is not None and arr.dtype.kind in "if" and arr.shape == expected
+        ok = arr.dtype.kind in "if" and arr.shape == expected
         if ok and self.may_have_bools and arr.size:
             items = value if width is None else chain.from_iterable(value)
             ok = bool not in set(map(type, items))
@@ -128,7 +139,7 @@ class _Reader:
         # Numbers numpy cannot hold as float64 (huge integers) end here.
         raise InvalidDataError("expected finite numbers", self.location(track=track, field=field))
 
-    def document(self, doc: Any) -> Animation:
+    def document(self, doc: Any) -> Animation:  # noqa: C901 - one check per top-level key, in the schema's order
         top = self.location()
         if not isinstance(doc, dict):
             raise InvalidDataError(f"expected the document to be a JSON object, got {_kind(doc)}", top)
@@ -159,7 +170,8 @@ class _Reader:
         order = doc.get("quaternion_order", "wxyz")
         if order not in QUATERNION_ORDERS:
             raise InvalidDataError(
-                f"expected 'wxyz' or 'xyzw', got {order!r}" if isinstance(order, str) else f"expected a string, got {_kind(order)}",
+                f"expected 'wxyz' or 'xyzw', got {order!r}" if isinstance(order, str)
+                else f"expected a string, got {_kind(order)}",
                 self.location(field="quaternion_order"),
             )
         metadata = doc.get("metadata", {})
@@ -180,7 +192,7 @@ class _Reader:
             parsed.append(track)
         return Animation(parsed, float(tcps), metadata, source={"format": "json", "quaternion_order": order})
 
-    def track(self, entry: Any, index: int, order: str) -> Track:
+    def track(self, entry: Any, index: int, order: str) -> Track:  # noqa: C901 - one check per track key
         where = self.location(field=f"tracks[{index}]")
         if not isinstance(entry, dict):
             raise InvalidDataError(f"expected a track object, got {_kind(entry)}", where)
@@ -206,7 +218,8 @@ class _Reader:
         scales = self.number_array(entry["scales"], 3, "scales", name) if "scales" in entry else None
         metadata = entry.get("metadata", {})
         if not isinstance(metadata, dict):
-            raise InvalidDataError(f"expected an object, got {_kind(metadata)}", self.location(track=name, field="metadata"))
+            raise InvalidDataError(f"expected an object, got {_kind(metadata)}",
+                                   self.location(track=name, field="metadata"))
         try:
             return Track(name, times, rotations, translations, metadata, scales=scales)
         except QuatanimError as exc:
@@ -227,7 +240,8 @@ class _Reader:
             )
         degrees = spec.get("degrees", False)
         if not isinstance(degrees, bool):
-            raise InvalidDataError(f"expected true or false, got {_kind(degrees)}", self.location(track=name, field="euler.degrees"))
+            raise InvalidDataError(f"expected true or false, got {_kind(degrees)}",
+                                   self.location(track=name, field="euler.degrees"))
         if "angles" not in spec:
             raise InvalidDataError("missing the required key 'angles'", where)
         angles = self.number_array(spec["angles"], 3, "euler.angles", name)
@@ -240,71 +254,172 @@ class _Reader:
 
 def loads(data: bytes, path: str = "<string>") -> Animation:
     """Parse a quatanim JSON document from bytes."""
+    return _load([data], path)
+
+
+def _load(holder: list[bytes], path: str) -> Animation:
+    """:func:`loads` of ``holder[0]``, which is dropped once parsed so that its memory is freed."""
+    data = holder.pop()
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]  # Editors on Windows add a UTF-8 byte order mark.
-    may_have_bools = _may_have_bools(data)
-    try:
-        doc = orjson.loads(data)
-    except orjson.JSONDecodeError as exc:
-        raise _syntax_error(exc, data, path) from None
-    _refuse_duplicate_keys(data, doc, path)
-    del data  # the parsed document is all we need; free the raw bytes early
+    doc, rest, cuts = _parse(data, path)
+    may_have_bools = _may_have_bools(rest)  # the cut arrays hold numbers only
+    _refuse_repeated_keys(rest, doc, data, cuts, path)
+    del data, rest  # the parsed document is all we need; free the raw bytes early
     return _Reader(may_have_bools, path).document(doc)
 
 
-_SCHEMA_KEYS = tuple(dict.fromkeys(_DOCUMENT_KEYS + _TRACK_KEYS + _EULER_KEYS))
-_KEY_TOKEN = re.compile(rb'"(' + b"|".join(k.encode() for k in _SCHEMA_KEYS) + rb')"\s*:')
+def _parse(data: bytes, path: str) -> tuple[Any, bytes, list[jsonarrays.Cut]]:
+    """The document, the text orjson parsed (`data` less its cut-out arrays) and the cuts."""
+    split = jsonarrays.split(data)
+    if split is not None:
+        rest, cuts = split
+        try:
+            doc = orjson.loads(rest)
+        except orjson.JSONDecodeError:
+            doc = None
+        if doc is not None and _put_back(doc, cuts):
+            return doc, rest, cuts
+        del rest, cuts, split
+    try:
+        return orjson.loads(data), data, []
+    except orjson.JSONDecodeError as exc:
+        raise _syntax_error(exc, data, path) from None
 
 
-def _schema_key_counts(doc: Any) -> Counter:
-    """How often each schema key occurs as a key in the parsed document, at any depth."""
-    counts: Counter = Counter()
+def _put_back(doc: Any, cuts: list[jsonarrays.Cut]) -> bool:
+    """Put each cut array back in its track field; False unless every one sits where the schema puts it."""
+    markers = {cut.marker: cut for cut in cuts}
+    placed = 0
+    tracks = doc.get("tracks") if isinstance(doc, dict) else None
+    for entry in tracks if isinstance(tracks, list) else ():
+        if not isinstance(entry, dict):
+            continue
+        spec = entry.get("euler")
+        slots = [(entry, name) for name in ("times", "rotations", *Track.VECTOR_CHANNELS)]
+        slots += [(spec, "angles")] if isinstance(spec, dict) else []
+        for owner, name in slots:
+            value = owner.get(name)
+            cut = markers.get(value) if isinstance(value, str) else None
+            if cut is not None and cut.field == name:
+                owner[name] = cut.values
+                placed += 1
+    return placed == len(cuts)
+
+
+def _pair_count(doc: Any) -> int:
+    """How many key-value pairs the parsed document holds, in every object at any depth.
+
+    Lists of numbers (key data, where no object can hide) are judged by their
+    first element and skipped. Skipping can only undercount, which makes the
+    caller run the strict check, never miss a repeated key.
+    """
+    count = 0
     stack = [doc]
     while stack:
         node = stack.pop()
         if isinstance(node, dict):
-            counts.update(k for k in node if k in _SCHEMA_KEYS)
+            count += len(node)
             stack.extend(v for v in node.values() if isinstance(v, (dict, list)))
         elif isinstance(node, list) and node and not _numeric_rows(node):
             stack.extend(v for v in node if isinstance(v, (dict, list)))
-    return counts
+    return count
 
 
 def _numeric_rows(node: list) -> bool:
-    """A list of numbers, or of lists of numbers: key data, where no object can hide.
-
-    Judged by the first element; anything else in such a list is refused later
-    by the type checks, so skipping it here loses nothing.
-    """
     first = node[0]
     if isinstance(first, list):
         return bool(first) and _is_number(first[0])
     return _is_number(first)
 
 
-def _refuse_duplicate_keys(data: bytes, doc: Any, path: str) -> None:
-    """Refuse an object with a repeated key: JSON parsers keep one value and drop the other.
+def _refuse_repeated_keys(text: bytes, doc: Any, data: bytes, cuts: list[jsonarrays.Cut], path: str) -> None:
+    """Refuse an object anywhere in the document with a repeated key: parsers keep one value and drop the other.
 
-    Cheap first: the schema's keys are counted in the raw bytes and in the parsed
-    document. Only when the counts differ (a repeated key, or such a word inside a
-    string) does a strict second parse confirm it and name the key.
+    Cheap first: every pair of every object has its own colon outside strings,
+    so if `text` holds no more colons than the parsed document holds pairs, no
+    pair was dropped. Otherwise (a repeated key, or a colon inside a string)
+    the keys are counted exactly, as strings followed by a colon, in one regex
+    pass that takes each string whole. Only a difference is then located, by
+    a scan that finds the repeated key's line and column.
     """
-    if Counter(m.group(1).decode() for m in _KEY_TOKEN.finditer(data)) == _schema_key_counts(doc):
+    pairs = _pair_count(doc)
+    if text.count(b":") <= pairs:
         return
+    tokens = _STRING_OR_OTHER.findall(text)
+    if len(tokens) - tokens.count(b"") <= pairs:
+        return
+    del tokens
+    found = _first_repeated_key(text)
+    if found is None:
+        return
+    offset, key, owner = found
+    shift = 0
+    for cut in cuts:  # from the parsed text back to the file's bytes
+        if offset < cut.start - shift:
+            break
+        shift += cut.shrink
+    line, column = _line_column(data, offset + shift)
+    raise InvalidDataError(f"the key {key!r} appears twice in one object; only one value would be kept",
+                           Location(path=path, line=line, column=column, track=owner))
 
-    def pairs(items: list[tuple[str, Any]]) -> dict:
-        seen = set()
-        for key, _ in items:
-            if key in seen:
-                owner = next((v for k, v in items if k == "name" and isinstance(v, str)), None)
-                raise InvalidDataError(f"the key {key!r} appears twice in one object; only one value would be kept",
-                                       Location(path=path, track=owner))
-            seen.add(key)
-        return dict(items)
 
-    import json
+# A whole string, with the colon after it if it is a key; or a run of anything else.
+_STRING_OR_OTHER = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"([ \t\r\n]*:)?|[^"]+')
+_NUMBER_RUN = re.compile(rb"(?:[-+.0-9eE\s,]+|\[[-+.0-9eE\s,]*\])+")
+_TOKEN = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"|[{}\[\],:]')
 
-    json.loads(data, object_pairs_hook=pairs)
+
+def _first_repeated_key(text: bytes) -> tuple[int, str, str | None] | None:  # noqa: C901 - a branch per token kind
+    """Offset of the first repeated key (innermost object first), the key, and its object's "name"; None if none.
+
+    A plain scan of strings and punctuation with an explicit stack (no
+    recursion, so any depth), run only once a repeated key is suspected.
+    Numbers, literals and whitespace are skipped by the scan, and inside an
+    array so are whole runs of numbers and flat arrays of numbers (key data),
+    in one regex match each.
+    """
+    stack: list[dict | None] = []  # one record per open object, None per open array
+    position = 0
+    while True:
+        if stack and stack[-1] is None:
+            run = _NUMBER_RUN.match(text, position)
+            position = run.end() if run else position
+        match = _TOKEN.search(text, position)
+        if match is None:
+            return None
+        position = match.end()
+        token = match.group()
+        top = stack[-1] if stack else None
+        if token in (b"{", b"["):
+            stack.append({"keys": set(), "expect_key": True, "repeat": None, "name": None, "last": None}
+                         if token == b"{" else None)
+        elif token in (b"}", b"]"):
+            if top is not None and top["repeat"] is not None:
+                offset, key = top["repeat"]
+                return offset, key, top["name"]
+            if stack:
+                stack.pop()
+        elif top is None:
+            continue
+        elif token == b",":
+            top["expect_key"] = True
+        elif token == b":":
+            top["expect_key"] = False
+        elif top["expect_key"]:
+            key = orjson.loads(token)
+            if key in top["keys"] and top["repeat"] is None:
+                top["repeat"] = (match.start(), key)
+            top["keys"].add(key)
+            top["last"] = key
+        elif top["last"] == "name" and top["name"] is None:
+            top["name"] = orjson.loads(token)
+
+
+def _line_column(data: bytes, offset: int) -> tuple[int, int]:
+    """1-based line and column (in characters) of byte `offset`, as orjson counts them."""
+    line_start = data.rfind(b"\n", 0, offset) + 1
+    return data.count(b"\n", 0, offset) + 1, len(data[line_start:offset].decode("utf-8", "replace")) + 1
 
 
 def _syntax_error(exc: orjson.JSONDecodeError, data: bytes, path: str) -> InvalidDataError:
@@ -320,8 +435,8 @@ def read(path: str) -> Animation:
     """Read a quatanim JSON file."""
     try:
         with open(path, "rb") as handle:
-            # Handed straight to loads, which drops the bytes once parsed.
-            return loads(handle.read(), path)
+            # Handed over in a list that the parser empties, so the bytes are freed once parsed.
+            return _load([handle.read()], path)
     except OSError as exc:
         raise InvalidDataError(f"cannot read: {exc.strerror or exc}", Location(path=path)) from None
 
@@ -330,34 +445,83 @@ def _array(values: np.ndarray) -> bytes:
     return orjson.dumps(np.ascontiguousarray(values, dtype=np.float64), option=_NUMPY)
 
 
-def _track_fields(track: Track, order: str, rotation_format: str | None,
-                  angular_velocities: Mapping[str, np.ndarray] | None = None) -> list[tuple[str, bytes]]:
-    fields = [("name", orjson.dumps(track.name)), ("times", _array(track.times))]
-    if track.rotations is not None:
-        if rotation_format is not None:
-            from .. import euler
+def _checked(values: np.ndarray, offset: int, track: str, field: str) -> np.ndarray:
+    # orjson writes NaN and infinity as null: refuse them instead of writing a file that cannot be read.
+    error = nonfinite_error(values, offset, track, field)
+    if error is not None:
+        raise error
+    return values
 
-            seq, degrees = euler.parse_rotation_format(rotation_format)
-            angles = euler.unwrap(euler.to_euler(track.rotations, seq, degrees=degrees, warn=False), seq, degrees=degrees)
-            body = b'{"order": %s, "degrees": %s, "angles": %s}' % (
-                orjson.dumps(seq), b"true" if degrees else b"false", _array(angles))
-            fields.append(("euler", body))
+
+def _streamed(blocks: Iterable[np.ndarray], track: str, field: str,
+              convert: Callable[[np.ndarray], np.ndarray] | None = None) -> Iterator[bytes | memoryview]:
+    """One JSON array from consecutive blocks of rows, byte-identical to `_array` of their concatenation."""
+    yield b"["
+    offset = 0
+    for block in blocks:
+        _checked(block, offset, track, field)
+        # Serialized BLOCK rows at a time, however large the evaluated block: the text stays small.
+        for low in range(0, block.shape[0], BLOCK):
+            values = block[low:low + BLOCK]
+            body = memoryview(_array(values if convert is None else convert(values)))
+            if offset:
+                yield b","
+            yield body[1:-1]  # the rows without their brackets, not copied
+            offset += values.shape[0]
+    yield b"]"
+
+
+def _euler_body(rotations: np.ndarray, rotation_format: str) -> bytes:
+    from .. import euler
+
+    seq, degrees = euler.parse_rotation_format(rotation_format)
+    angles = euler.unwrap(euler.to_euler(rotations, seq, degrees=degrees, warn=False), seq, degrees=degrees)
+    return b'{"order": %s, "degrees": %s, "angles": %s}' % (
+        orjson.dumps(seq), b"true" if degrees else b"false", _array(angles))
+
+
+def _reorder(order: str) -> Callable[[np.ndarray], np.ndarray] | None:
+    return (lambda rotations: rotations[:, _XYZW_FROM_WXYZ]) if order == "xyzw" else None
+
+
+def _track_fields(track: Track | ResampledTrack, order: str, rotation_format: str | None,
+                  angular_velocities: Mapping[str, np.ndarray] | None = None,
+                  ) -> list[tuple[str, Iterable[bytes | memoryview]]]:
+    """The fields of one track, each as pieces of bytes produced when iterated.
+
+    A :class:`ResampledTrack` is evaluated block by block as its fields are
+    written, so no field is ever held whole, in arrays or in text.
+    """
+    channels = track.channels if isinstance(track, ResampledTrack) else [
+        c for c in ("rotations", *Track.VECTOR_CHANNELS) if getattr(track, c) is not None]
+
+    Convert = Callable[[np.ndarray], np.ndarray]
+
+    def field(name: str, convert: Convert | None = None) -> Iterable[bytes | memoryview]:
+        blocks = track.blocks(name) if isinstance(track, ResampledTrack) else [getattr(track, name)]
+        return _streamed(blocks, track.name, name, convert)
+
+    fields: list[tuple[str, Iterable[bytes | memoryview]]] = [
+        ("name", [orjson.dumps(track.name)]), ("times", field("times"))]
+    if "rotations" in channels:
+        if rotation_format is not None:
+            # Unwrapping is sequential over the whole curve: this one field is built in memory.
+            rotations = (np.concatenate(list(track.blocks("rotations"))) if isinstance(track, ResampledTrack)
+                         else np.asarray(track.rotations))
+            fields.append(("euler", [_euler_body(_checked(rotations, 0, track.name, "rotations"), rotation_format)]))
         else:
-            rotations = track.rotations[:, _XYZW_FROM_WXYZ] if order == "xyzw" else track.rotations
-            fields.append(("rotations", _array(rotations)))
-    if track.translations is not None:
-        fields.append(("translations", _array(track.translations)))
-    if track.scales is not None:
-        fields.append(("scales", _array(track.scales)))
+            fields.append(("rotations", field("rotations", _reorder(order))))
+    fields += [(name, field(name)) for name in Track.VECTOR_CHANNELS if name in channels]
     if angular_velocities and track.name in angular_velocities:
-        fields.append(("angular_velocities", _array(angular_velocities[track.name])))
+        fields.append(("angular_velocities", _streamed([angular_velocities[track.name]], track.name,
+                                                       "angular_velocities")))
     if track.metadata:
-        fields.append(("metadata", orjson.dumps(track.metadata)))
+        fields.append(("metadata", [orjson.dumps(track.metadata)]))
     return fields
 
 
-def _chunks(animation: Animation, rotation_format: str | None,
-            angular_velocities: Mapping[str, np.ndarray] | None = None) -> Iterator[bytes]:
+def _chunks(animation: Animation | ResampledAnimation, rotation_format: str | None,
+            angular_velocities: Mapping[str, np.ndarray] | None = None) -> Iterator[bytes | memoryview]:
     order = animation.source.get("quaternion_order", "wxyz")
     head = [
         ("format", orjson.dumps(FORMAT)),
@@ -374,18 +538,19 @@ def _chunks(animation: Animation, rotation_format: str | None,
         yield b'  "tracks": []\n}\n'
         return
     yield b'  "tracks": [\n'
-    for index, track in enumerate(animation.tracks):
+    tracks: tuple[Track | ResampledTrack, ...] = animation.tracks
+    for index, track in enumerate(tracks):
         yield b"    {\n"
         fields = _track_fields(track, order, rotation_format, angular_velocities)
-        for number, (key, value) in enumerate(fields):
+        for number, (key, pieces) in enumerate(fields):
             yield b'      "%s": ' % key.encode()
-            yield value
+            yield from pieces
             yield b",\n" if number < len(fields) - 1 else b"\n"
         yield b"    },\n" if index < len(animation.tracks) - 1 else b"    }\n"
     yield b"  ]\n}\n"
 
 
-def dumps(animation: Animation, rotation_format: str | None = None,
+def dumps(animation: Animation | ResampledAnimation, rotation_format: str | None = None,
           angular_velocities: Mapping[str, np.ndarray] | None = None) -> bytes:
     """Serialize to a quatanim JSON document (bytes, UTF-8, ending in a newline).
 
@@ -402,10 +567,15 @@ def dumps(animation: Animation, rotation_format: str | None = None,
     return b"".join(_chunks(animation, rotation_format, angular_velocities))
 
 
-def write(animation: Animation, path: str, rotation_format: str | None = None,
+def write(animation: Animation | ResampledAnimation, path: str, rotation_format: str | None = None,
           angular_velocities: Mapping[str, np.ndarray] | None = None) -> None:
-    """Write a quatanim JSON file at `path` (options as :func:`dumps`)."""
+    """Write a quatanim JSON file at `path`.
+
+    `animation` may be a :class:`~quatanim.resampled.ResampledAnimation`: it is
+    then evaluated and written block by block, so memory does not grow with the
+    number of samples. The bytes are the same either way.
+    """
     with open(path, "wb") as handle:
-        # Piece by piece: a large curve is never held twice in memory.
+        # Piece by piece as produced: no field is ever held whole, in arrays or in text.
         for chunk in _chunks(animation, rotation_format, angular_velocities):
             handle.write(chunk)

@@ -277,10 +277,10 @@ def _export(layer, path: str, display: str) -> None:
         try:
             ok = layer.Export(path)
         except Tf.ErrorException as exc:
-            raise OutputError(f"USD could not write the file: {tf_message(exc)}", Location(path=display)) from None
+            raise OutputError(f"cannot write: USD: {tf_message(exc)}", Location(path=display)) from None
     if not ok:
         reason = f": {said[-1]}" if said else ""
-        raise OutputError(f"USD could not write the file{reason}", Location(path=display))
+        raise OutputError(f"cannot write: USD could not write the file{reason}", Location(path=display))
     report_usd_warnings(said, display)
 
 
