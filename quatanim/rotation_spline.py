@@ -10,8 +10,9 @@ rotation is ``q(t) = q_i exp(r(t) / 2)``, where ``r`` is a rotation vector in
 The key angular rates ``ω_i`` (body frame) make the angular acceleration
 continuous at every interior key. They solve a block-tridiagonal system that is
 nonlinear through the rotation-vector kinematics, by the same fixed-point
-iteration as scipy (a banded solve per iteration, at most ten). At the two ends
-the rate is the end segment's secant, as in scipy.
+iteration as scipy (at most ten solves of one linear system, which
+a block cyclic reduction factors once, in numpy alone). At the two ends the rate
+is the end segment's secant, as in scipy.
 
 Holds (two keys the same rotation) deviate on purpose: the hold is exact
 (``r = 0`` over it) and the rates at both of its ends are zero, so the spline is
@@ -88,26 +89,93 @@ def _matrices(r: Array) -> tuple[Array, Array]:
     return a, j
 
 
-def _banded(diag: Array, lower: Array, upper: Array) -> Array:
-    """The block-tridiagonal matrix (3x3 blocks) in ``solve_banded((5, 5), ...)`` form."""
-    n = diag.shape[0]
-    ab = np.zeros((11, 3 * n))
-    rows = np.arange(3)[:, None]
-    cols = np.arange(3)[None, :]
-    for blocks, row_shift, col_shift in ((diag, 0, 0), (lower, 1, 0), (upper, 0, 1)):
-        k = np.arange(blocks.shape[0])[:, None, None]
-        i = 3 * (k + row_shift) + rows
-        j = 3 * (k + col_shift) + cols
-        ab[5 + i - j, j] = blocks
-    return ab
+def _inverse3(m: Array) -> Array:
+    """Inverses of a (k, 3, 3) stack, by the adjugate.
+
+    The blocks it meets are block-diagonally dominant, hence well conditioned, and
+    the cofactors, on contiguous rows of entries, are faster than a batched LAPACK
+    call per 3x3 block; a singular block gives non-finite entries (the caller's stop)
+    instead of raising.
+    """
+    a, b, c, d, e, f, g, h, i = np.ascontiguousarray(m.reshape(-1, 9).T)
+    adjugate = np.stack([e * i - f * h, c * h - b * i, b * f - c * e,
+                         f * g - d * i, a * i - c * g, c * d - a * f,
+                         d * h - e * g, b * g - a * h, a * e - b * d])
+    adjugate /= a * adjugate[0] + b * adjugate[3] + c * adjugate[6]
+    return np.ascontiguousarray(adjugate.T).reshape(-1, 3, 3)
 
 
-def _solve_banded(ab: Array, b: Array) -> Array:
-    try:
-        from scipy.linalg import solve_banded
-    except ImportError as exc:  # pragma: no cover - scipy ships with the test and spline extras
-        raise ImportError("method 'spline' needs scipy (pip install 'quatanim[spline]')") from exc
-    return solve_banded((5, 5), ab, b.ravel()).reshape(-1, 3)
+def _apply(m: Array, v: Array) -> Array:
+    """``m @ v`` for stacks of 3x3 blocks (k, 3, 3) and vectors (k, 3)."""
+    return np.einsum("kij,kj->ki", m, v)
+
+
+class _BlockTridiagonal:
+    """A block-tridiagonal system with 3x3 blocks, factored once by block cyclic reduction.
+
+    Row ``i`` reads ``lower[i-1] x[i-1] + diag[i] x[i] + upper[i] x[i+1] = b[i]``.
+    Each level of the reduction eliminates the odd-indexed unknowns from the even
+    rows, halving the system, so a factorization or a solve takes about
+    ``log2(N)`` vectorized steps, each a handful of batched 3x3 products. Without
+    pivoting, this is stable for block-diagonally dominant systems, whose dominance
+    every level preserves. The spline's is: in each row the off-diagonal blocks sum,
+    in norm, to at most π/4 of the diagonal (``‖J(r)‖ <= 1``, ``‖A(r)‖ <= π/2`` for
+    ``|r| <= π``), and fixed rows are the identity.
+
+    Parameters
+    ----------
+    lower : ndarray, shape (N - 1, 3, 3)
+    diag : ndarray, shape (N, 3, 3), N >= 1
+    upper : ndarray, shape (N - 1, 3, 3)
+    """
+
+    def __init__(self, lower: Array, diag: Array, upper: Array):
+        zero = np.zeros((1, 3, 3))
+        # Row i's blocks at index i: lower[0] and upper[-1] couple to nothing.
+        low = np.concatenate([zero, lower])
+        up = np.concatenate([upper, zero])
+        self._levels: list[tuple[Array, Array, Array, Array, Array]] = []
+        with np.errstate(all="ignore"):  # overflow or a singular block: non-finite rates, the caller's stop
+            while diag.shape[0] > 1:
+                m = diag.shape[0]
+                evens, odds = (m + 1) // 2, m // 2
+                # Odd row k:  x_odd[k] = D⁻¹ b_odd[k] - P[k] x_even[k] - Q[k] x_even[k + 1].
+                inverse = _inverse3(diag[1::2])
+                p = inverse @ low[1::2]
+                q = (inverse @ up[1::2])[:evens - 1]  # for even m, the last odd row has no right neighbour
+                # Even row k couples to odd rows k - 1 (its lower block) and k (its upper block).
+                left, right = low[2::2], up[0:2 * odds:2]
+                reduced = diag[0::2].copy()
+                reduced[1:] -= left @ q
+                reduced[:odds] -= right @ p
+                low = np.zeros_like(reduced)
+                up = np.zeros_like(reduced)
+                low[1:] = -(left @ p[:evens - 1])
+                up[:evens - 1] = -(right[:evens - 1] @ q)
+                self._levels.append((inverse, p, q, left, right))
+                diag = reduced
+            self._last = _inverse3(diag)
+
+    def solve(self, b: Array) -> Array:
+        """``x`` with ``A x = b``, both (N, 3); `b` is not modified."""
+        forward = []
+        with np.errstate(all="ignore"):
+            for inverse, _, _, left, right in self._levels:
+                y = _apply(inverse, b[1::2])
+                reduced = b[0::2].copy()
+                reduced[1:] -= _apply(left, y[:reduced.shape[0] - 1])
+                reduced[:y.shape[0]] -= _apply(right, y)
+                forward.append(y)
+                b = reduced
+            x = _apply(self._last, b)
+            for (_, p, q, _, _), y in zip(reversed(self._levels), reversed(forward), strict=True):
+                full = np.empty((x.shape[0] + y.shape[0], 3))
+                full[0::2] = x
+                odd = y - _apply(p, x[:y.shape[0]])
+                odd[:q.shape[0]] -= _apply(q, x[1:])
+                full[1::2] = odd
+                x = full
+        return x
 
 
 def key_rates(spans: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rates: Array) -> Array:
@@ -134,19 +202,19 @@ def key_rates(spans: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rate
     # Row of key k: (2/Δ_{k-1}) J(r_{k-1}) ω_{k-1} + 4(1/Δ_{k-1} + 1/Δ_k) ω_k + (2/Δ_k) A(r_k) ω_{k+1}.
     lower = np.where(free[1:, None, None], 2.0 * j / dt[:, None, None], 0.0)
     upper = np.where(free[:-1, None, None], 2.0 * a / dt[:, None, None], 0.0)
-    ab = _banded(diag, lower, upper)
+    system = _BlockTridiagonal(lower, diag, upper)  # the same matrix for every iteration: factored once
     base = np.zeros((n, 3))
     base[1:-1] = 6.0 * (rotvecs[:-1] / dt[:-1, None] ** 2 + rotvecs[1:] / dt[1:, None] ** 2)
     base[fixed] = fixed_rates[fixed]
     rates = fixed_rates.copy()
-    for _ in range(_MAX_ITER):  # a handful of banded solves, not a loop over keys
+    for _ in range(_MAX_ITER):  # a handful of solves, not a loop over keys
         rhs = base.copy()
         with np.errstate(all="ignore"):
             rhs[1:-1] -= np.where(free[1:-1, None],
                                   _nonlinear_term(rotvecs[:-1], rate_to_rotvec_dot(rotvecs[:-1], rates[1:-1])), 0.0)
         if not np.isfinite(rhs).all():
             break  # keys so unevenly spaced that the iteration runs away: keep the last finite rates
-        new = _solve_banded(ab, rhs)
+        new = system.solve(rhs)
         if not np.max(np.abs(new)) < _RUNAWAY:
             break  # diverging (extreme spacing): the last iterate is the best there is
         converged = np.all(np.abs(new - rates) < _TOL * (1.0 + np.abs(new)))
