@@ -156,13 +156,37 @@ class BvhLayout:
 
 # --------------------------------------------------------------------------- numbers
 
-_POW10_INT = 10 ** np.arange(19, dtype=np.int64)
-_POW10_FLOAT = 10.0 ** np.arange(23)
-# Up to 15 digits a decimal mantissa is below 2**53, so mantissa / 10**k is one
-# correctly rounded division: exactly float(text) (Clinger's fast path).
+# Plain decimals (``-12.5``, ``3``, ``.5``) of up to 15 digits are converted in SWAR style
+# ("SIMD within a register", as in simdjson's parse_eight_digits): the last 16 bytes of each token
+# are read as two little-endian 64-bit words, and a dozen whole-array integer operations on those
+# words check, clean and sum the digits of every token at once. Up to 15 digits the mantissa is
+# below 2**53, so mantissa / 10**k is one correctly rounded division: exactly float(text)
+# (Clinger's fast path).
+_WINDOW = 16  # bytes read per token: 15 digits and a dot (a sign may lie before them)
 _FAST_DIGITS = 15
-_NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _DIGIT, _DOT, _MINUS, _PLUS = 48, 46, 45, 43
+_U64 = np.uint64
+_ALL_BYTES = 0xFFFFFFFFFFFFFFFF
+_ZEROS = _U64(0x3030303030303030)  # eight '0'
+_DOTS = _U64(0x2E2E2E2E2E2E2E2E)
+_LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
+_HIGH_NIBBLES = _U64(0xF0F0F0F0F0F0F0F0)
+# Row k: the masks that keep bytes k..15 of a window and turn bytes 0..k-1 into '0' (leading zeros).
+_KEEP_FROM = np.array([[(_ALL_BYTES << (8 * min(k, 8))) & _ALL_BYTES, (_ALL_BYTES << (8 * max(k - 8, 0))) & _ALL_BYTES]
+                       for k in range(_WINDOW + 1)], dtype=np.uint64)
+_ZERO_BEFORE = ~_KEEP_FROM & _ZEROS
+_KEEP_FROM_ROWS = _KEEP_FROM.view("V16").ravel()  # one 16-byte item per row: gathered in one pass
+_ZERO_BEFORE_ROWS = _ZERO_BEFORE.view("V16").ravel()
+# Digits after the dot, by the float64 exponent of the dot's marker bit (bit 8k + 7 of either word):
+# the dot at byte k of the first word has 15 - k digits after it, at byte k of the second 7 - k.
+_AFTER_DOT = np.zeros((2, 2048), dtype=np.intp)
+for _byte in range(8):
+    _AFTER_DOT[0, 1023 + 8 * _byte + 7] = 15 - _byte
+    _AFTER_DOT[1, 1023 + 8 * _byte + 7] = 7 - _byte
+_POW10_INT = np.array([10**k for k in range(_WINDOW + 1)], dtype=np.uint64)
+_POW10_FLOAT = 10.0 ** np.arange(_WINDOW + 1)
+_SIGN = np.array([1.0, -1.0])
+_NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 
 def _token_bounds(b: NDArray[np.uint8]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -174,50 +198,56 @@ def _token_bounds(b: NDArray[np.uint8]) -> tuple[NDArray[np.intp], NDArray[np.in
     return edges[0::2], edges[1::2]
 
 
+def _eight_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """The value of the eight ASCII digits in each word, the first in its lowest byte."""
+    x = x - _ZEROS
+    x = x * _U64(10) + (x >> _U64(8))  # pairs of digits
+    return ((x & _U64(0x000000FF000000FF)) * _U64(100 + (1000000 << 32))
+            + ((x >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))) >> _U64(32)
+
+
 def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]):
     """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
 
-    Works on whole arrays: digits are weighted by their power of ten within
-    their token and summed per token with one ``reduceat``.
+    `b` must hold at least 16 bytes before the first token. Every token's last
+    16 bytes become two 64-bit words; bytes before the token's digits become
+    ``'0'`` and its dot becomes ``'0'`` (its place is kept apart), so that the
+    words hold 16 digits exactly when the token is a plain decimal.
     """
-    digit = b - np.uint8(_DIGIT)
-    is_digit = digit < 10
-    # Counts as cumulative sums; summing the bytes of a bool view is several times faster than the bools.
-    before = np.zeros(b.size + 1, dtype=np.int32)  # before[i]: digits in b[:i]; a piece is < 2**31 bytes
-    np.cumsum(is_digit.view(np.uint8), out=before[1:])
-    first = before[starts]
-    count = before[ends] - first
-    # Power of ten of each digit: how many digits of its token follow it.
-    power = np.repeat(before[ends] - 1, count) - np.arange(before[-1], dtype=np.int32)
-    np.minimum(power, _POW10_INT.size - 1, out=power)  # only long (slow-path) tokens are clipped
-    weighted = _POW10_INT[power] * digit.take(np.flatnonzero(is_digit))
-    has_digits = count > 0
-    mantissa = np.zeros(starts.size, dtype=np.int64)
-    if weighted.size:
-        mantissa[has_digits] = np.add.reduceat(weighted, first[has_digits])
-    is_dot = b == _DOT
-    dots_before = np.zeros(b.size + 1, dtype=np.int32)
-    np.cumsum(is_dot.view(np.uint8), out=dots_before[1:])
-    dots = dots_before[ends] - dots_before[starts]
-    fraction = np.zeros(starts.size, dtype=np.int32)
-    dotted = dots > 0
-    if dotted.any():
-        dot_at = np.flatnonzero(is_dot)[dots_before[starts[dotted]]]  # each token's first dot
-        fraction[dotted] = before[ends[dotted]] - before[dot_at + 1]
+    windows = np.ndarray((b.size - _WINDOW + 1,), dtype="V16", buffer=b, strides=(1,))
+    x = windows[ends - _WINDOW].view("<u8").reshape(-1, 2)
     lead = b[starts]
     negative = lead == _MINUS
-    signed = negative | (lead == _PLUS)
-    plain = (ends - starts == count + dots + signed) & (dots <= 1) & has_digits & (count <= _FAST_DIGITS)
-    values = mantissa / _POW10_FLOAT[np.minimum(fraction, _POW10_FLOAT.size - 1)]
-    np.negative(values, out=values, where=negative)
+    body = ends - starts - (negative | (lead == _PLUS))  # the token without its sign
+    outside = np.clip(_WINDOW - body, 0, _WINDOW)
+    x &= _KEEP_FROM_ROWS[outside].view("<u8").reshape(-1, 2)
+    x |= _ZERO_BEFORE_ROWS[outside].view("<u8").reshape(-1, 2)
+    t = x ^ _DOTS
+    dot = ~(((t & _LOW7) + _LOW7) | t | _LOW7)  # 0x80 exactly in the bytes that are '.'
+    x ^= (dot >> _U64(7)) * _U64(_DOT ^ _DIGIT)
+    digit_bytes = ((x & _HIGH_NIBBLES) | (((x + _U64(0x0606060606060606)) & _HIGH_NIBBLES) >> _U64(4))
+                   ) == _U64(0x3333333333333333)
+    halves = _eight_digits(x)
+    whole = halves[:, 0] * _U64(100000000) + halves[:, 1]  # all digits, the dot read as a 0
+    dots_in = np.bitwise_count(dot)
+    dots = dots_in[:, 0] + dots_in[:, 1]
+    exponent = dot.astype(np.float64).view(np.int64) >> 52
+    fraction = _AFTER_DOT[0][exponent[:, 0]] + _AFTER_DOT[1][exponent[:, 1]]
+    count = body - dots
+    plain = (digit_bytes[:, 0] & digit_bytes[:, 1] & (body <= _WINDOW) & (dots <= 1) & (count >= 1)
+             & (count <= _FAST_DIGITS))
+    # whole = integer * 10**(f+1) + fraction digits; the mantissa drops the dot's 0: integer * 10**f + ...
+    split = _POW10_INT[fraction]
+    mantissa = whole - (whole // (split * _U64(10))) * _U64(9) * split * dots
+    values = mantissa.astype(np.float64) * _SIGN[negative.view(np.uint8)] / _POW10_FLOAT[fraction]
     return values, plain
 
 
-def _slow_numbers(chunk: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
+def _slow_numbers(data: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
                   plain: NDArray[np.bool_], values: NDArray[np.float64]) -> int | None:
     """Fill in the tokens the fast path left (exponents, long mantissas); the index of a bad one, else None."""
     for index in np.flatnonzero(~plain).tolist():
-        text = chunk[starts[index]:ends[index]]
+        text = data[starts[index]:ends[index]]
         if not _NUMBER.fullmatch(text):
             return index
         values[index] = float(text)
@@ -246,19 +276,44 @@ def _bulk_numbers(chunk: bytes, b: NDArray[np.uint8], count: int) -> NDArray[np.
     return values if values.size == count else None
 
 
+def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int
+           ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The numbers of ``data[offset:stop]`` and their starts (offsets into `data`)."""
+    starts, ends = _token_bounds(b[offset:stop])
+    starts += offset
+    ends += offset
+    values, plain = _fast_decimals(b, starts, ends)
+    if not plain.all():
+        bad = None
+        bulk = None
+        if np.count_nonzero(~plain) > _BULK_AFTER:
+            bulk = _bulk_numbers(data[offset:stop], b[offset:stop], starts.size)
+        if bulk is not None:
+            values = bulk
+        else:  # few slow tokens, or a bad one to find
+            bad = _slow_numbers(data, starts, ends, plain, values)
+        if bad is None and not np.isfinite(values).all():
+            bad = int(np.flatnonzero(~np.isfinite(values))[0])
+        if bad is not None:
+            text = data[starts[bad]:ends[bad]].decode("utf-8", "replace")
+            raise ValueError(text, int(starts[bad]))
+    return values, starts
+
+
 def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """All whitespace-separated numbers of ``data[start:]``, and where each starts.
 
-    Plain decimals are converted by array arithmetic, exactly as ``float`` would;
-    others (exponents, more than 15 digits) by ``float`` one by one. The text is
-    processed in pieces of about :data:`CHUNK_BYTES`, cut at line ends, so the
-    working memory stays a small multiple of one piece.
+    Plain decimals of up to 15 digits are converted by whole-array integer
+    arithmetic, exactly as ``float`` would; others (exponents, more digits) by
+    ``float``. The text is processed in pieces of about :data:`CHUNK_BYTES`,
+    cut at line ends, so the working memory stays a small multiple of one piece.
 
     Parameters
     ----------
     data : bytes
     start : int
-        Where the numbers begin (the rest of `data` is not copied).
+        Where the numbers begin (the rest of `data` is not copied, unless
+        `start` is within 16 bytes of its beginning).
 
     Returns
     -------
@@ -272,36 +327,26 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
         With ``args[1]`` the byte offset of the first token that is not a
         finite decimal number (``nan``, ``inf``, ``1_0`` and the like are refused).
     """
+    if start < _WINDOW:  # every token is read with the 16 bytes before its end: pad the front
+        data = b" " * _WINDOW + data[start:]
+        start = _WINDOW
+    b = np.frombuffer(data, dtype=np.uint8)
     all_values, all_starts = [], []
     offset = start
-    while offset < len(data):
-        stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
-        if stop <= 0:
-            stop = len(data)
-        chunk = data[offset:stop]
-        b = np.frombuffer(chunk, dtype=np.uint8)
-        starts, ends = _token_bounds(b)
-        values, plain = _fast_decimals(b, starts, ends)
-        if not plain.all():
-            bulk = None
-            if np.count_nonzero(~plain) > _BULK_AFTER:
-                bulk = _bulk_numbers(chunk, b, starts.size)
-            if bulk is not None:
-                values, bad = bulk, None
-            else:  # few slow tokens, or a bad one to find
-                bad = _slow_numbers(chunk, starts, ends, plain, values)
-            if bad is None and not np.isfinite(values).all():
-                bad = int(np.flatnonzero(~np.isfinite(values))[0])
-            if bad is not None:
-                text = chunk[starts[bad]:ends[bad]].decode("utf-8", "replace")
-                raise ValueError(text, offset - start + int(starts[bad]))
-        all_values.append(values)
-        all_starts.append(starts + (offset - start))
-        offset = stop
+    try:
+        while offset < len(data):
+            stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
+            if stop <= 0:
+                stop = len(data)
+            values, starts = _piece(data, b, offset, stop)
+            all_values.append(values)
+            all_starts.append(starts - start)
+            offset = stop
+    except ValueError as exc:
+        raise ValueError(exc.args[0], exc.args[1] - start) from None
     if not all_values:
         return np.empty(0), np.empty(0, dtype=np.intp)
     return np.concatenate(all_values), np.concatenate(all_starts)
-
 
 # --------------------------------------------------------------------------- hierarchy
 
