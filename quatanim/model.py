@@ -186,6 +186,35 @@ class Track:
         self.source = dict(source or {})
         self.rotation_norms = _frozen(norms)
 
+    @classmethod
+    def _from_validated(
+        cls, name: str, times: Array, rotations: Array | None = None, translations: Array | None = None,
+        rotation_norms: Array | None = None, scales: Array | None = None,
+    ) -> Track:
+        """A Track from arrays an adapter has already validated for many tracks at once.
+
+        For readers that build hundreds of tracks from one parsed block (a BVH
+        MOTION section): they check the whole block in one numpy pass, then skip
+        the per-track checks of ``Track(...)``. The caller guarantees what those
+        checks would: `name` is a non-empty string; `times` (N,) is finite and
+        strictly increasing with a finite span; `rotations` (N, 4) are unit
+        quaternions as :func:`quatanim.quat.scaled_unit` returns them, with
+        `rotation_norms` (N,) the norms they had (all ``>= quat.MIN_NORM``);
+        `translations` and `scales` (N, 3) are finite; at least one channel is
+        given. The arrays must be float64 and not used by the caller afterwards
+        (they are frozen in place, not copied; views of one shared block are fine).
+        """
+        track = cls.__new__(cls)
+        track.name = name
+        track.times = _frozen(times)
+        track.rotations = _frozen(rotations)
+        track.translations = _frozen(translations)
+        track.scales = _frozen(scales)
+        track.metadata = {}
+        track.source = {}
+        track.rotation_norms = _frozen(rotation_norms)
+        return track
+
     def _trusted(self, times, rotations, translations, scales=None) -> Track:
         """A sibling of this track built from arrays the kernels produced, unvalidated."""
         track = Track.__new__(Track)

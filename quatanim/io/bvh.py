@@ -100,8 +100,8 @@ _CHANNEL_NAMES = tuple(f"{axis}{kind}" for kind in ("position", "rotation") for 
 #: Relative distance from 1/n within which a Frame Time means exactly n frames per second.
 FRAME_TIME_SNAP = 1e-4
 #: Motion blocks are parsed in pieces of about this many bytes: memory stays bounded, and the
-#: working arrays stay in the CPU cache (twice as fast as pieces of megabytes).
-CHUNK_BYTES = 1 << 18
+#: per-token working arrays stay in the CPU's L2 cache (64 KiB: twice as fast as 256 KiB here).
+CHUNK_BYTES = 1 << 16
 _DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -598,11 +598,12 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
 def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
     """One track per joint, the rotations of all joints with one channel order converted at once."""
     from ..euler import from_euler
-    from ..quat import make_continuous_in_place
+    from ..quat import MIN_NORM, make_continuous_in_place, scaled_unit
 
     frames = motion.shape[0]
     offsets = np.array([d.offset for d in drafts], dtype=np.float64)
-    translations = np.broadcast_to(offsets, (frames, len(drafts), 3)).copy()
+    # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
+    translations = np.broadcast_to(offsets[:, None], (len(drafts), frames, 3)).copy()
     by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     column = 0
     position_joint, position_axis, position_column = [], [], []
@@ -621,15 +622,25 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
             joints, columns = by_order.setdefault(order, ([], []))
             joints.append(index)
             columns.append(rotation_columns)
-    translations[:, position_joint, position_axis] = motion[:, position_column]
+    translations[position_joint, :, position_axis] = motion[:, position_column].T
     rotations: dict[int, NDArray[np.float64]] = {}
+    norms: dict[int, NDArray[np.float64]] = {}
     for order, (joints, columns) in by_order.items():
         quats = from_euler(motion[:, np.array(columns)], order, degrees=True)  # (frames, joints, 4)
         # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
         make_continuous_in_place(quats)
-        rotations.update((joint, quats[:, k]) for k, joint in enumerate(joints))
+        # What Track() would do per track, once for all joints of this order: the same normalization.
+        unit, norm = scaled_unit(np.ascontiguousarray(quats.transpose(1, 0, 2)))  # (joints, frames, 4)
+        if not (norm >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
+            raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
+        rotations.update(zip(joints, unit, strict=True))
+        norms.update(zip(joints, norm, strict=True))
+    # parse_numbers refuses non-finite numbers, and the times are 0, 1, 2, ...: the per-track checks of Track()
+    # (finite, increasing, shapes) hold for the whole block, so the tracks are built without repeating them.
     times = np.arange(frames, dtype=np.float64)
-    return [Track(d.name, times, rotations.get(i), translations[:, i]) for i, d in enumerate(drafts)]
+    times.flags.writeable = False
+    return [Track._from_validated(d.name, times, rotations.get(i), translations[i], norms.get(i))
+            for i, d in enumerate(drafts)]
 
 
 def _layout(drafts: list[_JointDraft], motion: NDArray[np.float64], frame_time: float) -> BvhLayout:
