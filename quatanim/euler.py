@@ -76,11 +76,49 @@ def _as_angles(angles: ArrayLike, degrees: bool) -> Array:
     return np.deg2rad(arr) if degrees else arr
 
 
-def _elementary(axis: int, angle: Array) -> Array:
-    q = np.zeros((*angle.shape, 4))
-    q[..., 0] = np.cos(0.5 * angle)
-    q[..., 1 + axis] = np.sin(0.5 * angle)
-    return q
+def _levi_civita(a: int, b: int) -> float:
+    """The sign of ``e_a x e_b`` along the third axis: +1 for (x, y), (y, z), (z, x), else -1."""
+    return 1.0 if (b - a) % 3 == 1 else -1.0
+
+
+def _compose(c: Array, s: Array, seq: str) -> Array:
+    """The product of the three elementary rotations, from the cosines `c` and sines `s` (3, ...) of the half angles.
+
+    Written out in closed form: ``(cos h, sin h e_axis)`` has two nonzero
+    components, so the product of the first two factors has one product per
+    component and each component of the full product is a sum of two. The
+    results are those of :func:`quatanim.quat.multiply` on the factors, term
+    for term (it adds only exact zeros besides), without building the factors.
+    """
+    axes = [_AXES.index(axis) for axis in seq.lower()]
+    intrinsic = seq.isupper()
+    # Intrinsic: (e1 e2) e3. Extrinsic: e3 (e2 e1). The inner product first, as p = e_A e_B.
+    a_col, b_col = (0, 1) if intrinsic else (1, 0)
+    a, b, k = axes[a_col], axes[b_col], axes[2]
+    ca, sa, cb, sb, ck, sk = c[a_col], s[a_col], c[b_col], s[b_col], c[2], s[2]
+    pw = ca * cb
+    p = [pw, pw, pw]  # the vector part, by axis (every entry is set below)
+    p[a] = sa * cb
+    p[b] = ca * sb
+    p[3 - a - b] = _levi_civita(a, b) * (sa * sb)
+    out = np.empty((*c.shape[1:], 4))
+    pk = p[k]
+    if intrinsic:  # p e_k
+        out[..., 0] = pw * ck - pk * sk
+        out[..., 1 + k] = pw * sk + pk * ck
+    else:  # e_k p
+        out[..., 0] = ck * pw - sk * pk
+        out[..., 1 + k] = ck * pk + sk * pw
+    for axis in range(3):
+        if axis == k:
+            continue
+        other = 3 - axis - k
+        sign = _levi_civita(other, k) if intrinsic else _levi_civita(k, other)
+        # e_other x e_k (or e_k x e_other) lies along `axis`, with this sign.
+        out[..., 1 + axis] = p[axis] * ck + sign * (p[other] * sk)
+    # The full product adds +0 terms, which turn a -0 (from a channel of -0.0) into +0: so does this.
+    out += 0.0
+    return out
 
 
 def from_euler(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
@@ -103,10 +141,9 @@ def from_euler(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
     """
     _check_sequence(seq)
     angles = _as_angles(angles, degrees)
-    parts = [_elementary(_AXES.index(axis), angles[..., n]) for n, axis in enumerate(seq.lower())]
-    if seq.isupper():
-        return quat.multiply(quat.multiply(parts[0], parts[1]), parts[2])
-    return quat.multiply(parts[2], quat.multiply(parts[1], parts[0]))
+    # The half angles, one contiguous row per angle; cos and sin once for all three.
+    half = np.multiply(np.moveaxis(angles, -1, 0), 0.5, order="C")
+    return _compose(np.cos(half), np.sin(half), seq)
 
 
 def _wrap(angles: Array) -> Array:
