@@ -121,10 +121,14 @@ def scaled_unit(q: Array) -> tuple[Array, NDArray[np.float64]]:
     huge quaternions normalize exactly instead of overflowing to a zero result.
     Zero or non-finite quaternions give NaN.
     """
-    scale = np.max(np.abs(q), axis=-1, keepdims=True)
+    # Component by component rather than np.max / np.linalg.norm over the last axis: the same values bit
+    # for bit (max is exact; norm sums the squares in this order), several times faster on (N, 4) arrays.
+    a = np.abs(q)
+    scale = np.maximum(np.maximum(a[..., 0], a[..., 1]), np.maximum(a[..., 2], a[..., 3]))[..., None]
     with np.errstate(divide="ignore", invalid="ignore"):
         scaled = q / scale
-        length = np.linalg.norm(scaled, axis=-1, keepdims=True)
+        squares = scaled * scaled
+        length = np.sqrt(squares[..., 0] + squares[..., 1] + squares[..., 2] + squares[..., 3])[..., None]
         norms = np.where(scale == 0, 0.0, scale * length)[..., 0]
         return scaled / length, norms
 
