@@ -97,6 +97,7 @@ Vector = tuple[float, float, float]
 
 _AXES = "XYZ"
 _CHANNEL_NAMES = tuple(f"{axis}{kind}" for kind in ("position", "rotation") for axis in _AXES)
+_CHANNEL_SET = frozenset(_CHANNEL_NAMES)
 #: Relative distance from 1/n within which a Frame Time means exactly n frames per second.
 FRAME_TIME_SNAP = 1e-4
 #: Motion blocks are parsed in pieces of about this many bytes: memory stays bounded, and the
@@ -358,6 +359,103 @@ class _JointDraft:
     offset: Vector | None = None
     channels: tuple[str, ...] | None = None
     end_sites: tuple[Vector, ...] = ()
+
+
+def _plain_number(token: str) -> float | None:
+    """`token` as a finite decimal, as :meth:`_HierarchyParser.number` reads it, or None."""
+    try:
+        value = float(token)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) and _NUMBER.fullmatch(token.encode()) else None
+
+
+def _channel_list(words: list[str]) -> tuple[str, ...] | None:
+    """A ``CHANNELS`` line's channel names, canonical, if the line is valid as a whole, else None."""
+    if words[1] not in ("3", "6") or len(words) != 2 + int(words[1]):
+        return None
+    names = tuple(name[:1].upper() + name[1:].lower() for name in words[2:])
+    if len(set(names)) != len(names) or not _CHANNEL_SET.issuperset(names):
+        return None
+    rotations = sum(n.endswith("rotation") for n in names)
+    return names if len(names) == 6 or rotations in (0, 3) else None
+
+
+def _line_hierarchy(text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat state machine, as parse()
+    """The joints of a HIERARCHY written one statement per line (as every exporter writes it), or None.
+
+    The fast path of :class:`_HierarchyParser`: a line per keyword means a
+    split per line instead of Python work per token. Whatever it does not
+    accept whole (another layout, or any error) it leaves to the token parser,
+    by returning None: that one reads every layout and words every error, and
+    for the files accepted here it gives the same joints.
+    """
+    joints: list[_JointDraft] = []
+    seen: set[str] = set()
+    stack: list[int] = []
+    expect_brace = False  # after a ROOT or JOINT line without its "{"
+    site: list[str] = []  # the End Site being read: the lines still expected
+    lines = (line.split() for line in text.splitlines())
+    if next((words for words in lines if words), None) != ["HIERARCHY"]:
+        return None
+    for words in lines:
+        if not words:
+            continue
+        key = words[0]
+        if expect_brace:
+            if words != ["{"]:
+                return None
+            expect_brace = False
+            continue
+        if site:
+            if site[0] == "OFFSET":
+                site_offset = _offset(words) if key == "OFFSET" and len(words) == 4 else None
+                if site_offset is None:
+                    return None
+                joints[stack[-1]].end_sites += (site_offset,)
+            elif words != [site[0]]:
+                return None
+            site.pop(0)
+            continue
+        top = stack[-1] if stack else None
+        if key in ("ROOT", "JOINT"):
+            rest = words[1:]
+            brace = bool(rest) and rest[-1] == "{"
+            name = " ".join(rest[:-1] if brace else rest)
+            if (key == "ROOT") != (top is None) or not name or name in seen:
+                return None
+            seen.add(name)
+            joints.append(_JointDraft(name, -1 if top is None else top))
+            stack.append(len(joints) - 1)
+            expect_brace = not brace
+        elif top is None:
+            return None
+        elif words == ["End", "Site"] or words == ["End", "Site", "{"]:
+            site = ["OFFSET", "}"] if len(words) == 3 else ["{", "OFFSET", "}"]
+        elif key == "OFFSET":
+            if len(words) != 4 or joints[top].offset is not None:
+                return None
+            joints[top].offset = _offset(words)
+            if joints[top].offset is None:
+                return None
+        elif key == "CHANNELS":
+            if len(words) < 2 or joints[top].channels is not None:
+                return None
+            joints[top].channels = _channel_list(words)
+            if joints[top].channels is None:
+                return None
+        elif words == ["}"]:
+            if joints[top].offset is None or joints[top].channels is None:
+                return None
+            stack.pop()
+        else:
+            return None
+    return joints if joints and not stack and not expect_brace and not site else None
+
+
+def _offset(words: list[str]) -> Vector | None:
+    x, y, z = (_plain_number(w) for w in words[1:4])
+    return None if x is None or y is None or z is None else (x, y, z)
 
 
 class _HierarchyParser:
@@ -666,7 +764,10 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
         data = data[3:]
     motion_at = _find_motion(data)
     header = data[:motion_at.start()] if motion_at else data
-    drafts = _HierarchyParser(_decode(header, path), path).parse(complete=motion_at is not None)
+    text = _decode(header, path)
+    drafts = _line_hierarchy(text) if motion_at is not None else None
+    if drafts is None:
+        drafts = _HierarchyParser(text, path).parse(complete=motion_at is not None)
     if motion_at is None:
         raise InvalidDataError("there is no MOTION section after HIERARCHY",
                                Location(path=path, line=header.count(b"\n") + 1))
