@@ -361,15 +361,6 @@ class _JointDraft:
     end_sites: tuple[Vector, ...] = ()
 
 
-def _plain_number(token: str) -> float | None:
-    """`token` as a finite decimal, as :meth:`_HierarchyParser.number` reads it, or None."""
-    try:
-        value = float(token)
-    except ValueError:
-        return None
-    return value if math.isfinite(value) and _NUMBER.fullmatch(token.encode()) else None
-
-
 def _channel_list(words: list[str]) -> tuple[str, ...] | None:
     """A ``CHANNELS`` line's channel names, canonical, if the line is valid as a whole, else None."""
     if words[1] not in ("3", "6") or len(words) != 2 + int(words[1]):
@@ -453,9 +444,15 @@ def _line_hierarchy(text: str) -> list[_JointDraft] | None:  # noqa: C901 - one 
     return joints if joints and not stack and not expect_brace and not site else None
 
 
+_THREE_NUMBERS = re.compile(rb"(?:[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)? ){3}")
+
+
 def _offset(words: list[str]) -> Vector | None:
-    x, y, z = (_plain_number(w) for w in words[1:4])
-    return None if x is None or y is None or z is None else (x, y, z)
+    """An ``OFFSET x y z`` line's numbers, if all three are finite decimals (as the token parser reads them)."""
+    if not _THREE_NUMBERS.fullmatch(" ".join(words[1:4]).encode() + b" "):
+        return None
+    x, y, z = float(words[1]), float(words[2]), float(words[3])
+    return (x, y, z) if math.isfinite(x) and math.isfinite(y) and math.isfinite(z) else None
 
 
 class _HierarchyParser:
@@ -743,9 +740,10 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
 
 def _layout(drafts: list[_JointDraft], motion: NDArray[np.float64], frame_time: float) -> BvhLayout:
     joints, column = [], 0
+    first_frame = motion[0].tolist()  # one conversion, not one numpy slice per joint
     for draft in drafts:
         channels = draft.channels or ()
-        first = motion[0, column:column + len(channels)].tolist()
+        first = first_frame[column:column + len(channels)]
         reference = tuple(v for v, c in zip(first, channels, strict=False) if c.endswith("rotation"))
         joints.append(BvhJoint(draft.name, channels, draft.end_sites, reference))
         column += len(channels)
