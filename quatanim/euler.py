@@ -100,22 +100,25 @@ def _compose(c: Array, s: Array, seq: str) -> Array:
     p = [pw, pw, pw]  # the vector part, by axis (every entry is set below)
     p[a] = sa * cb
     p[b] = ca * sb
-    p[3 - a - b] = _levi_civita(a, b) * (sa * sb)
+    cross = p[3 - a - b] = sa * sb
+    if _levi_civita(a, b) < 0:
+        np.negative(cross, out=cross)
     out = np.empty((*c.shape[1:], 4))
-    pk = p[k]
-    if intrinsic:  # p e_k
-        out[..., 0] = pw * ck - pk * sk
-        out[..., 1 + k] = pw * sk + pk * ck
-    else:  # e_k p
-        out[..., 0] = ck * pw - sk * pk
-        out[..., 1 + k] = ck * pk + sk * pw
+    first, second = np.empty(c.shape[1:]), np.empty(c.shape[1:])  # scratch: no fresh array per term
+
+    def put(column: int, x: Array, y: Array, u: Array, v: Array, sign: float) -> None:
+        np.multiply(x, y, out=first)
+        np.multiply(u, v, out=second)
+        (np.add if sign > 0 else np.subtract)(first, second, out=out[..., column])
+
+    # p e_k (intrinsic) or e_k p (extrinsic): the same products, so the same sums, but for the cross terms.
+    put(0, pw, ck, p[k], sk, -1.0)
+    put(1 + k, pw, sk, p[k], ck, 1.0)
     for axis in range(3):
-        if axis == k:
-            continue
-        other = 3 - axis - k
-        sign = _levi_civita(other, k) if intrinsic else _levi_civita(k, other)
-        # e_other x e_k (or e_k x e_other) lies along `axis`, with this sign.
-        out[..., 1 + axis] = p[axis] * ck + sign * (p[other] * sk)
+        if axis != k:
+            other = 3 - axis - k
+            # e_other x e_k (or e_k x e_other) lies along `axis`, with this sign.
+            put(1 + axis, p[axis], ck, p[other], sk, _levi_civita(other, k) if intrinsic else _levi_civita(k, other))
     # The full product adds +0 terms, which turn a -0 (from a channel of -0.0) into +0: so does this.
     out += 0.0
     return out
@@ -142,8 +145,11 @@ def from_euler(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
     _check_sequence(seq)
     angles = _as_angles(angles, degrees)
     # The half angles, one contiguous row per angle; cos and sin once for all three.
-    half = np.multiply(np.moveaxis(angles, -1, 0), 0.5, order="C")
-    return _compose(np.cos(half), np.sin(half), seq)
+    single = angles.ndim == 1  # one triple: computed as a batch of one (the kernels write into arrays)
+    half = np.multiply(np.moveaxis(angles[None] if single else angles, -1, 0), 0.5, order="C")
+    sines = np.sin(half)
+    out = _compose(np.cos(half, out=half), sines, seq)
+    return out[0] if single else out
 
 
 def _wrap(angles: Array) -> Array:

@@ -126,11 +126,14 @@ def scaled_unit(q: Array) -> tuple[Array, NDArray[np.float64]]:
     a = np.abs(q)
     scale = np.maximum(np.maximum(a[..., 0], a[..., 1]), np.maximum(a[..., 2], a[..., 3]))[..., None]
     with np.errstate(divide="ignore", invalid="ignore"):
-        scaled = q / scale
+        scaled = np.divide(q, scale, out=a)  # in place where possible: fresh large arrays cost page faults
         squares = scaled * scaled
-        length = np.sqrt(squares[..., 0] + squares[..., 1] + squares[..., 2] + squares[..., 3])[..., None]
+        total = squares[..., 0] + squares[..., 1]
+        total += squares[..., 2]
+        total += squares[..., 3]
+        length = np.sqrt(total)[..., None]
         norms = np.where(scale == 0, 0.0, scale * length)[..., 0]
-        return scaled / length, norms
+        return np.divide(scaled, length, out=scaled), norms
 
 
 def check_norms(norms: NDArray[np.float64], name: str = "q") -> None:

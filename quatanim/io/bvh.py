@@ -721,11 +721,12 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
     rotations: dict[int, NDArray[np.float64]] = {}
     norms: dict[int, NDArray[np.float64]] = {}
     for order, (joints, columns) in by_order.items():
-        quats = from_euler(motion[:, np.array(columns)], order, degrees=True)  # (frames, joints, 4)
+        # Joint-major (joints, frames, 4), so that each track's rotations are one contiguous block.
+        quats = from_euler(motion[:, np.array(columns)].transpose(1, 0, 2), order, degrees=True)
         # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
-        make_continuous_in_place(quats)
+        make_continuous_in_place(quats.transpose(1, 0, 2))
         # What Track() would do per track, once for all joints of this order: the same normalization.
-        unit, norm = scaled_unit(np.ascontiguousarray(quats.transpose(1, 0, 2)))  # (joints, frames, 4)
+        unit, norm = scaled_unit(quats)
         if not (norm >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
             raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
         rotations.update(zip(joints, unit, strict=True))
