@@ -663,6 +663,15 @@ def _motion_header(data: bytes, start: int, line: int, path: str) -> tuple[int, 
     return int(match.group(1)), frame_time, position, frames_line, time_line
 
 
+def _newlines(data: bytes, start: int) -> NDArray[np.intp]:
+    """Offsets from `start` of the line feeds in ``data[start:]``, found piece by piece (no file-sized mask)."""
+    found = []
+    for offset in range(start, len(data), CHUNK_BYTES):
+        piece = np.frombuffer(data, dtype=np.uint8, count=min(CHUNK_BYTES, len(data) - offset), offset=offset)
+        found.append(np.flatnonzero(piece == 10) + (offset - start))
+    return np.concatenate(found) if found else np.empty(0, dtype=np.intp)
+
+
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
     """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count."""
@@ -675,7 +684,7 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
         line = first_line + data.count(b"\n", start, offset)
         raise InvalidDataError(f"expected a number, got {text!r}",
                                Location(path=path, line=line, column=offset - line_start + 1)) from None
-    newlines = np.flatnonzero(np.frombuffer(data, dtype=np.uint8, offset=start) == 10)
+    newlines = _newlines(data, start)
     per_line = np.diff(np.searchsorted(starts, newlines), prepend=0, append=starts.size)
     wrong = np.flatnonzero((per_line != width) & (per_line != 0))
     if wrong.size:
