@@ -178,15 +178,22 @@ _KEEP_FROM = np.array([[(_ALL_BYTES << (8 * min(k, 8))) & _ALL_BYTES, (_ALL_BYTE
 _ZERO_BEFORE = ~_KEEP_FROM & _ZEROS
 _KEEP_FROM_ROWS = _KEEP_FROM.view("V16").ravel()  # one 16-byte item per row: gathered in one pass
 _ZERO_BEFORE_ROWS = _ZERO_BEFORE.view("V16").ravel()
-# Digits after the dot, by the float64 exponent of the dot's marker bit (bit 8k + 7 of either word):
-# the dot at byte k of the first word has 15 - k digits after it, at byte k of the second 7 - k.
+# By the float64 exponent of the dot's marker bit (bit 8k + 7 of either word): 1 + the digits after
+# the dot (the dot at byte k of the first word has 15 - k, at byte k of the second 7 - k); 0 without one.
 _AFTER_DOT = np.zeros((2, 2048), dtype=np.intp)
 for _byte in range(8):
-    _AFTER_DOT[0, 1023 + 8 * _byte + 7] = 15 - _byte
-    _AFTER_DOT[1, 1023 + 8 * _byte + 7] = 7 - _byte
-_POW10_INT = np.array([10**k for k in range(_WINDOW + 1)], dtype=np.uint64)
-_POW10_FLOAT = 10.0 ** np.arange(_WINDOW + 1)
-_SIGN = np.array([1.0, -1.0])
+    _AFTER_DOT[0, 1023 + 8 * _byte + 7] = 16 - _byte
+    _AFTER_DOT[1, 1023 + 8 * _byte + 7] = 8 - _byte
+# Indexed by that code (up to 24 when a token has two dots; such tokens are not plain): with f digits
+# after the dot, the digits read with the dot as a 0 are integer * 10**(f+1) + rest, and the
+# mantissa is that minus integer * 9 * 10**f. Without a dot the divisor exceeds any 16 digits.
+_DOT_CODES = 2 * _WINDOW + 1
+_DIVISOR = np.array([2**63] + [10 ** (f + 1) for f in range(_WINDOW)] + [1] * (_DOT_CODES - _WINDOW - 1),
+                    dtype=np.uint64)
+_NINES = np.array([0] + [9 * 10**f for f in range(_WINDOW)] + [0] * (_DOT_CODES - _WINDOW - 1), dtype=np.uint64)
+# 10**f, then -10**f for negative tokens (x / -p is exactly -(x / p), -0.0 included).
+_SCALE = np.concatenate([[1.0], 10.0 ** np.arange(_WINDOW), np.ones(_DOT_CODES - _WINDOW - 1)])
+_SIGNED_SCALE = np.concatenate([_SCALE, -_SCALE])
 _NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 
@@ -233,15 +240,13 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
     dots_in = np.bitwise_count(dot)
     dots = dots_in[:, 0] + dots_in[:, 1]
     exponent = dot.astype(np.float64).view(np.int64) >> 52
-    fraction = _AFTER_DOT[0][exponent[:, 0]] + _AFTER_DOT[1][exponent[:, 1]]
+    code = _AFTER_DOT[0][exponent[:, 0]] + _AFTER_DOT[1][exponent[:, 1]]
     count = body - dots
     plain = (digit_bytes[:, 0] & digit_bytes[:, 1] & (body <= _WINDOW) & (dots <= 1) & (count >= 1)
              & (count <= _FAST_DIGITS))
-    # whole = integer * 10**(f+1) + fraction digits; the mantissa drops the dot's 0: integer * 10**f + ...
-    split = _POW10_INT[fraction]
-    mantissa = whole - (whole // (split * _U64(10))) * _U64(9) * split * dots
-    values = mantissa.astype(np.float64) * _SIGN[negative.view(np.uint8)] / _POW10_FLOAT[fraction]
-    return values, plain
+    mantissa = whole - (whole // _DIVISOR[code]) * _NINES[code]
+    code += negative.view(np.uint8) * _DOT_CODES
+    return mantissa.astype(np.float64) / _SIGNED_SCALE[code], plain
 
 
 def _slow_numbers(data: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
