@@ -78,6 +78,7 @@ from __future__ import annotations
 
 import math
 import re
+from functools import lru_cache
 from dataclasses import dataclass
 from collections.abc import Iterator
 from typing import Any
@@ -366,7 +367,8 @@ class _JointDraft:
     end_sites: tuple[Vector, ...] = ()
 
 
-def _channel_list(words: list[str]) -> tuple[str, ...] | None:
+@lru_cache(maxsize=64)  # a skeleton repeats a few CHANNELS lines over and over
+def _channel_list(words: tuple[str, ...]) -> tuple[str, ...] | None:
     """A ``CHANNELS`` line's channel names, canonical, if the line is valid as a whole, else None."""
     if words[1] not in ("3", "6") or len(words) != 2 + int(words[1]):
         return None
@@ -437,7 +439,7 @@ def _line_hierarchy(text: str) -> list[_JointDraft] | None:  # noqa: C901 - one 
         elif key == "CHANNELS":
             if len(words) < 2 or joints[top].channels is not None:
                 return None
-            joints[top].channels = _channel_list(words)
+            joints[top].channels = _channel_list(tuple(words))
             if joints[top].channels is None:
                 return None
         elif words == ["}"]:
