@@ -2,20 +2,33 @@
 
 Exit status: 0 on success; 1 for bad or unreadable input and unwritable
 output (one line on stderr, ``quatanim: error: FILE: where: what``); 2 for bad
-flags (click's usage errors); 130 when interrupted.
+flags; 130 when interrupted; 143 and 129 for SIGTERM and SIGHUP.
+
+Only click and the format table are imported up front: ``--help`` must not
+pay for numpy or pxr, which the commands import when they run.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 import warnings
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, TypeVar
 from dataclasses import dataclass
 
 import click
 
+from . import io
 from ._version import __version__
+from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES
+
+if TYPE_CHECKING:
+    from .errors import QuatanimError
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 _RESAMPLE_EXAMPLES = """
 \b
@@ -30,32 +43,126 @@ Examples:
   quatanim resample shots/*.usd --output-dir /net/baked --scheduler tcp://10.0.0.5:8786
 """
 
+#: Library parameter -> the flag that sets it. The library names parameters in
+#: its messages (`step`); the CLI shows its own flags instead.
+FLAGS = {
+    "step": "--step", "fps": "--fps", "start": "--start", "end": "--end", "method": "--method",
+    "extrapolate": "--extrapolate", "translation": "--translation", "rotation_format": "--rotation-format",
+    "tracks": "--track", "animations": "--animation", "output_format": "--format", "override": "--override",
+    "shard": "--shard", "interpolation": "--method", "angular_velocities": "--angular-velocity",
+    "keep_end": "--keep-end",
+}
+_PARAMETER = re.compile(r"`(\w+)`")
+
+
+def _lower_first(text: str) -> str:
+    """Messages start lower-case after ``quatanim: error:`` (see :func:`quatanim.errors.lower_first`)."""
+    from .errors import lower_first
+
+    return lower_first(text)
+
+
+# Data errors name fields in backquotes too (`tracks`, `times`); only these
+# parameter names can never be a field, so only they become flags there.
+_GRID_PARAMETERS = ("step", "fps", "start", "end")
+
+
+def _as_flags(text: str, names: tuple[str, ...] | None = None) -> str:
+    """`text` with the backquoted parameter names (all, or only `names`) shown as flags."""
+    return _PARAMETER.sub(lambda m: FLAGS[m[1]] if m[1] in FLAGS and (names is None or m[1] in names) else m[0],
+                          text)
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
 
 class CommandError(click.ClickException):
     """A failure to report as ``quatanim: error: ...`` with exit status 1."""
 
     exit_code = 1
 
-    def show(self, file=None) -> None:
+    def show(self, file: Any = None) -> None:
         click.echo(f"quatanim: error: {self.format_message()}", err=True)
 
 
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
+class FlagError(click.UsageError):
+    """A library error blamed on a flag the user gave: exit status 2, message already in our words."""
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    click.echo(f"quatanim: warning: {_one_line(message)}", err=True)
+class _Group(click.Group):
+    """Every error, flag errors included, is one line: ``quatanim: error: ...``."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True, **extra: Any) -> Any:
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, False, **extra)
+        try:
+            result = super().main(args, prog_name, complete_var, False, **extra)
+        except click.ClickException as exc:
+            message = _one_line(exc.format_message())
+            if not isinstance(exc, (CommandError, FlagError)):
+                message = _lower_first(message)  # click's words ("Invalid value"); ours may start with a path
+            if isinstance(exc, click.UsageError) and exc.ctx is not None:
+                message = f"{message.rstrip('.')} (see '{exc.ctx.command_path} --help')"
+            click.echo(f"quatanim: error: {message}", err=True)
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            click.echo("quatanim: interrupted", err=True)
+            sys.exit(130)
+        sys.exit(result if isinstance(result, int) else 0)
 
 
-def reports_errors(command):
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    click.echo(f"quatanim: warning: {_one_line(_as_flags(str(message), _GRID_PARAMETERS))}", err=True)
+
+
+def _given(ctx: click.Context | None, parameter: str | None) -> bool:
+    """Whether the user gave the flag of library `parameter` on the command line."""
+    if ctx is None or parameter is None or parameter not in FLAGS:
+        return False
+    flag = FLAGS[parameter]
+    for param in ctx.command.params:
+        if flag in getattr(param, "opts", ()) and param.name is not None:
+            source = ctx.get_parameter_source(param.name)
+            return source is not None and source.name in ("COMMANDLINE", "ENVIRONMENT")
+    return False
+
+
+def _library_error(exc: QuatanimError) -> click.ClickException:
+    """The click exception that reports a library error: exit 2 for a flag the user gave, else 1."""
+    from .errors import OptionError
+
+    if isinstance(exc, OptionError) and _given(click.get_current_context(silent=True), exc.parameter):
+        flag = FLAGS[exc.parameter or ""]
+        where = f"{_one_line(exc.location)}: " if str(exc.location) else ""
+        return FlagError(f"{where}invalid value for {flag}: {_lower_first(_as_flags(_one_line(exc.message)))}")
+    return CommandError(_as_flags(exc.summary(), None if isinstance(exc, OptionError) else _GRID_PARAMETERS))
+
+
+def _stopped(exc: BaseException) -> None:
+    """End on a signal: one line, and the shell's status for it (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP)."""
+    from .io.atomic import Terminated
+
+    if isinstance(exc, Terminated):
+        click.echo(f"quatanim: terminated by {exc.signal_name}", err=True)
+        sys.exit(exc.code)
+    if isinstance(exc, KeyboardInterrupt):
+        click.echo("quatanim: interrupted", err=True)
+        sys.exit(130)
+    click.echo(f"quatanim: interrupted ({exc})", err=True)  # batch.Interrupted: a signal during a batch
+    sys.exit(getattr(exc, "exit_status", 1))
+
+
+def reports_errors(command: F) -> F:
     """Turn library errors into one stderr line and an exit status; never a traceback."""
 
     @functools.wraps(command)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
         from .batch import Interrupted
-        from .errors import OptionError, QuatanimError
-        from .timegrid import GridError
+        from .errors import QuatanimError
+        from .io.atomic import Terminated
 
         try:
             with warnings.catch_warnings():
@@ -64,24 +171,16 @@ def reports_errors(command):
                 return command(*args, **kwargs)
         except (click.ClickException, click.exceptions.Exit, click.Abort):
             raise
-        except GridError as exc:
-            raise click.BadParameter(str(exc), param_hint=exc.option) from None
-        except OptionError as exc:
-            raise click.BadParameter(exc.message, param_hint=f"--{exc.parameter}" if exc.parameter else None) from None
         except QuatanimError as exc:
-            raise CommandError(_one_line(exc)) from None
-        except KeyboardInterrupt:
-            click.echo("quatanim: interrupted", err=True)
-            sys.exit(130)
-        except Interrupted as exc:
-            click.echo(f"quatanim: interrupted ({exc})", err=True)
-            sys.exit(exc.exit_status)
+            raise _library_error(exc) from None
+        except (KeyboardInterrupt, Terminated, Interrupted) as exc:
+            _stopped(exc)
         except BrokenPipeError:
             # The reader of our stdout went away (e.g. `| head`); nothing left to report.
             os._exit(1)
         except MemoryError:
-            raise CommandError("out of memory; use a larger --step or fewer tracks") from None
-        except Exception as exc:  # noqa: BLE001 - the last line of defence against tracebacks
+            raise CommandError("out of memory: the input or the result is too large for this machine") from None
+        except Exception as exc:  # the last line of defence against tracebacks
             if os.environ.get("QUATANIM_DEBUG"):
                 raise
             raise CommandError(
@@ -89,23 +188,7 @@ def reports_errors(command):
                           "please report it, QUATANIM_DEBUG=1 shows the traceback")
             ) from None
 
-    return wrapper
-
-
-def batch_options(command):
-    """The flags that spread a batch over shards and machines and record what happened."""
-    command = click.option(
-        "--scheduler", metavar="ADDRESS",
-        help="Batch: run each input as a task on this Dask scheduler (e.g. tcp://10.0.0.5:8786); "
-             "paths must be visible to its workers. Needs quatanim[distributed].")(command)
-    command = click.option(
-        "--report", "report_path", type=click.Path(allow_dash=True), metavar="FILE",
-        help="Batch: write one JSON line per input (input, output, status, message, tracks, keys, samples, "
-             "seconds).")(command)
-    command = click.option(
-        "--shard", metavar="I/N",
-        help="Batch: only the inputs whose position in the sorted input list, modulo N, is I (for farms).")(command)
-    return command
+    return wrapper  # type: ignore[return-value]
 
 
 _MAIN_EXAMPLES = """
@@ -119,7 +202,7 @@ Examples:
 """
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
              epilog=_MAIN_EXAMPLES)
 @click.version_option(__version__, "--version", prog_name="quatanim", message="%(prog)s %(version)s")
 def main() -> None:
@@ -130,50 +213,144 @@ def main() -> None:
     """
 
 
-def _rotation_format(ctx, param, value: str | None) -> str | None:
+def _apply(command: F, *decorators: Callable[[F], F]) -> F:
+    for decorator in reversed(decorators):
+        command = decorator(command)
+    return command
+
+
+def _rotation_format(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     if value is None or value == "quat":
         return None
     from . import euler
+    from .errors import OptionError
 
     try:
         euler.parse_rotation_format(value)
-    except ValueError as exc:
-        raise click.BadParameter(str(exc)) from None
+    except OptionError as exc:
+        raise click.BadParameter(_lower_first(_as_flags(exc.message))) from None
     return value
+
+
+def grid_options(command: F) -> F:
+    """The time grid and interpolation: --fps, --step, --start, --end, --method, --extrapolate, --translation."""
+    return _apply(
+        command,
+        click.option("--fps", type=float, help="Samples per second: a step of time_codes_per_second / FPS."),
+        click.option("--step", type=float,
+                     help="Grid step in time codes (default 1, or one frame for USD with framesPerSecond)."),
+        click.option("--start", type=float,
+                     help="First sample time (default: the earliest key, or the stage's start)."),
+        click.option("--end", type=float, help="Last sample time (default: the latest key, or the stage's end)."),
+        click.option("--method", type=click.Choice(METHODS), default=METHODS[0], show_default=True,
+                     help="Rotation interpolation."),
+        click.option("--extrapolate", type=click.Choice(EXTRAPOLATIONS), default=EXTRAPOLATIONS[0],
+                     show_default=True, help="Outside a track's keys: hold the ends, loop, or refuse."),
+        click.option("--translation", type=click.Choice(TRANSLATION_MODES), default=TRANSLATION_MODES[0],
+                     show_default=True, help="Translation and scale interpolation."),
+        click.option("--keep-end/--no-keep-end", default=True, show_default=True,
+                     help="Add one last sample at END when it is off the grid (the end pose), or keep the grid "
+                          "strictly uniform."),
+    )
+
+
+def selection_options(command: F) -> F:
+    """Which tracks and clips: --track, --animation."""
+    return _apply(
+        command,
+        click.option("--track", "tracks", multiple=True, metavar="PATTERN",
+                     help="Only this track (an exact name) or tracks matching this glob; repeatable."),
+        click.option("--animation", "animations", multiple=True, metavar="NAME|INDEX",
+                     help="Files with several clips (glTF): the clip to read, by name or index; repeatable."),
+    )
+
+
+def output_options(command: F) -> F:
+    """Where and how results are written: -o, --output-dir, --format, --rotation-format, --override."""
+    return _apply(
+        command,
+        click.option("-o", "--output", "output_path", type=click.Path(allow_dash=True),
+                     help="Output file; its suffix picks the format. '-' writes JSON to stdout."),
+        click.option("--output-dir", type=click.Path(file_okay=False),
+                     help="Batch: write each INPUT into this folder under its own name."),
+        click.option("--format", "output_format", type=click.Choice(io.format_names(), case_sensitive=False),
+                     help="Output format, overriding the suffix (e.g. usda for -o -, or for --output-dir)."),
+        click.option("--rotation-format", callback=_rotation_format, metavar="quat|euler:ORDER[:degrees|radians]",
+                     help="JSON output: quaternions (default) or unwrapped Euler angles, in degrees unless "
+                          "':radians' is added, e.g. euler:XYZ."),
+        click.option("--override", is_flag=True,
+                     help="USD to USD: write an over layer that sublayers the input, not a flattened copy."),
+        click.option("--angular-velocity", is_flag=True,
+                     help="JSON output: each rotating track also gets `angular_velocities`, rad/s per sample."),
+    )
+
+
+def batch_options(command: F) -> F:
+    """Batch runs: --jobs, --quiet, --shard, --report, --scheduler."""
+    return _apply(
+        command,
+        click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+                     help="Batch: inputs resampled in parallel processes."),
+        click.option("-q", "--quiet", is_flag=True, help="Batch: no progress bar."),
+        click.option("--shard", metavar="I/N",
+                     help="Batch: only the inputs whose position in the sorted input list, modulo N, is I "
+                          "(for farms)."),
+        click.option("--report", "report_path", type=click.Path(allow_dash=True), metavar="FILE",
+                     help="Batch: write one JSON line per input (input, output, status, message, tracks, keys, "
+                          "samples, seconds)."),
+        click.option("--scheduler", metavar="ADDRESS",
+                     help="Batch: run each input as a task on this Dask scheduler (e.g. tcp://10.0.0.5:8786); "
+                          "paths must be visible to its workers. Needs quatanim[distributed]."),
+    )
+
+
+def _settings(options: dict[str, Any]) -> Any:
+    """`pipeline.Settings` from the shared options (validated there, so Python callers get the same rules)."""
+    from .pipeline import Settings
+
+    writer_options: dict[str, Any] = {}
+    if options.get("rotation_format"):
+        writer_options["rotation_format"] = options["rotation_format"]
+    if options.get("override"):
+        writer_options["override"] = True
+    return Settings(
+        step=options["step"], fps=options["fps"], start=options["start"], end=options["end"],
+        method=options["method"], extrapolate=options["extrapolate"], translation=options["translation"],
+        tracks=tuple(options["tracks"]), output_format=options["output_format"], writer_options=writer_options,
+        animations=tuple(options["animations"]), keep_end=options["keep_end"],
+        angular_velocity=options["angular_velocity"],
+    )
+
+
+def _check_targets(targets: list[str], output_format: str | None, writer_options: dict[str, Any]) -> None:
+    """Refuse, before any work, outputs that cannot take the options given (exit 2)."""
+    click_ctx = click.get_current_context(silent=True)
+    if click_ctx is not None and click_ctx.params.get("angular_velocity"):
+        writer_options = {**writer_options, "angular_velocities": True}
+    for target in targets:
+        if target != io.STDIO:
+            io.check_output(target, format=output_format)  # a folder, a missing folder: exit 1, naming it
+        fmt, suffix = io.find_format(target, output_format)
+        if target == io.STDIO and suffix in fmt.binary:
+            raise click.UsageError(f"{suffix[1:]} is a binary format and cannot be written to standard output; "
+                                   f"give -o FILE{suffix}")
+        for option in writer_options:
+            if option not in fmt.writer_options:
+                takers = " or ".join(f.label for f in io.FORMATS if option in f.writer_options)
+                raise click.UsageError(f"{FLAGS[option]} applies to {takers} output only")
+        if writer_options.get("override") and suffix == ".usdz":
+            raise click.UsageError("--override writes a layer over the input; it cannot be packaged as .usdz")
 
 
 @main.command(epilog=_RESAMPLE_EXAMPLES)
 @click.argument("input_paths", metavar="INPUT...", nargs=-1, required=True, type=click.Path(allow_dash=True))
-@click.option("-o", "--output", "output_path", type=click.Path(allow_dash=True),
-              help="Output file; its suffix picks the format. '-' writes JSON to stdout.")
-@click.option("--output-dir", type=click.Path(file_okay=False),
-              help="Batch: write each INPUT into this folder under its own name.")
-@click.option("--fps", type=float, help="Samples per second: a step of time_codes_per_second / FPS.")
-@click.option("--step", type=float, help="Grid step in time codes (default 1, or one frame for USD with framesPerSecond).")
-@click.option("--start", type=float, help="First sample time (default: the earliest key, or the stage's start).")
-@click.option("--end", type=float, help="Last sample time (default: the latest key, or the stage's end).")
-@click.option("--method", type=click.Choice(["slerp", "squad", "nlerp", "step"]), default="slerp",
-              show_default=True, help="Rotation interpolation.")
-@click.option("--extrapolate", type=click.Choice(["hold", "cycle", "error"]), default="hold",
-              show_default=True, help="Outside a track's keys: hold the ends, loop, or refuse.")
-@click.option("--translation", type=click.Choice(["linear", "cubic"]), default="linear",
-              show_default=True, help="Translation interpolation.")
-@click.option("--rotation-format", callback=_rotation_format, metavar="quat|euler:ORDER[:radians]",
-              help="JSON output: quaternions (default) or unwrapped Euler angles, e.g. euler:XYZ.")
-@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
-              help="Only tracks whose name matches this glob; repeatable.")
-@click.option("--override", is_flag=True,
-              help="USD to USD: write an over layer that sublayers the input, not a flattened copy.")
-@click.option("--format", "output_format", type=click.Choice(["json", "usda", "usdc", "usd", "usdz"]),
-              help="Output format, overriding the suffix (e.g. usda for -o -, or for --output-dir).")
-@click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Batch: inputs resampled in parallel processes.")
-@click.option("-q", "--quiet", is_flag=True, help="Batch: no progress bar.")
+@output_options
+@grid_options
+@selection_options
 @batch_options
 @reports_errors
-def resample(input_paths, output_path, output_dir, fps, step, start, end, method, extrapolate, translation,
-             rotation_format, track_patterns, override, output_format, jobs, quiet, shard, report_path,
-             scheduler) -> None:
+def resample(input_paths: tuple[str, ...], output_path: str | None, output_dir: str | None, jobs: int, quiet: bool,
+             shard: str | None, report_path: str | None, scheduler: str | None, **options: Any) -> None:
     """Resample each INPUT's tracks on one time grid and write the result.
 
     The grid is START + k*STEP up to END, shared by every track. Keys are
@@ -181,42 +358,25 @@ def resample(input_paths, output_path, output_dir, fps, step, start, end, method
     INPUT, give -o; with several, give --output-dir (a failing input is
     reported and the others go on; the exit status is 1 if any failed).
     """
-    from . import io, pipeline, timegrid
-
-    if fps is not None and step is not None:
-        raise click.UsageError("--fps and --step are mutually exclusive.")
+    if options["fps"] is not None and options["step"] is not None:
+        raise click.UsageError("--fps and --step are mutually exclusive")
     if (output_path is None) == (output_dir is None):
-        raise click.UsageError("Give exactly one of -o/--output and --output-dir.")
+        raise click.UsageError("give exactly one of -o/--output and --output-dir")
     if output_path is not None and len(input_paths) > 1:
-        raise click.UsageError("Several inputs need --output-dir, not -o.")
-    # Refuse bad grid flags before touching any file.
-    timegrid.resolve_step(24.0, step=step, fps=fps)
-    timegrid.check_range(start, end)
+        raise click.UsageError("several inputs need --output-dir, not -o")
+    settings = _settings(options)  # refuses bad options before any file is touched
+    batch = BatchOptions(jobs, quiet, shard, report_path, scheduler, "resampling")
+    from . import pipeline
+
     if output_path is not None:
-        is_json = io.format_module(output_path, output_format).__name__.endswith("jsonio")
-    else:
-        is_json = output_format == "json" or (output_format is None and all(
-            p == io.STDIO or p.lower().endswith(".json") for p in input_paths))
-    if rotation_format and not is_json:
-        raise click.UsageError("--rotation-format applies to JSON output only.")
-    if override and is_json:
-        raise click.UsageError("--override applies to USD output only.")
-    if override and ((output_path or "").lower().endswith(".usdz") or output_format == "usdz"):
-        raise click.UsageError("--override writes a layer over the input; it cannot be packaged as .usdz.")
-    options = {"rotation_format": rotation_format} if rotation_format else {}
-    if override:
-        options["override"] = True
-    settings = pipeline.Settings(step, fps, start, end, method, extrapolate, translation, tuple(track_patterns),
-                                 output_format, options)
-    if output_path is not None:
-        if shard or report_path or scheduler:
-            raise click.UsageError("--shard, --report and --scheduler apply to batch mode (--output-dir).")
+        if batch.shard or batch.report or batch.scheduler:
+            raise click.UsageError("--shard, --report and --scheduler apply to batch mode (--output-dir)")
+        _check_targets([output_path], settings.output_format, settings.writer_options)
         summary = pipeline.resample_file(input_paths[0], output_path, settings)
         if summary.status == "unchanged":
             click.echo(f"quatanim: {input_paths[0]}: no animation; written unchanged", err=True)
-        return
-    _run_batch(pipeline.resample_file, input_paths, output_dir, output_format, settings,
-               BatchOptions(jobs, quiet, shard, report_path, scheduler, "resampling"))
+    elif output_dir is not None:
+        _run_batch(pipeline.resample_file, input_paths, output_dir, settings, batch)
 
 
 @dataclass(frozen=True)
@@ -231,26 +391,20 @@ class BatchOptions:
     label: str = "working"
 
 
-def _run_batch(job, input_paths, output_dir, output_format, settings, options: BatchOptions) -> None:
+def _run_batch(job: Callable[..., Any], input_paths: Sequence[str], output_dir: str, settings: Any,
+               options: BatchOptions) -> None:
     """Pair inputs with outputs, run them locally or on a cluster, report, and exit 1 if any failed."""
-    from . import batch, pipeline
+    from . import batch
 
-    inputs = list(input_paths)
-    if options.shard:
-        inputs = batch.select_shard(inputs, *batch.parse_shard(options.shard))
-    if options.report and options.report != "-":
-        from .io import check_report_path
-
-        check_report_path(options.report)
-    pairs = pipeline.batch_outputs(inputs, output_dir, output_format)
-    tasks = [batch.Task(source, target) for source, target in pairs]
+    tasks = _batch_tasks(input_paths, output_dir, settings, options)
     show = not options.quiet and sys.stderr.isatty() and len(tasks) > 1
-    outcomes: list = []
+    outcomes: list[Any] = []
     with click.progressbar(length=len(tasks), label=options.label, file=sys.stderr, hidden=not show) as bar:
-        def done(outcome) -> None:
+        def done(outcome: Any) -> None:
             outcomes.append(outcome)
             if outcome.failed:
-                click.echo(("\n" if show else "") + f"quatanim: error: {outcome.message}", err=True)
+                message = _as_flags(outcome.message or "", _GRID_PARAMETERS)
+                click.echo(("\n" if show else "") + f"quatanim: error: {message}", err=True)
             elif outcome.status == "unchanged" and not options.quiet:
                 click.echo(("\n" if show else "") + f"quatanim: {outcome.input}: no animation; written unchanged",
                            err=True)
@@ -271,6 +425,20 @@ def _run_batch(job, input_paths, output_dir, output_format, settings, options: B
     if failures:
         click.echo(f"quatanim: {failures} of {len(tasks)} inputs failed", err=True)
         sys.exit(1)
+
+
+def _batch_tasks(input_paths: Sequence[str], output_dir: str, settings: Any, options: BatchOptions) -> list[Any]:
+    """This shard's inputs paired with their outputs, every output refused before any work if it cannot be."""
+    from . import batch, pipeline
+
+    inputs = list(input_paths)
+    if options.shard:
+        inputs = batch.select_shard(inputs, *batch.parse_shard(options.shard))
+    if options.report and options.report != "-":
+        io.check_report_path(options.report)
+    pairs = pipeline.batch_outputs(inputs, output_dir, settings.output_format)
+    _check_targets([target for _, target in pairs], settings.output_format, settings.writer_options)
+    return [batch.Task(source, target) for source, target in pairs]
 
 
 def _selected(animation, patterns, input_path):
@@ -321,13 +489,13 @@ def inspect(input_path, as_json, track_patterns) -> None:
 @click.argument("input_path", metavar="FILE", type=click.Path(allow_dash=True))
 @click.option("-o", "--output", "output_path", required=True, type=click.Path(),
               help="Image file (.png, .svg or .pdf).")
-@click.option("--method", "methods", multiple=True, type=click.Choice(["slerp", "squad", "nlerp", "step"]),
+@click.option("--method", "methods", multiple=True, type=click.Choice(METHODS),
               help="Method to draw; repeat it to compare methods on one figure (default slerp).")
 @click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
               help="Only this track (its exact name) or the tracks matching this glob (at most six are drawn); "
                    "repeatable.")
 @click.option("--step", type=float, help="Sample step in time codes (default: fine enough for smooth curves).")
-@click.option("--translation", type=click.Choice(["linear", "cubic"]), default="linear", show_default=True,
+@click.option("--translation", type=click.Choice(TRANSLATION_MODES), default=TRANSLATION_MODES[0], show_default=True,
               help="Translation and scale interpolation.")
 @click.option("--width", type=click.IntRange(min=1200), default=1400, show_default=True, help="Pixels.")
 @click.option("--height", type=click.IntRange(min=800), default=900, show_default=True, help="Pixels.")

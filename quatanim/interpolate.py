@@ -25,6 +25,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import quat
+from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES  # defined without numpy, for the CLI's --help
+from .errors import OptionError, QuatanimError
 
 __all__ = [
     "EXTRAPOLATIONS",
@@ -46,9 +48,6 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-METHODS = ("slerp", "squad", "spline", "nlerp", "step")
-EXTRAPOLATIONS = ("hold", "cycle", "error")
-TRANSLATION_MODES = ("linear", "cubic")
 
 # A loop is closed (its last key repeats its first) when they differ by less than this
 # (radians for rotations, compared as rotations whatever their signs; units for vectors).
@@ -62,7 +61,7 @@ HOLD_TOLERANCE = 1e-12
 _RANGE_ULPS = 8.0
 
 
-class OutOfRangeError(ValueError):
+class OutOfRangeError(QuatanimError, ValueError):
     """A sample time lies outside the key range while extrapolation is ``error``."""
 
     def __init__(self, first: float, last: float, low: float, high: float):
@@ -115,7 +114,7 @@ class Lookup:
 
 def _check_choice(value: str, name: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        raise ValueError(f"Expected `{name}` to be one of {', '.join(map(repr, choices))}, got {value!r}.")
+        raise OptionError(f"Expected `{name}` to be one of {', '.join(map(repr, choices))}, got {value!r}.", name)
 
 
 def _segments_of(key_times: Array, times: Array) -> NDArray[np.intp]:

@@ -463,7 +463,7 @@ class Animation:
                 first, last = self.source["time_range"]
                 if first > last:
                     raise timegrid.GridError(
-                        f"the file's start time ({first:g}) is after its end time ({last:g}); give --start and --end"
+                        f"the file's start time ({first:g}) is after its end time ({last:g}); give `start` and `end`"
                     )
             else:
                 first, last = timegrid.key_range(t.times for t in self.tracks)
@@ -471,7 +471,7 @@ class Animation:
             end = last if end is None else end
             with np.errstate(over="ignore"):
                 span = float(end) - float(start)
-            if not math.isfinite(span):
+            if math.isfinite(float(start)) and math.isfinite(float(end)) and not math.isfinite(span):
                 raise InvalidDataError(
                     f"the key times span {float(start):.17g} to {float(end):.17g}, a range too large for float64 "
                     "(their difference overflows)"
@@ -480,7 +480,7 @@ class Animation:
             return timegrid.make_grid(start, end, step, fps=fps, time_codes_per_second=self.time_codes_per_second,
                                       keep_end=keep_end)
         except timegrid.GridError as exc:
-            if exc.option is None:  # the times' own magnitude, not a parameter, is at fault
+            if exc.parameter is None:  # the times' own magnitude, not a parameter, is at fault
                 raise InvalidDataError(str(exc)) from None
             raise
 

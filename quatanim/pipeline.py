@@ -5,18 +5,54 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
-from . import io
+from . import io, timegrid
 from .batch import Outcome, Summary, Task, run_local
-from .errors import Location, OutputError, QuatanimError
-from .timegrid import GridError
+from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
+from .errors import InvalidDataError, Location, OptionError, OutputError, QuatanimError, UnsupportedFormatError
+from .model import Animation
 
 __all__ = ["Settings", "Summary", "batch_outputs", "resample_file", "resample_many"]
+
+# When the library blames a parameter the caller did not set, the caller set
+# the other one of its pair (fps instead of step, start instead of end) or
+# neither, and then the file's own range is at fault.
+_RELATED = {"step": ("step", "fps"), "fps": ("fps", "step"), "start": ("start", "end"), "end": ("end", "start")}
 
 
 @dataclass(frozen=True)
 class Settings:
-    """Everything ``resample`` needs besides the input and output paths."""
+    """Everything ``resample`` needs besides the input and output paths, checked at construction.
+
+    Parameters
+    ----------
+    step, fps : float, optional
+        The grid step in time codes, or samples per second; at most one.
+    start, end : float, optional
+        The grid's range (default: the file's range, else its keys').
+    method, extrapolate, translation : str
+        One of :data:`quatanim.METHODS`, ``EXTRAPOLATIONS`` and ``TRANSLATION_MODES``.
+    tracks : tuple of str
+        Track names or glob patterns to keep (default: all).
+    output_format : str, optional
+        A name from :func:`quatanim.io.format_names` overriding the output suffix.
+    writer_options : dict
+        Options for the output format's writer (``rotation_format``, ``override``).
+    animations : tuple of str
+        Multi-clip inputs (glTF): the clips to read, by name or decimal index.
+    keep_end : bool
+        Keep the end pose: add one last sample at `end` when it is off the grid.
+    angular_velocity : bool
+        JSON output: each rotating track also gets its angular velocity per sample.
+
+    Raises
+    ------
+    OptionError
+        A value that cannot work; ``.parameter`` names the field.
+    UnsupportedFormatError
+        An unknown output format or writer option.
+    """
 
     step: float | None = None
     fps: float | None = None
@@ -27,7 +63,64 @@ class Settings:
     translation: str = "linear"
     tracks: tuple[str, ...] = ()
     output_format: str | None = None
-    writer_options: dict = field(default_factory=dict)
+    writer_options: dict[str, Any] = field(default_factory=dict)
+    animations: tuple[str, ...] = ()
+    keep_end: bool = True
+    angular_velocity: bool = False
+
+    def __post_init__(self) -> None:
+        if self.step is not None and self.fps is not None:
+            raise OptionError("Give either `step` or `fps`, not both.", "fps")
+        timegrid.resolve_step(24.0, step=self.step, fps=self.fps)
+        timegrid.check_range(self.start, self.end)
+        check_choice(self.method, "method", METHODS)
+        check_choice(self.extrapolate, "extrapolate", EXTRAPOLATIONS)
+        check_choice(self.translation, "translation", TRANSLATION_MODES)
+        for name in ("tracks", "animations"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not all(isinstance(item, str) for item in value):
+                raise OptionError(f"Expected `{name}` to be a tuple of strings, got {value!r}.", name)
+            object.__setattr__(self, name, tuple(value))
+        if self.output_format is not None and self.output_format.lower() not in io.format_names():
+            raise UnsupportedFormatError(
+                f"Expected `output_format` to be one of {', '.join(io.format_names())}, got {self.output_format!r}.")
+        options = dict(self.writer_options)
+        known = {name for fmt in io.FORMATS for name in fmt.writer_options}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise UnsupportedFormatError(f"no writer has the option {', '.join(map(repr, unknown))}")
+        if options.get("rotation_format") in (None, "quat"):
+            options.pop("rotation_format", None)  # quaternions are every writer's default
+        else:
+            from . import euler
+
+            euler.parse_rotation_format(options["rotation_format"])
+        if not options.get("override", True):
+            del options["override"]
+        object.__setattr__(self, "writer_options", options)
+
+    def check_output(self, output_path: str, inputs: tuple[str, ...] = ()) -> io.Format:
+        """Refuse `output_path` (and writer options its format does not take) before any work."""
+        fmt = io.check_output(output_path, inputs, self.output_format)
+        io.check_writer_options(fmt, self.writer_options, output_path)
+        return fmt
+
+    def blame(self, exc: OptionError, input_path: str) -> QuatanimError:
+        """`exc` as the caller's error if it set the parameter at fault, else as the input file's."""
+        for name in _RELATED.get(exc.parameter or "", ()):
+            if getattr(self, name) is not None:
+                if name != exc.parameter:
+                    return OptionError(exc.message, name, exc.location)
+                return exc
+        if exc.parameter is None:
+            return InvalidDataError(exc.message, Location(path=input_path))
+        if exc.parameter in _RELATED:
+            # Nothing the caller gave: the range or rate comes from the file.
+            inner = exc.message.replace("`", "").rstrip(".")
+            hint = "give `step` or `fps`" if exc.parameter in ("step", "fps") else "give `start` and `end`"
+            return InvalidDataError(f"the file's own time range and rate give no usable grid "
+                                    f"({inner[:1].lower()}{inner[1:]}); {hint}", Location(path=input_path))
+        return exc
 
 
 def resample_file(input_path: str, output_path: str, settings: Settings) -> Summary:
@@ -35,40 +128,96 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
 
     An input with no animated track at all is written through unchanged
     (converted if the output format differs): a static asset in a bake step is
-    not an error. Its summary's status is ``"unchanged"``.
+    not an error. Its summary's status is ``"unchanged"``. From glTF to glTF,
+    every clip (or those in ``settings.animations``) is resampled on its own grid.
 
     Raises
     ------
     QuatanimError
         Bad input or unwritable output.
-    GridError
-        Grid options that cannot work (raised before any file is written).
+    OptionError
+        Settings that cannot work for this file, when the caller gave the
+        parameter at fault (raised before any file is written). When the
+        caller did not (a file whose keys span 1e308), the error is the file's,
+        an :class:`InvalidDataError` naming it.
     """
-    io.check_output(output_path, (input_path,), settings.output_format)
-    animation = io.load(input_path)
+    fmt = settings.check_output(output_path, (input_path,))
+    source = io.find_format(input_path)[0]
+    if fmt.multi_clip and source.multi_clip:
+        return _resample_clips(input_path, output_path, settings, fmt, source)
+    animation = io.load(input_path, animations=settings.animations)
     if not animation.tracks:
-        io.save(animation, output_path, settings.output_format, **settings.writer_options)
+        io.save(animation, output_path, settings.output_format, **_writer_options(fmt, settings))
         return Summary("unchanged")
     if settings.tracks:
         animation = animation.select(settings.tracks)
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
+    result = _resample(animation, input_path, settings)
+    options = _writer_options(fmt, settings)
+    if settings.angular_velocity and result.tracks:
+        try:
+            # Of the input's curves at the grid times, not of the resampled samples.
+            options["angular_velocities"] = animation.angular_velocities(
+                result.tracks[0].times, settings.method, settings.extrapolate)
+        except QuatanimError as exc:
+            raise exc.at(path=input_path) from None
+    io.save(result, output_path, settings.output_format, **options)
+    return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks),
+                   sum(len(t) for t in result.tracks))
+
+
+def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:
     try:
-        grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
-    except GridError as exc:
-        if exc.option is None:  # the file has no usable range: the file's problem
-            raise QuatanimError(str(exc), Location(path=input_path)) from None
-        raise
+        grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
+                              keep_end=settings.keep_end)
+    except OptionError as exc:
+        raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
         raise exc.at(path=input_path) from None
     try:
-        result = animation.resample(times=grid, method=settings.method, extrapolate=settings.extrapolate,
-                                    translation=settings.translation)
+        return _resampler(animation)(animation, times=grid, method=settings.method, extrapolate=settings.extrapolate,
+                                  translation=settings.translation)
     except QuatanimError as exc:
-        raise exc.at(path=input_path)
-    io.save(result, output_path, settings.output_format, **settings.writer_options)
-    return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks),
-                   sum(len(t) for t in result.tracks))
+        raise exc.at(path=input_path) from None
+
+
+def _resampler(animation: Animation) -> Callable[..., Animation]:
+    """The adapter's own ``resample`` for what it read (glTF samplers as the spec evaluates them), if it has one."""
+    for fmt in io.FORMATS:
+        if fmt.name == animation.source.get("format"):
+            resample: Callable[..., Animation] = getattr(fmt.adapter(), "resample", Animation.resample)
+            return resample
+    return Animation.resample
+
+
+def _writer_options(fmt: io.Format, settings: Settings) -> dict[str, Any]:
+    if fmt.name != "gltf":
+        return dict(settings.writer_options)
+    return {"interpolation": "STEP" if settings.method == "step" else "LINEAR", **settings.writer_options}
+
+
+def _resample_clips(input_path: str, output_path: str, settings: Settings, fmt: io.Format,
+                    source: io.Format) -> Summary:
+    """Multi-clip to multi-clip (glTF -> glTF): every selected clip (all by default) on its own grid."""
+    clips = io.load_clips(input_path, settings.animations)
+    module = source.adapter()
+    try:
+        if hasattr(module, "resample_clips"):  # the adapter's own rule for a clip's grid and kept channels
+            result = module.resample_clips(clips, settings.tracks, settings.step, settings.fps, settings.start,
+                                           settings.end, settings.method, settings.extrapolate, settings.translation)
+        else:
+            chosen = [clip.select(settings.tracks) if settings.tracks else clip for clip in clips]
+            if settings.tracks and not any(clip.tracks for clip in chosen):
+                raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}")
+            result = [_resample(clip, input_path, settings) if clip.tracks else clip for clip in chosen]
+    except OptionError as exc:
+        raise settings.blame(exc, input_path) from None
+    except QuatanimError as exc:
+        raise exc.at(path=input_path) from None
+    io.save(result, output_path, settings.output_format, **_writer_options(fmt, settings))
+    return Summary("ok", sum(len(c.tracks) for c in result), sum(len(t) for c in clips for t in c.tracks),
+                   sum(len(t) for c in result for t in c.tracks))
 
 
 def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:
@@ -81,13 +230,15 @@ def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | N
     OutputError
         If the folder cannot be created, or two inputs would write the same file.
     """
+    if not output_dir:
+        raise OutputError("the output folder's path is empty")
     if os.path.exists(output_dir) and not os.path.isdir(output_dir):
         raise OutputError("is not a folder; --output-dir needs a folder", Location(path=output_dir))
     pairs: list[tuple[str, str]] = []
     claimed: dict[str, str] = {}
     for source in inputs:
-        stem, suffix = os.path.splitext(os.path.basename(source))
-        suffix = f".{output_format}" if output_format else suffix.lower()
+        stem = os.path.splitext(os.path.basename(source))[0]
+        _, suffix = io.find_format(source, output_format)
         target = os.path.join(output_dir, stem + suffix)
         if target in claimed:
             raise OutputError(f"both {claimed[target]} and {source} would be written here", Location(path=target))

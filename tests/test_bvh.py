@@ -26,7 +26,7 @@ from quatanim.errors import InvalidDataError, OutputError
 from quatanim.io import bvh, jsonio
 from quatanim.model import Animation, Hierarchy, Joint, Track
 
-from conftest import DATA, ROOT
+from helpers import DATA, ROOT
 
 ASSETS = Path(os.environ.get("QUATANIM_TEST_ASSETS", ROOT.parent / "shared" / "assets"))
 SHARED_CLIPS = ["cmu_002_01.bvh", "cmu_002_02.bvh", "cmu_003_01.bvh", "bvhtools_test3.bvh",

@@ -12,7 +12,7 @@ from quatanim.interpolate import (
     EXTRAPOLATIONS, METHODS, OutOfRangeError, angular_velocities, locate, sample_rotations, sample_translations,
 )
 
-from conftest import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
+from helpers import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
 
 def random_keys(rng, n, spread=1.0):
@@ -327,7 +327,7 @@ def test_squad_keys_that_tear_numpy_quaternion_synthetic():
 def test_interpolation_test_asset_cube_003_squad_is_continuous_and_holds():
     from quatanim import io
 
-    from conftest import shared_asset
+    from helpers import shared_asset
 
     animation = io.load(str(shared_asset("InterpolationTest.usdz"))).select(["*Cube_003"])
     track = animation.tracks[0]

@@ -1,6 +1,8 @@
 """USD in and out, against USD's own value resolution (which slerps orient along the shortest path)."""
 
 import json
+import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -13,10 +15,11 @@ pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt  # noqa: E402
 
 import quatanim  # noqa: E402
+import quatanim.io.usd  # noqa: E402
 from quatanim import quat  # noqa: E402
 from quatanim.cli import main  # noqa: E402
 
-from conftest import SAMPLES, random_quats, rotation_angle_between, shared_asset  # noqa: E402
+from helpers import SAMPLES, random_quats, rotation_angle_between, shared_asset  # noqa: E402
 
 QUATF_TOLERANCE = 2e-6  # radians, what float32 quaternions can hold
 
@@ -40,10 +43,12 @@ def build_stage(folder, rng, tcps=30.0):
                                  ("/World/D", UsdGeom.XformOp.PrecisionDouble),
                                  ("/World/H", UsdGeom.XformOp.PrecisionHalf)):
         xf = UsdGeom.Xform.Define(stage, prim_path)
-        translate = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionFloat if precision != UsdGeom.XformOp.PrecisionDouble else UsdGeom.XformOp.PrecisionDouble)
+        double = precision == UsdGeom.XformOp.PrecisionDouble
+        translate = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble if double else UsdGeom.XformOp.PrecisionFloat)
         orient = xf.AddOrientOp(precision)
-        gf = {UsdGeom.XformOp.PrecisionFloat: Gf.Quatf, UsdGeom.XformOp.PrecisionDouble: Gf.Quatd, UsdGeom.XformOp.PrecisionHalf: Gf.Quath}[precision]
-        for t, q, p in zip(key_times, keys, rng.normal(size=(5, 3))):
+        gf = {UsdGeom.XformOp.PrecisionFloat: Gf.Quatf, UsdGeom.XformOp.PrecisionDouble: Gf.Quatd,
+              UsdGeom.XformOp.PrecisionHalf: Gf.Quath}[precision]
+        for t, q, p in zip(key_times, keys, rng.normal(size=(5, 3)), strict=True):
             orient.Set(gf(float(q[0]), *map(float, q[1:])), t)
             translate.Set(tuple(map(float, p)), t)
     euler_prim = UsdGeom.Xform.Define(stage, "/World/E")
@@ -56,7 +61,7 @@ def build_stage(folder, rng, tcps=30.0):
         zyx.Set(Gf.Vec3d(*map(float, rng.uniform(-60, 60, 3))), t)
     matrix_prim = UsdGeom.Xform.Define(stage, "/World/M")
     matrix_op = matrix_prim.AddTransformOp()
-    for t, q in zip(key_times, random_quats(rng, 5)):
+    for t, q in zip(key_times, random_quats(rng, 5), strict=True):
         m = np.eye(4)
         m[:3, :3] = quat.to_matrix(q).T
         m[3, :3] = rng.normal(size=3)
@@ -64,7 +69,8 @@ def build_stage(folder, rng, tcps=30.0):
     skel = UsdSkel.Animation.Define(stage, "/World/Skel/Anim")
     skel.GetJointsAttr().Set(["hip", "hip/knee", "hip/knee/ankle"])
     for t in key_times:
-        skel.GetRotationsAttr().Set(Vt.QuatfArray.FromNumpy(random_quats(rng, 3)[:, [1, 2, 3, 0]].astype(np.float32)), t)
+        rotations = random_quats(rng, 3)[:, [1, 2, 3, 0]].astype(np.float32)
+        skel.GetRotationsAttr().Set(Vt.QuatfArray.FromNumpy(rotations), t)
         skel.GetTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(rng.normal(size=(3, 3)).astype(np.float32)), t)
     anim_layer.Save()
 
@@ -149,7 +155,7 @@ def test_euler_ops_read_with_usd_meaning_and_slerped_between(shot):
                        ("/World/E/Pivoted:pivot", "/World/E/Pivoted.xformOp:rotateZYX:pivot")):
         track = anim[name]
         op = UsdGeom.XformOp(source.GetAttributeAtPath(attr))
-        for t, q in zip(track.times, track.rotations):
+        for t, q in zip(track.times, track.rotations, strict=True):
             usd_matrix = np.array(op.GetOpTransform(t))[:3, :3].T  # USD: row vectors
             np.testing.assert_allclose(quat.to_matrix(q), usd_matrix, atol=1e-6)
     grid = np.linspace(12, 32, 41)
@@ -164,7 +170,7 @@ def test_euler_ops_read_with_usd_meaning_and_slerped_between(shot):
 def test_matrix_op_is_decomposed(shot):
     source = Usd.Stage.Open(str(shot))
     track = quatanim.load(shot)["/World/M"]
-    for t, q, p in zip(track.times, track.rotations, track.translations):
+    for t, q, p in zip(track.times, track.rotations, track.translations, strict=True):
         m = np.array(source.GetAttributeAtPath("/World/M.xformOp:transform").Get(t))
         np.testing.assert_allclose(quat.to_matrix(q), m[:3, :3].T, atol=1e-12)
         np.testing.assert_allclose(p, m[3, :3], atol=1e-12)
@@ -177,7 +183,7 @@ def test_skel_animation_joints_become_tracks(shot):
     source = Usd.Stage.Open(str(shot))
     rotations = source.GetAttributeAtPath("/World/Skel/Anim.rotations")
     for j, name in enumerate(names):
-        for t, q in zip(anim[name].times, anim[name].rotations):
+        for t, q in zip(anim[name].times, anim[name].rotations, strict=True):
             assert rotation_angle_between(q, gf_quat_to_wxyz(rotations.Get(t)[j])) < 1e-7
 
 
@@ -199,7 +205,8 @@ def test_usd_to_usd_keeps_everything_else_and_matches_usd(shot, tmp_path):
         for attr in prim.GetAttributes():
             assert str(attr.GetTypeName()) == str(src.GetAttribute(attr.GetName()).GetTypeName())
         if prim.IsA(UsdGeom.Xformable):
-            assert UsdGeom.Xformable(prim).GetXformOpOrderAttr().Get() == UsdGeom.Xformable(src).GetXformOpOrderAttr().Get()
+            order = UsdGeom.Xformable(prim).GetXformOpOrderAttr().Get()
+            assert order == UsdGeom.Xformable(src).GetXformOpOrderAttr().Get()
     grid = 12 + 0.5 * np.arange(41)
     for prim, tolerance in (("/World/F", QUATF_TOLERANCE), ("/World/D", QUATF_TOLERANCE), ("/World/H", 2e-3)):
         attr = f"{prim}.xformOp:orient"
@@ -260,7 +267,8 @@ def test_outputs_add_no_validation_errors(shot, tmp_path):
 def test_json_to_usd_is_valid_and_exact(tmp_path):
     src = tmp_path / "in.json"
     src.write_text(json.dumps({"time_codes_per_second": 25, "tracks": [
-        {"name": "arm L", "times": [0, 10], "rotations": [[1, 0, 0, 0], [0, 0, 1, 0]], "translations": [[0, 0, 0], [1, 2, 3]]},
+        {"name": "arm L", "times": [0, 10], "rotations": [[1, 0, 0, 0], [0, 0, 1, 0]],
+         "translations": [[0, 0, 0], [1, 2, 3]]},
         {"name": "arm-L", "times": [5, 6], "rotations": [[1, 0, 0, 0], [0.5, 0.5, 0.5, 0.5]]},
         {"name": "/rig/2hand", "times": [0], "translations": [[1, 1, 1]]},
     ]}))
@@ -276,7 +284,7 @@ def test_json_to_usd_is_valid_and_exact(tmp_path):
     baked = quatanim.load(src).resample(step=0.5)
     attr = stage.GetAttributeAtPath("/Root/arm_L.xformOp:orient")
     assert str(attr.GetTypeName()) == "quatd"
-    for t, q in zip(baked["arm L"].times, baked["arm L"].rotations):
+    for t, q in zip(baked["arm L"].times, baked["arm L"].rotations, strict=True):
         np.testing.assert_array_equal(gf_quat_to_wxyz(attr.Get(t)), q)  # double precision, bit for bit
     xf = UsdGeom.Xformable(stage.GetPrimAtPath("/Root/arm_L"))
     m = np.array(xf.ComputeLocalToWorldTransform(10.0))
@@ -338,6 +346,7 @@ def test_usdwg_bad_tcps_assets_are_refused(tmp_path, name, tcps):
     ("framesPerSecond_timeCodesPerSecond_mixed", "48_24.usda", 24, 0.5),
     ("start_end_timeCode", "missing_start_end_timeCodes.usda", 24, 1.0),
 ])
+@pytest.mark.filterwarnings("ignore::quatanim.io.usd.OutsideStageRangeWarning")  # keys to 200, end 100: tested below
 def test_usdwg_time_configurations(tmp_path, folder, name, tcps, step):
     path = shared_asset(*STAGE_CONFIG, folder, name)
     anim = quatanim.load(path)
@@ -369,7 +378,7 @@ def test_public_assets_orient_matches_usd(tmp_path, name):
     baked = anim.resample(times=grid)
     checked = 0
     for track in baked:
-        orient = stage.GetPrimAtPath(track.source["prim"]).GetAttribute("xformOp:orient")
+        orient = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:orient")
         if track.rotations is not None and orient:
             # Gf's own slerp of the normalized keys is the exact reference. USD's value resolution
             # slerps the keys as stored; these assets store keys such as (0.707, 0, 0, 0.707), so it
@@ -384,13 +393,13 @@ def test_public_assets_orient_matches_usd(tmp_path, name):
             assert np.all(np.sum(track.rotations[1:] * track.rotations[:-1], axis=1) >= 0)
             checked += 1
         if track.translations is not None:
-            translate = stage.GetPrimAtPath(track.source["prim"]).GetAttribute("xformOp:translate")
+            translate = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:translate")
             np.testing.assert_allclose(track.translations, [translate.Get(t) for t in grid], atol=1e-6)
             checked += 1
     assert checked >= 1
     out = tmp_path / "baked.usdc"
     assert run("resample", path, "-o", out).exit_code == 0
-    assert Usd.Stage.Open(str(out)).GetPrimAtPath(baked.tracks[0].source["prim"])
+    assert Usd.Stage.Open(str(out)).GetPrimAtPath(baked.tracks[0].source["usd"].prim)
 
 
 @pytest.mark.parametrize("parts", [("RiggedSimple.usdz",), ("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda")])
@@ -402,8 +411,8 @@ def test_public_skel_assets(tmp_path, parts):
     grid = anim.grid(step=0.5)
     baked = anim.resample(times=grid)
     for track in baked:
-        attr = stage.GetPrimAtPath(track.source["prim"]).GetAttribute("rotations")
-        j = track.source["joint_index"]
+        attr = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("rotations")
+        j = track.source["usd"].joint_index
         key_times = attr.GetTimeSamples()
         ref = gf_slerp_reference(key_times, [attr.Get(t)[j] for t in key_times], grid)
         assert rotation_angle_between(track.rotations, ref).max() <= QUATF_TOLERANCE
@@ -414,7 +423,7 @@ def test_public_skel_assets(tmp_path, parts):
     out = tmp_path / "baked.usda"
     assert run("resample", local, "-o", out, "--step", "0.5").exit_code == 0
     out_stage = Usd.Stage.Open(str(out))
-    out_attr = out_stage.GetPrimAtPath(baked.tracks[0].source["prim"]).GetAttribute("rotations")
+    out_attr = out_stage.GetPrimAtPath(baked.tracks[0].source["usd"].prim).GetAttribute("rotations")
     assert out_attr.GetTimeSamples() == list(grid) and str(out_attr.GetTypeName()) == "quatf[]"
 
 
@@ -445,3 +454,276 @@ def test_usdz_output_is_a_package_usd_reads(shot, tmp_path):
         assert packaged.GetAttributeAtPath(attr).Get(20.0) == reference.GetAttributeAtPath(attr).Get(20.0)
     result = run("resample", shot, "-o", tmp_path / "over.usdz", "--override")
     assert result.exit_code == 2 and "cannot be packaged as .usdz" in result.stderr
+
+
+# --- metadata follows the bake ---------------------------------------------------------------
+
+
+def test_time_metadata_follows_the_written_grid(shot, tmp_path):
+    for name, extra in (("flat.usda", []), ("over.usda", ["--override"])):
+        out = tmp_path / name
+        assert run("resample", shot, "-o", out, "--start", "20", "--end", "30", "--step", "0.5", *extra).exit_code == 0
+        stage = Usd.Stage.Open(str(out))
+        assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (20, 30)
+        assert stage.GetTimeCodesPerSecond() == 30
+        assert stage.GetAttributeAtPath("/World/D.xformOp:orient").GetTimeSamples() == list(20 + 0.5 * np.arange(21))
+
+
+def test_frames_per_second_is_the_baked_rate_when_given(shot, tmp_path):
+    baked = quatanim.load(shot).resample(fps=60)
+    quatanim.save(baked, tmp_path / "o.usdc", frames_per_second=60)
+    stage = Usd.Stage.Open(str(tmp_path / "o.usdc"))
+    assert stage.GetFramesPerSecond() == 60 and stage.GetTimeCodesPerSecond() == 30
+    times = stage.GetAttributeAtPath("/World/F.xformOp:orient").GetTimeSamples()
+    np.testing.assert_allclose(np.diff(times), 0.5)  # 30 time codes per second / 60 samples per second
+    assert stage.GetRootLayer().HasFramesPerSecond()
+    quatanim.save(baked, tmp_path / "kept.usda")  # without the option, the input's framesPerSecond (none) stays
+    assert not Sdf.Layer.FindOrOpen(str(tmp_path / "kept.usda")).HasFramesPerSecond()
+
+
+def test_keys_outside_the_stage_range_warn_once_and_the_range_is_recorded(tmp_path):
+    path = shared_asset(*STAGE_CONFIG, "framesPerSecond_timeCodesPerSecond_mixed", "24_48.usda")
+    proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(path), "-o", str(tmp_path / "o.json")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    assert proc.stderr.splitlines() == [
+        f"quatanim: warning: {path}: 1 of 2 keys lie outside the stage's range 0 to 100 (startTimeCode, "
+        "endTimeCode), so the default grid leaves them out; the keys run from 0 to 200: give start and end "
+        "(--start 0 --end 200) to include them"]
+    with pytest.warns(quatanim.io.usd.OutsideStageRangeWarning):
+        anim = quatanim.load(path)
+    stage = Usd.Stage.Open(str(path))
+    record = anim.source["usd"]
+    assert (record.start_time_code, record.end_time_code) == (stage.GetStartTimeCode(), stage.GetEndTimeCode())
+    assert (record.frames_per_second, record.time_codes_per_second) == (24, 48)
+    assert record.path == os.path.abspath(path)
+
+
+def test_no_range_warning_when_keys_are_inside(shot, recwarn):
+    quatanim.load(shot)
+    assert not [w for w in recwarn if issubclass(w.category, quatanim.io.usd.QuatanimWarning)]
+
+
+def test_usdz_is_byte_deterministic_and_its_root_layer_is_named_after_it(shot, tmp_path):
+    import time
+    import zipfile
+
+    digests = []
+    for _ in range(2):
+        assert run("resample", shot, "-o", tmp_path / "arm.usdz", "--step", "0.5").exit_code == 0
+        digests.append((tmp_path / "arm.usdz").read_bytes())
+        time.sleep(1.1)  # zip time stamps have a resolution of 2 s: a second run must not differ by them
+    assert digests[0] == digests[1]
+    assert [info.filename for info in zipfile.ZipFile(tmp_path / "arm.usdz").infolist()] == ["arm.usdc"]
+
+
+def test_flattened_doc_names_the_input_file_not_its_folder(shot, tmp_path):
+    assert run("resample", shot, "-o", tmp_path / "o.usda").exit_code == 0
+    doc = Sdf.Layer.FindOrOpen(str(tmp_path / "o.usda")).documentation
+    assert doc == "Generated by quatanim from shot.usda" and str(tmp_path) not in (tmp_path / "o.usda").read_text()
+
+
+# --- scales ----------------------------------------------------------------------------------
+
+
+def test_xform_scale_ops_are_read_and_resampled_like_usd(tmp_path):
+    path = shared_asset("InterpolationTest.usdz")
+    stage = Usd.Stage.Open(str(path))
+    anim = quatanim.load(path)
+    scaled = [t for t in anim if t.scales is not None]
+    assert len(scaled) >= 3  # Cube, Cube_001, Cube_002
+    grid = anim.grid(step=0.25)
+    baked = anim.resample(times=grid)
+    for track in scaled:
+        attr = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:scale")
+        np.testing.assert_array_equal(track.times, attr.GetTimeSamples())
+        usd = np.array([attr.Get(t) for t in grid], dtype=float)  # USD's linear interpolation, held at the ends
+        np.testing.assert_allclose(baked[track.name].scales, usd, rtol=1e-6, atol=1e-6)
+    out = tmp_path / "baked.usda"
+    assert run("resample", path, "-o", out, "--step", "0.25").exit_code == 0
+    written = Usd.Stage.Open(str(out))
+    for track in scaled:
+        attr = written.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:scale")
+        source_attr = stage.GetPrimAtPath(track.source["usd"].prim).GetAttribute("xformOp:scale")
+        assert attr.GetTimeSamples() == list(grid) and attr.GetTypeName() == source_attr.GetTypeName()
+        np.testing.assert_allclose([attr.Get(t) for t in grid], [source_attr.Get(t) for t in grid], atol=1e-6)
+
+
+@pytest.mark.parametrize("parts", [("RiggedSimple.usdz",), ("testUsdSkelRoot", "root.usda")])
+def test_skel_scales_are_read_and_written_back(tmp_path, parts):
+    path = shared_asset(*parts)
+    stage = Usd.Stage.Open(str(path))
+    anim = quatanim.load(path)
+    assert all(t.scales is not None for t in anim)
+    prim = anim.tracks[0].source["usd"].prim
+    attr = stage.GetPrimAtPath(prim).GetAttribute("scales")
+    grid = anim.grid(step=0.5)
+    baked = anim.resample(times=grid)
+    usd = np.array([np.asarray(attr.Get(t), dtype=float) for t in grid])  # (T, J, 3)
+    for track in baked:
+        np.testing.assert_allclose(track.scales, usd[:, track.source["usd"].joint_index], atol=1e-6)
+    local = tmp_path / parts[-1]
+    shutil.copy(path, local)
+    out = tmp_path / "baked.usda"
+    assert run("resample", local, "-o", out, "--step", "0.5").exit_code == 0
+    written_stage = Usd.Stage.Open(str(out))
+    written = written_stage.GetPrimAtPath(prim).GetAttribute("scales")
+    assert written.GetTimeSamples() == list(grid) and written.GetTypeName() == attr.GetTypeName()
+    tolerance = 2e-3 if str(attr.GetTypeName()) == "half3[]" else 1e-6  # half precision holds ~3 digits
+    np.testing.assert_allclose([np.asarray(written.Get(t), dtype=float) for t in grid], usd, atol=tolerance)
+
+
+def test_new_stage_writes_scales_as_a_scale_op(tmp_path):
+    anim = quatanim.Animation([quatanim.Track("s", [0, 2], rotations=[[1, 0, 0, 0], [0, 1, 0, 0]],
+                                              translations=[[0, 0, 0], [1, 2, 3]], scales=[[1, 1, 1], [2, 3, 4]])])
+    quatanim.save(anim.resample(step=1), tmp_path / "o.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
+    xf = UsdGeom.Xformable(stage.GetPrimAtPath("/Root/s"))
+    assert list(xf.GetXformOpOrderAttr().Get()) == ["xformOp:translate", "xformOp:orient", "xformOp:scale"]
+    assert stage.GetAttributeAtPath("/Root/s.xformOp:scale").Get(1) == Gf.Vec3d(1.5, 2, 2.5)
+    m = np.array(xf.ComputeLocalToWorldTransform(2))  # USD composes scale, then orient, then translate
+    np.testing.assert_allclose(m[:3, :3].T, quat.to_matrix([0, 1, 0, 0]) @ np.diag([2, 3, 4]), atol=1e-12)
+    np.testing.assert_array_equal(quatanim.load(tmp_path / "o.usda")["s"].scales, [[1, 1, 1], [1.5, 2, 2.5], [2, 3, 4]])
+
+
+# --- a Hierarchy becomes a UsdSkel skeleton ----------------------------------------------------
+
+
+def skeleton_animation(rng, tcps=30.0):
+    from quatanim.model import Hierarchy, Joint
+
+    hierarchy = Hierarchy((
+        Joint("Hips", -1, (0.0, 1.0, 0.0), "Hips"),
+        Joint("Spine", 0, (0.0, 0.5, 0.0), "Spine"),
+        Joint("Head", 1, (0.0, 0.3, 0.1), None),  # no track: holds its rest pose
+        Joint("Left Leg", 0, (0.2, -0.1, 0.0), "LeftLeg"),
+    ))
+    times = np.arange(11.0)
+    tracks = [
+        quatanim.Track("Hips", times, random_quats(rng, 11, signs=False), rng.normal(size=(11, 3))),
+        quatanim.Track("Spine", times, random_quats(rng, 11, signs=False)),
+        quatanim.Track("LeftLeg", times, random_quats(rng, 11, signs=False), np.tile([0.2, -0.1, 0.0], (11, 1))),
+    ]
+    return quatanim.Animation(tracks, tcps, source={"format": "bvh", "hierarchy": hierarchy}), hierarchy
+
+
+def local_matrices(rotation, translation):
+    """Row-vector USD local transforms from (w, x, y, z) and a translation."""
+    m = np.eye(4)
+    m[:3, :3] = quat.to_matrix(rotation).T
+    m[3, :3] = translation
+    return m
+
+
+def test_hierarchy_is_written_as_a_valid_usd_skeleton(tmp_path, rng):
+    anim, hierarchy = skeleton_animation(rng)
+    out = tmp_path / "skel.usda"
+    quatanim.save(anim, out)
+    stage = Usd.Stage.Open(str(out))
+    assert validation_errors(stage) == set()
+    assert stage.GetPrimAtPath("/Root").IsA(UsdSkel.Root)
+    skeleton = UsdSkel.Skeleton(stage.GetPrimAtPath("/Root/Skeleton"))
+    assert list(skeleton.GetJointsAttr().Get()) == ["Hips", "Hips/Spine", "Hips/Spine/Head", "Hips/Left_Leg"]
+    rest = np.array(skeleton.GetRestTransformsAttr().Get())
+    np.testing.assert_array_equal(rest[:, 3, :3], [j.offset for j in hierarchy.joints])
+    bind = np.array(skeleton.GetBindTransformsAttr().Get())
+    np.testing.assert_allclose(bind[:, 3, :3], [[0, 1, 0], [0, 1.5, 0], [0, 1.8, 0.1], [0.2, 0.9, 0]], atol=1e-15)
+    # USD's own skeleton query evaluates the animation as quatanim meant it.
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath("/Root")), Usd.PrimDefaultPredicate)
+    query = cache.GetSkelQuery(skeleton)
+    assert query and query.GetAnimQuery()
+    by_name = {t.name: t for t in anim}
+    for t in (0.0, 4.0, 10.0):
+        local = np.array(query.ComputeJointLocalTransforms(t))
+        k = int(t)
+        expected = [
+            local_matrices(by_name["Hips"].rotations[k], by_name["Hips"].translations[k]),
+            local_matrices(by_name["Spine"].rotations[k], hierarchy.joints[1].offset),
+            local_matrices([1, 0, 0, 0], hierarchy.joints[2].offset),
+            local_matrices(by_name["LeftLeg"].rotations[k], by_name["LeftLeg"].translations[k]),
+        ]
+        np.testing.assert_allclose(local, expected, atol=2e-6)  # quatf and float3, as the schema stores them
+
+
+def test_hierarchy_skeleton_reads_back_with_the_same_values(tmp_path, rng):
+    anim, _ = skeleton_animation(rng)
+    quatanim.save(anim, tmp_path / "skel.usdc")
+    back = quatanim.load(tmp_path / "skel.usdc")
+    assert [t.name for t in back] == ["Hips", "Spine", "Head", "LeftLeg"]
+    for track in anim:
+        got = back[track.name]
+        np.testing.assert_array_equal(got.times, track.times)
+        assert rotation_angle_between(got.rotations, track.rotations).max() <= QUATF_TOLERANCE
+    np.testing.assert_allclose(back["Hips"].translations, anim["Hips"].translations, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(back["Head"].translations, np.tile([0.0, 0.3, 0.1], (11, 1)), atol=1e-7)
+
+
+def test_time_in_seconds_gets_integer_time_codes(tmp_path):
+    # glTF keeps time in seconds (tcps = 1); a 30 fps grid starting at 1/24 s.
+    grid = 1 / 24 + np.arange(31) / 30
+    anim = quatanim.Animation([quatanim.Track("n", grid, translations=np.c_[grid, grid, grid])], 1.0)
+    quatanim.save(anim, tmp_path / "o.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
+    assert stage.GetTimeCodesPerSecond() == 30 and stage.GetFramesPerSecond() == 30
+    times = np.array(stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples())
+    np.testing.assert_allclose(times / 30, grid, rtol=0, atol=1e-15)  # seconds preserved
+    np.testing.assert_array_equal(times[1:] - times[:-1], np.ones(30))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (times[0], times[-1])
+    on_frames = 2 + np.arange(10) / 30
+    quatanim.save(quatanim.Animation([quatanim.Track("n", on_frames, translations=np.zeros((10, 3)))], 1.0),
+                  tmp_path / "f.usda")
+    frames_stage = Usd.Stage.Open(str(tmp_path / "f.usda"))
+    frames = frames_stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples()
+    assert frames == list(range(60, 70))  # exactly integer
+
+
+def test_time_in_seconds_off_a_uniform_grid_is_kept_as_is(tmp_path):
+    anim = quatanim.Animation([quatanim.Track("n", [0, 0.5, 2], translations=np.zeros((3, 3)))], 1.0)
+    quatanim.save(anim, tmp_path / "o.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
+    assert stage.GetTimeCodesPerSecond() == 1
+    assert stage.GetAttributeAtPath("/Root/n.xformOp:translate").GetTimeSamples() == [0, 0.5, 2]
+
+
+@pytest.mark.parametrize("parts", [("RiggedSimple.usdz",), ("testUsdSkelRoot", "root.usda"), ("skinnedArm.usda",)])
+def test_usd_skeleton_is_read_as_a_hierarchy(parts):
+    path = shared_asset(*parts)
+    anim = quatanim.load(path)
+    hierarchy = anim.source["hierarchy"]
+    stage = Usd.Stage.Open(str(path))
+    skeleton = next(UsdSkel.Skeleton(p) for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+    joints = [str(j) for j in skeleton.GetJointsAttr().Get()]
+    assert [j.name for j in hierarchy.joints] == joints
+    assert [j.parent for j in hierarchy.joints] == list(UsdSkel.Topology(joints).GetParentIndices())
+    rest = np.array(skeleton.GetRestTransformsAttr().Get())
+    np.testing.assert_array_equal([j.offset for j in hierarchy.joints], rest[:, 3, :3])
+    names = {t.name for t in anim}
+    assert {j.track for j in hierarchy.joints if j.track} <= names
+    assert pickle.loads(pickle.dumps(anim)).source["hierarchy"] == hierarchy
+
+
+def test_usd_skeleton_through_another_format_comes_back_as_usd_poses_it(tmp_path):
+    path = shared_asset("RiggedSimple.usdz")
+    anim = quatanim.load(path)
+    # As if read from a format without USD provenance (glTF, BVH): only the hierarchy travels.
+    foreign = quatanim.Animation([quatanim.Track(t.name, t.times, t.rotations, t.translations, scales=t.scales)
+                                  for t in anim], anim.time_codes_per_second,
+                                 source={"hierarchy": anim.source["hierarchy"]})
+    quatanim.save(foreign, tmp_path / "rebuilt.usda")
+    ours_stage, theirs_stage = Usd.Stage.Open(str(tmp_path / "rebuilt.usda")), Usd.Stage.Open(str(path))
+    assert validation_errors(ours_stage) == set()
+
+    def poses(stage, times):
+        cache = UsdSkel.Cache()
+        root = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Root))
+        cache.Populate(UsdSkel.Root(root), Usd.PrimDefaultPredicate)
+        skel = next(p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton))
+        query = cache.GetSkelQuery(UsdSkel.Skeleton(skel))
+        return [str(j) for j in query.GetJointOrder()], [np.array(query.ComputeJointLocalTransforms(t)) for t in times]
+
+    times = [1.0, 13.5, 25.0, 50.0]
+    ours_joints, ours = poses(ours_stage, times)
+    theirs_joints, theirs = poses(theirs_stage, times)
+    assert ours_joints == theirs_joints == ["Bone", "Bone/Bone_001"]
+    np.testing.assert_allclose(ours, theirs, atol=1e-5)

@@ -1,0 +1,122 @@
+"""USD (``.usd``, ``.usda``, ``.usdc``, ``.usdz``): xformOps and UsdSkel animations.
+
+Reading
+-------
+The stage is composed by USD, so sublayer offsets and scales apply and every
+time is a stage time. Reading and writing run in a child process
+(:mod:`.isolation`): a crash inside USD becomes ``USD crashed while reading
+this file`` (or writing). Before composition, a layer dependency that is not a
+regular file (a FIFO, a device) is refused; after composition and before any
+time-sample query, every layer the stage uses is checked for a
+``timeCodesPerSecond`` or ``framesPerSecond`` that is not finite and > 0
+(USD's time queries hang on them; :mod:`.stage`).
+
+Tracks:
+
+* **Transforms** (:mod:`.xformops`). Every ``UsdGeom.Xformable`` prim with
+  time-sampled ``xformOp:orient`` (quatf, quatd, quath), ``rotateXYZ`` …
+  ``rotateZYX``, ``rotateX|Y|Z``, ``translate``, ``scale``, or a rigid
+  ``transform``. The unsuffixed ops of a prim form the track named by the prim
+  path (``/World/arm``), ops with a suffix the track ``/World/arm:pivot``.
+  A matrix op with scale or shear is left as it is, with a warning.
+* **Skeletal animations** (:mod:`.skel`). Each joint of a ``UsdSkel.Animation``
+  with time-sampled ``rotations``, ``translations`` and/or ``scales`` is a track
+  named ``<animation prim path>[<joint path>]``.
+
+An attribute whose value type is not the one its op or schema holds (an
+``xformOp:orient`` of float3, say) is refused, naming it. So is a value block
+(``None``) among time samples: quatanim cannot resample a blocked interval
+and does not invent values for it.
+
+The stage's ``timeCodesPerSecond`` becomes the animation's; an authored
+``startTimeCode``/``endTimeCode`` becomes the default grid range (with a
+warning when composed keys fall outside it) and an authored
+``framesPerSecond`` the default grid rate. The stage's time metadata is kept
+in ``animation.source["usd"]``, a :class:`~.records.StageSource`.
+
+Writing
+-------
+See :mod:`.writing`: a flattened copy of the input stage with the resampled
+samples (or, with ``override=True``, a layer of ``over`` opinions that
+sublayers it), or a new stage for other inputs; ``.usdz`` is the flattened
+copy packaged, byte-deterministic, its root layer named after the output.
+
+pxr is imported only when a USD file is read or written.
+"""
+
+from __future__ import annotations
+
+from ...model import Animation
+from .diagnostics import QuatanimWarning, UsdWarning
+from .reading import OutsideStageRangeWarning
+from .records import OpSource, SkelSource, StageSource, XformSource
+from . import writing
+
+__all__ = [
+    "SUFFIXES", "OpSource", "OutsideStageRangeWarning", "QuatanimWarning", "SkelSource", "StageSource",
+    "UsdWarning", "XformSource", "dumps", "read", "write",
+]
+
+SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
+def read(path: str, isolate: bool = True) -> Animation:
+    """Read every animated transform and skeletal animation of the USD stage at `path`.
+
+    Parameters
+    ----------
+    path : str
+    isolate : bool, default True
+        Read in a child process, so that a crash inside USD raises
+        :class:`~quatanim.errors.InvalidDataError` instead of killing this
+        process (see :mod:`.isolation`).
+
+    Returns
+    -------
+    Animation
+        Picklable: provenance is kept by file path (``animation.source["usd"]``).
+    """
+    from .isolation import isolation_enabled, run_isolated
+    from .reading import read_stage
+
+    if isolate and isolation_enabled():
+        return run_isolated(read_stage, (path,), path)
+    return read_stage(path)
+
+
+def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None,
+          isolate: bool = True) -> None:
+    """Write `animation` as USD at `path`; its suffix picks usda, usdc or usdz (see :mod:`.writing`).
+
+    Parameters
+    ----------
+    animation : Animation
+    path : str
+        Usually the temporary path :func:`quatanim.io.save` renames afterwards.
+    override : bool
+        USD input only: write a layer of ``over`` opinions that sublayers the input.
+    frames_per_second : float, optional
+        The baked rate, authored as ``framesPerSecond``.
+    isolate : bool, default True
+        Write in a child process: the writer reopens the input stage, and builds
+        prims from track names, either of which can crash USD (``USD crashed
+        while writing this file``).
+    """
+    from .isolation import isolation_enabled, run_isolated
+
+    args = (animation, path, override, frames_per_second)
+    if isolate and isolation_enabled():
+        run_isolated(writing.write, args, writing.final_path(path), "writing")
+    else:
+        writing.write(*args)
+
+
+def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None,
+          isolate: bool = True) -> bytes:
+    """The stage as usda text (for ``-o -`` with ``--format usda``), in a child process like :func:`write`."""
+    from .isolation import isolation_enabled, run_isolated
+
+    args = (animation, override, frames_per_second)
+    if isolate and isolation_enabled():
+        return run_isolated(writing.dumps, args, "-", "writing")
+    return writing.dumps(*args)

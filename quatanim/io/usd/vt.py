@@ -1,0 +1,71 @@
+"""Vt arrays to and from numpy, in the attribute's own precision.
+
+Quaternions cross this boundary in Vt's order (x, y, z, w); callers reorder
+to quatanim's (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from itertools import repeat
+
+import numpy as np
+
+from ...errors import UnsupportedFormatError
+
+__all__ = ["VECTOR3_TYPES", "set_samples", "to_numpy", "vt_array", "vt_type", "xyzw"]
+
+_VT_TYPES = {
+    "quatf": ("QuatfArray", np.float32), "quatd": ("QuatdArray", np.float64), "quath": ("QuathArray", np.float16),
+    "float3": ("Vec3fArray", np.float32), "double3": ("Vec3dArray", np.float64), "half3": ("Vec3hArray", np.float16),
+    "vector3f": ("Vec3fArray", np.float32), "vector3d": ("Vec3dArray", np.float64),
+    "vector3h": ("Vec3hArray", np.float16),
+    "point3f": ("Vec3fArray", np.float32), "point3d": ("Vec3dArray", np.float64), "point3h": ("Vec3hArray", np.float16),
+    "float": ("FloatArray", np.float32), "double": ("DoubleArray", np.float64), "half": ("HalfArray", np.float16),
+    "matrix4d": ("Matrix4dArray", np.float64),
+}
+
+#: The value types of a 3-vector, in every precision.
+VECTOR3_TYPES = frozenset(name for name, (vt, _) in _VT_TYPES.items() if vt.startswith("Vec3"))
+
+
+def vt_type(type_name: str):
+    """The Vt array class and numpy dtype of an attribute type (array or not)."""
+    from pxr import Vt
+
+    base = type_name.removesuffix("[]")
+    if base not in _VT_TYPES:
+        raise UnsupportedFormatError(f"cannot handle USD values of type {type_name}")
+    name, dtype = _VT_TYPES[base]
+    return getattr(Vt, name), dtype
+
+
+def vt_array(type_name: str, values: np.ndarray):
+    """A Vt array of the attribute's own precision, from float64 `values` of shape (N, ...)."""
+    array_type, dtype = vt_type(type_name)
+    return array_type.FromNumpy(np.ascontiguousarray(values, dtype=dtype))
+
+
+def to_numpy(values: list, type_name: str) -> np.ndarray:
+    """float64 array of the Gf values read from an attribute of `type_name` (quaternions x, y, z, w)."""
+    array_type, _ = vt_type(type_name)
+    return np.asarray(array_type(values), dtype=np.float64)
+
+
+def xyzw(rotations: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) -> Vt's (x, y, z, w), shape (..., 4)."""
+    return rotations[..., [1, 2, 3, 0]]
+
+
+def set_samples(layer, attr_path, times: np.ndarray, values) -> None:
+    """Author `values` (a Vt array or a list, one element per time) at `times`.
+
+    ``map`` drives ``layer.SetTimeSample`` from C: measured 1.1-1.4x faster than
+    a Python loop over the same calls, with identical output
+    (benchmarks/usd_end_to_end.py). USD's Python bindings have no bulk
+    time-sample setter (``SetInfo("timeSamples", dict)`` is refused), and
+    ``Usd.Attribute.Set`` costs 2.5x more per sample.
+    """
+    if len(values) != len(times):
+        raise ValueError(f"Expected one value per time ({len(times)}), got {len(values)}.")
+    deque(map(layer.SetTimeSample, repeat(attr_path, len(times)), times.tolist(), values), maxlen=0)
