@@ -7,7 +7,6 @@ without re-validation) is checked against the general code it stands in for.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +18,9 @@ from quatanim import euler, quat
 from quatanim.io import bvh
 from quatanim.model import Track
 
-from conftest import DATA, ROOT
+from helpers import DATA, SHARED_ASSETS
 
-ASSETS = Path(os.environ.get("QUATANIM_TEST_ASSETS", ROOT.parent / "shared" / "assets")) / "bvh"
+ASSETS = SHARED_ASSETS / "bvh"
 FILES = sorted(DATA.glob("*.bvh")) + (sorted(ASSETS.glob("*.bvh")) if ASSETS.is_dir() else [])
 
 
