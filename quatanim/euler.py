@@ -78,11 +78,52 @@ def _as_angles(angles: ArrayLike, degrees: bool) -> Array:
     return np.deg2rad(arr) if degrees else arr
 
 
-def _elementary(axis: int, angle: Array) -> Array:
-    q = np.zeros((*angle.shape, 4))
-    q[..., 0] = np.cos(0.5 * angle)
-    q[..., 1 + axis] = np.sin(0.5 * angle)
-    return q
+def _levi_civita(a: int, b: int) -> float:
+    """The sign of ``e_a x e_b`` along the third axis: +1 for (x, y), (y, z), (z, x), else -1."""
+    return 1.0 if (b - a) % 3 == 1 else -1.0
+
+
+def _compose(c: Array, s: Array, seq: str) -> Array:
+    """The product of the three elementary rotations, from the cosines `c` and sines `s` (3, ...) of the half angles.
+
+    Written out in closed form: ``(cos h, sin h e_axis)`` has two nonzero
+    components, so the product of the first two factors has one product per
+    component and each component of the full product is a sum of two. The
+    results are those of :func:`quatanim.quat.multiply` on the factors, term
+    for term (it adds only exact zeros besides), without building the factors.
+    """
+    axes = [_AXES.index(axis) for axis in seq.lower()]
+    intrinsic = seq.isupper()
+    # Intrinsic: (e1 e2) e3. Extrinsic: e3 (e2 e1). The inner product first, as p = e_A e_B.
+    a_col, b_col = (0, 1) if intrinsic else (1, 0)
+    a, b, k = axes[a_col], axes[b_col], axes[2]
+    ca, sa, cb, sb, ck, sk = c[a_col], s[a_col], c[b_col], s[b_col], c[2], s[2]
+    pw = ca * cb
+    p = [pw, pw, pw]  # the vector part, by axis (every entry is set below)
+    p[a] = sa * cb
+    p[b] = ca * sb
+    cross = p[3 - a - b] = sa * sb
+    if _levi_civita(a, b) < 0:
+        np.negative(cross, out=cross)
+    out = np.empty((*c.shape[1:], 4))
+    first, second = np.empty(c.shape[1:]), np.empty(c.shape[1:])  # scratch: no fresh array per term
+
+    def put(column: int, x: Array, y: Array, u: Array, v: Array, sign: float) -> None:
+        np.multiply(x, y, out=first)
+        np.multiply(u, v, out=second)
+        (np.add if sign > 0 else np.subtract)(first, second, out=out[..., column])
+
+    # p e_k (intrinsic) or e_k p (extrinsic): the same products, so the same sums, but for the cross terms.
+    put(0, pw, ck, p[k], sk, -1.0)
+    put(1 + k, pw, sk, p[k], ck, 1.0)
+    for axis in range(3):
+        if axis != k:
+            other = 3 - axis - k
+            # e_other x e_k (or e_k x e_other) lies along `axis`, with this sign.
+            put(1 + axis, p[axis], ck, p[other], sk, _levi_civita(other, k) if intrinsic else _levi_civita(k, other))
+    # The full product adds +0 terms, which turn a -0 (from a channel of -0.0) into +0: so does this.
+    out += 0.0
+    return out
 
 
 def from_euler(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
@@ -105,10 +146,12 @@ def from_euler(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
     """
     _check_sequence(seq)
     angles = _as_angles(angles, degrees)
-    parts = [_elementary(_AXES.index(axis), angles[..., n]) for n, axis in enumerate(seq.lower())]
-    if seq.isupper():
-        return quat.multiply(quat.multiply(parts[0], parts[1]), parts[2])
-    return quat.multiply(parts[2], quat.multiply(parts[1], parts[0]))
+    # The half angles, one contiguous row per angle; cos and sin once for all three.
+    single = angles.ndim == 1  # one triple: computed as a batch of one (the kernels write into arrays)
+    half = np.multiply(np.moveaxis(angles[None] if single else angles, -1, 0), 0.5, order="C")
+    sines = np.sin(half)
+    out = _compose(np.cos(half, out=half), sines, seq)
+    return out[0] if single else out
 
 
 def _wrap(angles: Array) -> Array:

@@ -123,12 +123,19 @@ def scaled_unit(q: Array) -> tuple[Array, NDArray[np.float64]]:
     huge quaternions normalize exactly instead of overflowing to a zero result.
     Zero or non-finite quaternions give NaN.
     """
-    scale = np.max(np.abs(q), axis=-1, keepdims=True)
+    # Component by component rather than np.max / np.linalg.norm over the last axis: the same values bit
+    # for bit (max is exact; norm sums the squares in this order), several times faster on (N, 4) arrays.
+    a = np.abs(q)
+    scale = np.maximum(np.maximum(a[..., 0], a[..., 1]), np.maximum(a[..., 2], a[..., 3]))[..., None]
     with np.errstate(divide="ignore", invalid="ignore"):
-        scaled = q / scale
-        length = np.linalg.norm(scaled, axis=-1, keepdims=True)
+        scaled = np.divide(q, scale, out=a)  # in place where possible: fresh large arrays cost page faults
+        squares = scaled * scaled
+        total = squares[..., 0] + squares[..., 1]
+        total += squares[..., 2]
+        total += squares[..., 3]
+        length = np.sqrt(total)[..., None]
         norms = np.where(scale == 0, 0.0, scale * length)[..., 0]
-        return scaled / length, norms
+        return np.divide(scaled, length, out=scaled), norms
 
 
 def check_norms(norms: NDArray[np.float64], name: str = "q") -> None:

@@ -78,6 +78,7 @@ from __future__ import annotations
 
 import math
 import re
+from functools import lru_cache
 from dataclasses import dataclass
 from collections.abc import Iterator
 from typing import Any
@@ -97,11 +98,12 @@ Vector = tuple[float, float, float]
 
 _AXES = "XYZ"
 _CHANNEL_NAMES = tuple(f"{axis}{kind}" for kind in ("position", "rotation") for axis in _AXES)
+_CHANNEL_SET = frozenset(_CHANNEL_NAMES)
 #: Relative distance from 1/n within which a Frame Time means exactly n frames per second.
 FRAME_TIME_SNAP = 1e-4
 #: Motion blocks are parsed in pieces of about this many bytes: memory stays bounded, and the
-#: working arrays stay in the CPU cache (twice as fast as pieces of megabytes).
-CHUNK_BYTES = 1 << 18
+#: per-token working arrays stay in the CPU's L2 cache (64 KiB: twice as fast as 256 KiB here).
+CHUNK_BYTES = 1 << 16
 _DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -156,13 +158,44 @@ class BvhLayout:
 
 # --------------------------------------------------------------------------- numbers
 
-_POW10_INT = 10 ** np.arange(19, dtype=np.int64)
-_POW10_FLOAT = 10.0 ** np.arange(23)
-# Up to 15 digits a decimal mantissa is below 2**53, so mantissa / 10**k is one
-# correctly rounded division: exactly float(text) (Clinger's fast path).
+# Plain decimals (``-12.5``, ``3``, ``.5``) of up to 15 digits are converted in SWAR style
+# ("SIMD within a register", as in simdjson's parse_eight_digits): the last 16 bytes of each token
+# are read as two little-endian 64-bit words, and a dozen whole-array integer operations on those
+# words check, clean and sum the digits of every token at once. Up to 15 digits the mantissa is
+# below 2**53, so mantissa / 10**k is one correctly rounded division: exactly float(text)
+# (Clinger's fast path).
+_WINDOW = 16  # bytes read per token: 15 digits and a dot (a sign may lie before them)
 _FAST_DIGITS = 15
-_NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 _DIGIT, _DOT, _MINUS, _PLUS = 48, 46, 45, 43
+_U64 = np.uint64
+_ALL_BYTES = 0xFFFFFFFFFFFFFFFF
+_ZEROS = _U64(0x3030303030303030)  # eight '0'
+_DOTS = _U64(0x2E2E2E2E2E2E2E2E)
+_LOW7 = _U64(0x7F7F7F7F7F7F7F7F)
+_HIGH_NIBBLES = _U64(0xF0F0F0F0F0F0F0F0)
+# Row k: the masks that keep bytes k..15 of a window and turn bytes 0..k-1 into '0' (leading zeros).
+_KEEP_FROM = np.array([[(_ALL_BYTES << (8 * min(k, 8))) & _ALL_BYTES, (_ALL_BYTES << (8 * max(k - 8, 0))) & _ALL_BYTES]
+                       for k in range(_WINDOW + 1)], dtype=np.uint64)
+_ZERO_BEFORE = ~_KEEP_FROM & _ZEROS
+_KEEP_FROM_ROWS = _KEEP_FROM.view("V16").ravel()  # one 16-byte item per row: gathered in one pass
+_ZERO_BEFORE_ROWS = _ZERO_BEFORE.view("V16").ravel()
+# By the float64 exponent of the dot's marker bit (bit 8k + 7 of either word): 1 + the digits after
+# the dot (the dot at byte k of the first word has 15 - k, at byte k of the second 7 - k); 0 without one.
+_AFTER_DOT = np.zeros((2, 2048), dtype=np.intp)
+for _byte in range(8):
+    _AFTER_DOT[0, 1023 + 8 * _byte + 7] = 16 - _byte
+    _AFTER_DOT[1, 1023 + 8 * _byte + 7] = 8 - _byte
+# Indexed by that code (up to 24 when a token has two dots; such tokens are not plain): with f digits
+# after the dot, the digits read with the dot as a 0 are integer * 10**(f+1) + rest, and the
+# mantissa is that minus integer * 9 * 10**f. Without a dot the divisor exceeds any 16 digits.
+_DOT_CODES = 2 * _WINDOW + 1
+_DIVISOR = np.array([2**63] + [10 ** (f + 1) for f in range(_WINDOW)] + [1] * (_DOT_CODES - _WINDOW - 1),
+                    dtype=np.uint64)
+_NINES = np.array([0] + [9 * 10**f for f in range(_WINDOW)] + [0] * (_DOT_CODES - _WINDOW - 1), dtype=np.uint64)
+# 10**f, then -10**f for negative tokens (x / -p is exactly -(x / p), -0.0 included).
+_SCALE = np.concatenate([[1.0], 10.0 ** np.arange(_WINDOW), np.ones(_DOT_CODES - _WINDOW - 1)])
+_SIGNED_SCALE = np.concatenate([_SCALE, -_SCALE])
+_NUMBER = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 
 def _token_bounds(b: NDArray[np.uint8]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -174,50 +207,54 @@ def _token_bounds(b: NDArray[np.uint8]) -> tuple[NDArray[np.intp], NDArray[np.in
     return edges[0::2], edges[1::2]
 
 
+def _eight_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """The value of the eight ASCII digits in each word, the first in its lowest byte."""
+    x = x - _ZEROS
+    x = x * _U64(10) + (x >> _U64(8))  # pairs of digits
+    return ((x & _U64(0x000000FF000000FF)) * _U64(100 + (1000000 << 32))
+            + ((x >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))) >> _U64(32)
+
+
 def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]):
     """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
 
-    Works on whole arrays: digits are weighted by their power of ten within
-    their token and summed per token with one ``reduceat``.
+    `b` must hold at least 16 bytes before the first token. Every token's last
+    16 bytes become two 64-bit words; bytes before the token's digits become
+    ``'0'`` and its dot becomes ``'0'`` (its place is kept apart), so that the
+    words hold 16 digits exactly when the token is a plain decimal.
     """
-    digit = b - np.uint8(_DIGIT)
-    is_digit = digit < 10
-    # Counts as cumulative sums; summing the bytes of a bool view is several times faster than the bools.
-    before = np.zeros(b.size + 1, dtype=np.int32)  # before[i]: digits in b[:i]; a piece is < 2**31 bytes
-    np.cumsum(is_digit.view(np.uint8), out=before[1:])
-    first = before[starts]
-    count = before[ends] - first
-    # Power of ten of each digit: how many digits of its token follow it.
-    power = np.repeat(before[ends] - 1, count) - np.arange(before[-1], dtype=np.int32)
-    np.minimum(power, _POW10_INT.size - 1, out=power)  # only long (slow-path) tokens are clipped
-    weighted = _POW10_INT[power] * digit.take(np.flatnonzero(is_digit))
-    has_digits = count > 0
-    mantissa = np.zeros(starts.size, dtype=np.int64)
-    if weighted.size:
-        mantissa[has_digits] = np.add.reduceat(weighted, first[has_digits])
-    is_dot = b == _DOT
-    dots_before = np.zeros(b.size + 1, dtype=np.int32)
-    np.cumsum(is_dot.view(np.uint8), out=dots_before[1:])
-    dots = dots_before[ends] - dots_before[starts]
-    fraction = np.zeros(starts.size, dtype=np.int32)
-    dotted = dots > 0
-    if dotted.any():
-        dot_at = np.flatnonzero(is_dot)[dots_before[starts[dotted]]]  # each token's first dot
-        fraction[dotted] = before[ends[dotted]] - before[dot_at + 1]
+    windows = np.ndarray((b.size - _WINDOW + 1,), dtype="V16", buffer=b, strides=(1,))
+    x = windows[ends - _WINDOW].view("<u8").reshape(-1, 2)
     lead = b[starts]
     negative = lead == _MINUS
-    signed = negative | (lead == _PLUS)
-    plain = (ends - starts == count + dots + signed) & (dots <= 1) & has_digits & (count <= _FAST_DIGITS)
-    values = mantissa / _POW10_FLOAT[np.minimum(fraction, _POW10_FLOAT.size - 1)]
-    np.negative(values, out=values, where=negative)
-    return values, plain
+    body = ends - starts - (negative | (lead == _PLUS))  # the token without its sign
+    outside = np.clip(_WINDOW - body, 0, _WINDOW)
+    x &= _KEEP_FROM_ROWS[outside].view("<u8").reshape(-1, 2)
+    x |= _ZERO_BEFORE_ROWS[outside].view("<u8").reshape(-1, 2)
+    t = x ^ _DOTS
+    dot = ~(((t & _LOW7) + _LOW7) | t | _LOW7)  # 0x80 exactly in the bytes that are '.'
+    x ^= (dot >> _U64(7)) * _U64(_DOT ^ _DIGIT)
+    digit_bytes = ((x & _HIGH_NIBBLES) | (((x + _U64(0x0606060606060606)) & _HIGH_NIBBLES) >> _U64(4))
+                   ) == _U64(0x3333333333333333)
+    halves = _eight_digits(x)
+    whole = halves[:, 0] * _U64(100000000) + halves[:, 1]  # all digits, the dot read as a 0
+    dots_in = np.bitwise_count(dot)
+    dots = dots_in[:, 0] + dots_in[:, 1]
+    exponent = dot.astype(np.float64).view(np.int64) >> 52
+    code = _AFTER_DOT[0][exponent[:, 0]] + _AFTER_DOT[1][exponent[:, 1]]
+    count = body - dots
+    plain = (digit_bytes[:, 0] & digit_bytes[:, 1] & (body <= _WINDOW) & (dots <= 1) & (count >= 1)
+             & (count <= _FAST_DIGITS))
+    mantissa = whole - (whole // _DIVISOR[code]) * _NINES[code]
+    code += negative.view(np.uint8) * _DOT_CODES
+    return mantissa.astype(np.float64) / _SIGNED_SCALE[code], plain
 
 
-def _slow_numbers(chunk: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
+def _slow_numbers(data: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
                   plain: NDArray[np.bool_], values: NDArray[np.float64]) -> int | None:
     """Fill in the tokens the fast path left (exponents, long mantissas); the index of a bad one, else None."""
     for index in np.flatnonzero(~plain).tolist():
-        text = chunk[starts[index]:ends[index]]
+        text = data[starts[index]:ends[index]]
         if not _NUMBER.fullmatch(text):
             return index
         values[index] = float(text)
@@ -246,19 +283,44 @@ def _bulk_numbers(chunk: bytes, b: NDArray[np.uint8], count: int) -> NDArray[np.
     return values if values.size == count else None
 
 
+def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int
+           ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The numbers of ``data[offset:stop]`` and their starts (offsets into `data`)."""
+    starts, ends = _token_bounds(b[offset:stop])
+    starts += offset
+    ends += offset
+    values, plain = _fast_decimals(b, starts, ends)
+    if not plain.all():
+        bad = None
+        bulk = None
+        if np.count_nonzero(~plain) > _BULK_AFTER:
+            bulk = _bulk_numbers(data[offset:stop], b[offset:stop], starts.size)
+        if bulk is not None:
+            values = bulk
+        else:  # few slow tokens, or a bad one to find
+            bad = _slow_numbers(data, starts, ends, plain, values)
+        if bad is None and not np.isfinite(values).all():
+            bad = int(np.flatnonzero(~np.isfinite(values))[0])
+        if bad is not None:
+            text = data[starts[bad]:ends[bad]].decode("utf-8", "replace")
+            raise ValueError(text, int(starts[bad]))
+    return values, starts
+
+
 def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """All whitespace-separated numbers of ``data[start:]``, and where each starts.
 
-    Plain decimals are converted by array arithmetic, exactly as ``float`` would;
-    others (exponents, more than 15 digits) by ``float`` one by one. The text is
-    processed in pieces of about :data:`CHUNK_BYTES`, cut at line ends, so the
-    working memory stays a small multiple of one piece.
+    Plain decimals of up to 15 digits are converted by whole-array integer
+    arithmetic, exactly as ``float`` would; others (exponents, more digits) by
+    ``float``. The text is processed in pieces of about :data:`CHUNK_BYTES`,
+    cut at line ends, so the working memory stays a small multiple of one piece.
 
     Parameters
     ----------
     data : bytes
     start : int
-        Where the numbers begin (the rest of `data` is not copied).
+        Where the numbers begin (the rest of `data` is not copied, unless
+        `start` is within 16 bytes of its beginning).
 
     Returns
     -------
@@ -272,36 +334,26 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
         With ``args[1]`` the byte offset of the first token that is not a
         finite decimal number (``nan``, ``inf``, ``1_0`` and the like are refused).
     """
+    if start < _WINDOW:  # every token is read with the 16 bytes before its end: pad the front
+        data = b" " * _WINDOW + data[start:]
+        start = _WINDOW
+    b = np.frombuffer(data, dtype=np.uint8)
     all_values, all_starts = [], []
     offset = start
-    while offset < len(data):
-        stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
-        if stop <= 0:
-            stop = len(data)
-        chunk = data[offset:stop]
-        b = np.frombuffer(chunk, dtype=np.uint8)
-        starts, ends = _token_bounds(b)
-        values, plain = _fast_decimals(b, starts, ends)
-        if not plain.all():
-            bulk = None
-            if np.count_nonzero(~plain) > _BULK_AFTER:
-                bulk = _bulk_numbers(chunk, b, starts.size)
-            if bulk is not None:
-                values, bad = bulk, None
-            else:  # few slow tokens, or a bad one to find
-                bad = _slow_numbers(chunk, starts, ends, plain, values)
-            if bad is None and not np.isfinite(values).all():
-                bad = int(np.flatnonzero(~np.isfinite(values))[0])
-            if bad is not None:
-                text = chunk[starts[bad]:ends[bad]].decode("utf-8", "replace")
-                raise ValueError(text, offset - start + int(starts[bad]))
-        all_values.append(values)
-        all_starts.append(starts + (offset - start))
-        offset = stop
+    try:
+        while offset < len(data):
+            stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
+            if stop <= 0:
+                stop = len(data)
+            values, starts = _piece(data, b, offset, stop)
+            all_values.append(values)
+            all_starts.append(starts - start)
+            offset = stop
+    except ValueError as exc:
+        raise ValueError(exc.args[0], exc.args[1] - start) from None
     if not all_values:
         return np.empty(0), np.empty(0, dtype=np.intp)
     return np.concatenate(all_values), np.concatenate(all_starts)
-
 
 # --------------------------------------------------------------------------- hierarchy
 
@@ -313,6 +365,101 @@ class _JointDraft:
     offset: Vector | None = None
     channels: tuple[str, ...] | None = None
     end_sites: tuple[Vector, ...] = ()
+
+
+@lru_cache(maxsize=64)  # a skeleton repeats a few CHANNELS lines over and over
+def _channel_list(words: tuple[str, ...]) -> tuple[str, ...] | None:
+    """A ``CHANNELS`` line's channel names, canonical, if the line is valid as a whole, else None."""
+    if words[1] not in ("3", "6") or len(words) != 2 + int(words[1]):
+        return None
+    names = tuple(name[:1].upper() + name[1:].lower() for name in words[2:])
+    if len(set(names)) != len(names) or not _CHANNEL_SET.issuperset(names):
+        return None
+    rotations = sum(n.endswith("rotation") for n in names)
+    return names if len(names) == 6 or rotations in (0, 3) else None
+
+
+def _line_hierarchy(text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat state machine, as parse()
+    """The joints of a HIERARCHY written one statement per line (as every exporter writes it), or None.
+
+    The fast path of :class:`_HierarchyParser`: a line per keyword means a
+    split per line instead of Python work per token. Whatever it does not
+    accept whole (another layout, or any error) it leaves to the token parser,
+    by returning None: that one reads every layout and words every error, and
+    for the files accepted here it gives the same joints.
+    """
+    joints: list[_JointDraft] = []
+    seen: set[str] = set()
+    stack: list[int] = []
+    expect_brace = False  # after a ROOT or JOINT line without its "{"
+    site: list[str] = []  # the End Site being read: the lines still expected
+    lines = (line.split() for line in text.splitlines())
+    if next((words for words in lines if words), None) != ["HIERARCHY"]:
+        return None
+    for words in lines:
+        if not words:
+            continue
+        key = words[0]
+        if expect_brace:
+            if words != ["{"]:
+                return None
+            expect_brace = False
+            continue
+        if site:
+            if site[0] == "OFFSET":
+                site_offset = _offset(words) if key == "OFFSET" and len(words) == 4 else None
+                if site_offset is None:
+                    return None
+                joints[stack[-1]].end_sites += (site_offset,)
+            elif words != [site[0]]:
+                return None
+            site.pop(0)
+            continue
+        top = stack[-1] if stack else None
+        if key in ("ROOT", "JOINT"):
+            rest = words[1:]
+            brace = bool(rest) and rest[-1] == "{"
+            name = " ".join(rest[:-1] if brace else rest)
+            if (key == "ROOT") != (top is None) or not name or name in seen:
+                return None
+            seen.add(name)
+            joints.append(_JointDraft(name, -1 if top is None else top))
+            stack.append(len(joints) - 1)
+            expect_brace = not brace
+        elif top is None:
+            return None
+        elif words == ["End", "Site"] or words == ["End", "Site", "{"]:
+            site = ["OFFSET", "}"] if len(words) == 3 else ["{", "OFFSET", "}"]
+        elif key == "OFFSET":
+            if len(words) != 4 or joints[top].offset is not None:
+                return None
+            joints[top].offset = _offset(words)
+            if joints[top].offset is None:
+                return None
+        elif key == "CHANNELS":
+            if len(words) < 2 or joints[top].channels is not None:
+                return None
+            joints[top].channels = _channel_list(tuple(words))
+            if joints[top].channels is None:
+                return None
+        elif words == ["}"]:
+            if joints[top].offset is None or joints[top].channels is None:
+                return None
+            stack.pop()
+        else:
+            return None
+    return joints if joints and not stack and not expect_brace and not site else None
+
+
+_THREE_NUMBERS = re.compile(rb"(?:[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)? ){3}")
+
+
+def _offset(words: list[str]) -> Vector | None:
+    """An ``OFFSET x y z`` line's numbers, if all three are finite decimals (as the token parser reads them)."""
+    if not _THREE_NUMBERS.fullmatch(" ".join(words[1:4]).encode() + b" "):
+        return None
+    x, y, z = float(words[1]), float(words[2]), float(words[3])
+    return (x, y, z) if math.isfinite(x) and math.isfinite(y) and math.isfinite(z) else None
 
 
 class _HierarchyParser:
@@ -523,6 +670,15 @@ def _motion_header(data: bytes, start: int, line: int, path: str) -> tuple[int, 
     return int(match.group(1)), frame_time, position, frames_line, time_line
 
 
+def _newlines(data: bytes, start: int) -> NDArray[np.intp]:
+    """Offsets from `start` of the line feeds in ``data[start:]``, found piece by piece (no file-sized mask)."""
+    found = []
+    for offset in range(start, len(data), CHUNK_BYTES):
+        piece = np.frombuffer(data, dtype=np.uint8, count=min(CHUNK_BYTES, len(data) - offset), offset=offset)
+        found.append(np.flatnonzero(piece == 10) + (offset - start))
+    return np.concatenate(found) if found else np.empty(0, dtype=np.intp)
+
+
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
     """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count."""
@@ -535,7 +691,7 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
         line = first_line + data.count(b"\n", start, offset)
         raise InvalidDataError(f"expected a number, got {text!r}",
                                Location(path=path, line=line, column=offset - line_start + 1)) from None
-    newlines = np.flatnonzero(np.frombuffer(data, dtype=np.uint8, offset=start) == 10)
+    newlines = _newlines(data, start)
     per_line = np.diff(np.searchsorted(starts, newlines), prepend=0, append=starts.size)
     wrong = np.flatnonzero((per_line != width) & (per_line != 0))
     if wrong.size:
@@ -553,11 +709,12 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
 def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
     """One track per joint, the rotations of all joints with one channel order converted at once."""
     from ..euler import from_euler
-    from ..quat import make_continuous_in_place
+    from ..quat import MIN_NORM, make_continuous_in_place, scaled_unit
 
     frames = motion.shape[0]
     offsets = np.array([d.offset for d in drafts], dtype=np.float64)
-    translations = np.broadcast_to(offsets, (frames, len(drafts), 3)).copy()
+    # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
+    translations = np.broadcast_to(offsets[:, None], (len(drafts), frames, 3)).copy()
     by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     column = 0
     position_joint, position_axis, position_column = [], [], []
@@ -576,22 +733,34 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
             joints, columns = by_order.setdefault(order, ([], []))
             joints.append(index)
             columns.append(rotation_columns)
-    translations[:, position_joint, position_axis] = motion[:, position_column]
+    translations[position_joint, :, position_axis] = motion[:, position_column].T
     rotations: dict[int, NDArray[np.float64]] = {}
+    norms: dict[int, NDArray[np.float64]] = {}
     for order, (joints, columns) in by_order.items():
-        quats = from_euler(motion[:, np.array(columns)], order, degrees=True)  # (frames, joints, 4)
+        # Joint-major (joints, frames, 4), so that each track's rotations are one contiguous block.
+        quats = from_euler(motion[:, np.array(columns)].transpose(1, 0, 2), order, degrees=True)
         # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
-        make_continuous_in_place(quats)
-        rotations.update((joint, quats[:, k]) for k, joint in enumerate(joints))
+        make_continuous_in_place(quats.transpose(1, 0, 2))
+        # What Track() would do per track, once for all joints of this order: the same normalization.
+        unit, norm = scaled_unit(quats)
+        if not (norm >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
+            raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
+        rotations.update(zip(joints, unit, strict=True))
+        norms.update(zip(joints, norm, strict=True))
+    # parse_numbers refuses non-finite numbers, and the times are 0, 1, 2, ...: the per-track checks of Track()
+    # (finite, increasing, shapes) hold for the whole block, so the tracks are built without repeating them.
     times = np.arange(frames, dtype=np.float64)
-    return [Track(d.name, times, rotations.get(i), translations[:, i]) for i, d in enumerate(drafts)]
+    times.flags.writeable = False
+    return [Track._from_validated(d.name, times, rotations.get(i), translations[i], norms.get(i))
+            for i, d in enumerate(drafts)]
 
 
 def _layout(drafts: list[_JointDraft], motion: NDArray[np.float64], frame_time: float) -> BvhLayout:
     joints, column = [], 0
+    first_frame = motion[0].tolist()  # one conversion, not one numpy slice per joint
     for draft in drafts:
         channels = draft.channels or ()
-        first = motion[0, column:column + len(channels)].tolist()
+        first = first_frame[column:column + len(channels)]
         reference = tuple(v for v, c in zip(first, channels, strict=False) if c.endswith("rotation"))
         joints.append(BvhJoint(draft.name, channels, draft.end_sites, reference))
         column += len(channels)
@@ -610,7 +779,10 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
         data = data[3:]
     motion_at = _find_motion(data)
     header = data[:motion_at.start()] if motion_at else data
-    drafts = _HierarchyParser(_decode(header, path), path).parse(complete=motion_at is not None)
+    text = _decode(header, path)
+    drafts = _line_hierarchy(text) if motion_at is not None else None
+    if drafts is None:
+        drafts = _HierarchyParser(text, path).parse(complete=motion_at is not None)
     if motion_at is None:
         raise InvalidDataError("there is no MOTION section after HIERARCHY",
                                Location(path=path, line=header.count(b"\n") + 1))
