@@ -265,6 +265,80 @@ def plot(input_path, output_path, methods, track_patterns, step, width, height) 
         draw(animation, temp, methods or ("slerp",), grid, width, height)
 
 
+_REDUCE_EXAMPLES = """
+\b
+Examples:
+  quatanim reduce baked.json -o keys.json
+  quatanim reduce mocap.json -o keys.json --max-angle 0.05 --report reduce.json
+  quatanim reduce shot.usda -o shot_keys.usda --max-distance 0.001
+  quatanim reduce baked.json -o keys.json --method squad --quiet
+"""
+
+
+def _tolerance_flag(ctx, param, value: float) -> float:
+    if not (value >= 0 and value != float("inf")):  # NaN fails every comparison
+        raise click.BadParameter(f"expected a finite number >= 0, got {value}")
+    return value
+
+
+@main.command("reduce", epilog=_REDUCE_EXAMPLES)
+@click.argument("input_path", metavar="INPUT", type=click.Path(allow_dash=True))
+@click.option("-o", "--output", "output_path", required=True, type=click.Path(allow_dash=True),
+              help="Output file; its suffix picks the format. '-' writes JSON to stdout.")
+@click.option("--max-angle", type=float, default=0.01, show_default=True, callback=_tolerance_flag,
+              help="Largest rotation error at any input key, in degrees.")
+@click.option("--max-distance", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
+              help="Largest translation error (Euclidean), in the file's units.")
+@click.option("--max-scale", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
+              help="Largest scale error, per axis.")
+@click.option("--method", type=click.Choice(["slerp", "squad", "step"]), default="slerp", show_default=True,
+              help="How the kept keys will be interpolated (USD: slerp; glTF: slerp or step).")
+@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
+              help="Only tracks whose name matches this glob; repeatable.")
+@click.option("--animation", "animations", multiple=True, metavar="NAME",
+              help="Multi-clip input (glTF): the clip to reduce, by name or index.")
+@click.option("-q", "--quiet", is_flag=True, help="No report on stderr.")
+@click.option("--report", "report_path", type=click.Path(dir_okay=False),
+              help="Also write the report as JSON to this file.")
+@reports_errors
+def reduce_command(input_path, output_path, max_angle, max_distance, max_scale, method, track_patterns, animations,
+                   quiet, report_path) -> None:
+    """Keep the fewest of INPUT's keys that stay within the error bound, and write them.
+
+    At every input key time, the kept keys interpolated with --method stay
+    within --max-angle of the input rotation, --max-distance of the
+    translation and --max-scale of the scale (translations and scales are
+    linear). Kept keys are input keys, unchanged; the first and last are kept,
+    and a track that never leaves the bound of its first key becomes that key.
+    The result is checked against every input key before it is written.
+    """
+    import json
+    import math
+
+    from .errors import UnsupportedFormatError
+    from .reduce import check_output_method, format_report, reduce_file
+
+    try:
+        check_output_method(output_path, method)
+    except UnsupportedFormatError as exc:
+        raise click.BadParameter(exc.message, param_hint="--method") from None
+    if report_path and not os.path.isdir(os.path.dirname(os.path.abspath(report_path))):
+        from .errors import Location, OutputError
+
+        raise OutputError("the report's folder does not exist", Location(path=report_path))
+    result = reduce_file(input_path, output_path, max_angle=math.radians(max_angle), max_distance=max_distance,
+                         max_scale=max_scale, method=method, tracks=tuple(track_patterns),
+                         animations=tuple(animations))
+    if not quiet:
+        click.echo(format_report(result), err=True, nl=False)
+    if report_path:
+        from .io.atomic import atomic_path
+
+        with atomic_path(report_path) as temp, open(temp, "w", encoding="utf-8") as handle:
+            json.dump({"input": input_path, "output": output_path, **result.as_dict()}, handle, indent=2)
+            handle.write("\n")
+
+
 @main.command()
 @reports_errors
 def schema() -> None:

@@ -1,0 +1,264 @@
+"""Keyframe reduction side by side: quatanim reduce, glTF-Transform resample(), gltfpack.
+
+Usage::
+
+    PYTHONPATH=. python benchmarks/reduce.py [--assets /work/shared/assets] [--runs 5]
+
+For each CMU clip (parsed here, minimally: R = Rc1 Rc2 Rc3 intrinsic in the
+channel order) the joint rotations are rounded to float32 (what a glTF file
+holds) and given to every tool as the same data. For each glTF-Transform
+tolerance (1e-4, 1e-3) the peer's *true* worst rotation error is measured at
+every original key time (slerp between the keys it kept, as glTF LINEAR
+specifies), and quatanim reduces with exactly that ``max_angle``. Key counts
+are rotation keys; translations are left out of both, so that the counts
+compare like with like. gltfpack (``-af 60``, the clips' own rate, ``-noq``) is
+shown for its key count and true error.
+
+npm packages are installed on first use into ~/.cache/quatanim-bench/reduce-node.
+Timings are medians of interleaved runs, CPU time beside wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from quatanim import euler, quat
+from quatanim.interpolate import sample_rotations
+from quatanim.keysearch import rotation_errors
+from quatanim.model import Animation, Track
+from quatanim.reduce import reduce_animation
+
+HERE = Path(__file__).resolve().parent
+NODE_DIR = Path.home() / ".cache" / "quatanim-bench" / "reduce-node"
+PACKAGES = ("@gltf-transform/core@4.5.1", "@gltf-transform/functions@4.5.1", "gltfpack")
+TOLERANCES = (1e-4, 1e-3)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def parse_bvh(path: Path) -> Animation:
+    """Joint rotations of a BVH file, one track per joint with rotation channels (frames as time codes)."""
+    tokens = path.read_text().split()
+    joints: list[tuple[str, list[str]]] = []
+    at = 0
+    name = None
+    while tokens[at] != "MOTION":
+        word = tokens[at]
+        if word in ("ROOT", "JOINT"):
+            name = tokens[at + 1]
+        elif word == "End":
+            name = None
+        elif word == "CHANNELS":
+            count = int(tokens[at + 1])
+            joints.append((name or f"end{at}", tokens[at + 2: at + 2 + count]))
+            at += 1 + count
+        at += 1
+    frames = int(tokens[at + 2])
+    frame_time = float(tokens[at + 5])
+    width = sum(len(c) for _, c in joints)
+    values = np.array(tokens[at + 6: at + 6 + frames * width], dtype=np.float64).reshape(frames, width)
+    tracks, column = [], 0
+    times = np.arange(frames, dtype=np.float64)
+    for joint, channels in joints:
+        rot = [c for c in channels if c.endswith("rotation")]
+        cols = [column + channels.index(c) for c in rot]
+        column += len(channels)
+        if len(rot) == 3:
+            seq = "".join(c[0].upper() for c in rot)
+            tracks.append(Track(joint, times, euler.from_euler(values[:, cols], seq, degrees=True)))
+    return Animation(tracks, 1.0 / frame_time)
+
+
+def as_float32(animation: Animation) -> Animation:
+    return animation.replace_tracks(
+        Track(t.name, t.times, quat.make_continuous(t.rotations.astype(np.float32).astype(np.float64)))
+        for t in animation.tracks)
+
+
+# --- the peers ------------------------------------------------------------------------------------
+
+
+def ensure_node() -> Path | None:
+    if shutil.which("node") is None or shutil.which("npm") is None:
+        print("node/npm not found: peers skipped", file=sys.stderr)
+        return None
+    if not (NODE_DIR / "node_modules" / "@gltf-transform" / "functions").exists():
+        NODE_DIR.mkdir(parents=True, exist_ok=True)
+        (NODE_DIR / "package.json").write_text('{"name": "quatanim-reduce-bench", "private": true}\n')
+        subprocess.run(["npm", "install", "--no-audit", "--no-fund", *PACKAGES], cwd=NODE_DIR, check=True,
+                       stdout=subprocess.DEVNULL)
+    script = NODE_DIR / "reduce_peer.mjs"
+    shutil.copyfile(HERE / "reduce_peer.mjs", script)
+    return script
+
+
+def peer_job(script: Path, job: dict) -> dict:
+    done = subprocess.run(["node", str(script)], input=json.dumps(job).encode(), capture_output=True, check=True,
+                          cwd=NODE_DIR)
+    return json.loads(done.stdout)
+
+
+def gltf_tracks(animation: Animation) -> list[dict]:
+    seconds = 1.0 / animation.time_codes_per_second
+    return [{"name": t.name, "times": (t.times * seconds).tolist(), "rotations": t.rotations[:, [1, 2, 3, 0]].ravel().tolist()}
+            for t in animation.tracks]
+
+
+def peer_errors(animation: Animation, channels: list[dict]) -> tuple[int, float]:
+    """Rotation keys kept and the true worst angle (slerp of the kept keys) at every original key time."""
+    by_name = {c["name"]: c for c in channels if c["path"] == "rotation"}
+    seconds = 1.0 / animation.time_codes_per_second
+    keys, worst = 0, 0.0
+    for track in animation.tracks:
+        channel = by_name.get(track.name)
+        if channel is None:  # dropped as constant: the node's rest rotation stands (identity here)
+            got = np.tile([1.0, 0, 0, 0], (len(track), 1))
+        else:
+            values = np.asarray(channel["values"], dtype=np.float64).reshape(-1, 4)[:, [3, 0, 1, 2]]
+            values /= np.linalg.norm(values, axis=1, keepdims=True)
+            kt = np.asarray(channel["times"], dtype=np.float64) / seconds
+            keys += len(kt)
+            got = sample_rotations(kt, values, track.times * np.float32(1.0)) if len(kt) > 1 else np.repeat(values, len(track), 0)
+        worst = max(worst, float(rotation_errors(got, track.rotations).max()))
+    return keys, worst
+
+
+def run_gltfpack(script: Path, animation: Animation) -> tuple[int, float] | None:
+    exe = NODE_DIR / "node_modules" / ".bin" / "gltfpack"
+    if not exe.exists():
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = os.path.join(tmp, "in.gltf"), os.path.join(tmp, "out.gltf")
+        peer_job(script, {"mode": "write", "path": src, "tracks": gltf_tracks(animation)})
+        subprocess.run([str(exe), "-i", src, "-o", dst, "-af", str(round(animation.time_codes_per_second)), "-noq"],
+                       check=True, capture_output=True)
+        return peer_errors(animation, peer_job(script, {"mode": "read", "path": dst})["channels"])
+
+
+# --- quatanim -------------------------------------------------------------------------------------
+
+
+def timed(fn, runs: int) -> tuple[float, float, object]:
+    walls, cpus, result = [], [], None
+    for _ in range(runs):
+        w, c = time.perf_counter(), time.process_time()
+        result = fn()
+        walls.append(time.perf_counter() - w)
+        cpus.append(time.process_time() - c)
+    return statistics.median(walls), statistics.median(cpus), result
+
+
+def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
+    animation = as_float32(parse_bvh(path))
+    keys_in = sum(len(t) for t in animation.tracks)
+    rows = []
+    for tolerance in TOLERANCES:
+        if script is None:
+            break
+        peer_walls = []
+        for _ in range(runs):
+            result = peer_job(script, {"mode": "resample", "tolerance": tolerance, "tracks": gltf_tracks(animation)})
+            peer_walls.append(result["seconds"])
+        peer_keys, peer_true = peer_errors(animation, result["channels"])
+        wall, cpu, reduction = timed(lambda a=peer_true: reduce_animation(animation, max_angle=a), runs)
+        rows.append({
+            "clip": path.stem, "tolerance": tolerance, "keys_in": keys_in, "peer_keys": peer_keys,
+            "peer_true_deg": math.degrees(peer_true), "overshoot_vs_2tol": peer_true / (2 * tolerance),
+            "quatanim_keys": reduction.keys_out, "ratio_to_peer": reduction.keys_out / peer_keys,
+            "quatanim_true_deg": math.degrees(max(t.max_angle for t in reduction.tracks)),
+            "proven_minimal": all(t.minimal for t in reduction.tracks),
+            "quatanim_wall_ms": wall * 1e3, "quatanim_cpu_ms": cpu * 1e3,
+            "peer_ms": statistics.median(peer_walls) * 1e3,
+        })
+    if script is not None:
+        packed = run_gltfpack(script, animation)
+        if packed is not None:
+            rows.append({"clip": path.stem, "gltfpack_keys": packed[0], "gltfpack_true_deg": math.degrees(packed[1]),
+                         "keys_in": keys_in})
+    return rows
+
+
+def squad_recovery(runs: int) -> dict:
+    """Sparse smooth keys baked at 60 fps with squad, reduced back with squad at 0.01 degrees."""
+    rng = np.random.default_rng(7)
+    tracks = []
+    sparse_keys = 0
+    for number in range(20):
+        count = 12
+        times = np.cumsum(rng.uniform(12, 30, size=count)) - 12  # 0.2 - 0.5 s apart at 60 fps
+        axis = rng.normal(size=(count, 3))
+        steps = quat.from_axis_angle(axis / np.linalg.norm(axis, axis=1, keepdims=True), rng.uniform(0.2, 0.8, count))
+        keys = _chain(steps)
+        sparse = Track(f"j{number}", np.round(times), keys)
+        sparse_keys += count
+        tracks.append(sparse.sample(np.arange(0, np.round(times)[-1] + 1), method="squad"))
+    baked = Animation(tracks, 60.0)
+    out = {"sparse_keys": sparse_keys, "baked_keys": sum(len(t) for t in tracks)}
+    for method in ("squad", "slerp"):
+        wall, cpu, reduction = timed(lambda m=method: reduce_animation(baked, method=m), runs)
+        out[f"{method}_keys"] = reduction.keys_out
+        out[f"{method}_ratio_to_sparse"] = reduction.keys_out / sparse_keys
+        out[f"{method}_wall_ms"] = wall * 1e3
+    return out
+
+
+def _chain(steps: np.ndarray) -> np.ndarray:
+    keys = [quat.identity()]
+    for step in steps[1:]:
+        keys.append(quat.multiply(keys[-1], step))
+    return np.asarray(keys)
+
+
+def throughput(clips: list[Path], runs: int, copies: int = 40) -> dict:
+    """Slerp reduction speed at the default tolerance: every CMU track, repeated as separate tracks."""
+    tracks = []
+    for path in clips:
+        for copy in range(copies):
+            for t in parse_bvh(path).tracks:
+                tracks.append(Track(f"{path.stem}/{copy}/{t.name}", t.times, t.rotations))
+    animation = Animation(tracks, 60.0)
+    keys = sum(len(t) for t in tracks)
+    wall, cpu, reduction = timed(lambda: reduce_animation(animation), runs)
+    return {"keys_in": keys, "keys_out": reduction.keys_out, "wall_s": wall, "cpu_s": cpu,
+            "mkeys_per_s_wall": keys / wall / 1e6, "mkeys_per_s_cpu": keys / cpu / 1e6}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--assets", default=str(HERE.parent.parent / "shared" / "assets"))
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--no-peers", action="store_true")
+    args = parser.parse_args()
+    clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
+    script = None if args.no_peers else ensure_node()
+    print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
+    for clip in clips:
+        for row in compare_clip(clip, script, args.runs):
+            print(json.dumps(row))
+    print(json.dumps({"squad_recovery": squad_recovery(args.runs)}))
+    print(json.dumps({"throughput": throughput(clips, args.runs)}))
+
+
+if __name__ == "__main__":
+    main()

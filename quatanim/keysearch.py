@@ -1,0 +1,548 @@
+"""Which keys to keep: the segment search behind :mod:`quatanim.reduce`.
+
+All tracks of an animation are searched together, concatenated into one
+:class:`Batch` whose segments never cross a track's end, so that the per-call
+cost of numpy is paid once per span length rather than once per track.
+
+``slerp`` and ``step``: whether segment ``[i, j]`` may skip the keys between
+depends only on keys ``i..j``. For every key ``i`` at once (a loop over the
+span ``j - i``, vectorized over ``i``) the candidate end is tested against every
+skipped key, and the search from ``i`` stops when its *cone* closes: the set of
+linear slopes (translations, scales) and of body angular velocities
+(rotations) that satisfy every key so far is empty, which proves that no later
+end can be valid. For rotations the bound uses that the exponential map of
+SO(3) is 1-Lipschitz and its inverse ``(r/2)/sin(r/2)``-Lipschitz on a geodesic
+ball of radius ``r < pi/2``, so each skipped key confines the angular velocity
+to a Euclidean ball (the cone keeps a ball enclosing the intersection). The
+result is every valid segment and the furthest valid end ``reach(i)`` of
+every key.
+
+The fewest keys is a shortest path over valid segments. Walking greedily to the
+furthest end is optimal wherever, at each key ``x`` the walk visits, no earlier
+key reaches further than ``x`` (exchange argument). Keys that no valid segment
+skips must be kept by every solution, so they cut a track into independent
+pieces; a piece where the walk fails that test is solved exactly by dynamic
+programming (all such pieces at once, one loop over the position in the
+piece). Both are exact, so the count is proven minimal, unless a key's cone is
+still open after ``EXHAUSTIVE_SPAN`` keys: such keys are extended by galloping
+when the walk visits them, and the track's count is then not proven minimal.
+
+``squad``: a segment's curve depends on the kept keys on both sides, so the
+search is a verified greedy one. From the last kept key the next is found by
+galloping and bisection; every trial re-evaluates, with the real kernel, every
+skipped key of the two segments that the trial changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import quat
+
+__all__ = ["Batch", "Bounds", "axis_errors", "distances", "holds_first_key", "rotation_errors", "search", "squad_search"]
+
+Array = NDArray[np.float64]
+Index = NDArray[np.intp]
+Mask = NDArray[np.bool_]
+
+#: Spans up to this many keys are searched exhaustively for every key at once.
+EXHAUSTIVE_SPAN = 16
+# Keys probed before a long candidate segment is tested in full.
+_PROBES = 6
+# Rounding slack of the pruning tests, which may only ever be looser than the truth.
+_SLACK = 1e-7
+# Rounding guard of the fast rotation test, in |dot| units (a 4-vector dot is good to ~3e-16).
+_DOT_GUARD = 8e-16
+# Below this bound (radians) the rotation test compares interpolated points, not dot products,
+# with a guard for the kernels' own rounding (a few ulps of a unit quaternion).
+_SMALL_ANGLE = 1e-4
+_ANGLE_GUARD = 4e-15
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """The error bound: radians, file units, scale factor (validated by the caller)."""
+
+    angle: float
+    distance: float
+    scale: float
+
+
+def rotation_errors(a: Array, b: Array) -> Array:
+    """Rotation angle between unit quaternions `a` and `b` (..., 4), sign-insensitive, radians.
+
+    ``4 atan2(|a - s b|, |a + s b|)`` with ``s`` the sign of ``a . b``: full relative
+    precision at small angles, where ``2 arccos |a . b|`` loses half the digits.
+    """
+    sign = np.where(np.einsum("...i,...i->...", a, b) < 0, -1.0, 1.0)[..., None]
+    near = b * sign
+    diff = a - near
+    summ = a + near
+    return 4.0 * np.arctan2(np.sqrt(np.einsum("...i,...i->...", diff, diff)),
+                            np.sqrt(np.einsum("...i,...i->...", summ, summ)))
+
+
+def distances(a: Array, b: Array) -> Array:
+    """Euclidean distance between 3-vectors, (..., 3) -> (...)."""
+    d = a - b
+    return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+
+
+def axis_errors(a: Array, b: Array) -> Array:
+    """Largest absolute per-axis difference, (..., 3) -> (...)."""
+    return np.abs(a - b).max(axis=-1)
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Tracks concatenated for the search. Channels a track lacks are filled with constants.
+
+    Attributes
+    ----------
+    times : ndarray, shape (N,)
+    rotations : ndarray, shape (N, 4), or None
+        Unit and hemisphere-continuous.
+    translations, scales : ndarray, shape (N, 3), or None
+    last : ndarray of int, shape (N,)
+        Index of the last key of each key's own track.
+    firsts : ndarray of int, shape (T,)
+        Index of each track's first key.
+    """
+
+    times: Array
+    rotations: Array | None
+    translations: Array | None
+    scales: Array | None
+    last: Index
+    firsts: Index
+
+    @classmethod
+    def of(cls, tracks: Sequence[tuple[Array, Array | None, Array | None, Array | None]]) -> "Batch":
+        """From ``(times, rotations, translations, scales)`` per track."""
+        sizes = np.array([len(t[0]) for t in tracks], dtype=np.intp)
+        firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+        last = np.repeat(firsts + sizes - 1, sizes)
+
+        def joined(column: int, fill: Array) -> Array | None:
+            if all(t[column] is None for t in tracks):
+                return None
+            return np.concatenate([np.broadcast_to(fill, (len(t[0]), fill.size)) if t[column] is None
+                                   else np.asarray(t[column]) for t in tracks])
+
+        rotations = joined(1, np.array([1.0, 0.0, 0.0, 0.0]))
+        if rotations is not None:
+            rotations = quat.make_continuous(rotations)
+        return cls(np.concatenate([t[0] for t in tracks]).astype(np.float64), rotations,
+                   joined(2, np.zeros(3)), joined(3, np.ones(3)), last, firsts)
+
+
+def holds_first_key(batch: Batch, bounds: Bounds) -> Mask:
+    """Per track: every key within the bound of the track's first key (the track can be that one key)."""
+    first = np.repeat(batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
+    ok = np.ones(batch.times.size, dtype=bool)
+    if batch.rotations is not None:
+        ok &= rotation_errors(batch.rotations[first], batch.rotations) <= bounds.angle
+    if batch.translations is not None:
+        ok &= distances(batch.translations[first], batch.translations) <= bounds.distance
+    if batch.scales is not None:
+        ok &= axis_errors(batch.scales[first], batch.scales) <= bounds.scale
+    return np.logical_and.reduceat(ok, batch.firsts)
+
+
+# --- segment tests ----------------------------------------------------------------------------
+
+
+def _linear(values: Array, times: Array, i: Index, j: Index, k: Array) -> Array:
+    """Linear interpolation from key i to key j at keys k (n, m), in the kernel's operation order."""
+    slope = (values[j] - values[i]) * (1.0 / (times[j] - times[i]))[:, None]
+    offset = times[k] - times[i][:, None]
+    return slope[:, None, :] * offset[..., None] + values[i][:, None, :]
+
+
+def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Array) -> Mask:
+    """The slerp from key i to key j stays within the angle at every key k, via 4-vector dot products."""
+    qi, qj = q[i], q[j]
+    sign = np.where(np.einsum("ij,ij->i", qi, qj) < 0, -1.0, 1.0)
+    qj = qj * sign[:, None]
+    theta = quat.half_angle_between(qi, qj)[:, None]
+    sin_theta = np.sin(np.maximum(theta, 1e-200))
+    u = (t[k] - t[i][:, None]) / (t[j] - t[i])[:, None]
+    qk = q[k]
+    small = theta < 1e-7  # the weights are (1 - u, u) to rounding
+    wi = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / sin_theta)
+    wj = np.where(small, u, np.sin(u * theta) / sin_theta)
+    if bounds.angle < _SMALL_ANGLE:
+        # |dot| near 1 cannot resolve such angles: compare the points themselves.
+        points = wi[..., None] * qi[:, None, :] + wj[..., None] * qj[:, None, :]
+        return (rotation_errors(points, qk) <= bounds.angle - _ANGLE_GUARD).all(axis=1)
+    dots = np.abs(wi * np.einsum("nd,nmd->nm", qi, qk) + wj * np.einsum("nd,nmd->nm", qj, qk))
+    return (dots >= math.cos(bounds.angle / 2) + _DOT_GUARD).all(axis=1)
+
+
+def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index) -> Mask:
+    """Linear translations and scales of segment [i, j] (one span for all) stay within bounds."""
+    k = i[:, None] + np.arange(1, int(j[0] - i[0]))
+    ok = np.ones(i.shape[0], dtype=bool)
+    if batch.translations is not None:
+        got = _linear(batch.translations, batch.times, i, j, k)
+        ok &= (distances(got, batch.translations[k]) <= bounds.distance).all(axis=1)
+    if batch.scales is not None:
+        got = _linear(batch.scales, batch.times, i, j, k)
+        ok &= (axis_errors(got, batch.scales[k]) <= bounds.scale).all(axis=1)
+    return ok
+
+
+def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: str) -> Mask:
+    """Full test of segments [i, j] of one span. For ``step`` the caller has checked rotations."""
+    ok = _vectors_valid(batch, bounds, i, j)
+    span = int(j[0] - i[0])
+    if batch.rotations is not None and method == "slerp" and ok.any():
+        rows = np.flatnonzero(ok)
+        if span > 2 * _PROBES:
+            # A few evenly spread keys first: most invalid candidates fail there, cheaply.
+            probe = np.array(sorted({round(1 + (span - 2) * n / (_PROBES - 1)) for n in range(_PROBES)}))
+            rows = rows[_slerp_rotation_valid(batch.rotations, batch.times, bounds, i[rows], j[rows],
+                                              i[rows, None] + probe)]
+            ok[:] = False
+            ok[rows] = True
+        k = i[rows, None] + np.arange(1, span)
+        ok[rows] = _slerp_rotation_valid(batch.rotations, batch.times, bounds, i[rows], j[rows], k)
+    return ok
+
+
+def _segment_valid(batch: Batch, bounds: Bounds, i: int, j: int, method: str) -> bool:
+    if j - i < 2:
+        return True
+    if method == "step" and batch.rotations is not None:
+        k = np.arange(i + 1, j)
+        if not (rotation_errors(batch.rotations[np.full(k.size, i)], batch.rotations[k]) <= bounds.angle).all():
+            return False
+    return bool(_segments_valid(batch, bounds, np.array([i]), np.array([j]), method)[0])
+
+
+# --- the cones -----------------------------------------------------------------------------------
+
+
+class _Ball:
+    """Per-start balls enclosing the admissible velocities (vectorized over starts)."""
+
+    def __init__(self, count: int):
+        self.center = np.zeros((count, 3))
+        self.radius = np.full(count, np.inf)
+
+    def keep(self, rows: Mask) -> None:
+        self.center = self.center[rows]
+        self.radius = self.radius[rows]
+
+    def admits(self, point: Array) -> Mask:
+        return ~(distances(point, self.center) > self.radius * (1 + _SLACK) + 1e-300)
+
+    def intersect(self, center: Array, radius: Array) -> Mask:
+        """Shrink to a ball containing self ∩ B(center, radius); False where that is empty.
+
+        An infinite `radius` is no constraint. Where the two spheres cross with
+        the plane of their circle between the centres, the circle's ball
+        contains the lens; otherwise the smaller ball that contains it is kept.
+        """
+        e, big = self.center, self.radius
+        d = distances(center, e)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            empty = d > (big + radius) * (1 + _SLACK) + 1e-300
+            x = (d * d + big * big - radius * radius) / (2 * d)  # the circle's plane, from e
+            h = np.sqrt(np.maximum(big * big - x * x, 0.0))
+            between = (x >= 0) & (x <= d) & (h < np.minimum(big, radius))
+            mid = e + (center - e) * (x / np.where(d > 0, d, 1.0))[:, None]
+        finite = np.isfinite(radius)
+        take_new = finite & ((d + radius <= big) | ~np.isfinite(big) | (x > d))
+        between &= finite & ~take_new
+        self.center = np.where(take_new[:, None], center, np.where(between[:, None], mid, e))
+        self.radius = np.where(take_new, radius, np.where(between, h * (1 + _SLACK), big))
+        return ~empty
+
+
+def _rotvecs(q: Array, i: Index, k: Index) -> Array:
+    """Rotation vectors of ``q_i^-1 q_k`` (the shorter way), shape (n, 3)."""
+    a, b = q[i], q[k]
+    w = np.einsum("ij,ij->i", a, b)
+    av, bv = a[:, 1:], b[:, 1:]
+    v = a[:, :1] * bv - b[:, :1] * av - np.cross(av, bv)
+    v *= np.where(w < 0, -1.0, 1.0)[:, None]
+    sin_half = np.sqrt(np.einsum("ij,ij->i", v, v))
+    angle = 2.0 * np.arctan2(sin_half, np.abs(w))
+    scale = np.where(sin_half > 0, angle / np.where(sin_half > 0, sin_half, 1.0), 2.0)
+    return v * scale[:, None]
+
+
+class _Cone:
+    """What the keys skipped so far allow, per start: balls and boxes of velocities."""
+
+    def __init__(self, batch: Batch, bounds: Bounds, method: str, count: int):
+        self.batch, self.bounds, self.method = batch, bounds, method
+        self.rotation = _Ball(count)
+        self.translation = _Ball(count)
+        self.low = np.full((count, 3), -np.inf)
+        self.high = np.full((count, 3), np.inf)
+
+    def keep(self, rows: Mask) -> None:
+        self.rotation.keep(rows)
+        self.translation.keep(rows)
+        self.low, self.high = self.low[rows], self.high[rows]
+
+    def add(self, starts: Index, k: Index, omega: Array | None) -> Mask:
+        """Add key k's constraint; False where the cone closes. `omega`: the angular velocities to k."""
+        b, bounds = self.batch, self.bounds
+        tau = b.times[k] - b.times[starts]
+        open_ = np.ones(starts.size, dtype=bool)
+        if b.translations is not None:
+            p = b.translations
+            open_ &= self.translation.intersect((p[k] - p[starts]) / tau[:, None], bounds.distance / tau)
+        if b.scales is not None:
+            s = b.scales
+            slope = (s[k] - s[starts]) / tau[:, None]
+            pad = (bounds.scale / tau)[:, None] * (1 + _SLACK) + 1e-300
+            self.low = np.maximum(self.low, slope - pad)
+            self.high = np.minimum(self.high, slope + pad)
+            open_ &= ~(self.low > self.high).any(axis=1)
+        if b.rotations is not None:
+            if self.method == "step":
+                open_ &= rotation_errors(b.rotations[starts], b.rotations[k]) <= bounds.angle
+            elif omega is not None:
+                # |omega tau - phi| <= angle * L(r) is necessary, r = |phi| + angle < pi/2.
+                r = np.sqrt(np.einsum("ij,ij->i", omega, omega)) * tau + bounds.angle
+                half = np.maximum(r / 2, 1e-300)
+                lipschitz = np.where(r < 0.99 * math.pi / 2, half / np.sin(half), np.inf)
+                open_ &= self.rotation.intersect(omega, bounds.angle * lipschitz / tau)
+        return open_
+
+    def admits(self, starts: Index, j: Index, omega: Array | None) -> Mask:
+        """A necessary condition for segment [start, j] to be valid."""
+        b = self.batch
+        tau = b.times[j] - b.times[starts]
+        ok = np.ones(starts.size, dtype=bool)
+        if b.translations is not None:
+            ok &= self.translation.admits((b.translations[j] - b.translations[starts]) / tau[:, None])
+        if b.scales is not None:
+            slope = (b.scales[j] - b.scales[starts]) / tau[:, None]
+            ok &= ((slope >= self.low) & (slope <= self.high)).all(axis=1)
+        if omega is not None:
+            ok &= self.rotation.admits(omega)
+        return ok
+
+
+@dataclass(frozen=True)
+class _Segments:
+    reach: Index
+    open_at_cap: Mask
+    starts: Index  # every valid segment of span >= 2
+    ends: Index
+
+
+def _all_segments(batch: Batch, bounds: Bounds, method: str) -> _Segments:
+    """Every valid segment, and the furthest valid end of every key."""
+    n = batch.times.shape[0]
+    reach = np.minimum(np.arange(n, dtype=np.intp) + 1, batch.last)
+    open_at_cap = np.zeros(n, dtype=bool)
+    found_starts: list[Index] = []
+    found_ends: list[Index] = []
+    starts = np.flatnonzero(batch.last - np.arange(n) >= 2)
+    cone = _Cone(batch, bounds, method, starts.size)
+    rotations = batch.rotations if method == "slerp" else None
+    omega = None  # angular velocities from each start to its previous candidate end
+    for span in range(2, EXHAUSTIVE_SPAN + 2):
+        if span > EXHAUSTIVE_SPAN:
+            open_at_cap[starts] = True
+            break
+        k = starts + span - 1
+        if rotations is not None and omega is None:
+            omega = _rotvecs(rotations, starts, k) / (batch.times[k] - batch.times[starts])[:, None]
+        alive = cone.add(starts, k, omega) & (starts + span <= batch.last[starts])
+        if not alive.all():
+            starts = starts[alive]
+            cone.keep(alive)
+        if starts.size == 0:
+            break
+        j = starts + span
+        if rotations is not None:
+            omega = _rotvecs(rotations, starts, j) / (batch.times[j] - batch.times[starts])[:, None]
+        rows = np.flatnonzero(cone.admits(starts, j, omega))
+        if rows.size:
+            valid = rows[_segments_valid(batch, bounds, starts[rows], j[rows], method)]
+            if valid.size:
+                reach[starts[valid]] = j[valid]
+                found_starts.append(starts[valid])
+                found_ends.append(j[valid])
+    empty = np.zeros(0, dtype=np.intp)
+    return _Segments(reach, open_at_cap, np.concatenate(found_starts or [empty]),
+                     np.concatenate(found_ends or [empty]))
+
+
+# --- from segments to keys ---------------------------------------------------------------------
+
+
+def _gallop(valid: Callable[[int], bool], low: int, last: int) -> int:
+    """A large ``c`` in ``(low, last]`` with ``valid(c)``, by doubling then bisection; ``low + 1`` is valid."""
+    good, step = low + 1, 1
+    bad = None
+    while good < last:
+        trial = min(low + 2 * step, last)
+        if not valid(trial):
+            bad = trial
+            break
+        good, step = trial, 2 * step
+    if bad is None:
+        return good
+    while bad - good > 1:
+        mid = (good + bad) // 2
+        if valid(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> Index:
+    """Greedy-furthest walks through every track; keys open at the span cap are extended lazily.
+
+    A pointer chase is sequential by nature: this runs once per kept key with O(1) work.
+    """
+    far = segments.reach.tolist()
+    extend = set(np.flatnonzero(segments.open_at_cap).tolist())
+    last = batch.last.tolist()
+    path: list[int] = []
+    for first in batch.firsts.tolist():
+        x = first
+        end = last[x]
+        path.append(x)
+        while x < end:
+            if x in extend:
+                far[x] = _gallop(lambda c, x=x: _segment_valid(batch, bounds, x, c, method), far[x] - 1, end)
+            x = far[x]
+            path.append(x)
+    return np.asarray(path, dtype=np.intp)
+
+
+def _exact_pieces(batch: Batch, segments: _Segments, path: Index, trusted: Mask) -> Index:
+    """Replace the walk by an exact shortest path in every piece where greediness is not proven.
+
+    `trusted` marks keys of tracks whose segments are all known (no open cone).
+    """
+    n = batch.times.shape[0]
+    reach = segments.reach
+    # Keys no valid segment skips: every solution keeps them, so they split the problem.
+    cover = np.zeros(n + 1, dtype=np.intp)
+    np.add.at(cover, segments.starts + 1, 1)
+    np.add.at(cover, segments.ends, -1)
+    cut = np.cumsum(cover[:n]) == 0
+    cut[batch.firsts] = True
+    piece = np.cumsum(cut) - 1  # piece number of each key; a piece starts at its cut
+    visited = path[path < batch.last[path]]
+    # Reach never decreases across a cut, so one running maximum serves every piece.
+    failing = visited[reach[visited] < np.maximum.accumulate(reach)[visited]]
+    failing = np.unique(piece[failing[trusted[failing]]])
+    if failing.size == 0:
+        return path
+    cut_keys = np.flatnonzero(cut)
+    lo, hi = cut_keys[failing], np.append(cut_keys, n)[failing + 1]
+    hi = np.minimum(hi, batch.last[lo])  # a track's last key closes its last piece
+    kept = _shortest_paths(batch, segments, lo, hi)
+    # Sorted and disjoint: the pieces' own keys (ends included) replace the walk's there.
+    return np.sort(np.concatenate([path[~_in_ranges(n, lo, hi)[path]], kept]))
+
+
+def _in_ranges(n: int, lo: Index, hi: Index) -> Mask:
+    """Keys inside any of the closed ranges [lo[p], hi[p]] (disjoint but for shared ends)."""
+    count = np.zeros(n + 1, dtype=np.intp)
+    np.add.at(count, lo, 1)
+    np.add.at(count, hi + 1, -1)
+    return np.cumsum(count[:n]) > 0
+
+
+def _shortest_paths(batch: Batch, segments: _Segments, lo: Index, hi: Index) -> Index:
+    """Fewest keys from lo[p] to hi[p] for every piece p, by dynamic programming over all pieces at once."""
+    n = batch.times.shape[0]
+    lengths = hi - lo
+    inside = _in_ranges(n, lo, hi)
+    keep = inside[segments.ends] & inside[segments.starts]
+    s_start, s_end = segments.starts[keep], segments.ends[keep]
+    width = int((s_end - s_start).max()) if s_end.size else 1
+    # pred[j, d]: segment [j - d, j] is valid (d = 1 always is).
+    pred = np.zeros((n, width + 1), dtype=bool) if n * (width + 1) <= 50_000_000 else None
+    if pred is None:
+        raise MemoryError("too many keys in pieces that need the exact search")
+    pred[:, 1] = True
+    pred[s_end, s_end - s_start] = True
+    cost = np.full(n, np.iinfo(np.int64).max // 4, dtype=np.int64)
+    back = np.arange(n, dtype=np.intp)
+    cost[lo] = 0
+    steps = np.arange(width + 1)
+    for offset in range(1, int(lengths.max()) + 1):
+        live = lengths >= offset
+        j = lo[live] + offset
+        starts = j[:, None] - steps
+        allowed = pred[j] & (starts >= lo[live][:, None])
+        options = np.where(allowed, cost[np.maximum(starts, 0)], np.iinfo(np.int64).max // 2)
+        best = np.argmin(options, axis=1)
+        cost[j] = options[np.arange(j.size), best] + 1
+        back[j] = j - best
+    kept = [hi]
+    node = hi
+    while (node > lo).any():
+        node = np.where(node > lo, back[node], node)
+        kept.append(node)
+    nodes = np.sort(np.concatenate(kept))
+    return nodes[np.append(True, np.diff(nodes) > 0)]
+
+
+def search(batch: Batch, bounds: Bounds, method: str) -> tuple[Index, Mask]:
+    """The kept keys (global indices, sorted) for ``slerp`` or ``step``, and per track whether proven minimal."""
+    segments = _all_segments(batch, bounds, method)
+    path = _walk(batch, bounds, method, segments)
+    track_of = np.repeat(np.arange(batch.firsts.size), np.diff(np.append(batch.firsts, batch.times.size)))
+    open_tracks = np.zeros(batch.firsts.size, dtype=bool)
+    open_tracks[track_of[segments.open_at_cap]] = True
+    kept = _exact_pieces(batch, segments, path, ~open_tracks[track_of])
+    return kept, ~open_tracks
+
+
+# --- squad --------------------------------------------------------------------------------------
+
+
+def squad_search(batch: Batch, bounds: Bounds) -> Index:
+    """Kept keys of a one-track batch for ``squad``: verified greedy galloping."""
+    from .interpolate import sample_rotations, sample_translations
+
+    last = int(batch.last[0])
+    kept = [0]
+
+    def valid(c: int) -> bool:
+        # Trying c changes the segment ending at the last kept key b (its outgoing control) and
+        # the new one [b, c]; their curves need the kept keys before them and c's successor.
+        b = kept[-1]
+        a = kept[-2] if len(kept) > 1 else b
+        keys = kept[-3:] + [c] + ([c + 1] if c < last else [])
+        samples = np.arange(a + 1, c)
+        samples = samples[samples != b]
+        if samples.size == 0:
+            return True
+        index = np.asarray(keys, dtype=np.intp)
+        key_times, times = batch.times[index], batch.times[samples]
+        if batch.rotations is not None:
+            got = sample_rotations(key_times, batch.rotations[index], times, "squad")
+            if not (rotation_errors(got, batch.rotations[samples]) <= bounds.angle).all():
+                return False
+        for values, bound, error in ((batch.translations, bounds.distance, distances),
+                                     (batch.scales, bounds.scale, axis_errors)):
+            if values is not None:
+                got = sample_translations(key_times, values[index], times)
+                if not (error(got, values[samples]) <= bound).all():
+                    return False
+        return True
+
+    while kept[-1] < last:
+        kept.append(_gallop(valid, kept[-1], last))
+    return np.asarray(kept, dtype=np.intp)

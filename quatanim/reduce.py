@@ -1,0 +1,490 @@
+"""Keyframe reduction with a guaranteed error bound: dense curves -> the fewest input keys.
+
+The kept keys are input keys with their values unchanged; the first and last key
+are always kept, except that a track whose every channel stays within tolerance
+of its first key becomes that one key. For every track and every input key time
+``t_k``, the reduced track sampled with :meth:`Track.sample` and the chosen
+`method` stays within
+
+* `max_angle` of the input rotation (radians, the rotation angle between the
+  two, sign-insensitive),
+* `max_distance` of the input translation (Euclidean),
+* `max_scale` of the input scale (absolute, per axis).
+
+Translations and scales are interpolated linearly, as ``Track.sample`` does by
+default (also under ``step``, which applies to rotations only). A track's
+channels share one ``times`` array, so a key is kept when any channel needs it.
+
+The search (:mod:`quatanim.keysearch`) is exact for ``slerp`` and ``step``: the
+key count is the fewest under the bound, and each track's report says whether
+that is proven. For ``squad`` it is a verified greedy search.
+
+Finally the result is checked against every input key with the interpolation
+kernels themselves (:meth:`Track.sample`). Any key that rounding put over the
+bound is put back (this converges: with every key kept the error is zero), so
+the bound always holds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import interpolate, keysearch
+from .keysearch import axis_errors, distances, rotation_errors
+from .model import Animation, Track
+
+__all__ = [
+    "DEFAULT_MAX_ANGLE",
+    "DEFAULT_MAX_DISTANCE",
+    "DEFAULT_MAX_SCALE",
+    "METHODS",
+    "Reduction",
+    "TrackReduction",
+    "reduce",
+    "reduce_animation",
+    "reduce_track",
+]
+
+Array = NDArray[np.float64]
+Index = NDArray[np.intp]
+
+METHODS = ("slerp", "squad", "step")
+DEFAULT_MAX_ANGLE = math.radians(0.01)
+DEFAULT_MAX_DISTANCE = 1e-4
+DEFAULT_MAX_SCALE = 1e-4
+
+Tolerances = keysearch.Bounds
+
+
+@dataclass(frozen=True)
+class TrackReduction:
+    """What reducing one track did: a plain, picklable record.
+
+    Attributes
+    ----------
+    name : str
+    keys_in, keys_out : int
+    max_angle : float
+        Worst rotation error over the input key times, radians (0 without rotations).
+    max_angle_time : float or None
+        The input key time where it occurs.
+    max_distance, max_scale : float
+        Worst translation (Euclidean) and scale (per axis) errors.
+    max_distance_time, max_scale_time : float or None
+    minimal : bool
+        True when the key count is proven to be the fewest under the bound for
+        this method (slerp, step); False when it comes from a heuristic search
+        (squad, very long segments).
+    """
+
+    name: str
+    keys_in: int
+    keys_out: int
+    max_angle: float
+    max_angle_time: float | None
+    max_distance: float
+    max_distance_time: float | None
+    max_scale: float
+    max_scale_time: float | None
+    minimal: bool
+
+    @property
+    def ratio(self) -> float:
+        """Kept keys over input keys."""
+        return self.keys_out / self.keys_in
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready fields (angles in degrees as well as radians)."""
+        return {
+            "name": self.name, "keys_in": self.keys_in, "keys_out": self.keys_out, "ratio": self.ratio,
+            "max_angle": self.max_angle, "max_angle_degrees": math.degrees(self.max_angle),
+            "max_angle_time": self.max_angle_time, "max_distance": self.max_distance,
+            "max_distance_time": self.max_distance_time, "max_scale": self.max_scale,
+            "max_scale_time": self.max_scale_time, "minimal": self.minimal,
+        }
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """The reduced animation and one :class:`TrackReduction` per track."""
+
+    animation: Animation
+    tracks: tuple[TrackReduction, ...]
+    method: str
+    tolerances: Tolerances
+
+    @property
+    def keys_in(self) -> int:
+        return sum(t.keys_in for t in self.tracks)
+
+    @property
+    def keys_out(self) -> int:
+        return sum(t.keys_out for t in self.tracks)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "max_angle": self.tolerances.angle, "max_angle_degrees": math.degrees(self.tolerances.angle),
+            "max_distance": self.tolerances.distance, "max_scale": self.tolerances.scale,
+            "keys_in": self.keys_in, "keys_out": self.keys_out,
+            "ratio": self.keys_out / self.keys_in if self.keys_in else 1.0,
+            "tracks": [t.as_dict() for t in self.tracks],
+        }
+
+
+# --- validation ------------------------------------------------------------------------------
+
+
+def _tolerance(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"Expected `{name}` to be a number, got {value!r}.")
+    value = float(value)
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"Expected `{name}` to be a finite number >= 0, got {value!r}.")
+    return value
+
+
+def _check_method(method: Any) -> str:
+    if method not in METHODS:
+        raise ValueError(f"Expected `method` to be one of {', '.join(map(repr, METHODS))}, got {method!r}.")
+    return method
+
+
+def tolerances(max_angle: float, max_distance: float, max_scale: float) -> Tolerances:
+    """Validated tolerances; raises ValueError naming the parameter."""
+    return Tolerances(_tolerance(max_angle, "max_angle"), _tolerance(max_distance, "max_distance"),
+                      _tolerance(max_scale, "max_scale"))
+
+
+# --- one track -------------------------------------------------------------------------------
+
+
+def _arrays(track: Track) -> tuple[Array, Array | None, Array | None, Array | None]:
+    return np.asarray(track.times), track.rotations, track.translations, track.scales
+
+
+def _subset(track: Track, kept: Index, method: str) -> Track:
+    def pick(values):
+        return None if values is None else np.array(values[kept])
+
+    # Rows of a validated track: no need to validate them again.
+    reduced = track._trusted(np.array(track.times[kept]), pick(track.rotations), pick(track.translations),
+                             pick(track.scales))
+    reduced.source["interpolation"] = method
+    return reduced
+
+
+def _select(tracks: tuple[Track, ...], everything: keysearch.Batch, tol: Tolerances,
+            method: str) -> tuple[Index, NDArray[np.bool_]]:
+    """Kept keys (indices into `everything`, sorted) and per track whether the count is proven minimal."""
+    constant = keysearch.holds_first_key(everything, tol)
+    firsts = everything.firsts
+    sizes = np.diff(np.append(firsts, everything.times.size))
+    minimal = np.ones(len(tracks), dtype=bool)
+    parts = [firsts[constant]]  # a constant track is its first key
+    short = ~constant & (sizes <= 2)
+    parts += [firsts[short], (firsts + sizes - 1)[short & (sizes == 2)]]
+    searched = np.flatnonzero(~constant & ~short)
+    if method == "squad":
+        for number in searched:
+            parts.append(firsts[number] + keysearch.squad_search(keysearch.Batch.of([_arrays(tracks[number])]), tol))
+        minimal[searched] = False
+    elif searched.size:
+        batch = keysearch.Batch.of([_arrays(tracks[number]) for number in searched])
+        kept, proven = keysearch.search(batch, tol, method)
+        # Back from the searched tracks' numbering to everything's.
+        shift = np.repeat(firsts[searched] - batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
+        parts.append(kept + shift[kept])
+        minimal[searched] = proven
+    return np.sort(np.concatenate(parts)), minimal
+
+
+@dataclass(frozen=True)
+class _Errors:
+    angle: Array
+    distance: Array
+    scale: Array
+
+
+def _measure(batch: keysearch.Batch, kept: Index, method: str) -> _Errors:
+    """Errors of the kept keys, sampled by the interpolation kernels at every key time of `batch`.
+
+    Each track is evaluated exactly as :meth:`Track.sample` evaluates it on its own: every
+    sample's segment and offset come from its own track, and the segment after each track's
+    last kept key is the kernels' degenerate one (inverse span 0), which holds that key.
+    SQUAD's controls read neighbouring keys, so under ``squad`` each track is sampled alone.
+    """
+    n = batch.times.size
+    mask = np.zeros(n, dtype=bool)
+    mask[kept] = True
+    segment = np.cumsum(mask) - 1  # the last kept key at or before each key (a track's first is kept)
+    key_times = batch.times[kept]
+    offset = batch.times - key_times[segment]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse_span = np.append(1.0 / np.diff(key_times), 0.0)
+    inverse_span[batch.last[kept] == kept] = 0.0
+    lookup = interpolate.Lookup(segment, offset, inverse_span, "hold")
+    zero = np.zeros(n)
+    angle = distance = scale = zero
+    if batch.rotations is not None:
+        if method == "squad":
+            got = np.concatenate([_squad_samples(batch, mask, first) for first in batch.firsts])
+        else:
+            got = interpolate.sample_rotations(key_times, batch.rotations[kept], batch.times, method, lookup=lookup)
+        angle = rotation_errors(got, batch.rotations)
+    if batch.translations is not None:
+        got = interpolate.sample_translations(key_times, batch.translations[kept], batch.times, lookup=lookup)
+        distance = distances(got, batch.translations)
+    if batch.scales is not None:
+        got = interpolate.sample_translations(key_times, batch.scales[kept], batch.times, lookup=lookup)
+        scale = axis_errors(got, batch.scales)
+    return _Errors(angle, distance, scale)
+
+
+def _squad_samples(batch: keysearch.Batch, mask: NDArray[np.bool_], first: int) -> Array:
+    rows = slice(first, int(batch.last[first]) + 1)
+    own = np.flatnonzero(mask[rows]) + first
+    rotations = np.asarray(batch.rotations)
+    return interpolate.sample_rotations(batch.times[own], rotations[own], batch.times[rows], "squad")
+
+
+def _over(errors: _Errors, tol: Tolerances) -> NDArray[np.bool_]:
+    return (errors.angle > tol.angle) | (errors.distance > tol.distance) | (errors.scale > tol.scale)
+
+
+def _loosened(tol: Tolerances) -> Tolerances:
+    """The bound plus what rounding can explain; anything beyond is a bug in the search."""
+    return Tolerances(tol.angle * (1 + 1e-6) + 1e-12, tol.distance * (1 + 1e-9) + 1e-12,
+                      tol.scale * (1 + 1e-9) + 1e-12)
+
+
+def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
+              minimal: NDArray[np.bool_]) -> tuple[Index, _Errors]:
+    """Check the kept keys against every input key; put back any that rounding pushed over the bound."""
+    errors = _measure(batch, kept, method)
+    over = _over(errors, tol)
+    while over.any():
+        if _over(errors, _loosened(tol)).any():
+            raise RuntimeError("reduce: the reduced keys exceed the error bound (a bug in quatanim)")
+        # The search and the kernels round differently, so a key can land a hair over the bound:
+        # keep it. This ends: with every key kept, every error is zero.
+        track_of = np.searchsorted(batch.firsts, np.flatnonzero(over), side="right") - 1
+        minimal[track_of] = False
+        kept = np.union1d(kept, np.flatnonzero(over))
+        errors = _measure(batch, kept, method)
+        over = _over(errors, tol)
+    return kept, errors
+
+
+def _worst(values: Array, times: Array) -> tuple[float, float | None]:
+    if not values.size or not values.any():
+        return 0.0, None
+    where = int(np.argmax(values))
+    return float(values[where]), float(times[where])
+
+
+def _report(track: Track, rows: slice, kept: int, errors: _Errors, minimal: bool) -> TrackReduction:
+    times = np.asarray(track.times)
+    angle, angle_at = _worst(errors.angle[rows], times)
+    distance, distance_at = _worst(errors.distance[rows], times)
+    scale, scale_at = _worst(errors.scale[rows], times)
+    return TrackReduction(track.name, len(track), kept, angle, angle_at, distance, distance_at, scale, scale_at,
+                          minimal)
+
+
+def reduce_track(
+    track: Track, *, max_angle: float = DEFAULT_MAX_ANGLE, max_distance: float = DEFAULT_MAX_DISTANCE,
+    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
+) -> tuple[Track, TrackReduction]:
+    """Reduce one track to the fewest of its keys that stay within the tolerances.
+
+    Parameters
+    ----------
+    track : Track
+        N keys.
+    max_angle, max_distance, max_scale, method
+        As for :func:`reduce`.
+
+    Returns
+    -------
+    reduced : Track
+        M <= N of the input keys, values unchanged; ``source["interpolation"]``
+        records `method`.
+    report : TrackReduction
+
+    Raises
+    ------
+    ValueError
+        If a tolerance is negative or not finite, or `method` is unknown.
+    """
+    result = reduce_animation(Animation([track]), max_angle=max_angle, max_distance=max_distance,
+                              max_scale=max_scale, method=method)
+    return result.animation.tracks[0], result.tracks[0]
+
+
+# --- animations --------------------------------------------------------------------------------
+
+
+def reduce_animation(
+    animation: Animation, *, max_angle: float = DEFAULT_MAX_ANGLE, max_distance: float = DEFAULT_MAX_DISTANCE,
+    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
+) -> Reduction:
+    """:func:`reduce`, returning the per-track reports as well (a :class:`Reduction`)."""
+    tol = tolerances(max_angle, max_distance, max_scale)
+    method = _check_method(method)
+    tracks = animation.tracks
+    if not tracks:
+        return Reduction(animation.replace_tracks(()), (), method, tol)
+    batch = keysearch.Batch.of([_arrays(track) for track in tracks])
+    kept, minimal = _select(tracks, batch, tol, method)
+    kept, errors = _verified(batch, kept, method, tol, minimal)
+    bounds = np.append(batch.firsts, batch.times.size)
+    cuts = np.searchsorted(kept, bounds)
+    reduced, reports = [], []
+    for number, track in enumerate(tracks):
+        own = kept[cuts[number]:cuts[number + 1]] - bounds[number]
+        reduced.append(_subset(track, own, method))
+        reports.append(_report(track, slice(bounds[number], bounds[number + 1]), own.size, errors,
+                               bool(minimal[number])))
+    return Reduction(animation.replace_tracks(reduced), tuple(reports), method, tol)
+
+
+def reduce(
+    animation: Animation, *, max_angle: float = DEFAULT_MAX_ANGLE, max_distance: float = DEFAULT_MAX_DISTANCE,
+    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
+) -> Animation:
+    """Keep the fewest input keys of every track such that the error bound holds.
+
+    Parameters
+    ----------
+    animation : Animation
+    max_angle : float, default ``radians(0.01)``
+        Largest rotation error at any input key time, radians.
+    max_distance : float, default 1e-4
+        Largest translation error (Euclidean), in the file's units.
+    max_scale : float, default 1e-4
+        Largest scale error, per axis.
+    method : {'slerp', 'squad', 'step'}
+        How the reduced keys will be interpolated (rotations; translations and
+        scales are linear). Recorded per track as ``source["interpolation"]``.
+
+    Returns
+    -------
+    Animation
+        The same time base, metadata and source, each track with a subset of
+        its keys. See the module docstring for the guarantee.
+
+    Raises
+    ------
+    ValueError
+        A negative or non-finite tolerance, or an unknown `method`.
+    """
+    return reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
+                            method=method).animation
+
+
+# --- files ---------------------------------------------------------------------------------------
+
+#: Output format -> (the methods it can represent, why). A reduced track is only right when the
+#: reader of the file interpolates it the way the reduction assumed.
+OUTPUT_METHODS: dict[str, tuple[tuple[str, ...], str]] = {
+    "json": (METHODS, "quatanim JSON records each track's interpolation"),
+    "usd": (("slerp",), "USD interpolates quaternion time samples by slerp only"),
+    "gltf": (("slerp", "step"), "glTF samplers are LINEAR (slerp) or STEP; CUBICSPLINE is not squad"),
+    "bvh": ((), "BVH stores every frame at one frame time, so it cannot hold reduced keys"),
+}
+_SUFFIX_FORMATS = {".json": "json", ".usd": "usd", ".usda": "usd", ".usdc": "usd", ".usdz": "usd",
+                   ".gltf": "gltf", ".glb": "gltf", ".bvh": "bvh"}
+
+
+def output_format(path: str) -> str | None:
+    """The format family of an output path by its suffix (``-`` is JSON), or None if unknown."""
+    if path == "-":
+        return "json"
+    import os
+
+    return _SUFFIX_FORMATS.get(os.path.splitext(path)[1].lower())
+
+
+def check_output_method(path: str, method: str) -> None:
+    """Refuse a `method` that the format of `path` cannot represent.
+
+    Raises
+    ------
+    UnsupportedFormatError
+        Naming the format, the method, and why.
+    """
+    from .errors import Location, UnsupportedFormatError
+
+    family = output_format(path)
+    if family is None:
+        return  # unknown suffixes are refused by the writer's lookup with its own message
+    allowed, why = OUTPUT_METHODS[family]
+    if method not in allowed:
+        hint = f"; use method {' or '.join(map(repr, allowed))}" if allowed else ""
+        raise UnsupportedFormatError(f"{family} output cannot represent {method!r} keys: {why}{hint}",
+                                     Location(path=path))
+
+
+def reduce_file(
+    input_path: str, output_path: str, *, max_angle: float = DEFAULT_MAX_ANGLE,
+    max_distance: float = DEFAULT_MAX_DISTANCE, max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
+    tracks: tuple[str, ...] = (), animations: tuple[str, ...] = (),
+) -> Reduction:
+    """Read, reduce and write atomically; errors name the input file. Returns the reports.
+
+    `tracks` are glob patterns selecting tracks; `animations` selects a clip of a
+    multi-clip input (glTF) by name or index.
+
+    Raises
+    ------
+    ValueError
+        A bad tolerance or method (before any file is touched).
+    QuatanimError
+        Bad input, an output format that cannot represent `method`, or an unwritable output.
+    """
+    from . import io
+    from .errors import Location, QuatanimError
+
+    tolerances(max_angle, max_distance, max_scale)
+    _check_method(method)
+    check_output_method(output_path, method)
+    io.check_output(output_path, (input_path,))
+    animation = io.load(input_path, animations=animations) if animations else io.load(input_path)
+    if tracks:
+        animation = animation.select(tracks)
+        if not animation.tracks:
+            raise QuatanimError(f"no track matches {', '.join(map(repr, tracks))}", Location(path=input_path))
+    try:
+        result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
+                                  method=method)
+    except QuatanimError as exc:
+        raise exc.at(path=input_path) from None
+    io.save(result.animation, output_path)
+    return result
+
+
+def format_report(reduction: Reduction) -> str:
+    """The per-track report as text lines: keys kept, ratio, worst errors and where."""
+    from .errors import describe_track
+
+    lines = []
+    for t in reduction.tracks:
+        worst = [f"{math.degrees(t.max_angle):.3g} deg at t={t.max_angle_time:g}" if t.max_angle_time is not None
+                 else "0 deg"]
+        if t.max_distance_time is not None:
+            worst.append(f"distance {t.max_distance:.3g} at t={t.max_distance_time:g}")
+        if t.max_scale_time is not None:
+            worst.append(f"scale {t.max_scale:.3g} at t={t.max_scale_time:g}")
+        proof = "" if t.minimal else " (not proven minimal)"
+        lines.append(f"{describe_track(t.name)}: {t.keys_in} -> {t.keys_out} keys ({100 * t.ratio:.1f}%), "
+                     f"worst {', '.join(worst)}{proof}")
+    total = reduction.keys_in
+    ratio = reduction.keys_out / total if total else 1.0
+    lines.append(f"total: {total} -> {reduction.keys_out} keys ({100 * ratio:.1f}%) with {reduction.method}")
+    return "\n".join(lines) + "\n"

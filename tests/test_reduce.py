@@ -1,0 +1,381 @@
+"""quatanim.reduce: the error bound against independent evaluations, minimality, the command."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation, Slerp
+
+from quatanim import keysearch, quat
+from quatanim.cli import main
+from quatanim.io import jsonio
+from quatanim.model import Animation, Track
+from quatanim.reduce import reduce, reduce_animation, reduce_track
+
+from conftest import rotation_angle_between, wxyz_to_xyzw
+
+
+def wander(rng, n, speed=0.05, noise=0.02, spacing=(0.5, 1.5), translations=True, scales=False):
+    """A smooth-ish random track: angular velocity and position drifting like mocap."""
+    times = np.cumsum(rng.uniform(*spacing, size=n))
+    omega = rng.normal(size=3) * speed + np.cumsum(rng.normal(size=(n, 3)) * noise, axis=0)
+    rotvec = np.cumsum(omega, axis=0)
+    keys = Rotation.from_rotvec(rotvec).as_quat()[:, [3, 0, 1, 2]] * rng.choice([-1.0, 1.0], size=(n, 1))
+    trans = np.cumsum(rng.normal(size=(n, 3)) * 0.05, axis=0) if translations else None
+    scl = 1 + np.cumsum(rng.normal(size=(n, 3)) * 0.01, axis=0) if scales else None
+    return Track("t", times, keys, trans, scales=scl)
+
+
+# --- independent evaluations --------------------------------------------------------------------
+
+
+def scipy_slerp(times, keys, at):
+    rot = Rotation.from_quat(wxyz_to_xyzw(keys))
+    if len(times) == 1:
+        return np.repeat(keys[:1], len(at), axis=0)
+    return Slerp(times, rot)(np.clip(at, times[0], times[-1])).as_quat()[:, [3, 0, 1, 2]]
+
+
+def held(times, values, at):
+    return values[np.searchsorted(times, at, side="right") - 1]
+
+
+def linear(times, values, at):
+    if len(times) == 1:
+        return np.repeat(values[:1], len(at), axis=0)
+    return np.stack([np.interp(at, times, values[:, axis]) for axis in range(values.shape[1])], axis=1)
+
+
+def errors(track, reduced, method):
+    """Worst angle, distance and per-axis scale error at every input key, by references outside quatanim."""
+    t, kt = track.times, reduced.times
+    if method == "squad" and len(kt) > 2:
+        import quaternion as npq
+
+        got = npq.as_float_array(npq.squad(npq.as_quat_array(quat.make_continuous(reduced.rotations)), kt, t))
+    elif method == "step":
+        got = held(kt, reduced.rotations, t)
+    else:
+        got = scipy_slerp(kt, reduced.rotations, t)
+    angle = rotation_angle_between(got, track.rotations).max()
+    distance = scale = 0.0
+    if track.translations is not None:
+        distance = np.linalg.norm(linear(kt, reduced.translations, t) - track.translations, axis=1).max()
+    if track.scales is not None:
+        scale = np.abs(linear(kt, reduced.scales, t) - track.scales).max()
+    return angle, distance, scale
+
+
+def brute_force_count(track, max_angle, max_distance, method="slerp"):
+    """Fewest keys by dynamic programming over every segment, each tested with scipy/numpy."""
+    t, n = track.times, len(track)
+    best = [0] + [n + 1] * (n - 1)
+    for j in range(1, n):
+        for i in range(j):
+            if best[i] + 1 >= best[j]:
+                continue
+            k = np.arange(i, j + 1)
+            sub = Track("s", t[[i, j]], track.rotations[[i, j]], track.translations[[i, j]])
+            reduced_ok = errors(Track("s", t[k], track.rotations[k], track.translations[k]), sub, method)
+            if reduced_ok[0] <= max_angle and reduced_ok[1] <= max_distance:
+                best[j] = best[i] + 1
+    return best[-1] + 1
+
+
+# --- the bound ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["slerp", "step", "squad"])
+@pytest.mark.parametrize("seed", range(4))
+def test_bound_holds_under_independent_evaluation(method, seed):
+    rng = np.random.default_rng(seed)
+    track = wander(rng, 300, speed=0.03, noise=0.002, scales=True)
+    max_angle, max_distance, max_scale = math.radians(0.5), 0.1, 0.02
+    reduced, report = reduce_track(track, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
+                                   method=method)
+    angle, distance, scale = errors(track, reduced, method)
+    slack = 1e-8 if method == "squad" else 1e-12  # numpy-quaternion's squad agrees with ours to ~1e-9 rad
+    assert angle <= max_angle + slack
+    assert distance <= max_distance + 1e-12
+    assert scale <= max_scale + 1e-12
+    if method != "step":  # holding keys cannot skip any of these rotations
+        assert max(angle / max_angle, distance / max_distance, scale / max_scale) > 0.5  # the bound binds
+        assert len(reduced) < 0.8 * len(track)
+    assert report.keys_out == len(reduced)
+    assert report.max_angle == pytest.approx(angle, abs=slack)
+
+
+def test_report_names_the_worst_key():
+    rng = np.random.default_rng(3)
+    track = wander(rng, 200)
+    reduced, report = reduce_track(track, max_angle=math.radians(1.0), max_distance=0.1)
+    got = scipy_slerp(reduced.times, reduced.rotations, track.times)
+    where = np.argmax(rotation_angle_between(got, track.rotations))
+    assert report.max_angle_time == track.times[where]
+    assert report.keys_in == 200
+    assert report.ratio == len(reduced) / 200
+
+
+def test_kept_keys_are_input_keys_unchanged_first_and_last_kept():
+    rng = np.random.default_rng(5)
+    track = wander(rng, 150, scales=True)
+    reduced, _ = reduce_track(track, max_angle=math.radians(0.3), max_distance=0.05, max_scale=0.05)
+    rows = np.searchsorted(track.times, reduced.times)
+    np.testing.assert_array_equal(track.times[rows], reduced.times)
+    np.testing.assert_array_equal(track.rotations[rows], reduced.rotations)
+    np.testing.assert_array_equal(track.translations[rows], reduced.translations)
+    np.testing.assert_array_equal(track.scales[rows], reduced.scales)
+    assert rows[0] == 0 and rows[-1] == len(track) - 1
+
+
+def test_input_is_not_modified():
+    track = wander(np.random.default_rng(6), 80)
+    before = [np.array(a) for a in (track.times, track.rotations, track.translations)]
+    reduce_track(track, max_angle=math.radians(1))
+    for old, now in zip(before, (track.times, track.rotations, track.translations)):
+        np.testing.assert_array_equal(old, now)
+
+
+def test_constant_track_becomes_one_key():
+    times = np.arange(50.0)
+    keys = np.tile(quat.from_axis_angle([0, 0, 1], 0.3), (50, 1))
+    keys[::2] *= -1  # the same rotation with either sign
+    track = Track("still", times, keys, np.tile([1.0, 2.0, 3.0], (50, 1)))
+    reduced, report = reduce_track(track)
+    assert len(reduced) == 1 and report.keys_out == 1
+    assert reduced.times[0] == 0.0
+    np.testing.assert_array_equal(reduced.rotations[0], track.rotations[0])
+
+
+def test_constant_rotation_with_moving_translation_keeps_the_translation_keys():
+    times = np.arange(20.0)
+    track = Track("slide", times, np.tile([1.0, 0, 0, 0], (20, 1)), np.stack([times ** 2, 0 * times, 0 * times], 1))
+    reduced, _ = reduce_track(track, max_distance=1e-3)
+    assert len(reduced) == 20  # a parabola sampled at integers: every key is needed at this bound
+
+
+def test_exactly_linear_motion_keeps_first_and_last():
+    times = np.arange(400.0)
+    keys = quat.from_axis_angle(np.tile([0.0, 1.0, 0.0], (400, 1)), times * 0.003)
+    track = Track("spin", times, keys, np.stack([times, 2 * times, -times], 1) * 0.01)
+    for method in ("slerp", "squad"):
+        reduced, _ = reduce_track(track, method=method, max_angle=1e-10, max_distance=1e-9)
+        assert len(reduced) == 2, method
+
+
+def test_each_channel_binds():
+    """Loosening the bound of the channel that limits the reduction lets more keys go."""
+    track = wander(np.random.default_rng(8), 200, scales=True)
+    loose = {"max_angle": 1.0, "max_distance": 10.0, "max_scale": 10.0}
+    base = len(reduce_track(track, **loose)[0])
+    for name, tight in (("max_angle", math.radians(0.01)), ("max_distance", 1e-4), ("max_scale", 1e-4)):
+        assert len(reduce_track(track, **{**loose, name: tight})[0]) > base, name
+
+
+def test_interpolation_is_recorded_per_track():
+    track = wander(np.random.default_rng(9), 40)
+    for method in ("slerp", "squad", "step"):
+        reduced, _ = reduce_track(track, method=method, max_angle=0.1, max_distance=1)
+        assert reduced.source["interpolation"] == method
+    assert "interpolation" not in track.source
+
+
+# --- minimality ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["slerp", "step"])
+@pytest.mark.parametrize("seed", range(12))
+def test_slerp_and_step_counts_match_brute_force(method, seed):
+    rng = np.random.default_rng(100 + seed)
+    track = wander(rng, int(rng.integers(3, 28)), speed=0.1, noise=0.05)
+    max_angle, max_distance = math.radians(float(rng.choice([0.5, 2.0, 6.0]))), float(rng.choice([0.05, 0.2]))
+    reduced, report = reduce_track(track, max_angle=max_angle, max_distance=max_distance, method=method)
+    expected = brute_force_count(track, max_angle, max_distance, method)
+    # A track within the bound of its first key is one key, which the segment count cannot express.
+    assert len(reduced) == (1 if expected == 2 and len(reduced) == 1 else expected)
+
+
+def test_minimal_beyond_the_exhaustive_span(monkeypatch):
+    """Long segments are extended by galloping; the result stays within the bound."""
+    monkeypatch.setattr(keysearch, "EXHAUSTIVE_SPAN", 3)
+    track = wander(np.random.default_rng(11), 120, speed=0.02, noise=0.002)
+    reduced, report = reduce_track(track, max_angle=math.radians(2), max_distance=1.0)
+    assert errors(track, reduced, "slerp")[0] <= math.radians(2) + 1e-12
+    assert not report.minimal
+    assert len(reduced) < 30
+
+
+def test_batch_of_tracks_equals_each_track_alone():
+    rng = np.random.default_rng(12)
+    tracks = [wander(rng, 60, translations=k % 2 == 0, scales=k % 3 == 0) for k in range(6)]
+    tracks = [Track(f"t{k}", t.times, t.rotations, t.translations, scales=t.scales) for k, t in enumerate(tracks)]
+    tracks.append(Track("moves", np.arange(30.0), translations=np.cumsum(rng.normal(size=(30, 3)), 0)))
+    together = reduce(Animation(tracks), max_angle=math.radians(0.5), max_distance=0.05)
+    for track, reduced in zip(tracks, together.tracks):
+        alone, _ = reduce_track(track, max_angle=math.radians(0.5), max_distance=0.05)
+        np.testing.assert_array_equal(alone.times, reduced.times)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), degrees=st.floats(0.0, 20.0),
+       method=st.sampled_from(["slerp", "squad", "step"]))
+def test_bound_holds_for_any_input(seed, n, degrees, method):
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.uniform(0.01, 3, size=n))
+    keys = rng.normal(size=(n, 4))
+    keys = np.where(rng.uniform(size=(n, 1)) < 0.7, np.cumsum(keys * 0.1, axis=0) + [3, 0, 0, 0], keys)
+    track = Track("h", times, keys, np.cumsum(rng.normal(size=(n, 3)), axis=0))
+    max_angle = math.radians(degrees)
+    reduced, report = reduce_track(track, max_angle=max_angle, max_distance=0.5, method=method)
+    ours = track.sample(track.times, method=method)  # sanity: the kernels reproduce every key
+    assert rotation_angle_between(ours.rotations, track.rotations).max() < 1e-12
+    got = reduced.sample(track.times, method=method)
+    assert rotation_angle_between(got.rotations, track.rotations).max() <= max_angle
+    assert np.linalg.norm(got.translations - track.translations, axis=1).max() <= 0.5
+    if method != "squad":
+        assert errors(track, reduced, method)[0] <= max_angle + 1e-10
+    assert report.keys_out == len(reduced) <= n
+
+
+# --- bad arguments -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("name", "value", "message"), [
+    ("max_angle", -1.0, "Expected `max_angle` to be a finite number >= 0, got -1.0."),
+    ("max_distance", float("nan"), "Expected `max_distance` to be a finite number >= 0, got nan."),
+    ("max_scale", float("inf"), "Expected `max_scale` to be a finite number >= 0, got inf."),
+    ("max_angle", "1", "Expected `max_angle` to be a number, got '1'."),
+    ("method", "nlerp", "Expected `method` to be one of 'slerp', 'squad', 'step', got 'nlerp'."),
+])
+def test_bad_arguments_name_the_parameter(name, value, message):
+    track = wander(np.random.default_rng(0), 5)
+    with pytest.raises(ValueError) as info:
+        reduce_track(track, **{name: value})
+    assert str(info.value) == message
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+
+def run(*args, input=None):
+    return CliRunner().invoke(main, list(map(str, args)), input=input, catch_exceptions=False)
+
+
+@pytest.fixture
+def baked(tmp_path):
+    rng = np.random.default_rng(21)
+    tracks = [Track(f"j{k}", wander(rng, 120).times, wander(rng, 120).rotations, wander(rng, 120).translations)
+              for k in range(2)]
+    path = tmp_path / "baked.json"
+    path.write_bytes(jsonio.dumps(Animation(tracks, 30.0)))
+    return path
+
+
+def test_cli_reduces_and_reports(baked, tmp_path):
+    out = tmp_path / "keys.json"
+    result = run("reduce", baked, "-o", out, "--max-angle", 2, "--max-distance", 0.5)
+    assert result.exit_code == 0, result.output
+    reduced = jsonio.read(str(out))
+    source = jsonio.read(str(baked))
+    lines = result.stderr.splitlines()
+    assert len(lines) == 3
+    for line, track, orig in zip(lines, reduced.tracks, source.tracks):
+        _, report = reduce_track(orig, max_angle=math.radians(2), max_distance=0.5)
+        assert line == (f'track "{track.name}": 120 -> {len(track)} keys ({100 * len(track) / 120:.1f}%), '
+                        f"worst {math.degrees(report.max_angle):.3g} deg at t={report.max_angle_time:g}, "
+                        f"distance {report.max_distance:.3g} at t={report.max_distance_time:g}"
+                        + ("" if report.minimal else " (not proven minimal)"))
+        assert errors(orig, track, "slerp")[0] <= math.radians(2) + 1e-12
+    total = sum(len(t) for t in reduced.tracks)
+    assert lines[-1] == f"total: 240 -> {total} keys ({100 * total / 240:.1f}%) with slerp"
+
+
+def test_cli_quiet_and_json_report(baked, tmp_path):
+    out, report = tmp_path / "keys.json", tmp_path / "report.json"
+    result = run("reduce", baked, "-o", out, "--quiet", "--report", report, "--max-angle", 1, "--method", "step")
+    assert result.exit_code == 0 and result.stderr == ""
+    data = json.loads(report.read_text())
+    reduced = jsonio.read(str(out))
+    assert data["method"] == "step"
+    assert data["max_angle"] == math.radians(1)
+    assert [t["keys_out"] for t in data["tracks"]] == [len(t) for t in reduced.tracks]
+    assert data["keys_in"] == 240
+
+
+def test_cli_writes_json_to_stdout(baked):
+    result = run("reduce", baked, "-o", "-", "-q", "--max-angle", 5, "--max-distance", 1)
+    assert result.exit_code == 0
+    assert len(jsonio.loads(result.stdout_bytes).tracks) == 2
+
+
+@pytest.mark.parametrize(("flag", "value"), [("--max-angle", "nan"), ("--max-distance", "-1"),
+                                             ("--max-scale", "inf")])
+def test_cli_refuses_bad_tolerances(baked, tmp_path, flag, value):
+    out = tmp_path / "keys.json"
+    result = run("reduce", baked, "-o", out, flag, value)
+    assert result.exit_code == 2
+    assert f"Invalid value for '{flag}': expected a finite number >= 0, got {float(value)}" in result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("output", "method", "why"), [
+    ("keys.usda", "squad", "usd output cannot represent 'squad' keys: USD interpolates quaternion time samples "
+                           "by slerp only; use method 'slerp'"),
+    ("keys.usd", "step", "usd output cannot represent 'step' keys"),
+    ("keys.gltf", "squad", "gltf output cannot represent 'squad' keys: glTF samplers are LINEAR (slerp) or STEP; "
+                           "CUBICSPLINE is not squad; use method 'slerp' or 'step'"),
+    ("keys.bvh", "slerp", "bvh output cannot represent 'slerp' keys: BVH stores every frame at one frame time"),
+])
+def test_cli_refuses_a_method_the_output_cannot_represent(baked, tmp_path, output, method, why):
+    result = run("reduce", baked, "-o", tmp_path / output, "--method", method)
+    assert result.exit_code == 2
+    assert f"Invalid value for --method: {why}" in result.stderr
+    assert not (tmp_path / output).exists()
+
+
+def test_cli_reduces_to_usd(baked, tmp_path):
+    pytest.importorskip("pxr")
+    from quatanim import io
+
+    out = tmp_path / "keys.usda"
+    assert run("reduce", baked, "-o", out, "-q", "--max-angle", 1, "--max-distance", 0.5).exit_code == 0
+    back = io.load(str(out))
+    source = jsonio.read(str(baked))
+    for orig, track in zip(source.tracks, back.tracks):
+        assert len(track) < len(orig)
+        got = track.sample(orig.times)
+        assert rotation_angle_between(got.rotations, orig.rotations).max() <= math.radians(1) + 1e-6
+
+
+def test_cli_selected_tracks_only(baked, tmp_path):
+    out = tmp_path / "keys.json"
+    assert run("reduce", baked, "-o", out, "-q", "--track", "j1").exit_code == 0
+    assert [t.name for t in jsonio.read(str(out)).tracks] == ["j1"]
+    result = run("reduce", baked, "-o", out, "--track", "nope")
+    assert result.exit_code == 1
+    assert result.stderr == f"quatanim: error: {baked}: no track matches 'nope'\n"
+
+
+def test_cli_bad_input_leaves_no_output(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"tracks": [{"name": "a", "times": [0, 0], "rotations": [[1,0,0,0],[1,0,0,0]]}]}')
+    out = tmp_path / "keys.json"
+    result = run("reduce", bad, "-o", out)
+    assert result.exit_code == 1
+    assert result.stderr.startswith(f"quatanim: error: {bad}: ")
+    assert "strictly increasing" in result.stderr
+    assert not out.exists()
+
+
+def test_cli_missing_report_folder_is_refused_before_writing(baked, tmp_path):
+    out = tmp_path / "keys.json"
+    result = run("reduce", baked, "-o", out, "--report", tmp_path / "no" / "r.json")
+    assert result.exit_code == 1
+    assert result.stderr == f"quatanim: error: {tmp_path / 'no' / 'r.json'}: the report's folder does not exist\n"
+    assert not out.exists()
