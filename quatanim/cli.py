@@ -127,8 +127,8 @@ def _rotation_format(ctx, param, value: str | None) -> str | None:
 @click.option("--step", type=float, help="Grid step in time codes (default 1, or one frame for USD with framesPerSecond).")
 @click.option("--start", type=float, help="First sample time (default: the earliest key, or the stage's start).")
 @click.option("--end", type=float, help="Last sample time (default: the latest key, or the stage's end).")
-@click.option("--method", type=click.Choice(["slerp", "squad", "nlerp", "step"]), default="slerp",
-              show_default=True, help="Rotation interpolation.")
+@click.option("--method", type=click.Choice(["slerp", "squad", "nlerp", "step"]),
+              help="Rotation interpolation (default: each track's recorded interpolation, else slerp).")
 @click.option("--extrapolate", type=click.Choice(["hold", "cycle", "error"]), default="hold",
               show_default=True, help="Outside a track's keys: hold the ends, loop, or refuse.")
 @click.option("--translation", type=click.Choice(["linear", "cubic"]), default="linear",

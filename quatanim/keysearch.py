@@ -315,8 +315,10 @@ class _Cone:
                 # |omega tau - phi| <= angle * L(r) is necessary, r = |phi| + angle < pi/2.
                 r = np.sqrt(np.einsum("ij,ij->i", omega, omega)) * tau + bounds.angle
                 half = np.maximum(r / 2, 1e-300)
-                lipschitz = np.where(r < 0.99 * math.pi / 2, half / np.sin(half), np.inf)
-                open_ &= self.rotation.intersect(omega, bounds.angle * lipschitz / tau)
+                near = r < 0.99 * math.pi / 2  # else the ball is not convex: no constraint
+                radius = np.full(starts.size, np.inf)
+                radius[near] = bounds.angle * (half[near] / np.sin(half[near])) / tau[near]
+                open_ &= self.rotation.intersect(omega, radius)
         return open_
 
     def admits(self, starts: Index, j: Index, omega: Array | None) -> Mask:

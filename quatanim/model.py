@@ -374,16 +374,23 @@ class Animation:
 
     def resample(
         self, step: float | None = None, fps: float | None = None, start: float | None = None,
-        end: float | None = None, method: str = "slerp", extrapolate: str = "hold",
+        end: float | None = None, method: str | None = None, extrapolate: str = "hold",
         translation: str = "linear", times: ArrayLike | None = None,
     ) -> "Animation":
-        """Resample every track on one grid (or on explicit `times`)."""
+        """Resample every track on one grid (or on explicit `times`).
+
+        `method` None means each track's own interpolation where its file
+        records one (``source["interpolation"]``, e.g. written by ``quatanim
+        reduce``), else ``'slerp'``.
+        """
         if times is None:
             grid = _frozen(self.grid(step, fps, start, end))
         else:
             # Validated once for all tracks, under the first track's name as before.
             grid = _sample_times(times, self.tracks[0].name if self.tracks else None)
-        return self.replace_tracks(t._sample_on(grid, method, extrapolate, translation) for t in self.tracks)
+        return self.replace_tracks(
+            t._sample_on(grid, method or t.source.get("interpolation", "slerp"), extrapolate, translation)
+            for t in self.tracks)
 
     def select(self, patterns: Sequence[str]) -> "Animation":
         """Only the tracks whose names match any of the glob `patterns`."""

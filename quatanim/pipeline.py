@@ -22,7 +22,7 @@ class Settings:
     fps: float | None = None
     start: float | None = None
     end: float | None = None
-    method: str = "slerp"
+    method: str | None = None  # None: each track's recorded interpolation, else slerp
     extrapolate: str = "hold"
     translation: str = "linear"
     tracks: tuple[str, ...] = ()

@@ -379,3 +379,31 @@ def test_cli_missing_report_folder_is_refused_before_writing(baked, tmp_path):
     assert result.exit_code == 1
     assert result.stderr == f"quatanim: error: {tmp_path / 'no' / 'r.json'}: the report's folder does not exist\n"
     assert not out.exists()
+
+
+# --- the JSON "interpolation" of a track -------------------------------------------------------
+
+
+def test_json_records_interpolation_and_resample_uses_it(baked, tmp_path):
+    keys = tmp_path / "keys.json"
+    assert run("reduce", baked, "-o", keys, "-q", "--method", "squad", "--max-angle", 1).exit_code == 0
+    doc = json.loads(keys.read_text())
+    assert [t["interpolation"] for t in doc["tracks"]] == ["squad", "squad"]
+    outputs = {}
+    for name, extra in (("default", ()), ("squad", ("--method", "squad")), ("slerp", ("--method", "slerp"))):
+        outputs[name] = tmp_path / f"{name}.json"
+        assert run("resample", keys, "-o", outputs[name], "--step", 0.25, *extra).exit_code == 0
+    assert outputs["default"].read_bytes() == outputs["squad"].read_bytes()
+    assert outputs["default"].read_bytes() != outputs["slerp"].read_bytes()
+
+
+def test_json_interpolation_round_trips_and_is_validated(tmp_path):
+    track = Track("a", [0.0, 1.0], [[1, 0, 0, 0], [0, 1, 0, 0]], source={"interpolation": "step"})
+    back = jsonio.loads(jsonio.dumps(Animation([track])))
+    assert back.tracks[0].source["interpolation"] == "step"
+    assert back.resample(times=[0.0, 0.5, 1.0]).tracks[0].rotations[1].tolist() == [1.0, 0.0, 0.0, 0.0]
+    bad = b'{"tracks": [{"name": "a", "times": [0], "rotations": [[1,0,0,0]], "interpolation": "cubic"}]}'
+    with pytest.raises(jsonio.InvalidDataError) as info:
+        jsonio.loads(bad, "x.json")
+    assert str(info.value) == ("x.json: track \"a\", `interpolation`: expected one of 'slerp', 'squad', 'step', "
+                               "got 'cubic'")

@@ -36,7 +36,9 @@ SUFFIXES = (".json",)
 QUATERNION_ORDERS = ("wxyz", "xyzw")
 
 _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_order", "tracks", "metadata")
-_TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "metadata")
+_TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "interpolation", "metadata")
+# A track's own interpolation (written by `quatanim reduce`): resample's default method for it.
+INTERPOLATIONS = ("slerp", "squad", "step")
 _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]
@@ -205,8 +207,16 @@ class _Reader:
         metadata = entry.get("metadata", {})
         if not isinstance(metadata, dict):
             raise InvalidDataError(f"expected an object, got {_kind(metadata)}", self.location(track=name, field="metadata"))
+        source = {}
+        if "interpolation" in entry:
+            value = entry["interpolation"]
+            if value not in INTERPOLATIONS:
+                shown = repr(value) if isinstance(value, str) else _kind(value)
+                raise InvalidDataError(f"expected one of {', '.join(map(repr, INTERPOLATIONS))}, got {shown}",
+                                       self.location(track=name, field="interpolation"))
+            source["interpolation"] = value
         try:
-            return Track(name, times, rotations, translations, metadata, scales=scales)
+            return Track(name, times, rotations, translations, metadata, source, scales=scales)
         except QuatanimError as exc:
             raise exc.at(path=self.path, track=name) from None
 
@@ -346,6 +356,8 @@ def _track_fields(track: Track, order: str, rotation_format: str | None) -> list
         fields.append(("translations", _array(track.translations)))
     if track.scales is not None:
         fields.append(("scales", _array(track.scales)))
+    if track.source.get("interpolation") in INTERPOLATIONS:
+        fields.append(("interpolation", orjson.dumps(track.source["interpolation"])))
     if track.metadata:
         fields.append(("metadata", orjson.dumps(track.metadata)))
     return fields
