@@ -200,26 +200,32 @@ def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
 
 
 def squad_recovery(runs: int) -> dict:
-    """Sparse smooth keys baked at 60 fps with squad, reduced back with squad at 0.01 degrees."""
+    """Sparse smooth keys baked at 60 fps with squad, reduced back at 0.01 degrees (squad and slerp).
+
+    Two key layouts: every 20 frames, and 12 to 30 frames apart at random.
+    """
     rng = np.random.default_rng(7)
-    tracks = []
-    sparse_keys = 0
-    for number in range(20):
-        count = 12
-        times = np.cumsum(rng.uniform(12, 30, size=count)) - 12  # 0.2 - 0.5 s apart at 60 fps
-        axis = rng.normal(size=(count, 3))
-        steps = quat.from_axis_angle(axis / np.linalg.norm(axis, axis=1, keepdims=True), rng.uniform(0.2, 0.8, count))
-        keys = _chain(steps)
-        sparse = Track(f"j{number}", np.round(times), keys)
-        sparse_keys += count
-        tracks.append(sparse.sample(np.arange(0, np.round(times)[-1] + 1), method="squad"))
-    baked = Animation(tracks, 60.0)
-    out = {"sparse_keys": sparse_keys, "baked_keys": sum(len(t) for t in tracks)}
-    for method in ("squad", "slerp"):
-        wall, cpu, reduction = timed(lambda m=method: reduce_animation(baked, method=m), runs)
-        out[f"{method}_keys"] = reduction.keys_out
-        out[f"{method}_ratio_to_sparse"] = reduction.keys_out / sparse_keys
-        out[f"{method}_wall_ms"] = wall * 1e3
+    out = {}
+    for layout in ("even", "uneven"):
+        tracks, sparse_keys = [], 0
+        for number in range(5):
+            count = 12
+            gaps = np.full(count - 1, 20.0) if layout == "even" else np.round(rng.uniform(12, 30, count - 1))
+            times = np.concatenate([[0.0], np.cumsum(gaps)])
+            axis = rng.normal(size=(count, 3))
+            steps = quat.from_axis_angle(axis / np.linalg.norm(axis, axis=1, keepdims=True),
+                                         rng.uniform(0.2, 0.8, count))
+            sparse = Track(f"j{number}", times, _chain(steps))
+            sparse_keys += count
+            tracks.append(sparse.sample(np.arange(0, times[-1] + 1), method="squad"))
+        baked = Animation(tracks, 60.0)
+        row = {"sparse_keys": sparse_keys, "baked_keys": sum(len(t) for t in tracks)}
+        for method in ("squad", "slerp"):
+            wall, cpu, reduction = timed(lambda m=method, b=baked: reduce_animation(b, method=m), runs)
+            row[f"{method}_keys"] = reduction.keys_out
+            row[f"{method}_ratio_to_sparse"] = reduction.keys_out / sparse_keys
+            row[f"{method}_wall_s"] = wall
+        out[layout] = row
     return out
 
 
@@ -256,7 +262,7 @@ def main() -> None:
     for clip in clips:
         for row in compare_clip(clip, script, args.runs):
             print(json.dumps(row))
-    print(json.dumps({"squad_recovery": squad_recovery(args.runs)}))
+    print(json.dumps({"squad_recovery": squad_recovery(min(args.runs, 2))}))
     print(json.dumps({"throughput": throughput(clips, args.runs)}))
 
 

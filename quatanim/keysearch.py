@@ -515,18 +515,26 @@ def search(batch: Batch, bounds: Bounds, method: str) -> tuple[Index, Mask]:
 
 
 def squad_search(batch: Batch, bounds: Bounds) -> Index:
-    """Kept keys of a one-track batch for ``squad``: verified greedy galloping."""
+    """Kept keys of a one-track batch for ``squad``: a verified greedy search.
+
+    A trial key ``c`` after the last kept key ``b`` changes two segments: the one
+    ending at ``b`` (its outgoing control reads ``c``) and ``[b, c]``, whose curve
+    also reads ``c``'s successor, not chosen yet. The trial passes if both
+    segments hold every skipped key with that successor either the next input
+    key (safe: the next step can always go on from there) or at the spacing of
+    ``[b, c]`` again (what evenly keyed curves have, so their keys are found
+    again). When the successor found later breaks ``[b, c]``, ``c`` is chosen
+    again the safe way. Every trial evaluates the real kernel.
+    """
     from .interpolate import sample_rotations, sample_translations
 
     last = int(batch.last[0])
     kept = [0]
 
-    def valid(c: int) -> bool:
-        # Trying c changes the segment ending at the last kept key b (its outgoing control) and
-        # the new one [b, c]; their curves need the kept keys before them and c's successor.
+    def holds(c: int, successor: int | None) -> bool:
         b = kept[-1]
         a = kept[-2] if len(kept) > 1 else b
-        keys = kept[-3:] + [c] + ([c + 1] if c < last else [])
+        keys = kept[-3:] + [c] + ([successor] if successor is not None else [])
         samples = np.arange(a + 1, c)
         samples = samples[samples != b]
         if samples.size == 0:
@@ -545,6 +553,34 @@ def squad_search(batch: Batch, bounds: Bounds) -> Index:
                     return False
         return True
 
+    def safe(c: int) -> bool:
+        return holds(c, c + 1 if c < last else None)
+
+    def hopeful(c: int) -> bool:
+        again = min(c + (c - kept[-1]), last)
+        return safe(c) or (again > c + 1 and holds(c, again))
+
     while kept[-1] < last:
-        kept.append(_gallop(valid, kept[-1], last))
+        b = kept[-1]
+        start = b + 1 if safe(b + 1) else next((c for c in range(b + 2, min(last, 3 * b - 2 * kept[-2]) + 1)
+                                                 if len(kept) > 1 and hopeful(c)), None)
+        if start is None:  # b's hoped-for successor did not come: choose b again, safely
+            kept.pop()
+            while not safe(kept[-1] + 1):  # back to a key chosen safely (the first key is)
+                kept.pop()
+            kept.append(_gallop(safe, kept[-1], last))
+            continue
+        kept.append(_scan_on(hopeful, _gallop(hopeful, start - 1, last), b, last))
     return np.asarray(kept, dtype=np.intp)
+
+
+def _scan_on(valid: Callable[[int], bool], good: int, low: int, last: int) -> int:
+    """Look past a galloped `good` key: validity is not monotone, and a curve's own keys lie beyond gaps."""
+    misses, c = 0, good
+    while c < last and misses < max(32, 4 * (good - low)):
+        c += 1
+        if valid(c):
+            good, misses = c, 0
+        else:
+            misses += 1
+    return good
