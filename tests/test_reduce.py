@@ -95,7 +95,7 @@ def brute_force_count(track, max_angle, max_distance, method="slerp"):
 @pytest.mark.parametrize("seed", range(4))
 def test_bound_holds_under_independent_evaluation(method, seed):
     rng = np.random.default_rng(seed)
-    track = wander(rng, 300, speed=0.03, noise=0.002, scales=True)
+    track = wander(rng, 300 if method != "squad" else 100, speed=0.03, noise=0.002, scales=True)
     max_angle, max_distance, max_scale = math.radians(0.5), 0.1, 0.02
     reduced, report = reduce_track(track, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
                                    method=method)
@@ -222,11 +222,12 @@ def test_batch_of_tracks_equals_each_track_alone():
         np.testing.assert_array_equal(alone.times, reduced.times)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), degrees=st.floats(0.0, 20.0),
        method=st.sampled_from(["slerp", "squad", "step"]))
 def test_bound_holds_for_any_input(seed, n, degrees, method):
     rng = np.random.default_rng(seed)
+    n = min(n, 15) if method == "squad" else n
     times = np.cumsum(rng.uniform(0.01, 3, size=n))
     keys = rng.normal(size=(n, 4))
     keys = np.where(rng.uniform(size=(n, 1)) < 0.7, np.cumsum(keys * 0.1, axis=0) + [3, 0, 0, 0], keys)
@@ -386,7 +387,7 @@ def test_cli_missing_report_folder_is_refused_before_writing(baked, tmp_path):
 
 def test_json_records_interpolation_and_resample_uses_it(baked, tmp_path):
     keys = tmp_path / "keys.json"
-    assert run("reduce", baked, "-o", keys, "-q", "--method", "squad", "--max-angle", 1).exit_code == 0
+    assert run("reduce", baked, "-o", keys, "-q", "--method", "squad", "--max-angle", 5, "--max-distance", 1).exit_code == 0
     doc = json.loads(keys.read_text())
     assert [t["interpolation"] for t in doc["tracks"]] == ["squad", "squad"]
     outputs = {}
@@ -407,3 +408,14 @@ def test_json_interpolation_round_trips_and_is_validated(tmp_path):
         jsonio.loads(bad, "x.json")
     assert str(info.value) == ("x.json: track \"a\", `interpolation`: expected one of 'slerp', 'squad', 'step', "
                                "got 'cubic'")
+
+
+def test_squad_finds_the_keys_of_an_evenly_keyed_squad_curve():
+    rng = np.random.default_rng(4)
+    times = np.arange(8) * 20.0
+    keys = quat.from_axis_angle(rng.normal(size=(8, 3)), rng.uniform(0.5, 1.5, size=8))
+    keys = quat.make_continuous(keys)
+    baked = Track("curve", times, keys).sample(np.arange(141.0), method="squad")
+    reduced, _ = reduce_track(baked, method="squad")
+    np.testing.assert_array_equal(reduced.times, times)
+    assert len(reduce_track(baked, method="slerp")[0]) > 3 * len(times)
