@@ -121,8 +121,8 @@ def peer_job(script: Path, job: dict) -> dict:
 
 def gltf_tracks(animation: Animation) -> list[dict]:
     seconds = 1.0 / animation.time_codes_per_second
-    return [{"name": t.name, "times": (t.times * seconds).tolist(), "rotations": t.rotations[:, [1, 2, 3, 0]].ravel().tolist()}
-            for t in animation.tracks]
+    return [{"name": t.name, "times": (t.times * seconds).tolist(),
+             "rotations": t.rotations[:, [1, 2, 3, 0]].ravel().tolist()} for t in animation.tracks]
 
 
 def peer_errors(animation: Animation, channels: list[dict]) -> tuple[int, float]:
@@ -139,7 +139,7 @@ def peer_errors(animation: Animation, channels: list[dict]) -> tuple[int, float]
             values /= np.linalg.norm(values, axis=1, keepdims=True)
             kt = np.asarray(channel["times"], dtype=np.float64) / seconds
             keys += len(kt)
-            got = sample_rotations(kt, values, track.times * np.float32(1.0)) if len(kt) > 1 else np.repeat(values, len(track), 0)
+            got = sample_rotations(kt, values, track.times) if len(kt) > 1 else np.repeat(values, len(track), 0)
         worst = max(worst, float(rotation_errors(got, track.rotations).max()))
     return keys, worst
 
@@ -221,7 +221,7 @@ def squad_recovery(runs: int) -> dict:
         baked = Animation(tracks, 60.0)
         row = {"sparse_keys": sparse_keys, "baked_keys": sum(len(t) for t in tracks)}
         for method in ("squad", "slerp"):
-            wall, cpu, reduction = timed(lambda m=method, b=baked: reduce_animation(b, method=m), runs)
+            wall, _, reduction = timed(lambda m=method, b=baked: reduce_animation(b, method=m), runs)
             row[f"{method}_keys"] = reduction.keys_out
             row[f"{method}_ratio_to_sparse"] = reduction.keys_out / sparse_keys
             row[f"{method}_wall_s"] = wall

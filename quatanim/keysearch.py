@@ -36,15 +36,17 @@ skipped key of the two segments that the trial changes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import quat
 
-__all__ = ["Batch", "Bounds", "axis_errors", "distances", "holds_first_key", "rotation_errors", "search", "squad_search"]
+__all__ = [
+    "Batch", "Bounds", "axis_errors", "distances", "holds_first_key", "rotation_errors", "search", "squad_search",
+]
 
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
@@ -122,7 +124,7 @@ class Batch:
     firsts: Index
 
     @classmethod
-    def of(cls, tracks: Sequence[tuple[Array, Array | None, Array | None, Array | None]]) -> "Batch":
+    def of(cls, tracks: Sequence[tuple[Array, Array | None, Array | None, Array | None]]) -> Batch:
         """From ``(times, rotations, translations, scales)`` per track."""
         sizes = np.array([len(t[0]) for t in tracks], dtype=np.intp)
         firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
@@ -151,20 +153,20 @@ def holds_first_key(batch: Batch, bounds: Bounds) -> Mask:
         ok &= distances(batch.translations[first], batch.translations) <= bounds.distance
     if batch.scales is not None:
         ok &= axis_errors(batch.scales[first], batch.scales) <= bounds.scale
-    return np.logical_and.reduceat(ok, batch.firsts)
+    return np.asarray(np.logical_and.reduceat(ok, batch.firsts), dtype=bool)
 
 
 # --- segment tests ----------------------------------------------------------------------------
 
 
-def _linear(values: Array, times: Array, i: Index, j: Index, k: Array) -> Array:
+def _linear(values: Array, times: Array, i: Index, j: Index, k: Index) -> Array:
     """Linear interpolation from key i to key j at keys k (n, m), in the kernel's operation order."""
     slope = (values[j] - values[i]) * (1.0 / (times[j] - times[i]))[:, None]
     offset = times[k] - times[i][:, None]
     return slope[:, None, :] * offset[..., None] + values[i][:, None, :]
 
 
-def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Array) -> Mask:
+def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Index) -> Mask:
     """The slerp from key i to key j stays within the angle at every key k, via 4-vector dot products."""
     qi, qj = q[i], q[j]
     sign = np.where(np.einsum("ij,ij->i", qi, qj) < 0, -1.0, 1.0)
@@ -179,7 +181,7 @@ def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index
     if bounds.angle < _SMALL_ANGLE:
         # |dot| near 1 cannot resolve such angles: compare the points themselves.
         points = wi[..., None] * qi[:, None, :] + wj[..., None] * qj[:, None, :]
-        return (rotation_errors(points, qk) <= bounds.angle - _ANGLE_GUARD).all(axis=1)
+        return np.asarray((rotation_errors(points, qk) <= bounds.angle - _ANGLE_GUARD).all(axis=1), dtype=bool)
     dots = np.abs(wi * np.einsum("nd,nmd->nm", qi, qk) + wj * np.einsum("nd,nmd->nm", qj, qk))
     return (dots >= math.cos(bounds.angle / 2) + _DOT_GUARD).all(axis=1)
 
@@ -422,7 +424,10 @@ def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> Ind
         path.append(x)
         while x < end:
             if x in extend:
-                far[x] = _gallop(lambda c, x=x: _segment_valid(batch, bounds, x, c, method), far[x] - 1, end)
+                def valid(c: int, x: int = x) -> bool:
+                    return _segment_valid(batch, bounds, x, c, method)
+
+                far[x] = _gallop(valid, far[x] - 1, end)
             x = far[x]
             path.append(x)
     return np.asarray(path, dtype=np.intp)
@@ -514,7 +519,7 @@ def search(batch: Batch, bounds: Bounds, method: str) -> tuple[Index, Mask]:
 # --- squad --------------------------------------------------------------------------------------
 
 
-def squad_search(batch: Batch, bounds: Bounds) -> Index:
+def squad_search(batch: Batch, bounds: Bounds) -> Index:  # noqa: C901 - the trials share the kept list
     """Kept keys of a one-track batch for ``squad``: a verified greedy search.
 
     A trial key ``c`` after the last kept key ``b`` changes two segments: the one

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -169,11 +170,11 @@ def _arrays(track: Track) -> tuple[Array, Array | None, Array | None, Array | No
 
 
 def _subset(track: Track, kept: Index, method: str) -> Track:
-    def pick(values):
+    def pick(values: Array | None) -> Array | None:
         return None if values is None else np.array(values[kept])
 
     # Rows of a validated track: no need to validate them again.
-    reduced = track._trusted(np.array(track.times[kept]), pick(track.rotations), pick(track.translations),
+    reduced = track._trusted(np.asarray(track.times)[kept], pick(track.rotations), pick(track.translations),
                              pick(track.scales))
     reduced.source["interpolation"] = method
     return reduced
@@ -227,7 +228,8 @@ def _measure(batch: keysearch.Batch, kept: Index, method: str) -> _Errors:
     offset = batch.times - key_times[segment]
     with np.errstate(divide="ignore", invalid="ignore"):
         inverse_span = np.append(1.0 / np.diff(key_times), 0.0)
-    inverse_span[batch.last[kept] == kept] = 0.0
+    # A track's last kept key is its last key, or its first if the track became one key.
+    inverse_span[np.append(batch.last[kept[:-1]] < kept[1:], True)] = 0.0
     lookup = interpolate.Lookup(segment, offset, inverse_span, "hold")
     zero = np.zeros(n)
     angle = distance = scale = zero
@@ -455,7 +457,8 @@ def reduce_file(
     _check_method(method)
     check_output_method(output_path, method)
     io.check_output(output_path, (input_path,))
-    animation = io.load(input_path, animations=animations) if animations else io.load(input_path)
+    load: Callable[..., Animation] = io.load  # `animations` is for multi-clip formats (glTF)
+    animation = load(input_path, animations=animations) if animations else load(input_path)
     if tracks:
         animation = animation.select(tracks)
         if not animation.tracks:

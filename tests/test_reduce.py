@@ -16,7 +16,7 @@ from quatanim import keysearch, quat
 from quatanim.cli import main
 from quatanim.io import jsonio
 from quatanim.model import Animation, Track
-from quatanim.reduce import reduce, reduce_animation, reduce_track
+from quatanim.reduce import reduce, reduce_track
 
 from conftest import rotation_angle_between, wxyz_to_xyzw
 
@@ -138,7 +138,7 @@ def test_input_is_not_modified():
     track = wander(np.random.default_rng(6), 80)
     before = [np.array(a) for a in (track.times, track.rotations, track.translations)]
     reduce_track(track, max_angle=math.radians(1))
-    for old, now in zip(before, (track.times, track.rotations, track.translations)):
+    for old, now in zip(before, (track.times, track.rotations, track.translations), strict=True):
         np.testing.assert_array_equal(old, now)
 
 
@@ -195,7 +195,7 @@ def test_slerp_and_step_counts_match_brute_force(method, seed):
     rng = np.random.default_rng(100 + seed)
     track = wander(rng, int(rng.integers(3, 28)), speed=0.1, noise=0.05)
     max_angle, max_distance = math.radians(float(rng.choice([0.5, 2.0, 6.0]))), float(rng.choice([0.05, 0.2]))
-    reduced, report = reduce_track(track, max_angle=max_angle, max_distance=max_distance, method=method)
+    reduced, _ = reduce_track(track, max_angle=max_angle, max_distance=max_distance, method=method)
     expected = brute_force_count(track, max_angle, max_distance, method)
     # A track within the bound of its first key is one key, which the segment count cannot express.
     assert len(reduced) == (1 if expected == 2 and len(reduced) == 1 else expected)
@@ -217,7 +217,7 @@ def test_batch_of_tracks_equals_each_track_alone():
     tracks = [Track(f"t{k}", t.times, t.rotations, t.translations, scales=t.scales) for k, t in enumerate(tracks)]
     tracks.append(Track("moves", np.arange(30.0), translations=np.cumsum(rng.normal(size=(30, 3)), 0)))
     together = reduce(Animation(tracks), max_angle=math.radians(0.5), max_distance=0.05)
-    for track, reduced in zip(tracks, together.tracks):
+    for track, reduced in zip(tracks, together.tracks, strict=True):
         alone, _ = reduce_track(track, max_angle=math.radians(0.5), max_distance=0.05)
         np.testing.assert_array_equal(alone.times, reduced.times)
 
@@ -230,7 +230,7 @@ def test_bound_holds_for_any_input(seed, n, degrees, method):
     n = min(n, 15) if method == "squad" else n
     times = np.cumsum(rng.uniform(0.01, 3, size=n))
     keys = rng.normal(size=(n, 4))
-    keys = np.where(rng.uniform(size=(n, 1)) < 0.7, np.cumsum(keys * 0.1, axis=0) + [3, 0, 0, 0], keys)
+    keys = np.where(rng.uniform(size=(n, 1)) < 0.7, np.cumsum(keys * 0.1, axis=0) + np.array([3.0, 0, 0, 0]), keys)
     track = Track("h", times, keys, np.cumsum(rng.normal(size=(n, 3)), axis=0))
     max_angle = math.radians(degrees)
     reduced, report = reduce_track(track, max_angle=max_angle, max_distance=0.5, method=method)
@@ -286,7 +286,7 @@ def test_cli_reduces_and_reports(baked, tmp_path):
     source = jsonio.read(str(baked))
     lines = result.stderr.splitlines()
     assert len(lines) == 3
-    for line, track, orig in zip(lines, reduced.tracks, source.tracks):
+    for line, track, orig in zip(lines, reduced.tracks, source.tracks, strict=False):
         _, report = reduce_track(orig, max_angle=math.radians(2), max_distance=0.5)
         assert line == (f'track "{track.name}": 120 -> {len(track)} keys ({100 * len(track) / 120:.1f}%), '
                         f"worst {math.degrees(report.max_angle):.3g} deg at t={report.max_angle_time:g}, "
@@ -348,7 +348,7 @@ def test_cli_reduces_to_usd(baked, tmp_path):
     assert run("reduce", baked, "-o", out, "-q", "--max-angle", 1, "--max-distance", 0.5).exit_code == 0
     back = io.load(str(out))
     source = jsonio.read(str(baked))
-    for orig, track in zip(source.tracks, back.tracks):
+    for orig, track in zip(source.tracks, back.tracks, strict=True):
         assert len(track) < len(orig)
         got = track.sample(orig.times)
         assert rotation_angle_between(got.rotations, orig.rotations).max() <= math.radians(1) + 1e-6
@@ -387,7 +387,8 @@ def test_cli_missing_report_folder_is_refused_before_writing(baked, tmp_path):
 
 def test_json_records_interpolation_and_resample_uses_it(baked, tmp_path):
     keys = tmp_path / "keys.json"
-    assert run("reduce", baked, "-o", keys, "-q", "--method", "squad", "--max-angle", 5, "--max-distance", 1).exit_code == 0
+    result = run("reduce", baked, "-o", keys, "-q", "--method", "squad", "--max-angle", 5, "--max-distance", 1)
+    assert result.exit_code == 0
     doc = json.loads(keys.read_text())
     assert [t["interpolation"] for t in doc["tracks"]] == ["squad", "squad"]
     outputs = {}
@@ -419,3 +420,14 @@ def test_squad_finds_the_keys_of_an_evenly_keyed_squad_curve():
     reduced, _ = reduce_track(baked, method="squad")
     np.testing.assert_array_equal(reduced.times, times)
     assert len(reduce_track(baked, method="slerp")[0]) > 3 * len(times)
+
+
+def test_constant_track_between_moving_ones(recwarn):
+    rng = np.random.default_rng(13)
+    still = Track("still", np.arange(10.0), np.tile([1.0, 0, 0, 0], (10, 1)))
+    # Every track starts at 0: the still track's one key and the next track's first share a time.
+    tracks = [wander(rng, 30), still, wander(rng, 30)]
+    tracks = [Track(name, t.times - t.times[0], t.rotations) for name, t in zip("asb", tracks, strict=True)]
+    out = reduce(Animation(tracks), max_angle=math.radians(1))
+    assert [len(t) for t in out.tracks][1] == 1
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
