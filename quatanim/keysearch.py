@@ -186,9 +186,19 @@ def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index
     return (dots >= math.cos(bounds.angle / 2) + _DOT_GUARD).all(axis=1)
 
 
-def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index) -> Mask:
-    """Linear translations and scales of segment [i, j] (one span for all) stay within bounds."""
-    k = i[:, None] + np.arange(1, int(j[0] - i[0]))
+def _skipped(i: Index, j: Index, columns: Index | None = None) -> Index:
+    """The keys strictly between i and j, as (n, max span - 1) rows padded by repeating j - 1.
+
+    A repeated key is tested twice, which changes nothing; a segment with nothing to skip
+    gets key i itself, which every test passes (the curve starts exactly there).
+    """
+    if columns is None:
+        columns = np.arange(1, max(int((j - i).max()), 2))
+    return np.maximum(np.minimum(i[:, None] + columns, j[:, None] - 1), i[:, None])
+
+
+def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, k: Index) -> Mask:
+    """Linear translations and scales of segments [i, j] stay within bounds at keys k (n, m)."""
     ok = np.ones(i.shape[0], dtype=bool)
     if batch.translations is not None:
         got = _linear(batch.translations, batch.times, i, j, k)
@@ -199,32 +209,52 @@ def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index) -> Mask:
     return ok
 
 
-def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: str) -> Mask:
-    """Full test of segments [i, j] of one span. For ``step`` the caller has checked rotations."""
-    ok = _vectors_valid(batch, bounds, i, j)
-    span = int(j[0] - i[0])
-    if batch.rotations is not None and method == "slerp" and ok.any():
-        rows = np.flatnonzero(ok)
-        if span > 2 * _PROBES:
-            # A few evenly spread keys first: most invalid candidates fail there, cheaply.
-            probe = np.array(sorted({round(1 + (span - 2) * n / (_PROBES - 1)) for n in range(_PROBES)}))
-            rows = rows[_slerp_rotation_valid(batch.rotations, batch.times, bounds, i[rows], j[rows],
-                                              i[rows, None] + probe)]
-            ok[:] = False
-            ok[rows] = True
-        k = i[rows, None] + np.arange(1, span)
-        ok[rows] = _slerp_rotation_valid(batch.rotations, batch.times, bounds, i[rows], j[rows], k)
+def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: str,
+                    step_rotations: bool = False) -> Mask:
+    """Full test of segments [i, j] (any spans). For ``step`` rotations are tested only if `step_rotations`."""
+    k = _skipped(i, j)
+    ok = _vectors_valid(batch, bounds, i, j, k)
+    if batch.rotations is None or not ok.any():
+        return ok
+    rows = np.flatnonzero(ok)
+    q = batch.rotations
+    if method == "step":
+        if step_rotations:
+            ok[rows] = (rotation_errors(q[i[rows], None], q[k[rows]]) <= bounds.angle).all(axis=1)
+        return ok
+    if k.shape[1] > 2 * _PROBES:
+        # A few evenly spread keys first: most invalid candidates fail there, cheaply.
+        spans = (j[rows] - i[rows])[:, None]
+        probe = i[rows, None] + np.rint(1 + (spans - 2) * np.linspace(0, 1, _PROBES)).astype(np.intp)
+        probe = np.maximum(np.minimum(probe, j[rows, None] - 1), i[rows, None])
+        rows = rows[_slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], probe)]
+        ok[:] = False
+        ok[rows] = True
+    ok[rows] = _slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], k[rows])
     return ok
 
 
-def _segment_valid(batch: Batch, bounds: Bounds, i: int, j: int, method: str) -> bool:
-    if j - i < 2:
-        return True
-    if method == "step" and batch.rotations is not None:
-        k = np.arange(i + 1, j)
-        if not (rotation_errors(batch.rotations[np.full(k.size, i)], batch.rotations[k]) <= bounds.angle).all():
-            return False
-    return bool(_segments_valid(batch, bounds, np.array([i]), np.array([j]), method)[0])
+def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) -> Index:
+    """For every x at once: a far valid end beyond `good` (valid), by doubling the span, then bisection."""
+    last = batch.last[x]
+    bad = np.full(x.size, -1, dtype=np.intp)
+    rising = good < last
+    while rising.any():
+        rows = np.flatnonzero(rising)
+        trial = np.minimum(x[rows] + 2 * (good[rows] - x[rows]), last[rows])
+        valid = _segments_valid(batch, bounds, x[rows], trial, method, step_rotations=True)
+        good[rows[valid]] = trial[valid]
+        bad[rows[~valid]] = trial[~valid]
+        rising[rows] = valid & (trial < last[rows])
+    open_ = (bad >= 0) & (bad - good > 1)
+    while open_.any():
+        rows = np.flatnonzero(open_)
+        mid = (good[rows] + bad[rows]) // 2
+        valid = _segments_valid(batch, bounds, x[rows], mid, method, step_rotations=True)
+        good[rows[valid]] = mid[valid]
+        bad[rows[~valid]] = mid[~valid]
+        open_[rows] = bad[rows] - good[rows] > 1
+    return good
 
 
 # --- the cones -----------------------------------------------------------------------------------
@@ -410,27 +440,36 @@ def _gallop(valid: Callable[[int], bool], low: int, last: int) -> int:
 
 
 def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> Index:
-    """Greedy-furthest walks through every track; keys open at the span cap are extended lazily.
+    """Greedy-furthest walks through every track, keys open at the span cap extended on the way.
 
-    A pointer chase is sequential by nature: this runs once per kept key with O(1) work.
+    A pointer chase is sequential by nature: it runs once per kept key with O(1) work. The
+    walks of all tracks stop at their next open key; those are extended together
+    (vectorized), and the walks go on.
     """
-    far = segments.reach.tolist()
-    extend = set(np.flatnonzero(segments.open_at_cap).tolist())
-    last = batch.last.tolist()
-    path: list[int] = []
-    for first in batch.firsts.tolist():
-        x = first
-        end = last[x]
-        path.append(x)
-        while x < end:
-            if x in extend:
-                def valid(c: int, x: int = x) -> bool:
-                    return _segment_valid(batch, bounds, x, c, method)
-
-                far[x] = _gallop(valid, far[x] - 1, end)
-            x = far[x]
-            path.append(x)
-    return np.asarray(path, dtype=np.intp)
+    far = segments.reach.copy()
+    unknown = segments.open_at_cap.copy()
+    far_list, unknown_list, last = far.tolist(), unknown.tolist(), batch.last.tolist()
+    paths: list[list[int]] = [[first] for first in batch.firsts.tolist()]
+    waiting = list(range(len(paths)))
+    while waiting:
+        stopped = []
+        for track in waiting:
+            path = paths[track]
+            x = path[-1]
+            end = last[x]
+            while x < end and not unknown_list[x]:
+                x = far_list[x]
+                path.append(x)
+            if x < end:
+                stopped.append(track)
+        if not stopped:
+            break
+        x = np.array([paths[track][-1] for track in stopped], dtype=np.intp)
+        far[x] = _extend(batch, bounds, method, x, far[x])
+        for node, end in zip(x.tolist(), far[x].tolist(), strict=True):
+            far_list[node], unknown_list[node] = end, False
+        waiting = stopped
+    return np.concatenate([np.asarray(p, dtype=np.intp) for p in paths])
 
 
 def _exact_pieces(batch: Batch, segments: _Segments, path: Index, trusted: Mask) -> Index:
