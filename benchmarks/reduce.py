@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quatanim import euler, quat
+from quatanim import euler, keysearch, quat
 from quatanim.interpolate import sample_rotations
 from quatanim.keysearch import rotation_errors
 from quatanim.model import Animation, Track
@@ -169,6 +169,16 @@ def timed(fn, runs: int) -> tuple[float, float, object]:
     return statistics.median(walls), statistics.median(cpus), result
 
 
+def exhaustive(animation: Animation, max_angle: float):
+    """The proven optimum: every span searched exhaustively (the clips are short enough)."""
+    saved = keysearch.EXHAUSTIVE_SPAN
+    keysearch.EXHAUSTIVE_SPAN = max(len(t) for t in animation.tracks) + 1
+    try:
+        return reduce_animation(animation, max_angle=max_angle)
+    finally:
+        keysearch.EXHAUSTIVE_SPAN = saved
+
+
 def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
     animation = as_float32(parse_bvh(path))
     keys_in = sum(len(t) for t in animation.tracks)
@@ -182,12 +192,15 @@ def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
             peer_walls.append(result["seconds"])
         peer_keys, peer_true = peer_errors(animation, result["channels"])
         wall, cpu, reduction = timed(lambda a=peer_true: reduce_animation(animation, max_angle=a), runs)
+        optimum = exhaustive(animation, peer_true)
         rows.append({
             "clip": path.stem, "tolerance": tolerance, "keys_in": keys_in, "peer_keys": peer_keys,
             "peer_true_deg": math.degrees(peer_true), "overshoot_vs_2tol": peer_true / (2 * tolerance),
             "quatanim_keys": reduction.keys_out, "ratio_to_peer": reduction.keys_out / peer_keys,
             "quatanim_true_deg": math.degrees(max(t.max_angle for t in reduction.tracks)),
             "proven_minimal": all(t.minimal for t in reduction.tracks),
+            "optimal_keys": optimum.keys_out, "optimum_proven": all(t.minimal for t in optimum.tracks),
+            "over_optimal_pct": 100 * (reduction.keys_out / optimum.keys_out - 1),
             "quatanim_wall_ms": wall * 1e3, "quatanim_cpu_ms": cpu * 1e3,
             "peer_ms": statistics.median(peer_walls) * 1e3,
         })
@@ -236,7 +249,7 @@ def _chain(steps: np.ndarray) -> np.ndarray:
     return np.asarray(keys)
 
 
-def throughput(clips: list[Path], runs: int, copies: int = 40) -> dict:
+def throughput(clips: list[Path], runs: int, copies: int = 10) -> dict:
     """Slerp reduction speed at the default tolerance: every CMU track, repeated as separate tracks."""
     tracks = []
     for path in clips:
@@ -262,7 +275,7 @@ def main() -> None:
     for clip in clips:
         for row in compare_clip(clip, script, args.runs):
             print(json.dumps(row))
-    print(json.dumps({"squad_recovery": squad_recovery(min(args.runs, 2))}))
+    print(json.dumps({"squad_recovery": squad_recovery(1)}))
     print(json.dumps({"throughput": throughput(clips, args.runs)}))
 
 
