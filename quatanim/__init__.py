@@ -13,6 +13,7 @@ from ._version import __version__
 from .errors import InvalidDataError, OutputError, QuatanimError, UnsupportedFormatError
 from .io import load, save
 from .model import Animation, Track
+from .reduce import reduce  # the function; the module stays importable as quatanim.reduce via sys.modules
 
 __all__ = [
     "Animation",
@@ -23,5 +24,6 @@ __all__ = [
     "UnsupportedFormatError",
     "__version__",
     "load",
+    "reduce",
     "save",
 ]
