@@ -464,9 +464,9 @@ def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> Ind
                 stopped.append(track)
         if not stopped:
             break
-        x = np.array([paths[track][-1] for track in stopped], dtype=np.intp)
-        far[x] = _extend(batch, bounds, method, x, far[x])
-        for node, end in zip(x.tolist(), far[x].tolist(), strict=True):
+        nodes = np.array([paths[track][-1] for track in stopped], dtype=np.intp)
+        far[nodes] = _extend(batch, bounds, method, nodes, far[nodes])
+        for node, end in zip(nodes.tolist(), far[nodes].tolist(), strict=True):
             far_list[node], unknown_list[node] = end, False
         waiting = stopped
     return np.concatenate([np.asarray(p, dtype=np.intp) for p in paths])

@@ -451,7 +451,7 @@ def reduce_file(
         Bad input, an output format that cannot represent `method`, or an unwritable output.
     """
     from . import io
-    from .errors import Location, QuatanimError
+    from .errors import Location, QuatanimError, UnsupportedFormatError
 
     tolerances(max_angle, max_distance, max_scale)
     _check_method(method)
@@ -463,12 +463,21 @@ def reduce_file(
         animation = animation.select(tracks)
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, tracks))}", Location(path=input_path))
+    options = {}
+    if output_format(output_path) == "gltf" and method == "step":
+        moving = next((t.name for t in animation.tracks if t.translations is not None or t.scales is not None), None)
+        if moving is not None:
+            # glTF STEP holds every channel, while the bound is for linear translations and scales.
+            raise UnsupportedFormatError(
+                "glTF STEP would hold translations and scales too, which the bound does not cover; "
+                "use method 'slerp'", Location(path=output_path, track=moving))
+        options["interpolation"] = "STEP"
     try:
         result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
                                   method=method)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
-    io.save(result.animation, output_path)
+    io.save(result.animation, output_path, **options)
     return result
 
 
