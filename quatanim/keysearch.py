@@ -53,7 +53,10 @@ Index = NDArray[np.intp]
 Mask = NDArray[np.bool_]
 
 #: Spans up to this many keys are searched exhaustively for every key at once.
-EXHAUSTIVE_SPAN = 16
+EXHAUSTIVE_SPAN = 32
+# Open keys' ends are looked past by this many keys, for at most this many rounds.
+_LOOK_PAST = 8
+_LOOK_PAST_ROUNDS = 4
 # Keys probed before a long candidate segment is tested in full.
 _PROBES = 6
 # Rounding slack of the pruning tests, which may only ever be looser than the truth.
@@ -254,6 +257,16 @@ def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) ->
         good[rows[valid]] = mid[valid]
         bad[rows[~valid]] = mid[~valid]
         open_[rows] = bad[rows] - good[rows] > 1
+    # Validity is not monotone in the end: look a little past the boundary found.
+    for _ in range(_LOOK_PAST_ROUNDS):
+        better = good.copy()
+        for ahead in range(1, _LOOK_PAST + 1):
+            trial = np.minimum(good + ahead, last)
+            valid = _segments_valid(batch, bounds, x, trial, method, step_rotations=True)
+            better = np.where(valid, np.maximum(better, trial), better)
+        if (better == good).all():
+            break
+        good = better
     return good
 
 
