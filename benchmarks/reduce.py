@@ -179,8 +179,22 @@ def exhaustive(animation: Animation, max_angle: float):
         keysearch.EXHAUSTIVE_SPAN = saved
 
 
-def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
-    animation = as_float32(parse_bvh(path))
+def gltf_animation(script: Path, path: Path) -> Animation | None:
+    """The LINEAR rotation channels of a glTF asset (read by glTF-Transform), times in seconds."""
+    tracks = []
+    for number, channel in enumerate(peer_job(script, {"mode": "read", "path": str(path)})["channels"]):
+        if channel["path"] != "rotation" or channel["interpolation"] != "LINEAR" or len(channel["times"]) < 3:
+            continue
+        values = np.asarray(channel["values"], dtype=np.float64).reshape(-1, 4)
+        if channel["normalized"]:
+            continue  # quantized outputs: left out rather than decoded here
+        tracks.append(Track(f"{channel['name']}#{number}", np.asarray(channel["times"], dtype=np.float64),
+                            quat.make_continuous(values[:, [3, 0, 1, 2]])))
+    return Animation(tracks, 1.0) if tracks else None
+
+
+def compare_clip(path: Path, script: Path | None, runs: int, animation: Animation | None = None) -> list[dict]:
+    animation = as_float32(parse_bvh(path)) if animation is None else animation
     keys_in = sum(len(t) for t in animation.tracks)
     rows = []
     for tolerance in TOLERANCES:
@@ -194,7 +208,7 @@ def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
         wall, cpu, reduction = timed(lambda a=peer_true: reduce_animation(animation, max_angle=a), runs)
         optimum = exhaustive(animation, peer_true)
         rows.append({
-            "clip": path.stem, "tolerance": tolerance, "keys_in": keys_in, "peer_keys": peer_keys,
+            "clip": path.name, "tolerance": tolerance, "keys_in": keys_in, "peer_keys": peer_keys,
             "peer_true_deg": math.degrees(peer_true), "overshoot_vs_2tol": peer_true / (2 * tolerance),
             "quatanim_keys": reduction.keys_out, "ratio_to_peer": reduction.keys_out / peer_keys,
             "quatanim_true_deg": math.degrees(max(t.max_angle for t in reduction.tracks)),
@@ -207,7 +221,7 @@ def compare_clip(path: Path, script: Path | None, runs: int) -> list[dict]:
     if script is not None:
         packed = run_gltfpack(script, animation)
         if packed is not None:
-            rows.append({"clip": path.stem, "gltfpack_keys": packed[0], "gltfpack_true_deg": math.degrees(packed[1]),
+            rows.append({"clip": path.name, "gltfpack_keys": packed[0], "gltfpack_true_deg": math.degrees(packed[1]),
                          "keys_in": keys_in})
     return rows
 
@@ -275,6 +289,14 @@ def main() -> None:
     for clip in clips:
         for row in compare_clip(clip, script, args.runs):
             print(json.dumps(row))
+    if script is not None:
+        for asset in sorted(Path(args.assets, "gltf").glob("*.gl*")):
+            gltf = gltf_animation(script, asset)
+            if gltf is None:
+                print(json.dumps({"asset": asset.name, "skipped": "no LINEAR rotation channel with 3+ keys"}))
+                continue
+            for row in compare_clip(asset, script, args.runs, gltf):
+                print(json.dumps(row))
     print(json.dumps({"squad_recovery": squad_recovery(1)}))
     print(json.dumps({"throughput": throughput(clips, args.runs)}))
 
