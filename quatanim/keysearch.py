@@ -174,13 +174,15 @@ def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index
     qi, qj = q[i], q[j]
     sign = np.where(np.einsum("ij,ij->i", qi, qj) < 0, -1.0, 1.0)
     qj = qj * sign[:, None]
-    theta = quat.half_angle_between(qi, qj)[:, None]
-    sin_theta = np.sin(np.maximum(theta, 1e-200))
+    theta = np.maximum(quat.half_angle_between(qi, qj), 1e-200)[:, None]
+    sin_theta = np.sin(theta)
     u = (t[k] - t[i][:, None]) / (t[j] - t[i])[:, None]
     qk = q[k]
-    small = theta < 1e-7  # the weights are (1 - u, u) to rounding
-    wi = np.where(small, 1.0 - u, np.sin((1.0 - u) * theta) / sin_theta)
-    wj = np.where(small, u, np.sin(u * theta) / sin_theta)
+    # With θ floored at 1e-200, equal keys give the limit weights (1 - u, u) without a branch.
+    wi = np.sin((1.0 - u) * theta)
+    wi /= sin_theta
+    wj = np.sin(u * theta)
+    wj /= sin_theta
     if bounds.angle < _SMALL_ANGLE:
         # |dot| near 1 cannot resolve such angles: compare the points themselves.
         points = wi[..., None] * qi[:, None, :] + wj[..., None] * qj[:, None, :]
@@ -314,8 +316,13 @@ def _rotvecs(q: Array, i: Index, k: Index) -> Array:
     """Rotation vectors of ``q_i^-1 q_k`` (the shorter way), shape (n, 3)."""
     a, b = q[i], q[k]
     w = np.einsum("ij,ij->i", a, b)
-    av, bv = a[:, 1:], b[:, 1:]
-    v = a[:, :1] * bv - b[:, :1] * av - np.cross(av, bv)
+    ax, ay, az = a[:, 1], a[:, 2], a[:, 3]
+    bx, by, bz = b[:, 1], b[:, 2], b[:, 3]
+    # vec(conj(a) b) = a_w b_v - b_w a_v - a_v x b_v
+    v = a[:, :1] * b[:, 1:] - b[:, :1] * a[:, 1:]
+    v[:, 0] -= ay * bz - az * by
+    v[:, 1] -= az * bx - ax * bz
+    v[:, 2] -= ax * by - ay * bx
     v *= np.where(w < 0, -1.0, 1.0)[:, None]
     sin_half = np.sqrt(np.einsum("ij,ij->i", v, v))
     angle = 2.0 * np.arctan2(sin_half, np.abs(w))
