@@ -536,12 +536,13 @@ def _shortest_paths(batch: Batch, segments: _Segments, lo: Index, hi: Index) -> 
     keep = inside[segments.ends] & inside[segments.starts]
     s_start, s_end = segments.starts[keep], segments.ends[keep]
     width = int((s_end - s_start).max()) if s_end.size else 1
-    # pred[j, d]: segment [j - d, j] is valid (d = 1 always is).
-    pred = np.zeros((n, width + 1), dtype=bool) if n * (width + 1) <= 50_000_000 else None
-    if pred is None:
-        raise MemoryError("too many keys in pieces that need the exact search")
+    # pred[row of j, d]: segment [j - d, j] is valid (d = 1 always is); rows only for the pieces' keys.
+    row = np.full(n, -1, dtype=np.intp)
+    members = np.flatnonzero(inside)
+    row[members] = np.arange(members.size)
+    pred = np.zeros((members.size, width + 1), dtype=bool)
     pred[:, 1] = True
-    pred[s_end, s_end - s_start] = True
+    pred[row[s_end], s_end - s_start] = True
     cost = np.full(n, np.iinfo(np.int64).max // 4, dtype=np.int64)
     back = np.arange(n, dtype=np.intp)
     cost[lo] = 0
@@ -550,7 +551,7 @@ def _shortest_paths(batch: Batch, segments: _Segments, lo: Index, hi: Index) -> 
         live = lengths >= offset
         j = lo[live] + offset
         starts = j[:, None] - steps
-        allowed = pred[j] & (starts >= lo[live][:, None])
+        allowed = pred[row[j]] & (starts >= lo[live][:, None])
         options = np.where(allowed, cost[np.maximum(starts, 0)], np.iinfo(np.int64).max // 2)
         best = np.argmin(options, axis=1)
         cost[j] = options[np.arange(j.size), best] + 1
