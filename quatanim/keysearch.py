@@ -57,6 +57,8 @@ EXHAUSTIVE_SPAN = 32
 # Open keys' ends are looked past by this many keys, for at most this many rounds.
 _LOOK_PAST = 8
 _LOOK_PAST_ROUNDS = 4
+# Pieces longer than this are left to the walk (the programme loops over the position in a piece).
+_LONGEST_PIECE = 20000
 # Keys probed before a long candidate segment is tested in full.
 _PROBES = 6
 # Rounding slack of the pruning tests, which may only ever be looser than the truth.
@@ -459,12 +461,13 @@ def _gallop(valid: Callable[[int], bool], low: int, last: int) -> int:
     return good
 
 
-def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> Index:
+def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> tuple[Index, Index]:
     """Greedy-furthest walks through every track, keys open at the span cap extended on the way.
 
     A pointer chase is sequential by nature: it runs once per kept key with O(1) work. The
     walks of all tracks stop at their next open key; those are extended together
-    (vectorized), and the walks go on.
+    (vectorized), and the walks go on. Returns the path and the furthest known valid
+    end of every key (open keys that were visited now extended).
     """
     far = segments.reach.copy()
     unknown = segments.open_at_cap.copy()
@@ -489,33 +492,46 @@ def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> Ind
         for node, end in zip(nodes.tolist(), far[nodes].tolist(), strict=True):
             far_list[node], unknown_list[node] = end, False
         waiting = stopped
-    return np.concatenate([np.asarray(p, dtype=np.intp) for p in paths])
+    return np.concatenate([np.asarray(p, dtype=np.intp) for p in paths]), far
 
 
-def _exact_pieces(batch: Batch, segments: _Segments, path: Index, trusted: Mask) -> Index:
-    """Replace the walk by an exact shortest path in every piece where greediness is not proven.
+def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: Index, trusted: Mask) -> Index:
+    """Replace the walk by a shortest path over the valid segments in every piece where it may not be optimal.
 
-    `trusted` marks keys of tracks whose segments are all known (no open cone).
+    `starts`, `ends`: every valid segment known (span >= 2). `trusted` marks keys of tracks
+    whose segments are all known (no open cone): there a piece is solved only where the
+    walk's optimality test fails, and the result is exact. Elsewhere every piece is
+    solved over the segments known, which can only improve on the walk.
     """
     n = batch.times.shape[0]
-    reach = segments.reach
     # Keys no valid segment skips: every solution keeps them, so they split the problem.
     cover = np.zeros(n + 1, dtype=np.intp)
-    np.add.at(cover, segments.starts + 1, 1)
-    np.add.at(cover, segments.ends, -1)
+    np.add.at(cover, starts + 1, 1)
+    np.add.at(cover, ends, -1)
     cut = np.cumsum(cover[:n]) == 0
     cut[batch.firsts] = True
     piece = np.cumsum(cut) - 1  # piece number of each key; a piece starts at its cut
     visited = path[path < batch.last[path]]
     # Reach never decreases across a cut, so one running maximum serves every piece.
     failing = visited[reach[visited] < np.maximum.accumulate(reach)[visited]]
-    failing = np.unique(piece[failing[trusted[failing]]])
-    if failing.size == 0:
+    pieces = np.concatenate([piece[failing[trusted[failing]]], piece[visited[~trusted[visited]]]])
+    if pieces.size == 0:
         return path
+    pieces = np.unique(pieces)
     cut_keys = np.flatnonzero(cut)
-    lo, hi = cut_keys[failing], np.append(cut_keys, n)[failing + 1]
+    lo, hi = cut_keys[pieces], np.append(cut_keys, n)[pieces + 1]
     hi = np.minimum(hi, batch.last[lo])  # a track's last key closes its last piece
-    kept = _shortest_paths(batch, segments, lo, hi)
+    # Neighbouring pieces share their cut key: solve them as one, so that every key has one piece.
+    joins = np.flatnonzero(hi[:-1] == lo[1:])
+    keep_lo, keep_hi = np.ones(lo.size, dtype=bool), np.ones(lo.size, dtype=bool)
+    keep_lo[joins + 1] = False
+    keep_hi[joins] = False
+    lo, hi = lo[keep_lo], hi[keep_hi]
+    small = hi - lo <= _LONGEST_PIECE  # the programme loops over the position in a piece
+    lo, hi = lo[small], hi[small]
+    if lo.size == 0:
+        return path
+    kept = _shortest_paths(n, starts, ends, lo, hi)
     # Sorted and disjoint: the pieces' own keys (ends included) replace the walk's there.
     return np.sort(np.concatenate([path[~_in_ranges(n, lo, hi)[path]], kept]))
 
@@ -528,34 +544,50 @@ def _in_ranges(n: int, lo: Index, hi: Index) -> Mask:
     return np.cumsum(count[:n]) > 0
 
 
-def _shortest_paths(batch: Batch, segments: _Segments, lo: Index, hi: Index) -> Index:
-    """Fewest keys from lo[p] to hi[p] for every piece p, by dynamic programming over all pieces at once."""
-    n = batch.times.shape[0]
+def _shortest_paths(n: int, starts: Index, ends: Index, lo: Index, hi: Index) -> Index:
+    """Fewest keys from lo[p] to hi[p] for every piece p (disjoint) over adjacent and the given segments.
+
+    Dynamic programming over all pieces at once, one loop over the position in a
+    piece. Segments up to ``EXHAUSTIVE_SPAN`` keys long go in a dense table; the few
+    longer ones (found by galloping) are applied one by one at their end.
+    """
     lengths = hi - lo
     inside = _in_ranges(n, lo, hi)
-    keep = inside[segments.ends] & inside[segments.starts]
-    s_start, s_end = segments.starts[keep], segments.ends[keep]
-    width = int((s_end - s_start).max()) if s_end.size else 1
+    keep = inside[ends] & inside[starts]
+    starts, ends = starts[keep], ends[keep]
+    spans = ends - starts
+    dense = spans <= EXHAUSTIVE_SPAN
+    width = int(spans[dense].max()) if dense.any() else 1
     # pred[row of j, d]: segment [j - d, j] is valid (d = 1 always is); rows only for the pieces' keys.
     row = np.full(n, -1, dtype=np.intp)
     members = np.flatnonzero(inside)
     row[members] = np.arange(members.size)
     pred = np.zeros((members.size, width + 1), dtype=bool)
     pred[:, 1] = True
-    pred[row[s_end], s_end - s_start] = True
-    cost = np.full(n, np.iinfo(np.int64).max // 4, dtype=np.int64)
+    pred[row[ends[dense]], spans[dense]] = True
+    # Long segments by the position of their end in its piece.
+    piece_lo = np.repeat(lo, lengths + 1)[row[ends[~dense]]] if (~dense).any() else np.zeros(0, dtype=np.intp)
+    long_by_offset: dict[int, list[tuple[int, int]]] = {}
+    for start, end, base in zip(starts[~dense].tolist(), ends[~dense].tolist(), piece_lo.tolist(), strict=True):
+        long_by_offset.setdefault(end - base, []).append((start, end))
+    big = np.iinfo(np.int64).max // 4
+    cost = np.full(n, big, dtype=np.int64)
     back = np.arange(n, dtype=np.intp)
     cost[lo] = 0
     steps = np.arange(width + 1)
     for offset in range(1, int(lengths.max()) + 1):
         live = lengths >= offset
         j = lo[live] + offset
-        starts = j[:, None] - steps
-        allowed = pred[row[j]] & (starts >= lo[live][:, None])
-        options = np.where(allowed, cost[np.maximum(starts, 0)], np.iinfo(np.int64).max // 2)
+        options_from = j[:, None] - steps
+        allowed = pred[row[j]] & (options_from >= lo[live][:, None])
+        options = np.where(allowed, cost[np.maximum(options_from, 0)], big)
         best = np.argmin(options, axis=1)
         cost[j] = options[np.arange(j.size), best] + 1
         back[j] = j - best
+        for start, end in long_by_offset.get(offset, ()):
+            if cost[start] + 1 < cost[end]:
+                cost[end] = cost[start] + 1
+                back[end] = start
     kept = [hi]
     node = hi
     while (node > lo).any():
@@ -568,11 +600,15 @@ def _shortest_paths(batch: Batch, segments: _Segments, lo: Index, hi: Index) -> 
 def search(batch: Batch, bounds: Bounds, method: str) -> tuple[Index, Mask]:
     """The kept keys (global indices, sorted) for ``slerp`` or ``step``, and per track whether proven minimal."""
     segments = _all_segments(batch, bounds, method)
-    path = _walk(batch, bounds, method, segments)
+    path, far = _walk(batch, bounds, method, segments)
     track_of = np.repeat(np.arange(batch.firsts.size), np.diff(np.append(batch.firsts, batch.times.size)))
     open_tracks = np.zeros(batch.firsts.size, dtype=bool)
     open_tracks[track_of[segments.open_at_cap]] = True
-    kept = _exact_pieces(batch, segments, path, ~open_tracks[track_of])
+    # The walk's extensions of open keys are valid segments too.
+    extended = np.flatnonzero(segments.open_at_cap & (far - np.arange(far.size) >= 2))
+    starts = np.concatenate([segments.starts, extended])
+    ends = np.concatenate([segments.ends, far[extended]])
+    kept = _exact_pieces(batch, starts, ends, far, path, ~open_tracks[track_of])
     return kept, ~open_tracks
 
 
