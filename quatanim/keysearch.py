@@ -53,7 +53,7 @@ Index = NDArray[np.intp]
 Mask = NDArray[np.bool_]
 
 #: Spans up to this many keys are searched exhaustively for every key at once.
-EXHAUSTIVE_SPAN = 32
+EXHAUSTIVE_SPAN = 16
 # Open keys' ends are looked past by this many keys, for at most this many rounds.
 _LOOK_PAST = 8
 _LOOK_PAST_ROUNDS = 4
