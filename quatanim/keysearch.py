@@ -25,7 +25,8 @@ pieces; a piece where the walk fails that test is solved exactly by dynamic
 programming (all such pieces at once, one loop over the position in the
 piece). Both are exact, so the count is proven minimal, unless a key's cone is
 still open after ``EXHAUSTIVE_SPAN`` keys: such keys are extended by galloping
-when the walk visits them, and the track's count is then not proven minimal.
+when the walk visits them, every piece of such a track is solved over the
+segments known (never worse than the walk), and its count is not proven minimal.
 
 ``squad``: a segment's curve depends on the kept keys on both sides, so the
 search is a verified greedy one. From the last kept key the next is found by
