@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from .errors import InvalidDataError, OptionError, OutputError, QuatanimError, UnsupportedFormatError
     from .io import load, load_clips, save
     from .model import Animation, Track
+    from .reduction import reduce
 
 # Public name -> the module that defines it.
 _LAZY = {
@@ -36,6 +37,7 @@ _LAZY = {
     "load": "io",
     "load_clips": "io",
     "save": "io",
+    "reduce": "reduction",
 }
 
 __all__ = [
@@ -49,6 +51,7 @@ __all__ = [
     "__version__",
     "load",
     "load_clips",
+    "reduce",
     "save",
 ]
 

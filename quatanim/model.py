@@ -231,6 +231,11 @@ class Track:
     def __len__(self) -> int:
         return self.times.shape[0]
 
+    def method_or_own(self, method: str | None) -> str:
+        """`method`, or where it is None this track's recorded interpolation (``source["interpolation"]``,
+        as ``quatanim reduce`` writes it), else ``'slerp'``."""
+        return method or self.source.get("interpolation") or "slerp"
+
     def __repr__(self) -> str:
         channels = [c for c in ("rotations", "translations", "scales") if getattr(self, c) is not None]
         return f"Track({self.name!r}, {len(self)} keys, {'+'.join(channels)})"
@@ -486,23 +491,32 @@ class Animation:
 
     def resample(
         self, step: float | None = None, fps: float | None = None, start: float | None = None,
-        end: float | None = None, method: str = "slerp", extrapolate: str = "hold",
+        end: float | None = None, method: str | None = None, extrapolate: str = "hold",
         translation: str = "linear", times: ArrayLike | None = None, keep_end: bool = True,
     ) -> Animation:
-        """Resample every track on one grid (see :meth:`grid`), or on explicit `times`."""
+        """Resample every track on one grid (see :meth:`grid`), or on explicit `times`.
+
+        `method` None means each track's own interpolation where its file
+        records one (``source["interpolation"]``, e.g. written by ``quatanim
+        reduce``), else ``'slerp'``.
+        """
         if times is None:
             grid = _frozen(self.grid(step, fps, start, end, keep_end=keep_end))
         else:
             # Validated once for all tracks, under the first track's name as before.
             grid = _sample_times(times, self.tracks[0].name if self.tracks else None)
-        return self.replace_tracks(t._sample_on(grid, method, extrapolate, translation) for t in self.tracks)
+        return self.replace_tracks(
+            t._sample_on(grid, t.method_or_own(method), extrapolate, translation) for t in self.tracks)
 
     def angular_velocities(
-        self, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
+        self, times: ArrayLike, method: str | None = None, extrapolate: str = "hold",
     ) -> dict[str, Array]:
-        """Each rotating track's :meth:`Track.angular_velocity` (rad/s, parent frame) at `times`, by name."""
+        """Each rotating track's :meth:`Track.angular_velocity` (rad/s, parent frame) at `times`, by name.
+
+        `method` None means each track's own interpolation, as in :meth:`resample`.
+        """
         return {
-            t.name: t.angular_velocity(times, method, extrapolate, self.time_codes_per_second)
+            t.name: t.angular_velocity(times, t.method_or_own(method), extrapolate, self.time_codes_per_second)
             for t in self.tracks if t.rotations is not None
         }
 

@@ -59,7 +59,7 @@ class Settings:
     fps: float | None = None
     start: float | None = None
     end: float | None = None
-    method: str = "slerp"
+    method: str | None = None  # None: each track's recorded interpolation, else slerp
     extrapolate: str = "hold"
     translation: str = "linear"
     tracks: tuple[str, ...] = ()
@@ -74,7 +74,8 @@ class Settings:
             raise OptionError("Give either `step` or `fps`, not both.", "fps")
         timegrid.resolve_step(24.0, step=self.step, fps=self.fps)
         timegrid.check_range(self.start, self.end)
-        check_choice(self.method, "method", METHODS)
+        if self.method is not None:
+            check_choice(self.method, "method", METHODS)
         check_choice(self.extrapolate, "extrapolate", EXTRAPOLATIONS)
         check_choice(self.translation, "translation", TRANSLATION_MODES)
         for name in ("tracks", "animations"):

@@ -158,7 +158,7 @@ class ResampledAnimation:
     """
 
     def __init__(
-        self, animation: Animation, grid: Array, method: str = "slerp", extrapolate: str = "hold",
+        self, animation: Animation, grid: Array, method: str | None = None, extrapolate: str = "hold",
         translation: str = "linear", block: int = BLOCK, block_per_key: int = BLOCK_PER_KEY,
     ):
         if not isinstance(block, int) or block < 1:
@@ -172,7 +172,7 @@ class ResampledAnimation:
         self.metadata: dict[str, Any] = dict(animation.metadata)
         self.source: Mapping[str, Any] = dict(animation.source)
         self.grid = grid
-        self.tracks = tuple(ResampledTrack(t, grid, (method, extrapolate, translation),
+        self.tracks = tuple(ResampledTrack(t, grid, (t.method_or_own(method), extrapolate, translation),
                                            max(block, block_per_key * len(t))) for t in animation.tracks)
         self._animation = animation
         for track in self.tracks:

@@ -77,7 +77,7 @@ def _sample_channel(track: Track, attribute: str, channel: GltfChannel | None, g
     return interpolate.sample_translations(key_times, keys, grid, translation, lookup=lookup)
 
 
-def sample_track(track: Track, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
+def sample_track(track: Track, times: ArrayLike, method: str | None = None, extrapolate: str = "hold",
                  translation: str = "linear") -> Track:
     """:meth:`Track.sample` that follows the glTF sampler each channel came from.
 
@@ -95,6 +95,7 @@ def sample_track(track: Track, times: ArrayLike, method: str = "slerp", extrapol
     Track
         Same name, metadata and source, keyed at `times`.
     """
+    method = track.method_or_own(method)
     record = track.source.get("gltf")
     if record is None:
         return track.sample(times, method, extrapolate, translation)
@@ -120,7 +121,7 @@ def sample_track(track: Track, times: ArrayLike, method: str = "slerp", extrapol
 
 
 def resample(animation: Animation, step: float | None = None, fps: float | None = None,
-             start: float | None = None, end: float | None = None, method: str = "slerp",
+             start: float | None = None, end: float | None = None, method: str | None = None,
              extrapolate: str = "hold", translation: str = "linear", times: ArrayLike | None = None) -> Animation:
     """:meth:`Animation.resample` for a clip read from glTF: every sampler as the spec evaluates it.
 
@@ -136,7 +137,8 @@ def resample(animation: Animation, step: float | None = None, fps: float | None 
 
 def resample_clips(clips: Sequence[Animation], tracks: Sequence[str] = (), step: float | None = None,
                    fps: float | None = None, start: float | None = None, end: float | None = None,
-                   method: str = "slerp", extrapolate: str = "hold", translation: str = "linear") -> list[Animation]:
+                   method: str | None = None, extrapolate: str = "hold",
+                   translation: str = "linear") -> list[Animation]:
     """Resample every clip on its own grid over its own key range (glTF -> glTF).
 
     Parameters
