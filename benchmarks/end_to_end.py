@@ -165,7 +165,7 @@ def make_usd(path: str, prims: int = 200, frames: int = 4000, keys: int = 40) ->
         translate, orient = xf.AddTranslateOp(), xf.AddOrientOp()
         q = rng.normal(size=(keys, 4))
         q /= np.linalg.norm(q, axis=1, keepdims=True)
-        for t, qq, pp in zip(key_times, q, rng.normal(size=(keys, 3))):
+        for t, qq, pp in zip(key_times, q, rng.normal(size=(keys, 3)), strict=True):
             orient.Set(Gf.Quatf(*map(float, qq)), float(t))
             translate.Set(Gf.Vec3d(*map(float, pp)), float(t))
     stage.Save()
@@ -189,12 +189,13 @@ def main() -> None:
         make_usd(usd)
         with open(baseline, "w") as handle:
             handle.write(USD_BASELINE)
-        ours = best_of(quatanim + ["resample", usd, "-o", os.path.join(folder, "ours.usdc")], args.repeat)
+        ours = best_of([*quatanim, "resample", usd, "-o", os.path.join(folder, "ours.usdc")], args.repeat)
         theirs = best_of([sys.executable, baseline, usd, os.path.join(folder, "theirs.usdc")], args.repeat)
-        print(f"USD 200 prims x 4,000 frames: quatanim {ours:.2f} s, USD Get+Set script {theirs:.2f} s -> {theirs / ours:.2f}x (target >= 3x)")
+        print(f"USD 200 prims x 4,000 frames: quatanim {ours:.2f} s, USD Get+Set script {theirs:.2f} s "
+              f"-> {theirs / ours:.2f}x (target >= 3x; see usd_end_to_end.py for the export-floor ratio)")
 
     bare = best_of([sys.executable, "-c", "import click, numpy"], 10)
-    helped = best_of(quatanim + ["--help"], 10)
+    helped = best_of([*quatanim, "--help"], 10)
     print(f"startup: quatanim --help {helped * 1e3:.0f} ms, bare import click, numpy {bare * 1e3:.0f} ms "
           f"-> +{(helped - bare) * 1e3:.0f} ms (target <= 150 ms)")
 
