@@ -291,8 +291,8 @@ def batch_options(command: F) -> F:
     return _apply(
         command,
         click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
-                     help="Batch: inputs resampled in parallel processes."),
-        click.option("-q", "--quiet", is_flag=True, help="Batch: no progress bar."),
+                     help="Batch: inputs processed in parallel processes."),
+        click.option("-q", "--quiet", is_flag=True, help="No progress bar, and no notes or report on stderr."),
         click.option("--shard", metavar="I/N",
                      help="Batch: only the inputs whose position in the sorted input list, modulo N, is I "
                           "(for farms)."),
@@ -554,9 +554,13 @@ def _tolerance_flag(ctx, param, value: float) -> float:
 
 
 @main.command("reduce", epilog=_REDUCE_EXAMPLES)
-@click.argument("input_path", metavar="INPUT", type=click.Path(allow_dash=True))
-@click.option("-o", "--output", "output_path", required=True, type=click.Path(allow_dash=True),
+@click.argument("input_paths", metavar="INPUT...", nargs=-1, required=True, type=click.Path(allow_dash=True))
+@click.option("-o", "--output", "output_path", type=click.Path(allow_dash=True),
               help="Output file; its suffix picks the format. '-' writes JSON to stdout.")
+@click.option("--output-dir", type=click.Path(file_okay=False),
+              help="Batch: write each INPUT into this folder under its own name.")
+@click.option("--format", "output_format", type=click.Choice(io.format_names(), case_sensitive=False),
+              help="Batch: output format, overriding each input's own.")
 @click.option("--max-angle", type=float, default=0.01, show_default=True, callback=_tolerance_flag,
               help="Largest rotation error at any input key, in degrees.")
 @click.option("--max-distance", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
@@ -565,16 +569,13 @@ def _tolerance_flag(ctx, param, value: float) -> float:
               help="Largest scale error, per axis.")
 @click.option("--method", type=click.Choice(["slerp", "squad", "step"]), default="slerp", show_default=True,
               help="How the kept keys will be interpolated (USD: slerp; glTF: slerp or step).")
-@click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
-              help="Only tracks whose name matches this glob; repeatable.")
-@click.option("--animation", "animations", multiple=True, metavar="NAME",
-              help="Multi-clip input (glTF): the clip to reduce, by name or index.")
-@click.option("-q", "--quiet", is_flag=True, help="No report on stderr.")
-@click.option("--report", "report_path", type=click.Path(dir_okay=False),
-              help="Also write the report as JSON to this file.")
+@selection_options
+@batch_options
 @reports_errors
-def reduce_command(input_path, output_path, max_angle, max_distance, max_scale, method, track_patterns, animations,
-                   quiet, report_path) -> None:
+def reduce_command(input_paths: tuple[str, ...], output_path: str | None, output_dir: str | None,
+                   output_format: str | None, max_angle: float, max_distance: float, max_scale: float, method: str,
+                   tracks: tuple[str, ...], animations: tuple[str, ...], jobs: int, quiet: bool, shard: str | None,
+                   report_path: str | None, scheduler: str | None) -> None:
     """Keep the fewest of INPUT's keys that stay within the error bound, and write them.
 
     At every input key time, the kept keys interpolated with --method stay
@@ -583,32 +584,69 @@ def reduce_command(input_path, output_path, max_angle, max_distance, max_scale, 
     linear). Kept keys are input keys, unchanged; the first and last are kept,
     and a track that never leaves the bound of its first key becomes that key.
     The result is checked against every input key before it is written.
+    With one INPUT and -o, the per-track report goes to stderr and --report
+    writes it as one JSON document; with --output-dir, INPUTs run as a batch
+    (as for resample) and --report writes one JSON line per input.
     """
-    import json
     import math
 
-    from .errors import UnsupportedFormatError
-    from .reduction import check_output_method, format_report, reduce_file
+    from .reduction import ReduceSettings, reduce_job
 
-    try:
-        check_output_method(output_path, method)
-    except UnsupportedFormatError as exc:
-        raise click.BadParameter(exc.message, param_hint="--method") from None
-    if report_path and not os.path.isdir(os.path.dirname(os.path.abspath(report_path))):
-        from .errors import Location, OutputError
+    if (output_path is None) == (output_dir is None):
+        raise click.UsageError("give exactly one of -o/--output and --output-dir")
+    if output_path is not None and len(input_paths) > 1:
+        raise click.UsageError("several inputs need --output-dir, not -o")
+    settings = ReduceSettings(math.radians(max_angle), max_distance, max_scale, method, tuple(tracks),
+                              tuple(animations), output_format)
+    if output_dir is not None:
+        from . import pipeline
 
-        raise OutputError("the report's folder does not exist", Location(path=report_path))
-    result = reduce_file(input_path, output_path, max_angle=math.radians(max_angle), max_distance=max_distance,
-                         max_scale=max_scale, method=method, tracks=tuple(track_patterns),
-                         animations=tuple(animations))
+        for _, target in pipeline.batch_outputs(input_paths, output_dir, output_format, create=False):
+            _check_reduce_method(target, method)
+        _run_batch(reduce_job, input_paths, output_dir, settings,
+                   BatchOptions(jobs, quiet, shard, report_path, scheduler, "reducing"))
+        return
+    if shard or scheduler:
+        raise click.UsageError("--shard and --scheduler apply to batch mode (--output-dir)")
+    if output_path is None:  # not reached: exactly one of -o and --output-dir was checked above
+        raise click.UsageError("give exactly one of -o/--output and --output-dir")
+    _reduce_one(input_paths[0], output_path, settings, quiet, report_path)
+
+
+def _reduce_one(input_path: str, output_path: str, settings: Any, quiet: bool, report_path: str | None) -> None:
+    """One input: the per-track report on stderr, and as one JSON document in --report."""
+    import json
+
+    from .reduction import format_report, reduce_file
+
+    _check_reduce_method(output_path, settings.method)
+    if report_path and report_path != io.STDIO:
+        io.check_report_path(report_path)
+    result = reduce_file(input_path, output_path, max_angle=settings.max_angle, max_distance=settings.max_distance,
+                         max_scale=settings.max_scale, method=settings.method, tracks=settings.tracks,
+                         animations=settings.animations)
     if not quiet:
         click.echo(format_report(result), err=True, nl=False)
     if report_path:
         from .io.atomic import atomic_path
 
+        document = json.dumps({"input": input_path, "output": output_path, **result.as_dict()}, indent=2) + "\n"
+        if report_path == io.STDIO:
+            click.echo(document, nl=False)
+            return
         with atomic_path(report_path) as temp, open(temp, "w", encoding="utf-8") as handle:
-            json.dump({"input": input_path, "output": output_path, **result.as_dict()}, handle, indent=2)
-            handle.write("\n")
+            handle.write(document)
+
+
+def _check_reduce_method(output_path: str, method: str) -> None:
+    """A method the output format cannot represent is a flag error (exit 2), before any work."""
+    from .errors import UnsupportedFormatError
+    from .reduction import check_output_method
+
+    try:
+        check_output_method(output_path, method)
+    except UnsupportedFormatError as exc:
+        raise click.BadParameter(exc.message, param_hint="--method") from None
 
 
 @main.command()

@@ -241,10 +241,11 @@ def _resample_clips(input_path: str, output_path: str, settings: Settings, fmt: 
                    sum(len(t) for c in result for t in c.tracks))
 
 
-def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None) -> list[tuple[str, str]]:
+def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | None,
+                  create: bool = True) -> list[tuple[str, str]]:
     """Pair each input with ``output_dir/<its name>``, in `output_format` or its own format.
 
-    The folder is created, with its parents, when missing.
+    The folder is created, with its parents, when missing (unless `create` is false).
 
     Raises
     ------
@@ -265,6 +266,8 @@ def batch_outputs(inputs: Iterable[str], output_dir: str, output_format: str | N
             raise OutputError(f"both {claimed[target]} and {source} would be written here", Location(path=target))
         claimed[target] = source
         pairs.append((source, target))
+    if not create:
+        return pairs
     try:
         os.makedirs(output_dir, exist_ok=True)
     except OSError as exc:

@@ -481,6 +481,41 @@ def reduce_file(
     return result
 
 
+@dataclass(frozen=True)
+class ReduceSettings:
+    """What ``quatanim reduce`` does to each input of a batch: a plain, picklable record."""
+
+    max_angle: float = DEFAULT_MAX_ANGLE
+    max_distance: float = DEFAULT_MAX_DISTANCE
+    max_scale: float = DEFAULT_MAX_SCALE
+    method: str = "slerp"
+    tracks: tuple[str, ...] = ()
+    animations: tuple[str, ...] = ()
+    output_format: str | None = None
+
+    def __post_init__(self) -> None:
+        tolerances(self.max_angle, self.max_distance, self.max_scale)
+        _check_method(self.method)
+
+    @property
+    def writer_options(self) -> dict[str, Any]:
+        """None from the command line: the writer's options follow from `method` (see :func:`reduce_file`)."""
+        return {}
+
+
+def reduce_job(input_path: str, output_path: str, settings: ReduceSettings) -> Any:
+    """:func:`reduce_file` as a batch job (:mod:`quatanim.batch`): the counts for the report.
+
+    In a batch line, ``keys`` counts the input keys and ``samples`` the keys kept.
+    """
+    from .batch import Summary
+
+    result = reduce_file(input_path, output_path, max_angle=settings.max_angle, max_distance=settings.max_distance,
+                         max_scale=settings.max_scale, method=settings.method, tracks=settings.tracks,
+                         animations=settings.animations)
+    return Summary("ok", len(result.tracks), result.keys_in, result.keys_out)
+
+
 def format_report(reduction: Reduction) -> str:
     """The per-track report as text lines: keys kept, ratio, worst errors and where."""
     from .errors import describe_track

@@ -306,3 +306,19 @@ def test_unreachable_scheduler_is_one_line_within_the_timeout(tmp_path, inputs):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("quatanim: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def test_dask_reduce_equals_local_reduce(tmp_path, inputs, cluster):
+    good, _, _ = inputs
+    dense = tmp_path / "dense"
+    assert run("resample", *good, "--output-dir", dense, "--step", "0.25", "--method", "squad").exit_code == 0
+    sources = sorted(dense.iterdir())
+    local = run("reduce", *sources, "--output-dir", tmp_path / "local", "--jobs", "2", "--max-angle", "0.1")
+    dask = run("reduce", *sources, "--output-dir", tmp_path / "dask", "--max-angle", "0.1",
+               "--scheduler", cluster.scheduler_address, "--report", tmp_path / "r.jsonl")
+    assert local.exit_code == dask.exit_code == 0, dask.output
+    for path in sources:
+        assert (tmp_path / "dask" / path.name).read_bytes() == (tmp_path / "local" / path.name).read_bytes()
+    lines = [json.loads(line) for line in (tmp_path / "r.jsonl").read_text().splitlines()]
+    assert [line["status"] for line in lines] == ["ok"] * len(sources)
+    assert all(line["samples"] < line["keys"] for line in lines)

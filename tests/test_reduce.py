@@ -441,3 +441,53 @@ def test_gltf_step_with_translations_is_refused(baked, tmp_path):
     assert result.stderr == (f'quatanim: error: {out}: track "j0": glTF STEP would hold translations and scales '
                              "too, which the bound does not cover; use method 'slerp'\n")
     assert not out.exists()
+
+
+# --- batch mode ---------------------------------------------------------------------------------
+
+
+def dense_inputs(folder, rng, count=3):
+    folder.mkdir()
+    paths = []
+    for index in range(count):
+        track = wander(rng, 120, noise=0.0, translations=False)
+        path = folder / f"take{index}.json"
+        path.write_bytes(jsonio.dumps(Animation([track])))
+        paths.append(path)
+    return paths
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_batch_reduce_writes_each_input_with_a_line_per_input(tmp_path, jobs):
+    rng = np.random.default_rng(17)
+    inputs = dense_inputs(tmp_path / "in", rng)
+    bad = tmp_path / "in" / "bad.json"
+    bad.write_text('{"tracks": [{"name": "a", "times": [1, 0], "translations": [[0,0,0],[0,0,0]]}]}')
+    report = tmp_path / "r.jsonl"
+    result = CliRunner().invoke(main, ["reduce", *map(str, inputs), str(bad), "--output-dir", str(tmp_path / "out"),
+                                       "--jobs", jobs, "--report", str(report), "--max-angle", "0.1"])
+    assert result.exit_code == 1
+    assert "quatanim: 1 of 4 inputs failed" in result.stderr
+    lines = [json.loads(line) for line in report.read_text().splitlines()]
+    assert [line["status"] for line in lines] == ["ok", "ok", "ok", "failed"]
+    for path, line in zip(inputs, lines, strict=False):
+        single = tmp_path / f"single-{path.name}"
+        one = CliRunner().invoke(main, ["reduce", str(path), "-o", str(single), "--max-angle", "0.1", "--quiet"])
+        assert one.exit_code == 0
+        assert (tmp_path / "out" / path.name).read_bytes() == single.read_bytes()  # batch = single, byte for byte
+        kept = jsonio.read(str(single)).tracks[0]
+        assert line["keys"] == 120 and line["samples"] == len(kept) < 120
+
+
+def test_batch_reduce_refuses_a_method_an_output_cannot_hold_before_any_work(tmp_path):
+    inputs = dense_inputs(tmp_path / "in", np.random.default_rng(3), count=2)
+    result = CliRunner().invoke(main, ["reduce", *map(str, inputs), "--output-dir", str(tmp_path / "out"),
+                                       "--format", "usda", "--method", "squad"])
+    assert result.exit_code == 2 and "usd output cannot represent 'squad' keys" in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_reduce_needs_one_output(tmp_path):
+    inputs = dense_inputs(tmp_path / "in", np.random.default_rng(4), count=2)
+    result = CliRunner().invoke(main, ["reduce", *map(str, inputs), "-o", str(tmp_path / "o.json")])
+    assert result.exit_code == 2 and "several inputs need --output-dir" in result.stderr
