@@ -86,7 +86,7 @@ def estimate(tracks: Iterable, samples: int, streaming: bool, to_memory: bool = 
     widths = _widths(tracks)
     numbers = samples * sum(widths)
     output = numbers * _NUMBER_TEXT
-    grid = 8 * samples
+    grid = 16 * samples  # the grid, and the index array it is computed from
     if streaming:
         memory = grid + _STREAM_BYTES
     else:

@@ -63,8 +63,8 @@ def _lower_first(text: str) -> str:
 
 
 # Data errors name fields in backquotes too (`tracks`, `times`); only these
-# parameter names can never be a field, so only they become flags there.
-_GRID_PARAMETERS = ("step", "fps", "start", "end")
+# parameter names can never be a whole field name, so only they become flags there.
+_GRID_PARAMETERS = ("step", "fps", "start", "end", "animations")
 
 
 def _as_flags(text: str, names: tuple[str, ...] | None = None) -> str:
@@ -206,7 +206,7 @@ Examples:
              epilog=_MAIN_EXAMPLES)
 @click.version_option(__version__, "--version", prog_name="quatanim", message="%(prog)s %(version)s")
 def main() -> None:
-    """Resample quaternion keyframe animation (JSON or USD) with exact SLERP and SQUAD.
+    """Resample and reduce quaternion keyframe animation (JSON, USD, glTF, BVH) with exact interpolation.
 
     Quaternions are (w, x, y, z) with the Hamilton product; times are in time codes.
     Run `quatanim COMMAND --help` for a command's options.
@@ -646,7 +646,10 @@ def _check_reduce_method(output_path: str, method: str) -> None:
     try:
         check_output_method(output_path, method)
     except UnsupportedFormatError as exc:
-        raise click.BadParameter(exc.message, param_hint="--method") from None
+        ctx = click.get_current_context(silent=True)
+        given = ctx is not None and ctx.get_parameter_source("method") is not click.core.ParameterSource.DEFAULT
+        # Blame the flag the user gave: --method, or else the output (the default method does not fit it).
+        raise click.BadParameter(exc.message, param_hint="--method" if given else "-o/--output") from None
 
 
 @main.command()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any, overload
 
 import numpy as np
@@ -440,6 +440,7 @@ class Animation:
     def grid(
         self, step: float | None = None, fps: float | None = None,
         start: float | None = None, end: float | None = None, keep_end: bool = True,
+        check_size: Callable[[int], None] | None = None,
     ) -> Array:
         """The shared sample times, shape (M,): see :func:`quatanim.timegrid.make_grid`.
 
@@ -450,7 +451,8 @@ class Animation:
         exactly. The default step is one frame where the file gives a frame rate
         (``source["frames_per_second"]``), else one time code. With `keep_end`
         (the default) the last sample is at `end` even when `end` is not a whole
-        number of steps from `start`.
+        number of steps from `start`. `check_size`, if given, is called with the
+        number of samples before they are allocated.
 
         Raises
         ------
@@ -483,7 +485,7 @@ class Animation:
                 )
         try:
             return timegrid.make_grid(start, end, step, fps=fps, time_codes_per_second=self.time_codes_per_second,
-                                      keep_end=keep_end)
+                                      keep_end=keep_end, check_size=check_size)
         except timegrid.GridError as exc:
             if exc.parameter is None:  # the times' own magnitude, not a parameter, is at fault
                 raise InvalidDataError(str(exc)) from None

@@ -155,18 +155,28 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
         animation = animation.select(settings.tracks)
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
-    grid = _grid(animation, input_path, settings)
+    try:
+        return _resample_to(animation, input_path, output_path, settings, fmt)
+    except MemoryError:
+        raise QuatanimError("out of memory while resampling: use a coarser grid (a larger --step or a lower "
+                            "--fps) or fewer tracks", Location(path=input_path)) from None
+
+
+def _resample_to(animation: Animation, input_path: str, output_path: str, settings: Settings,
+                 fmt: io.Format) -> Summary:
+    """Resample on the settings' grid and write: block by block where the writer streams."""
     writer = fmt.adapter()
-    budget.check(animation.tracks, grid.shape[0], input_path, writer, output_path)
+
+    def affordable(samples: int) -> None:  # before the grid itself is allocated
+        budget.check(animation.tracks, samples, input_path, writer, output_path)
+
+    grid = _grid(animation, input_path, settings, affordable)
     options = _writer_options(fmt, settings)
-    if settings.angular_velocity:
-        try:
-            # Of the input's curves at the grid times, not of the resampled samples.
-            options["angular_velocities"] = animation.angular_velocities(grid, settings.method, settings.extrapolate)
-        except QuatanimError as exc:
-            raise exc.at(path=input_path) from None
     resampler = _resampler(animation)
     try:
+        if settings.angular_velocity:
+            # Of the input's curves at the grid times, not of the resampled samples.
+            options["angular_velocities"] = animation.angular_velocities(grid, settings.method, settings.extrapolate)
         result: Animation | ResampledAnimation
         if getattr(writer, "STREAMS", False) and resampler is Animation.resample:
             # The writer evaluates the samples block by block as it writes them: memory does not grow with them.
@@ -184,10 +194,11 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
     return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks), len(result.tracks) * grid.shape[0])
 
 
-def _grid(animation: Animation, input_path: str, settings: Settings):
+def _grid(animation: Animation, input_path: str, settings: Settings,
+          check_size: Callable[[int], None] | None = None) -> Any:
     try:
         return animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
-                              keep_end=settings.keep_end)
+                              keep_end=settings.keep_end, check_size=check_size)
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -141,6 +141,7 @@ def _times(start: float, k: NDArray[np.float64], step: float,
 def make_grid(
     start: float, end: float, step: float | None = None, *, fps: float | None = None,
     time_codes_per_second: float | None = None, keep_end: bool = True,
+    check_size: Callable[[int], None] | None = None,
 ) -> NDArray[np.float64]:
     """The sample times from `start` to `end`, shape (M,).
 
@@ -165,6 +166,10 @@ def make_grid(
         last grid time), add one last sample at exactly `end`, so the end pose
         is kept. A last grid time within that slack of `end` is set to `end`
         exactly. ``False`` gives the strictly uniform grid.
+    check_size : callable, optional
+        Called with the number of samples before the grid is allocated, so a
+        caller can refuse work that would not fit in memory (see
+        :func:`quatanim.budget.check`) before any of it is done.
 
     Raises
     ------
@@ -188,6 +193,8 @@ def make_grid(
             f"{MAX_SAMPLES:,} samples; use a coarser grid (a larger step or a lower fps).",
             "step",
         )
+    if check_size is not None:
+        check_size(size)
     grid = _times(start, np.arange(size, dtype=np.float64), step, frame)
     if off_grid or keep_end or last > end:
         # The end pose itself: added off the grid, or as the last grid time when that is within

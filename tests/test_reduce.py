@@ -378,7 +378,7 @@ def test_cli_missing_report_folder_is_refused_before_writing(baked, tmp_path):
     out = tmp_path / "keys.json"
     result = run("reduce", baked, "-o", out, "--report", tmp_path / "no" / "r.json")
     assert result.exit_code == 1
-    assert result.stderr == f"quatanim: error: {tmp_path / 'no' / 'r.json'}: the report's folder does not exist\n"
+    assert result.stderr == f"quatanim: error: {tmp_path / 'no' / 'r.json'}: the folder for this file does not exist\n"
     assert not out.exists()
 
 

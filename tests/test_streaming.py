@@ -117,7 +117,7 @@ def test_estimate_counts_channels_and_streaming():
     track = quatanim.Track("a", [0, 1], [[1, 0, 0, 0]] * 2, [[0, 0, 0]] * 2)
     streamed = budget.estimate([track], 10_000_000, streaming=True)
     whole = budget.estimate([track], 10_000_000, streaming=False)
-    assert streamed.memory < 200 << 20 < 1 << 30 < whole.memory
+    assert streamed.memory < 400 << 20 < 1 << 30 < whole.memory  # issue 18: 10M samples in <= 400 MiB
     # 8 numbers a sample (time, 4 + 3 components): the floor is 4 bytes a number
     assert streamed.output_floor == 10_000_000 * 8 * 4
     assert budget.estimate([track], 10_000_000, streaming=True, to_memory=True).memory > 2 * streamed.output
