@@ -12,6 +12,8 @@ METHODS = ("slerp", "squad", "spline", "nlerp", "step")
 EXTRAPOLATIONS = ("hold", "cycle", "error")
 #: Translation (and scale) interpolation (``translation``).
 TRANSLATION_MODES = ("linear", "cubic")
+#: How reduced keys are interpolated (``quatanim reduce``; also JSON's per-track ``interpolation``).
+REDUCE_METHODS = ("slerp", "squad", "step")
 
 
 def check_choice(value: str, name: str, choices: tuple[str, ...]) -> None:

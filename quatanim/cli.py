@@ -23,7 +23,7 @@ import click
 
 from . import io
 from ._version import __version__
-from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES
+from .choices import EXTRAPOLATIONS, METHODS, REDUCE_METHODS, TRANSLATION_MODES
 
 if TYPE_CHECKING:
     from .errors import QuatanimError
@@ -249,9 +249,9 @@ def grid_options(command: F) -> F:
                      show_default=True, help="Outside a track's keys: hold the ends, loop, or refuse."),
         click.option("--translation", type=click.Choice(TRANSLATION_MODES), default=TRANSLATION_MODES[0],
                      show_default=True, help="Translation and scale interpolation."),
-        click.option("--keep-end/--no-keep-end", default=True, show_default=True,
+        click.option("--keep-end/--no-keep-end", default=None,
                      help="Add one last sample at END when it is off the grid (the end pose), or keep the grid "
-                          "strictly uniform."),
+                          "strictly uniform. Default: keep it, except for BVH output (one fixed frame time)."),
     )
 
 
@@ -459,8 +459,10 @@ def _selected(animation, patterns, input_path):
 @click.option("--json", "as_json", is_flag=True, help="The report as a JSON document.")
 @click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
               help="Only this track (its exact name) or the tracks matching this glob; repeatable.")
+@click.option("--animation", "animations", multiple=True, metavar="NAME|INDEX",
+              help="Files with several clips (glTF): the clip to inspect, by name or index.")
 @reports_errors
-def inspect(input_path, as_json, track_patterns) -> None:
+def inspect(input_path, as_json, track_patterns, animations) -> None:
     """Report FILE's tracks and what is wrong with their keys.
 
     First the stage's start, end, frames and time codes per second (where the
@@ -476,7 +478,7 @@ def inspect(input_path, as_json, track_patterns) -> None:
     from . import io
     from .inspection import format_report, report
 
-    animation = _selected(io.load(input_path), track_patterns, input_path)
+    animation = _selected(io.load(input_path, animations=animations), track_patterns, input_path)
     data = report(animation, input_path)
     if as_json:
         import json
@@ -495,13 +497,16 @@ def inspect(input_path, as_json, track_patterns) -> None:
 @click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
               help="Only this track (its exact name) or the tracks matching this glob (at most six are drawn); "
                    "repeatable.")
-@click.option("--step", type=float, help="Sample step in time codes (default: fine enough for smooth curves).")
+@click.option("--animation", "animations", multiple=True, metavar="NAME|INDEX",
+              help="Files with several clips (glTF): the clip to draw, by name or index.")
+@click.option("--step", type=click.FloatRange(min=0, min_open=True),
+              help="Sample step in time codes (default: fine enough for smooth curves).")
 @click.option("--translation", type=click.Choice(TRANSLATION_MODES), default=TRANSLATION_MODES[0], show_default=True,
               help="Translation and scale interpolation.")
 @click.option("--width", type=click.IntRange(min=1200), default=1400, show_default=True, help="Pixels.")
 @click.option("--height", type=click.IntRange(min=800), default=900, show_default=True, help="Pixels.")
 @reports_errors
-def plot(input_path, output_path, methods, track_patterns, step, translation, width, height) -> None:
+def plot(input_path, output_path, methods, track_patterns, animations, step, translation, width, height) -> None:
     """Draw FILE's curves over time, keys marked.
 
     One column per track (at most six), with rows for quaternion components,
@@ -522,10 +527,17 @@ def plot(input_path, output_path, methods, track_patterns, step, translation, wi
         raise click.BadParameter("the image must end in .png, .svg or .pdf", param_hint="-o")
     if not os.path.isdir(os.path.dirname(os.path.abspath(output_path))):
         raise OutputError("the output folder does not exist", Location(path=output_path))
-    animation = _selected(io.load(input_path), track_patterns, input_path)
+    animation = _selected(io.load(input_path, animations=animations), track_patterns, input_path)
     if not animation.tracks:
         raise InvalidDataError("the file has no track to plot", Location(path=input_path))
-    grid = animation.grid(step=step) if step else None
+    grid = None
+    if step is not None:
+        def drawable(samples: int) -> None:  # a figure needs no more: refuse before allocating a huge grid
+            if samples > _PLOT_MAX_SAMPLES:
+                raise click.BadParameter(f"{samples:,} samples per track is more than a figure can show "
+                                         f"({_PLOT_MAX_SAMPLES:,} at most); use a larger step", param_hint="--step")
+
+        grid = animation.grid(step=step, check_size=drawable)
     title = "stdin" if input_path == io.STDIO else os.path.basename(input_path)
     hint = "choose tracks with --track NAME or --track 'GLOB' (repeatable)"
     with atomic_path(output_path) as temp:
@@ -536,6 +548,8 @@ def plot(input_path, output_path, methods, track_patterns, step, translation, wi
         click.echo(f"quatanim: warning: drew {len(animation.tracks) - len(left_out)} of {len(animation.tracks)} "
                    f"tracks; left out {shown}; {hint}", err=True)
 
+
+_PLOT_MAX_SAMPLES = 1_000_000
 
 _REDUCE_EXAMPLES = """
 \b
@@ -560,14 +574,14 @@ def _tolerance_flag(ctx, param, value: float) -> float:
 @click.option("--output-dir", type=click.Path(file_okay=False),
               help="Batch: write each INPUT into this folder under its own name.")
 @click.option("--format", "output_format", type=click.Choice(io.format_names(), case_sensitive=False),
-              help="Batch: output format, overriding each input's own.")
+              help="Output format, overriding the suffix (e.g. usda for -o -, or for --output-dir).")
 @click.option("--max-angle", type=float, default=0.01, show_default=True, callback=_tolerance_flag,
               help="Largest rotation error at any input key, in degrees.")
 @click.option("--max-distance", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
               help="Largest translation error (Euclidean), in the file's units.")
 @click.option("--max-scale", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
               help="Largest scale error, per axis.")
-@click.option("--method", type=click.Choice(["slerp", "squad", "step"]), default="slerp", show_default=True,
+@click.option("--method", type=click.Choice(REDUCE_METHODS), default=REDUCE_METHODS[0], show_default=True,
               help="How the kept keys will be interpolated (USD: slerp; glTF: slerp or step).")
 @selection_options
 @batch_options
@@ -602,7 +616,7 @@ def reduce_command(input_paths: tuple[str, ...], output_path: str | None, output
         from . import pipeline
 
         for _, target in pipeline.batch_outputs(input_paths, output_dir, output_format, create=False):
-            _check_reduce_method(target, method)
+            _check_reduce_method(target, method, output_format)
         _run_batch(reduce_job, input_paths, output_dir, settings,
                    BatchOptions(jobs, quiet, shard, report_path, scheduler, "reducing"))
         return
@@ -619,12 +633,14 @@ def _reduce_one(input_path: str, output_path: str, settings: Any, quiet: bool, r
 
     from .reduction import format_report, reduce_file
 
-    _check_reduce_method(output_path, settings.method)
+    _check_reduce_method(output_path, settings.method, settings.output_format)
+    if report_path == io.STDIO and output_path == io.STDIO:
+        raise click.UsageError("-o - and --report - would both write to standard output; send one to a file")
     if report_path and report_path != io.STDIO:
         io.check_report_path(report_path)
     result = reduce_file(input_path, output_path, max_angle=settings.max_angle, max_distance=settings.max_distance,
                          max_scale=settings.max_scale, method=settings.method, tracks=settings.tracks,
-                         animations=settings.animations)
+                         animations=settings.animations, output_format=settings.output_format)
     if not quiet:
         click.echo(format_report(result), err=True, nl=False)
     if report_path:
@@ -638,13 +654,13 @@ def _reduce_one(input_path: str, output_path: str, settings: Any, quiet: bool, r
             handle.write(document)
 
 
-def _check_reduce_method(output_path: str, method: str) -> None:
+def _check_reduce_method(output_path: str, method: str, output_format: str | None = None) -> None:
     """A method the output format cannot represent is a flag error (exit 2), before any work."""
     from .errors import UnsupportedFormatError
     from .reduction import check_output_method
 
     try:
-        check_output_method(output_path, method)
+        check_output_method(output_path, method, output_format)
     except UnsupportedFormatError as exc:
         ctx = click.get_current_context(silent=True)
         given = ctx is not None and ctx.get_parameter_source("method") is not click.core.ParameterSource.DEFAULT

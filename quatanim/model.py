@@ -273,6 +273,12 @@ class Track:
 
     def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> Track:
         """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
+        if self.source.get("gltf") is not None:
+            # Read from glTF: each channel follows its own sampler (STEP, LINEAR, CUBICSPLINE) as the
+            # specification evaluates it, from Python as from the CLI.
+            from .io.gltf import sample_track
+
+            return sample_track(self, grid, method, extrapolate, translation)
         lookup = self._lookup(grid, extrapolate)
         rot = None
         if self.rotations is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -42,8 +43,10 @@ class Settings:
         Options for the output format's writer (``rotation_format``, ``override``).
     animations : tuple of str
         Multi-clip inputs (glTF): the clips to read, by name or decimal index.
-    keep_end : bool
+    keep_end : bool or None
         Keep the end pose: add one last sample at `end` when it is off the grid.
+        None (the default) keeps it unless the output format stores one fixed
+        rate (BVH), where the grid ends on its last whole step.
     angular_velocity : bool
         JSON output: each rotating track also gets its angular velocity per sample.
 
@@ -66,18 +69,21 @@ class Settings:
     output_format: str | None = None
     writer_options: dict[str, Any] = field(default_factory=dict)
     animations: tuple[str, ...] = ()
-    keep_end: bool = True
+    keep_end: bool | None = None
     angular_velocity: bool = False
 
     def __post_init__(self) -> None:
-        if self.step is not None and self.fps is not None:
-            raise OptionError("Give either `step` or `fps`, not both.", "fps")
-        timegrid.resolve_step(24.0, step=self.step, fps=self.fps)
+        timegrid.resolve_step(24.0, step=self.step, fps=self.fps)  # also refuses both at once
         timegrid.check_range(self.start, self.end)
         if self.method is not None:
             check_choice(self.method, "method", METHODS)
         check_choice(self.extrapolate, "extrapolate", EXTRAPOLATIONS)
         check_choice(self.translation, "translation", TRANSLATION_MODES)
+        if self.keep_end not in (None, True, False):
+            raise OptionError(f"Expected `keep_end` to be True, False or None, got {self.keep_end!r}.", "keep_end")
+        if self.angular_velocity not in (True, False):
+            raise OptionError(f"Expected `angular_velocity` to be True or False, got {self.angular_velocity!r}.",
+                              "angular_velocity")
         for name in ("tracks", "animations"):
             value = getattr(self, name)
             if isinstance(value, str) or not all(isinstance(item, str) for item in value):
@@ -147,7 +153,11 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
     source = io.find_format(input_path)[0]
     if fmt.multi_clip and source.multi_clip:
         return _resample_clips(input_path, output_path, settings, fmt, source)
-    animation = io.load(input_path, animations=settings.animations)
+    with warnings.catch_warnings():
+        if settings.start is not None and settings.end is not None:
+            # The reader's advice to give a start and an end (keys outside USD's stage range) is taken already.
+            warnings.filterwarnings("ignore", message=r".*lie outside the stage's range")
+        animation = io.load(input_path, animations=settings.animations)
     if not animation.tracks:
         io.save(animation, output_path, settings.output_format, **_writer_options(fmt, settings))
         return Summary("unchanged")
@@ -170,8 +180,8 @@ def _resample_to(animation: Animation, input_path: str, output_path: str, settin
     def affordable(samples: int) -> None:  # before the grid itself is allocated
         budget.check(animation.tracks, samples, input_path, writer, output_path)
 
-    grid = _grid(animation, input_path, settings, affordable)
-    options = _writer_options(fmt, settings)
+    grid = _grid(animation, input_path, settings, affordable, fmt)
+    options = _writer_options(fmt, settings, animation)
     resampler = _resampler(animation)
     try:
         if settings.angular_velocity:
@@ -195,10 +205,13 @@ def _resample_to(animation: Animation, input_path: str, output_path: str, settin
 
 
 def _grid(animation: Animation, input_path: str, settings: Settings,
-          check_size: Callable[[int], None] | None = None) -> Any:
+          check_size: Callable[[int], None] | None = None, output: io.Format | None = None) -> Any:
+    keep_end = settings.keep_end
+    if keep_end is None:
+        keep_end = not (output is not None and output.uniform_grid)
     try:
         return animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
-                              keep_end=settings.keep_end, check_size=check_size)
+                              keep_end=keep_end, check_size=check_size)
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
@@ -223,10 +236,16 @@ def _resampler(animation: Animation) -> Callable[..., Animation]:
     return Animation.resample
 
 
-def _writer_options(fmt: io.Format, settings: Settings) -> dict[str, Any]:
-    if fmt.name != "gltf":
-        return dict(settings.writer_options)
-    return {"interpolation": "STEP" if settings.method == "step" else "LINEAR", **settings.writer_options}
+def _writer_options(fmt: io.Format, settings: Settings, animation: Animation | None = None) -> dict[str, Any]:
+    options = dict(settings.writer_options)
+    if fmt.name == "gltf":
+        options.setdefault("interpolation", "STEP" if settings.method == "step" else "LINEAR")
+    if "frames_per_second" in fmt.writer_options and "frames_per_second" not in options:
+        # The baked rate: --fps, else the rate the source was keyed at (USD's framesPerSecond, BVH's Frame Time).
+        rate = settings.fps or (animation.source.get("frames_per_second") if animation is not None else None)
+        if rate:
+            options["frames_per_second"] = float(rate)
+    return options
 
 
 def _resample_clips(input_path: str, output_path: str, settings: Settings, fmt: io.Format,

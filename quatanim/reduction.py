@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import interpolate, keysearch
+from .choices import REDUCE_METHODS
 from .keysearch import axis_errors, distances, rotation_errors
 from .model import Animation, Track
 
@@ -54,7 +55,7 @@ __all__ = [
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 
-METHODS = ("slerp", "squad", "step")
+METHODS = REDUCE_METHODS
 DEFAULT_MAX_ANGLE = math.radians(0.01)
 DEFAULT_MAX_DISTANCE = 1e-4
 DEFAULT_MAX_SCALE = 1e-4
@@ -400,21 +401,22 @@ OUTPUT_METHODS: dict[str, tuple[tuple[str, ...], str]] = {
     "gltf": (("slerp", "step"), "glTF samplers are LINEAR (slerp) or STEP; CUBICSPLINE is not squad"),
     "bvh": ((), "BVH stores every frame at one frame time, so it cannot hold reduced keys"),
 }
-_SUFFIX_FORMATS = {".json": "json", ".usd": "usd", ".usda": "usd", ".usdc": "usd", ".usdz": "usd",
-                   ".gltf": "gltf", ".glb": "gltf", ".bvh": "bvh"}
+def output_format(path: str, format: str | None = None) -> str | None:
+    """The registry's format name for an output `path` (or the explicit `format`), or None if unknown."""
+    from . import io
+    from .errors import QuatanimError
+
+    try:
+        return io.find_format(path, format)[0].name
+    except QuatanimError:
+        return None  # refused by the writer's own lookup, with its message
 
 
-def output_format(path: str) -> str | None:
-    """The format family of an output path by its suffix (``-`` is JSON), or None if unknown."""
-    if path == "-":
-        return "json"
-    import os
-
-    return _SUFFIX_FORMATS.get(os.path.splitext(path)[1].lower())
+_family = output_format  # `reduce_file` names its own parameter `output_format`
 
 
-def check_output_method(path: str, method: str) -> None:
-    """Refuse a `method` that the format of `path` cannot represent.
+def check_output_method(path: str, method: str, format: str | None = None) -> None:
+    """Refuse a `method` that the format of `path` (or the explicit `format`) cannot represent.
 
     Raises
     ------
@@ -423,7 +425,7 @@ def check_output_method(path: str, method: str) -> None:
     """
     from .errors import Location, UnsupportedFormatError
 
-    family = output_format(path)
+    family = output_format(path, format)
     if family is None:
         return  # unknown suffixes are refused by the writer's lookup with its own message
     allowed, why = OUTPUT_METHODS[family]
@@ -436,7 +438,7 @@ def check_output_method(path: str, method: str) -> None:
 def reduce_file(
     input_path: str, output_path: str, *, max_angle: float = DEFAULT_MAX_ANGLE,
     max_distance: float = DEFAULT_MAX_DISTANCE, max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
-    tracks: tuple[str, ...] = (), animations: tuple[str, ...] = (),
+    tracks: tuple[str, ...] = (), animations: tuple[str, ...] = (), output_format: str | None = None,
 ) -> Reduction:
     """Read, reduce and write atomically; errors name the input file. Returns the reports.
 
@@ -455,8 +457,8 @@ def reduce_file(
 
     tolerances(max_angle, max_distance, max_scale)
     _check_method(method)
-    check_output_method(output_path, method)
-    io.check_output(output_path, (input_path,))
+    check_output_method(output_path, method, output_format)
+    io.check_output(output_path, (input_path,), output_format)
     load: Callable[..., Animation] = io.load  # `animations` is for multi-clip formats (glTF)
     animation = load(input_path, animations=animations) if animations else load(input_path)
     if tracks:
@@ -464,7 +466,7 @@ def reduce_file(
         if not animation.tracks:
             raise QuatanimError(f"no track matches {', '.join(map(repr, tracks))}", Location(path=input_path))
     options = {}
-    if output_format(output_path) == "gltf" and method == "step":
+    if _family(output_path, output_format) == "gltf" and method == "step":
         moving = next((t.name for t in animation.tracks if t.translations is not None or t.scales is not None), None)
         if moving is not None:
             # glTF STEP holds every channel, while the bound is for linear translations and scales.
@@ -477,7 +479,7 @@ def reduce_file(
                                   method=method)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
-    io.save(result.animation, output_path, **options)
+    io.save(result.animation, output_path, output_format, **options)
     return result
 
 
@@ -512,7 +514,7 @@ def reduce_job(input_path: str, output_path: str, settings: ReduceSettings) -> A
 
     result = reduce_file(input_path, output_path, max_angle=settings.max_angle, max_distance=settings.max_distance,
                          max_scale=settings.max_scale, method=settings.method, tracks=settings.tracks,
-                         animations=settings.animations)
+                         animations=settings.animations, output_format=settings.output_format)
     return Summary("ok", len(result.tracks), result.keys_in, result.keys_out)
 
 

@@ -96,6 +96,10 @@ class Format:
     library_errors : tuple of str
         Packages (such as ``pxr``) whose exceptions, raised while writing, are
         write failures (a full disk, a file size limit) rather than bugs.
+    uniform_grid : bool
+        The format stores samples at one fixed rate (BVH's Frame Time): the
+        default grid then ends on the last whole step instead of adding the end
+        pose off the grid (``keep_end``).
     """
 
     name: str
@@ -110,6 +114,7 @@ class Format:
     forbidden_in_names: str = ""
     bytes_in_memory_per_byte: float = 1.0
     library_errors: tuple[str, ...] = ()
+    uniform_grid: bool = False
 
     @property
     def label(self) -> str:
@@ -132,7 +137,7 @@ FORMATS: tuple[Format, ...] = (
            library_errors=("pxr",)),
     Format("gltf", (".gltf", ".glb"), "quatanim.io.gltf", binary=(".glb",), writer_options=("interpolation",),
            multi_clip=True, title="glTF"),
-    Format("bvh", (".bvh",), "quatanim.io.bvh", title="BVH"),
+    Format("bvh", (".bvh",), "quatanim.io.bvh", title="BVH", uniform_grid=True),
 )
 
 #: Standard input and output carry this format unless told otherwise.

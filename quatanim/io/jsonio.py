@@ -33,6 +33,7 @@ import numpy as np
 import orjson
 
 from . import jsonarrays
+from ..choices import REDUCE_METHODS
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
 from ..resampled import BLOCK, ResampledAnimation, ResampledTrack, nonfinite_error
@@ -47,7 +48,7 @@ _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_orde
 _TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "interpolation", "metadata",
                "angular_velocities")  # derived output (rad/s per sample), ignored on reading
 # A track's own interpolation (written by `quatanim reduce`): resample's default method for it.
-INTERPOLATIONS = ("slerp", "squad", "step")
+INTERPOLATIONS = REDUCE_METHODS
 _EULER_KEYS = ("order", "degrees", "angles")
 _WXYZ_FROM_XYZW = [3, 0, 1, 2]
 _XYZW_FROM_WXYZ = [1, 2, 3, 0]

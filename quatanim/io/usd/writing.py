@@ -182,7 +182,7 @@ def _new_layer(animation: Animation, suffix: str, display: str):
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
         tracks = list(animation.tracks)
-        if isinstance(hierarchy, Hierarchy):
+        if isinstance(hierarchy, Hierarchy) and hierarchy.joints:  # no joints (a morph-only glTF): no skeleton
             author_skeleton(layer, animation, hierarchy, Sdf)
             in_skeleton = {joint.track for joint in hierarchy.joints}
             tracks = [t for t in tracks if t.name not in in_skeleton]
