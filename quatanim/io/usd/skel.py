@@ -100,12 +100,18 @@ def skel_tracks(prim, display: str, UsdSkel) -> list[Track]:
     return tracks
 
 
-def _same_grid(tracks: list[Track]) -> None:
-    for track in tracks[1:]:
-        if len(track) != len(tracks[0]) or not np.array_equal(track.times, tracks[0].times):
-            raise InvalidDataError(
-                "the joints of one SkelAnimation must share their sample times", Location(track=track.name)
-            )
+def on_shared_times(tracks: list[Track]) -> list[Track]:
+    """The joints of one SkelAnimation on one set of times: the union of their key times.
+
+    A SkelAnimation stores every joint at the same time samples. Joints keyed at
+    different times (reduced keys, say) are each evaluated at the union by slerp
+    and linear translation and scale, holding their ends: exactly the curve USD
+    itself interpolates between a joint's own keys, so nothing changes on screen.
+    """
+    if all(len(t) == len(tracks[0]) and np.array_equal(t.times, tracks[0].times) for t in tracks[1:]):
+        return tracks
+    union = np.unique(np.concatenate([t.times for t in tracks]))
+    return [t.sample(union, method="slerp", extrapolate="hold", translation="linear") for t in tracks]
 
 
 def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: str) -> None:
@@ -114,7 +120,7 @@ def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: 
     Joints left out (by a track selection) keep USD's own values at the new times.
     `spec_for(layer, prim, name, type_name)` returns the cleared attribute path.
     """
-    _same_grid(tracks)
+    tracks = on_shared_times(tracks)
     record: SkelSource = tracks[0].source["usd"]
     times = tracks[0].times
     count = record.joint_count
@@ -188,8 +194,6 @@ def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarra
         track = by_name.get(joint.track) if joint.track is not None else None
         if track is None:
             continue
-        if len(track) != len(times) or not np.array_equal(track.times, times):
-            raise InvalidDataError("the joints of a skeleton must share their sample times", Location(track=track.name))
         if track.rotations is not None:
             rotations[:, index] = xyzw(track.rotations)
         if track.translations is not None:
@@ -212,7 +216,9 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
     from pxr import Vt
 
     by_name = {track.name: track for track in animation.tracks}
-    animated = [by_name[j.track] for j in hierarchy.joints if j.track in by_name]
+    animated = on_shared_times([by_name[j.track] for j in hierarchy.joints if j.track in by_name])
+    joints = {track.name for track in animated}
+    animation = animation.replace_tracks([*animated, *(t for t in animation.tracks if t.name not in joints)])
     times = animated[0].times if animated else np.zeros(1)  # a pose without animation: one sample at 0
     paths = joint_paths(hierarchy)
     rest = _rest_matrices(hierarchy)
