@@ -72,18 +72,23 @@ class Settings:
     keep_end: bool | None = None
     angular_velocity: bool = False
 
+    def _check_switches(self) -> None:
+        if not (self.keep_end is None or isinstance(self.keep_end, bool)):
+            raise OptionError(f"Expected `keep_end` to be True, False or None, got {self.keep_end!r}.", "keep_end")
+        if not isinstance(self.angular_velocity, bool):
+            raise OptionError(f"Expected `angular_velocity` to be True or False, got {self.angular_velocity!r}.",
+                              "angular_velocity")
+
     def __post_init__(self) -> None:
-        timegrid.resolve_step(24.0, step=self.step, fps=self.fps)  # also refuses both at once
+        if self.step is not None and self.fps is not None:
+            raise OptionError("Give either `step` or `fps`, not both.", "fps")
+        timegrid.resolve_step(24.0, step=self.step, fps=self.fps)
         timegrid.check_range(self.start, self.end)
         if self.method is not None:
             check_choice(self.method, "method", METHODS)
         check_choice(self.extrapolate, "extrapolate", EXTRAPOLATIONS)
         check_choice(self.translation, "translation", TRANSLATION_MODES)
-        if self.keep_end not in (None, True, False):
-            raise OptionError(f"Expected `keep_end` to be True, False or None, got {self.keep_end!r}.", "keep_end")
-        if self.angular_velocity not in (True, False):
-            raise OptionError(f"Expected `angular_velocity` to be True or False, got {self.angular_velocity!r}.",
-                              "angular_velocity")
+        self._check_switches()
         for name in ("tracks", "animations"):
             value = getattr(self, name)
             if isinstance(value, str) or not all(isinstance(item, str) for item in value):

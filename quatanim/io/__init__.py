@@ -565,8 +565,8 @@ def save(animation: Animation | ResampledAnimation | Sequence[Animation], path: 
     with atomic_path(target, suffix) as temp:
         try:
             module.write(payload, temp, **options)
-        except QuatanimError:
-            raise  # already says what and where (OutputError is also an OSError)
+        except QuatanimError as exc:  # it says what; where is this output unless it says otherwise
+            raise exc.at(path=path) from None  # (OutputError is also an OSError: not caught below)
         except OSError as exc:
             raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=path)) from None
         except Exception as exc:
