@@ -9,6 +9,7 @@ import pickle
 import shutil
 import struct
 import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -649,7 +650,7 @@ def test_invalid_base64(tmp_path):
 def test_missing_bin(tmp_path):
     path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf", bin_name="a.bin")
     (tmp_path / "a.bin").unlink()
-    _expect(path, "buffers[0]: cannot read 'a.bin': no such file beside the asset")
+    _expect(path, "buffers[0].uri: cannot read 'a.bin': no such file beside the asset")
 
 
 def test_short_buffer(tmp_path):
@@ -789,7 +790,7 @@ def test_cli_reports_bad_gltf_in_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "out.glb"
     result = CliRunner().invoke(main, ["resample", str(path), "-o", str(out)], catch_exceptions=False)
     assert result.exit_code == 1
-    assert result.output == (f"quatanim: error: {path}: buffers[0]: cannot read 'bad.bin': no such file beside "
+    assert result.output == (f"quatanim: error: {path}: buffers[0].uri: cannot read 'bad.bin': no such file beside "
                              "the asset\n")
     assert not out.exists()
 
@@ -1119,3 +1120,118 @@ def test_unicode_digits_are_not_clip_indices(tmp_path):
     with pytest.raises(InvalidDataError, match="no animation '²' in the file"):
         gltf.read(str(path), ["²"])
     assert gltf.read(str(path), ["0"]).source["clip"] == "0"
+
+
+# --- external files: URIs resolved per the spec, inside the asset's folder, never blocking ---------------
+
+
+def _asset_with_uri(folder: Path, uri: str, blob_at: Path | None = None) -> Path:
+    """`folder`/bad.gltf whose buffer is the file `uri`; its bytes are written to `blob_at` if given."""
+    folder.mkdir(parents=True, exist_ok=True)
+    b = _simple(folder)
+    tree = b.finish()
+    tree["buffers"][0]["uri"] = uri
+    if blob_at is not None:
+        blob_at.parent.mkdir(parents=True, exist_ok=True)
+        blob_at.write_bytes(bytes(b.blob))
+    path = folder / "bad.gltf"
+    path.write_text(json.dumps(tree))
+    return path
+
+
+def _cli_refuses(path: Path, out: Path, expected: str) -> None:
+    """The CLI, in a subprocess that a hang cannot stall, exits 1 with one line and writes nothing."""
+    result = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(path), "-o", str(out)],
+                            capture_output=True, text=True, timeout=60, check=False)
+    assert result.returncode == 1, result
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert result.stderr.startswith(f"quatanim: error: {path}: "), result.stderr
+    assert expected in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.stem}.")]  # no temporary left
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes are POSIX")
+def test_buffer_that_is_a_fifo_is_refused_without_blocking(tmp_path):
+    path = _asset_with_uri(tmp_path, "buf.bin")
+    os.mkfifo(tmp_path / "buf.bin")  # nobody writes: opening it for reading would block for ever
+    _cli_refuses(path, tmp_path / "out.json",
+                 "buffers[0].uri: cannot read 'buf.bin': it is a named pipe (FIFO), not a regular file\n")
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_buffer_linked_to_a_device_is_refused_before_reading(tmp_path):
+    path = _asset_with_uri(tmp_path, "zero.bin")
+    (tmp_path / "zero.bin").symlink_to("/dev/zero")  # endless: reading it all would exhaust memory
+    _cli_refuses(path, tmp_path / "out.json",
+                 "buffers[0].uri: cannot read 'zero.bin': it is a character device, not a regular file\n")
+
+
+def test_absolute_buffer_path_is_refused(tmp_path):
+    blob = tmp_path / "elsewhere" / "buf.bin"
+    path = _asset_with_uri(tmp_path / "asset", str(blob), blob_at=blob)  # a real, valid file: still refused
+    _cli_refuses(path, tmp_path / "out.json", f"buffers[0].uri: {str(blob)!r} is an absolute path")
+
+
+@pytest.mark.parametrize("uri", ["../buf.bin", "sub/../../buf.bin", "%2E%2E/buf.bin"])
+def test_buffer_outside_the_asset_folder_is_refused(tmp_path, uri):
+    path = _asset_with_uri(tmp_path / "asset", uri, blob_at=tmp_path / "buf.bin")
+    _cli_refuses(path, tmp_path / "out.json", f"buffers[0].uri: {uri!r} leads outside the asset's folder")
+
+
+def test_dot_dot_to_etc_passwd_is_refused(tmp_path):
+    uri = "../../../../../../../../etc/passwd"
+    path = _asset_with_uri(tmp_path, uri)
+    _cli_refuses(path, tmp_path / "out.json", f"buffers[0].uri: {uri!r} leads outside the asset's folder")
+
+
+@pytest.mark.parametrize(("uri", "expected"), [
+    ("file:///etc/passwd", "has the URI scheme 'file:'"),
+    ("https://example.com/buf.bin", "has the URI scheme 'https:'"),
+    ("//example.com/buf.bin", "names a host"),
+])
+def test_buffer_uri_with_a_scheme_or_host_is_refused(tmp_path, uri, expected):
+    path = _asset_with_uri(tmp_path, uri)
+    _cli_refuses(path, tmp_path / "out.json", f"buffers[0].uri: {uri!r} {expected}")
+
+
+def test_buffer_file_shorter_than_byte_length_is_refused(tmp_path):
+    path = _asset_with_uri(tmp_path, "buf.bin", blob_at=tmp_path / "buf.bin")
+    (tmp_path / "buf.bin").write_bytes(b"\0" * 8)
+    _cli_refuses(path, tmp_path / "out.json", "buffers[0]: byteLength is 48 but the data holds only 8 bytes\n")
+
+
+def test_relative_percent_encoded_references_inside_the_folder_are_read(tmp_path):
+    reference = _simple(tmp_path).write_gltf(tmp_path / "ref.gltf")  # the same data, embedded
+    path = _asset_with_uri(tmp_path / "asset", "sub/../data/my%20buf.bin", blob_at=tmp_path / "asset/data/my buf.bin")
+    [clip] = gltf.read_clips(str(path))
+    [expected] = gltf.read_clips(str(reference))
+    for got, want in zip(clip.tracks, expected.tracks, strict=True):
+        np.testing.assert_array_equal(got.times, want.times)
+        np.testing.assert_array_equal(got.translations, want.translations)
+
+
+def test_only_byte_length_bytes_of_a_longer_file_are_kept(tmp_path):
+    b = _simple(tmp_path)
+    path = b.write_gltf(tmp_path / "a.gltf", bin_name="a.bin")
+    with open(tmp_path / "a.bin", "ab") as handle:
+        handle.write(b"\xff" * 4096)  # trailing bytes beyond byteLength are none of the asset's
+    doc = gltf._document.load(str(path))
+    assert doc.buffer(0, "") == bytes(b.blob)
+
+
+@pytest.mark.parametrize(("uri", "expected"), [
+    ("../tex.png", "leads outside the asset's folder"),
+    ("https://example.com/tex.png", "has the URI scheme 'https:'"),
+    ("/tmp/tex.png", "is an absolute path"),
+])
+def test_image_uris_follow_the_same_rules_when_rewriting(tmp_path, uri, expected):
+    source_dir, out_dir = tmp_path / "src", tmp_path / "out"
+    source_dir.mkdir()
+    out_dir.mkdir()
+    b = _simple(tmp_path)
+    b.tree["images"] = [{"uri": uri}]
+    (tmp_path / "tex.png").write_bytes(_png())
+    source = b.write_gltf(source_dir / "in.gltf", bin_name="in.bin")
+    _cli_refuses(source, out_dir / "out.gltf", f"images[0].uri: {uri!r} {expected}")

@@ -3,6 +3,18 @@
 The document is kept as the plain JSON tree (dicts and lists from orjson) so that
 every property, including extensions, extras and properties unknown to any schema,
 is written back exactly as it was read.
+
+External files (buffer and image URIs) are resolved as the glTF spec says: a URI
+is a relative reference, percent-decoded, relative to the folder of the asset.
+Because a pipeline reads assets it did not make, anything else is refused with
+the place it came from (``buffers[0].uri``): a URI scheme other than ``data:``
+(``file:``, ``https:``), a network-path reference (``//host/x``), an absolute
+path, and a reference whose ``..`` steps leave the asset's folder. Containment is
+checked on the path as written (lexically), so a symbolic link inside the folder
+is followed, as asset libraries link shared files; what it leads to still goes
+through :func:`quatanim.io.check_input`, which refuses FIFOs, devices and sockets
+(``/dev/zero``) and files too large for memory. At most ``byteLength`` bytes
+of a buffer file are read.
 """
 
 from __future__ import annotations
@@ -10,10 +22,11 @@ from __future__ import annotations
 import base64
 import binascii
 import os
+import stat
 import struct
 from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import unquote
+from urllib.parse import unquote, urlsplit
 
 import orjson
 
@@ -75,21 +88,74 @@ class Document:
         elif uri.startswith("data:"):
             data = decode_data_uri(uri, self.path, place)
         else:
-            data = self._external(uri, place)
+            data = self._external(uri, f"{place}.uri", length)
         if len(data) < length:
             raise fail(self.path, place, f"byteLength is {length} but the data holds only {len(data)} bytes")
         self._buffers[index] = data
         return data
 
-    def _external(self, uri: str, place: str) -> bytes:
-        target = os.path.join(os.path.dirname(os.path.abspath(self.path)), unquote(uri))
+    def _external(self, uri: str, place: str, length: int) -> bytes:
+        """At most `length` bytes of the file `uri` names (fewer only if the file is shorter)."""
+        from .. import check_input, find_format
+
+        target = resolve_uri(self.path, uri, place)
         try:
-            with open(target, "rb") as handle:
-                return handle.read()
-        except FileNotFoundError:
-            raise fail(self.path, place, f"cannot read {uri!r}: no such file beside the asset") from None
+            check_input(target, find_format(self.path)[0])
+        except InvalidDataError as exc:
+            if exc.message == "no such file":
+                raise fail(self.path, place, f"cannot read {uri!r}: no such file beside the asset") from None
+            reason = exc.message.split(";", 1)[0]  # without the hint about standard input
+            reason = f"it {reason}" if reason.startswith("is ") else reason
+            raise fail(self.path, place, f"cannot read {uri!r}: {reason}") from None
+        try:
+            # O_NONBLOCK: a file swapped for a FIFO after the check must not block the open.
+            fd = os.open(target, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_BINARY", 0))
         except OSError as exc:
             raise fail(self.path, place, f"cannot read {uri!r}: {exc.strerror or exc}") from None
+        with os.fdopen(fd, "rb") as handle:
+            try:
+                if not stat.S_ISREG(os.fstat(fd).st_mode):
+                    raise fail(self.path, place, f"cannot read {uri!r}: it is not a regular file")
+                return handle.read(length)
+            except OSError as exc:
+                raise fail(self.path, place, f"cannot read {uri!r}: {exc.strerror or exc}") from None
+
+
+def resolve_uri(path: str, uri: str, place: str) -> str:
+    """The file a relative URI reference in the asset `path` names, refused if it is not one inside its folder.
+
+    Parameters
+    ----------
+    path : str
+        The glTF file holding the reference.
+    uri : str
+        The reference, not a ``data:`` URI.
+    place : str
+        Where it is (``images[2].uri``), for the message.
+
+    Raises
+    ------
+    InvalidDataError
+        `uri` has a scheme or a host, is absolute, or leaves the asset's folder.
+    """
+    parts = urlsplit(uri)
+    if parts.scheme:
+        raise fail(path, place, f"{uri!r} has the URI scheme {parts.scheme + ':'!r}; only relative file references "
+                                "and data: URIs are read")
+    if parts.netloc or uri.startswith("//"):
+        raise fail(path, place, f"{uri!r} names a host; only relative file references and data: URIs are read")
+    relative = unquote(parts.path)
+    if "\0" in relative:
+        raise fail(path, place, f"{uri!r} holds a NUL character")
+    if not relative or relative.endswith("/"):
+        raise fail(path, place, f"{uri!r} names a folder, not a file")
+    if os.path.isabs(relative) or relative.startswith(("/", "\\")):
+        raise fail(path, place, f"{uri!r} is an absolute path; give a path relative to the asset's folder")
+    folder = os.path.dirname(os.path.abspath(path))
+    target = os.path.normpath(os.path.join(folder, relative))
+    if os.path.commonpath([folder, target]) != folder:
+        raise fail(path, place, f"{uri!r} leads outside the asset's folder; keep external files in or below it")
+    return target
 
 
 def decode_data_uri(uri: str, path: str, place: str) -> bytes:

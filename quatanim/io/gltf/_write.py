@@ -25,7 +25,7 @@ from ..._version import __version__
 from ...errors import InvalidDataError, Location, OutputError
 from ...model import Animation, Track
 from ._accessors import view_bytes
-from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, fail, load
+from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, fail, load, resolve_uri
 from ._evaluate import _record_matches
 from ._read import CHANNELS, GltfSource
 
@@ -298,7 +298,10 @@ def _create(animations: Sequence[Animation], interpolation: str) -> tuple[Docume
 
 
 def _embed_images(doc: Document, packer: _Packer, binary: bool, out_dir: str) -> None:
-    """Data-URI images go into the binary chunk of a .glb; relative image URIs follow the new location."""
+    """Data-URI images go into the binary chunk of a .glb; relative image URIs follow the new location.
+
+    Image files are not read, but their URIs obey the rules of :func:`resolve_uri`.
+    """
     base = os.path.dirname(os.path.abspath(doc.path)) if doc.path else out_dir
     for index, image in enumerate(doc.tree.get("images", [])):
         uri = image.get("uri") if isinstance(image, dict) else None
@@ -310,11 +313,13 @@ def _embed_images(doc: Document, packer: _Packer, binary: bool, out_dir: str) ->
                 image["bufferView"] = packer.view(decode_data_uri(uri, doc.path, f"images[{index}]"))
                 image["mimeType"] = image.get("mimeType", mime)
                 del image["uri"]
-        elif "://" not in uri and not os.path.isabs(uri) and base != out_dir:
-            from urllib.parse import quote, unquote
+        elif doc.path:
+            # The same rules as for buffers: a remote, absolute or escaping reference is not carried along.
+            target = resolve_uri(doc.path, uri, f"images[{index}].uri")
+            if base != out_dir:
+                from urllib.parse import quote
 
-            target = os.path.join(base, unquote(uri))
-            image["uri"] = quote(os.path.relpath(target, out_dir).replace(os.sep, "/"))
+                image["uri"] = quote(os.path.relpath(target, out_dir).replace(os.sep, "/"))
 
 
 def _pack(doc: Document, packer: _Packer) -> bytes:
