@@ -1049,7 +1049,8 @@ def test_cli_cubic_spline_to_json_follows_the_spec_curve(wired, tmp_path):
     clip = gltf.read(str(source), ["CubicSpline Translation"])
     exact = gltf.resample(clip, fps=60).tracks[0]
     np.testing.assert_allclose(track["translations"], exact.translations, rtol=0, atol=1e-12)
-    assert np.abs(clip.resample(fps=60).tracks[0].translations - exact.translations).max() > 1e-3  # not the kernel
+    # The Python API follows the sampler too (it used to fall back to the linear kernel).
+    assert np.abs(clip.resample(fps=60).tracks[0].translations - exact.translations).max() <= 1e-12
 
 
 def test_cli_step_method_writes_step_samplers(wired, tmp_path):

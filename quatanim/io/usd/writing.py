@@ -199,8 +199,11 @@ def _uniform_rate(animation: Animation) -> float | None:
     if len(times) < 2 or any(not np.array_equal(t.times, times) for t in animation.tracks[1:]):
         return None
     steps = np.diff(times)
-    step = float(np.median(steps))
-    if not (step > 0) or np.abs(steps - step).max() > 1e-9 * max(1.0, float(np.abs(times).max())):
+    # The last step may be shorter: the end pose kept off the grid (keep_end).
+    body = steps[:-1] if len(steps) > 1 else steps
+    step = float(np.median(body))
+    slack = 1e-9 * max(1.0, float(np.abs(times).max()))
+    if not (step > 0) or np.abs(body - step).max() > slack or not 0 < steps[-1] <= step + slack:
         return None
     rate = 1.0 / step
     return float(round(rate)) if abs(rate - round(rate)) <= 1e-6 * rate else rate
@@ -219,7 +222,9 @@ def _in_time_codes(animation: Animation, frames_per_second: float | None) -> tup
         first = float(track.times[0]) * rate
         if abs(first - round(first)) <= 1e-9 * max(1.0, abs(first)):
             first = float(round(first))
-        times = first + np.round((track.times - track.times[0]) * rate)
+        scaled = (track.times - track.times[0]) * rate
+        whole = np.round(scaled)
+        times = first + np.where(np.abs(scaled - whole) <= 1e-6, whole, scaled)  # an end pose stays where it is
         tracks.append(Track(track.name, times, track.rotations, track.translations, track.metadata, track.source,
                             track.scales))
     return Animation(tracks, rate, animation.metadata, animation.source), rate
