@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import glob
 import os
+import re
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -40,6 +41,7 @@ __all__ = [
     "SchedulerError",
     "Summary",
     "Task",
+    "check_scheduler_address",
     "parse_shard",
     "run_dask",
     "run_local",
@@ -385,18 +387,60 @@ def _hand_out(pool: _Pool, slot: int, pending: list[tuple[int, Task]], held: dic
 # --- Dask ---------------------------------------------------------------------------------------
 
 
+#: What Dask accepts as a scheduler address: ``scheme://host:port`` or ``host:port``
+#: (IPv6 hosts in brackets); ``inproc://`` addresses name a process-local scheduler.
+_SCHEDULER_ADDRESS = re.compile(
+    r"(?:(?:tcp|tls|ws|wss)://)?(?:[A-Za-z0-9_.-]+|\[[0-9A-Fa-f:.]+\]):[0-9]{1,5}|inproc://\S+")
+
+
+def check_scheduler_address(address: str) -> str:
+    """`address` if it has the shape of a Dask scheduler address.
+
+    A malformed address is refused here, before ``distributed.Client`` is
+    created: the client would spend its whole timeout resolving it and then
+    print a traceback from its finalizer.
+
+    Raises
+    ------
+    OptionError
+        Naming the ``scheduler`` parameter.
+    """
+    match = _SCHEDULER_ADDRESS.fullmatch(address)
+    port = address.rpartition(":")[2]
+    if match is None or (not address.startswith("inproc://") and not 0 < int(port) < 65536):
+        raise OptionError("expected a Dask scheduler address such as tcp://10.0.0.5:8786 or 10.0.0.5:8786, "
+                          f"got {address!r}", "scheduler")
+    return address
+
+
 def _connect(address: str, timeout: float) -> Any:
+    check_scheduler_address(address)
     try:
         from distributed import Client
     except ImportError:
         raise SchedulerError(
             "scheduling on a Dask cluster needs the distributed extra: pip install \"quatanim[distributed]\""
         ) from None
+    client = Client.__new__(Client)  # kept, so that a failed connection can be closed here and not in __del__
     try:
-        return Client(address, timeout=f"{timeout}s", set_as_default=False)
+        client.__init__(address, timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
+        _discard(client)
         detail = _one_line(exc) or type(exc).__name__
         raise SchedulerError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s ({detail})") from None
+    except BaseException:
+        _discard(client)
+        raise
+    return client
+
+
+def _discard(client: Any) -> None:
+    """Close a half-built Client now, quietly, so that its finalizer has nothing left to do (or print)."""
+    with contextlib.suppress(Exception):
+        client.close(timeout=1)
+    # Client.__del__ closes again, and reports a timeout as "Exception ignored in ...", unless its loop is unset.
+    with contextlib.suppress(Exception):
+        client._Client__loop = None
 
 
 def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_done: OnDone | None = None,
@@ -409,6 +453,8 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
 
     Raises
     ------
+    OptionError
+        `address` is not a scheduler address (naming the ``scheduler`` parameter).
     SchedulerError
         The scheduler cannot be reached within `timeout` seconds, or the extra is missing.
     """

@@ -14,6 +14,7 @@ from click.testing import CliRunner
 
 from quatanim import batch, pipeline
 from quatanim.cli import main
+from quatanim.errors import OptionError
 
 
 def run(*args):
@@ -305,6 +306,42 @@ def test_unreachable_scheduler_is_one_line_within_the_timeout(tmp_path, inputs):
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("quatanim: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
+    assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+@pytest.mark.parametrize("address", ["bogus address", "tcp://", "tcp://host", "host:port", "tcp://host:0",
+                                     "tcp://host:65536", "udp://host:8786", "tcp://a b:8786"])
+def test_malformed_scheduler_address_is_refused_before_connecting(address, monkeypatch):
+    distributed = pytest.importorskip("distributed", reason="the distributed extra is not installed")
+
+    def no_client(*args, **kwargs):
+        raise AssertionError("a Client was created for a malformed address")
+
+    monkeypatch.setattr(distributed.Client, "__init__", no_client)
+    with pytest.raises(OptionError, match="expected a Dask scheduler address") as caught:
+        batch.run_dask(pipeline.resample_file, [batch.Task("a.json", "b.json")], None, address)
+    assert caught.value.parameter == "scheduler"
+
+
+@pytest.mark.parametrize("address", ["tcp://10.0.0.5:8786", "10.0.0.5:8786", "tls://farm-01.studio:8786",
+                                     "ws://[::1]:8786", "wss://host.example:443", "inproc://10.0.0.5/123/1"])
+def test_scheduler_address_shapes_dask_accepts(address):
+    assert batch.check_scheduler_address(address) == address
+
+
+def test_malformed_scheduler_is_one_line_without_a_traceback(tmp_path, inputs):
+    pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    good, _, _ = inputs
+    # The timeout is the hang guard: before the check, the client took its whole timeout and more.
+    proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(good[0]), "--output-dir",
+                           str(tmp_path / "out"), "--scheduler", "bogus address"],
+                          capture_output=True, text=True, timeout=8)
+    assert proc.returncode in (1, 2)  # 2 once the CLI maps `scheduler` to --scheduler
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("quatanim: error: ") and "'bogus address'" in lines[0]
+    assert "scheduler" in lines[0]
+    assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
 
 
