@@ -101,11 +101,6 @@ def _key_list(indices: np.ndarray, limit: int = 5) -> str:
     return shown + (", ..." if indices.size > limit else "")
 
 
-def _segment_list(first_keys: np.ndarray, limit: int = 5) -> str:
-    shown = ", ".join(f"{k}-{k + 1}" for k in first_keys[:limit])
-    return shown + (", ..." if first_keys.size > limit else "")
-
-
 def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, Any]) -> list[dict[str, Any]]:
     """Fill in the rotation statistics of `entry` from `track`'s rotations `q`; return the findings."""
     times = _times(track)
@@ -201,7 +196,7 @@ def _outside_range(track: Track, stage_range: tuple[float, float] | None) -> lis
     return [_finding(
         "outside-stage-range", f"{outside.size} of {len(track)} keys (t {span}) lie "
         f"outside the stage's range {_fmt(first)} .. {_fmt(last)}: a default resample leaves them out; "
-        "give --start/--end to include them", keys=[int(outside[0]), int(outside[-1])], count=int(outside.size))]
+        "give `start`/`end` to include them", keys=[int(outside[0]), int(outside[-1])], count=int(outside.size))]
 
 
 def _track_report(track: Track, tcps: float, stage_range: tuple[float, float] | None) -> dict[str, Any]:

@@ -187,11 +187,6 @@ class ResampledAnimation:
     def __repr__(self) -> str:
         return f"ResampledAnimation({len(self.tracks)} tracks, {self.grid.shape[0]} samples, lazy)"
 
-    @property
-    def sample_count(self) -> int:
-        """Samples per track."""
-        return int(self.grid.shape[0])
-
     def materialize(self) -> Animation:
         """The resampled :class:`Animation`, every sample in memory."""
         return self._animation.replace_tracks(t.materialize() for t in self.tracks)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from quatanim import quat
+from quatanim import cli, quat
 from quatanim.cli import main
 from quatanim.inspection import report
 from quatanim.model import Animation, Track
@@ -148,7 +148,9 @@ def test_inspect_usd_stage_timing_and_keys_outside_its_range():
     (cube,) = report["tracks"]
     (outside,) = [w for w in cube["warnings"] if w["code"] == "outside-stage-range"]
     assert outside["keys"] == [1, 1] and outside["count"] == 1
-    assert "the stage's range 0 .. 100" in outside["message"] and "--start/--end" in outside["message"]
+    assert "the stage's range 0 .. 100" in outside["message"] and "give `start`/`end`" in outside["message"]
+    # the library names parameters; they are the ones the CLI shows as flags
+    assert "give --start/--end" in cli._as_flags(outside["message"], cli._GRID_PARAMETERS)
     text = run("inspect", path).stdout
     assert text.splitlines()[1] == "stage: start 0, end 100, 24 frames per second, 48 time codes per second"
 

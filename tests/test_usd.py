@@ -488,9 +488,9 @@ def test_keys_outside_the_stage_range_warn_once_and_the_range_is_recorded(tmp_pa
     assert proc.returncode == 0
     assert proc.stderr.splitlines() == [
         f"quatanim: warning: {path}: 1 of 2 keys lie outside the stage's range 0 to 100 (startTimeCode, "
-        "endTimeCode), so the default grid leaves them out; the keys run from 0 to 200: give start and end "
-        "(--start 0 --end 200) to include them"]
-    with pytest.warns(quatanim.io.usd.OutsideStageRangeWarning):
+        "endTimeCode), so the default grid leaves them out; the keys run from 0 to 200: give --start 0 and "
+        "--end 200 to include them"]
+    with pytest.warns(quatanim.io.usd.OutsideStageRangeWarning, match="give `start` 0 and `end` 200 to"):
         anim = quatanim.load(path)
     stage = Usd.Stage.Open(str(path))
     record = anim.source["usd"]
@@ -727,3 +727,14 @@ def test_usd_skeleton_through_another_format_comes_back_as_usd_poses_it(tmp_path
     theirs_joints, theirs = poses(theirs_stage, times)
     assert ours_joints == theirs_joints == ["Bone", "Bone/Bone_001"]
     np.testing.assert_allclose(ours, theirs, atol=1e-5)
+
+
+def test_usdio_is_a_deprecated_alias_of_the_usd_package(monkeypatch):
+    import importlib
+
+    monkeypatch.delitem(sys.modules, "quatanim.io.usdio", raising=False)
+    with pytest.warns(DeprecationWarning, match="import quatanim.io.usd instead"):
+        usdio = importlib.import_module("quatanim.io.usdio")
+    assert (usdio.read, usdio.write, usdio.dumps) == (quatanim.io.usd.read, quatanim.io.usd.write,
+                                                      quatanim.io.usd.dumps)
+    assert usdio.__all__ == quatanim.io.usd.__all__

@@ -53,7 +53,7 @@ def _warn_outside_range(tracks: list[Track], source: StageSource, display: str) 
     warnings.warn(
         f"{display}: {outside} of {total} keys lie outside the stage's range {start:g} to {end:g} "
         f"(startTimeCode, endTimeCode), so the default grid leaves them out; the keys run from {first:g} to "
-        f"{last:g}: give start and end (--start {first:g} --end {last:g}) to include them",
+        f"{last:g}: give `start` {first:g} and `end` {last:g} to include them",
         OutsideStageRangeWarning, stacklevel=2,
     )
 

@@ -109,7 +109,3 @@ class SkelSource:
     joint_index: int
     joint_count: int
     types: tuple[tuple[str, str], ...]
-
-    def type_of(self, channel: str) -> str | None:
-        """The USD type of `channel` (``rotations``, ``translations``, ``scales``), or None if not animated."""
-        return dict(self.types).get(channel)
