@@ -738,3 +738,14 @@ def test_usdio_is_a_deprecated_alias_of_the_usd_package(monkeypatch):
     assert (usdio.read, usdio.write, usdio.dumps) == (quatanim.io.usd.read, quatanim.io.usd.write,
                                                       quatanim.io.usd.dumps)
     assert usdio.__all__ == quatanim.io.usd.__all__
+
+
+def test_joint_paths_stay_unique_when_names_collide_as_identifiers():
+    from quatanim.io.usd.skel import joint_paths
+    from quatanim.model import Hierarchy, Joint
+
+    hierarchy = Hierarchy((Joint("Hips", -1), Joint("Left Leg", 0), Joint("Left_Leg", 0), Joint("Left-Leg", 0),
+                           Joint("knee", 1), Joint("a/knee", 2), Joint("x/Hips", -1)))
+    # a joint-path name contributes its last element; each parent keeps its own namespace
+    assert joint_paths(hierarchy) == ["Hips", "Hips/Left_Leg", "Hips/Left_Leg_2", "Hips/Left_Leg_3",
+                                      "Hips/Left_Leg/knee", "Hips/Left_Leg_2/knee", "Hips_2"]

@@ -12,6 +12,7 @@ import numpy as np
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
 from .records import SkelSource
+from .stage import unique_path
 from .vt import VECTOR3_TYPES, set_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
 
@@ -150,13 +151,7 @@ def joint_paths(hierarchy: Hierarchy) -> list[str]:
     used: set[str] = set()
     for joint in hierarchy.joints:
         base = Tf.MakeValidIdentifier(joint.name.rsplit("/", 1)[-1] or joint.name)
-        stem = base if joint.parent < 0 else f"{paths[joint.parent]}/{base}"
-        unique, n = stem, 1
-        while unique in used:
-            n += 1
-            unique = f"{stem}_{n}"
-        used.add(unique)
-        paths.append(unique)
+        paths.append(unique_path(base if joint.parent < 0 else f"{paths[joint.parent]}/{base}", used))
     return paths
 
 

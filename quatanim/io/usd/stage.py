@@ -28,6 +28,20 @@ from .records import StageSource
 __all__ = ["check_clip_layers", "check_layer_timing", "open_stage", "reopen_stage", "stage_source"]
 
 
+def unique_path(stem: str, used: set[str]) -> str:
+    """`stem`, or `stem` with the first free suffix ``_2``, ``_3`` ... not in `used`; added to `used`.
+
+    Distinct names can map to one prim path once made valid identifiers
+    (``a b`` and ``a_b``); each still needs its own prim.
+    """
+    unique, n = stem, 1
+    while unique in used:
+        n += 1
+        unique = f"{stem}_{n}"
+    used.add(unique)
+    return unique
+
+
 def check_layer_timing(layer, display: str, root_identifier: str) -> None:
     """Refuse a layer whose authored ``timeCodesPerSecond`` or ``framesPerSecond`` is not finite and > 0."""
     where = "" if layer.identifier == root_identifier else f"layer @{os.path.basename(layer.identifier)}@: "

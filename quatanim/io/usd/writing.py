@@ -36,7 +36,7 @@ from ...model import Animation, Hierarchy, Track
 from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
 from .records import SkelSource, StageSource, XformSource
 from .skel import author_skel_animation, author_skeleton
-from .stage import reopen_stage
+from .stage import reopen_stage, unique_path
 from .vt import set_samples, vt_array, xyzw
 from .xformops import NAME_KEY, op_values
 
@@ -134,13 +134,7 @@ def _prim_paths(names: list[str]) -> list[str]:
     paths = []
     for name in names:
         parts = [Tf.MakeValidIdentifier(part) for part in name.strip("/").split("/") if part] or ["track"]
-        candidate = "/Root/" + "/".join(parts)
-        unique, n = candidate, 1
-        while unique in used:
-            n += 1
-            unique = f"{candidate}_{n}"
-        used.add(unique)
-        paths.append(unique)
+        paths.append(unique_path("/Root/" + "/".join(parts), used))
     return paths
 
 
