@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
-import time
 
 import numpy as np
 import quaternion as npq
@@ -28,6 +26,7 @@ from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 import quatanim
 from quatanim import quat
 from quatanim.interpolate import sample_rotations, squad_controls
+from _common import cpu_model, interleaved
 
 
 def workload(keys: int, samples: int, seed: int = 0):
@@ -41,32 +40,6 @@ def workload(keys: int, samples: int, seed: int = 0):
     q = path * rng.choice([-1.0, 1.0], size=(keys, 1))
     grid = np.linspace(times[0], times[-1], samples)
     return times, q, grid
-
-
-def interleaved(contenders: dict, repeat: int) -> tuple[dict, dict, dict]:
-    """Median wall and CPU seconds per contender over `repeat` interleaved rounds, and each result."""
-    wall: dict = {name: [] for name in contenders}
-    cpu: dict = {name: [] for name in contenders}
-    results = {}
-    for _ in range(repeat):
-        for name, fn in contenders.items():
-            start_wall, start_cpu = time.perf_counter(), time.process_time()
-            results[name] = fn()
-            cpu[name].append(time.process_time() - start_cpu)
-            wall[name].append(time.perf_counter() - start_wall)
-    return ({n: statistics.median(v) for n, v in wall.items()}, {n: statistics.median(v) for n, v in cpu.items()},
-            results)
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def squad_agreement(times, grid, ours, ref, keys) -> tuple[float, int, int]:

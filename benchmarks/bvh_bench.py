@@ -35,18 +35,9 @@ from pathlib import Path
 import numpy as np
 
 from quatanim.io import bvh as qbvh
+from _common import cpu_model
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def default_clips() -> list[Path]:

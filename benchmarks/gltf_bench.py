@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -24,17 +23,7 @@ import numpy as np
 
 from quatanim.io import gltf, jsonio
 from quatanim.model import Animation, Track
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from _common import cpu_model
 
 
 def make_animation(tracks: int, keys: int, rng: np.random.Generator) -> Animation:

@@ -40,21 +40,12 @@ from quatanim.interpolate import sample_rotations
 from quatanim.keysearch import rotation_errors
 from quatanim.model import Animation, Track
 from quatanim.reduction import reduce_animation
+from _common import cpu_model
 
 HERE = Path(__file__).resolve().parent
 NODE_DIR = Path.home() / ".cache" / "quatanim-bench" / "reduce-node"
 PACKAGES = ("@gltf-transform/core@4.5.1", "@gltf-transform/functions@4.5.1", "gltfpack")
 TOLERANCES = (1e-4, 1e-3)
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def parse_bvh(path: Path) -> Animation:

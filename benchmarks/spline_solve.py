@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
-import time
 
 import numpy as np
 import scipy
@@ -29,19 +27,9 @@ from scipy.spatial.transform import Rotation, RotationSpline
 
 from quatanim import quat
 from quatanim.rotation_spline import _BlockTridiagonal, _coefficients, _matrices
+from _common import cpu_model, interleaved
 
 SOLVES = 10
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def spline_system(rng, n):
@@ -70,20 +58,6 @@ def banded(diag, lower, upper):
         j = 3 * (k + col_shift) + cols
         ab[5 + i - j, j] = blocks
     return ab
-
-
-def interleaved(contenders: dict, repeat: int):
-    wall: dict = {name: [] for name in contenders}
-    cpu: dict = {name: [] for name in contenders}
-    results = {}
-    for _ in range(repeat):
-        for name, fn in contenders.items():
-            start_wall, start_cpu = time.perf_counter(), time.process_time()
-            results[name] = fn()
-            cpu[name].append(time.process_time() - start_cpu)
-            wall[name].append(time.perf_counter() - start_wall)
-    return ({n: statistics.median(v) for n, v in wall.items()}, {n: statistics.median(v) for n, v in cpu.items()},
-            results)
 
 
 def main() -> None:

@@ -36,6 +36,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from end_to_end import USD_BASELINE, make_usd
+from _common import cpu_model
 
 FLOOR = textwrap.dedent('''
     import sys, time
@@ -45,17 +46,6 @@ FLOOR = textwrap.dedent('''
     assert layer.Export(sys.argv[2])
     print(time.perf_counter() - wall, time.process_time() - cpu)
 ''')
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def timed(command: list[str], env: dict | None = None) -> tuple[float, float, str]:
