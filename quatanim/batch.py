@@ -423,7 +423,7 @@ def _connect(address: str, timeout: float) -> Any:
         ) from None
     client = Client.__new__(Client)  # kept, so that a failed connection can be closed here and not in __del__
     try:
-        client.__init__(address, timeout=f"{timeout}s", set_as_default=False)
+        Client.__init__(client, address, timeout=f"{timeout}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
         _discard(client)
         detail = _one_line(exc) or type(exc).__name__

@@ -279,17 +279,9 @@ def _export(layer, path: str, display: str) -> None:
 
 
 def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None) -> None:
-    """Write a USD file at `path`; its suffix picks usda, usdc or usdz (see the module docs).
+    """Write a USD file at `path`, in this process: :func:`quatanim.io.usd.write` without `isolate`.
 
-    Parameters
-    ----------
-    animation : Animation
-    path : str
-        Usually the temporary path :func:`quatanim.io.save` renames afterwards.
-    override : bool
-        USD input only: write a layer of ``over`` opinions that sublayers the input.
-    frames_per_second : float, optional
-        The baked rate, authored as ``framesPerSecond``.
+    Its suffix picks usda, usdc or usdz (see the module docs); the parameters are documented there.
     """
     display = final_path(path)
     if os.path.splitext(path)[1].lower() == ".usdz":
