@@ -488,9 +488,9 @@ def test_keys_outside_the_stage_range_warn_once_and_the_range_is_recorded(tmp_pa
     assert proc.returncode == 0
     assert proc.stderr.splitlines() == [
         f"quatanim: warning: {path}: 1 of 2 keys lie outside the stage's range 0 to 100 (startTimeCode, "
-        "endTimeCode), so the default grid leaves them out; the keys run from 0 to 200: give start and end "
-        "(--start 0 --end 200) to include them"]
-    with pytest.warns(quatanim.io.usd.OutsideStageRangeWarning):
+        "endTimeCode), so the default grid leaves them out; the keys run from 0 to 200: give --start 0 and "
+        "--end 200 to include them"]
+    with pytest.warns(quatanim.io.usd.OutsideStageRangeWarning, match="give `start` 0 and `end` 200 to"):
         anim = quatanim.load(path)
     stage = Usd.Stage.Open(str(path))
     record = anim.source["usd"]
@@ -727,3 +727,25 @@ def test_usd_skeleton_through_another_format_comes_back_as_usd_poses_it(tmp_path
     theirs_joints, theirs = poses(theirs_stage, times)
     assert ours_joints == theirs_joints == ["Bone", "Bone/Bone_001"]
     np.testing.assert_allclose(ours, theirs, atol=1e-5)
+
+
+def test_usdio_is_a_deprecated_alias_of_the_usd_package(monkeypatch):
+    import importlib
+
+    monkeypatch.delitem(sys.modules, "quatanim.io.usdio", raising=False)
+    with pytest.warns(DeprecationWarning, match="import quatanim.io.usd instead"):
+        usdio = importlib.import_module("quatanim.io.usdio")
+    assert (usdio.read, usdio.write, usdio.dumps) == (quatanim.io.usd.read, quatanim.io.usd.write,
+                                                      quatanim.io.usd.dumps)
+    assert usdio.__all__ == quatanim.io.usd.__all__
+
+
+def test_joint_paths_stay_unique_when_names_collide_as_identifiers():
+    from quatanim.io.usd.skel import joint_paths
+    from quatanim.model import Hierarchy, Joint
+
+    hierarchy = Hierarchy((Joint("Hips", -1), Joint("Left Leg", 0), Joint("Left_Leg", 0), Joint("Left-Leg", 0),
+                           Joint("knee", 1), Joint("a/knee", 2), Joint("x/Hips", -1)))
+    # a joint-path name contributes its last element; each parent keeps its own namespace
+    assert joint_paths(hierarchy) == ["Hips", "Hips/Left_Leg", "Hips/Left_Leg_2", "Hips/Left_Leg_3",
+                                      "Hips/Left_Leg/knee", "Hips/Left_Leg_2/knee", "Hips_2"]
