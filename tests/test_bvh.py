@@ -721,3 +721,64 @@ def test_bvhio_reads_what_quatanim_writes(tmp_path, name):
         q0 = np.array([list(k.Rotation) for k in original.Keyframes])
         q1 = np.array([list(k.Rotation) for k in ours.Keyframes])
         assert np.abs(np.abs(np.sum(q0 * q1, axis=1)) - 1).max() < 1e-6
+
+
+# --------------------------------------------------------------------------- skeletons from other formats
+
+
+def rotation_degrees(p, q):
+    """Angle between rotations (N, 4) wxyz, in degrees, with scipy as the reference."""
+    turn = Rotation.from_quat(np.asarray(p)[:, [1, 2, 3, 0]]).inv() * Rotation.from_quat(np.asarray(q)[:, [1, 2, 3, 0]])
+    return np.degrees(turn.magnitude())
+
+
+def through_gltf(path, tmp_path):
+    """`path` read, written as glb, read back and resampled on its own exact frame grid (seconds)."""
+    source = bvh.read(str(path))
+    io.save(source, str(tmp_path / "x.glb"))
+    glb = io.load(str(tmp_path / "x.glb"))
+    seconds = np.asarray(source.tracks[0].times) / source.time_codes_per_second
+    return source, glb, glb.resample(times=seconds, method="slerp")
+
+
+@pytest.mark.parametrize("name", ["branches.bvh", *SHARED_CLIPS])
+def test_bvh_through_gltf_keeps_every_joint_by_name(name, tmp_path):
+    # glTF lists a skeleton breadth-first, BVH's MOTION columns follow its depth-first HIERARCHY text:
+    # every joint must get its own motion back, frame by frame, compared by name.
+    source, glb, resampled = through_gltf(clip_path(name), tmp_path)
+    back = bvh.loads(bvh.dumps(resampled))
+    names = {j.track: j.name.rsplit("/", 1)[-1] for j in glb.source["hierarchy"].joints}
+    assert sorted(t.name for t in back.tracks) == sorted(t.name for t in source.tracks)
+    for track in resampled.tracks:
+        written = back[names[track.name]]
+        original = source[names[track.name]]
+        if track.rotations is not None:
+            # Against what glTF stored (the same samples): only BVH's decimal text and Euler angles in between.
+            assert rotation_degrees(written.rotations, track.rotations).max() <= 1e-6, track.name
+            # Against the source: glTF's float32 quaternions and key times (a few microseconds off late in a
+            # long clip) stay far below a joint carrying another joint's motion (tens of degrees).
+            assert rotation_degrees(written.rotations, original.rotations).max() <= 1e-3, track.name
+        np.testing.assert_allclose(written.translations, original.translations, rtol=0, atol=1e-5 * (
+            1 + np.abs(original.translations).max()), err_msg=track.name)
+
+
+def test_hierarchy_is_written_depth_first_with_renumbered_parents(tmp_path):
+    _, glb, resampled = through_gltf(DATA / "branches.bvh", tmp_path)
+    assert [j.name for j in glb.source["hierarchy"].joints] == [
+        "/hips", "/hips/spine", "/hips/leg", "/hips/spine/head", "/hips/spine/arm", "/hips/leg/foot"]
+    joints, _, _ = naive_bvh(bvh.dumps(resampled).decode())
+    assert [(j["name"], j["parent"]) for j in joints] == [
+        ("hips", -1), ("spine", 0), ("head", 1), ("arm", 1), ("leg", 0), ("foot", 4)]
+
+
+def hierarchy_named(*paths):
+    index = {path: i for i, path in enumerate(paths)}
+    joints = tuple(Joint(p, index.get(p.rsplit("/", 1)[0], -1), (0.0, 1.0, 0.0), f"t{i}") for i, p in enumerate(paths))
+    tracks = [Track(f"t{i}", [0, 1], [[1, 0, 0, 0], [1, 0, 0, 0]], [[0, 1, 0], [0, 1, 0]]) for i in range(len(paths))]
+    return Animation(tracks, source={"hierarchy": Hierarchy(joints)})
+
+
+def test_joint_names_are_the_last_path_component_when_unique():
+    animation = hierarchy_named("/root", "/root/a", "/root/a/Hand", "/root/b", "/root/b/Hand", "/root/b/my toe")
+    joints, _, _ = naive_bvh(bvh.dumps(animation).decode())
+    assert [j["name"] for j in joints] == ["root", "a", "root/a/Hand", "b", "root/b/Hand", "my_toe"]

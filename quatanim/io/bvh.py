@@ -67,6 +67,14 @@ roots get ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``;
 other joints ``Zrotation Xrotation Yrotation``, with the three positions
 first when their translation moves away from their offset; and every leaf
 gets an ``End Site`` at its own offset (a last bone as long as the one before).
+Joints are written depth-first (each joint followed by its subtree, as the
+HIERARCHY text nests them, so the MOTION columns line up with it) whatever
+order the hierarchy lists them in, and each joint's channels come from the
+track named by its ``Joint.track``. Joint names are the last component of the
+hierarchy's path (``/RL_BoneRoot/CC_Base_Hip`` becomes ``CC_Base_Hip``) when
+that is unique among the joints, else the whole path without its leading
+``/``; whitespace becomes ``_`` (a BVH name is one word), and a name still
+taken gets a ``_2``, ``_3``... suffix.
 
 A joint whose track moves in a way its channels cannot express (a
 translation away from the OFFSET without position channels, a rotation
@@ -835,12 +843,63 @@ def _default_layout(hierarchy: Hierarchy, tracks: dict[str, Track], frame_time: 
     return BvhLayout(tuple(joints), frame_time)
 
 
+def _depth_first(hierarchy: Hierarchy) -> Hierarchy:
+    """`hierarchy` in the order a BVH file lists its joints: each joint followed by its subtree.
+
+    The MOTION columns follow the order of the HIERARCHY text, which is depth-first;
+    glTF and USD list joints in other parent-before-child orders (breadth-first),
+    so joints are reordered (parents renumbered) before anything is written.
+    """
+    joints = hierarchy.joints
+    children: dict[int, list[int]] = {}
+    for index, joint in enumerate(joints):
+        children.setdefault(joint.parent, []).append(index)
+    order: list[int] = []
+    stack = list(reversed(children.get(-1, [])))  # explicit stack: deep chains must not hit the recursion limit
+    while stack:
+        index = stack.pop()
+        order.append(index)
+        stack.extend(reversed(children.get(index, [])))
+    if order == list(range(len(joints))):
+        return hierarchy
+    position = {old: new for new, old in enumerate(order)}
+    return Hierarchy(tuple(Joint(joints[old].name, position.get(joints[old].parent, -1), joints[old].offset,
+                                 joints[old].track) for old in order))
+
+
+_WHITESPACE = re.compile(r"\s+")
+
+
+def _bvh_names(names: list[str]) -> list[str]:
+    """Joint names for a BVH file: the last path component when unique, else a unique whitespace-free path."""
+    leaves = [_WHITESPACE.sub("_", name.rstrip("/").rsplit("/", 1)[-1]) or "joint" for name in names]
+    counts: dict[str, int] = {}
+    for leaf in leaves:
+        counts[leaf] = counts.get(leaf, 0) + 1
+    out: list[str] = []
+    taken: set[str] = set()
+    for name, leaf in zip(names, leaves, strict=True):
+        base = leaf if counts[leaf] == 1 else _WHITESPACE.sub("_", name.strip("/")) or "joint"
+        unique, number = base, 1
+        while unique in taken:
+            number += 1
+            unique = f"{base}_{number}"
+        taken.add(unique)
+        out.append(unique)
+    return out
+
+
 def _writable_layout(animation: Animation, hierarchy: Hierarchy, tracks: dict[str, Track],
-                     frame_time: float) -> BvhLayout:
+                     frame_time: float) -> tuple[Hierarchy, BvhLayout]:
+    """The hierarchy as written (depth-first, with BVH names) and its channel layout."""
     layout = animation.source.get("bvh")
     if isinstance(layout, BvhLayout) and [j.name for j in layout.joints] == [j.name for j in hierarchy.joints]:
-        return layout
-    return _default_layout(hierarchy, tracks, frame_time)
+        return hierarchy, layout  # read from BVH: already depth-first, names as the file had them
+    hierarchy = _depth_first(hierarchy)
+    names = _bvh_names([j.name for j in hierarchy.joints])
+    hierarchy = Hierarchy(tuple(Joint(name, j.parent, j.offset, j.track) for name, j in zip(names, hierarchy.joints,
+                                                                                              strict=True)))
+    return hierarchy, _default_layout(hierarchy, tracks, frame_time)
 
 
 def _joint_tracks(animation: Animation, hierarchy: Hierarchy) -> dict[str, Track]:
@@ -1046,7 +1105,7 @@ def dumps(animation: Animation, **options: Any) -> bytes:
     tracks = _joint_tracks(animation, hierarchy)
     times = _frame_grid(tracks)
     frame_time = _frame_time(animation, times)
-    layout = _writable_layout(animation, hierarchy, tracks, frame_time)
+    hierarchy, layout = _writable_layout(animation, hierarchy, tracks, frame_time)
     values = _motion(hierarchy, layout, tracks, times.size)
     header = "\n".join(_header_lines(hierarchy, layout))
     motion = f"\nMOTION\nFrames: {times.size}\nFrame Time: {_number(frame_time)}\n".encode()
