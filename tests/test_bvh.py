@@ -782,3 +782,26 @@ def test_joint_names_are_the_last_path_component_when_unique():
     animation = hierarchy_named("/root", "/root/a", "/root/a/Hand", "/root/b", "/root/b/Hand", "/root/b/my toe")
     joints, _, _ = naive_bvh(bvh.dumps(animation).decode())
     assert [j["name"] for j in joints] == ["root", "a", "root/a/Hand", "b", "root/b/Hand", "my_toe"]
+
+
+def scaled_shin(scale):
+    """walk120 with a shin track as given (unscaled) and the same one scaled by `scale`."""
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    shin = animation["shin"]
+    plain = Track("shin", shin.times, shin.rotations, shin.translations)
+    scaled = Track("shin", shin.times, shin.rotations, shin.translations, scales=np.full((41, 3), scale))
+    return (animation.replace_tracks([animation["pelvis"], animation["thigh"], plain]),
+            animation.replace_tracks([animation["pelvis"], animation["thigh"], scaled]))
+
+
+@pytest.mark.parametrize("scale", [np.float32(1) - np.float32(2**-24), np.float32(1) + np.float32(2**-23), 1 - 9e-7])
+def test_scales_within_float32_noise_of_one_are_written_as_one(scale):
+    animation, noisy = scaled_shin(float(scale))
+    assert bvh.dumps(noisy) == bvh.dumps(animation)
+
+
+@pytest.mark.parametrize("scale", [1 + 1.1e-6, 1 - 1.1e-6, 2.0])
+def test_scales_beyond_the_tolerance_are_refused(scale):
+    _, scaled = scaled_shin(scale)
+    with pytest.raises(OutputError, match=r"BVH has no scale channels, and the track scales its joint \(by up to"):
+        bvh.dumps(scaled)

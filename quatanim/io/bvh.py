@@ -79,7 +79,9 @@ taken gets a ``_2``, ``_3``... suffix.
 A joint whose track moves in a way its channels cannot express (a
 translation away from the OFFSET without position channels, a rotation
 without rotation channels, or a scale other than 1) is refused rather than
-silently dropped.
+silently dropped. Scales within ``SCALE_TOLERANCE`` (1e-6) of 1 on every axis
+count as 1: that is float32 rounding (glTF stores 0.99999988 for 1), not a
+scale.
 """
 
 from __future__ import annotations
@@ -115,6 +117,9 @@ CHUNK_BYTES = 1 << 16
 _DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+#: How far from 1 a scale may be and still be written (dropped) as 1: a few float32 steps (2**-23 each),
+#: the noise glTF files carry in unscaled joints.
+SCALE_TOLERANCE = 1e-6
 # How far a written channel may drift from what the hierarchy can express (relative to the skeleton's size).
 _WRITE_TOLERANCE = 1e-9
 
@@ -1004,8 +1009,11 @@ def _hold_through_gimbal_lock(angles: NDArray[np.float64], rotations: NDArray[np
 def _check_expressible(track: Track | None, joint: Joint, bvh_joint: BvhJoint, scale: float) -> None:
     if track is None:
         return
-    if track.scales is not None and np.abs(track.scales - 1.0).max() > _WRITE_TOLERANCE:
-        raise _refuse("BVH has no scale channels, and the track scales its joint", track.name)
+    if track.scales is not None:
+        off = float(np.abs(track.scales - 1.0).max())
+        if off > SCALE_TOLERANCE:
+            raise _refuse(f"BVH has no scale channels, and the track scales its joint (by up to {off:.6g} away "
+                          f"from 1, more than the {SCALE_TOLERANCE:g} accepted)", track.name)
     positions = {c[0] for c in bvh_joint.channels if c.endswith("position")}
     fixed = [_AXES.index(a) for a in _AXES if a not in positions]
     if track.translations is not None and fixed:
