@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 import pickle
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -805,3 +807,34 @@ def test_scales_beyond_the_tolerance_are_refused(scale):
     _, scaled = scaled_shin(scale)
     with pytest.raises(OutputError, match=r"BVH has no scale channels, and the track scales its joint \(by up to"):
         bvh.dumps(scaled)
+
+
+def test_a_late_first_frame_warns_that_bvh_starts_at_zero():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    late = animation.replace_tracks([t.sample(np.asarray(t.times)[5:]) for t in animation.tracks])
+    with pytest.warns(bvh.MovedToFrameZeroWarning) as caught:
+        back = bvh.loads(bvh.dumps(late))
+    assert len(caught) == 1
+    assert str(caught[0].message) == ("the first frame is at time code 5 (0.04166666667 s), and BVH frames start "
+                                      "at 0: the motion is written from frame 0, earlier by that much")
+    assert issubclass(bvh.MovedToFrameZeroWarning, io.usd.QuatanimWarning)
+    np.testing.assert_array_equal(back["shin"].times, np.arange(36))
+    np.testing.assert_allclose(back["shin"].rotations, late["shin"].rotations, rtol=0, atol=1e-12)
+
+
+def test_a_first_frame_at_zero_does_not_warn(recwarn):
+    bvh.dumps(bvh.read(str(DATA / "walk120.bvh")))
+    assert not [w for w in recwarn if issubclass(w.category, bvh.MovedToFrameZeroWarning)]
+
+
+def test_cli_warns_once_when_usd_keys_start_after_zero(tmp_path):
+    path = ASSETS / "testUsdSkelRoot" / "root.usda"
+    if not path.exists():
+        pytest.skip(f"shared USD asset not present ({path}; set QUATANIM_TEST_ASSETS)")
+    proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(path), "-o", str(tmp_path / "r.bvh")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == [
+        "quatanim: warning: the first frame is at time code 1 (0.04166666667 s), and BVH frames start at 0: "
+        "the motion is written from frame 0, earlier by that much"]
+    assert bvh.read(str(tmp_path / "r.bvh")).tracks[0].times[0] == 0

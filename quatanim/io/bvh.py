@@ -60,7 +60,10 @@ quaternions in the joint's own channel order and unwrapped
 angles the file was read with, so angles beyond ±180° come back as they
 were. Numbers are written with the shortest digits that round-trip exactly.
 ``Frame Time`` is the grid step in seconds (the file's own text when the
-rate is unchanged).
+rate is unchanged). BVH has no start time: its first frame is at 0, so an
+animation whose first frame is elsewhere (a USD clip keyed from time code 1)
+is written from frame 0, with a :class:`MovedToFrameZeroWarning` saying where
+it started.
 
 Without ``source["bvh"]`` (a skeleton from USD or glTF) the layout is:
 roots get ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``;
@@ -88,6 +91,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 from functools import lru_cache
 from dataclasses import dataclass
 from collections.abc import Iterator
@@ -99,8 +103,10 @@ from numpy.typing import NDArray
 
 from ..errors import InvalidDataError, Location, OutputError
 from ..model import Animation, Hierarchy, Joint, Track
+from .usd.diagnostics import QuatanimWarning
 
-__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "dumps", "loads", "parse_numbers", "read", "write"]
+__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "dumps", "loads", "parse_numbers",
+           "read", "write"]
 
 SUFFIXES = (".bvh",)
 
@@ -167,6 +173,10 @@ class BvhLayout:
 
     joints: tuple[BvhJoint, ...]
     frame_time: float
+
+
+class MovedToFrameZeroWarning(QuatanimWarning):
+    """The animation's first frame is not at time 0, and BVH frames always start there."""
 
 
 # --------------------------------------------------------------------------- numbers
@@ -953,6 +963,14 @@ def _frame_time(animation: Animation, times: NDArray[np.float64]) -> float:
     return frame_time
 
 
+def _warn_start(animation: Animation, times: NDArray[np.float64]) -> None:
+    if times[0] != 0:
+        seconds = times[0] / animation.time_codes_per_second
+        warnings.warn(f"the first frame is at time code {times[0]:.17g} ({seconds:.10g} s), and BVH frames start "
+                      "at 0: the motion is written from frame 0, earlier by that much",
+                      MovedToFrameZeroWarning, stacklevel=3)
+
+
 def _rotation_columns(track: Track | None, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
     """The joint's rotation channels (frames, 3), in degrees, unwrapped from its reference angles."""
     from ..euler import to_euler, unwrap
@@ -1113,6 +1131,7 @@ def dumps(animation: Animation, **options: Any) -> bytes:
     tracks = _joint_tracks(animation, hierarchy)
     times = _frame_grid(tracks)
     frame_time = _frame_time(animation, times)
+    _warn_start(animation, times)
     hierarchy, layout = _writable_layout(animation, hierarchy, tracks, frame_time)
     values = _motion(hierarchy, layout, tracks, times.size)
     header = "\n".join(_header_lines(hierarchy, layout))
