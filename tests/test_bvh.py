@@ -441,7 +441,7 @@ def test_write_refuses_an_animation_without_hierarchy():
 def test_write_refuses_a_non_uniform_grid():
     animation = bvh.read(str(DATA / "walk120.bvh"))
     resampled = animation.resample(times=[0, 1, 2, 4, 5])
-    with pytest.raises(OutputError, match=r"key times are not evenly spaced \(key 3 is 2 after"):
+    with pytest.raises(OutputError, match=r"sample times are not evenly spaced \(sample 3 is 2 after"):
         bvh.dumps(resampled)
 
 
@@ -838,3 +838,25 @@ def test_cli_warns_once_when_usd_keys_start_after_zero(tmp_path):
         "quatanim: warning: the first frame is at time code 1 (0.04166666667 s), and BVH frames start at 0: "
         "the motion is written from frame 0, earlier by that much"]
     assert bvh.read(str(tmp_path / "r.bvh")).tracks[0].times[0] == 0
+
+
+def test_write_refuses_an_end_pose_off_the_grid_and_names_keep_end():
+    animation = bvh.read(str(DATA / "walk120.bvh"))  # 41 frames at 120 fps: 0 to 40
+    resampled = animation.resample(fps=50)  # frames every 2.4, then the end pose at 40
+    assert resampled.tracks[0].times[-1] == 40
+    with pytest.raises(OutputError) as caught:
+        bvh.dumps(resampled)
+    assert str(caught.value) == (
+        'track "pelvis": the last sample is off the frame grid (1.6 after the one before, the step is 2.4: the end '
+        "pose added after the last whole frame); BVH stores one frame per Frame Time: resample without "
+        "`keep_end`, or with an end on the grid")
+    bvh.dumps(animation.resample(fps=50, keep_end=False))  # the remedy the message names
+
+
+def test_cli_names_no_keep_end_for_an_end_pose_off_the_grid(tmp_path):
+    out = tmp_path / "out.bvh"
+    result = CliRunner().invoke(main, ["resample", str(DATA / "walk120.bvh"), "-o", str(out), "--fps", "50"])
+    assert result.exit_code == 1
+    assert "the last sample is off the frame grid" in result.output
+    assert "resample without" in result.output
+    assert not out.exists()

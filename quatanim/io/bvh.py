@@ -53,7 +53,8 @@ The MOTION numbers are parsed without Python work per value (see
 Writing
 -------
 BVH needs ``source["hierarchy"]`` and one uniform time grid shared by every
-track (resample first). Each joint's rotation channels are computed from its
+track (resample first; a grid that ends with the end pose as one more, closer
+sample, ``keep_end``, is refused with that remedy named). Each joint's rotation channels are computed from its
 quaternions in the joint's own channel order and unwrapped
 (:func:`quatanim.euler.unwrap`) so that no channel jumps by 360°; with a
 :class:`BvhLayout` the first frame starts from the Euler triple nearest the
@@ -941,14 +942,28 @@ def _frame_grid(tracks: dict[str, Track]) -> NDArray[np.float64]:
             raise _refuse(f"the track has other key times than {first.name!r}; BVH stores every joint on one "
                           "frame grid: resample first (with a step or fps)", track.name)
     if times.size > 2:
-        step = (times[-1] - times[0]) / (times.size - 1)
-        error = np.abs(np.diff(times) - step)
-        if error.max() > 1e-9 * step:
-            key = int(np.argmax(error)) + 1
-            raise _refuse(f"the key times are not evenly spaced (key {key} is {times[key] - times[key - 1]:.17g} "
-                          f"after the one before, the average step is {step:.17g}); BVH stores one frame per "
-                          "Frame Time: resample on a uniform grid first (with a step or fps)", first.name)
+        _check_uniform(times, first.name)
     return times
+
+
+def _check_uniform(times: NDArray[np.float64], track: str) -> None:
+    steps = np.diff(times)
+    step = (times[-1] - times[0]) / (times.size - 1)
+    error = np.abs(steps - step)
+    if error.max() <= 1e-9 * step:
+        return
+    if times.size > 3:
+        # A grid that stops short of the end gets the end pose as one more, closer sample (`keep_end`):
+        # the frames are fine up to there, and the remedy is to leave that sample out, not another step.
+        inner = (times[-2] - times[0]) / (times.size - 2)
+        if np.abs(steps[:-1] - inner).max() <= 1e-9 * inner and steps[-1] < inner:
+            raise _refuse(f"the last sample is off the frame grid ({steps[-1]:.12g} after the one before, the "
+                          f"step is {inner:.12g}: the end pose added after the last whole frame); BVH stores one "
+                          "frame per Frame Time: resample without `keep_end`, or with an end on the grid", track)
+    sample = int(np.argmax(error)) + 1
+    raise _refuse(f"the sample times are not evenly spaced (sample {sample} is {steps[sample - 1]:.17g} after the "
+                  f"one before, the average step is {step:.17g}); BVH stores one frame per Frame Time: resample "
+                  "on a uniform grid first (with a step or fps)", track)
 
 
 def _frame_time(animation: Animation, times: NDArray[np.float64]) -> float:
