@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 import pickle
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -439,7 +441,7 @@ def test_write_refuses_an_animation_without_hierarchy():
 def test_write_refuses_a_non_uniform_grid():
     animation = bvh.read(str(DATA / "walk120.bvh"))
     resampled = animation.resample(times=[0, 1, 2, 4, 5])
-    with pytest.raises(OutputError, match=r"key times are not evenly spaced \(key 3 is 2 after"):
+    with pytest.raises(OutputError, match=r"sample times are not evenly spaced \(sample 3 is 2 after"):
         bvh.dumps(resampled)
 
 
@@ -721,3 +723,140 @@ def test_bvhio_reads_what_quatanim_writes(tmp_path, name):
         q0 = np.array([list(k.Rotation) for k in original.Keyframes])
         q1 = np.array([list(k.Rotation) for k in ours.Keyframes])
         assert np.abs(np.abs(np.sum(q0 * q1, axis=1)) - 1).max() < 1e-6
+
+
+# --------------------------------------------------------------------------- skeletons from other formats
+
+
+def rotation_degrees(p, q):
+    """Angle between rotations (N, 4) wxyz, in degrees, with scipy as the reference."""
+    turn = Rotation.from_quat(np.asarray(p)[:, [1, 2, 3, 0]]).inv() * Rotation.from_quat(np.asarray(q)[:, [1, 2, 3, 0]])
+    return np.degrees(turn.magnitude())
+
+
+def through_gltf(path, tmp_path):
+    """`path` read, written as glb, read back and resampled on its own exact frame grid (seconds)."""
+    source = bvh.read(str(path))
+    io.save(source, str(tmp_path / "x.glb"))
+    glb = io.load(str(tmp_path / "x.glb"))
+    seconds = np.asarray(source.tracks[0].times) / source.time_codes_per_second
+    return source, glb, glb.resample(times=seconds, method="slerp")
+
+
+@pytest.mark.parametrize("name", ["branches.bvh", *SHARED_CLIPS])
+def test_bvh_through_gltf_keeps_every_joint_by_name(name, tmp_path):
+    # glTF lists a skeleton breadth-first, BVH's MOTION columns follow its depth-first HIERARCHY text:
+    # every joint must get its own motion back, frame by frame, compared by name.
+    source, glb, resampled = through_gltf(clip_path(name), tmp_path)
+    back = bvh.loads(bvh.dumps(resampled))
+    names = {j.track: j.name.rsplit("/", 1)[-1] for j in glb.source["hierarchy"].joints}
+    assert sorted(t.name for t in back.tracks) == sorted(t.name for t in source.tracks)
+    for track in resampled.tracks:
+        written = back[names[track.name]]
+        original = source[names[track.name]]
+        if track.rotations is not None:
+            # Against what glTF stored (the same samples): only BVH's decimal text and Euler angles in between.
+            assert rotation_degrees(written.rotations, track.rotations).max() <= 1e-6, track.name
+            # Against the source: glTF's float32 quaternions and key times (a few microseconds off late in a
+            # long clip) stay far below a joint carrying another joint's motion (tens of degrees).
+            assert rotation_degrees(written.rotations, original.rotations).max() <= 1e-3, track.name
+        np.testing.assert_allclose(written.translations, original.translations, rtol=0, atol=1e-5 * (
+            1 + np.abs(original.translations).max()), err_msg=track.name)
+
+
+def test_hierarchy_is_written_depth_first_with_renumbered_parents(tmp_path):
+    _, glb, resampled = through_gltf(DATA / "branches.bvh", tmp_path)
+    assert [j.name for j in glb.source["hierarchy"].joints] == [
+        "/hips", "/hips/spine", "/hips/leg", "/hips/spine/head", "/hips/spine/arm", "/hips/leg/foot"]
+    joints, _, _ = naive_bvh(bvh.dumps(resampled).decode())
+    assert [(j["name"], j["parent"]) for j in joints] == [
+        ("hips", -1), ("spine", 0), ("head", 1), ("arm", 1), ("leg", 0), ("foot", 4)]
+
+
+def hierarchy_named(*paths):
+    index = {path: i for i, path in enumerate(paths)}
+    joints = tuple(Joint(p, index.get(p.rsplit("/", 1)[0], -1), (0.0, 1.0, 0.0), f"t{i}") for i, p in enumerate(paths))
+    tracks = [Track(f"t{i}", [0, 1], [[1, 0, 0, 0], [1, 0, 0, 0]], [[0, 1, 0], [0, 1, 0]]) for i in range(len(paths))]
+    return Animation(tracks, source={"hierarchy": Hierarchy(joints)})
+
+
+def test_joint_names_are_the_last_path_component_when_unique():
+    animation = hierarchy_named("/root", "/root/a", "/root/a/Hand", "/root/b", "/root/b/Hand", "/root/b/my toe")
+    joints, _, _ = naive_bvh(bvh.dumps(animation).decode())
+    assert [j["name"] for j in joints] == ["root", "a", "root/a/Hand", "b", "root/b/Hand", "my_toe"]
+
+
+def scaled_shin(scale):
+    """walk120 with a shin track as given (unscaled) and the same one scaled by `scale`."""
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    shin = animation["shin"]
+    plain = Track("shin", shin.times, shin.rotations, shin.translations)
+    scaled = Track("shin", shin.times, shin.rotations, shin.translations, scales=np.full((41, 3), scale))
+    return (animation.replace_tracks([animation["pelvis"], animation["thigh"], plain]),
+            animation.replace_tracks([animation["pelvis"], animation["thigh"], scaled]))
+
+
+@pytest.mark.parametrize("scale", [np.float32(1) - np.float32(2**-24), np.float32(1) + np.float32(2**-23), 1 - 9e-7])
+def test_scales_within_float32_noise_of_one_are_written_as_one(scale):
+    animation, noisy = scaled_shin(float(scale))
+    assert bvh.dumps(noisy) == bvh.dumps(animation)
+
+
+@pytest.mark.parametrize("scale", [1 + 1.1e-6, 1 - 1.1e-6, 2.0])
+def test_scales_beyond_the_tolerance_are_refused(scale):
+    _, scaled = scaled_shin(scale)
+    with pytest.raises(OutputError, match=r"BVH has no scale channels, and the track scales its joint \(by up to"):
+        bvh.dumps(scaled)
+
+
+def test_a_late_first_frame_warns_that_bvh_starts_at_zero():
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    late = animation.replace_tracks([t.sample(np.asarray(t.times)[5:]) for t in animation.tracks])
+    with pytest.warns(bvh.MovedToFrameZeroWarning) as caught:
+        back = bvh.loads(bvh.dumps(late))
+    assert len(caught) == 1
+    assert str(caught[0].message) == ("the first frame is at time code 5 (0.04166666667 s), and BVH frames start "
+                                      "at 0: the motion is written from frame 0, earlier by that much")
+    assert issubclass(bvh.MovedToFrameZeroWarning, io.usd.QuatanimWarning)
+    np.testing.assert_array_equal(back["shin"].times, np.arange(36))
+    np.testing.assert_allclose(back["shin"].rotations, late["shin"].rotations, rtol=0, atol=1e-12)
+
+
+def test_a_first_frame_at_zero_does_not_warn(recwarn):
+    bvh.dumps(bvh.read(str(DATA / "walk120.bvh")))
+    assert not [w for w in recwarn if issubclass(w.category, bvh.MovedToFrameZeroWarning)]
+
+
+def test_cli_warns_once_when_usd_keys_start_after_zero(tmp_path):
+    path = ASSETS / "testUsdSkelRoot" / "root.usda"
+    if not path.exists():
+        pytest.skip(f"shared USD asset not present ({path}; set QUATANIM_TEST_ASSETS)")
+    proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(path), "-o", str(tmp_path / "r.bvh")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == [
+        "quatanim: warning: the first frame is at time code 1 (0.04166666667 s), and BVH frames start at 0: "
+        "the motion is written from frame 0, earlier by that much"]
+    assert bvh.read(str(tmp_path / "r.bvh")).tracks[0].times[0] == 0
+
+
+def test_write_refuses_an_end_pose_off_the_grid_and_names_keep_end():
+    animation = bvh.read(str(DATA / "walk120.bvh"))  # 41 frames at 120 fps: 0 to 40
+    resampled = animation.resample(fps=50)  # frames every 2.4, then the end pose at 40
+    assert resampled.tracks[0].times[-1] == 40
+    with pytest.raises(OutputError) as caught:
+        bvh.dumps(resampled)
+    assert str(caught.value) == (
+        'track "pelvis": the last sample is off the frame grid (1.6 after the one before, the step is 2.4: the end '
+        "pose added after the last whole frame); BVH stores one frame per Frame Time: resample without "
+        "`keep_end`, or with an end on the grid")
+    bvh.dumps(animation.resample(fps=50, keep_end=False))  # the remedy the message names
+
+
+def test_cli_names_no_keep_end_for_an_end_pose_off_the_grid(tmp_path):
+    out = tmp_path / "out.bvh"
+    result = CliRunner().invoke(main, ["resample", str(DATA / "walk120.bvh"), "-o", str(out), "--fps", "50"])
+    assert result.exit_code == 1
+    assert "the last sample is off the frame grid" in result.output
+    assert "resample without" in result.output
+    assert not out.exists()

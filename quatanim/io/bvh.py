@@ -53,31 +53,46 @@ The MOTION numbers are parsed without Python work per value (see
 Writing
 -------
 BVH needs ``source["hierarchy"]`` and one uniform time grid shared by every
-track (resample first). Each joint's rotation channels are computed from its
+track (resample first; a grid that ends with the end pose as one more, closer
+sample, ``keep_end``, is refused with that remedy named). Each joint's rotation channels are computed from its
 quaternions in the joint's own channel order and unwrapped
 (:func:`quatanim.euler.unwrap`) so that no channel jumps by 360°; with a
 :class:`BvhLayout` the first frame starts from the Euler triple nearest the
 angles the file was read with, so angles beyond ±180° come back as they
 were. Numbers are written with the shortest digits that round-trip exactly.
 ``Frame Time`` is the grid step in seconds (the file's own text when the
-rate is unchanged).
+rate is unchanged). BVH has no start time: its first frame is at 0, so an
+animation whose first frame is elsewhere (a USD clip keyed from time code 1)
+is written from frame 0, with a :class:`MovedToFrameZeroWarning` saying where
+it started.
 
 Without ``source["bvh"]`` (a skeleton from USD or glTF) the layout is:
 roots get ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``;
 other joints ``Zrotation Xrotation Yrotation``, with the three positions
 first when their translation moves away from their offset; and every leaf
 gets an ``End Site`` at its own offset (a last bone as long as the one before).
+Joints are written depth-first (each joint followed by its subtree, as the
+HIERARCHY text nests them, so the MOTION columns line up with it) whatever
+order the hierarchy lists them in, and each joint's channels come from the
+track named by its ``Joint.track``. Joint names are the last component of the
+hierarchy's path (``/RL_BoneRoot/CC_Base_Hip`` becomes ``CC_Base_Hip``) when
+that is unique among the joints, else the whole path without its leading
+``/``; whitespace becomes ``_`` (a BVH name is one word), and a name still
+taken gets a ``_2``, ``_3``... suffix.
 
 A joint whose track moves in a way its channels cannot express (a
 translation away from the OFFSET without position channels, a rotation
 without rotation channels, or a scale other than 1) is refused rather than
-silently dropped.
+silently dropped. Scales within ``SCALE_TOLERANCE`` (1e-6) of 1 on every axis
+count as 1: that is float32 rounding (glTF stores 0.99999988 for 1), not a
+scale.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import warnings
 from functools import lru_cache
 from dataclasses import dataclass
 from collections.abc import Iterator
@@ -89,8 +104,10 @@ from numpy.typing import NDArray
 
 from ..errors import InvalidDataError, Location, OutputError
 from ..model import Animation, Hierarchy, Joint, Track
+from .usd.diagnostics import QuatanimWarning
 
-__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "dumps", "loads", "parse_numbers", "read", "write"]
+__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "dumps", "loads", "parse_numbers",
+           "read", "write"]
 
 SUFFIXES = (".bvh",)
 
@@ -107,6 +124,9 @@ CHUNK_BYTES = 1 << 16
 _DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+#: How far from 1 a scale may be and still be written (dropped) as 1: a few float32 steps (2**-23 each),
+#: the noise glTF files carry in unscaled joints.
+SCALE_TOLERANCE = 1e-6
 # How far a written channel may drift from what the hierarchy can express (relative to the skeleton's size).
 _WRITE_TOLERANCE = 1e-9
 
@@ -154,6 +174,10 @@ class BvhLayout:
 
     joints: tuple[BvhJoint, ...]
     frame_time: float
+
+
+class MovedToFrameZeroWarning(QuatanimWarning):
+    """The animation's first frame is not at time 0, and BVH frames always start there."""
 
 
 # --------------------------------------------------------------------------- numbers
@@ -835,12 +859,63 @@ def _default_layout(hierarchy: Hierarchy, tracks: dict[str, Track], frame_time: 
     return BvhLayout(tuple(joints), frame_time)
 
 
+def _depth_first(hierarchy: Hierarchy) -> Hierarchy:
+    """`hierarchy` in the order a BVH file lists its joints: each joint followed by its subtree.
+
+    The MOTION columns follow the order of the HIERARCHY text, which is depth-first;
+    glTF and USD list joints in other parent-before-child orders (breadth-first),
+    so joints are reordered (parents renumbered) before anything is written.
+    """
+    joints = hierarchy.joints
+    children: dict[int, list[int]] = {}
+    for index, joint in enumerate(joints):
+        children.setdefault(joint.parent, []).append(index)
+    order: list[int] = []
+    stack = list(reversed(children.get(-1, [])))  # explicit stack: deep chains must not hit the recursion limit
+    while stack:
+        index = stack.pop()
+        order.append(index)
+        stack.extend(reversed(children.get(index, [])))
+    if order == list(range(len(joints))):
+        return hierarchy
+    position = {old: new for new, old in enumerate(order)}
+    return Hierarchy(tuple(Joint(joints[old].name, position.get(joints[old].parent, -1), joints[old].offset,
+                                 joints[old].track) for old in order))
+
+
+_WHITESPACE = re.compile(r"\s+")
+
+
+def _bvh_names(names: list[str]) -> list[str]:
+    """Joint names for a BVH file: the last path component when unique, else a unique whitespace-free path."""
+    leaves = [_WHITESPACE.sub("_", name.rstrip("/").rsplit("/", 1)[-1]) or "joint" for name in names]
+    counts: dict[str, int] = {}
+    for leaf in leaves:
+        counts[leaf] = counts.get(leaf, 0) + 1
+    out: list[str] = []
+    taken: set[str] = set()
+    for name, leaf in zip(names, leaves, strict=True):
+        base = leaf if counts[leaf] == 1 else _WHITESPACE.sub("_", name.strip("/")) or "joint"
+        unique, number = base, 1
+        while unique in taken:
+            number += 1
+            unique = f"{base}_{number}"
+        taken.add(unique)
+        out.append(unique)
+    return out
+
+
 def _writable_layout(animation: Animation, hierarchy: Hierarchy, tracks: dict[str, Track],
-                     frame_time: float) -> BvhLayout:
+                     frame_time: float) -> tuple[Hierarchy, BvhLayout]:
+    """The hierarchy as written (depth-first, with BVH names) and its channel layout."""
     layout = animation.source.get("bvh")
     if isinstance(layout, BvhLayout) and [j.name for j in layout.joints] == [j.name for j in hierarchy.joints]:
-        return layout
-    return _default_layout(hierarchy, tracks, frame_time)
+        return hierarchy, layout  # read from BVH: already depth-first, names as the file had them
+    hierarchy = _depth_first(hierarchy)
+    names = _bvh_names([j.name for j in hierarchy.joints])
+    hierarchy = Hierarchy(tuple(Joint(name, j.parent, j.offset, j.track) for name, j in zip(names, hierarchy.joints,
+                                                                                              strict=True)))
+    return hierarchy, _default_layout(hierarchy, tracks, frame_time)
 
 
 def _joint_tracks(animation: Animation, hierarchy: Hierarchy) -> dict[str, Track]:
@@ -867,14 +942,28 @@ def _frame_grid(tracks: dict[str, Track]) -> NDArray[np.float64]:
             raise _refuse(f"the track has other key times than {first.name!r}; BVH stores every joint on one "
                           "frame grid: resample first (with a step or fps)", track.name)
     if times.size > 2:
-        step = (times[-1] - times[0]) / (times.size - 1)
-        error = np.abs(np.diff(times) - step)
-        if error.max() > 1e-9 * step:
-            key = int(np.argmax(error)) + 1
-            raise _refuse(f"the key times are not evenly spaced (key {key} is {times[key] - times[key - 1]:.17g} "
-                          f"after the one before, the average step is {step:.17g}); BVH stores one frame per "
-                          "Frame Time: resample on a uniform grid first (with a step or fps)", first.name)
+        _check_uniform(times, first.name)
     return times
+
+
+def _check_uniform(times: NDArray[np.float64], track: str) -> None:
+    steps = np.diff(times)
+    step = (times[-1] - times[0]) / (times.size - 1)
+    error = np.abs(steps - step)
+    if error.max() <= 1e-9 * step:
+        return
+    if times.size > 3:
+        # A grid that stops short of the end gets the end pose as one more, closer sample (`keep_end`):
+        # the frames are fine up to there, and the remedy is to leave that sample out, not another step.
+        inner = (times[-2] - times[0]) / (times.size - 2)
+        if np.abs(steps[:-1] - inner).max() <= 1e-9 * inner and steps[-1] < inner:
+            raise _refuse(f"the last sample is off the frame grid ({steps[-1]:.12g} after the one before, the "
+                          f"step is {inner:.12g}: the end pose added after the last whole frame); BVH stores one "
+                          "frame per Frame Time: resample without `keep_end`, or with an end on the grid", track)
+    sample = int(np.argmax(error)) + 1
+    raise _refuse(f"the sample times are not evenly spaced (sample {sample} is {steps[sample - 1]:.17g} after the "
+                  f"one before, the average step is {step:.17g}); BVH stores one frame per Frame Time: resample "
+                  "on a uniform grid first (with a step or fps)", track)
 
 
 def _frame_time(animation: Animation, times: NDArray[np.float64]) -> float:
@@ -887,6 +976,14 @@ def _frame_time(animation: Animation, times: NDArray[np.float64]) -> float:
     ):
         return layout.frame_time  # unchanged rate: keep the file's own spelling (0.016667, not 1/60)
     return frame_time
+
+
+def _warn_start(animation: Animation, times: NDArray[np.float64]) -> None:
+    if times[0] != 0:
+        seconds = times[0] / animation.time_codes_per_second
+        warnings.warn(f"the first frame is at time code {times[0]:.17g} ({seconds:.10g} s), and BVH frames start "
+                      "at 0: the motion is written from frame 0, earlier by that much",
+                      MovedToFrameZeroWarning, stacklevel=3)
 
 
 def _rotation_columns(track: Track | None, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
@@ -945,8 +1042,11 @@ def _hold_through_gimbal_lock(angles: NDArray[np.float64], rotations: NDArray[np
 def _check_expressible(track: Track | None, joint: Joint, bvh_joint: BvhJoint, scale: float) -> None:
     if track is None:
         return
-    if track.scales is not None and np.abs(track.scales - 1.0).max() > _WRITE_TOLERANCE:
-        raise _refuse("BVH has no scale channels, and the track scales its joint", track.name)
+    if track.scales is not None:
+        off = float(np.abs(track.scales - 1.0).max())
+        if off > SCALE_TOLERANCE:
+            raise _refuse(f"BVH has no scale channels, and the track scales its joint (by up to {off:.6g} away "
+                          f"from 1, more than the {SCALE_TOLERANCE:g} accepted)", track.name)
     positions = {c[0] for c in bvh_joint.channels if c.endswith("position")}
     fixed = [_AXES.index(a) for a in _AXES if a not in positions]
     if track.translations is not None and fixed:
@@ -1046,7 +1146,8 @@ def dumps(animation: Animation, **options: Any) -> bytes:
     tracks = _joint_tracks(animation, hierarchy)
     times = _frame_grid(tracks)
     frame_time = _frame_time(animation, times)
-    layout = _writable_layout(animation, hierarchy, tracks, frame_time)
+    _warn_start(animation, times)
+    hierarchy, layout = _writable_layout(animation, hierarchy, tracks, frame_time)
     values = _motion(hierarchy, layout, tracks, times.size)
     header = "\n".join(_header_lines(hierarchy, layout))
     motion = f"\nMOTION\nFrames: {times.size}\nFrame Time: {_number(frame_time)}\n".encode()
