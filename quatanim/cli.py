@@ -50,7 +50,7 @@ FLAGS = {
     "extrapolate": "--extrapolate", "translation": "--translation", "rotation_format": "--rotation-format",
     "tracks": "--track", "animations": "--animation", "output_format": "--format", "override": "--override",
     "shard": "--shard", "interpolation": "--method", "angular_velocities": "--angular-velocity",
-    "keep_end": "--keep-end",
+    "keep_end": "--keep-end", "scheduler": "--scheduler",
 }
 _PARAMETER = re.compile(r"`(\w+)`")
 
@@ -64,7 +64,7 @@ def _lower_first(text: str) -> str:
 
 # Data errors name fields in backquotes too (`tracks`, `times`); only these
 # parameter names can never be a whole field name, so only they become flags there.
-_GRID_PARAMETERS = ("step", "fps", "start", "end", "animations")
+_GRID_PARAMETERS = ("step", "fps", "start", "end", "animations", "keep_end")
 
 
 def _as_flags(text: str, names: tuple[str, ...] | None = None) -> str:
@@ -480,6 +480,9 @@ def inspect(input_path, as_json, track_patterns, animations) -> None:
 
     animation = _selected(io.load(input_path, animations=animations), track_patterns, input_path)
     data = report(animation, input_path)
+    for track in data["tracks"]:
+        for finding in track["warnings"]:  # the library names parameters; the CLI shows its flags
+            finding["message"] = _as_flags(finding["message"], _GRID_PARAMETERS)
     if as_json:
         import json
 
