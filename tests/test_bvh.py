@@ -855,8 +855,13 @@ def test_write_refuses_an_end_pose_off_the_grid_and_names_keep_end():
 
 def test_cli_names_no_keep_end_for_an_end_pose_off_the_grid(tmp_path):
     out = tmp_path / "out.bvh"
-    result = CliRunner().invoke(main, ["resample", str(DATA / "walk120.bvh"), "-o", str(out), "--fps", "50"])
+    # By default a BVH output's grid ends on its last whole frame: the off-grid end pose only when asked for.
+    default = CliRunner().invoke(main, ["resample", str(DATA / "walk120.bvh"), "-o", str(out), "--fps", "50"])
+    assert default.exit_code == 0, default.output
+    out.unlink()
+    result = CliRunner().invoke(main, ["resample", str(DATA / "walk120.bvh"), "-o", str(out), "--fps", "50",
+                                       "--keep-end"])
     assert result.exit_code == 1
     assert "the last sample is off the frame grid" in result.output
-    assert "resample without" in result.output
+    assert "resample without --keep-end" in result.output
     assert not out.exists()

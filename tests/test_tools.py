@@ -148,7 +148,7 @@ def test_inspect_usd_stage_timing_and_keys_outside_its_range():
     (cube,) = report["tracks"]
     (outside,) = [w for w in cube["warnings"] if w["code"] == "outside-stage-range"]
     assert outside["keys"] == [1, 1] and outside["count"] == 1
-    assert "the stage's range 0 .. 100" in outside["message"] and "give `start`/`end`" in outside["message"]
+    assert "the stage's range 0 .. 100" in outside["message"] and "give --start/--end" in outside["message"]
     # the library names parameters; they are the ones the CLI shows as flags
     assert "give --start/--end" in cli._as_flags(outside["message"], cli._GRID_PARAMETERS)
     text = run("inspect", path).stdout
