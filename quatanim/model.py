@@ -413,6 +413,9 @@ class Animation:
             raise InvalidDataError(f"Expected `time_codes_per_second` to be a number, got {tcps!r}.")
         if not (math.isfinite(tcps) and tcps > 0):
             raise InvalidDataError(f"Expected `time_codes_per_second` to be finite and > 0, got {tcps!r}.")
+        if not math.isfinite(1.0 / float(tcps)):
+            # A time code would last longer than float64 can hold: every step in seconds overflows.
+            raise InvalidDataError(f"Expected `time_codes_per_second` to have a finite reciprocal, got {tcps!r}.")
         self.tracks = tracks
         self.time_codes_per_second = float(tcps)
         self.metadata = dict(metadata or {})

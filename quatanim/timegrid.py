@@ -52,7 +52,16 @@ def resolve_step(time_codes_per_second: float, step: float | None = None, fps: f
         fps = _finite(fps, "fps")
         if fps <= 0:
             raise GridError(f"Expected `fps` to be > 0, got {fps:g}.", "fps")
-        return time_codes_per_second / fps
+        with np.errstate(over="ignore", under="ignore"):
+            step = float(np.float64(time_codes_per_second) / np.float64(fps))
+        if not (math.isfinite(step) and step > 0):
+            # The rate is finite with a finite reciprocal (Animation checks), so the fps is at fault.
+            raise GridError(
+                f"Expected `fps` to give a finite step > 0 at {time_codes_per_second:g} time codes per second, "
+                f"got fps {fps:g} (a step of {step:g} time codes).",
+                "fps",
+            )
+        return step
     return 1.0
 
 

@@ -545,3 +545,29 @@ def test_a_file_too_large_for_ulimit_v_is_refused_before_reading(tmp_path):
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     proc = quatanim_process("resample", big, "-o", tmp_path / "out.json", preexec_fn=_limit_address_space, env=env)
     assert_one_line(proc, big, "the file is 1.0 GiB, and reading it would need about 4.0 GiB of memory, more than")
+
+
+TINY_BVH = (b"HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n End Site\n {\n"
+            b"  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 2\nFrame Time: 1e-320\n0 0 0\n10 0 0\n")
+
+
+@pytest.mark.parametrize("name, content, fragment", [
+    ("in.json", doc(time_codes_per_second=5e-324), "`time_codes_per_second`: expected a rate whose reciprocal"),
+    ("in.bvh", TINY_BVH, ":13: expected Frame Time to be at least"),
+], ids=["json-subnormal-tcps", "bvh-subnormal-frame-time"])
+def test_rate_whose_reciprocal_overflows_is_a_data_error(tmp_path, name, content, fragment):
+    src = tmp_path / name
+    src.write_bytes(content)
+    result = run(["resample", src, "-o", tmp_path / "out.json", "--fps", "30"])
+    assert_clean_failure(result, src, fragment)
+    assert not (tmp_path / "out.json").exists()
+
+
+@pytest.mark.parametrize("fps", ["1e-320", "1e-310"])
+def test_fps_whose_step_overflows_names_fps(tmp_path, fps):
+    src = tmp_path / "in.json"
+    src.write_bytes(GOOD)
+    result = run(["resample", src, "-o", tmp_path / "out.json", "--fps", fps])
+    assert result.exit_code == 2, result.output
+    assert len(result.stderr.splitlines()) == 1 and "--fps" in result.stderr, result.stderr
+    assert "internal error" not in result.stderr

@@ -282,3 +282,17 @@ def test_tolerated_rounding_and_huge_ranges_on_the_command_line(tmp_path):
     doc = json.loads(out.read_text())["tracks"][0]
     assert len(doc["times"]) == 201 and doc["times"][-1] == 1e308
     assert np.all(np.isfinite(doc["rotations"]))
+
+
+@pytest.mark.parametrize("tcps", [5e-324, 1e-310])
+def test_animation_refuses_a_rate_whose_reciprocal_overflows(tcps):
+    from quatanim.errors import InvalidDataError
+    with pytest.raises(InvalidDataError, match="time_codes_per_second"):
+        Animation([], time_codes_per_second=tcps)
+
+
+def test_fps_underflowing_the_step_is_refused_naming_fps():
+    from quatanim.timegrid import GridError, resolve_step
+    with pytest.raises(GridError, match="fps") as info:
+        resolve_step(1e-300, fps=1e300)
+    assert info.value.parameter == "fps"

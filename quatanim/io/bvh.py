@@ -615,9 +615,20 @@ def _find_motion(data: bytes) -> re.Match[bytes] | None:
     return None
 
 
-def frame_rate(frame_time: float) -> float:
-    """``1 / frame_time``, snapped to a whole number n when within :data:`FRAME_TIME_SNAP` of ``1/n``."""
-    rate = 1.0 / frame_time
+def frame_rate(frame_time: float, location: Location | None = None) -> float:
+    """``1 / frame_time``, snapped to a whole number n when within :data:`FRAME_TIME_SNAP` of ``1/n``.
+
+    Raises InvalidDataError at `location` when the rate is not a finite float64
+    (a Frame Time so small that its reciprocal overflows).
+    """
+    with np.errstate(over="ignore", divide="ignore"):
+        rate = float(np.float64(1.0) / np.float64(frame_time))
+    if not (math.isfinite(rate) and rate > 0):
+        raise InvalidDataError(
+            f"expected Frame Time to be at least {1.0 / np.finfo(np.float64).max:g} seconds (its reciprocal, the "
+            f"frame rate, must be finite), got {frame_time!r}",
+            location,
+        )
     whole = round(rate)
     if whole >= 1 and abs(frame_time * whole - 1.0) <= FRAME_TIME_SNAP:
         return float(whole)
@@ -791,7 +802,7 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
     width = sum(len(d.channels or ()) for d in drafts)
     motion = _motion_values(data, start, frames, width, time_line + 1, frames_line, path)
     tracks = _tracks(drafts, motion)
-    rate = frame_rate(frame_time)
+    rate = frame_rate(frame_time, Location(path=path, line=time_line))
     hierarchy = Hierarchy(tuple(Joint(d.name, d.parent, d.offset or (0.0, 0.0, 0.0), d.name) for d in drafts))
     source = {"format": "bvh", "frames_per_second": rate, "hierarchy": hierarchy,
               "bvh": _layout(drafts, motion, frame_time)}

@@ -43,6 +43,9 @@ FORMAT = "quatanim"
 VERSION = 1
 QUATERNION_ORDERS = ("wxyz", "xyzw")
 
+#: The smallest rate whose reciprocal (seconds per time code) is a finite float64.
+_MIN_RATE = 1.0 / np.finfo(np.float64).max
+
 _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_order", "tracks", "metadata")
 _TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "interpolation", "metadata",
                "angular_velocities")  # derived output (rad/s per sample), ignored on reading
@@ -168,6 +171,11 @@ class _Reader:
             shown = f"{tcps!r}" if _is_number(tcps) else _kind(tcps)
             raise InvalidDataError(
                 f"expected a number > 0, got {shown}", self.location(field="time_codes_per_second")
+            )
+        if not np.isfinite(1.0 / tcps):  # a time code longer than float64 holds: every step overflows
+            raise InvalidDataError(
+                f"expected a rate whose reciprocal is finite (at least {_MIN_RATE:g}), got {tcps!r}",
+                self.location(field="time_codes_per_second"),
             )
         order = doc.get("quaternion_order", "wxyz")
         if order not in QUATERNION_ORDERS:
