@@ -194,7 +194,10 @@ def make_grid(
     count = _count(start, end, step) + _END_SLACK
     last_index = math.floor(count) if count < MAX_SAMPLES else MAX_SAMPLES  # `<` is also False for inf
     last = float(_times(start, np.array([float(last_index)]), step, frame)[0])
-    off_grid = keep_end and last < end and not math.isclose(last, end, rel_tol=0.0, abs_tol=_END_SLACK * step)
+    # The slack snaps a last grid time onto the end, never the start: with a step far beyond the span
+    # the slack is wider than the span, and the start pose must stay with the end added after it.
+    near_end = last_index > 0 and math.isclose(last, end, rel_tol=0.0, abs_tol=_END_SLACK * step)
+    off_grid = keep_end and last < end and not near_end
     size = last_index + 1 + off_grid
     if size > MAX_SAMPLES:
         raise GridError(
@@ -205,7 +208,7 @@ def make_grid(
     if check_size is not None:
         check_size(size)
     grid = _times(start, np.arange(size, dtype=np.float64), step, frame)
-    if off_grid or keep_end or last > end:
+    if off_grid or (last_index > 0 and (keep_end or last > end)):
         # The end pose itself: added off the grid, or as the last grid time when that is within
         # the slack of the end (and never past it, which extrapolate='error' would refuse).
         grid[-1] = end

@@ -296,3 +296,20 @@ def test_fps_underflowing_the_step_is_refused_naming_fps():
     with pytest.raises(GridError, match="fps") as info:
         resolve_step(1e-300, fps=1e300)
     assert info.value.parameter == "fps"
+
+
+@pytest.mark.parametrize("options", [
+    {"step": 1e12},
+    {"fps": 30.0, "time_codes_per_second": 1e308},
+], ids=["step", "fps"])
+def test_a_step_far_beyond_the_span_keeps_the_start_and_the_end(options):
+    from quatanim.timegrid import make_grid
+    assert make_grid(0.0, 30.0, **options).tolist() == [0.0, 30.0]
+    assert make_grid(0.0, 30.0, keep_end=False, **options).tolist() == [0.0]
+
+
+def test_resample_with_a_huge_step_keeps_the_start_pose():
+    anim = quatanim.load(str(SAMPLES / "arm.json"))
+    out = anim.resample(step=1e12)
+    assert out.tracks[0].times.tolist() == [0.0, 30.0]
+    np.testing.assert_allclose(out.tracks[0].rotations[0], anim.tracks[0].sample([0.0]).rotations[0])
