@@ -341,9 +341,12 @@ def _squad_offsets(key_times: Array, keys: Array, wrap: bool, holds: NDArray[np.
     spans = np.diff(key_times)[:, None]
     logs = quat.log(quat.multiply(quat.conjugate(keys[:-1]), keys[1:]))[:, 1:]
     logs[holds] = 0.0
-    rates = _key_rates(logs / spans, holds[:, None], wrap)
-    offset_a = 0.5 * (spans * rates[:-1] - logs)
-    offset_b = 0.5 * (logs - spans * rates[1:])
+    # Keys a hair apart beside spans near the float64 limit overflow the rates: the controls come out
+    # non-finite, which the callers refuse as data (no numpy warning reaches the user).
+    with np.errstate(over="ignore", invalid="ignore"):
+        rates = _key_rates(logs / spans, holds[:, None], wrap)
+        offset_a = 0.5 * (spans * rates[:-1] - logs)
+        offset_b = 0.5 * (logs - spans * rates[1:])
     return logs, offset_a, offset_b
 
 
@@ -383,8 +386,9 @@ def squad_controls(key_times: Array, keys: Array, wrap: bool = False) -> tuple[A
     holds = rotation_holds(keys)
     _, offset_a, offset_b = _squad_offsets(key_times, keys, wrap, holds)
     start, end = _held_keys(keys, holds)
-    a = quat.multiply(start[:-1], quat.exp(_pure(offset_a)))
-    b = quat.multiply(end[:-1], quat.exp(_pure(offset_b)))
+    with np.errstate(invalid="ignore"):  # non-finite offsets (see _squad_offsets) give nan controls
+        a = quat.multiply(start[:-1], quat.exp(_pure(offset_a)))
+        b = quat.multiply(end[:-1], quat.exp(_pure(offset_b)))
     return a, b
 
 
@@ -599,6 +603,13 @@ def sample_translations(
         lookup = locate(key_times, times, extrapolate)
     if values.shape[0] == 1:
         return np.repeat(values, lookup.offset.shape[0], axis=0)
+    # A slope beyond float64 (a jump of 1e308 between keys 1e-300 apart) gives non-finite samples,
+    # which the callers refuse as data; the numpy warning would only repeat it.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _translations(key_times, values, lookup, mode)
+
+
+def _translations(key_times: Array, values: Array, lookup: Lookup, mode: str) -> Array:
     seg = lookup.segment
     if mode == "linear" or values.shape[0] == 2:
         rise = np.diff(values, axis=0) * lookup.inverse_span[:-1, None]

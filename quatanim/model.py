@@ -80,6 +80,26 @@ def _check_channel(arr: Array, field: str, width: int, count: int, name: str | N
             Location(track=name, field=field),
         )
     _check_finite(arr, field, name)
+    if width == 3 and arr.shape[0] > 1:
+        _check_steps(arr, field, name)
+
+
+def _check_steps(arr: Array, field: str, name: str | None) -> None:
+    """Refuse consecutive keys whose difference overflows: interpolating between them would give inf or nan."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(arr, axis=0)
+    finite = np.isfinite(steps)
+    if not finite.all():
+        key = _first_bad_row(~finite) + 1
+        raise InvalidDataError(
+            f"Expected consecutive `{field}` to differ by a finite amount, got {_row(arr[key])} after "
+            f"{_row(arr[key - 1])}: their difference overflows float64.",
+            Location(track=name, key=key, field=field),
+        )
+
+
+def _row(values: Array) -> str:
+    return "(" + ", ".join(f"{v:.17g}" for v in values) + ")"
 
 
 def _normalized_rotations(rotations: Array, name: str) -> tuple[Array, Array]:

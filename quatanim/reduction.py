@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import interpolate, keysearch
+from .errors import InvalidDataError, Location, OptionError
 from .keysearch import axis_errors, distances, rotation_errors
 from .model import Animation, Track
 
@@ -143,21 +144,22 @@ class Reduction:
 
 def _tolerance(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"Expected `{name}` to be a number, got {value!r}.")
+        raise OptionError(f"Expected `{name}` to be a number, got {value!r}.", name)
     value = float(value)
     if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"Expected `{name}` to be a finite number >= 0, got {value!r}.")
+        raise OptionError(f"Expected `{name}` to be a finite number >= 0, got {value!r}.", name)
     return value
 
 
 def _check_method(method: Any) -> str:
     if method not in METHODS:
-        raise ValueError(f"Expected `method` to be one of {', '.join(map(repr, METHODS))}, got {method!r}.")
+        raise OptionError(f"Expected `method` to be one of {', '.join(map(repr, METHODS))}, got {method!r}.",
+                          "method")
     return method
 
 
 def tolerances(max_angle: float, max_distance: float, max_scale: float) -> Tolerances:
-    """Validated tolerances; raises ValueError naming the parameter."""
+    """Validated tolerances; raises OptionError naming the parameter."""
     return Tolerances(_tolerance(max_angle, "max_angle"), _tolerance(max_distance, "max_distance"),
                       _tolerance(max_scale, "max_scale"))
 
@@ -256,7 +258,8 @@ def _squad_samples(batch: keysearch.Batch, mask: NDArray[np.bool_], first: int) 
 
 
 def _over(errors: _Errors, tol: Tolerances) -> NDArray[np.bool_]:
-    return (errors.angle > tol.angle) | (errors.distance > tol.distance) | (errors.scale > tol.scale)
+    # `~(e <= tol)`: a nan error (from an overflow) is over the bound, never silently within it.
+    return ~(errors.angle <= tol.angle) | ~(errors.distance <= tol.distance) | ~(errors.scale <= tol.scale)
 
 
 def _loosened(tol: Tolerances) -> Tolerances:
@@ -265,12 +268,25 @@ def _loosened(tol: Tolerances) -> Tolerances:
                       tol.scale * (1 + 1e-9) + 1e-12)
 
 
+def _check_measurable(errors: _Errors, batch: keysearch.Batch, tracks: tuple[Track, ...]) -> None:
+    """Refuse keys whose error is nan: float64 cannot tell whether they hold the bound."""
+    bad = np.isnan(errors.angle) | np.isnan(errors.distance) | np.isnan(errors.scale)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        number = int(np.searchsorted(batch.firsts, row, side="right")) - 1
+        raise InvalidDataError(
+            "the reduction error at this key is not a number: the key values are too large for float64 "
+            "arithmetic", Location(track=tracks[number].name, key=row - int(batch.firsts[number])),
+        )
+
+
 def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
-              minimal: NDArray[np.bool_]) -> tuple[Index, _Errors]:
+              minimal: NDArray[np.bool_], tracks: tuple[Track, ...]) -> tuple[Index, _Errors]:
     """Check the kept keys against every input key; put back any that rounding pushed over the bound."""
     errors = _measure(batch, kept, method)
     over = _over(errors, tol)
     while over.any():
+        _check_measurable(errors, batch, tracks)
         if _over(errors, _loosened(tol)).any():
             raise RuntimeError("reduce: the reduced keys exceed the error bound (a bug in quatanim)")
         # The search and the kernels round differently, so a key can land a hair over the bound:
@@ -321,7 +337,7 @@ def reduce_track(
 
     Raises
     ------
-    ValueError
+    OptionError
         If a tolerance is negative or not finite, or `method` is unknown.
     """
     result = reduce_animation(Animation([track]), max_angle=max_angle, max_distance=max_distance,
@@ -343,8 +359,11 @@ def reduce_animation(
     if not tracks:
         return Reduction(animation.replace_tracks(()), (), method, tol)
     batch = keysearch.Batch.of([_arrays(track) for track in tracks])
-    kept, minimal = _select(tracks, batch, tol, method)
-    kept, errors = _verified(batch, kept, method, tol, minimal)
+    # Key values near the float64 limit overflow in the error measures: an infinite error is
+    # simply over the bound (the key is kept), and a nan one is refused in _verified.
+    with np.errstate(over="ignore", invalid="ignore"):
+        kept, minimal = _select(tracks, batch, tol, method)
+        kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
     reduced, reports = [], []
@@ -383,8 +402,10 @@ def reduce(
 
     Raises
     ------
-    ValueError
-        A negative or non-finite tolerance, or an unknown `method`.
+    OptionError
+        A negative or non-finite tolerance, or an unknown `method` (``parameter`` names it).
+    InvalidDataError
+        Key values so large that the reduction error is not a number in float64.
     """
     return reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
                             method=method).animation
@@ -445,7 +466,7 @@ def reduce_file(
 
     Raises
     ------
-    ValueError
+    OptionError
         A bad tolerance or method (before any file is touched).
     QuatanimError
         Bad input, an output format that cannot represent `method`, or an unwritable output.

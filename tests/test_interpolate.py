@@ -7,7 +7,9 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from hypothesis import given, settings, strategies as st
 
-from quatanim import quat
+from quatanim import interpolate, quat
+from quatanim.errors import InvalidDataError
+from quatanim.model import Track
 from quatanim.interpolate import (
     EXTRAPOLATIONS, METHODS, OutOfRangeError, angular_velocities, locate, sample_rotations, sample_translations,
 )
@@ -556,3 +558,29 @@ def test_cycle_closed_loop_with_tiny_and_large_spacing_stays_finite():
     values = np.column_stack([times, -times, np.ones(4)])
     values[-1] = values[0]
     assert np.all(np.isfinite(sample_translations(times, values, grid, "cubic", "cycle")))
+
+
+# Keys 1e-300 apart beside a span near the float64 limit: the slopes overflow. The kernels give
+# non-finite samples (which Track refuses as data) without a numpy warning reaching the user.
+_HUGE_TIMES = np.array([0.0, 1e-300, 1.7e308])
+
+
+@pytest.mark.filterwarnings("error")
+def test_translation_slopes_beyond_float64_give_nonfinite_samples_without_warnings():
+    values = np.array([[0.0, 0, 0], [1e308, 0, 0], [0, 0, 0]])
+    for mode in ("linear", "cubic"):
+        out = interpolate.sample_translations(_HUGE_TIMES, values, np.array([5e-301, 1e307]), mode)
+        assert not np.isfinite(out).all()
+
+
+@pytest.mark.filterwarnings("error")
+def test_squad_controls_beyond_float64_are_nonfinite_without_warnings():
+    keys = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0]])
+    a, b = interpolate.squad_controls(_HUGE_TIMES, keys)
+    assert not (np.isfinite(a).all() and np.isfinite(b).all())
+
+
+def test_track_refuses_the_nonfinite_samples_as_data():
+    track = Track("arm", _HUGE_TIMES, translations=[[0, 0, 0], [1e308, 0, 0], [0, 0, 0]])
+    with pytest.raises(InvalidDataError, match="non-finite"):
+        track.sample([5e-301])

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from quatanim import keysearch, quat
 from quatanim.cli import main
+from quatanim.errors import InvalidDataError, OptionError
 from quatanim.io import jsonio
 from quatanim.model import Animation, Track
 from quatanim.reduction import reduce, reduce_track
@@ -256,9 +257,10 @@ def test_bound_holds_for_any_input(seed, n, degrees, method):
 ])
 def test_bad_arguments_name_the_parameter(name, value, message):
     track = wander(np.random.default_rng(0), 5)
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(OptionError) as info:
         reduce_track(track, **{name: value})
-    assert str(info.value) == message
+    assert info.value.message == message
+    assert info.value.parameter == name
 
 
 # --- the command ---------------------------------------------------------------------------------
@@ -491,3 +493,53 @@ def test_reduce_needs_one_output(tmp_path):
     inputs = dense_inputs(tmp_path / "in", np.random.default_rng(4), count=2)
     result = CliRunner().invoke(main, ["reduce", *map(str, inputs), "-o", str(tmp_path / "o.json")])
     assert result.exit_code == 2 and "several inputs need --output-dir" in result.stderr
+
+
+def _keys_file(tmp_path, translations):
+    path = tmp_path / "big.json"
+    path.write_text(json.dumps({"tracks": [{"name": "arm", "times": [0, 1, 2],
+                                            "rotations": [[1, 0, 0, 0]] * 3, "translations": translations}]}))
+    return path
+
+
+@pytest.mark.parametrize("command", ["reduce", "resample", "inspect"])
+def test_keys_whose_difference_overflows_are_a_data_error(tmp_path, command):
+    path = _keys_file(tmp_path, [[1e308, 0, 0], [-1e308, 0, 0], [1e308, 0, 0]])
+    args = [command, path] + ([] if command == "inspect" else ["-o", tmp_path / "out.json"])
+    result = run(*args)
+    assert result.exit_code == 1, result.output
+    assert result.stderr.splitlines() == [
+        f'quatanim: error: {path}: track "arm", key 1, `translations`: expected consecutive `translations` to '
+        "differ by a finite amount, got (-1e+308, 0, 0) after (1e+308, 0, 0): their difference overflows float64."
+    ]
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_keys_near_the_float64_limit_reduce_without_warnings_or_nan(tmp_path):
+    # Finite differences whose Euclidean length overflows: an infinite error is over any bound.
+    path = _keys_file(tmp_path, [[0, 0, 0], [1.5e308, 1.5e308, 1.5e308], [0, 0, 0]])
+    result = run("reduce", path, "-o", tmp_path / "out.json")
+    assert result.exit_code == 0, result.output
+    assert "warning" not in result.stderr and "nan" not in result.output, result.output
+    out = jsonio.read(str(tmp_path / "out.json"))
+    assert out.tracks[0].translations.tolist() == [[0, 0, 0], [1.5e308] * 3, [0, 0, 0]]
+
+
+def test_a_nan_error_is_over_the_bound():
+    from quatanim.reduction import Tolerances, _Errors, _over
+    nan, zero = np.array([np.nan, 0.0]), np.zeros(2)
+    tol = Tolerances(1.0, 1.0, 1.0)
+    for errors in (_Errors(nan, zero, zero), _Errors(zero, nan, zero), _Errors(zero, zero, nan)):
+        assert _over(errors, tol).tolist() == [True, False]
+
+
+def test_an_unmeasurable_error_is_a_data_error_naming_the_key():
+    from quatanim.reduction import _check_measurable, _Errors
+    other = wander(np.random.default_rng(1), 2)
+    tracks = (wander(np.random.default_rng(0), 3), Track("b", other.times, other.rotations, other.translations))
+    batch = keysearch.Batch.of([(t.times, t.rotations, t.translations, t.scales) for t in tracks])
+    distance = np.zeros(5)
+    distance[4] = np.nan
+    with pytest.raises(InvalidDataError) as info:
+        _check_measurable(_Errors(np.zeros(5), distance, np.zeros(5)), batch, tracks)
+    assert (info.value.location.track, info.value.location.key) == ("b", 1)

@@ -625,8 +625,8 @@ def frame_rate(frame_time: float, location: Location | None = None) -> float:
         rate = float(np.float64(1.0) / np.float64(frame_time))
     if not (math.isfinite(rate) and rate > 0):
         raise InvalidDataError(
-            f"expected Frame Time to be at least {1.0 / np.finfo(np.float64).max:g} seconds (its reciprocal, the "
-            f"frame rate, must be finite), got {frame_time!r}",
+            f"expected Frame Time to be at least {1.0 / float(np.finfo(np.float64).max):g} seconds "
+            f"(its reciprocal, the frame rate, must be finite), got {frame_time!r}",
             location,
         )
     whole = round(rate)

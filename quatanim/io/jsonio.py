@@ -44,7 +44,7 @@ VERSION = 1
 QUATERNION_ORDERS = ("wxyz", "xyzw")
 
 #: The smallest rate whose reciprocal (seconds per time code) is a finite float64.
-_MIN_RATE = 1.0 / np.finfo(np.float64).max
+_MIN_RATE = 1.0 / float(np.finfo(np.float64).max)
 
 _DOCUMENT_KEYS = ("format", "version", "time_codes_per_second", "quaternion_order", "tracks", "metadata")
 _TRACK_KEYS = ("name", "times", "rotations", "translations", "scales", "euler", "interpolation", "metadata",
