@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import quat
 from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES  # defined without numpy, for the CLI's --help
-from .errors import OptionError, QuatanimError
+from .errors import InvalidDataError, Location, OptionError, QuatanimError
 
 __all__ = [
     "EXTRAPOLATIONS",
@@ -71,11 +71,11 @@ class OutOfRangeError(QuatanimError, ValueError):
         )
 
 
-class KeySpacingError(ValueError):
-    """Key or sample times that floating point cannot interpolate between."""
+class KeySpacingError(InvalidDataError):
+    """Key or sample times that floating point cannot interpolate between (an InvalidDataError)."""
 
     def __init__(self, message: str, key: int | None = None):
-        super().__init__(message)
+        super().__init__(message, Location(key=key, field="times"))
         self.key = key
 
 

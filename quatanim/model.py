@@ -11,9 +11,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import interpolate, quat, timegrid
-from .errors import InvalidDataError, Location
+from .errors import InvalidDataError, Location, OptionError
 
-__all__ = ["Animation", "Hierarchy", "Joint", "Track"]
+__all__ = ["Animation", "Hierarchy", "Joint", "PatternsTypeError", "Track"]
 
 Array = NDArray[np.float64]
 
@@ -289,7 +289,7 @@ class Track:
         except interpolate.OutOfRangeError as exc:
             raise InvalidDataError(str(exc), Location(track=self.name)) from None
         except interpolate.KeySpacingError as exc:
-            raise InvalidDataError(str(exc), Location(track=self.name, key=exc.key, field="times")) from None
+            raise exc.at(track=self.name) from None
 
     def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> Track:
         """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
@@ -337,13 +337,18 @@ class Track:
         grid = _sample_times(times, self.name)
         tcps = float(time_codes_per_second)
         if not (math.isfinite(tcps) and tcps > 0):
-            raise ValueError(f"Expected `time_codes_per_second` to be finite and > 0, got {time_codes_per_second!r}.")
+            raise OptionError(f"Expected `time_codes_per_second` to be finite and > 0, got {time_codes_per_second!r}.",
+                              "time_codes_per_second")
         if self.rotations is None:
             return np.zeros((grid.shape[0], 3))
         lookup = self._lookup(grid, extrapolate)
         omega = interpolate.angular_velocities(self.times, self.rotations, grid, method, lookup=lookup)
         omega *= tcps
         return omega
+
+
+class PatternsTypeError(OptionError, TypeError):
+    """`patterns` is a single string, not a sequence of them: an OptionError, and a TypeError as before."""
 
 
 @dataclass(frozen=True)
@@ -557,7 +562,8 @@ class Animation:
         from fnmatch import fnmatchcase
 
         if isinstance(patterns, str):
-            raise TypeError(f"Expected `patterns` to be a sequence of strings, got the string {patterns!r}.")
+            raise PatternsTypeError(f"Expected `patterns` to be a sequence of strings, got the string {patterns!r}.",
+                                    "patterns")
         names = {t.name for t in self.tracks}
         exact = {p for p in patterns if p in names}
         globs = [p for p in patterns if p not in names]

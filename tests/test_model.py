@@ -313,3 +313,33 @@ def test_resample_with_a_huge_step_keeps_the_start_pose():
     out = anim.resample(step=1e12)
     assert out.tracks[0].times.tolist() == [0.0, 30.0]
     np.testing.assert_allclose(out.tracks[0].rotations[0], anim.tracks[0].sample([0.0]).rotations[0])
+
+
+def test_library_option_errors_are_quatanim_errors_naming_the_parameter():
+    from quatanim.errors import OptionError, QuatanimError
+    anim = quatanim.load(str(SAMPLES / "arm.json"))
+    cases = [
+        (lambda: quatanim.reduce(anim, max_angle=-1), "max_angle"),
+        (lambda: quatanim.reduce(anim, method="x"), "method"),
+        (lambda: anim.tracks[0].angular_velocity([0.0], time_codes_per_second=0), "time_codes_per_second"),
+        (lambda: anim.select("shoulder"), "patterns"),
+    ]
+    for call, parameter in cases:
+        with pytest.raises(OptionError) as info:
+            call()
+        assert isinstance(info.value, QuatanimError)
+        assert info.value.parameter == parameter
+        assert f"`{parameter}`" in str(info.value)
+    with pytest.raises(TypeError):  # a string for patterns stays a TypeError too
+        anim.select("shoulder")
+
+
+def test_key_spacing_error_is_invalid_data_naming_track_and_key():
+    from quatanim.interpolate import KeySpacingError
+    track = Track("arm", [0.0, 5e-324], translations=[[0, 0, 0], [1, 0, 0]])
+    with pytest.raises(KeySpacingError) as info:
+        track.sample([0.0, 5e-324])
+    assert isinstance(info.value, InvalidDataError)
+    assert (info.value.location.track, info.value.location.key, info.value.location.field) == ("arm", 1, "times")
+    assert str(info.value).startswith('track "arm", key 1, `times`: keys 0 and 1 are')
+    assert str(info.value).count("`times`") == 1
