@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import InvalidDataError
 
 __all__ = [
+    "MATRIX_TOLERANCE",
     "MIN_NORM",
     "angle",
     "as_quat",
@@ -324,23 +325,51 @@ def to_matrix(q: ArrayLike) -> Array:
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+#: How far ``M Mᵀ`` may be from the identity (largest entry) for :func:`from_matrix` to take
+#: `M` as a rotation: float32 matrices and rounding pass, any real scale or shear does not.
+MATRIX_TOLERANCE = 1e-4
+
+
+def _check_rotation_matrices(m: Array) -> None:
+    gram = np.einsum("...ij,...kj->...ik", m, m) - np.eye(3)
+    deviation = np.abs(gram).max(axis=(-2, -1))
+    det = np.linalg.det(m)
+    bad = ~(deviation <= MATRIX_TOLERANCE) | ~(det > 0)
+    if bad.any():
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f"matrix {index[0] if len(index) == 1 else index} " if index else "a matrix "
+        raise InvalidDataError(
+            f"Expected a rotation matrix (orthonormal, det +1) in `m`, got {where}with M Mᵀ off the identity "
+            f"by {float(deviation[index]):.3g} (tolerance {MATRIX_TOLERANCE:g}) and det {float(det[index]):.3g}."
+        )
+
+
 def from_matrix(m: ArrayLike) -> Array:
     """Unit quaternion of a rotation matrix, shape (..., 4), with ``w >= 0``.
 
     Uses Shepperd's method: of ``w, x, y, z`` it recovers the one of largest
     magnitude first, so it is accurate for every rotation, half turns included.
-    A slightly non-orthogonal matrix gives the nearest unit quaternion's
-    direction; the result is always normalized.
+    A slightly non-orthogonal matrix (``M Mᵀ`` within :data:`MATRIX_TOLERANCE`
+    of the identity, as float32 data gives) yields the nearest unit
+    quaternion's direction; the result is always normalized.
 
     Parameters
     ----------
     m : array_like, shape (..., 3, 3)
+
+    Raises
+    ------
+    InvalidDataError
+        If `m` is not finite, or is not a rotation: ``M Mᵀ`` further than
+        :data:`MATRIX_TOLERANCE` from the identity (scale, shear, zeros) or
+        ``det M <= 0`` (a reflection such as ``-I``).
     """
     m = np.asarray(m, dtype=np.float64)
     if m.ndim < 2 or m.shape[-2:] != (3, 3):
         raise InvalidDataError(f"Expected `m` to have shape (..., 3, 3), got {m.shape}.")
     if not np.all(np.isfinite(m)):
         raise InvalidDataError("Expected `m` to be finite.")
+    _check_rotation_matrices(m)
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     trace = m00 + m11 + m22
     # Four candidate (unnormalized) quaternions, each accurate when its pivot is large.

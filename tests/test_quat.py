@@ -7,6 +7,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from quatanim import quat
+from quatanim.errors import InvalidDataError
 
 from helpers import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
 
@@ -343,3 +344,22 @@ def test_slerp_property_unit_and_on_shortest_arc(pq, u):
     assert abs(np.linalg.norm(out) - 1) <= 1e-12
     total = quat.angle(p, q)
     assert quat.angle(p, out) + quat.angle(out, q) == pytest.approx(total, abs=1e-9)
+
+
+@pytest.mark.parametrize("m, fragment", [
+    (np.zeros((3, 3)), "got a matrix with M Mᵀ off the identity by 1 (tolerance 0.0001) and det 0."),
+    (-np.eye(3), "off the identity by 0 (tolerance 0.0001) and det -1."),
+    (np.diag([1.0, 1.0, -1.0]), "and det -1."),
+    (np.stack([np.eye(3), 1.01 * np.eye(3)]), "got matrix 1 with M Mᵀ off the identity by 0.0201"),
+    (np.array([[1.0, 0.1, 0], [0, 1, 0], [0, 0, 1]]), "off the identity by 0.1 "),
+], ids=["zeros", "minus-identity", "reflection", "scaled-second", "shear"])
+def test_from_matrix_refuses_non_rotations(m, fragment):
+    with pytest.raises(InvalidDataError, match=r"^Expected a rotation matrix \(orthonormal, det \+1\)") as info:
+        quat.from_matrix(m)
+    assert fragment in str(info.value)
+
+
+def test_from_matrix_accepts_float32_rotations(rng):
+    q = random_quats(rng, 200)
+    m = Rotation.from_quat(wxyz_to_xyzw(q)).as_matrix().astype(np.float32)
+    assert np.max(rotation_angle_between(quat.from_matrix(m), q)) < 1e-6
