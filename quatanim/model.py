@@ -11,9 +11,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import interpolate, quat, timegrid
-from .errors import InvalidDataError, Location
+from .errors import InvalidDataError, Location, OptionError
 
-__all__ = ["Animation", "Hierarchy", "Joint", "Track"]
+__all__ = ["Animation", "Hierarchy", "Joint", "PatternsTypeError", "Track"]
 
 Array = NDArray[np.float64]
 
@@ -80,6 +80,26 @@ def _check_channel(arr: Array, field: str, width: int, count: int, name: str | N
             Location(track=name, field=field),
         )
     _check_finite(arr, field, name)
+    if width == 3 and arr.shape[0] > 1:
+        _check_steps(arr, field, name)
+
+
+def _check_steps(arr: Array, field: str, name: str | None) -> None:
+    """Refuse consecutive keys whose difference overflows: interpolating between them would give inf or nan."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(arr, axis=0)
+    finite = np.isfinite(steps)
+    if not finite.all():
+        key = _first_bad_row(~finite) + 1
+        raise InvalidDataError(
+            f"Expected consecutive `{field}` to differ by a finite amount, got {_row(arr[key])} after "
+            f"{_row(arr[key - 1])}: their difference overflows float64.",
+            Location(track=name, key=key, field=field),
+        )
+
+
+def _row(values: Array) -> str:
+    return "(" + ", ".join(f"{v:.17g}" for v in values) + ")"
 
 
 def _normalized_rotations(rotations: Array, name: str) -> tuple[Array, Array]:
@@ -269,7 +289,7 @@ class Track:
         except interpolate.OutOfRangeError as exc:
             raise InvalidDataError(str(exc), Location(track=self.name)) from None
         except interpolate.KeySpacingError as exc:
-            raise InvalidDataError(str(exc), Location(track=self.name, key=exc.key, field="times")) from None
+            raise exc.at(track=self.name) from None
 
     def _sample_on(self, grid: Array, method: str, extrapolate: str, translation: str) -> Track:
         """:meth:`sample` on a grid that is already validated and frozen (shared, not copied)."""
@@ -323,13 +343,18 @@ class Track:
         grid = _sample_times(times, self.name)
         tcps = float(time_codes_per_second)
         if not (math.isfinite(tcps) and tcps > 0):
-            raise ValueError(f"Expected `time_codes_per_second` to be finite and > 0, got {time_codes_per_second!r}.")
+            raise OptionError(f"Expected `time_codes_per_second` to be finite and > 0, got {time_codes_per_second!r}.",
+                              "time_codes_per_second")
         if self.rotations is None:
             return np.zeros((grid.shape[0], 3))
         lookup = self._lookup(grid, extrapolate)
         omega = interpolate.angular_velocities(self.times, self.rotations, grid, method, lookup=lookup)
         omega *= tcps
         return omega
+
+
+class PatternsTypeError(OptionError, TypeError):
+    """`patterns` is a single string, not a sequence of them: an OptionError, and a TypeError as before."""
 
 
 @dataclass(frozen=True)
@@ -419,6 +444,9 @@ class Animation:
             raise InvalidDataError(f"Expected `time_codes_per_second` to be a number, got {tcps!r}.")
         if not (math.isfinite(tcps) and tcps > 0):
             raise InvalidDataError(f"Expected `time_codes_per_second` to be finite and > 0, got {tcps!r}.")
+        if not math.isfinite(1.0 / float(tcps)):
+            # A time code would last longer than float64 can hold: every step in seconds overflows.
+            raise InvalidDataError(f"Expected `time_codes_per_second` to have a finite reciprocal, got {tcps!r}.")
         self.tracks = tracks
         self.time_codes_per_second = float(tcps)
         self.metadata = dict(metadata or {})
@@ -540,7 +568,8 @@ class Animation:
         from fnmatch import fnmatchcase
 
         if isinstance(patterns, str):
-            raise TypeError(f"Expected `patterns` to be a sequence of strings, got the string {patterns!r}.")
+            raise PatternsTypeError(f"Expected `patterns` to be a sequence of strings, got the string {patterns!r}.",
+                                    "patterns")
         names = {t.name for t in self.tracks}
         exact = {p for p in patterns if p in names}
         globs = [p for p in patterns if p not in names]

@@ -282,3 +282,64 @@ def test_tolerated_rounding_and_huge_ranges_on_the_command_line(tmp_path):
     doc = json.loads(out.read_text())["tracks"][0]
     assert len(doc["times"]) == 201 and doc["times"][-1] == 1e308
     assert np.all(np.isfinite(doc["rotations"]))
+
+
+@pytest.mark.parametrize("tcps", [5e-324, 1e-310])
+def test_animation_refuses_a_rate_whose_reciprocal_overflows(tcps):
+    from quatanim.errors import InvalidDataError
+    with pytest.raises(InvalidDataError, match="time_codes_per_second"):
+        Animation([], time_codes_per_second=tcps)
+
+
+def test_fps_underflowing_the_step_is_refused_naming_fps():
+    from quatanim.timegrid import GridError, resolve_step
+    with pytest.raises(GridError, match="fps") as info:
+        resolve_step(1e-300, fps=1e300)
+    assert info.value.parameter == "fps"
+
+
+@pytest.mark.parametrize("options", [
+    {"step": 1e12},
+    {"fps": 30.0, "time_codes_per_second": 1e308},
+], ids=["step", "fps"])
+def test_a_step_far_beyond_the_span_keeps_the_start_and_the_end(options):
+    from quatanim.timegrid import make_grid
+    assert make_grid(0.0, 30.0, **options).tolist() == [0.0, 30.0]
+    assert make_grid(0.0, 30.0, keep_end=False, **options).tolist() == [0.0]
+
+
+def test_resample_with_a_huge_step_keeps_the_start_pose():
+    anim = quatanim.load(str(SAMPLES / "arm.json"))
+    out = anim.resample(step=1e12)
+    assert out.tracks[0].times.tolist() == [0.0, 30.0]
+    np.testing.assert_allclose(out.tracks[0].rotations[0], anim.tracks[0].sample([0.0]).rotations[0])
+
+
+def test_library_option_errors_are_quatanim_errors_naming_the_parameter():
+    from quatanim.errors import OptionError, QuatanimError
+    anim = quatanim.load(str(SAMPLES / "arm.json"))
+    cases = [
+        (lambda: quatanim.reduce(anim, max_angle=-1), "max_angle"),
+        (lambda: quatanim.reduce(anim, method="x"), "method"),
+        (lambda: anim.tracks[0].angular_velocity([0.0], time_codes_per_second=0), "time_codes_per_second"),
+        (lambda: anim.select("shoulder"), "patterns"),
+    ]
+    for call, parameter in cases:
+        with pytest.raises(OptionError) as info:
+            call()
+        assert isinstance(info.value, QuatanimError)
+        assert info.value.parameter == parameter
+        assert f"`{parameter}`" in str(info.value)
+    with pytest.raises(TypeError):  # a string for patterns stays a TypeError too
+        anim.select("shoulder")
+
+
+def test_key_spacing_error_is_invalid_data_naming_track_and_key():
+    from quatanim.interpolate import KeySpacingError
+    track = Track("arm", [0.0, 5e-324], translations=[[0, 0, 0], [1, 0, 0]])
+    with pytest.raises(KeySpacingError) as info:
+        track.sample([0.0, 5e-324])
+    assert isinstance(info.value, InvalidDataError)
+    assert (info.value.location.track, info.value.location.key, info.value.location.field) == ("arm", 1, "times")
+    assert str(info.value).startswith('track "arm", key 1, `times`: keys 0 and 1 are')
+    assert str(info.value).count("`times`") == 1
