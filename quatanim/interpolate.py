@@ -504,6 +504,31 @@ _ROTATION_KERNELS: dict[str, Callable[[Array, Array, Lookup, NDArray[np.bool_]],
 }
 
 
+def _onto_sphere(block: Array, segment: NDArray[np.intp], offset: Array,
+                 slerp: Callable[[], Evaluator]) -> None:
+    """Keep a curved method's samples unit quaternions, in place.
+
+    Extreme key spacing (a half turn in 1e-12 time codes beside a segment 1e9 times
+    longer) pushes SQUAD's or the spline's controls so far that rounding throws a sample
+    off the unit sphere, or past float64. A sample a little off is renormalized; one
+    that cannot be trusted (not finite, or far off) becomes the slerp between its keys.
+    """
+    norms = np.einsum("ij,ij->i", block, block)
+    bad = ~(np.abs(norms - 1.0) <= 2e-13)  # NaN too
+    if not bad.any():
+        return
+    rows = np.flatnonzero(bad)
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.sqrt(norms[rows])
+    near = np.isfinite(norm) & (np.abs(norm - 1.0) <= 1e-3)
+    block[rows[near]] /= norm[near, None]
+    far = rows[~near]
+    if far.size:
+        replaced = np.empty((far.size, 4))
+        slerp()(segment[far], offset[far], replaced)
+        block[far] = replaced
+
+
 def _prepared(key_times: Array, keys: Array, times: Array, method: str, extrapolate: str,
               lookup: Lookup | None) -> tuple[Array, Lookup, NDArray[np.bool_]]:
     _check_choice(method, "method", METHODS)
@@ -545,12 +570,22 @@ def sample_rotations(
     if keys.shape[0] == 1:
         return np.repeat(keys, lookup.offset.shape[0], axis=0)
     evaluate = _ROTATION_KERNELS[method](key_times, keys, lookup, holds)
+    curved = method in ("squad", "spline")
+    fallback: list[Evaluator] = []
+
+    def slerp_evaluator() -> Evaluator:  # built only if a curved sample ever needs it
+        if not fallback:
+            fallback.append(_rotations_slerp(key_times, keys, lookup, holds))
+        return fallback[0]
+
     count = lookup.segment.shape[0]
     out = np.empty((count, 4))
     for low in range(0, count, _BLOCK):
         high = min(low + _BLOCK, count)
         block = out[low:high]
         evaluate(lookup.segment[low:high], lookup.offset[low:high], block)
+        if curved:
+            _onto_sphere(block, lookup.segment[low:high], lookup.offset[low:high], slerp_evaluator)
         # Samples on coarse grids, or each restart of a cycle, may land on the other hemisphere;
         # -q is the same rotation, so continuity is restored while the block is still in cache.
         if low and np.dot(block[0], out[low - 1]) < 0:

@@ -584,3 +584,20 @@ def test_track_refuses_the_nonfinite_samples_as_data():
     track = Track("arm", _HUGE_TIMES, translations=[[0, 0, 0], [1e308, 0, 0], [0, 0, 0]])
     with pytest.raises(InvalidDataError, match="non-finite"):
         track.sample([5e-301])
+
+
+@pytest.mark.parametrize("method", ["squad", "spline"])
+@pytest.mark.parametrize("extrapolate", ["hold", "cycle"])
+def test_curved_methods_stay_unit_on_extreme_spacing(method, extrapolate):
+    """A half turn in 1e-12 time codes beside a segment 2e9 times longer (found by hypothesis): the
+    controls run away, and the samples must still be finite unit quaternions, sign-continuous."""
+    from quatanim.model import Track
+
+    times = np.array([0.0, 1e-12, 1.953125e-03])
+    keys = np.array([[1e-150, 0, 0, 0], [0, 0, 0, 1e-150], [1e-150, 0, 0, 0]])
+    span = times[-1] - times[0]
+    grid = np.unique(np.concatenate([times, np.linspace(times[0] - span, times[-1] + span, 50)]))
+    q = Track("t", times, keys).sample(grid, method=method, extrapolate=extrapolate).rotations
+    assert np.all(np.isfinite(q))
+    assert np.abs(np.linalg.norm(q, axis=1) - 1).max() <= 1e-12
+    assert np.all(np.sum(q[1:] * q[:-1], axis=1) >= 0)
