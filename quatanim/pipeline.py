@@ -177,6 +177,11 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
                             "--fps) or fewer tracks", Location(path=input_path)) from None
 
 
+#: Grids longer than this are streamed to writers that can take them block by block; shorter ones are
+#: evaluated at once (one lookup for every channel of a track, cheaper for the many small files of a batch).
+STREAM_ABOVE = 65_536
+
+
 def _resample_to(animation: Animation, input_path: str, output_path: str, settings: Settings,
                  fmt: io.Format) -> Summary:
     """Resample on the settings' grid and write: block by block where the writer streams."""
@@ -193,7 +198,7 @@ def _resample_to(animation: Animation, input_path: str, output_path: str, settin
             # Of the input's curves at the grid times, not of the resampled samples.
             options["angular_velocities"] = animation.angular_velocities(grid, settings.method, settings.extrapolate)
         result: Animation | ResampledAnimation
-        if getattr(writer, "STREAMS", False) and resampler is Animation.resample:
+        if getattr(writer, "STREAMS", False) and resampler is Animation.resample and grid.shape[0] > STREAM_ABOVE:
             # The writer evaluates the samples block by block as it writes them: memory does not grow with them.
             grid.flags.writeable = False  # our own grid, valid by construction: shared, not copied
             result = ResampledAnimation(animation, grid, settings.method, settings.extrapolate, settings.translation)
