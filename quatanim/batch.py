@@ -478,6 +478,14 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
                 results[index] = outcome
                 if on_done is not None:
                     on_done(outcome)
+    except Exception as exc:
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
+        # The cluster itself failed (typically a scheduler that cannot unpickle quatanim's tasks).
+        raise SchedulerError(
+            f"the Dask cluster at {address} failed ({type(exc).__name__}: {_one_line(exc)}); quatanim must be "
+            "installed, at the same version, on the scheduler and every worker: pip install \"quatanim[distributed]\""
+        ) from None
     except BaseException:
         with contextlib.suppress(Exception):
             client.cancel(futures)

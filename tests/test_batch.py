@@ -359,3 +359,23 @@ def test_dask_reduce_equals_local_reduce(tmp_path, inputs, cluster):
     lines = [json.loads(line) for line in (tmp_path / "r.jsonl").read_text().splitlines()]
     assert [line["status"] for line in lines] == ["ok"] * len(sources)
     assert all(line["samples"] < line["keys"] for line in lines)
+
+
+def test_a_failing_cluster_is_one_scheduler_error(monkeypatch):
+    """A scheduler that cannot take quatanim's tasks (another environment) is one clear error, not an internal one."""
+    pytest.importorskip("distributed", reason="the distributed extra is not installed")
+
+    class BrokenClient:
+        def map(self, *args, **kwargs):
+            raise RuntimeError("Error during deserialization of the task graph")
+
+        def cancel(self, futures):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(batch, "_connect", lambda address, timeout: BrokenClient())
+    with pytest.raises(batch.SchedulerError, match=r"the Dask cluster at tcp://h:1 failed \(RuntimeError: Error "
+                                                   r"during deserialization.*installed, at the same version"):
+        batch.run_dask(pipeline.resample_file, [batch.Task("a.json", "b.json")], pipeline.Settings(), "tcp://h:1")
