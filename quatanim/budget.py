@@ -150,9 +150,18 @@ def _address_space_headroom() -> int | None:
     return max(soft - size, 0)
 
 
+def _physical_memory() -> int | None:
+    """Where there is no /proc/meminfo: the machine's memory, as an upper bound."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def available_memory() -> int | None:
     """Bytes this process can still allocate, as far as the system tells; None if unknown."""
-    limits = [x for x in (_meminfo("MemAvailable"), _cgroup_headroom(), _address_space_headroom()) if x is not None]
+    limits = [x for x in (_meminfo("MemAvailable") or _physical_memory(), _cgroup_headroom(),
+                          _address_space_headroom()) if x is not None]
     return min(limits) if limits else None
 
 

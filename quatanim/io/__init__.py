@@ -184,54 +184,12 @@ def _file_kind(mode: int) -> str | None:
     return None if stat.S_ISREG(mode) else "not a regular file"
 
 
-def _meminfo_available() -> int | None:
-    try:
-        with open("/proc/meminfo", "rb") as handle:
-            for line in handle:
-                if line.startswith(b"MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _cgroup_available() -> int | None:
-    """What a container's memory limit (cgroup v2) leaves, if there is one."""
-    try:
-        with open("/sys/fs/cgroup/memory.max") as handle:
-            limit = handle.read().strip()
-        with open("/sys/fs/cgroup/memory.current") as handle:
-            current = int(handle.read().strip())
-    except (OSError, ValueError):
-        return None
-    return None if limit == "max" else max(int(limit) - current, 0)
-
-
-def _address_space_available() -> int | None:
-    """What ``ulimit -v`` leaves: the limit less the address space already mapped."""
-    try:
-        import resource
-
-        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
-    except (ImportError, OSError, ValueError):
-        return None
-    if soft == resource.RLIM_INFINITY:
-        return None
-    try:
-        with open("/proc/self/statm") as handle:
-            mapped = int(handle.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, IndexError):
-        mapped = 0
-    return max(soft - mapped, 0)
-
-
 def available_memory() -> int:
-    """Bytes of memory this process can still use: the least of free memory, a cgroup's and ``ulimit -v``."""
-    limits = [m for m in (_meminfo_available(), _cgroup_available(), _address_space_available()) if m is not None]
-    return min(limits) if limits else sys.maxsize
+    """Bytes of memory this process can still use (see :func:`quatanim.budget.available_memory`)."""
+    from ..budget import available_memory as measured  # numpy-free, as this module must stay
+
+    available = measured()
+    return sys.maxsize if available is None else available
 
 
 def _refuse_size(size: int, fmt: Format, path: str) -> None:
