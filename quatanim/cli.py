@@ -444,14 +444,9 @@ def _batch_tasks(input_paths: Sequence[str], output_dir: str, settings: Any, opt
 
 def _selected(animation, patterns, input_path):
     """`animation`'s tracks named by `patterns`, refused as `resample` refuses it when none is."""
-    from .errors import Location, QuatanimError
+    from .pipeline import select_tracks
 
-    if not patterns:
-        return animation
-    animation = animation.select(patterns)
-    if not animation.tracks:
-        raise QuatanimError(f"no track matches {', '.join(map(repr, patterns))}", Location(path=input_path))
-    return animation
+    return select_tracks(animation, patterns, input_path)
 
 
 @main.command()

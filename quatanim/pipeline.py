@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -166,10 +166,7 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
     if not animation.tracks:
         io.save(animation, output_path, settings.output_format, **_writer_options(fmt, settings))
         return Summary("unchanged")
-    if settings.tracks:
-        animation = animation.select(settings.tracks)
-        if not animation.tracks:
-            raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}", Location(path=input_path))
+    animation = select_tracks(animation, settings.tracks, input_path)
     try:
         return _resample_to(animation, input_path, output_path, settings, fmt)
     except MemoryError:
@@ -180,6 +177,27 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
 #: Grids longer than this are streamed to writers that can take them block by block; shorter ones are
 #: evaluated at once (one lookup for every channel of a track, cheaper for the many small files of a batch).
 STREAM_ABOVE = 65_536
+
+
+def select_tracks(animation: Animation, patterns: Sequence[str], path: str | None = None) -> Animation:
+    """The tracks `patterns` name (:meth:`Animation.select`); all of them without patterns.
+
+    Raises
+    ------
+    QuatanimError
+        Naming `path`, when patterns are given and match no track.
+    """
+    if not patterns:
+        return animation
+    animation = animation.select(patterns)
+    if not animation.tracks:
+        raise no_track_matches(patterns, path)
+    return animation
+
+
+def no_track_matches(patterns: Sequence[str], path: str | None = None) -> QuatanimError:
+    """The error for a track selection that matches nothing."""
+    return QuatanimError(f"no track matches {', '.join(map(repr, patterns))}", Location(path=path))
 
 
 def _resample_to(animation: Animation, input_path: str, output_path: str, settings: Settings,
@@ -270,7 +288,7 @@ def _resample_clips(input_path: str, output_path: str, settings: Settings, fmt: 
         else:
             chosen = [clip.select(settings.tracks) if settings.tracks else clip for clip in clips]
             if settings.tracks and not any(clip.tracks for clip in chosen):
-                raise QuatanimError(f"no track matches {', '.join(map(repr, settings.tracks))}")
+                raise no_track_matches(settings.tracks)
             result = [_resample(clip, input_path, settings) if clip.tracks else clip for clip in chosen]
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None

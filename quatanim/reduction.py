@@ -482,10 +482,9 @@ def reduce_file(
     io.check_output(output_path, (input_path,), output_format)
     load: Callable[..., Animation] = io.load  # `animations` is for multi-clip formats (glTF)
     animation = load(input_path, animations=animations) if animations else load(input_path)
-    if tracks:
-        animation = animation.select(tracks)
-        if not animation.tracks:
-            raise QuatanimError(f"no track matches {', '.join(map(repr, tracks))}", Location(path=input_path))
+    from .pipeline import select_tracks
+
+    animation = select_tracks(animation, tracks, input_path)
     options = {}
     if _family(output_path, output_format) == "gltf" and method == "step":
         moving = next((t.name for t in animation.tracks if t.translations is not None or t.scales is not None), None)
