@@ -26,7 +26,7 @@ from scipy.linalg import solve_banded
 from scipy.spatial.transform import Rotation, RotationSpline
 
 from quatanim import quat
-from quatanim.rotation_spline import _BlockTridiagonal, _coefficients, _matrices
+from quatanim.rotation_spline import _BlockTridiagonal, _coefficients, rate_system
 from _common import cpu_model, interleaved
 
 SOLVES = 10
@@ -36,12 +36,10 @@ def spline_system(rng, n):
     spans = np.exp(rng.uniform(-2.3, 2.3, n - 1))
     axes = rng.normal(size=(n - 1, 3))
     rotvecs = axes / np.linalg.norm(axes, axis=1, keepdims=True) * rng.uniform(0, np.pi, (n - 1, 1))
-    a, j = _matrices(rotvecs)
+    ends = np.zeros(n, dtype=bool)
+    ends[[0, -1]] = True
+    lower, diag, upper = rate_system(spans, rotvecs, ends)
     inner = 4.0 * (1.0 / spans[:-1] + 1.0 / spans[1:])
-    diag = np.eye(3) * np.concatenate([[1.0], inner, [1.0]])[:, None, None]
-    lower = 2.0 * j / spans[:, None, None]
-    upper = 2.0 * a / spans[:, None, None]
-    lower[-1] = upper[0] = 0.0
     rhs = [rng.normal(size=(n, 3)) * np.concatenate([[1.0], inner, [1.0]])[:, None] for _ in range(SOLVES)]
     return lower, diag, upper, rhs
 

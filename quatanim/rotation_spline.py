@@ -178,6 +178,23 @@ class _BlockTridiagonal:
         return x
 
 
+def rate_system(spans: Array, rotvecs: Array, fixed: NDArray[np.bool_]) -> tuple[Array, Array, Array]:
+    """The block-tridiagonal matrix of :func:`key_rates`: (N-1, 3, 3) lower, (N, 3, 3) diagonal, (N-1, 3, 3) upper.
+
+    Row of key k: (2/Δ_{k-1}) J(r_{k-1}) ω_{k-1} + 4(1/Δ_{k-1} + 1/Δ_k) ω_k + (2/Δ_k) A(r_k) ω_{k+1};
+    the row of a `fixed` key is the identity.
+    """
+    n = spans.shape[0] + 1
+    a, j = _matrices(rotvecs)
+    free = ~fixed
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    inner = 4.0 * (1.0 / spans[:-1] + 1.0 / spans[1:])
+    diag = np.where(free[:, None, None], eye * np.concatenate([[1.0], inner, [1.0]])[:, None, None], eye)
+    lower = np.where(free[1:, None, None], 2.0 * j / spans[:, None, None], 0.0)
+    upper = np.where(free[:-1, None, None], 2.0 * a / spans[:, None, None], 0.0)
+    return lower, diag, upper
+
+
 def key_rates(spans: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rates: Array) -> Array:
     """Body angular rates at the keys that make the spline C2, shape (N, 3).
 
@@ -194,15 +211,8 @@ def key_rates(spans: Array, rotvecs: Array, fixed: NDArray[np.bool_], fixed_rate
     """
     dt = spans
     n = spans.shape[0] + 1
-    a, j = _matrices(rotvecs)
     free = ~fixed
-    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-    inner = 4.0 * (1.0 / dt[:-1] + 1.0 / dt[1:])
-    diag = np.where(free[:, None, None], eye * np.concatenate([[1.0], inner, [1.0]])[:, None, None], eye)
-    # Row of key k: (2/Δ_{k-1}) J(r_{k-1}) ω_{k-1} + 4(1/Δ_{k-1} + 1/Δ_k) ω_k + (2/Δ_k) A(r_k) ω_{k+1}.
-    lower = np.where(free[1:, None, None], 2.0 * j / dt[:, None, None], 0.0)
-    upper = np.where(free[:-1, None, None], 2.0 * a / dt[:, None, None], 0.0)
-    system = _BlockTridiagonal(lower, diag, upper)  # the same matrix for every iteration: factored once
+    system = _BlockTridiagonal(*rate_system(spans, rotvecs, fixed))  # the same for every iteration: factored once
     base = np.zeros((n, 3))
     base[1:-1] = 6.0 * (rotvecs[:-1] / dt[:-1, None] ** 2 + rotvecs[1:] / dt[1:, None] ** 2)
     base[fixed] = fixed_rates[fixed]

@@ -75,18 +75,16 @@ def test_one_factorization_solves_many_right_hand_sides_with_identity_rows(rng, 
 
 def test_spline_system_matches_solve_banded(rng):
     """The spline's own matrix (J and A blocks of large rotations, uneven spans), as key_rates builds it."""
-    from quatanim.rotation_spline import _matrices
+    from quatanim.rotation_spline import rate_system
 
     n = 2001
     spans = np.exp(rng.uniform(-4, 4, n - 1))
     axes = rng.normal(size=(n - 1, 3))
     rotvecs = axes / np.linalg.norm(axes, axis=1, keepdims=True) * rng.uniform(0, np.pi, (n - 1, 1))
-    a, j = _matrices(rotvecs)
+    ends = np.zeros(n, dtype=bool)
+    ends[[0, -1]] = True  # the end keys are fixed
+    lower, diag, upper = rate_system(spans, rotvecs, ends)
     inner = 4.0 * (1.0 / spans[:-1] + 1.0 / spans[1:])
-    diag = np.eye(3) * np.concatenate([[1.0], inner, [1.0]])[:, None, None]
-    lower = 2.0 * j / spans[:, None, None]
-    upper = 2.0 * a / spans[:, None, None]
-    lower[-1] = upper[0] = 0.0  # the end keys are fixed
     b = rng.normal(size=(n, 3)) * np.concatenate([[1.0], inner, [1.0]])[:, None]
     ref = solve_banded((5, 5), banded_form(lower, diag, upper), b.ravel()).reshape(n, 3)
     assert relative_error(_BlockTridiagonal(lower, diag, upper).solve(b), ref) <= 1e-12
