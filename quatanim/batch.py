@@ -206,10 +206,10 @@ def _signals_raise() -> Any:
 
 def _remove_temporaries(outputs: Sequence[str]) -> None:
     """Remove what :func:`quatanim.io.atomic.atomic_path` may have left for these outputs."""
+    from .io.atomic import temporaries_of
+
     for output in outputs:
-        folder = os.path.dirname(os.path.abspath(output))
-        stem, suffix = os.path.splitext(os.path.basename(output))
-        for leftover in glob.glob(os.path.join(glob.escape(folder), f".{glob.escape(stem)}.*.tmp{suffix}")):
+        for leftover in glob.glob(temporaries_of(output)):
             with contextlib.suppress(OSError):
                 os.unlink(leftover)
 

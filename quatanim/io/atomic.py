@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
+import re
 import signal
 import tempfile
 import threading
@@ -90,6 +92,24 @@ def atomic_path(path: str, suffix: str | None = None) -> Iterator[str]:
     """
     with _terminate_by_exception():
         yield from _atomic_path(path, suffix)
+
+
+# The temporary beside an output: ``.<stem>.<random>.tmp<suffix>``, hidden, and with the output's suffix.
+_TEMP_NAME = re.compile(r"^\.(?P<stem>.+)\.[^.]+\.tmp(?P<suffix>\.[^.]+)$")
+
+
+def final_path(path: str) -> str:
+    """The output a temporary path of :func:`atomic_path` stands for (any other path: itself)."""
+    directory, base = os.path.split(path)
+    match = _TEMP_NAME.match(base)
+    return os.path.join(directory, match["stem"] + match["suffix"]) if match else path
+
+
+def temporaries_of(path: str) -> str:
+    """A glob pattern for the temporaries :func:`atomic_path` may leave for `path` when killed."""
+    directory = os.path.dirname(os.path.abspath(path))
+    stem, suffix = os.path.splitext(os.path.basename(path))
+    return os.path.join(glob.escape(directory), f".{glob.escape(stem)}.*.tmp{suffix}")
 
 
 def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:

@@ -25,7 +25,6 @@ and its times multiplied by it, so that grid samples fall on integer time codes
 from __future__ import annotations
 
 import os
-import re
 import tempfile
 import time
 
@@ -33,6 +32,7 @@ import numpy as np
 
 from ...errors import InvalidDataError, Location, OutputError, UnsupportedFormatError
 from ...model import Animation, Hierarchy, Track
+from ..atomic import final_path
 from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
 from .records import SkelSource, StageSource, XformSource
 from .skel import author_skel_animation, author_skeleton
@@ -41,16 +41,6 @@ from .vt import set_samples, vt_array, xyzw
 from .xformops import NAME_KEY, op_values
 
 __all__ = ["dumps", "final_path", "write"]
-
-_TEMP_NAME = re.compile(r"^\.(?P<stem>.+)\.[^.]+\.tmp(?P<suffix>\.[^.]+)$")
-
-
-def final_path(path: str) -> str:
-    """The path the user asked for, given the temporary path :func:`quatanim.io.save` writes first."""
-    directory, base = os.path.split(path)
-    match = _TEMP_NAME.match(base)
-    return os.path.join(directory, match["stem"] + match["suffix"]) if match else path
-
 
 def _spec_for(layer, prim_path: str, name: str, type_name: str):
     """The attribute's path in `layer`, its time samples cleared (an ``over`` is created where it is missing)."""
