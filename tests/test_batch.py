@@ -192,10 +192,17 @@ def children_of(pid):
         return []
 
 
+def default_signals():
+    """As a shell's foreground job: a test run in the background inherits SIGINT ignored, which quatanim
+    (like any program started under nohup) rightly leaves ignored."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 def start_batch(tmp_path, inputs, *extra):
     cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(tmp_path / "out"),
            "--step", "0.05", "--jobs", "2", *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_signals)
 
 
 def wait_for_outputs(folder, count, proc, limit=60.0):
