@@ -239,13 +239,12 @@ def _eight_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
             + ((x >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))) >> _U64(32)
 
 
-def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]):
-    """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
+def _windows(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]
+             ) -> tuple[NDArray[np.uint64], NDArray[np.bool_], NDArray[np.intp]]:
+    """Each token's last 16 bytes as two 64-bit words (T, 2), the bytes before its digits made ``'0'``.
 
-    `b` must hold at least 16 bytes before the first token. Every token's last
-    16 bytes become two 64-bit words; bytes before the token's digits become
-    ``'0'`` and its dot becomes ``'0'`` (its place is kept apart), so that the
-    words hold 16 digits exactly when the token is a plain decimal.
+    Also returns which tokens start with ``-`` and each token's length without
+    its sign. `b` must hold at least 16 bytes before the first token.
     """
     windows = np.ndarray((b.size - _WINDOW + 1,), dtype="V16", buffer=b, strides=(1,))
     x = windows[ends - _WINDOW].view("<u8").reshape(-1, 2)
@@ -255,13 +254,37 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
     outside = np.clip(_WINDOW - body, 0, _WINDOW)
     x &= _KEEP_FROM_ROWS[outside].view("<u8").reshape(-1, 2)
     x |= _ZERO_BEFORE_ROWS[outside].view("<u8").reshape(-1, 2)
+    return x, negative, body
+
+
+def _all_digits(x: NDArray[np.uint64]) -> NDArray[np.bool_]:
+    """Whether each word of `x` holds eight ASCII digits."""
+    return ((x & _HIGH_NIBBLES) | (((x + _U64(0x0606060606060606)) & _HIGH_NIBBLES) >> _U64(4))
+            ) == _U64(0x3333333333333333)
+
+
+def _sixteen_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """The value of the 16 ASCII digits of each row of `x` (T, 2)."""
+    halves = _eight_digits(x)
+    return halves[:, 0] * _U64(100000000) + halves[:, 1]
+
+
+def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp],
+                   out: NDArray[np.float64] | None = None):
+    """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
+
+    The values go to `out` (shape (T,)) when given. `b` must hold at least 16
+    bytes before the first token. Every token's last 16 bytes become two
+    64-bit words (:func:`_windows`); its dot becomes ``'0'`` (its place is
+    kept apart), so that the words hold 16 digits exactly when the token is a
+    plain decimal.
+    """
+    x, negative, body = _windows(b, starts, ends)
     t = x ^ _DOTS
     dot = ~(((t & _LOW7) + _LOW7) | t | _LOW7)  # 0x80 exactly in the bytes that are '.'
     x ^= (dot >> _U64(7)) * _U64(_DOT ^ _DIGIT)
-    digit_bytes = ((x & _HIGH_NIBBLES) | (((x + _U64(0x0606060606060606)) & _HIGH_NIBBLES) >> _U64(4))
-                   ) == _U64(0x3333333333333333)
-    halves = _eight_digits(x)
-    whole = halves[:, 0] * _U64(100000000) + halves[:, 1]  # all digits, the dot read as a 0
+    digit_bytes = _all_digits(x)
+    whole = _sixteen_digits(x)  # all digits, the dot read as a 0
     dots_in = np.bitwise_count(dot)
     dots = dots_in[:, 0] + dots_in[:, 1]
     exponent = dot.astype(np.float64).view(np.int64) >> 52
@@ -271,7 +294,41 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
              & (count <= _FAST_DIGITS))
     mantissa = whole - (whole // _DIVISOR[code]) * _NINES[code]
     code += negative.view(np.uint8) * _DOT_CODES
-    return mantissa.astype(np.float64) / _SIGNED_SCALE[code], plain
+    return np.divide(mantissa.astype(np.float64), _SIGNED_SCALE[code], out=out), plain
+
+
+# Row f: the word pair that turns a '.' f bytes before a window's end into '0'.
+_DOT_AT = np.zeros((_WINDOW, 2), dtype=np.uint64)
+for _places in range(1, _WINDOW):
+    _DOT_AT[_places, (_WINDOW - 1 - _places) // 8] = (_DOT ^ _DIGIT) << (8 * ((_WINDOW - 1 - _places) % 8))
+
+
+def _fixed_point(data: bytes, b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp],
+                 out: NDArray[np.float64] | None = None) -> NDArray[np.float64] | None:
+    """:func:`_fast_decimals` for tokens that all have the first one's digits after the dot, else None.
+
+    Mocap exporters print every number with one format (``%f``: six places).
+    With the dot's place known, the work on it is a few constants: no search
+    for it, and the division that takes it out is by one number (which numpy
+    turns into a multiplication) instead of one per token.
+    """
+    first = data[starts[0]:ends[0]]
+    places = len(first) - 1 - first.find(b".")
+    if not (0 < places <= _FAST_DIGITS and first.count(b".") == 1):
+        return None
+    # Every token has its dot there, and is long enough that the dot is its own (not a neighbour's).
+    body_ok = ends - starts > places
+    if not (body_ok.all() and (b[ends - (places + 1)] == _DOT).all()):
+        return None
+    x, negative, body = _windows(b, starts, ends)
+    x ^= _DOT_AT[places]
+    digit_bytes = _all_digits(x)
+    if not (digit_bytes.all() and (body <= _WINDOW).all() and (body > places).all()):
+        return None  # a sign but no digit before the dot, another dot, a letter, too long: the general path
+    whole = _sixteen_digits(x)  # the dot read as a 0: integer part * 10**(places + 1) + fraction
+    mantissa = whole - (whole // _U64(10 ** (places + 1))) * _U64(9 * 10**places)
+    values = np.divide(mantissa.astype(np.float64), 10.0**places, out=out)
+    return np.negative(values, out=values, where=negative)  # x / -p is exactly -(x / p), -0.0 included
 
 
 def _slow_numbers(data: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
@@ -307,20 +364,29 @@ def _bulk_numbers(chunk: bytes, b: NDArray[np.uint8], count: int) -> NDArray[np.
     return values if values.size == count else None
 
 
-def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int
-           ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    """The numbers of ``data[offset:stop]`` and their starts (offsets into `data`)."""
+def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int, out: NDArray[np.float64] | None = None,
+           filled: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The numbers of ``data[offset:stop]`` and their starts (offsets into `data`).
+
+    The numbers are written to ``out[filled:]`` when they fit there (the
+    returned values are then that view), else to a new array.
+    """
     starts, ends = _token_bounds(b[offset:stop])
     starts += offset
     ends += offset
-    values, plain = _fast_decimals(b, starts, ends)
+    fits = out is not None and filled + starts.size <= out.size
+    dest = out[filled:filled + starts.size] if fits and out is not None else None
+    fixed = _fixed_point(data, b, starts, ends, dest) if starts.size else None
+    if fixed is not None:
+        return fixed, starts
+    values, plain = _fast_decimals(b, starts, ends, dest)
     if not plain.all():
         bad = None
         bulk = None
         if np.count_nonzero(~plain) > _BULK_AFTER:
             bulk = _bulk_numbers(data[offset:stop], b[offset:stop], starts.size)
         if bulk is not None:
-            values = bulk
+            values[...] = bulk
         else:  # few slow tokens, or a bad one to find
             bad = _slow_numbers(data, starts, ends, plain, values)
         if bad is None and not np.isfinite(values).all():
@@ -329,6 +395,24 @@ def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int
             text = data[starts[bad]:ends[bad]].decode("utf-8", "replace")
             raise ValueError(text, int(starts[bad]))
     return values, starts
+
+
+def _padded(data: bytes, start: int) -> tuple[bytes, int]:
+    """`data` and `start`, with 16 bytes before `start` (every token is read with the 16 bytes before its end)."""
+    if start < _WINDOW:
+        return b" " * _WINDOW + data[start:], _WINDOW
+    return data, start
+
+
+def _pieces(data: bytes, start: int) -> Iterator[tuple[int, int]]:
+    """``(offset, stop)`` of the pieces of ``data[start:]``: about :data:`CHUNK_BYTES` each, cut after line ends."""
+    offset = start
+    while offset < len(data):
+        stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
+        if stop <= 0:
+            stop = len(data)
+        yield offset, stop
+        offset = stop
 
 
 def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
@@ -358,21 +442,14 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
         With ``args[1]`` the byte offset of the first token that is not a
         finite decimal number (``nan``, ``inf``, ``1_0`` and the like are refused).
     """
-    if start < _WINDOW:  # every token is read with the 16 bytes before its end: pad the front
-        data = b" " * _WINDOW + data[start:]
-        start = _WINDOW
+    data, start = _padded(data, start)
     b = np.frombuffer(data, dtype=np.uint8)
     all_values, all_starts = [], []
-    offset = start
     try:
-        while offset < len(data):
-            stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
-            if stop <= 0:
-                stop = len(data)
+        for offset, stop in _pieces(data, start):
             values, starts = _piece(data, b, offset, stop)
             all_values.append(values)
             all_starts.append(starts - start)
-            offset = stop
     except ValueError as exc:
         raise ValueError(exc.args[0], exc.args[1] - start) from None
     if not all_values:
@@ -389,6 +466,10 @@ class _JointDraft:
     offset: Vector | None = None
     channels: tuple[str, ...] | None = None
     end_sites: tuple[Vector, ...] = ()
+
+    @property
+    def rotation_order(self) -> str:
+        return "".join(c[0] for c in self.channels or () if c.endswith("rotation"))
 
 
 @lru_cache(maxsize=64)  # a skeleton repeats a few CHANNELS lines over and over
@@ -716,7 +797,39 @@ def _newlines(data: bytes, start: int) -> NDArray[np.intp]:
 
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
-    """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count."""
+    """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count.
+
+    Piece by piece into one array, with no array of the whole text's token
+    starts: fresh pages cost a quarter of a read on a VM. On anything wrong it
+    hands over to :func:`_checked_motion_values`, which finds and words the
+    first error exactly as a whole-text parse would.
+    """
+    data, start = _padded(data, start)
+    b = np.frombuffer(data, dtype=np.uint8)
+    motion = np.empty(frames * width)
+    filled = 0
+    for offset, stop in _pieces(data, start):
+        try:
+            values, starts = _piece(data, b, offset, stop, motion, filled)
+        except ValueError:
+            break
+        if filled + values.size > motion.size:
+            break
+        newlines = np.flatnonzero(b[offset:stop] == 10)
+        newlines += offset
+        per_line = np.diff(np.searchsorted(starts, newlines), prepend=0, append=starts.size)
+        if ((per_line != width) & (per_line != 0)).any():
+            break
+        filled += values.size
+    else:
+        if filled == motion.size:
+            return motion.reshape(frames, width)
+    return _checked_motion_values(data, start, frames, width, first_line, frames_line, path)
+
+
+def _checked_motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
+                           path: str) -> NDArray[np.float64]:
+    """:func:`_motion_values` over the whole text at once: the first bad number, then the first bad line."""
     try:
         values, starts = parse_numbers(data, start)
     except ValueError as exc:
@@ -741,52 +854,100 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
     return values.reshape(frames, width)
 
 
-def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
-    """One track per joint, the rotations of all joints with one channel order converted at once."""
+#: Joint-frames converted per pass from Euler angles: the working arrays (a few times 8 bytes times four
+#: per joint-frame) stay in the CPU cache and are reused by the allocator, instead of fresh pages per array.
+BLOCK_QUATERNIONS = 2048
+
+
+def _rotation_groups(drafts: list[_JointDraft]) -> dict[str, tuple[list[int], list[list[int]]]]:
+    """By rotation order: the joints with that order and the MOTION columns of their rotation channels."""
+    groups: dict[str, tuple[list[int], list[list[int]]]] = {}
+    column = 0
+    for index, draft in enumerate(drafts):
+        channels = draft.channels or ()
+        rotation_columns = [column + k for k, name in enumerate(channels) if name.endswith("rotation")]
+        column += len(channels)
+        if rotation_columns:
+            joints, columns = groups.setdefault(draft.rotation_order, ([], []))
+            joints.append(index)
+            columns.append(rotation_columns)
+    return groups
+
+
+def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], joints: list[int],
+                       columns: list[list[int]], order: str, rotations: NDArray[np.float64],
+                       norms: NDArray[np.float64]) -> list[int]:
+    """Unit quaternions and their norms for `joints` of one order, into `rotations` (J, F, 4) and `norms` (J, F).
+
+    `columns` are the joints' rotation channels in `motion` (F, C), and
+    `steady` (C,) tells the channels that hold one value in every frame.
+    Joints whose rotation never changes (a fifth of a retargeted CMU skeleton)
+    are converted once; the others in blocks of :data:`BLOCK_QUATERNIONS`
+    joint-frames. Every step is elementwise per joint and frame, so the values
+    are those of one conversion of all joints at once. Returns the joints in
+    the order their rows were written.
+    """
     from ..euler import from_euler
     from ..quat import MIN_NORM, make_continuous_in_place, scaled_unit
 
     frames = motion.shape[0]
+    table = np.array(columns, dtype=np.intp)
+    still = steady[table].all(axis=1)
+    moving, held = table[~still], table[still]
+    step = max(1, BLOCK_QUATERNIONS // frames)
+    for first in range(0, len(moving), step):
+        last = min(first + step, len(moving))
+        # Joint-major (joints, frames, 4), as each track's rotations are one contiguous block.
+        quats = from_euler(motion[:, moving[first:last]].transpose(1, 0, 2), order, degrees=True)
+        # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
+        make_continuous_in_place(quats.transpose(1, 0, 2))
+        # What Track() would do per track, once for the block: the same normalization.
+        rotations[first:last], norms[first:last] = scaled_unit(quats)
+    if len(held):
+        unit, norm = scaled_unit(from_euler(motion[0, held], order, degrees=True))
+        rotations[len(moving):] = unit[:, None]
+        norms[len(moving):] = norm[:, None]
+    if not (norms >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
+        raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
+    order_written = np.concatenate([np.flatnonzero(~still), np.flatnonzero(still)])
+    return [joints[k] for k in order_written.tolist()]
+
+
+def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
+    """One track per joint, the rotations of all joints with one channel order converted together."""
+    frames = motion.shape[0]
     offsets = np.array([d.offset for d in drafts], dtype=np.float64)
     # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
-    translations = np.broadcast_to(offsets[:, None], (len(drafts), frames, 3)).copy()
-    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
-    column = 0
+    translations = np.empty((len(drafts), frames, 3))
+    translations[...] = offsets[:, None]
     position_joint, position_axis, position_column = [], [], []
+    column = 0
     for index, draft in enumerate(drafts):
-        rotation_columns = []
         for name in draft.channels or ():
             if name.endswith("position"):
                 position_joint.append(index)
                 position_axis.append(_AXES.index(name[0]))
                 position_column.append(column)
-            else:
-                rotation_columns.append(column)
             column += 1
-        if rotation_columns:
-            order = "".join(c[0] for c in draft.channels or () if c.endswith("rotation"))
-            joints, columns = by_order.setdefault(order, ([], []))
-            joints.append(index)
-            columns.append(rotation_columns)
     translations[position_joint, :, position_axis] = motion[:, position_column].T
-    rotations: dict[int, NDArray[np.float64]] = {}
-    norms: dict[int, NDArray[np.float64]] = {}
-    for order, (joints, columns) in by_order.items():
-        # Joint-major (joints, frames, 4), so that each track's rotations are one contiguous block.
-        quats = from_euler(motion[:, np.array(columns)].transpose(1, 0, 2), order, degrees=True)
-        # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
-        make_continuous_in_place(quats.transpose(1, 0, 2))
-        # What Track() would do per track, once for all joints of this order: the same normalization.
-        unit, norm = scaled_unit(quats)
-        if not (norm >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
-            raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
-        rotations.update(zip(joints, unit, strict=True))
-        norms.update(zip(joints, norm, strict=True))
+    groups = _rotation_groups(drafts)
+    count = sum(len(joints) for joints, _ in groups.values())
+    rotations, norms = np.empty((count, frames, 4)), np.empty((count, frames))
+    # Compared as bits: -0.0 and 0.0 are not one value here (they differ in the sign of a zero component).
+    bits = motion.view(np.int64)
+    steady = (bits == bits[0]).all(axis=0)
+    slot: dict[int, int] = {}
+    for order, (joints, columns) in groups.items():
+        first = len(slot)
+        written = _joint_quaternions(motion, steady, joints, columns, order, rotations[first:first + len(joints)],
+                                     norms[first:first + len(joints)])
+        slot.update((joint, first + k) for k, joint in enumerate(written))
     # parse_numbers refuses non-finite numbers, and the times are 0, 1, 2, ...: the per-track checks of Track()
     # (finite, increasing, shapes) hold for the whole block, so the tracks are built without repeating them.
     times = np.arange(frames, dtype=np.float64)
     times.flags.writeable = False
-    return [Track._from_validated(d.name, times, rotations.get(i), translations[i], norms.get(i))
+    return [Track._from_validated(d.name, times, None if i not in slot else rotations[slot[i]], translations[i],
+                                  None if i not in slot else norms[slot[i]])
             for i, d in enumerate(drafts)]
 
 
