@@ -96,7 +96,7 @@ import warnings
 from functools import lru_cache
 from dataclasses import dataclass
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import orjson
@@ -297,10 +297,6 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
     return np.divide(mantissa.astype(np.float64), _SIGNED_SCALE[code], out=out), plain
 
 
-# Row f: the word pair that turns a '.' f bytes before a window's end into '0'.
-_DOT_AT = np.zeros((_WINDOW, 2), dtype=np.uint64)
-for _places in range(1, _WINDOW):
-    _DOT_AT[_places, (_WINDOW - 1 - _places) // 8] = (_DOT ^ _DIGIT) << (8 * ((_WINDOW - 1 - _places) % 8))
 
 
 def _fixed_point(data: bytes, b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp],
@@ -321,7 +317,8 @@ def _fixed_point(data: bytes, b: NDArray[np.uint8], starts: NDArray[np.intp], en
     if not (body_ok.all() and (b[ends - (places + 1)] == _DOT).all()):
         return None
     x, negative, body = _windows(b, starts, ends)
-    x ^= _DOT_AT[places]
+    at = _WINDOW - 1 - places  # the dot's byte in the window
+    x[:, at // 8] ^= _U64((_DOT ^ _DIGIT) << (8 * (at % 8)))  # one word, by a scalar: a single inner loop
     digit_bytes = _all_digits(x)
     if not (digit_bytes.all() and (body <= _WINDOW).all() and (body > places).all()):
         return None  # a sign but no digit before the dot, another dot, a letter, too long: the general path
@@ -467,10 +464,6 @@ class _JointDraft:
     channels: tuple[str, ...] | None = None
     end_sites: tuple[Vector, ...] = ()
 
-    @property
-    def rotation_order(self) -> str:
-        return "".join(c[0] for c in self.channels or () if c.endswith("rotation"))
-
 
 @lru_cache(maxsize=64)  # a skeleton repeats a few CHANNELS lines over and over
 def _channel_list(words: tuple[str, ...]) -> tuple[str, ...] | None:
@@ -482,6 +475,88 @@ def _channel_list(words: tuple[str, ...]) -> tuple[str, ...] | None:
         return None
     rotations = sum(n.endswith("rotation") for n in names)
     return names if len(names) == 6 or rotations in (0, 3) else None
+
+
+class _Roles(NamedTuple):
+    """What each channel of a CHANNELS list is, by index within the list."""
+
+    order: str  # the intrinsic sequence of the rotation channels ("" without them)
+    rotations: tuple[int, ...]
+    positions: tuple[int, ...]
+    axes: tuple[int, ...]  # the axis (0, 1, 2) of each position channel
+
+
+@lru_cache(maxsize=64)  # a few distinct lists per skeleton: worked out once, not once per joint
+def _roles(channels: tuple[str, ...]) -> _Roles:
+    rotations = tuple(k for k, name in enumerate(channels) if name.endswith("rotation"))
+    positions = tuple(k for k, name in enumerate(channels) if name.endswith("position"))
+    return _Roles("".join(channels[k][0] for k in rotations), rotations, positions,
+                  tuple(_AXES.index(channels[k][0]) for k in positions))
+
+
+_EOL = r"[ \t]*\r?\n"
+# float() reads exactly the strings of these characters that the number pattern (_NUMBER) accepts.
+_THREE = rf"[ \t]+([-+.\deE]+)[ \t]+([-+.\deE]+)[ \t]+([-+.\deE]+){_EOL}"
+# One match per joint head (its keyword line, "{", OFFSET and CHANNELS, as exporters write them), per
+# End Site, per "}" and per blank line; any other character is a match of the last group, which sends
+# the text to the line parser. findall then covers the whole text with no Python work per line.
+_STATEMENTS = re.compile(
+    rf"[ \t]*(?:"
+    rf"(ROOT|JOINT)[ \t]+([^\r\n{{}}]+)\r?\n[ \t]*\{{{_EOL}"
+    rf"[ \t]*OFFSET{_THREE}[ \t]*CHANNELS[ \t]+([^\r\n]+)\r?\n"
+    rf"|End[ \t]+Site{_EOL}[ \t]*\{{{_EOL}[ \t]*OFFSET{_THREE}[ \t]*\}}{_EOL}"
+    rf"|(\}}){_EOL}|\r?\n|(.))",
+    re.DOTALL,
+)
+_HIERARCHY_LINE = re.compile(rf"(?:{_EOL})*[ \t]*HIERARCHY{_EOL}")
+# What str.split() and str.splitlines() see as blanks and line breaks besides " ", tab, CR and LF.
+_PLAIN = bytes(range(0x20, 0x7F)) + b"\t\r\n"
+
+
+def _statement_hierarchy(header: bytes, text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat loop
+    """The joints of a HIERARCHY in the usual layout, or None: the fast path of :func:`_line_hierarchy`.
+
+    It accepts a subset of what that accepts (printable ASCII; each joint's
+    "{", OFFSET and CHANNELS lines right after its name; names without
+    braces), and gives the same joints; anything else is left to it by
+    returning None. `text` is `header` decoded.
+    """
+    head = _HIERARCHY_LINE.match(text)
+    if head is None or header.translate(None, _PLAIN):
+        return None
+    joints: list[_JointDraft] = []
+    seen: set[str] = set()
+    stack: list[int] = []
+    numbers: list[float] = []
+    try:
+        for keyword, name, x, y, z, channel_text, sx, sy, sz, close, other in _STATEMENTS.findall(text, head.end()):
+            if keyword:
+                name = " ".join(name.split())
+                channels = _channel_list(("CHANNELS", *channel_text.split()))
+                if (keyword == "ROOT") != (not stack) or name in seen or not name or channels is None:
+                    return None
+                offset = (float(x), float(y), float(z))
+                numbers += offset
+                seen.add(name)
+                joints.append(_JointDraft(name, stack[-1] if stack else -1, offset, channels))
+                stack.append(len(joints) - 1)
+            elif sx:
+                if not stack:
+                    return None
+                site = (float(sx), float(sy), float(sz))
+                numbers += site
+                joints[stack[-1]].end_sites += (site,)
+            elif close:
+                if not stack:
+                    return None
+                stack.pop()
+            elif other and not other.isspace():
+                return None
+    except ValueError:  # not a number: the line parser words it
+        return None
+    if stack or not joints or not np.isfinite(numbers).all():
+        return None
+    return joints
 
 
 def _line_hierarchy(text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat state machine, as parse()
@@ -859,19 +934,28 @@ def _checked_motion_values(data: bytes, start: int, frames: int, width: int, fir
 BLOCK_QUATERNIONS = 2048
 
 
-def _rotation_groups(drafts: list[_JointDraft]) -> dict[str, tuple[list[int], list[list[int]]]]:
-    """By rotation order: the joints with that order and the MOTION columns of their rotation channels."""
+def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list[list[int]]]], list[list[int]]]:
+    """Where each joint's channels are in MOTION.
+
+    Returns, by rotation order, the joints with that order and the columns of
+    their rotation channels; and the (joint, axis, column) of every position channel.
+    """
     groups: dict[str, tuple[list[int], list[list[int]]]] = {}
+    positions: list[list[int]] = [[], [], []]
     column = 0
     for index, draft in enumerate(drafts):
         channels = draft.channels or ()
-        rotation_columns = [column + k for k, name in enumerate(channels) if name.endswith("rotation")]
-        column += len(channels)
-        if rotation_columns:
-            joints, columns = groups.setdefault(draft.rotation_order, ([], []))
+        roles = _roles(channels)
+        if roles.order:
+            joints, columns = groups.setdefault(roles.order, ([], []))
             joints.append(index)
-            columns.append(rotation_columns)
-    return groups
+            columns.append([column + k for k in roles.rotations])
+        for k, axis in zip(roles.positions, roles.axes, strict=True):
+            positions[0].append(index)
+            positions[1].append(axis)
+            positions[2].append(column + k)
+        column += len(channels)
+    return groups, positions
 
 
 def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], joints: list[int],
@@ -920,17 +1004,8 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
     # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
     translations = np.empty((len(drafts), frames, 3))
     translations[...] = offsets[:, None]
-    position_joint, position_axis, position_column = [], [], []
-    column = 0
-    for index, draft in enumerate(drafts):
-        for name in draft.channels or ():
-            if name.endswith("position"):
-                position_joint.append(index)
-                position_axis.append(_AXES.index(name[0]))
-                position_column.append(column)
-            column += 1
+    groups, (position_joint, position_axis, position_column) = _columns(drafts)
     translations[position_joint, :, position_axis] = motion[:, position_column].T
-    groups = _rotation_groups(drafts)
     count = sum(len(joints) for joints, _ in groups.values())
     rotations, norms = np.empty((count, frames, 4)), np.empty((count, frames))
     # Compared as bits: -0.0 and 0.0 are not one value here (they differ in the sign of a zero component).
@@ -956,8 +1031,7 @@ def _layout(drafts: list[_JointDraft], motion: NDArray[np.float64], frame_time: 
     first_frame = motion[0].tolist()  # one conversion, not one numpy slice per joint
     for draft in drafts:
         channels = draft.channels or ()
-        first = first_frame[column:column + len(channels)]
-        reference = tuple(v for v, c in zip(first, channels, strict=False) if c.endswith("rotation"))
+        reference = tuple(first_frame[column + k] for k in _roles(channels).rotations)
         joints.append(BvhJoint(draft.name, channels, draft.end_sites, reference))
         column += len(channels)
     return BvhLayout(tuple(joints), frame_time)
@@ -976,7 +1050,7 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
     motion_at = _find_motion(data)
     header = data[:motion_at.start()] if motion_at else data
     text = _decode(header, path)
-    drafts = _line_hierarchy(text) if motion_at is not None else None
+    drafts = (_statement_hierarchy(header, text) or _line_hierarchy(text)) if motion_at is not None else None
     if drafts is None:
         drafts = _HierarchyParser(text, path).parse(complete=motion_at is not None)
     if motion_at is None:
