@@ -239,22 +239,18 @@ def _eight_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
             + ((x >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))) >> _U64(32)
 
 
-def _windows(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]
-             ) -> tuple[NDArray[np.uint64], NDArray[np.bool_], NDArray[np.intp]]:
-    """Each token's last 16 bytes as two 64-bit words (T, 2), the bytes before its digits made ``'0'``.
+def _windows(b: NDArray[np.uint8], ends: NDArray[np.intp], outside: NDArray[np.intp]) -> NDArray[np.uint64]:
+    """Each token's last 16 bytes as two 64-bit words (T, 2), its first `outside` bytes made ``'0'``.
 
-    Also returns which tokens start with ``-`` and each token's length without
-    its sign. `b` must hold at least 16 bytes before the first token.
+    `outside` (T,) in 0..16 counts the bytes before the token's digits (its
+    sign, blanks, the token before). `b` must hold at least 16 bytes before
+    the first token.
     """
     windows = np.ndarray((b.size - _WINDOW + 1,), dtype="V16", buffer=b, strides=(1,))
     x = windows[ends - _WINDOW].view("<u8").reshape(-1, 2)
-    lead = b[starts]
-    negative = lead == _MINUS
-    body = ends - starts - (negative | (lead == _PLUS))  # the token without its sign
-    outside = np.clip(_WINDOW - body, 0, _WINDOW)
     x &= _KEEP_FROM_ROWS[outside].view("<u8").reshape(-1, 2)
     x |= _ZERO_BEFORE_ROWS[outside].view("<u8").reshape(-1, 2)
-    return x, negative, body
+    return x
 
 
 def _all_digits(x: NDArray[np.uint64]) -> NDArray[np.bool_]:
@@ -279,7 +275,10 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
     kept apart), so that the words hold 16 digits exactly when the token is a
     plain decimal.
     """
-    x, negative, body = _windows(b, starts, ends)
+    lead = b[starts]
+    negative = lead == _MINUS
+    body = ends - starts - (negative | (lead == _PLUS))  # the token without its sign
+    x = _windows(b, ends, np.clip(_WINDOW - body, 0, _WINDOW))
     t = x ^ _DOTS
     dot = ~(((t & _LOW7) + _LOW7) | t | _LOW7)  # 0x80 exactly in the bytes that are '.'
     x ^= (dot >> _U64(7)) * _U64(_DOT ^ _DIGIT)
@@ -312,19 +311,20 @@ def _fixed_point(data: bytes, b: NDArray[np.uint8], starts: NDArray[np.intp], en
     places = len(first) - 1 - first.find(b".")
     if not (0 < places <= _FAST_DIGITS and first.count(b".") == 1):
         return None
-    # Every token has its dot there, and is long enough that the dot is its own (not a neighbour's).
-    body_ok = ends - starts > places
-    if not (body_ok.all() and (b[ends - (places + 1)] == _DOT).all()):
+    negative = b[starts] == _MINUS  # a "+" stays in the token, fails the digit test, takes the general path
+    body = ends - starts
+    body -= negative
+    # Long enough that the dot is the token's own (not a neighbour's), short enough for the window.
+    if body.min() <= places or body.max() > _WINDOW or not (b[ends - (places + 1)] == _DOT).all():
         return None
-    x, negative, body = _windows(b, starts, ends)
+    x = _windows(b, ends, _WINDOW - body)
     at = _WINDOW - 1 - places  # the dot's byte in the window
     x[:, at // 8] ^= _U64((_DOT ^ _DIGIT) << (8 * (at % 8)))  # one word, by a scalar: a single inner loop
-    digit_bytes = _all_digits(x)
-    if not (digit_bytes.all() and (body <= _WINDOW).all() and (body > places).all()):
-        return None  # a sign but no digit before the dot, another dot, a letter, too long: the general path
+    if not _all_digits(x).all():
+        return None  # another dot, a letter, a sign inside: the general path
     whole = _sixteen_digits(x)  # the dot read as a 0: integer part * 10**(places + 1) + fraction
     mantissa = whole - (whole // _U64(10 ** (places + 1))) * _U64(9 * 10**places)
-    values = np.divide(mantissa.astype(np.float64), 10.0**places, out=out)
+    values = np.divide(mantissa, 10.0**places, out=out, dtype=np.float64)  # exact: below 2**53
     return np.negative(values, out=values, where=negative)  # x / -p is exactly -(x / p), -0.0 included
 
 
@@ -870,6 +870,20 @@ def _newlines(data: bytes, start: int) -> NDArray[np.intp]:
     return np.concatenate(found) if found else np.empty(0, dtype=np.intp)
 
 
+def _whole_lines(b: NDArray[np.uint8], offset: int, stop: int, starts: NDArray[np.intp], width: int) -> bool:
+    """Whether every line of ``b[offset:stop]`` holds `width` tokens (those starting at `starts`), or none."""
+    newlines = np.flatnonzero(b[offset:stop] == 10)
+    newlines += offset
+    ends = np.searchsorted(starts, newlines)  # tokens before each line end
+    rest = starts.size - (int(ends[-1]) if ends.size else 0)  # on a last line without a line end
+    if rest not in (0, width):
+        return False
+    if ends.size and ends[-1] == width * ends.size:  # no blank line: then each line must end `width` further
+        return bool(np.array_equal(ends, np.arange(width, width * (ends.size + 1), width)))
+    per_line = np.diff(ends, prepend=0)
+    return not ((per_line != width) & (per_line != 0)).any()
+
+
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
     """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count.
@@ -888,12 +902,7 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
             values, starts = _piece(data, b, offset, stop, motion, filled)
         except ValueError:
             break
-        if filled + values.size > motion.size:
-            break
-        newlines = np.flatnonzero(b[offset:stop] == 10)
-        newlines += offset
-        per_line = np.diff(np.searchsorted(starts, newlines), prepend=0, append=starts.size)
-        if ((per_line != width) & (per_line != 0)).any():
+        if filled + values.size > motion.size or not _whole_lines(b, offset, stop, starts, width):
             break
         filled += values.size
     else:
@@ -931,7 +940,7 @@ def _checked_motion_values(data: bytes, start: int, frames: int, width: int, fir
 
 #: Joint-frames converted per pass from Euler angles: the working arrays (a few times 8 bytes times four
 #: per joint-frame) stay in the CPU cache and are reused by the allocator, instead of fresh pages per array.
-BLOCK_QUATERNIONS = 2048
+BLOCK_QUATERNIONS = 4096
 
 
 def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list[list[int]]]], list[list[int]]]:
@@ -1002,12 +1011,16 @@ def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Trac
     frames = motion.shape[0]
     offsets = np.array([d.offset for d in drafts], dtype=np.float64)
     # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
-    translations = np.empty((len(drafts), frames, 3))
-    translations[...] = offsets[:, None]
     groups, (position_joint, position_axis, position_column) = _columns(drafts)
-    translations[position_joint, :, position_axis] = motion[:, position_column].T
     count = sum(len(joints) for joints, _ in groups.values())
-    rotations, norms = np.empty((count, frames, 4)), np.empty((count, frames))
+    # One allocation for every output array: one large block the allocator keeps reusing from read to read,
+    # rather than three that it may hand back to the system and fault in again.
+    block = np.empty(len(drafts) * frames * 3 + count * frames * 5)
+    translations = block[:len(drafts) * frames * 3].reshape(len(drafts), frames, 3)
+    rotations = block[translations.size:translations.size + count * frames * 4].reshape(count, frames, 4)
+    norms = block[translations.size + rotations.size:].reshape(count, frames)
+    translations[...] = offsets[:, None]
+    translations[position_joint, :, position_axis] = motion[:, position_column].T
     # Compared as bits: -0.0 and 0.0 are not one value here (they differ in the sign of a zero component).
     bits = motion.view(np.int64)
     steady = (bits == bits[0]).all(axis=0)
