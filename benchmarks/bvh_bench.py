@@ -10,16 +10,20 @@ Contenders, each reading the file from disk:
 
 * ``quatanim read``: the full reader, giving one quaternion track per joint and
   the hierarchy (what ``quatanim resample`` uses);
-* ``bvhio.readAsBvh``: bvhio's reader, the like-for-like: a joint tree whose
+* ``bvhio`` (``bvhio.readAsBvh``): bvhio's reader, the like-for-like: a joint tree whose
   keyframes hold a position and a quaternion (converted from the Euler channels);
 * ``bvh``: the ``bvh`` package's ``Bvh(text)`` plus ``float`` of every frame
   value (it only tokenizes by itself).
 
 Before timing, every contender's root positions are checked against
 quatanim's, so a fast wrong answer cannot win. Timing: R rounds, each running
-every contender once in turn (interleaved, so load on a shared machine hits all
-alike); the medians of wall and CPU time are reported, with MB/s and frames/s
-from the wall median, and quatanim's speed as a multiple of each peer's.
+every contender once on the clip (interleaved, so load on a shared machine hits
+all alike; the order rotates from round to round, so none always runs right
+after another's allocations). Printed per clip and contender: the median
+[min-max] of wall and CPU time, MB/s and frames/s from the wall median, and
+quatanim's speed as a multiple of each peer's, in wall and in CPU time (the
+ratio of the medians). The CPU model, the load average and the versions head
+the output, so one run is a complete record.
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ def bvh_package(path: str):
 
 CONTENDERS = {
     "quatanim read": quatanim_read,
-    "bvhio.readAsBvh": bvhio_raw,
+    "bvhio": bvhio_raw,
     "bvh": bvh_package,
 }
 
@@ -97,16 +101,22 @@ def check(path: Path) -> list[str]:
     return agreed
 
 
-def measure(path: Path, names: list[str], repeat: int) -> dict[str, tuple[float, float]]:
+def measure(path: Path, names: list[str], repeat: int) -> dict[str, tuple[list[float], list[float]]]:
+    """Wall and CPU seconds of each contender's `repeat` interleaved reads of `path`."""
     wall: dict[str, list[float]] = {n: [] for n in names}
     cpu: dict[str, list[float]] = {n: [] for n in names}
-    for _ in range(repeat):
-        for name in names:
+    for round_ in range(repeat):
+        for name in names[round_ % len(names):] + names[:round_ % len(names)]:
             start_wall, start_cpu = time.perf_counter(), time.process_time()
             CONTENDERS[name](str(path))
             cpu[name].append(time.process_time() - start_cpu)
             wall[name].append(time.perf_counter() - start_wall)
-    return {n: (statistics.median(wall[n]), statistics.median(cpu[n])) for n in names}
+    return {n: (wall[n], cpu[n]) for n in names}
+
+
+def spread(samples: list[float]) -> str:
+    """``median [min-max]`` in milliseconds."""
+    return f"{statistics.median(samples) * 1e3:7.2f} [{min(samples) * 1e3:.2f}-{max(samples) * 1e3:.2f}]"
 
 
 def motion_block(path: Path) -> bytes:
@@ -156,21 +166,24 @@ def main() -> None:
         raise SystemExit("no BVH clips found: give files, or set QUATANIM_TEST_ASSETS")
     from importlib.metadata import version
 
-    print(f"CPU: {cpu_model()}; Python {platform.python_version()}, numpy {np.__version__}, "
-          f"bvhio {version('bvhio')}, bvh {version('bvh')}; median of {args.repeat} interleaved rounds")
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"CPU: {cpu_model()} ({os.cpu_count()} logical CPUs, load average {load}); Python "
+          f"{platform.python_version()}, numpy {np.__version__}, bvhio {version('bvhio')}, bvh {version('bvh')}; "
+          f"{args.repeat} interleaved rounds; times in ms: median [min-max]")
     totals: dict[str, list[float]] = {}
-    print(f"{'clip':30s} {'reader':24s} {'wall ms':>9s} {'cpu ms':>9s} {'MB/s':>8s} {'frames/s':>10s} "
-          f"{'quatanim x':>11s}")
+    print(f"{'clip':28s} {'reader':16s} {'wall ms':>25s} {'cpu ms':>25s} {'MB/s':>6s} {'frames/s':>8s} "
+          f"{'x wall':>7s} {'x cpu':>6s}")
     for path in clips:
         names = check(path)
         frames = quatanim_read(str(path))[0]
         megabytes = path.stat().st_size / 1e6
         results = measure(path, names, args.repeat)
-        ours = results["quatanim read"][0]
-        for name, (wall, cpu) in results.items():
-            ratio = "" if name == "quatanim read" else f"{wall / ours:10.1f}x"
-            print(f"{path.name:30s} {name:24s} {wall * 1e3:9.2f} {cpu * 1e3:9.2f} {megabytes / wall:8.1f} "
-                  f"{frames / wall:10.0f} {ratio:>11s}")
+        ours_wall, ours_cpu = (statistics.median(v) for v in results["quatanim read"])
+        for name, (walls, cpus) in results.items():
+            wall, cpu = statistics.median(walls), statistics.median(cpus)
+            ratios = "" if name == "quatanim read" else f"{wall / ours_wall:6.1f}x {cpu / ours_cpu:5.1f}x"
+            print(f"{path.name:28s} {name:16s} {spread(walls):>25s} {spread(cpus):>25s} {megabytes / wall:6.1f} "
+                  f"{frames / wall:8.0f} {ratios:>14s}")
             totals.setdefault(name, [0.0, 0.0, 0.0, 0.0])
             totals[name][0] += wall
             totals[name][1] += cpu
