@@ -305,6 +305,185 @@ def test_parse_numbers_in_bulk_refuses(word):
     assert caught.value.args == (word, len(" ".join(words[:200])) + 1)
 
 
+def general_path_refused(*args, **kwargs):
+    raise RuntimeError("the general number path was used")
+
+
+FIXED_WORDS = st.integers(1, 15).flatmap(lambda places: st.lists(st.builds(
+    lambda sign, whole, fraction: f"{sign}{whole}.{fraction}",
+    st.sampled_from(["", "-"]), st.text("0123456789", max_size=15 - places),
+    st.text("0123456789", min_size=places, max_size=places)), min_size=1, max_size=60))
+
+
+@settings(max_examples=300, deadline=None)
+@given(FIXED_WORDS, st.sampled_from([" ", "\t", "\n", "\r\n", " \n"]))
+def test_fixed_point_numbers_equal_float(words, separator):
+    """Numbers that all have one count of places (as %f writes them) take their own path, to the same values."""
+    data = (separator.join(words) + separator).encode()
+    values, _ = bvh.parse_numbers(data)
+    expected = np.array([float(w) for w in words])
+    np.testing.assert_array_equal(values, expected)
+    np.testing.assert_array_equal(np.signbit(values), np.signbit(expected))  # "-0.000" is -0.0
+
+
+def test_fixed_point_numbers_do_not_use_the_general_path(monkeypatch):
+    monkeypatch.setattr(bvh, "_fast_decimals", general_path_refused)
+    words = ["-0.000002", "179.923309", "-170.432465", ".500000", "-.250000", "0.000000", "-0.000000"]
+    values, _ = bvh.parse_numbers(" ".join(words).encode())
+    np.testing.assert_array_equal(values, [float(w) for w in words])
+
+
+@pytest.mark.parametrize("odd", ["7", "+1.500000", "1.25", "1.500000e3", "5", "1.5.00000", "-", "12345678901234.567890"])
+def test_a_number_off_the_fixed_format_takes_the_general_path(monkeypatch, odd):
+    """One number that is not like the first ("5" after "1.000000" even has a dot 7 bytes before its end)."""
+    words = ["1.000000", "-2.500000", odd, "3.000000"]
+    data = " ".join(words).encode()
+    monkeypatch.setattr(bvh, "_fast_decimals", general_path_refused)
+    with pytest.raises(RuntimeError, match="general number path"):
+        bvh.parse_numbers(data)
+    monkeypatch.undo()
+    try:
+        expected = [float(w) for w in words]
+    except ValueError:
+        with pytest.raises(ValueError):
+            bvh.parse_numbers(data)
+    else:
+        np.testing.assert_array_equal(bvh.parse_numbers(data)[0], expected)
+
+
+def test_errors_are_found_in_file_order_across_pieces(tmp_path, monkeypatch):
+    """A short line early and a non-number later: the non-number is reported, as a whole-text parse finds it."""
+    monkeypatch.setattr(bvh, "CHUNK_BYTES", 256)
+    lines = list(GOOD_LINES)
+    lines[MOTION_LINE + 3] += " 1.5"  # a frame with one value too many, in an early piece
+    words = lines[MOTION_LINE + 30].split(" ")
+    words[2] = "x1"
+    lines[MOTION_LINE + 30] = " ".join(words)
+    error = bad("\n".join(lines) + "\n", tmp_path)
+    assert (error.location.line, error.message) == (MOTION_LINE + 31, "expected a number, got 'x1'")
+
+
+@pytest.mark.parametrize("chunk", [256, bvh.CHUNK_BYTES])
+def test_a_long_and_a_short_frame_are_refused_though_the_count_adds_up(tmp_path, monkeypatch, chunk):
+    monkeypatch.setattr(bvh, "CHUNK_BYTES", chunk)
+    lines = list(GOOD_LINES)
+    lines[MOTION_LINE + 3] += " 1.5"
+    lines[MOTION_LINE + 30] = lines[MOTION_LINE + 30].rsplit(" ", 1)[0]
+    error = bad("\n".join(lines) + "\n", tmp_path)
+    assert (error.location.line, error.message) == (
+        MOTION_LINE + 4, "a frame has 13 values, expected 12 (one per channel in HIERARCHY)")
+
+
+@pytest.mark.parametrize("name", LOCAL_FILES + SHARED_CLIPS)
+@pytest.mark.parametrize("block", [1, bvh.BLOCK_QUATERNIONS])
+def test_rotations_are_one_conversion_of_every_frame(name, block, monkeypatch):
+    """Steady joints converted once and the others in blocks give what one conversion of everything gives."""
+    from quatanim.euler import from_euler
+    from quatanim.quat import make_continuous, scaled_unit
+
+    monkeypatch.setattr(bvh, "BLOCK_QUATERNIONS", block)
+    path = clip_path(name)
+    joints, frames, _ = naive_bvh(path.read_text())
+    animation = bvh.read(str(path))
+    column = 0
+    for joint in joints:
+        rotation = [column + k for k, c in enumerate(joint["channels"]) if c.endswith("rotation")]
+        order = "".join(joint["channels"][k - column][0] for k in rotation)
+        column += len(joint["channels"])
+        track = animation[joint["name"]]
+        if not order:
+            assert track.rotations is None
+            continue
+        unit, norms = scaled_unit(make_continuous(from_euler(frames[:, rotation], order, degrees=True)))
+        np.testing.assert_array_equal(track.rotations, unit)
+        np.testing.assert_array_equal(track.rotation_norms, norms)
+
+
+def test_a_channel_of_zeros_and_minus_zeros_gives_each_frame_its_rotation():
+    """0.0 and -0.0 compare equal; the steady-joint test compares bits, so each frame gets its own conversion."""
+    from quatanim.euler import from_euler
+    from quatanim.quat import scaled_unit
+
+    text = ("HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Yrotation Xrotation\n End Site\n {\n"
+            "  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 4\nFrame Time: 0.1\n"
+            "0.0 -0.0 0.0\n-0.0 -0.0 0.0\n0.0 0.0 -0.0\n-0.0 0.0 0.0\n")
+    track = bvh.loads(text.encode())["a"]
+    angles = np.array([[0.0, -0.0, 0.0], [-0.0, -0.0, 0.0], [0.0, 0.0, -0.0], [-0.0, 0.0, 0.0]])
+    expected, _ = scaled_unit(from_euler(angles, "ZYX", degrees=True))
+    np.testing.assert_array_equal(track.rotations, expected)
+    np.testing.assert_array_equal(np.signbit(track.rotations), np.signbit(expected))
+
+
+# --------------------------------------------------------------------------- the HIERARCHY fast path
+
+
+def header_of(text: str) -> str:
+    return text[:text.index("MOTION")]
+
+
+def hierarchy_paths(text: str):
+    """(statement parser, line parser, token parser) joints of a HIERARCHY text."""
+    header = header_of(text)
+    return (bvh._statement_hierarchy(header.encode(), header), bvh._line_hierarchy(header),
+            bvh._HierarchyParser(header, "x.bvh").parse(complete=True))
+
+
+@pytest.mark.parametrize("name", [*LOCAL_FILES, "branches.bvh", *SHARED_CLIPS])
+def test_statement_hierarchy_reads_the_usual_layout_as_the_token_parser(name):
+    fast, lines, tokens = hierarchy_paths(clip_path(name).read_text())
+    assert fast is not None
+    assert fast == lines == tokens
+
+
+SMALL = ("HIERARCHY\nROOT hips\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation "
+         "Yrotation\n\tJOINT spine\n\t{\n\t\tOFFSET 0 9.5 -1e-2\n\t\tCHANNELS 3 zrotation XROTATION Yrotation\n"
+         "\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 1 0\n\t\t}\n\t}\n\tJOINT leg\n\t{\n\t\tOFFSET 1 -2 .5\n"
+         "\t\tCHANNELS 3 Xrotation Yrotation Zrotation\n\t}\n}\nMOTION\n")
+
+
+@pytest.mark.parametrize(("old", "new", "fast"), [
+    ("", "", True),
+    ("\n", "\r\n", True),
+    ("\t", "    ", True),
+    ("JOINT spine\n", "JOINT spine   \n\n", False),  # a blank line between a name and its "{"
+    ("JOINT spine\n\t{", "JOINT spine {", False),  # "{" on the name's line
+    ("ROOT hips", "ROOT  my  hips", True),  # a name with spaces, read as "my hips"
+    ("ROOT hips", "ROOT H\u00fcfte", False),  # not ASCII
+    ("ROOT hips", "ROOT a\u00a0b", False),  # a blank that str.split() knows
+    ("}\n}\nMOTION", "}\n}\n\n\nMOTION", True),
+    ("\t\tEnd Site\n", "\n\t\tEnd   Site\n", True),
+    ("OFFSET 1 -2 .5\n\t\tCHANNELS 3 Xrotation Yrotation Zrotation",
+     "CHANNELS 3 Xrotation Yrotation Zrotation\n\t\tOFFSET 1 -2 .5", False),  # CHANNELS before OFFSET
+    ("OFFSET 1 -2 .5", "OFFSET +1. -2E0 .5e+0", True),
+])
+def test_statement_hierarchy_takes_what_it_can_and_leaves_the_rest(old, new, fast):
+    text = SMALL.replace(old, new, 1)
+    statement, lines, tokens = hierarchy_paths(text)
+    assert (statement is not None) == fast
+    assert (statement or lines) == tokens
+
+
+@pytest.mark.parametrize(("old", "new"), [
+    ("OFFSET 0 9.5 -1e-2", "OFFSET 0 9.5 -1e999"),  # not finite
+    ("OFFSET 0 9.5 -1e-2", "OFFSET 0 9.5 1-2"),
+    ("OFFSET 0 9.5 -1e-2", "OFFSET 0 9.5 e5"),
+    ("CHANNELS 3 Xrotation Yrotation Zrotation", "CHANNELS 3 Xrotation Yrotation Wrotation"),
+    ("JOINT leg", "JOINT spine"),  # a repeated name
+    ("ROOT hips", "ROOT a\x0bb"),  # a line break that str.splitlines() knows, inside a name
+    ("JOINT leg", "ROOT leg"),  # a ROOT inside a joint
+    ("\t}\n}\nMOTION", "\t}\n}\n}\nMOTION"),  # one "}" too many
+    ("\t}\n}\nMOTION", "\t}\nMOTION"),  # one "}" missing
+    ("\t\tEnd Site", "\t\tEnd Site\n\t\t}\n\t\t}\n\t\tEnd Site"),
+])
+def test_statement_hierarchy_leaves_every_error_to_the_token_parser(old, new):
+    text = SMALL.replace(old, new, 1)
+    assert text != SMALL
+    header = header_of(text)
+    assert bvh._statement_hierarchy(header.encode(), header) is None
+    with pytest.raises(InvalidDataError):
+        bvh.loads(text.encode() + b"Frames: 1\nFrame Time: 1\n" + b"0 " * 12 + b"\n")
+
+
 # --------------------------------------------------------------------------- writing
 
 

@@ -513,6 +513,12 @@ _HIERARCHY_LINE = re.compile(rf"(?:{_EOL})*[ \t]*HIERARCHY{_EOL}")
 _PLAIN = bytes(range(0x20, 0x7F)) + b"\t\r\n"
 
 
+@lru_cache(maxsize=64)
+def _channels_text(text: str) -> tuple[str, ...] | None:
+    """:func:`_channel_list` of the text after ``CHANNELS`` on its line."""
+    return _channel_list(("CHANNELS", *text.split()))
+
+
 def _statement_hierarchy(header: bytes, text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat loop
     """The joints of a HIERARCHY in the usual layout, or None: the fast path of :func:`_line_hierarchy`.
 
@@ -532,7 +538,7 @@ def _statement_hierarchy(header: bytes, text: str) -> list[_JointDraft] | None: 
         for keyword, name, x, y, z, channel_text, sx, sy, sz, close, other in _STATEMENTS.findall(text, head.end()):
             if keyword:
                 name = " ".join(name.split())
-                channels = _channel_list(("CHANNELS", *channel_text.split()))
+                channels = _channels_text(channel_text)
                 if (keyword == "ROOT") != (not stack) or name in seen or not name or channels is None:
                     return None
                 offset = (float(x), float(y), float(z))
