@@ -949,13 +949,14 @@ def _checked_motion_values(data: bytes, start: int, frames: int, width: int, fir
 BLOCK_QUATERNIONS = 4096
 
 
-def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list[list[int]]]], list[list[int]]]:
+def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list[int]]], list[list[int]]]:
     """Where each joint's channels are in MOTION.
 
     Returns, by rotation order, the joints with that order and the columns of
-    their rotation channels; and the (joint, axis, column) of every position channel.
+    their rotation channels (three per joint, one flat list); and the
+    (joint, axis, column) of every position channel.
     """
-    groups: dict[str, tuple[list[int], list[list[int]]]] = {}
+    groups: dict[str, tuple[list[int], list[int]]] = {}
     positions: list[list[int]] = [[], [], []]
     column = 0
     for index, draft in enumerate(drafts):
@@ -964,7 +965,8 @@ def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list
         if roles.order:
             joints, columns = groups.setdefault(roles.order, ([], []))
             joints.append(index)
-            columns.append([column + k for k in roles.rotations])
+            first, second, third = roles.rotations
+            columns += (column + first, column + second, column + third)
         for k, axis in zip(roles.positions, roles.axes, strict=True):
             positions[0].append(index)
             positions[1].append(axis)
@@ -974,11 +976,11 @@ def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list
 
 
 def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], joints: list[int],
-                       columns: list[list[int]], order: str, rotations: NDArray[np.float64],
+                       columns: list[int], order: str, rotations: NDArray[np.float64],
                        norms: NDArray[np.float64]) -> list[int]:
     """Unit quaternions and their norms for `joints` of one order, into `rotations` (J, F, 4) and `norms` (J, F).
 
-    `columns` are the joints' rotation channels in `motion` (F, C), and
+    `columns` are the joints' rotation channels in `motion` (F, C), three per joint, and
     `steady` (C,) tells the channels that hold one value in every frame.
     Joints whose rotation never changes (a fifth of a retargeted CMU skeleton)
     are converted once; the others in blocks of :data:`BLOCK_QUATERNIONS`
@@ -990,7 +992,7 @@ def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], j
     from ..quat import MIN_NORM, make_continuous_in_place, scaled_unit
 
     frames = motion.shape[0]
-    table = np.array(columns, dtype=np.intp)
+    table = np.array(columns, dtype=np.intp).reshape(-1, 3)
     still = steady[table].all(axis=1)
     moving, held = table[~still], table[still]
     step = max(1, BLOCK_QUATERNIONS // frames)
