@@ -484,6 +484,23 @@ def test_statement_hierarchy_leaves_every_error_to_the_token_parser(old, new):
         bvh.loads(text.encode() + b"Frames: 1\nFrame Time: 1\n" + b"0 " * 12 + b"\n")
 
 
+@pytest.mark.parametrize("text", [
+    SMALL.replace("JOINT leg", "JOINT leg " + "JOINT a " * 50000, 1),  # a keyword line that goes on and on
+    SMALL.replace("JOINT leg", "JOINT leg " + "JOINT a " * 50000 + "{", 1),  # ... and ends with its "{"
+    SMALL.replace("ROOT hips", "ROOT" + " " * 400000 + "hips {", 1),
+    SMALL.replace("CHANNELS 3 Xrotation Yrotation Zrotation", "CHANNELS" + " " * 400000 + "}", 1),
+])
+def test_statement_hierarchy_reads_long_odd_lines_in_one_pass(text):
+    """Lines built to make a backtracking pattern rescan them once per keyword (a hang would show)."""
+    header = header_of(text)
+    statement = bvh._statement_hierarchy(header.encode(), header)
+    try:
+        tokens = bvh._HierarchyParser(header, "x.bvh").parse(complete=True)
+    except InvalidDataError:
+        assert statement is None
+        return
+    assert (statement or bvh._line_hierarchy(header)) == tokens
+
 # --------------------------------------------------------------------------- writing
 
 

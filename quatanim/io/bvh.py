@@ -417,8 +417,10 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
 
     Plain decimals of up to 15 digits are converted by whole-array integer
     arithmetic, exactly as ``float`` would; others (exponents, more digits) by
-    ``float``. The text is processed in pieces of about :data:`CHUNK_BYTES`,
-    cut at line ends, so the working memory stays a small multiple of one piece.
+    ``float``. A piece whose numbers all have the first one's count of places
+    (as ``%f`` writes them) skips the search for each number's dot. The text
+    is processed in pieces of about :data:`CHUNK_BYTES`, cut at line ends, so
+    the working memory stays a small multiple of one piece.
 
     Parameters
     ----------
@@ -498,14 +500,16 @@ _EOL = r"[ \t]*\r?\n"
 # float() reads exactly the strings of these characters that the number pattern (_NUMBER) accepts.
 _THREE = rf"[ \t]+([-+.\deE]+)[ \t]+([-+.\deE]+)[ \t]+([-+.\deE]+){_EOL}"
 # One match per joint head (its keyword line, "{", OFFSET and CHANNELS, as exporters write them), per
-# End Site, per "}" and per blank line; any other character is a match of the last group, which sends
-# the text to the line parser. findall then covers the whole text with no Python work per line.
+# End Site, per "}" and per blank line; from the first place where none of these fits, the last group
+# takes the rest of the text, which then goes to the line parser. findall so covers the whole text with
+# no Python work per line, and in linear time: no two neighbouring repeats can take the same character
+# (a name and a channel list start with a non-blank), so no line is scanned more than a few times.
 _STATEMENTS = re.compile(
     rf"[ \t]*(?:"
-    rf"(ROOT|JOINT)[ \t]+([^\r\n{{}}]+)\r?\n[ \t]*\{{{_EOL}"
-    rf"[ \t]*OFFSET{_THREE}[ \t]*CHANNELS[ \t]+([^\r\n]+)\r?\n"
+    rf"(ROOT|JOINT)[ \t]+([^\s{{}}][^\r\n{{}}]*)\r?\n[ \t]*\{{{_EOL}"
+    rf"[ \t]*OFFSET{_THREE}[ \t]*CHANNELS[ \t]+(\S[^\r\n]*)\r?\n"
     rf"|End[ \t]+Site{_EOL}[ \t]*\{{{_EOL}[ \t]*OFFSET{_THREE}[ \t]*\}}{_EOL}"
-    rf"|(\}}){_EOL}|\r?\n|(.))",
+    rf"|(\}}){_EOL}|\r?\n|(.+))",
     re.DOTALL,
 )
 _HIERARCHY_LINE = re.compile(rf"(?:{_EOL})*[ \t]*HIERARCHY{_EOL}")
@@ -556,7 +560,7 @@ def _statement_hierarchy(header: bytes, text: str) -> list[_JointDraft] | None: 
                 if not stack:
                     return None
                 stack.pop()
-            elif other and not other.isspace():
+            elif other and not other.isspace():  # blanks after the last line are fine
                 return None
     except ValueError:  # not a number: the line parser words it
         return None
