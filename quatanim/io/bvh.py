@@ -96,7 +96,7 @@ import warnings
 from functools import lru_cache
 from dataclasses import dataclass
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import orjson
@@ -239,29 +239,51 @@ def _eight_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
             + ((x >> _U64(16)) & _U64(0x000000FF000000FF)) * _U64(1 + (10000 << 32))) >> _U64(32)
 
 
-def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp]):
-    """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
+def _windows(b: NDArray[np.uint8], ends: NDArray[np.intp], outside: NDArray[np.intp]) -> NDArray[np.uint64]:
+    """Each token's last 16 bytes as two 64-bit words (T, 2), its first `outside` bytes made ``'0'``.
 
-    `b` must hold at least 16 bytes before the first token. Every token's last
-    16 bytes become two 64-bit words; bytes before the token's digits become
-    ``'0'`` and its dot becomes ``'0'`` (its place is kept apart), so that the
-    words hold 16 digits exactly when the token is a plain decimal.
+    `outside` (T,) in 0..16 counts the bytes before the token's digits (its
+    sign, blanks, the token before). `b` must hold at least 16 bytes before
+    the first token.
     """
     windows = np.ndarray((b.size - _WINDOW + 1,), dtype="V16", buffer=b, strides=(1,))
     x = windows[ends - _WINDOW].view("<u8").reshape(-1, 2)
+    x &= _KEEP_FROM_ROWS[outside].view("<u8").reshape(-1, 2)
+    x |= _ZERO_BEFORE_ROWS[outside].view("<u8").reshape(-1, 2)
+    return x
+
+
+def _all_digits(x: NDArray[np.uint64]) -> NDArray[np.bool_]:
+    """Whether each word of `x` holds eight ASCII digits."""
+    return ((x & _HIGH_NIBBLES) | (((x + _U64(0x0606060606060606)) & _HIGH_NIBBLES) >> _U64(4))
+            ) == _U64(0x3333333333333333)
+
+
+def _sixteen_digits(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """The value of the 16 ASCII digits of each row of `x` (T, 2)."""
+    halves = _eight_digits(x)
+    return halves[:, 0] * _U64(100000000) + halves[:, 1]
+
+
+def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp],
+                   out: NDArray[np.float64] | None = None):
+    """Values of the tokens that are plain decimals (``-12.5``, ``3``, ``.5``) and a mask of those.
+
+    The values go to `out` (shape (T,)) when given. `b` must hold at least 16
+    bytes before the first token. Every token's last 16 bytes become two
+    64-bit words (:func:`_windows`); its dot becomes ``'0'`` (its place is
+    kept apart), so that the words hold 16 digits exactly when the token is a
+    plain decimal.
+    """
     lead = b[starts]
     negative = lead == _MINUS
     body = ends - starts - (negative | (lead == _PLUS))  # the token without its sign
-    outside = np.clip(_WINDOW - body, 0, _WINDOW)
-    x &= _KEEP_FROM_ROWS[outside].view("<u8").reshape(-1, 2)
-    x |= _ZERO_BEFORE_ROWS[outside].view("<u8").reshape(-1, 2)
+    x = _windows(b, ends, np.clip(_WINDOW - body, 0, _WINDOW))
     t = x ^ _DOTS
     dot = ~(((t & _LOW7) + _LOW7) | t | _LOW7)  # 0x80 exactly in the bytes that are '.'
     x ^= (dot >> _U64(7)) * _U64(_DOT ^ _DIGIT)
-    digit_bytes = ((x & _HIGH_NIBBLES) | (((x + _U64(0x0606060606060606)) & _HIGH_NIBBLES) >> _U64(4))
-                   ) == _U64(0x3333333333333333)
-    halves = _eight_digits(x)
-    whole = halves[:, 0] * _U64(100000000) + halves[:, 1]  # all digits, the dot read as a 0
+    digit_bytes = _all_digits(x)
+    whole = _sixteen_digits(x)  # all digits, the dot read as a 0
     dots_in = np.bitwise_count(dot)
     dots = dots_in[:, 0] + dots_in[:, 1]
     exponent = dot.astype(np.float64).view(np.int64) >> 52
@@ -271,7 +293,39 @@ def _fast_decimals(b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray
              & (count <= _FAST_DIGITS))
     mantissa = whole - (whole // _DIVISOR[code]) * _NINES[code]
     code += negative.view(np.uint8) * _DOT_CODES
-    return mantissa.astype(np.float64) / _SIGNED_SCALE[code], plain
+    return np.divide(mantissa.astype(np.float64), _SIGNED_SCALE[code], out=out), plain
+
+
+
+
+def _fixed_point(data: bytes, b: NDArray[np.uint8], starts: NDArray[np.intp], ends: NDArray[np.intp],
+                 out: NDArray[np.float64] | None = None) -> NDArray[np.float64] | None:
+    """:func:`_fast_decimals` for tokens that all have the first one's digits after the dot, else None.
+
+    Mocap exporters print every number with one format (``%f``: six places).
+    With the dot's place known, the work on it is a few constants: no search
+    for it, and the division that takes it out is by one number (which numpy
+    turns into a multiplication) instead of one per token.
+    """
+    first = data[starts[0]:ends[0]]
+    places = len(first) - 1 - first.find(b".")
+    if not (0 < places <= _FAST_DIGITS and first.count(b".") == 1):
+        return None
+    negative = b[starts] == _MINUS  # a "+" stays in the token, fails the digit test, takes the general path
+    body = ends - starts
+    body -= negative
+    # Long enough that the dot is the token's own (not a neighbour's), short enough for the window.
+    if body.min() <= places or body.max() > _WINDOW or not (b[ends - (places + 1)] == _DOT).all():
+        return None
+    x = _windows(b, ends, _WINDOW - body)
+    at = _WINDOW - 1 - places  # the dot's byte in the window
+    x[:, at // 8] ^= _U64((_DOT ^ _DIGIT) << (8 * (at % 8)))  # one word, by a scalar: a single inner loop
+    if not _all_digits(x).all():
+        return None  # another dot, a letter, a sign inside: the general path
+    whole = _sixteen_digits(x)  # the dot read as a 0: integer part * 10**(places + 1) + fraction
+    mantissa = whole - (whole // _U64(10 ** (places + 1))) * _U64(9 * 10**places)
+    values = np.divide(mantissa, 10.0**places, out=out, dtype=np.float64)  # exact: below 2**53
+    return np.negative(values, out=values, where=negative)  # x / -p is exactly -(x / p), -0.0 included
 
 
 def _slow_numbers(data: bytes, starts: NDArray[np.intp], ends: NDArray[np.intp],
@@ -307,20 +361,29 @@ def _bulk_numbers(chunk: bytes, b: NDArray[np.uint8], count: int) -> NDArray[np.
     return values if values.size == count else None
 
 
-def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int
-           ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    """The numbers of ``data[offset:stop]`` and their starts (offsets into `data`)."""
+def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int, out: NDArray[np.float64] | None = None,
+           filled: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The numbers of ``data[offset:stop]`` and their starts (offsets into `data`).
+
+    The numbers are written to ``out[filled:]`` when they fit there (the
+    returned values are then that view), else to a new array.
+    """
     starts, ends = _token_bounds(b[offset:stop])
     starts += offset
     ends += offset
-    values, plain = _fast_decimals(b, starts, ends)
+    fits = out is not None and filled + starts.size <= out.size
+    dest = out[filled:filled + starts.size] if fits and out is not None else None
+    fixed = _fixed_point(data, b, starts, ends, dest) if starts.size else None
+    if fixed is not None:
+        return fixed, starts
+    values, plain = _fast_decimals(b, starts, ends, dest)
     if not plain.all():
         bad = None
         bulk = None
         if np.count_nonzero(~plain) > _BULK_AFTER:
             bulk = _bulk_numbers(data[offset:stop], b[offset:stop], starts.size)
         if bulk is not None:
-            values = bulk
+            values[...] = bulk
         else:  # few slow tokens, or a bad one to find
             bad = _slow_numbers(data, starts, ends, plain, values)
         if bad is None and not np.isfinite(values).all():
@@ -331,13 +394,33 @@ def _piece(data: bytes, b: NDArray[np.uint8], offset: int, stop: int
     return values, starts
 
 
+def _padded(data: bytes, start: int) -> tuple[bytes, int]:
+    """`data` and `start`, with 16 bytes before `start` (every token is read with the 16 bytes before its end)."""
+    if start < _WINDOW:
+        return b" " * _WINDOW + data[start:], _WINDOW
+    return data, start
+
+
+def _pieces(data: bytes, start: int) -> Iterator[tuple[int, int]]:
+    """``(offset, stop)`` of the pieces of ``data[start:]``: about :data:`CHUNK_BYTES` each, cut after line ends."""
+    offset = start
+    while offset < len(data):
+        stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
+        if stop <= 0:
+            stop = len(data)
+        yield offset, stop
+        offset = stop
+
+
 def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     """All whitespace-separated numbers of ``data[start:]``, and where each starts.
 
     Plain decimals of up to 15 digits are converted by whole-array integer
     arithmetic, exactly as ``float`` would; others (exponents, more digits) by
-    ``float``. The text is processed in pieces of about :data:`CHUNK_BYTES`,
-    cut at line ends, so the working memory stays a small multiple of one piece.
+    ``float``. A piece whose numbers all have the first one's count of places
+    (as ``%f`` writes them) skips the search for each number's dot. The text
+    is processed in pieces of about :data:`CHUNK_BYTES`, cut at line ends, so
+    the working memory stays a small multiple of one piece.
 
     Parameters
     ----------
@@ -358,21 +441,14 @@ def parse_numbers(data: bytes, start: int = 0) -> tuple[NDArray[np.float64], NDA
         With ``args[1]`` the byte offset of the first token that is not a
         finite decimal number (``nan``, ``inf``, ``1_0`` and the like are refused).
     """
-    if start < _WINDOW:  # every token is read with the 16 bytes before its end: pad the front
-        data = b" " * _WINDOW + data[start:]
-        start = _WINDOW
+    data, start = _padded(data, start)
     b = np.frombuffer(data, dtype=np.uint8)
     all_values, all_starts = [], []
-    offset = start
     try:
-        while offset < len(data):
-            stop = len(data) if len(data) - offset <= CHUNK_BYTES else data.find(b"\n", offset + CHUNK_BYTES) + 1
-            if stop <= 0:
-                stop = len(data)
+        for offset, stop in _pieces(data, start):
             values, starts = _piece(data, b, offset, stop)
             all_values.append(values)
             all_starts.append(starts - start)
-            offset = stop
     except ValueError as exc:
         raise ValueError(exc.args[0], exc.args[1] - start) from None
     if not all_values:
@@ -401,6 +477,96 @@ def _channel_list(words: tuple[str, ...]) -> tuple[str, ...] | None:
         return None
     rotations = sum(n.endswith("rotation") for n in names)
     return names if len(names) == 6 or rotations in (0, 3) else None
+
+
+class _Roles(NamedTuple):
+    """What each channel of a CHANNELS list is, by index within the list."""
+
+    order: str  # the intrinsic sequence of the rotation channels ("" without them)
+    rotations: tuple[int, ...]
+    positions: tuple[int, ...]
+    axes: tuple[int, ...]  # the axis (0, 1, 2) of each position channel
+
+
+@lru_cache(maxsize=64)  # a few distinct lists per skeleton: worked out once, not once per joint
+def _roles(channels: tuple[str, ...]) -> _Roles:
+    rotations = tuple(k for k, name in enumerate(channels) if name.endswith("rotation"))
+    positions = tuple(k for k, name in enumerate(channels) if name.endswith("position"))
+    return _Roles("".join(channels[k][0] for k in rotations), rotations, positions,
+                  tuple(_AXES.index(channels[k][0]) for k in positions))
+
+
+_EOL = r"[ \t]*\r?\n"
+# float() reads exactly the strings of these characters that the number pattern (_NUMBER) accepts.
+_THREE = rf"[ \t]+([-+.\deE]+)[ \t]+([-+.\deE]+)[ \t]+([-+.\deE]+){_EOL}"
+# One match per joint head (its keyword line, "{", OFFSET and CHANNELS, as exporters write them), per
+# End Site, per "}" and per blank line; from the first place where none of these fits, the last group
+# takes the rest of the text, which then goes to the line parser. findall so covers the whole text with
+# no Python work per line, and in linear time: no two neighbouring repeats can take the same character
+# (a name and a channel list start with a non-blank), so no line is scanned more than a few times.
+_STATEMENTS = re.compile(
+    rf"[ \t]*(?:"
+    rf"(ROOT|JOINT)[ \t]+([^\s{{}}][^\r\n{{}}]*)\r?\n[ \t]*\{{{_EOL}"
+    rf"[ \t]*OFFSET{_THREE}[ \t]*CHANNELS[ \t]+(\S[^\r\n]*)\r?\n"
+    rf"|End[ \t]+Site{_EOL}[ \t]*\{{{_EOL}[ \t]*OFFSET{_THREE}[ \t]*\}}{_EOL}"
+    rf"|(\}}){_EOL}|\r?\n|(.+))",
+    re.DOTALL,
+)
+_HIERARCHY_LINE = re.compile(rf"(?:{_EOL})*[ \t]*HIERARCHY{_EOL}")
+# What str.split() and str.splitlines() see as blanks and line breaks besides " ", tab, CR and LF.
+_PLAIN = bytes(range(0x20, 0x7F)) + b"\t\r\n"
+
+
+@lru_cache(maxsize=64)
+def _channels_text(text: str) -> tuple[str, ...] | None:
+    """:func:`_channel_list` of the text after ``CHANNELS`` on its line."""
+    return _channel_list(("CHANNELS", *text.split()))
+
+
+def _statement_hierarchy(header: bytes, text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat loop
+    """The joints of a HIERARCHY in the usual layout, or None: the fast path of :func:`_line_hierarchy`.
+
+    It accepts a subset of what that accepts (printable ASCII; each joint's
+    "{", OFFSET and CHANNELS lines right after its name; names without
+    braces), and gives the same joints; anything else is left to it by
+    returning None. `text` is `header` decoded.
+    """
+    head = _HIERARCHY_LINE.match(text)
+    if head is None or header.translate(None, _PLAIN):
+        return None
+    joints: list[_JointDraft] = []
+    seen: set[str] = set()
+    stack: list[int] = []
+    numbers: list[float] = []
+    try:
+        for keyword, name, x, y, z, channel_text, sx, sy, sz, close, other in _STATEMENTS.findall(text, head.end()):
+            if keyword:
+                name = " ".join(name.split())
+                channels = _channels_text(channel_text)
+                if (keyword == "ROOT") != (not stack) or name in seen or not name or channels is None:
+                    return None
+                offset = (float(x), float(y), float(z))
+                numbers += offset
+                seen.add(name)
+                joints.append(_JointDraft(name, stack[-1] if stack else -1, offset, channels))
+                stack.append(len(joints) - 1)
+            elif sx:
+                if not stack:
+                    return None
+                site = (float(sx), float(sy), float(sz))
+                numbers += site
+                joints[stack[-1]].end_sites += (site,)
+            elif close:
+                if not stack:
+                    return None
+                stack.pop()
+            elif other and not other.isspace():  # blanks after the last line are fine
+                return None
+    except ValueError:  # not a number: the line parser words it
+        return None
+    if stack or not joints or not np.isfinite(numbers).all():
+        return None
+    return joints
 
 
 def _line_hierarchy(text: str) -> list[_JointDraft] | None:  # noqa: C901 - one flat state machine, as parse()
@@ -714,9 +880,50 @@ def _newlines(data: bytes, start: int) -> NDArray[np.intp]:
     return np.concatenate(found) if found else np.empty(0, dtype=np.intp)
 
 
+def _whole_lines(b: NDArray[np.uint8], offset: int, stop: int, starts: NDArray[np.intp], width: int) -> bool:
+    """Whether every line of ``b[offset:stop]`` holds `width` tokens (those starting at `starts`), or none."""
+    newlines = np.flatnonzero(b[offset:stop] == 10)
+    newlines += offset
+    ends = np.searchsorted(starts, newlines)  # tokens before each line end
+    rest = starts.size - (int(ends[-1]) if ends.size else 0)  # on a last line without a line end
+    if rest not in (0, width):
+        return False
+    if ends.size and ends[-1] == width * ends.size:  # no blank line: then each line must end `width` further
+        return bool(np.array_equal(ends, np.arange(width, width * (ends.size + 1), width)))
+    per_line = np.diff(ends, prepend=0)
+    return not ((per_line != width) & (per_line != 0)).any()
+
+
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
-    """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count."""
+    """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count.
+
+    Piece by piece into one array, with no array of the whole text's token
+    starts: fresh pages cost a quarter of a read on a VM. On anything wrong it
+    hands over to :func:`_checked_motion_values`, which finds and words the
+    first error exactly as a whole-text parse would.
+    """
+    data, start = _padded(data, start)
+    b = np.frombuffer(data, dtype=np.uint8)
+    motion = np.empty(frames * width)
+    filled = 0
+    for offset, stop in _pieces(data, start):
+        try:
+            values, starts = _piece(data, b, offset, stop, motion, filled)
+        except ValueError:
+            break
+        if filled + values.size > motion.size or not _whole_lines(b, offset, stop, starts, width):
+            break
+        filled += values.size
+    else:
+        if filled == motion.size:
+            return motion.reshape(frames, width)
+    return _checked_motion_values(data, start, frames, width, first_line, frames_line, path)
+
+
+def _checked_motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
+                           path: str) -> NDArray[np.float64]:
+    """:func:`_motion_values` over the whole text at once: the first bad number, then the first bad line."""
     try:
         values, starts = parse_numbers(data, start)
     except ValueError as exc:
@@ -741,52 +948,106 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
     return values.reshape(frames, width)
 
 
-def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
-    """One track per joint, the rotations of all joints with one channel order converted at once."""
+#: Joint-frames converted per pass from Euler angles: the working arrays (a few times 8 bytes times four
+#: per joint-frame) stay in the CPU cache and are reused by the allocator, instead of fresh pages per array.
+BLOCK_QUATERNIONS = 4096
+
+
+def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list[int]]], list[list[int]]]:
+    """Where each joint's channels are in MOTION.
+
+    Returns, by rotation order, the joints with that order and the columns of
+    their rotation channels (three per joint, one flat list); and the
+    (joint, axis, column) of every position channel.
+    """
+    groups: dict[str, tuple[list[int], list[int]]] = {}
+    positions: list[list[int]] = [[], [], []]
+    column = 0
+    for index, draft in enumerate(drafts):
+        channels = draft.channels or ()
+        roles = _roles(channels)
+        if roles.order:
+            joints, columns = groups.setdefault(roles.order, ([], []))
+            joints.append(index)
+            first, second, third = roles.rotations
+            columns += (column + first, column + second, column + third)
+        for k, axis in zip(roles.positions, roles.axes, strict=True):
+            positions[0].append(index)
+            positions[1].append(axis)
+            positions[2].append(column + k)
+        column += len(channels)
+    return groups, positions
+
+
+def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], joints: list[int],
+                       columns: list[int], order: str, rotations: NDArray[np.float64],
+                       norms: NDArray[np.float64]) -> list[int]:
+    """Unit quaternions and their norms for `joints` of one order, into `rotations` (J, F, 4) and `norms` (J, F).
+
+    `columns` are the joints' rotation channels in `motion` (F, C), three per joint, and
+    `steady` (C,) tells the channels that hold one value in every frame.
+    Joints whose rotation never changes (a fifth of a retargeted CMU skeleton)
+    are converted once; the others in blocks of :data:`BLOCK_QUATERNIONS`
+    joint-frames. Every step is elementwise per joint and frame, so the values
+    are those of one conversion of all joints at once. Returns the joints in
+    the order their rows were written.
+    """
     from ..euler import from_euler
     from ..quat import MIN_NORM, make_continuous_in_place, scaled_unit
 
     frames = motion.shape[0]
-    offsets = np.array([d.offset for d in drafts], dtype=np.float64)
-    # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
-    translations = np.broadcast_to(offsets[:, None], (len(drafts), frames, 3)).copy()
-    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
-    column = 0
-    position_joint, position_axis, position_column = [], [], []
-    for index, draft in enumerate(drafts):
-        rotation_columns = []
-        for name in draft.channels or ():
-            if name.endswith("position"):
-                position_joint.append(index)
-                position_axis.append(_AXES.index(name[0]))
-                position_column.append(column)
-            else:
-                rotation_columns.append(column)
-            column += 1
-        if rotation_columns:
-            order = "".join(c[0] for c in draft.channels or () if c.endswith("rotation"))
-            joints, columns = by_order.setdefault(order, ([], []))
-            joints.append(index)
-            columns.append(rotation_columns)
-    translations[position_joint, :, position_axis] = motion[:, position_column].T
-    rotations: dict[int, NDArray[np.float64]] = {}
-    norms: dict[int, NDArray[np.float64]] = {}
-    for order, (joints, columns) in by_order.items():
-        # Joint-major (joints, frames, 4), so that each track's rotations are one contiguous block.
-        quats = from_euler(motion[:, np.array(columns)].transpose(1, 0, 2), order, degrees=True)
+    table = np.array(columns, dtype=np.intp).reshape(-1, 3)
+    still = steady[table].all(axis=1)
+    moving, held = table[~still], table[still]
+    step = max(1, BLOCK_QUATERNIONS // frames)
+    for first in range(0, len(moving), step):
+        last = min(first + step, len(moving))
+        # Joint-major (joints, frames, 4), as each track's rotations are one contiguous block.
+        quats = from_euler(motion[:, moving[first:last]].transpose(1, 0, 2), order, degrees=True)
         # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
         make_continuous_in_place(quats.transpose(1, 0, 2))
-        # What Track() would do per track, once for all joints of this order: the same normalization.
-        unit, norm = scaled_unit(quats)
-        if not (norm >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
-            raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
-        rotations.update(zip(joints, unit, strict=True))
-        norms.update(zip(joints, norm, strict=True))
+        # What Track() would do per track, once for the block: the same normalization.
+        rotations[first:last], norms[first:last] = scaled_unit(quats)
+    if len(held):
+        unit, norm = scaled_unit(from_euler(motion[0, held], order, degrees=True))
+        rotations[len(moving):] = unit[:, None]
+        norms[len(moving):] = norm[:, None]
+    if not (norms >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
+        raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
+    order_written = np.concatenate([np.flatnonzero(~still), np.flatnonzero(still)])
+    return [joints[k] for k in order_written.tolist()]
+
+
+def _tracks(drafts: list[_JointDraft], motion: NDArray[np.float64]) -> list[Track]:
+    """One track per joint, the rotations of all joints with one channel order converted together."""
+    frames = motion.shape[0]
+    offsets = np.array([d.offset for d in drafts], dtype=np.float64)
+    # Joint-major blocks: each track's arrays are contiguous views of one block (as a copy per track would be).
+    groups, (position_joint, position_axis, position_column) = _columns(drafts)
+    count = sum(len(joints) for joints, _ in groups.values())
+    # One allocation for every output array: one large block the allocator keeps reusing from read to read,
+    # rather than three that it may hand back to the system and fault in again.
+    block = np.empty(len(drafts) * frames * 3 + count * frames * 5)
+    translations = block[:len(drafts) * frames * 3].reshape(len(drafts), frames, 3)
+    rotations = block[translations.size:translations.size + count * frames * 4].reshape(count, frames, 4)
+    norms = block[translations.size + rotations.size:].reshape(count, frames)
+    translations[...] = offsets[:, None]
+    translations[position_joint, :, position_axis] = motion[:, position_column].T
+    # Compared as bits: -0.0 and 0.0 are not one value here (they differ in the sign of a zero component).
+    bits = motion.view(np.int64)
+    steady = (bits == bits[0]).all(axis=0)
+    slot: dict[int, int] = {}
+    for order, (joints, columns) in groups.items():
+        first = len(slot)
+        written = _joint_quaternions(motion, steady, joints, columns, order, rotations[first:first + len(joints)],
+                                     norms[first:first + len(joints)])
+        slot.update((joint, first + k) for k, joint in enumerate(written))
     # parse_numbers refuses non-finite numbers, and the times are 0, 1, 2, ...: the per-track checks of Track()
     # (finite, increasing, shapes) hold for the whole block, so the tracks are built without repeating them.
     times = np.arange(frames, dtype=np.float64)
     times.flags.writeable = False
-    return [Track._from_validated(d.name, times, rotations.get(i), translations[i], norms.get(i))
+    return [Track._from_validated(d.name, times, None if i not in slot else rotations[slot[i]], translations[i],
+                                  None if i not in slot else norms[slot[i]])
             for i, d in enumerate(drafts)]
 
 
@@ -795,8 +1056,7 @@ def _layout(drafts: list[_JointDraft], motion: NDArray[np.float64], frame_time: 
     first_frame = motion[0].tolist()  # one conversion, not one numpy slice per joint
     for draft in drafts:
         channels = draft.channels or ()
-        first = first_frame[column:column + len(channels)]
-        reference = tuple(v for v, c in zip(first, channels, strict=False) if c.endswith("rotation"))
+        reference = tuple(first_frame[column + k] for k in _roles(channels).rotations)
         joints.append(BvhJoint(draft.name, channels, draft.end_sites, reference))
         column += len(channels)
     return BvhLayout(tuple(joints), frame_time)
@@ -815,7 +1075,7 @@ def loads(data: bytes, path: str = "<string>") -> Animation:
     motion_at = _find_motion(data)
     header = data[:motion_at.start()] if motion_at else data
     text = _decode(header, path)
-    drafts = _line_hierarchy(text) if motion_at is not None else None
+    drafts = (_statement_hierarchy(header, text) or _line_hierarchy(text)) if motion_at is not None else None
     if drafts is None:
         drafts = _HierarchyParser(text, path).parse(complete=motion_at is not None)
     if motion_at is None:
