@@ -749,3 +749,35 @@ def test_joint_paths_stay_unique_when_names_collide_as_identifiers():
     # a joint-path name contributes its last element; each parent keeps its own namespace
     assert joint_paths(hierarchy) == ["Hips", "Hips/Left_Leg", "Hips/Left_Leg_2", "Hips/Left_Leg_3",
                                       "Hips/Left_Leg/knee", "Hips/Left_Leg_2/knee", "Hips_2"]
+
+
+@pytest.mark.parametrize("type_name, width, dtype", [("quatf", 4, np.float32), ("quatd", 4, np.float64),
+                                                     ("double3", 3, np.float64), ("half3", 3, np.float16)])
+def test_set_samples_authors_each_value_at_its_time(type_name, width, dtype, rng):
+    """The bulk authoring path against USD's own per-sample query, for every precision it writes."""
+    from quatanim.io.usd.vt import set_samples, vt_array
+
+    layer = Sdf.Layer.CreateAnonymous(".usdc")
+    spec = Sdf.CreatePrimInLayer(layer, "/A")
+    attr = Sdf.AttributeSpec(spec, "x", Sdf.ValueTypeNames.Find(type_name))
+    times = np.sort(rng.uniform(-50, 50, 257))
+    values = rng.normal(size=(257, width))
+    before = values.copy()
+    set_samples(layer, attr.path, times, vt_array(type_name, values))
+    np.testing.assert_array_equal(values, before)  # the caller's array is left as it was
+    assert layer.ListTimeSamplesForPath(attr.path) == times.tolist()
+    stored = values.astype(dtype).astype(np.float64)  # exactly what the attribute's precision holds
+    for t, expected in zip(times.tolist(), stored, strict=True):
+        value = layer.QueryTimeSample(attr.path, t)
+        got = [*value.GetImaginary(), value.GetReal()] if type_name.startswith("quat") else list(value)
+        np.testing.assert_array_equal(np.asarray(got, dtype=np.float64), expected)
+
+
+def test_set_samples_refuses_a_value_count_that_is_not_the_time_count():
+    from quatanim.io.usd.vt import set_samples, vt_array
+
+    layer = Sdf.Layer.CreateAnonymous(".usdc")
+    attr = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, "/A"), "x", Sdf.ValueTypeNames.Double3)
+    with pytest.raises(ValueError, match=r"^Expected one value per time \(3\), got 2\.$"):
+        set_samples(layer, attr.path, np.arange(3.0), vt_array("double3", np.zeros((2, 3))))
+    assert layer.GetNumTimeSamplesForPath(attr.path) == 0  # nothing authored
