@@ -60,11 +60,16 @@ def xyzw(rotations: np.ndarray) -> np.ndarray:
 def set_samples(layer, attr_path, times: np.ndarray, values) -> None:
     """Author `values` (a Vt array or a list, one element per time) at `times`.
 
-    ``map`` drives ``layer.SetTimeSample`` from C: measured 1.1-1.4x faster than
-    a Python loop over the same calls, with identical output
-    (benchmarks/usd_end_to_end.py). USD's Python bindings have no bulk
-    time-sample setter (``SetInfo("timeSamples", dict)`` is refused), and
-    ``Usd.Attribute.Set`` costs 2.5x more per sample.
+    ``map`` drives ``layer.SetTimeSample`` from C. Of every authoring path
+    USD's Python bindings offer, it is the fastest that starts from arrays
+    (benchmarks/usd_end_to_end.py, 1.6M samples): a Python loop over the same
+    calls costs 1.1x as much, prebuilt Gf values 1.1x, ``Usd.Attribute.Set``
+    2.2x; parsing the same samples as usda text alone costs 0.9x, before the
+    text is generated and the samples copied into the output layer. There is
+    no bulk setter: ``SetInfo("timeSamples", dict)`` is refused ("Invalid
+    type for key"), as no Python value converts to a time-sample map. Bulk
+    copies (``Sdf.CopySpec``, ``UsdUtils.StitchLayers``) need a layer that
+    already holds the samples.
     """
     if len(values) != len(times):
         raise ValueError(f"Expected one value per time ({len(times)}), got {len(values)}.")
