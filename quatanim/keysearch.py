@@ -28,16 +28,13 @@ still open after ``EXHAUSTIVE_SPAN`` keys: such keys are extended by galloping
 when the walk visits them, every piece of such a track is solved over the
 segments known (never worse than the walk), and its count is not proven minimal.
 
-``squad``: a segment's curve depends on the kept keys on both sides, so the
-search is a verified greedy one. From the last kept key the next is found by
-galloping and bisection; every trial re-evaluates, with the real kernel, every
-skipped key of the two segments that the trial changes.
+``squad`` is searched by :mod:`quatanim.squadsearch`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,7 +43,7 @@ from numpy.typing import NDArray
 from . import quat
 
 __all__ = [
-    "Batch", "Bounds", "axis_errors", "distances", "holds_first_key", "rotation_errors", "search", "squad_search",
+    "Batch", "Bounds", "axis_errors", "distances", "holds_first_key", "rotation_errors", "search",
 ]
 
 Array = NDArray[np.float64]
@@ -441,27 +438,6 @@ def _all_segments(batch: Batch, bounds: Bounds, method: str) -> _Segments:
 # --- from segments to keys ---------------------------------------------------------------------
 
 
-def _gallop(valid: Callable[[int], bool], low: int, last: int) -> int:
-    """A large ``c`` in ``(low, last]`` with ``valid(c)``, by doubling then bisection; ``low + 1`` is valid."""
-    good, step = low + 1, 1
-    bad = None
-    while good < last:
-        trial = min(low + 2 * step, last)
-        if not valid(trial):
-            bad = trial
-            break
-        good, step = trial, 2 * step
-    if bad is None:
-        return good
-    while bad - good > 1:
-        mid = (good + bad) // 2
-        if valid(mid):
-            good = mid
-        else:
-            bad = mid
-    return good
-
-
 def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> tuple[Index, Index]:
     """Greedy-furthest walks through every track, keys open at the span cap extended on the way.
 
@@ -611,78 +587,3 @@ def search(batch: Batch, bounds: Bounds, method: str) -> tuple[Index, Mask]:
     ends = np.concatenate([segments.ends, far[extended]])
     kept = _exact_pieces(batch, starts, ends, far, path, ~open_tracks[track_of])
     return kept, ~open_tracks
-
-
-# --- squad --------------------------------------------------------------------------------------
-
-
-def squad_search(batch: Batch, bounds: Bounds) -> Index:  # noqa: C901 - the trials share the kept list
-    """Kept keys of a one-track batch for ``squad``: a verified greedy search.
-
-    A trial key ``c`` after the last kept key ``b`` changes two segments: the one
-    ending at ``b`` (its outgoing control reads ``c``) and ``[b, c]``, whose curve
-    also reads ``c``'s successor, not chosen yet. The trial passes if both
-    segments hold every skipped key with that successor either the next input
-    key (safe: the next step can always go on from there) or at the spacing of
-    ``[b, c]`` again (what evenly keyed curves have, so their keys are found
-    again). When the successor found later breaks ``[b, c]``, ``c`` is chosen
-    again the safe way. Every trial evaluates the real kernel.
-    """
-    from .interpolate import sample_rotations, sample_translations
-
-    last = int(batch.last[0])
-    kept = [0]
-
-    def holds(c: int, successor: int | None) -> bool:
-        b = kept[-1]
-        a = kept[-2] if len(kept) > 1 else b
-        keys = kept[-3:] + [c] + ([successor] if successor is not None else [])
-        samples = np.arange(a + 1, c)
-        samples = samples[samples != b]
-        if samples.size == 0:
-            return True
-        index = np.asarray(keys, dtype=np.intp)
-        key_times, times = batch.times[index], batch.times[samples]
-        if batch.rotations is not None:
-            got = sample_rotations(key_times, batch.rotations[index], times, "squad")
-            if not (rotation_errors(got, batch.rotations[samples]) <= bounds.angle).all():
-                return False
-        for values, bound, error in ((batch.translations, bounds.distance, distances),
-                                     (batch.scales, bounds.scale, axis_errors)):
-            if values is not None:
-                got = sample_translations(key_times, values[index], times)
-                if not (error(got, values[samples]) <= bound).all():
-                    return False
-        return True
-
-    def safe(c: int) -> bool:
-        return holds(c, c + 1 if c < last else None)
-
-    def hopeful(c: int) -> bool:
-        again = min(c + (c - kept[-1]), last)
-        return safe(c) or (again > c + 1 and holds(c, again))
-
-    while kept[-1] < last:
-        b = kept[-1]
-        start = b + 1 if safe(b + 1) else next((c for c in range(b + 2, min(last, 3 * b - 2 * kept[-2]) + 1)
-                                                 if len(kept) > 1 and hopeful(c)), None)
-        if start is None:  # b's hoped-for successor did not come: choose b again, safely
-            kept.pop()
-            while not safe(kept[-1] + 1):  # back to a key chosen safely (the first key is)
-                kept.pop()
-            kept.append(_gallop(safe, kept[-1], last))
-            continue
-        kept.append(_scan_on(hopeful, _gallop(hopeful, start - 1, last), b, last))
-    return np.asarray(kept, dtype=np.intp)
-
-
-def _scan_on(valid: Callable[[int], bool], good: int, low: int, last: int) -> int:
-    """Look past a galloped `good` key: validity is not monotone, and a curve's own keys lie beyond gaps."""
-    misses, c = 0, good
-    while c < last and misses < max(32, 4 * (good - low)):
-        c += 1
-        if valid(c):
-            good, misses = c, 0
-        else:
-            misses += 1
-    return good

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import interpolate, keysearch
+from . import interpolate, keysearch, squadsearch
 from .choices import REDUCE_METHODS
 from .errors import InvalidDataError, Location, OptionError
 from .keysearch import axis_errors, distances, rotation_errors
@@ -195,8 +195,7 @@ def _select(tracks: tuple[Track, ...], everything: keysearch.Batch, tol: Toleran
     parts += [firsts[short], (firsts + sizes - 1)[short & (sizes == 2)]]
     searched = np.flatnonzero(~constant & ~short)
     if method == "squad":
-        for number in searched:
-            parts.append(firsts[number] + keysearch.squad_search(keysearch.Batch.of([_arrays(tracks[number])]), tol))
+        parts.append(squadsearch.search_tracks(everything, searched, tol))
         minimal[searched] = False
     elif searched.size:
         batch = keysearch.Batch.of([_arrays(tracks[number]) for number in searched])

@@ -1,0 +1,574 @@
+"""Which keys to keep under ``squad``: the segment search behind :mod:`quatanim.reduction`.
+
+A SQUAD segment ``[b, c]`` between kept keys reads the kept keys on both sides:
+its inner controls come from the key rates at ``b`` and ``c``, each the mean of
+the two adjacent secants (Boyle), so its curve is a function of the four kept
+keys ``a, b, c, d`` around it (a track's end has a secant rate instead).
+Inserting or removing a key therefore changes three or four segments, and every
+question the search asks is "do these segments, with these neighbours, hold
+every input key they skip?", asked for many segments of every track at once in
+one call of the real kernels (:func:`_evaluate`). The search works in three
+passes:
+
+1. **Candidates.** A curve baked from sparse keys is one smooth piece per
+   segment; at its keys a derivative jumps (angular acceleration for SQUAD, jerk
+   for a C2 spline, slope for linear translations). Keys where a one-sided
+   finite difference jumps are the starting set, with the first and last key.
+2. **Refinement.** Every segment that fails the bound gets the key where its
+   error is worst; only the segments around the new keys are evaluated again,
+   until every segment holds.
+3. **Pruning.** Each kept key is tried for removal (its three segments
+   re-evaluated together); those that hold are removed cheapest first, in
+   rounds of keys far enough apart not to interact, until none can go.
+
+On noisy data (mocap) the candidates are nearly every key and the pruning does
+the work. The verified greedy search (:func:`greedy`) of earlier versions is
+kept as a reference for benchmarks and tests; the passes above find fewer keys
+on every layout measured (benchmarks/reduce.py, ``squad_recovery``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import interpolate, quat
+from .keysearch import Batch, Bounds, axis_errors, distances, rotation_errors
+
+__all__ = ["candidates", "greedy", "search"]
+
+Array = NDArray[np.float64]
+Index = NDArray[np.intp]
+Mask = NDArray[np.bool_]
+
+# Kept keys this many places either side of a removed key read it (see _removal_windows).
+_REACH = 3
+# A derivative jump counts as a key where it is this many times the noise of the differences beside it,
+# and above this fraction of the values' magnitude (rounding of the differences is below it).
+_CLEAR = 4.0
+_FLOOR = 1e-12
+# The derivative orders whose jumps mark keys: 1 (linear), 2 (SQUAD, C1), 3 (C2 splines).
+_ORDERS = (1, 2, 3)
+
+
+# --- evaluating segments ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Verdicts:
+    """Per evaluated segment: whether it holds every key it skips, and its worst key."""
+
+    holds: Mask
+    worst: Index  # -1 where the segment skips no key
+    score: Array  # worst error over the bound (0 where the segment skips nothing)
+
+
+def _virtual_neighbours(q: Array, t: Array, b: Index, c: Index) -> tuple[Array, Array, Array, Array]:
+    """Keys one span before ``b`` and after ``c`` that continue the secant of ``[b, c]``.
+
+    Beside a track's end the kernel takes the end segment's secant as the key
+    rate. A neighbour on the same secant makes the mean of the two secants that
+    rate (to rounding), so end segments can sit in the middle of a chain.
+    """
+    qb = q[b]
+    qc = q[c] * np.where(np.einsum("ij,ij->i", qb, q[c]) < 0, -1.0, 1.0)[:, None]
+    step = quat.multiply(quat.conjugate(qb), qc)
+    span = t[c] - t[b]
+    return quat.multiply(qb, quat.conjugate(step)), t[b] - span, quat.multiply(qc, step), t[c] + span
+
+
+def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> _Verdicts:
+    """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end).
+
+    The segments are laid out as one chain of four keys each, ``a b c d a b c d
+    ...``, and sampled by :func:`interpolate.sample_rotations` and
+    :func:`interpolate.sample_translations` with a lookup that puts every
+    skipped key on its own segment's middle link. Boyle's controls of a link
+    read only its two neighbours, so each middle link is exactly the segment of
+    the reduced track; the links between groups are never sampled, and their
+    controls (from unrelated keys, possibly zero spans) are ignored.
+    """
+    t = batch.times
+    count = b.size
+    skipped = c - b - 1
+    total = int(skipped.sum())
+    holds = np.ones(count, dtype=bool)
+    worst = np.full(count, -1, dtype=np.intp)
+    score = np.zeros(count)
+    if total == 0:
+        return _Verdicts(holds, worst, score)
+    group = np.repeat(np.arange(count), skipped)
+    starts = np.cumsum(skipped) - skipped
+    keys = np.arange(total) - np.repeat(starts, skipped) + np.repeat(b + 1, skipped)
+    chain = np.stack([a, b, c, d], axis=1).ravel()
+    times = t[chain]
+    inverse_span = np.zeros(4 * count)
+    inverse_span[4 * np.arange(count) + 1] = 1.0 / (t[c] - t[b])
+    lookup = interpolate.Lookup(4 * group + 1, t[keys] - t[b][group], inverse_span, "hold")
+    ratio = np.zeros(total)
+    over = np.zeros(total, dtype=bool)
+
+    def account(errors: Array, bound: float) -> None:
+        nonlocal ratio, over
+        over |= ~(errors <= bound)  # nan is over
+        ratio = np.fmax(ratio, errors / max(bound, 1e-300))
+
+    if batch.rotations is not None:
+        q = batch.rotations
+        values = q[chain].reshape(count, 4, 4)
+        first, last = a < 0, d < 0
+        if first.any() or last.any():
+            before, t_before, after, t_after = _virtual_neighbours(q, t, b, c)
+            values[first, 0], values[last, 3] = before[first], after[last]
+            times = times.reshape(count, 4)
+            times[first, 0], times[last, 3] = t_before[first], t_after[last]
+            times = times.ravel()
+        # The links between groups may have zero or negative spans: their controls are not finite, unused.
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            got = interpolate.sample_rotations(times, values.reshape(-1, 4), t[keys], "squad", lookup=lookup)
+        account(rotation_errors(got, q[keys]), bounds.angle)
+    for channel, bound, error in ((batch.translations, bounds.distance, distances),
+                                  (batch.scales, bounds.scale, axis_errors)):
+        if channel is not None:
+            got = interpolate.sample_translations(times, channel[chain], t[keys], lookup=lookup)
+            account(error(got, channel[keys]), bound)
+    ratio[np.isnan(ratio)] = np.inf
+    busy = np.flatnonzero(skipped > 0)
+    holds[busy] = ~np.logical_or.reduceat(over, starts[busy])
+    score[busy] = np.maximum.reduceat(ratio, starts[busy])
+    # The first key of each group where its worst score is reached.
+    at_worst = np.flatnonzero(ratio == score[group])
+    first_of_group = at_worst[np.append(True, group[at_worst][1:] != group[at_worst][:-1])]
+    worst[group[first_of_group]] = keys[first_of_group]
+    return _Verdicts(holds, worst, score)
+
+
+# --- the kept set -------------------------------------------------------------------------------
+
+
+class _Kept:
+    """The kept keys of every track, with their kept neighbours (-1 beyond a track's ends)."""
+
+    def __init__(self, batch: Batch, mask: Mask):
+        self.batch = batch
+        self.mask = mask.copy()
+        self.mask[batch.firsts] = True
+        self.mask[batch.last[batch.firsts]] = True
+        self.update()
+
+    def update(self) -> None:
+        """Recompute the kept list and neighbours after the mask changed."""
+        self.keys = np.flatnonzero(self.mask)
+        # Position of each kept key in `keys`; neighbours in the same track, else -1.
+        self.position = np.full(self.mask.size, -1, dtype=np.intp)
+        self.position[self.keys] = np.arange(self.keys.size)
+        is_first = np.zeros(self.keys.size, dtype=bool)
+        is_first[self.position[self.batch.firsts]] = True
+        self.is_first = is_first
+        self.is_last = np.append(is_first[1:], True)
+
+    def shifted(self, positions: Index, by: int) -> Index:
+        """The kept keys `by` places from the kept keys at `positions` (-1 past the track's end)."""
+        out = positions.copy()
+        stop = self.is_last if by > 0 else self.is_first
+        for _ in range(abs(by)):
+            live = out >= 0
+            ends = np.zeros(out.size, dtype=bool)
+            ends[live] = stop[out[live]]
+            out = np.where(live & ~ends, out + (1 if by > 0 else -1), -1)
+        return out
+
+    def at(self, positions: Index) -> Index:
+        """Key indices of kept positions (-1 stays -1)."""
+        return np.where(positions >= 0, self.keys[np.maximum(positions, 0)], -1)
+
+    def segments(self, positions: Index) -> tuple[Index, Index, Index, Index]:
+        """``a, b, c, d`` of the segments starting at the kept positions (none may be a track's last)."""
+        return (self.at(self.shifted(positions, -1)), self.keys[positions], self.at(self.shifted(positions, 1)),
+                self.at(self.shifted(positions, 2)))
+
+
+# --- the passes ---------------------------------------------------------------------------------
+
+
+def _jumps(values: Array, order: int) -> Array:
+    """Per key, how clearly the `order`-th derivative of `values` (N, D) jumps there, as a signal-to-noise ratio.
+
+    Each side's derivative at the key is extrapolated (linearly) from the
+    one-sided differences on that side only; their difference is the jump. The
+    noise is what the linear extrapolation misses on each side (the next
+    difference). At a key of a piecewise smooth curve the jump dominates; beside
+    it, one side's window straddles the key and counts it as noise.
+    """
+    n = values.shape[0]
+    out = np.zeros(n)
+    lo, hi = order + 2, n - order - 2  # keys with three one-sided differences on either side
+    if hi <= lo:
+        return out
+    diff = np.diff(values, n=order, axis=0)  # diff[j] uses keys j .. j + order, centred at j + order / 2
+    i = np.arange(lo, hi)
+    half = 0.5 * order
+    left = diff[i - order] + half * (diff[i - order] - diff[i - order - 1])
+    right = diff[i] - half * (diff[i + 1] - diff[i])
+    bend_left = diff[i - order] - 2 * diff[i - order - 1] + diff[i - order - 2]
+    bend_right = diff[i] - 2 * diff[i + 1] + diff[i + 2]
+    jump = np.sqrt(np.einsum("ij,ij->i", right - left, right - left))
+    noise = np.sqrt(np.einsum("ij,ij->i", bend_left, bend_left)) + np.sqrt(np.einsum("ij,ij->i", bend_right,
+                                                                                        bend_right))
+    scale = np.abs(values).max() if values.size else 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out[lo:hi] = np.where(jump > _FLOOR * max(scale, 1.0), jump / (noise + _FLOOR * max(scale, 1.0)), 0.0)
+    return out
+
+
+def _prominent(score: Array) -> Mask:
+    """Keys whose jump stands clear of the noise, and of both neighbours' jumps."""
+    out = np.zeros(score.size, dtype=bool)
+    if score.size >= 3:
+        middle = score[1:-1]
+        out[1:-1] = (middle > _CLEAR) & (middle >= score[:-2]) & (middle >= score[2:])
+    return out
+
+
+def candidates(batch: Batch) -> Mask:
+    """Keys where a baked smooth curve probably had a key: a derivative of some channel jumps there.
+
+    Parameters
+    ----------
+    batch : Batch
+        The tracks searched.
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+        Each track's first and last key are candidates.
+    """
+    n = batch.times.size
+    found = np.zeros(n, dtype=bool)
+    channels: list[Array] = []
+    if batch.rotations is not None:
+        q = batch.rotations
+        # The body-frame rotation vector from each key to the next, per time code, placed at the key.
+        steps = quat.log(quat.multiply(quat.conjugate(q[:-1]), q[1:]))[:, 1:] * 2.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rates = steps / np.diff(batch.times)[:, None]
+        # Integrating the rates back gives a curve whose derivatives jump where the rotation's do.
+        channels.append(np.concatenate([np.zeros((1, 3)), np.cumsum(rates, axis=0)]))
+    channels += [values for values in (batch.translations, batch.scales) if values is not None]
+    for first, end in zip(batch.firsts.tolist(), (batch.last[batch.firsts] + 1).tolist(), strict=True):
+        for values in channels:
+            piece = values[first:end]
+            if first > 0 and values is channels[0] and batch.rotations is not None:
+                piece = piece - piece[0]  # the cumulative rates run on across tracks: only differences matter
+            for order in _ORDERS:
+                found[first:end] |= _prominent(_jumps(piece, order))
+    found[batch.firsts] = True
+    found[batch.last[batch.firsts]] = True
+    return found
+
+
+def _widened(batch: Batch, found: Mask) -> Mask:
+    """`found` with each key's neighbours in its track: a jump is sometimes seen strongest one key off."""
+    out = found.copy()
+    firsts = np.zeros(found.size, dtype=bool)
+    firsts[batch.firsts] = True
+    out[1:] |= found[:-1] & ~firsts[1:]
+    out[:-1] |= found[1:] & ~firsts[1:]
+    return out
+
+
+@dataclass(frozen=True)
+class _Transitions:
+    """Every way to continue a kept run ``a, b, c`` among the candidates by ``d`` (see :func:`_choose`)."""
+
+    source: Index  # flat state (k, s1, s0): c = C[k], b = C[k - s1], a = C[k - s1 - s0] (s0 = 0: none)
+    target: Index  # flat state (k + s2, s2, s1); -1 where c is its track's last key (the run ends)
+    fails: NDArray[np.int64]  # 1 where segment [b, c] breaks the bound
+
+
+def _transitions(batch: Batch, bounds: Bounds, chosen: Index, track: Index, span: int) -> _Transitions:
+    """Evaluate segment ``[b, c]`` for every run ``a, b, c, d`` of candidates at most `span` apart."""
+    count = chosen.size
+    k, s1, s0, s2 = np.meshgrid(np.arange(count), np.arange(1, span + 1), np.arange(span + 1),
+                                np.arange(span + 1), indexing="ij")
+    k, s1, s0, s2 = k.ravel(), s1.ravel(), s0.ravel(), s2.ravel()
+
+    def same(offset: Index) -> Mask:
+        inside = (offset >= 0) & (offset < count)
+        return inside & (track[np.clip(offset, 0, count - 1)] == track[k])
+
+    is_first = np.append(True, track[1:] != track[:-1])
+    is_last = np.append(track[1:] != track[:-1], True)
+    ib, ia, id_ = k - s1, k - s1 - s0, k + s2
+    ok = same(ib) & (k > 0)
+    b_first = np.zeros(k.size, dtype=bool)
+    b_first[ok] = is_first[ib[ok]]
+    ok &= np.where(s0 == 0, b_first, ~b_first & same(ia))
+    ok &= np.where(s2 == 0, is_last[k], ~is_last[k] & same(id_))
+    k, s1, s0, s2, ib, ia, id_ = (v[ok] for v in (k, s1, s0, s2, ib, ia, id_))
+    a = np.where(s0 == 0, -1, chosen[np.maximum(ia, 0)])
+    d = np.where(s2 == 0, -1, chosen[np.minimum(id_, count - 1)])
+    holds = _evaluate(batch, bounds, a, chosen[ib], chosen[k], d).holds
+    width = span + 1
+    source = (k * width + s1) * width + s0
+    target = np.where(s2 == 0, -1, (id_ * width + s2) * width + s1)
+    return _Transitions(source, target, (~holds).astype(np.int64))
+
+
+def _choose(batch: Batch, bounds: Bounds, found: Mask, span: int = 6) -> Mask:
+    """The fewest-failures, then fewest-keys subset of the candidates, skipping fewer than `span` at a time.
+
+    A dynamic programme over runs of three kept candidates: a segment's verdict
+    depends on the kept keys around it, so the state is the last three kept
+    keys. Every transition's segment is evaluated up front, in one batch.
+    """
+    chosen = np.flatnonzero(found)
+    track = np.searchsorted(batch.firsts, chosen, side="right") - 1
+    moves = _transitions(batch, bounds, chosen, track, span)
+    width = span + 1
+    big = np.int64(1) << 40  # a failing segment outweighs any number of keys
+    cost = np.full(chosen.size * width * width, np.iinfo(np.int64).max // 2, dtype=np.int64)
+    back = np.full(cost.size, -1, dtype=np.intp)
+    starts = moves.source[moves.source % width == 0]  # b is the track's first: the run holds b and c
+    cost[starts] = 2
+    finals = np.full(cost.size, -1, dtype=np.int64)
+    order = np.argsort(moves.source // (width * width), kind="stable")  # by c, which always moves forward
+    source, target, fails = moves.source[order], moves.target[order], moves.fails[order]
+    c_of = source // (width * width)
+    bounds_at = np.searchsorted(c_of, np.arange(chosen.size + 1))
+    for c in range(chosen.size):
+        lo, hi = bounds_at[c], bounds_at[c + 1]
+        if lo == hi:
+            continue
+        src, dst, bad = source[lo:hi], target[lo:hi], fails[lo:hi]
+        value = cost[src] + bad * big
+        end = dst < 0
+        finals[src[end]] = value[end]
+        move = ~end
+        better = value[move] + 1 < cost[dst[move]]
+        np.minimum.at(cost, dst[move], value[move] + 1)
+        # The cheapest source of each target wins its backpointer (ties: any).
+        winners = dst[move][better]
+        hit = value[move][better] + 1 == cost[winners]
+        back[winners[hit]] = src[move][better][hit]
+    mask = np.zeros(batch.times.size, dtype=bool)
+    for number in np.unique(track).tolist():
+        own = np.flatnonzero((finals >= 0) & (track[np.arange(cost.size) // (width * width)] == number))
+        state = int(own[np.argmin(finals[own])])
+        while state >= 0:
+            k, rest = divmod(state, width * width)
+            mask[chosen[k]] = True
+            mask[chosen[k - rest // width]] = True
+            state = int(back[state])
+    return mask
+
+
+def _refine(batch: Batch, bounds: Bounds, kept: _Kept) -> None:
+    """Insert each failing segment's worst key, re-evaluating the segments around them, until all hold."""
+    pending = np.flatnonzero(~kept.is_last)
+    while pending.size:
+        a, b, c, d = kept.segments(pending)
+        verdict = _evaluate(batch, bounds, a, b, c, d)
+        failing = ~verdict.holds
+        if not failing.any():
+            return
+        new = verdict.worst[failing]
+        kept.mask[new] = True
+        kept.update()
+        where = kept.position[new]
+        around = np.concatenate([kept.shifted(where, -2), kept.shifted(where, -1), where, kept.shifted(where, 1)])
+        around = np.unique(around[around >= 0])
+        pending = around[~kept.is_last[around]]
+
+
+def _removal_verdicts(batch: Batch, bounds: Bounds, kept: _Kept, positions: Index) -> tuple[Mask, Array]:
+    """Whether removing each kept key (positions, interior) keeps its three changed segments within the bound.
+
+    Removing ``x`` (kept neighbours ``pp p x n nn``) changes ``[pp, p]`` (now
+    followed by ``n``), merges ``[p, x]`` and ``[x, n]`` into ``[p, n]``, and
+    changes ``[n, nn]`` (now preceded by ``p``); these read the kept keys
+    ``_REACH`` places either side of ``x``.
+    """
+    around = {by: kept.at(kept.shifted(positions, by)) for by in (-3, -2, -1, 1, 2, 3)}
+    left = around[-2] >= 0
+    right = around[2] >= 0
+    parts = [
+        (around[-3][left], around[-2][left], around[-1][left], around[1][left], np.flatnonzero(left)),
+        (around[-2], around[-1], around[1], around[2], np.arange(positions.size)),
+        (around[-1][right], around[1][right], around[2][right], around[3][right], np.flatnonzero(right)),
+    ]
+    a, b, c, d, owner = (np.concatenate(column) for column in zip(*parts, strict=True))
+    verdict = _evaluate(batch, bounds, a, b, c, d)
+    holds = np.ones(positions.size, dtype=bool)
+    np.logical_and.at(holds, owner, verdict.holds)
+    cost = np.zeros(positions.size)
+    np.maximum.at(cost, owner, verdict.score)
+    return holds, cost
+
+
+def _prune(batch: Batch, bounds: Bounds, kept: _Kept) -> None:
+    """Remove kept keys whose segments hold without them, cheapest first, until none can go."""
+    removable = kept.mask.copy()  # keys not yet found necessary; a change nearby makes them worth a new try
+    removable[batch.firsts] = False
+    removable[batch.last[batch.firsts]] = False
+    cost = np.full(kept.mask.size, np.inf)
+    dirty = removable.copy()
+    while True:
+        tried = np.flatnonzero(dirty & kept.mask)
+        if tried.size:
+            holds, tried_cost = _removal_verdicts(batch, bounds, kept, kept.position[tried])
+            cost[tried] = np.where(holds, tried_cost, np.inf)
+            dirty[tried] = False
+        # Remove keys that are the cheapest within reach on both sides: no two removed keys read each other.
+        order = cost[kept.keys]
+        rank = np.argsort(np.argsort(order, kind="stable"), kind="stable").astype(np.float64)
+        rank[~np.isfinite(order)] = np.inf
+        local = rank.copy()
+        for by in range(1, _REACH + 1):
+            for side in (by, -by):
+                neighbour = kept.shifted(np.arange(kept.keys.size), side)
+                local = np.minimum(local, np.where(neighbour >= 0, rank[np.maximum(neighbour, 0)], np.inf))
+        chosen = kept.keys[np.isfinite(rank) & (rank == local)]
+        if chosen.size == 0:
+            return
+        positions = kept.position[chosen]
+        touched = np.concatenate([kept.at(kept.shifted(positions, by)) for by in range(-_REACH, _REACH + 1)])
+        kept.mask[chosen] = False
+        cost[chosen] = np.inf
+        touched = touched[touched >= 0]
+        touched = touched[kept.mask[touched]]
+        dirty[touched] = removable[touched]
+        kept.update()
+
+
+def search(batch: Batch, bounds: Bounds) -> Index:
+    """Kept keys under ``squad`` for every track of `batch` (each of at least three keys).
+
+    Parameters
+    ----------
+    batch : Batch
+    bounds : Bounds
+
+    Returns
+    -------
+    ndarray of int, shape (K,)
+        Indices into `batch`, sorted; every track's first and last key among them.
+    """
+    kept = _Kept(batch, _choose(batch, bounds, candidates(batch)))
+    _refine(batch, bounds, kept)
+    _prune(batch, bounds, kept)
+    return kept.keys
+
+
+def search_tracks(batch: Batch, tracks: Index, bounds: Bounds) -> Index:
+    """:func:`search` over the tracks of `batch` numbered `tracks` only; indices into `batch`."""
+    if tracks.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    sizes = np.diff(np.append(batch.firsts, batch.times.size))[tracks]
+    rows = np.concatenate([np.arange(first, first + size) for first, size in
+                           zip(batch.firsts[tracks].tolist(), sizes.tolist(), strict=True)])
+    firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+
+    def pick(values: Array | None) -> Array | None:
+        return None if values is None else values[rows]
+
+    sub = Batch(batch.times[rows], pick(batch.rotations), pick(batch.translations), pick(batch.scales),
+                np.repeat(firsts + sizes - 1, sizes), firsts)
+    return rows[search(sub, bounds)]
+
+
+# --- the verified greedy search (reference) -----------------------------------------------------
+
+
+def _gallop(valid: Callable[[int], bool], low: int, last: int) -> int:
+    """A large ``c`` in ``(low, last]`` with ``valid(c)``, by doubling then bisection; ``low + 1`` is valid."""
+    good, step = low + 1, 1
+    bad = None
+    while good < last:
+        trial = min(low + 2 * step, last)
+        if not valid(trial):
+            bad = trial
+            break
+        good, step = trial, 2 * step
+    if bad is None:
+        return good
+    while bad - good > 1:
+        mid = (good + bad) // 2
+        if valid(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def greedy(batch: Batch, bounds: Bounds) -> Index:  # noqa: C901 - the trials share the kept list
+    """Kept keys of a one-track batch for ``squad``: a verified greedy search.
+
+    A trial key ``c`` after the last kept key ``b`` changes two segments: the one
+    ending at ``b`` (its outgoing control reads ``c``) and ``[b, c]``, whose curve
+    also reads ``c``'s successor, not chosen yet. The trial passes if both
+    segments hold every skipped key with that successor either the next input
+    key (safe: the next step can always go on from there) or at the spacing of
+    ``[b, c]`` again (what evenly keyed curves have, so their keys are found
+    again). When the successor found later breaks ``[b, c]``, ``c`` is chosen
+    again the safe way. Every trial evaluates the real kernel.
+    """
+    last = int(batch.last[0])
+    kept = [0]
+
+    def holds(c: int, successor: int | None) -> bool:
+        b = kept[-1]
+        a = kept[-2] if len(kept) > 1 else b
+        keys = kept[-3:] + [c] + ([successor] if successor is not None else [])
+        samples = np.arange(a + 1, c)
+        samples = samples[samples != b]
+        if samples.size == 0:
+            return True
+        index = np.asarray(keys, dtype=np.intp)
+        key_times, times = batch.times[index], batch.times[samples]
+        if batch.rotations is not None:
+            got = interpolate.sample_rotations(key_times, batch.rotations[index], times, "squad")
+            if not (rotation_errors(got, batch.rotations[samples]) <= bounds.angle).all():
+                return False
+        for values, bound, error in ((batch.translations, bounds.distance, distances),
+                                     (batch.scales, bounds.scale, axis_errors)):
+            if values is not None:
+                got = interpolate.sample_translations(key_times, values[index], times)
+                if not (error(got, values[samples]) <= bound).all():
+                    return False
+        return True
+
+    def safe(c: int) -> bool:
+        return holds(c, c + 1 if c < last else None)
+
+    def hopeful(c: int) -> bool:
+        again = min(c + (c - kept[-1]), last)
+        return safe(c) or (again > c + 1 and holds(c, again))
+
+    while kept[-1] < last:
+        b = kept[-1]
+        start = b + 1 if safe(b + 1) else next((c for c in range(b + 2, min(last, 3 * b - 2 * kept[-2]) + 1)
+                                                 if len(kept) > 1 and hopeful(c)), None)
+        if start is None:  # b's hoped-for successor did not come: choose b again, safely
+            kept.pop()
+            while not safe(kept[-1] + 1):  # back to a key chosen safely (the first key is)
+                kept.pop()
+            kept.append(_gallop(safe, kept[-1], last))
+            continue
+        kept.append(_scan_on(hopeful, _gallop(hopeful, start - 1, last), b, last))
+    return np.asarray(kept, dtype=np.intp)
+
+
+def _scan_on(valid: Callable[[int], bool], good: int, low: int, last: int) -> int:
+    """Look past a galloped `good` key: validity is not monotone, and a curve's own keys lie beyond gaps."""
+    misses, c = 0, good
+    while c < last and misses < max(32, 4 * (good - low)):
+        c += 1
+        if valid(c):
+            good, misses = c, 0
+        else:
+            misses += 1
+    return good
