@@ -40,7 +40,7 @@ from quatanim.interpolate import sample_rotations
 from quatanim.keysearch import rotation_errors
 from quatanim.model import Animation, Track
 from quatanim.reduction import reduce_animation
-from _common import cpu_model
+from _common import cpu_model, interleaved
 
 HERE = Path(__file__).resolve().parent
 NODE_DIR = Path.home() / ".cache" / "quatanim-bench" / "reduce-node"
@@ -217,34 +217,81 @@ def compare_clip(path: Path, script: Path | None, runs: int, animation: Animatio
     return rows
 
 
-def squad_recovery(runs: int) -> dict:
-    """Sparse smooth keys baked at 60 fps with squad, reduced back at 0.01 degrees (squad and slerp).
+SQUAD_LAYOUTS = (("even, every 20 frames", 20, 20, 7), ("uneven, 12-30 frames", 12, 30, 7),
+                 ("uneven, 8-40 frames", 8, 40, 1), ("uneven, 8-40 frames", 8, 40, 2),
+                 ("uneven, 8-40 frames", 8, 40, 3))
 
-    Two key layouts: every 20 frames, and 12 to 30 frames apart at random.
+
+def squad_layout(low: int, high: int, seed: int, bake: str, tracks: int = 5, count: int = 12) -> Animation:
+    """`tracks` tracks of `count` sparse keys `low`-`high` frames apart, baked at every frame by `bake`.
+
+    Rotations turn 0.2-0.8 rad about a random axis per key; translations are a random walk per key,
+    baked linearly (what ``reduce`` interpolates them by).
     """
-    rng = np.random.default_rng(7)
-    out = {}
-    for layout in ("even", "uneven"):
-        tracks, sparse_keys = [], 0
-        for number in range(5):
-            count = 12
-            gaps = np.full(count - 1, 20.0) if layout == "even" else np.round(rng.uniform(12, 30, count - 1))
-            times = np.concatenate([[0.0], np.cumsum(gaps)])
-            axis = rng.normal(size=(count, 3))
-            steps = quat.from_axis_angle(axis / np.linalg.norm(axis, axis=1, keepdims=True),
-                                         rng.uniform(0.2, 0.8, count))
-            sparse = Track(f"j{number}", times, _chain(steps))
-            sparse_keys += count
-            tracks.append(sparse.sample(np.arange(0, times[-1] + 1), method="squad"))
-        baked = Animation(tracks, 60.0)
-        row = {"sparse_keys": sparse_keys, "baked_keys": sum(len(t) for t in tracks)}
-        for method in ("squad", "slerp"):
-            wall, _, reduction = timed(lambda m=method, b=baked: reduce_animation(b, method=m), runs)
-            row[f"{method}_keys"] = reduction.keys_out
-            row[f"{method}_ratio_to_sparse"] = reduction.keys_out / sparse_keys
-            row[f"{method}_wall_s"] = wall
-        out[layout] = row
-    return out
+    rng = np.random.default_rng(seed)
+    baked = []
+    for number in range(tracks):
+        gaps = np.full(count - 1, float(low)) if low == high else np.round(rng.uniform(low, high, count - 1))
+        times = np.concatenate([[0.0], np.cumsum(gaps)])
+        axis = rng.normal(size=(count, 3))
+        steps = quat.from_axis_angle(axis / np.linalg.norm(axis, axis=1, keepdims=True),
+                                     rng.uniform(0.2, 0.8, count))
+        sparse = Track(f"j{number}", times, _chain(steps), np.cumsum(rng.normal(size=(count, 3)), axis=0))
+        baked.append(sparse.sample(np.arange(0, times[-1] + 1), method=bake))
+    return Animation(baked, 60.0)
+
+
+def _rounds(contenders: dict, runs: int) -> dict:
+    """Per contender: medians and [min, max] of CPU and wall seconds over `runs` interleaved rounds, and its result."""
+    walls: dict[str, list[float]] = {name: [] for name in contenders}
+    cpus: dict[str, list[float]] = {name: [] for name in contenders}
+    results: dict = {}
+    for _ in range(runs):
+        wall, cpu, results = interleaved(contenders, 1)
+        for name in contenders:
+            walls[name].append(wall[name])
+            cpus[name].append(cpu[name])
+    return {name: {"cpu_s": statistics.median(cpus[name]), "cpu_range": [min(cpus[name]), max(cpus[name])],
+                   "wall_s": statistics.median(walls[name]), "wall_range": [min(walls[name]), max(walls[name])],
+                   "result": results[name]} for name in contenders}
+
+
+def squad_recovery(runs: int, clips: list[Path] = (), greedy: bool = False) -> list[dict]:
+    """Sparse smooth keys baked at 60 fps by squad or spline, reduced back at 0.01 degrees (squad and slerp).
+
+    One row per layout and bake: the sparse key count, what each method keeps and
+    its ratio to the sparse keys, CPU and wall time (median and range of `runs`
+    interleaved rounds). `greedy` adds the earlier verified greedy squad search
+    (slow: one round). Then the same for each CMU clip's rotations.
+    """
+    from quatanim import squadsearch
+
+    rows = []
+    cases = [(f"{name}, seed {seed}", squad_layout(low, high, seed, bake), bake)
+             for name, low, high, seed in SQUAD_LAYOUTS for bake in ("squad", "spline")]
+    cases += [(path.name, Animation([Track(t.name, t.times, t.rotations) for t in parse_bvh(path).tracks], 60.0),
+               "mocap") for path in clips]
+    for label, animation, bake in cases:
+        contenders = {method: (lambda m=method, a=animation: reduce_animation(a, method=m).keys_out)
+                      for method in ("squad", "slerp")}
+        row = {"layout": label, "baked_by": bake, "keys_in": sum(len(t) for t in animation.tracks)}
+        if bake != "mocap":
+            row["sparse_keys"] = 12 * len(animation.tracks)
+        for name, measured in _rounds(contenders, runs).items():
+            row[f"{name}_keys"] = measured.pop("result")
+            row.update({f"{name}_{field}": value for field, value in measured.items()})
+            if "sparse_keys" in row:
+                row[f"{name}_ratio_to_sparse"] = row[f"{name}_keys"] / row["sparse_keys"]
+        row["squad_cpu_over_slerp_cpu"] = row["squad_cpu_s"] / row["slerp_cpu_s"]
+        if greedy:
+            batches = [keysearch.Batch.of([(np.asarray(t.times), t.rotations, t.translations, t.scales)])
+                       for t in animation.tracks if len(t) > 2]
+            bounds = keysearch.Bounds(math.radians(0.01), 1e-4, 1e-4)
+            start = time.process_time()
+            row["greedy_search_keys"] = sum(squadsearch.greedy(b, bounds).size for b in batches)
+            row["greedy_search_cpu_s"] = time.process_time() - start
+        rows.append(row)
+    return rows
 
 
 def _chain(steps: np.ndarray) -> np.ndarray:
@@ -273,10 +320,16 @@ def main() -> None:
     parser.add_argument("--assets", default=str(HERE.parent.parent / "shared" / "assets"))
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--no-peers", action="store_true")
+    parser.add_argument("--squad-only", action="store_true", help="only the squad recovery table")
+    parser.add_argument("--squad-greedy", action="store_true", help="add the old greedy squad search (slow)")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
     script = None if args.no_peers else ensure_node()
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
+    if args.squad_only:
+        for row in squad_recovery(args.runs, clips, args.squad_greedy):
+            print(json.dumps({"squad_recovery": row}))
+        return
     for clip in clips:
         for row in compare_clip(clip, script, args.runs):
             print(json.dumps(row))
@@ -288,7 +341,8 @@ def main() -> None:
                 continue
             for row in compare_clip(asset, script, args.runs, gltf):
                 print(json.dumps(row))
-    print(json.dumps({"squad_recovery": squad_recovery(1)}))
+    for row in squad_recovery(args.runs, clips, args.squad_greedy):
+        print(json.dumps({"squad_recovery": row}))
     print(json.dumps({"throughput": throughput(clips, args.runs)}))
 
 

@@ -50,6 +50,11 @@ _REACH = 3
 # and above this fraction of the values' magnitude (rounding of the differences is below it).
 _CLEAR = 4.0
 _FLOOR = 1e-12
+# Skipped keys per kernel call: bounds the memory of the temporaries (about 1 kB per key).
+_CHUNK = 1 << 17
+# Span (in keys) of the programme over every key, for tracks the candidates do not carry: three is most
+# of the gain (spline-baked curves, mocap), at a cost growing with its cube.
+_DENSE_SPAN = 3
 # The derivative orders whose jumps mark keys: 1 (linear), 2 (SQUAD, C1), 3 (C2 splines).
 _ORDERS = (1, 2, 3)
 
@@ -83,6 +88,26 @@ def _virtual_neighbours(q: Array, t: Array, b: Index, c: Index) -> tuple[Array, 
 def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> _Verdicts:
     """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end).
 
+    A segment that skips no key holds. The others are tested in chunks of
+    about :data:`_CHUNK` skipped keys, which bounds the memory of one call.
+    """
+    count = b.size
+    holds = np.ones(count, dtype=bool)
+    worst = np.full(count, -1, dtype=np.intp)
+    score = np.zeros(count)
+    busy = np.flatnonzero(c - b > 1)
+    if busy.size == 0:
+        return _Verdicts(holds, worst, score)
+    piece = (np.cumsum(c[busy] - b[busy] - 1) - 1) // _CHUNK  # non-decreasing
+    for rows in np.split(busy, np.flatnonzero(np.diff(piece)) + 1):
+        holds[rows], worst[rows], score[rows] = _evaluate_busy(batch, bounds, a[rows], b[rows], c[rows], d[rows])
+    return _Verdicts(holds, worst, score)
+
+
+def _evaluate_busy(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index,
+                   d: Index) -> tuple[Mask, Index, Array]:
+    """:func:`_evaluate` for segments that all skip keys.
+
     The segments are laid out as one chain of four keys each, ``a b c d a b c d
     ...``, and sampled by :func:`interpolate.sample_rotations` and
     :func:`interpolate.sample_translations` with a lookup that puts every
@@ -95,11 +120,6 @@ def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Ind
     count = b.size
     skipped = c - b - 1
     total = int(skipped.sum())
-    holds = np.ones(count, dtype=bool)
-    worst = np.full(count, -1, dtype=np.intp)
-    score = np.zeros(count)
-    if total == 0:
-        return _Verdicts(holds, worst, score)
     group = np.repeat(np.arange(count), skipped)
     starts = np.cumsum(skipped) - skipped
     keys = np.arange(total) - np.repeat(starts, skipped) + np.repeat(b + 1, skipped)
@@ -136,14 +156,14 @@ def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Ind
             got = interpolate.sample_translations(times, channel[chain], t[keys], lookup=lookup)
             account(error(got, channel[keys]), bound)
     ratio[np.isnan(ratio)] = np.inf
-    busy = np.flatnonzero(skipped > 0)
-    holds[busy] = ~np.logical_or.reduceat(over, starts[busy])
-    score[busy] = np.maximum.reduceat(ratio, starts[busy])
+    holds = ~np.logical_or.reduceat(over, starts)
+    score = np.maximum.reduceat(ratio, starts)
     # The first key of each group where its worst score is reached.
     at_worst = np.flatnonzero(ratio == score[group])
     first_of_group = at_worst[np.append(True, group[at_worst][1:] != group[at_worst][:-1])]
+    worst = np.empty(count, dtype=np.intp)
     worst[group[first_of_group]] = keys[first_of_group]
-    return _Verdicts(holds, worst, score)
+    return holds, worst, score
 
 
 # --- the kept set -------------------------------------------------------------------------------
@@ -458,9 +478,23 @@ def search(batch: Batch, bounds: Bounds) -> Index:
         Indices into `batch`, sorted; every track's first and last key among them.
     """
     kept = _Kept(batch, _choose(batch, bounds, candidates(batch)))
+    positions = np.flatnonzero(~kept.is_last)
+    failing = kept.keys[positions[~_evaluate(batch, bounds, *kept.segments(positions)).holds]]
     _refine(batch, bounds, kept)
     _prune(batch, bounds, kept)
-    return kept.keys
+    rough = np.unique(np.searchsorted(batch.firsts, failing, side="right") - 1)
+    if rough.size == 0:
+        return kept.keys
+    # The candidates did not carry these tracks: every key is a candidate, at short spans.
+    everything = np.zeros(batch.times.size, dtype=bool)
+    for number in rough.tolist():
+        everything[batch.firsts[number]:batch.last[batch.firsts[number]] + 1] = True
+    dense = _Kept(batch, _choose(batch, bounds, everything, span=_DENSE_SPAN))
+    _prune(batch, bounds, dense)
+    counts = np.add.reduceat(kept.mask.astype(np.intp), batch.firsts)
+    dense_counts = np.add.reduceat(dense.mask.astype(np.intp), batch.firsts)
+    better = np.repeat(dense_counts < counts, np.diff(np.append(batch.firsts, batch.times.size)))
+    return np.flatnonzero(np.where(better, dense.mask, kept.mask))
 
 
 def search_tracks(batch: Batch, tracks: Index, bounds: Bounds) -> Index:
