@@ -493,7 +493,9 @@ def search(batch: Batch, bounds: Bounds) -> Index:
     _prune(batch, bounds, dense)
     counts = np.add.reduceat(kept.mask.astype(np.intp), batch.firsts)
     dense_counts = np.add.reduceat(dense.mask.astype(np.intp), batch.firsts)
-    better = np.repeat(dense_counts < counts, np.diff(np.append(batch.firsts, batch.times.size)))
+    better = np.zeros(batch.firsts.size, dtype=bool)
+    better[rough] = dense_counts[rough] < counts[rough]
+    better = np.repeat(better, np.diff(np.append(batch.firsts, batch.times.size)))
     return np.flatnonzero(np.where(better, dense.mask, kept.mask))
 
 

@@ -120,11 +120,16 @@ def test_recovers_every_track_of_an_animation_at_once():
     tracks = [baked_independently(t, k, name=f"j{number}") for number, (t, k) in enumerate(layouts)]
     still = Track("still", np.arange(50.0), np.tile([0.0, 0.0, 1.0, 0.0], (50, 1)))
     two = Track("two", [0.0, 9.0], quat.from_axis_angle([[0, 0, 1], [0, 0, 1]], [0.0, 1.0]))
-    out = reduce(Animation([*tracks, still, two], 60.0), method="squad")
+    # A curve SQUAD does not reproduce takes the search over every key; the others must keep theirs.
+    times, keys = sparse_keys(rng, 5, 10, 20)
+    spline = Track("spline", times, keys).sample(np.arange(times[-1] + 1), method="spline")
+    animation = Animation([*tracks, still, two, spline], 60.0)
+    out = reduce(animation, method="squad")
     for (times, _), track in zip(layouts, out.tracks[:3], strict=True):
         np.testing.assert_array_equal(track.times, times)
     assert len(out.tracks[3]) == 1
     assert out.tracks[4].times.tolist() == [0.0, 9.0]
+    assert_subset_within_bound(spline, out.tracks[5], BOUND)
 
 
 def test_translations_and_scales_are_kept_within_their_bounds():
