@@ -55,6 +55,12 @@ _CHUNK = 1 << 17
 # Span (in keys) of the programme over every key, for tracks the candidates do not carry: three is most
 # of the gain (spline-baked curves, mocap), at a cost growing with its cube.
 _DENSE_SPAN = 3
+# Rounds of the programme over the kept keys and their neighbours, at this span (in those candidates), on
+# tracks where they are at most this fraction of the keys.
+_POLISH_ROUNDS = 1
+_POLISH_SPAN = 5
+_POLISH_DENSITY = 0.5
+_POLISH_SMALL = 200
 # The derivative orders whose jumps mark keys: 1 (linear), 2 (SQUAD, C1), 3 (C2 splines).
 _ORDERS = (1, 2, 3)
 
@@ -464,8 +470,45 @@ def _prune(batch: Batch, bounds: Bounds, kept: _Kept) -> None:
         kept.update()
 
 
+def _per_track(batch: Batch, mask: Mask) -> Array:
+    """A per-key mask summed per track, shape (T,)."""
+    return np.add.reduceat(mask.astype(np.intp), batch.firsts)
+
+
+def _tracks_of(batch: Batch, keys: Index) -> Index:
+    return np.searchsorted(batch.firsts, keys, side="right") - 1
+
+
+def _failing_tracks(batch: Batch, bounds: Bounds, kept: _Kept) -> Mask:
+    """Per track: whether any of its segments breaks the bound."""
+    positions = np.flatnonzero(~kept.is_last)
+    failing = kept.keys[positions[~_evaluate(batch, bounds, *kept.segments(positions)).holds]]
+    out = np.zeros(batch.firsts.size, dtype=bool)
+    out[_tracks_of(batch, failing)] = True
+    return out
+
+
+def _fewer(batch: Batch, bounds: Bounds, kept: Mask, trial: _Kept, tracks: Mask) -> tuple[Mask, Mask]:
+    """`kept` with the keys of `trial` in those of `tracks` where trial keeps fewer and holds; which took them."""
+    better = tracks & (_per_track(batch, trial.mask) < _per_track(batch, kept)) & ~_failing_tracks(batch, bounds,
+                                                                                                   trial)
+    rows = np.repeat(better, np.diff(np.append(batch.firsts, batch.times.size)))
+    return np.where(rows, trial.mask, kept), better
+
+
+def _keys_of(batch: Batch, tracks: Mask) -> Mask:
+    return np.repeat(tracks, np.diff(np.append(batch.firsts, batch.times.size)))
+
+
 def search(batch: Batch, bounds: Bounds) -> Index:
     """Kept keys under ``squad`` for every track of `batch` (each of at least three keys).
+
+    The candidates' programme, refined and pruned; where the candidates did not
+    give every segment within the bound, also the programme over every key at
+    short spans (:data:`_DENSE_SPAN`); then, where the kept keys are sparse,
+    rounds of the programme over the kept keys and their neighbours, which
+    moves and drops keys (its result is never worse: the kept keys are one of
+    its paths). Each track takes the fewest keys found.
 
     Parameters
     ----------
@@ -477,26 +520,30 @@ def search(batch: Batch, bounds: Bounds) -> Index:
     ndarray of int, shape (K,)
         Indices into `batch`, sorted; every track's first and last key among them.
     """
-    kept = _Kept(batch, _choose(batch, bounds, candidates(batch)))
-    positions = np.flatnonzero(~kept.is_last)
-    failing = kept.keys[positions[~_evaluate(batch, bounds, *kept.segments(positions)).holds]]
-    _refine(batch, bounds, kept)
-    _prune(batch, bounds, kept)
-    rough = np.unique(np.searchsorted(batch.firsts, failing, side="right") - 1)
-    if rough.size == 0:
-        return kept.keys
-    # The candidates did not carry these tracks: every key is a candidate, at short spans.
-    everything = np.zeros(batch.times.size, dtype=bool)
-    for number in rough.tolist():
-        everything[batch.firsts[number]:batch.last[batch.firsts[number]] + 1] = True
-    dense = _Kept(batch, _choose(batch, bounds, everything, span=_DENSE_SPAN))
-    _prune(batch, bounds, dense)
-    counts = np.add.reduceat(kept.mask.astype(np.intp), batch.firsts)
-    dense_counts = np.add.reduceat(dense.mask.astype(np.intp), batch.firsts)
-    better = np.zeros(batch.firsts.size, dtype=bool)
-    better[rough] = dense_counts[rough] < counts[rough]
-    better = np.repeat(better, np.diff(np.append(batch.firsts, batch.times.size)))
-    return np.flatnonzero(np.where(better, dense.mask, kept.mask))
+    first = _Kept(batch, _choose(batch, bounds, candidates(batch)))
+    rough = _failing_tracks(batch, bounds, first)
+    _refine(batch, bounds, first)
+    _prune(batch, bounds, first)
+    kept = first.mask
+    if rough.any():
+        # The candidates did not carry these tracks: every key is a candidate, at short spans.
+        dense = _Kept(batch, _choose(batch, bounds, _keys_of(batch, rough), span=_DENSE_SPAN))
+        _prune(batch, bounds, dense)
+        kept, _ = _fewer(batch, bounds, kept, dense, rough)
+    sizes = np.diff(np.append(batch.firsts, batch.times.size))
+    for _ in range(_POLISH_ROUNDS):
+        corridor = _widened(batch, kept)
+        # Where the corridor is most of a long track's keys, the dense programme has already searched it.
+        width = _per_track(batch, corridor)
+        sparse = (width <= _POLISH_DENSITY * sizes) | (width <= _POLISH_SMALL)
+        if not sparse.any():
+            break
+        trial = _Kept(batch, _choose(batch, bounds, corridor & _keys_of(batch, sparse), span=_POLISH_SPAN))
+        _prune(batch, bounds, trial)
+        kept, improved = _fewer(batch, bounds, kept, trial, sparse)
+        if not improved.any():
+            break
+    return np.flatnonzero(kept)
 
 
 def search_tracks(batch: Batch, tracks: Index, bounds: Bounds) -> Index:

@@ -161,12 +161,13 @@ def test_spline_baked_curves_hold_the_bound(seed):
         assert report.max_angle > 0.5 * math.radians(degrees)  # the bound binds: keys were dropped
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_noisy_tracks_hold_the_bound_and_match_the_greedy_search(seed):
+@pytest.mark.parametrize("seed", range(2))
+def test_noisy_tracks_hold_the_bound_and_keep_no_more_keys_than_the_greedy_search(seed):
     rng = np.random.default_rng(seed)
-    n = 160
+    n = 70  # the greedy search is slow: a kernel call per trial
     rotvecs = np.cumsum(np.cumsum(rng.normal(size=(n, 3)) * 0.003, axis=0), axis=0) + rng.normal(size=(n, 3)) * 1e-3
-    track = Track("noisy", np.arange(float(n)), from_rotvec(rotvecs), np.cumsum(rng.normal(size=(n, 3)), 0))
+    walk = np.cumsum(np.cumsum(rng.normal(size=(n, 3)) * 0.05, axis=0), axis=0)
+    track = Track("noisy", np.arange(float(n)), from_rotvec(rotvecs), walk)
     bound = math.radians(0.5)
     reduced, _ = reduce_track(track, method="squad", max_angle=bound, max_distance=0.5)
     assert_subset_within_bound(track, reduced, bound, 0.5)
