@@ -7,24 +7,32 @@ keys ``a, b, c, d`` around it (a track's end has a secant rate instead).
 Inserting or removing a key therefore changes three or four segments, and every
 question the search asks is "do these segments, with these neighbours, hold
 every input key they skip?", asked for many segments of every track at once in
-one call of the real kernels (:func:`_evaluate`). The search works in three
-passes:
+one call of the real kernels (:func:`_evaluate`). The search:
 
 1. **Candidates.** A curve baked from sparse keys is one smooth piece per
    segment; at its keys a derivative jumps (angular acceleration for SQUAD, jerk
-   for a C2 spline, slope for linear translations). Keys where a one-sided
-   finite difference jumps are the starting set, with the first and last key.
-2. **Refinement.** Every segment that fails the bound gets the key where its
-   error is worst; only the segments around the new keys are evaluated again,
-   until every segment holds.
-3. **Pruning.** Each kept key is tried for removal (its three segments
-   re-evaluated together); those that hold are removed cheapest first, in
-   rounds of keys far enough apart not to interact, until none can go.
+   for a C2 spline, slope for linear translations). Keys where the one-sided
+   finite differences of the two sides disagree by much more than either side's
+   own curvature are the candidates, with the first and last key.
+2. **A dynamic programme over the candidates** (:func:`_choose`): the state is
+   the last three kept keys, so every segment is judged with its true
+   neighbours; it finds the fewest failing segments, then the fewest keys. On a
+   curve baked by SQUAD from sparse keys, these are the original keys, exactly.
+3. **Refinement and pruning.** Every failing segment gets its worst key until
+   all hold; then kept keys are removed, cheapest first, in rounds of keys far
+   enough apart not to interact, while their three changed segments hold.
+4. Where the candidates left failing segments (curves SQUAD does not reproduce:
+   spline-baked, mocap), **the programme over every key** at short spans, then
+   pruning; and where the kept keys are sparse or the track small, one round of
+   the programme over the kept keys and their neighbours (which moves and drops
+   keys, and is never worse: the kept keys are one of its paths). Each track
+   takes the fewest keys found.
 
-On noisy data (mocap) the candidates are nearly every key and the pruning does
-the work. The verified greedy search (:func:`greedy`) of earlier versions is
-kept as a reference for benchmarks and tests; the passes above find fewer keys
-on every layout measured (benchmarks/reduce.py, ``squad_recovery``).
+The verified greedy search of earlier versions (:func:`greedy`) is kept as a
+reference for tests and benchmarks: the search above keeps fewer or as many keys
+on every layout measured (benchmarks/reduce.py, ``squad_recovery``), in a small
+fraction of its time. The reduction checks the result with the kernels on each
+whole track before it is returned, as for every method.
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 Mask = NDArray[np.bool_]
 
-# Kept keys this many places either side of a removed key read it (see _removal_windows).
+# Kept keys this many places either side of a removed key read it (see _removal_verdicts).
 _REACH = 3
 # A derivative jump counts as a key where it is this many times the noise of the differences beside it,
 # and above this fraction of the values' magnitude (rounding of the differences is below it).
@@ -52,6 +60,8 @@ _CLEAR = 4.0
 _FLOOR = 1e-12
 # Skipped keys per kernel call: bounds the memory of the temporaries (about 1 kB per key).
 _CHUNK = 1 << 17
+# Transitions of the dynamic programme per group of tracks (a few hundred bytes each while it runs).
+_TRANSITIONS = 1 << 21
 # Span (in keys) of the programme over every key, for tracks the candidates do not carry: three is most
 # of the gain (spline-baked curves, mocap), at a cost growing with its cube.
 _DENSE_SPAN = 3
@@ -297,7 +307,7 @@ def candidates(batch: Batch) -> Mask:
 
 
 def _widened(batch: Batch, found: Mask) -> Mask:
-    """`found` with each key's neighbours in its track: a jump is sometimes seen strongest one key off."""
+    """`found` with each key's neighbours in its track."""
     out = found.copy()
     firsts = np.zeros(found.size, dtype=bool)
     firsts[batch.firsts] = True
@@ -347,11 +357,26 @@ def _transitions(batch: Batch, bounds: Bounds, chosen: Index, track: Index, span
 def _choose(batch: Batch, bounds: Bounds, found: Mask, span: int = 6) -> Mask:
     """The fewest-failures, then fewest-keys subset of the candidates, skipping fewer than `span` at a time.
 
+    Tracks are independent: they are solved in groups of whole tracks with at
+    most about :data:`_TRANSITIONS` transitions each, which bounds the memory.
+    """
+    chosen = np.flatnonzero(found)
+    track = np.searchsorted(batch.firsts, chosen, side="right") - 1
+    per_track = np.bincount(track, minlength=batch.firsts.size)
+    group = np.cumsum(per_track) * (span * (span + 1) ** 2) // _TRANSITIONS
+    mask = np.zeros(batch.times.size, dtype=bool)
+    for number in np.unique(group[track]).tolist():
+        mask |= _choose_tracks(batch, bounds, chosen[group[track] == number], span)
+    return mask
+
+
+def _choose_tracks(batch: Batch, bounds: Bounds, chosen: Index, span: int) -> Mask:
+    """:func:`_choose` for the candidates `chosen` (sorted, whole tracks).
+
     A dynamic programme over runs of three kept candidates: a segment's verdict
     depends on the kept keys around it, so the state is the last three kept
     keys. Every transition's segment is evaluated up front, in one batch.
     """
-    chosen = np.flatnonzero(found)
     track = np.searchsorted(batch.firsts, chosen, side="right") - 1
     moves = _transitions(batch, bounds, chosen, track, span)
     width = span + 1
