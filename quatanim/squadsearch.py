@@ -244,8 +244,13 @@ def _jumps(values: Array, order: int) -> Array:
     lo, hi = order + 2, n - order - 2  # keys with three one-sided differences on either side
     if hi <= lo:
         return out
+    with np.errstate(all="ignore"):  # keys at the edge of float64 give non-finite scores: no candidate
+        out[lo:hi] = _jump_ratios(values, order, np.arange(lo, hi))
+    return out
+
+
+def _jump_ratios(values: Array, order: int, i: Index) -> Array:
     diff = np.diff(values, n=order, axis=0)  # diff[j] uses keys j .. j + order, centred at j + order / 2
-    i = np.arange(lo, hi)
     half = 0.5 * order
     left = diff[i - order] + half * (diff[i - order] - diff[i - order - 1])
     right = diff[i] - half * (diff[i + 1] - diff[i])
@@ -254,10 +259,8 @@ def _jumps(values: Array, order: int) -> Array:
     jump = np.sqrt(np.einsum("ij,ij->i", right - left, right - left))
     noise = np.sqrt(np.einsum("ij,ij->i", bend_left, bend_left)) + np.sqrt(np.einsum("ij,ij->i", bend_right,
                                                                                         bend_right))
-    scale = np.abs(values).max() if values.size else 0.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out[lo:hi] = np.where(jump > _FLOOR * max(scale, 1.0), jump / (noise + _FLOOR * max(scale, 1.0)), 0.0)
-    return out
+    floor = _FLOOR * max(float(np.abs(values).max()), 1.0)
+    return np.where(jump > floor, jump / (noise + floor), 0.0)
 
 
 def _prominent(score: Array) -> Mask:
@@ -289,7 +292,7 @@ def candidates(batch: Batch) -> Mask:
         q = batch.rotations
         # The body-frame rotation vector from each key to the next, per time code, placed at the key.
         steps = quat.log(quat.multiply(quat.conjugate(q[:-1]), q[1:]))[:, 1:] * 2.0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(all="ignore"):  # non-finite rates only make no candidates
             rates = steps / np.diff(batch.times)[:, None]
         # Integrating the rates back gives a curve whose derivatives jump where the rotation's do.
         channels.append(np.concatenate([np.zeros((1, 3)), np.cumsum(rates, axis=0)]))

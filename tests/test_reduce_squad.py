@@ -222,3 +222,20 @@ def test_segment_evaluation_matches_the_kernel_on_the_whole_track():
         assert verdicts.holds[p] == (not inside.any() or errors[inside].max() <= bound)
         if inside.any():
             assert errors[verdicts.worst[p]] == errors[inside].max()
+
+
+@pytest.mark.parametrize("case", ["huge translations", "tiny spacing", "huge times"])
+def test_keys_at_the_edge_of_float64_raise_no_numpy_warning(case):
+    import warnings
+
+    rng = np.random.default_rng(0)
+    n = 40
+    times = {"tiny spacing": np.cumsum(np.full(n, 1e-300)), "huge times": np.arange(n) * 1e300}.get(case,
+                                                                                                      np.arange(40.0))
+    translations = rng.normal(size=(n, 3)) * (1e307 if case == "huge translations" else 1.0)
+    track = Track("h", times, from_rotvec(np.cumsum(rng.normal(size=(n, 3)) * 0.1, axis=0)), translations)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reduced, _ = reduce_track(track, method="squad")
+    assert reduced.times[0] == times[0] and reduced.times[-1] == times[-1]
+    assert set(reduced.times.tolist()) <= set(times.tolist())
