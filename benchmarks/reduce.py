@@ -3,6 +3,7 @@
 Usage::
 
     PYTHONPATH=. python benchmarks/reduce.py [--assets /work/shared/assets] [--runs 5]
+    PYTHONPATH=. python benchmarks/reduce.py --squad-only [--squad-greedy]   # squad_recovery() alone
 
 For each CMU clip (parsed here, minimally: R = Rc1 Rc2 Rc3 intrinsic in the
 channel order) the joint rotations are rounded to float32 (what a glTF file
