@@ -4,7 +4,7 @@ The command line builds its ``--help`` from these tuples, and ``--help`` must
 not pay for importing numpy; :mod:`quatanim.interpolate` re-exports them.
 """
 
-__all__ = ["EXTRAPOLATIONS", "METHODS", "TRANSLATION_MODES"]
+__all__ = ["CUBICSPLINE", "EXTRAPOLATIONS", "METHODS", "REDUCE_CHOICES", "REDUCE_METHODS", "TRANSLATION_MODES"]
 
 #: Rotation interpolation methods (``method``).
 METHODS = ("slerp", "squad", "spline", "nlerp", "step")
@@ -14,6 +14,9 @@ EXTRAPOLATIONS = ("hold", "cycle", "error")
 TRANSLATION_MODES = ("linear", "cubic")
 #: How reduced keys are interpolated (``quatanim reduce``; also JSON's per-track ``interpolation``).
 REDUCE_METHODS = ("slerp", "squad", "step")
+#: ``quatanim reduce`` also makes glTF CUBICSPLINE keys (tangents chosen by quatanim; glTF output only).
+CUBICSPLINE = "cubicspline"
+REDUCE_CHOICES = (*REDUCE_METHODS, CUBICSPLINE)
 
 
 def check_choice(value: str, name: str, choices: tuple[str, ...]) -> None:

@@ -23,7 +23,7 @@ import click
 
 from . import io
 from ._version import __version__
-from .choices import EXTRAPOLATIONS, METHODS, REDUCE_METHODS, TRANSLATION_MODES
+from .choices import EXTRAPOLATIONS, METHODS, REDUCE_CHOICES, REDUCE_METHODS, TRANSLATION_MODES
 
 if TYPE_CHECKING:
     from .errors import QuatanimError
@@ -579,8 +579,9 @@ def _tolerance_flag(ctx, param, value: float) -> float:
               help="Largest translation error (Euclidean), in the file's units.")
 @click.option("--max-scale", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
               help="Largest scale error, per axis.")
-@click.option("--method", type=click.Choice(REDUCE_METHODS), default=REDUCE_METHODS[0], show_default=True,
-              help="How the kept keys will be interpolated (USD: slerp; glTF: slerp or step).")
+@click.option("--method", type=click.Choice(REDUCE_CHOICES), default=REDUCE_METHODS[0], show_default=True,
+              help="How the kept keys will be interpolated (USD: slerp; glTF: slerp, step or cubicspline, "
+                   "glTF's CUBICSPLINE with tangents chosen by quatanim).")
 @selection_options
 @batch_options
 @reports_errors

@@ -35,8 +35,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import interpolate, keysearch
-from .choices import REDUCE_METHODS
+from . import hermitesearch, interpolate, keysearch
+from .choices import CUBICSPLINE, REDUCE_CHOICES, REDUCE_METHODS
 from .errors import InvalidDataError, Location, OptionError
 from .keysearch import axis_errors, distances, rotation_errors
 from .model import Animation, Track
@@ -56,7 +56,7 @@ __all__ = [
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 
-METHODS = REDUCE_METHODS
+METHODS = REDUCE_CHOICES
 DEFAULT_MAX_ANGLE = math.radians(0.01)
 DEFAULT_MAX_DISTANCE = 1e-4
 DEFAULT_MAX_SCALE = 1e-4
@@ -362,15 +362,23 @@ def reduce_animation(
     batch = keysearch.Batch.of([_arrays(track) for track in tracks])
     # Key values near the float64 limit overflow in the error measures: an infinite error is
     # simply over the bound (the key is kept), and a nan one is refused in _verified.
+    cubic = None
     with np.errstate(over="ignore", invalid="ignore"):
-        kept, minimal = _select(tracks, batch, tol, method)
-        kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
+        if method == CUBICSPLINE:  # its own curve and search, measured by the glTF formula
+            cubic = hermitesearch.search(batch, tol)
+            kept, minimal = cubic.kept, np.zeros(len(tracks), dtype=bool)
+            errors = _Errors(*(cubic.errors.get(name, np.zeros(batch.times.size)) for name in hermitesearch.CHANNELS))
+        else:
+            kept, minimal = _select(tracks, batch, tol, method)
+            kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
     reduced, reports = [], []
     for number, track in enumerate(tracks):
         own = kept[cuts[number]:cuts[number + 1]] - bounds[number]
         reduced.append(_subset(track, own, method))
+        if cubic is not None:
+            reduced[-1].source["cubicspline"] = cubic.record(reduced[-1].times, own + bounds[number])
         reports.append(_report(track, slice(bounds[number], bounds[number + 1]), own.size, errors,
                                bool(minimal[number])))
     return Reduction(animation.replace_tracks(reduced), tuple(reports), method, tol)
@@ -391,9 +399,12 @@ def reduce(
         Largest translation error (Euclidean), in the file's units.
     max_scale : float, default 1e-4
         Largest scale error, per axis.
-    method : {'slerp', 'squad', 'step'}
+    method : {'slerp', 'squad', 'step', 'cubicspline'}
         How the reduced keys will be interpolated (rotations; translations and
         scales are linear). Recorded per track as ``source["interpolation"]``.
+        ``cubicspline`` is glTF's CUBICSPLINE for every channel, with tangents
+        chosen by quatanim (kept in ``source["cubicspline"]``, see
+        :mod:`quatanim.hermitesearch`); only glTF output can hold it.
 
     Returns
     -------
@@ -417,9 +428,10 @@ def reduce(
 #: Output format -> (the methods it can represent, why). A reduced track is only right when the
 #: reader of the file interpolates it the way the reduction assumed.
 OUTPUT_METHODS: dict[str, tuple[tuple[str, ...], str]] = {
-    "json": (METHODS, "quatanim JSON records each track's interpolation"),
+    "json": (REDUCE_METHODS, "quatanim JSON records each track's interpolation but has no tangents"),
     "usd": (("slerp",), "USD interpolates quaternion time samples by slerp only"),
-    "gltf": (("slerp", "step"), "glTF samplers are LINEAR (slerp) or STEP; CUBICSPLINE is not squad"),
+    "gltf": (("slerp", "step", CUBICSPLINE), "glTF samplers are LINEAR (slerp), STEP or CUBICSPLINE (cubicspline, "
+             "with quatanim's tangents), none of them squad"),
     "bvh": ((), "BVH stores every frame at one frame time, so it cannot hold reduced keys"),
 }
 def output_format(path: str, format: str | None = None) -> str | None:
@@ -494,6 +506,8 @@ def reduce_file(
                 "glTF STEP would hold translations and scales too, which the bound does not cover; "
                 "use method 'slerp'", Location(path=output_path, track=moving))
         options["interpolation"] = "STEP"
+    if method == CUBICSPLINE:
+        options["interpolation"] = "CUBICSPLINE"
     try:
         result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
                                   method=method)

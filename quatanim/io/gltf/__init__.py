@@ -77,8 +77,11 @@ def write(animations: Animation | Sequence[Animation], path: str, interpolation:
     animations : Animation or sequence of Animation
         Clips read from one glTF file are written back into it; others create new nodes.
     path : str
-    interpolation : {'LINEAR', 'STEP'}
+    interpolation : {'LINEAR', 'STEP', 'CUBICSPLINE'}
         Of the samplers written (``STEP`` for ``step`` resampling; other methods are baked as ``LINEAR``).
+        ``CUBICSPLINE`` takes each track's tangents from ``reduce(..., method='cubicspline')``
+        (``source["cubicspline"]``), else from its own keys (see :func:`quatanim.hermitesearch.keys_of`);
+        a one-key channel is written ``LINEAR``.
     """
     binary = path.lower().endswith(".glb")
     data = encode(_as_list(animations), binary, os.path.dirname(os.path.abspath(path)), interpolation)

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ... import interpolate, quat
+from ...hermitesearch import hermite
 from ...errors import InvalidDataError, Location
 from ...model import Animation, Track
 from ._read import CHANNELS, GltfChannel
@@ -38,11 +39,8 @@ def cubic_spline(channel: GltfChannel, lookup: interpolate.Lookup) -> Array:
     seg = lookup.segment
     nxt = np.minimum(seg + 1, values.shape[0] - 1)
     spans = np.concatenate([np.diff(channel.times), [0.0]]).take(seg)[:, None]
-    s = lookup.u[:, None]
-    s2 = s * s
-    s3 = s2 * s
-    return ((2 * s3 - 3 * s2 + 1) * values.take(seg, axis=0) + spans * (s3 - 2 * s2 + s) * b.take(seg, axis=0)
-            + (-2 * s3 + 3 * s2) * values.take(nxt, axis=0) + spans * (s3 - s2) * a.take(nxt, axis=0))
+    return hermite(values.take(seg, axis=0), b.take(seg, axis=0), values.take(nxt, axis=0), a.take(nxt, axis=0),
+                   spans, lookup.u[:, None])
 
 
 def _record_matches(track: Track, channel: GltfChannel) -> bool:

@@ -29,7 +29,7 @@ from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_u
 from ._evaluate import _record_matches
 from ._read import CHANNELS, GltfSource
 
-INTERPOLATION_OPTIONS = ("LINEAR", "STEP")
+INTERPOLATION_OPTIONS = ("LINEAR", "STEP", "CUBICSPLINE")
 _XYZW = [1, 2, 3, 0]
 _ALIGN = 4
 _UNREPACKABLE = {"EXT_meshopt_compression", "KHR_meshopt_compression"}
@@ -82,9 +82,30 @@ def _channel_values(track: Track, attribute: str) -> tuple[NDArray[np.float32], 
     return np.ascontiguousarray(values, dtype=np.float32), "VEC3"
 
 
+def _cubic_values(track: Track, attribute: str, time_codes_per_second: float) -> tuple[NDArray[np.float32], str]:
+    """CUBICSPLINE outputs: (in-tangent, value, out-tangent) per key, tangents per second.
+
+    Values and tangents come from :func:`quatanim.hermitesearch.keys_of`; rotations keep
+    the signs the tangents were taken with (re-signing a key alone would break its segments).
+    """
+    from ...hermitesearch import keys_of
+
+    values, tangents = keys_of(track, attribute)
+    tangents = tangents * time_codes_per_second
+    triples = np.stack([tangents, values, tangents], axis=1).reshape(-1, values.shape[1])
+    if attribute == "rotations":
+        return np.ascontiguousarray(triples[:, _XYZW], dtype=np.float32), "VEC4"
+    return np.ascontiguousarray(triples, dtype=np.float32), "VEC3"
+
+
 def _new_sampler(packer: _Packer, animation: Animation, track: Track, attribute: str, interpolation: str) -> dict:
     seconds = np.asarray(track.times) / animation.time_codes_per_second
-    values, kind = _channel_values(track, attribute)
+    if interpolation == "CUBICSPLINE" and len(track) < 2:
+        interpolation = "LINEAR"  # the spec wants two keys for CUBICSPLINE; one held key is the same curve
+    if interpolation == "CUBICSPLINE":
+        values, kind = _cubic_values(track, attribute, animation.time_codes_per_second)
+    else:
+        values, kind = _channel_values(track, attribute)
     return {"input": packer.times(seconds, track.name), "interpolation": interpolation,
             "output": packer.accessor(values, kind)}
 
@@ -201,7 +222,8 @@ def _check_source(source: GltfSource) -> None:
 def check(animations: Sequence[Animation], interpolation: str = "LINEAR") -> GltfSource | None:
     """Refuse what cannot be written, before any work; return the source asset to rewrite, if any."""
     if interpolation not in INTERPOLATION_OPTIONS:
-        raise InvalidDataError(f"Expected `interpolation` to be one of 'LINEAR', 'STEP', got {interpolation!r}.")
+        raise InvalidDataError(f"Expected `interpolation` to be one of {', '.join(map(repr, INTERPOLATION_OPTIONS))}, "
+                               f"got {interpolation!r}.")
     if not animations:
         raise OutputError("nothing to write: no animation")
     source = _source_of(animations)
