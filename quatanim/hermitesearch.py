@@ -30,13 +30,14 @@ Search
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import quat
+from .errors import Location, OutputError
 from .model import Track
 from .keysearch import Batch, Bounds, axis_errors, distances, holds_first_key, rotation_errors
 
@@ -121,19 +122,22 @@ class CubicKeys:
     ----------
     times : ndarray, shape (M,)
         The track's key times (time codes), to tell whether the record still describes the track.
+    time_codes_per_second : float
+        Of the animation the tangents were chosen for.
     values : dict of str to ndarray, shape (M, k)
         Per channel attribute; rotations signed as the tangents assume (continuous along the input keys).
     tangents : dict of str to ndarray, shape (M, k)
-        In- and out-tangent of every key, per time code.
+        In- and out-tangent of every key, per second, float32 values (what glTF stores).
     """
 
     times: Array
+    time_codes_per_second: float
     values: dict[str, Array]
     tangents: dict[str, Array]
 
 
-def keys_of(track: Track, name: str) -> tuple[Array, Array]:
-    """Values and tangents (per time code) of one channel (`name`, e.g. ``"rotations"``) of a track's cubic curve.
+def keys_of(track: Track, name: str, time_codes_per_second: float) -> tuple[Array, Array]:
+    """Values and tangents (per second) of one channel (`name`, e.g. ``"rotations"``) of a track's cubic curve.
 
     The track's ``source["cubicspline"]`` record (written by ``reduce(..., method='cubicspline')``)
     when it still describes the track; otherwise tangents of the track's own keys by
@@ -142,11 +146,13 @@ def keys_of(track: Track, name: str) -> tuple[Array, Array]:
     times = np.asarray(track.times)
     record = track.source.get("cubicspline")
     present = {c: np.asarray(getattr(track, c)) for c in CHANNELS if getattr(track, c) is not None}
-    if isinstance(record, CubicKeys) and _describes(record, times, present):
+    if (isinstance(record, CubicKeys) and record.time_codes_per_second == time_codes_per_second
+            and _describes(record, times, present)):
         return record.values[name], record.tangents[name]
     values = present[name]
     own = quat.make_continuous(values) if name == "rotations" else values
-    return own, tangents(times, own, np.zeros(times.size, dtype=np.intp), np.full(times.size, times.size - 1))
+    return own, tangents(times / time_codes_per_second, own, np.zeros(times.size, dtype=np.intp),
+                         np.full(times.size, times.size - 1))
 
 
 def _describes(record: CubicKeys, times: Array, present: dict[str, Array]) -> bool:
@@ -167,33 +173,60 @@ def _describes(record: CubicKeys, times: Array, present: dict[str, Array]) -> bo
 
 @dataclass(frozen=True)
 class _Channel:
+    """One channel as glTF will store it (`values`, `tangents`: float32 values) and the input (`reference`)."""
+
     name: str
     values: Array
     tangents: Array
+    reference: Array
     bound: float
     error: Callable[[Array, Array], Array]
 
 
-def _channels(batch: Batch, bounds: Bounds) -> list[_Channel]:
+@dataclass(frozen=True)
+class _Curves:
+    """The batch as glTF stores it: float32 seconds as knots, input key times in seconds to measure at."""
+
+    batch: Batch
+    knots: Array
+    seconds: Array
+    channels: list[_Channel]
+
+
+def _stored(values: Array) -> Array:
+    return values.astype(np.float32).astype(np.float64)
+
+
+def _curves(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Sequence[str]) -> _Curves:
+    seconds = batch.times / time_codes_per_second
+    knots = _stored(seconds)
+    inner = np.flatnonzero(batch.last[:-1] > np.arange(batch.times.size - 1))
+    collide = inner[~(knots[inner + 1] > knots[inner])]
+    if collide.size:
+        number = int(np.searchsorted(batch.firsts, collide[0], side="right")) - 1
+        raise OutputError("key times collide when stored as float32 seconds (glTF); resample to a coarser grid first",
+                          Location(track=names[number], key=int(collide[0] + 1 - batch.firsts[number])))
     first = np.repeat(batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
     out = []
     for name, values, bound, error in (("rotations", batch.rotations, bounds.angle, rotation_errors),
                                        ("translations", batch.translations, bounds.distance, distances),
                                        ("scales", batch.scales, bounds.scale, axis_errors)):
         if values is not None:
-            out.append(_Channel(name, values, tangents(batch.times, values, first, batch.last), bound, error))
-    return out
+            slopes = _stored(tangents(seconds, values, first, batch.last))
+            out.append(_Channel(name, _stored(values), slopes, values, bound, error))
+    return _Curves(batch, knots, seconds, out)
 
 
-def _curve(channel: _Channel, times: Array, i: Index, j: Index, k: Array) -> Array:
-    """The segments [i, j] at key times `k` (n, m) -> (n, m, c), normalized for rotations.
+def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index) -> Array:
+    """The stored segments [i, j] at the input key times of `k` (n, m) -> (n, m, c), rotations normalized.
 
-    Where ``j == i`` (a track held at one key) the curve is that key.
+    `s` is clipped to the segment, as the spec holds the first and last key outside the
+    knots; where ``j == i`` (a track held at one key, or past its last) the curve is that key.
     """
-    ti, tj = times[i][:, None], times[j][:, None]
+    ti, tj = curves.knots[i][:, None], curves.knots[j][:, None]
     span = tj - ti
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(span > 0, (times[k] - ti) / span, 0.0)
+        s = np.where(span > 0, np.clip((curves.seconds[k] - ti) / span, 0.0, 1.0), 0.0)
     v, m = channel.values, channel.tangents
     p = hermite(v[i][:, None], m[i][:, None], v[j][:, None], m[j][:, None], span[..., None], s[..., None])
     if channel.name == "rotations":
@@ -209,7 +242,7 @@ def _chunks(rows: int, width: int) -> Iterator[slice]:
         yield slice(begin, min(begin + step, rows))
 
 
-def _valid(batch: Batch, channels: list[_Channel], i: Index, j: Index) -> Mask:
+def _valid(curves: _Curves, i: Index, j: Index) -> Mask:
     """Segments [i, j] (any spans) hold every channel's bound at every key strictly between."""
     ok = np.ones(i.size, dtype=bool)
     if i.size == 0:
@@ -219,19 +252,20 @@ def _valid(batch: Batch, channels: list[_Channel], i: Index, j: Index) -> Mask:
         si, sj = i[rows], j[rows]
         # Rows padded by repeating j - 1 (or i itself when nothing is skipped, which the curve starts at).
         k = np.maximum(np.minimum(si[:, None] + columns, sj[:, None] - 1), si[:, None])
-        for channel in channels:
+        for channel in curves.channels:
             live = np.flatnonzero(ok[rows])
             if live.size == 0:
                 break
-            got = _curve(channel, batch.times, si[live], sj[live], k[live])
+            got = _curve(curves, channel, si[live], sj[live], k[live])
             # `~(e <= bound)`: a nan error is over the bound, never silently within it.
-            bad = ~(channel.error(got, channel.values[k[live]]) <= channel.bound).all(axis=1)
+            bad = ~(channel.error(got, channel.reference[k[live]]) <= channel.bound).all(axis=1)
             ok[rows][live[bad]] = False  # a view: this writes through to `ok`
     return ok
 
 
-def _reach(batch: Batch, channels: list[_Channel], x: Index) -> Index:
+def _reach(curves: _Curves, x: Index) -> Index:
     """For every key x at once: a far valid end, by doubling the span, bisection, then looking past."""
+    batch = curves.batch
     last = batch.last[x]
     good = np.minimum(x + 1, last)
     bad = np.full(x.size, -1, dtype=np.intp)
@@ -239,7 +273,7 @@ def _reach(batch: Batch, channels: list[_Channel], x: Index) -> Index:
     while rising.any():
         rows = np.flatnonzero(rising)
         trial = np.minimum(x[rows] + 2 * (good[rows] - x[rows]), last[rows])
-        valid = _valid(batch, channels, x[rows], trial)
+        valid = _valid(curves, x[rows], trial)
         good[rows[valid]] = trial[valid]
         bad[rows[~valid]] = trial[~valid]
         rising[rows] = valid & (trial < last[rows])
@@ -247,7 +281,7 @@ def _reach(batch: Batch, channels: list[_Channel], x: Index) -> Index:
     while open_.any():
         rows = np.flatnonzero(open_)
         mid = (good[rows] + bad[rows]) // 2
-        valid = _valid(batch, channels, x[rows], mid)
+        valid = _valid(curves, x[rows], mid)
         good[rows[valid]] = mid[valid]
         bad[rows[~valid]] = mid[~valid]
         open_[rows] = bad[rows] - good[rows] > 1
@@ -255,7 +289,7 @@ def _reach(batch: Batch, channels: list[_Channel], x: Index) -> Index:
         better = good.copy()
         for ahead in range(1, _LOOK_PAST + 1):
             trial = np.minimum(good + ahead, last)
-            valid = _valid(batch, channels, x, trial)
+            valid = _valid(curves, x, trial)
             better = np.where(valid, np.maximum(better, trial), better)
         if (better == good).all():
             break
@@ -263,76 +297,123 @@ def _reach(batch: Batch, channels: list[_Channel], x: Index) -> Index:
     return good
 
 
-def _walk(batch: Batch, channels: list[_Channel], starts: Index) -> Index:
+def _walk(curves: _Curves, starts: Index) -> Index:
     """Greedy furthest-reach walks from every start to its track's last key, all tracks in step."""
+    batch = curves.batch
     kept = [starts]
     x = starts
     moving = x < batch.last[x]
     while moving.any():
         x = x[moving]
-        x = _reach(batch, channels, x)
+        x = _reach(curves, x)
         kept.append(x)
         moving = x < batch.last[x]
     return np.concatenate(kept)
 
 
-def errors(batch: Batch, channels: list[_Channel], kept: Index) -> dict[str, Array]:
-    """Per channel the error at every key of the final curve through `kept` (sorted), shape (N,).
+def _errors(curves: _Curves, kept: Index) -> dict[str, Array]:
+    """Per channel the error at every input key of the stored curve through `kept` (sorted), shape (N,).
 
-    Kept keys are where the curve passes through the key itself: their error is zero.
-    A track reduced to its first key is held there.
+    Each key time is located among the float32 knots as a glTF reader does: a key's own
+    float64 time may fall just before its knot, in the previous segment (at most one back:
+    rounding is monotone and the knots are distinct). Kept keys are measured too: their
+    stored value is float32.
     """
+    batch = curves.batch
     n = batch.times.size
     mask = np.zeros(n, dtype=bool)
     mask[kept] = True
     segment = np.cumsum(mask) - 1
-    skipped = np.flatnonzero(~mask)
-    i = kept[segment[skipped]]
-    after = np.append(kept, n)[segment[skipped] + 1]
-    j = np.where(after <= batch.last[skipped], after, i)  # past a one-key track's key: held
+    back = (curves.seconds < curves.knots[kept[segment]]) & (kept[segment] > np.repeat(
+        batch.firsts, np.diff(np.append(batch.firsts, n))))
+    segment = segment - back
+    i = kept[segment]
+    after = np.append(kept, n)[segment + 1]
+    j = np.where(after <= batch.last, after, i)  # past a track's last kept key: held
     out = {}
-    for channel in channels:
-        error = np.zeros(n)
-        for rows in _chunks(skipped.size, 1):
-            got = _curve(channel, batch.times, i[rows], j[rows], skipped[rows, None])[:, 0]
-            error[skipped[rows]] = channel.error(got, channel.values[skipped[rows]])
+    for channel in curves.channels:
+        error = np.empty(n)
+        for rows in _chunks(n, 1):
+            got = _curve(curves, channel, i[rows], j[rows], np.arange(rows.start, rows.stop)[:, None])[:, 0]
+            error[rows] = channel.error(got, channel.reference[rows])
         out[channel.name] = error
     return out
 
 
 @dataclass(frozen=True)
 class Result:
-    """What :func:`search` found: kept keys, errors at every key, and the curve's data."""
+    """What :func:`search` found: kept keys, errors at every key, and the stored curve's data."""
 
     kept: Index
+    minimal: Mask  # per track: proven fewest (one key, or two keys); the walk is greedy
     errors: dict[str, Array]
     values: dict[str, Array]
     tangents: dict[str, Array]
+    time_codes_per_second: float
 
-    def record(self, times: Array, rows: Index) -> CubicKeys:
-        """The :class:`CubicKeys` of one track whose kept keys are the batch rows `rows`."""
-        return CubicKeys(np.array(times), {name: self.values[name][rows] for name in self.values},
-                         {name: self.tangents[name][rows] for name in self.tangents})
+    def record(self, track: Track, rows: Index) -> CubicKeys:
+        """The :class:`CubicKeys` of a reduced `track` whose kept keys are the batch rows `rows`.
+
+        Only the track's own channels: the batch fills the others with constants.
+        """
+        own = [name for name in self.values if getattr(track, name) is not None]
+        return CubicKeys(np.array(track.times), self.time_codes_per_second,
+                         {name: self.values[name][rows] for name in own},
+                         {name: self.tangents[name][rows] for name in own})
 
 
-def search(batch: Batch, bounds: Bounds) -> Result:
+def search(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Sequence[str]) -> Result:
     """Kept keys (global indices, sorted) of every track of `batch` for a cubic curve within `bounds`.
 
-    Tracks within the bound of their first key keep that key alone; two-key tracks keep
-    both. The result is measured once more at every key; a key over the bound (which
-    the search's own tests rule out) is kept, which always ends: every key kept, every
-    error is zero.
+    Parameters
+    ----------
+    batch : Batch
+        N keys of T tracks (times in time codes).
+    bounds : Bounds
+    time_codes_per_second : float
+        glTF keeps float32 seconds: the curve searched and measured is the stored one.
+    names : sequence of str, length T
+        Track names, for messages.
+
+    Returns
+    -------
+    Result
+        Tracks within the bound of their first key keep that key alone; two-key tracks
+        keep both. The result is measured once more at every key; a skipped key over the
+        bound (which the search's own tests rule out) is kept.
+
+    Raises
+    ------
+    OutputError
+        Key times that collide as float32 seconds, or a bound so tight that a kept key's
+        own float32 value (or time) is over it.
     """
-    channels = _channels(batch, bounds)
+    curves = _curves(batch, bounds, time_codes_per_second, names)
     constant = holds_first_key(batch, bounds)
     firsts = batch.firsts
-    kept = np.sort(np.concatenate([firsts[constant], _walk(batch, channels, firsts[~constant])]))
+    kept = np.sort(np.concatenate([firsts[constant], _walk(curves, firsts[~constant])]))
     while True:
-        measured = errors(batch, channels, kept)
+        measured = _errors(curves, kept)
         over = np.zeros(batch.times.size, dtype=bool)
-        for channel in channels:
+        for channel in curves.channels:
             over |= ~(measured[channel.name] <= channel.bound)
         if not over.any():
             break
+        stuck = np.intersect1d(np.flatnonzero(over), kept)
+        if stuck.size:
+            _refuse(curves, measured, names, int(stuck[0]))
         kept = np.union1d(kept, np.flatnonzero(over))
-    return Result(kept, measured, {c.name: c.values for c in channels}, {c.name: c.tangents for c in channels})
+    sizes = np.diff(np.append(firsts, batch.times.size))
+    minimal = constant | (sizes <= 2)
+    return Result(kept, minimal, measured, {c.name: c.reference for c in curves.channels},
+                  {c.name: c.tangents for c in curves.channels}, time_codes_per_second)
+
+
+def _refuse(curves: _Curves, measured: dict[str, Array], names: Sequence[str], row: int) -> None:
+    batch = curves.batch
+    number = int(np.searchsorted(batch.firsts, row, side="right")) - 1
+    channel = next(c for c in curves.channels if not measured[c.name][row] <= c.bound)
+    raise OutputError(
+        f"glTF stores float32 values and seconds: this key itself is {measured[channel.name][row]:.3g} from the input "
+        f"in {channel.name}, over the bound of {channel.bound:.3g}; use a larger tolerance",
+        Location(track=names[number], key=row - int(batch.firsts[number])))

@@ -365,8 +365,8 @@ def reduce_animation(
     cubic = None
     with np.errstate(over="ignore", invalid="ignore"):
         if method == CUBICSPLINE:  # its own curve and search, measured by the glTF formula
-            cubic = hermitesearch.search(batch, tol)
-            kept, minimal = cubic.kept, np.zeros(len(tracks), dtype=bool)
+            cubic = hermitesearch.search(batch, tol, animation.time_codes_per_second, [t.name for t in tracks])
+            kept, minimal = cubic.kept, cubic.minimal.copy()
             errors = _Errors(*(cubic.errors.get(name, np.zeros(batch.times.size)) for name in hermitesearch.CHANNELS))
         else:
             kept, minimal = _select(tracks, batch, tol, method)
@@ -378,7 +378,7 @@ def reduce_animation(
         own = kept[cuts[number]:cuts[number + 1]] - bounds[number]
         reduced.append(_subset(track, own, method))
         if cubic is not None:
-            reduced[-1].source["cubicspline"] = cubic.record(reduced[-1].times, own + bounds[number])
+            reduced[-1].source["cubicspline"] = cubic.record(reduced[-1], own + bounds[number])
         reports.append(_report(track, slice(bounds[number], bounds[number + 1]), own.size, errors,
                                bool(minimal[number])))
     return Reduction(animation.replace_tracks(reduced), tuple(reports), method, tol)

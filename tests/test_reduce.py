@@ -331,8 +331,9 @@ def test_cli_refuses_bad_tolerances(baked, tmp_path, flag, value):
     ("keys.usda", "squad", "usd output cannot represent 'squad' keys: USD interpolates quaternion time samples "
                            "by slerp only; use method 'slerp'"),
     ("keys.usd", "step", "usd output cannot represent 'step' keys"),
-    ("keys.gltf", "squad", "gltf output cannot represent 'squad' keys: glTF samplers are LINEAR (slerp) or STEP; "
-                           "CUBICSPLINE is not squad; use method 'slerp' or 'step'"),
+    ("keys.gltf", "squad", "gltf output cannot represent 'squad' keys: glTF samplers are LINEAR (slerp), STEP or "
+                           "CUBICSPLINE (cubicspline, with quatanim's tangents), none of them squad; use method "
+                           "'slerp' or 'step' or 'cubicspline'"),
     ("keys.bvh", "slerp", "bvh output cannot represent 'slerp' keys: BVH stores every frame at one frame time"),
 ])
 def test_cli_refuses_a_method_the_output_cannot_represent(baked, tmp_path, output, method, why):

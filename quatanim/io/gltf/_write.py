@@ -83,15 +83,14 @@ def _channel_values(track: Track, attribute: str) -> tuple[NDArray[np.float32], 
 
 
 def _cubic_values(track: Track, attribute: str, time_codes_per_second: float) -> tuple[NDArray[np.float32], str]:
-    """CUBICSPLINE outputs: (in-tangent, value, out-tangent) per key, tangents per second.
+    """CUBICSPLINE outputs: (in-tangent, value, out-tangent) per key.
 
     Values and tangents come from :func:`quatanim.hermitesearch.keys_of`; rotations keep
     the signs the tangents were taken with (re-signing a key alone would break its segments).
     """
     from ...hermitesearch import keys_of
 
-    values, tangents = keys_of(track, attribute)
-    tangents = tangents * time_codes_per_second
+    values, tangents = keys_of(track, attribute, time_codes_per_second)
     triples = np.stack([tangents, values, tangents], axis=1).reshape(-1, values.shape[1])
     if attribute == "rotations":
         return np.ascontiguousarray(triples[:, _XYZW], dtype=np.float32), "VEC4"
