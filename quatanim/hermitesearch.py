@@ -54,6 +54,9 @@ _LOOK_PAST = 8
 _LOOK_PAST_ROUNDS = 4
 # Elements (segments x skipped keys) evaluated per numpy call: bounds the working memory.
 _CHUNK = 1 << 18
+#: (out, in) tangent pairs a segment may use, as indices into ``_Channel.outs`` / ``ins``: central
+#: (a C1 curve) first, then the one-sided ones, which fit curves whose second derivative jumps at keys.
+_COMBOS = ((0, 0), (0, 1), (1, 0), (1, 1))
 
 
 def hermite(start: Array, out_tangent: Array, end: Array, in_tangent: Array, span: Array, s: Array) -> Array:
@@ -81,8 +84,8 @@ def hermite(start: Array, out_tangent: Array, end: Array, in_tangent: Array, spa
             + (-2 * s3 + 3 * s2) * end + span * (s3 - s2) * in_tangent)
 
 
-def tangents(times: Array, values: Array, first: Index, last: Index) -> Array:
-    """Derivative at every key of the parabola through it and its neighbours, per unit of time.
+def tangents(times: Array, values: Array, first: Index, last: Index, side: int = 0, points: int = 3) -> Array:
+    """Derivative at every key of the polynomial through it and its neighbours, per unit of time.
 
     Parameters
     ----------
@@ -91,27 +94,47 @@ def tangents(times: Array, values: Array, first: Index, last: Index) -> Array:
     values : ndarray, shape (N, k)
     first, last : ndarray of int, shape (N,)
         Index of the first and last key of each key's own track (tracks concatenated).
+    side : {0, -1, 1}
+        Which neighbours: 0 centred on the key, -1 the key and those before it (the
+        derivative from the left), 1 the key and those after it.
+    points : {3, 4}
+        Keys the polynomial goes through (a parabola or a cubic).
 
     Returns
     -------
     ndarray, shape (N, k)
-        For an inner key the parabola through the key before, it and the key after;
-        at a track's first (last) key the one through it and the two after (before);
-        the chord's slope for a two-key track, and zero for a one-key track. Exact
-        for quadratics, so it is second-order accurate on smoothly sampled curves.
+        Where a track has too few keys on that side, its nearest keys; a track with
+        fewer than `points` keys gets the one through all of them (the chord's slope
+        for two keys, zero for one). Exact for polynomials of degree ``points - 1``. The
+        one-sided ones stay so at a key where the curve's second derivative jumps (the
+        keys of a baked Hermite, Bezier or squad curve), where the central one does not.
     """
-    index = np.arange(times.size)
-    a = np.maximum(np.minimum(index - 1, last - 2), first)
-    b = np.minimum(a + 1, last)
-    c = np.minimum(a + 2, last)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ab = (values[b] - values[a]) / (times[b] - times[a])[:, None]
-        bc = (values[c] - values[b]) / (times[c] - times[b])[:, None]
-        curvature = (bc - ab) / (times[c] - times[a])[:, None]
-        slope = ab + curvature * ((times - times[a]) + (times - times[b]))[:, None]
     size = last - first + 1
-    slope = np.where((size == 2)[:, None], ab, slope)
-    return np.where((size == 1)[:, None], 0.0, slope)
+    slope = np.zeros(values.shape)
+    for count in range(2, points + 1):
+        offset = {0: -((count - 1) // 2), -1: -(count - 1), 1: 0}[side]
+        got = _newton_slope(times, values, first, last, count, offset)
+        slope = np.where((size >= count)[:, None], got, slope)
+    return slope
+
+
+def _newton_slope(times: Array, values: Array, first: Index, last: Index, count: int, offset: int) -> Array:
+    """P'(t_k) of the polynomial through `count` keys from ``k + offset`` (clamped into the track), Newton form."""
+    index = np.arange(times.size)
+    start = np.maximum(np.minimum(index + offset, last - (count - 1)), first)
+    at = [np.minimum(start + n, last) for n in range(count)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table = [values[a] for a in at]  # divided differences, one order per pass
+        slope = np.zeros(values.shape)
+        # d/dt of prod_{m<n} (t - t_m) at t_k, built up with the product rule.
+        product, derivative = np.ones(times.size), np.zeros(times.size)
+        for order in range(1, count):
+            table = [(table[n + 1] - table[n]) / (times[at[n + order]] - times[at[n]])[:, None]
+                     for n in range(count - order)]
+            derivative = derivative * (times - times[at[order - 1]]) + product
+            product = product * (times - times[at[order - 1]])
+            slope = slope + table[0] * derivative[:, None]
+    return slope
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,18 +149,19 @@ class CubicKeys:
         Of the animation the tangents were chosen for.
     values : dict of str to ndarray, shape (M, k)
         Per channel attribute; rotations signed as the tangents assume (continuous along the input keys).
-    tangents : dict of str to ndarray, shape (M, k)
-        In- and out-tangent of every key, per second, float32 values (what glTF stores).
+    in_tangents, out_tangents : dict of str to ndarray, shape (M, k)
+        Per second, float32 values (what glTF stores).
     """
 
     times: Array
     time_codes_per_second: float
     values: dict[str, Array]
-    tangents: dict[str, Array]
+    in_tangents: dict[str, Array]
+    out_tangents: dict[str, Array]
 
 
-def keys_of(track: Track, name: str, time_codes_per_second: float) -> tuple[Array, Array]:
-    """Values and tangents (per second) of one channel (`name`, e.g. ``"rotations"``) of a track's cubic curve.
+def keys_of(track: Track, name: str, time_codes_per_second: float) -> tuple[Array, Array, Array]:
+    """Values, in- and out-tangents (per second) of one channel (`name`, e.g. ``"rotations"``) of a track's curve.
 
     The track's ``source["cubicspline"]`` record (written by ``reduce(..., method='cubicspline')``)
     when it still describes the track; otherwise tangents of the track's own keys by
@@ -148,11 +172,12 @@ def keys_of(track: Track, name: str, time_codes_per_second: float) -> tuple[Arra
     present = {c: np.asarray(getattr(track, c)) for c in CHANNELS if getattr(track, c) is not None}
     if (isinstance(record, CubicKeys) and record.time_codes_per_second == time_codes_per_second
             and _describes(record, times, present)):
-        return record.values[name], record.tangents[name]
+        return record.values[name], record.in_tangents[name], record.out_tangents[name]
     values = present[name]
     own = quat.make_continuous(values) if name == "rotations" else values
-    return own, tangents(times / time_codes_per_second, own, np.zeros(times.size, dtype=np.intp),
-                         np.full(times.size, times.size - 1))
+    slopes = tangents(times / time_codes_per_second, own, np.zeros(times.size, dtype=np.intp),
+                      np.full(times.size, times.size - 1))
+    return own, slopes, slopes
 
 
 def _describes(record: CubicKeys, times: Array, present: dict[str, Array]) -> bool:
@@ -173,11 +198,16 @@ def _describes(record: CubicKeys, times: Array, present: dict[str, Array]) -> bo
 
 @dataclass(frozen=True)
 class _Channel:
-    """One channel as glTF will store it (`values`, `tangents`: float32 values) and the input (`reference`)."""
+    """One channel as glTF will store it (float32 values) and the input (`reference`).
+
+    ``outs[c]`` and ``ins[c]`` (each (N, k)) are the candidate out- and in-tangents of every
+    key, per second: ``_COMBOS`` lists the pairs a segment may use, preferred first.
+    """
 
     name: str
     values: Array
-    tangents: Array
+    outs: tuple[Array, Array]
+    ins: tuple[Array, Array]
     reference: Array
     bound: float
     error: Callable[[Array, Array], Array]
@@ -212,14 +242,16 @@ def _curves(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: S
                                        ("translations", batch.translations, bounds.distance, distances),
                                        ("scales", batch.scales, bounds.scale, axis_errors)):
         if values is not None:
-            slopes = _stored(tangents(seconds, values, first, batch.last))
-            out.append(_Channel(name, _stored(values), slopes, values, bound, error))
+            central, left, right = (_stored(tangents(seconds, values, first, batch.last, side, points))
+                                    for side, points in ((0, 3), (-1, 4), (1, 4)))
+            out.append(_Channel(name, _stored(values), (central, right), (central, left), values, bound, error))
     return _Curves(batch, knots, seconds, out)
 
 
-def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index) -> Array:
+def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index, outs: Array, ins: Array) -> Array:
     """The stored segments [i, j] at the input key times of `k` (n, m) -> (n, m, c), rotations normalized.
 
+    `outs` and `ins` (N, k): the out-tangents of the keys `i` and the in-tangents of the keys `j`.
     `s` is clipped to the segment, as the spec holds the first and last key outside the
     knots; where ``j == i`` (a track held at one key, or past its last) the curve is that key.
     """
@@ -227,8 +259,8 @@ def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index) -> 
     span = tj - ti
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(span > 0, np.clip((curves.seconds[k] - ti) / span, 0.0, 1.0), 0.0)
-    v, m = channel.values, channel.tangents
-    p = hermite(v[i][:, None], m[i][:, None], v[j][:, None], m[j][:, None], span[..., None], s[..., None])
+    v = channel.values
+    p = hermite(v[i][:, None], outs[i][:, None], v[j][:, None], ins[j][:, None], span[..., None], s[..., None])
     if channel.name == "rotations":
         p, norms = quat.scaled_unit(p)
         # A curve through (near) zero has no rotation there: over any bound.
@@ -242,25 +274,37 @@ def _chunks(rows: int, width: int) -> Iterator[slice]:
         yield slice(begin, min(begin + step, rows))
 
 
-def _valid(curves: _Curves, i: Index, j: Index) -> Mask:
-    """Segments [i, j] (any spans) hold every channel's bound at every key strictly between."""
+def _choices(curves: _Curves, i: Index, j: Index) -> tuple[Mask, dict[str, Index]]:
+    """Whether segments [i, j] (any spans) can hold every channel's bound at every key strictly between.
+
+    Returns the mask and, per channel, the first pair of ``_COMBOS`` that holds it (-1 where none does).
+    """
     ok = np.ones(i.size, dtype=bool)
+    chosen = {channel.name: np.full(i.size, -1, dtype=np.intp) for channel in curves.channels}
     if i.size == 0:
-        return ok
+        return ok, chosen
     columns = np.arange(1, max(int((j - i).max()), 2))
     for rows in _chunks(i.size, columns.size):
         si, sj = i[rows], j[rows]
         # Rows padded by repeating j - 1 (or i itself when nothing is skipped, which the curve starts at).
         k = np.maximum(np.minimum(si[:, None] + columns, sj[:, None] - 1), si[:, None])
         for channel in curves.channels:
-            live = np.flatnonzero(ok[rows])
-            if live.size == 0:
-                break
-            got = _curve(curves, channel, si[live], sj[live], k[live])
-            # `~(e <= bound)`: a nan error is over the bound, never silently within it.
-            bad = ~(channel.error(got, channel.reference[k[live]]) <= channel.bound).all(axis=1)
-            ok[rows][live[bad]] = False  # a view: this writes through to `ok`
-    return ok
+            choice = chosen[channel.name][rows]  # a view: writes go through
+            for number, (out_side, in_side) in enumerate(_COMBOS):
+                live = np.flatnonzero(ok[rows] & (choice < 0))
+                if live.size == 0:
+                    break
+                got = _curve(curves, channel, si[live], sj[live], k[live], channel.outs[out_side],
+                             channel.ins[in_side])
+                # `e <= bound`: a nan error is over the bound, never silently within it.
+                good = (channel.error(got, channel.reference[k[live]]) <= channel.bound).all(axis=1)
+                choice[live[good]] = number
+            ok[rows] &= choice >= 0
+    return ok, chosen
+
+
+def _valid(curves: _Curves, i: Index, j: Index) -> Mask:
+    return _choices(curves, i, j)[0]
 
 
 def _reach(curves: _Curves, x: Index) -> Index:
@@ -311,7 +355,35 @@ def _walk(curves: _Curves, starts: Index) -> Index:
     return np.concatenate(kept)
 
 
-def _errors(curves: _Curves, kept: Index) -> dict[str, Array]:
+@dataclass(frozen=True)
+class _Tangents:
+    """The tangents of the final curve: per channel, every key's in- and out-tangent (N, k)."""
+
+    ins: dict[str, Array]
+    outs: dict[str, Array]
+
+
+def _tangents_for(curves: _Curves, kept: Index) -> _Tangents:
+    """Each kept segment's first holding pair of ``_COMBOS`` (the preferred pair where none holds)."""
+    batch = curves.batch
+    i, j = kept[:-1], kept[1:]
+    inner = j <= batch.last[i]
+    i, j = i[inner], j[inner]
+    _, chosen = _choices(curves, i, j)
+    ins, outs = {}, {}
+    for channel in curves.channels:
+        combo = np.asarray(_COMBOS)[np.maximum(chosen[channel.name], 0)]
+        out_tangent, in_tangent = channel.outs[0].copy(), channel.ins[0].copy()
+        for side in (0, 1):
+            rows = combo[:, 0] == side
+            out_tangent[i[rows]] = channel.outs[side][i[rows]]
+            rows = combo[:, 1] == side
+            in_tangent[j[rows]] = channel.ins[side][j[rows]]
+        ins[channel.name], outs[channel.name] = in_tangent, out_tangent
+    return _Tangents(ins, outs)
+
+
+def _errors(curves: _Curves, kept: Index, chosen: _Tangents) -> dict[str, Array]:
     """Per channel the error at every input key of the stored curve through `kept` (sorted), shape (N,).
 
     Each key time is located among the float32 knots as a glTF reader does: a key's own
@@ -334,7 +406,8 @@ def _errors(curves: _Curves, kept: Index) -> dict[str, Array]:
     for channel in curves.channels:
         error = np.empty(n)
         for rows in _chunks(n, 1):
-            got = _curve(curves, channel, i[rows], j[rows], np.arange(rows.start, rows.stop)[:, None])[:, 0]
+            got = _curve(curves, channel, i[rows], j[rows], np.arange(rows.start, rows.stop)[:, None],
+                         chosen.outs[channel.name], chosen.ins[channel.name])[:, 0]
             error[rows] = channel.error(got, channel.reference[rows])
         out[channel.name] = error
     return out
@@ -342,13 +415,13 @@ def _errors(curves: _Curves, kept: Index) -> dict[str, Array]:
 
 @dataclass(frozen=True)
 class Result:
-    """What :func:`search` found: kept keys, errors at every key, and the stored curve's data."""
+    """What :func:`search` found: kept keys, errors at every key, and the stored curve's data (per batch key)."""
 
     kept: Index
     minimal: Mask  # per track: proven fewest (one key, or two keys); the walk is greedy
     errors: dict[str, Array]
     values: dict[str, Array]
-    tangents: dict[str, Array]
+    tangents: _Tangents
     time_codes_per_second: float
 
     def record(self, track: Track, rows: Index) -> CubicKeys:
@@ -359,7 +432,8 @@ class Result:
         own = [name for name in self.values if getattr(track, name) is not None]
         return CubicKeys(np.array(track.times), self.time_codes_per_second,
                          {name: self.values[name][rows] for name in own},
-                         {name: self.tangents[name][rows] for name in own})
+                         {name: self.tangents.ins[name][rows] for name in own},
+                         {name: self.tangents.outs[name][rows] for name in own})
 
 
 def search(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Sequence[str]) -> Result:
@@ -393,7 +467,8 @@ def search(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Se
     firsts = batch.firsts
     kept = np.sort(np.concatenate([firsts[constant], _walk(curves, firsts[~constant])]))
     while True:
-        measured = _errors(curves, kept)
+        chosen = _tangents_for(curves, kept)
+        measured = _errors(curves, kept, chosen)
         over = np.zeros(batch.times.size, dtype=bool)
         for channel in curves.channels:
             over |= ~(measured[channel.name] <= channel.bound)
@@ -405,8 +480,8 @@ def search(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Se
         kept = np.union1d(kept, np.flatnonzero(over))
     sizes = np.diff(np.append(firsts, batch.times.size))
     minimal = constant | (sizes <= 2)
-    return Result(kept, minimal, measured, {c.name: c.reference for c in curves.channels},
-                  {c.name: c.tangents for c in curves.channels}, time_codes_per_second)
+    return Result(kept, minimal, measured, {c.name: c.reference for c in curves.channels}, chosen,
+                  time_codes_per_second)
 
 
 def _refuse(curves: _Curves, measured: dict[str, Array], names: Sequence[str], row: int) -> None:

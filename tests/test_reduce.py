@@ -253,7 +253,7 @@ def test_bound_holds_for_any_input(seed, n, degrees, method):
     ("max_distance", float("nan"), "Expected `max_distance` to be a finite number >= 0, got nan."),
     ("max_scale", float("inf"), "Expected `max_scale` to be a finite number >= 0, got inf."),
     ("max_angle", "1", "Expected `max_angle` to be a number, got '1'."),
-    ("method", "nlerp", "Expected `method` to be one of 'slerp', 'squad', 'step', got 'nlerp'."),
+    ("method", "nlerp", "Expected `method` to be one of 'slerp', 'squad', 'step', 'cubicspline', got 'nlerp'."),
 ])
 def test_bad_arguments_name_the_parameter(name, value, message):
     track = wander(np.random.default_rng(0), 5)

@@ -90,8 +90,8 @@ def _cubic_values(track: Track, attribute: str, time_codes_per_second: float) ->
     """
     from ...hermitesearch import keys_of
 
-    values, tangents = keys_of(track, attribute, time_codes_per_second)
-    triples = np.stack([tangents, values, tangents], axis=1).reshape(-1, values.shape[1])
+    values, in_tangents, out_tangents = keys_of(track, attribute, time_codes_per_second)
+    triples = np.stack([in_tangents, values, out_tangents], axis=1).reshape(-1, values.shape[1])
     if attribute == "rotations":
         return np.ascontiguousarray(triples[:, _XYZW], dtype=np.float32), "VEC4"
     return np.ascontiguousarray(triples, dtype=np.float32), "VEC3"
