@@ -40,7 +40,7 @@ from quatanim.interpolate import sample_rotations
 from quatanim.keysearch import rotation_errors
 from quatanim.model import Animation, Track
 from quatanim.reduction import reduce_animation
-from _common import cpu_model
+from _common import cpu_model, interleaved
 
 HERE = Path(__file__).resolve().parent
 NODE_DIR = Path.home() / ".cache" / "quatanim-bench" / "reduce-node"
@@ -254,6 +254,58 @@ def _chain(steps: np.ndarray) -> np.ndarray:
     return np.asarray(keys)
 
 
+def cubic_vs_slerp(clips: list[Path], runs: int) -> list[dict]:
+    """Rotation keys kept by ``cubicspline`` (glTF CUBICSPLINE) and by ``slerp`` at the same bound.
+
+    On smooth curves (12 sparse keys per track, baked at 60 fps by squad and by the C2
+    spline; translations by the C1 Hermite) and on the CMU clips (float32 rotations, as
+    for the peers). A CUBICSPLINE key stores three values (in-tangent, value, out-tangent),
+    so ``cubic_floats_ratio`` compares the samplers' output sizes too. Times are medians
+    (and ranges) of `runs` interleaved runs, CPU beside wall.
+    """
+    rng = np.random.default_rng(11)
+    cases: list[tuple[str, Animation, int]] = []
+    for method in ("squad", "spline"):
+        tracks = []
+        for number in range(5):
+            times = np.arange(12) * 20.0
+            axis = rng.normal(size=(12, 3))
+            steps = quat.from_axis_angle(axis / np.linalg.norm(axis, axis=1, keepdims=True), rng.uniform(0.2, 0.8, 12))
+            sparse = Track(f"j{number}", times, _chain(steps), np.cumsum(rng.normal(size=(12, 3)), axis=0))
+            tracks.append(sparse.sample(np.arange(times[-1] + 1), method=method, translation="cubic"))
+        cases.append((f"baked by {method} (5 tracks x 12 keys)", Animation(tracks, 60.0), 5 * 12))
+    cases += [(path.name, as_float32(parse_bvh(path)), 0) for path in clips]
+    rows = []
+    for name, animation, sparse_keys in cases:
+        for degrees in (0.01, 0.1, 1.0):
+            contenders = {method: (lambda m=method, a=animation, d=degrees: reduce_animation(
+                a, max_angle=math.radians(d), max_distance=1e-4, method=m)) for method in ("slerp", "cubicspline")}
+            wall, cpu, results = interleaved_ranges(contenders, runs)
+            slerp, cubic = results["slerp"], results["cubicspline"]
+            rows.append({
+                "case": name, "max_angle_deg": degrees, "keys_in": slerp.keys_in, "sparse_keys": sparse_keys or None,
+                "slerp_keys": slerp.keys_out, "cubic_keys": cubic.keys_out,
+                "cubic_over_slerp_keys": cubic.keys_out / slerp.keys_out,
+                "cubic_floats_ratio": 3 * cubic.keys_out / slerp.keys_out,
+                "cubic_worst_deg": math.degrees(max(t.max_angle for t in cubic.tracks)),
+                **{f"{m}_{k}": v for m in contenders for k, v in (
+                    ("cpu_s", cpu[m][0]), ("cpu_range_s", cpu[m][1]), ("wall_s", wall[m][0]),
+                    ("wall_range_s", wall[m][1]))},
+                "cubic_cpu_over_slerp": cpu["cubicspline"][0] / cpu["slerp"][0],
+            })
+    return rows
+
+
+def interleaved_ranges(contenders: dict, runs: int) -> tuple[dict, dict, dict]:
+    """(median, [min, max]) wall and CPU seconds per contender over `runs` interleaved rounds, and the results."""
+    rounds = [interleaved(contenders, 1) for _ in range(runs)]
+
+    def summary(which: int) -> dict:
+        return {n: (statistics.median(v := [r[which][n] for r in rounds]), [min(v), max(v)]) for n in contenders}
+
+    return summary(0), summary(1), rounds[-1][2]
+
+
 def throughput(clips: list[Path], runs: int, copies: int = 10) -> dict:
     """Slerp reduction speed at the default tolerance: every CMU track, repeated as separate tracks."""
     tracks = []
@@ -273,8 +325,14 @@ def main() -> None:
     parser.add_argument("--assets", default=str(HERE.parent.parent / "shared" / "assets"))
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--no-peers", action="store_true")
+    parser.add_argument("--cubic-only", action="store_true", help="only cubicspline against slerp")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
+    if args.cubic_only:
+        print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
+        for row in cubic_vs_slerp(clips, args.runs):
+            print(json.dumps(row))
+        return
     script = None if args.no_peers else ensure_node()
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
     for clip in clips:
