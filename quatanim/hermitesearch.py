@@ -50,13 +50,15 @@ Mask = NDArray[np.bool_]
 #: Track attributes a cubic curve is built for, in glTF's channel order.
 CHANNELS = ("rotations", "translations", "scales")
 # Keys looked past the boundary found by bisection, and how many rounds of that.
-_LOOK_PAST = 8
-_LOOK_PAST_ROUNDS = 4
+_LOOK_PAST = 4
+_LOOK_PAST_ROUNDS = 2
 # Elements (segments x skipped keys) evaluated per numpy call: bounds the working memory.
 _CHUNK = 1 << 18
 #: (out, in) tangent pairs a segment may use, as indices into ``_Channel.outs`` / ``ins``: central
 #: (a C1 curve) first, then the one-sided ones, which fit curves whose second derivative jumps at keys.
 _COMBOS = ((0, 0), (0, 1), (1, 0), (1, 1))
+# Keys probed before a long segment is tested in full.
+_PROBES = 6
 
 
 def hermite(start: Array, out_tangent: Array, end: Array, in_tangent: Array, span: Array, s: Array) -> Array:
@@ -262,9 +264,10 @@ def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index, out
     v = channel.values
     p = hermite(v[i][:, None], outs[i][:, None], v[j][:, None], ins[j][:, None], span[..., None], s[..., None])
     if channel.name == "rotations":
-        p, norms = quat.scaled_unit(p)
-        # A curve through (near) zero has no rotation there: over any bound.
-        p[~(norms >= quat.MIN_NORM)] = np.nan
+        norms = np.sqrt(np.einsum("...i,...i->...", p, p))[..., None]
+        # A curve through (near) zero has no rotation there, and one that overflows is not
+        # measurable: nan, over any bound.
+        p = p / np.where(norms >= quat.MIN_NORM, norms, np.nan)
     return p
 
 
@@ -288,19 +291,28 @@ def _choices(curves: _Curves, i: Index, j: Index) -> tuple[Mask, dict[str, Index
         si, sj = i[rows], j[rows]
         # Rows padded by repeating j - 1 (or i itself when nothing is skipped, which the curve starts at).
         k = np.maximum(np.minimum(si[:, None] + columns, sj[:, None] - 1), si[:, None])
+        probe = None
+        if columns.size > 2 * _PROBES:
+            # A few evenly spread keys first: most segments that fail, fail there, cheaply.
+            spread = np.rint(1 + ((sj - si) - 2)[:, None] * np.linspace(0, 1, _PROBES)).astype(np.intp)
+            probe = np.maximum(np.minimum(si[:, None] + spread, sj[:, None] - 1), si[:, None])
         for channel in curves.channels:
             choice = chosen[channel.name][rows]  # a view: writes go through
-            for number, (out_side, in_side) in enumerate(_COMBOS):
+            for number, combo in enumerate(_COMBOS):
                 live = np.flatnonzero(ok[rows] & (choice < 0))
-                if live.size == 0:
-                    break
-                got = _curve(curves, channel, si[live], sj[live], k[live], channel.outs[out_side],
-                             channel.ins[in_side])
-                # `e <= bound`: a nan error is over the bound, never silently within it.
-                good = (channel.error(got, channel.reference[k[live]]) <= channel.bound).all(axis=1)
-                choice[live[good]] = number
+                if probe is not None:
+                    live = live[_holds(curves, channel, combo, si[live], sj[live], probe[live])]
+                if live.size:
+                    choice[live[_holds(curves, channel, combo, si[live], sj[live], k[live])]] = number
             ok[rows] &= choice >= 0
     return ok, chosen
+
+
+def _holds(curves: _Curves, channel: _Channel, combo: tuple[int, int], i: Index, j: Index, k: Index) -> Mask:
+    """Segments [i, j] with the tangent pair `combo` hold the channel's bound at the keys `k` (n, m)."""
+    got = _curve(curves, channel, i, j, k, channel.outs[combo[0]], channel.ins[combo[1]])
+    # `e <= bound`: a nan error is over the bound, never silently within it.
+    return np.asarray((channel.error(got, channel.reference[k]) <= channel.bound).all(axis=1), dtype=bool)
 
 
 def _valid(curves: _Curves, i: Index, j: Index) -> Mask:

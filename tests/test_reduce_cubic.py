@@ -232,6 +232,17 @@ def test_smooth_curves_need_far_fewer_keys_than_slerp(rng):
     assert cubic * 4 < slerp
 
 
+def test_keys_of_a_baked_hermite_curve_are_found_again(rng):
+    # Translations baked by quatanim's C1 Hermite are cubic between the sparse keys, whose second
+    # derivative jumps there: the one-sided tangents fit both sides, so the sparse keys suffice.
+    tracks = [smooth(rng, sparse=9, every=30, name=f"s{number}") for number in range(3)]
+    animation = Animation([Track(t.name, t.times, translations=t.translations) for t in tracks],
+                          time_codes_per_second=FPS)
+    result = reduce_animation(animation, max_distance=1e-4, method="cubicspline")
+    for track in result.animation.tracks:
+        np.testing.assert_array_equal(track.times, np.arange(9) * 30.0)
+
+
 def test_a_turn_beyond_half_a_circle_in_one_segment(tmp_path):
     # A constant spin of 1 degree per frame: with tangents a few keys cover more than 180 degrees,
     # where a re-signed key would reverse the segment.
