@@ -556,6 +556,7 @@ Examples:
   quatanim reduce mocap.json -o keys.json --max-angle 0.05 --report reduce.json
   quatanim reduce shot.usda -o shot_keys.usda --max-distance 0.001
   quatanim reduce baked.json -o keys.json --method squad --quiet
+  quatanim reduce mocap.bvh -o keys.glb --method cubicspline
 """
 
 
@@ -594,7 +595,9 @@ def reduce_command(input_paths: tuple[str, ...], output_path: str | None, output
     At every input key time, the kept keys interpolated with --method stay
     within --max-angle of the input rotation, --max-distance of the
     translation and --max-scale of the scale (translations and scales are
-    linear). Kept keys are input keys, unchanged; the first and last are kept,
+    linear; with cubicspline, glTF's CUBICSPLINE for every channel, with
+    tangents chosen by quatanim and the bound checked on the curve as glTF
+    stores it). Kept keys are input keys, unchanged; the first and last are kept,
     and a track that never leaves the bound of its first key becomes that key.
     The result is checked against every input key before it is written.
     With one INPUT and -o, the per-track report goes to stderr and --report

@@ -7,25 +7,38 @@ The curve (glTF 2.0, Appendix C) between keys ``i`` and ``j`` with span
 
 on the raw components, with ``b_i`` the out-tangent of key ``i`` and ``a_j`` the
 in-tangent of key ``j`` (per unit of time); rotations are normalized afterwards.
-:func:`hermite` is that formula, the one implementation that the glTF reader, the
-search and the writer's tangents are checked against.
+:func:`hermite` is that formula, the one implementation used by the glTF reader
+(:func:`quatanim.io.gltf.cubic_spline`) and by the search.
 
 Tangents
-    Every kept key gets one tangent, in and out alike (so the curve is C1), taken
-    from the *input* keys around it: the derivative of the parabola through the key
-    and its two input neighbours (one-sided at a track's ends; see :func:`tangents`).
-    Because a key's tangent does not depend on which other keys are kept, whether
-    segment ``[i, j]`` holds the bound depends on keys ``i..j`` only, and every
-    segment the search accepts is exactly the segment of the final curve.
-    Rotations are the input's, sign-continuous along the *input* keys (what the
-    tangents differentiate), so a kept segment may turn by more than 180 degrees.
+    Tangents are derivatives of the *input* keys at the kept key, per second:
+    the parabola through the key and its two input neighbours (central), or the
+    cubic through the key and the three before (left) or after (right); see
+    :func:`tangents`. glTF gives every key an in- and an out-tangent, and the
+    out-tangent of key ``i`` shapes only the segment that starts there (the
+    in-tangent of ``j`` only the one that ends there), so every segment picks its
+    own pair, central first (where both neighbours pick central the curve is C1),
+    then the one-sided ones, which fit curves whose second derivative jumps at
+    keys (baked Hermite, Bezier or squad keys). Whether segment ``[i, j]`` holds the
+    bound therefore depends on keys ``i..j`` only, and every segment the search
+    accepts is exactly the segment of the final curve. Rotations are the input's,
+    sign-continuous along the *input* keys (what the tangents differentiate), so a
+    kept segment may turn by more than 180 degrees.
+
+Storage
+    glTF holds float32: the curve searched and measured is the stored one (knots
+    at float32 seconds, float32 values and tangents), evaluated at every input key
+    time in float64 seconds and compared with the float64 input. A bound smaller
+    than what float32 can hold at a kept key is refused rather than silently missed.
 
 Search
     From each track's first key, the furthest valid end is found by doubling the
     span, bisection and looking a few keys past the boundary (validity is not
-    monotone in the end), every trial testing every skipped key; all tracks walk
-    in step, vectorized over tracks. The walk is greedy, so its count is not proven
-    minimal. Finally every input key is measured once more on the final curve.
+    monotone in the end), every trial testing every skipped key (a few probe keys
+    first); all tracks walk in step, vectorized over tracks. The walk is greedy,
+    so its count is not proven minimal (on CMU tracks it is within a few percent of
+    a dynamic programme over the same segments). Finally every input key is
+    measured once more on the final curve; a skipped key over the bound is kept.
 """
 
 from __future__ import annotations

@@ -19,6 +19,10 @@ The search (:mod:`quatanim.keysearch`) is exact for ``slerp`` and ``step``: the
 key count is the fewest under the bound, and each track's report says whether
 that is proven. For ``squad`` it is a verified greedy search.
 
+``cubicspline`` (glTF output only) is glTF's CUBICSPLINE for every channel, with
+tangents that quatanim chooses; its search and its measure, on the curve as glTF
+stores it, are in :mod:`quatanim.hermitesearch`.
+
 Finally the result is checked against every input key with the interpolation
 kernels themselves (:meth:`Track.sample`). Any key that rounding put over the
 bound is put back (this converges: with every key kept the error is zero), so
