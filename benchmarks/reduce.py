@@ -258,7 +258,7 @@ def cubic_vs_slerp(clips: list[Path], runs: int) -> list[dict]:
     """Rotation keys kept by ``cubicspline`` (glTF CUBICSPLINE) and by ``slerp`` at the same bound.
 
     On smooth curves (12 sparse keys per track, baked at 60 fps by squad and by the C2
-    spline; translations by the C1 Hermite) and on the CMU clips (float32 rotations, as
+    spline; translations by the C1 Hermite; and the rotations alone) and on the CMU clips (float32 rotations, as
     for the peers). A CUBICSPLINE key stores three values (in-tangent, value, out-tangent),
     so ``cubic_floats_ratio`` compares the samplers' output sizes too. Times are medians
     (and ranges) of `runs` interleaved runs, CPU beside wall.
@@ -274,6 +274,9 @@ def cubic_vs_slerp(clips: list[Path], runs: int) -> list[dict]:
             sparse = Track(f"j{number}", times, _chain(steps), np.cumsum(rng.normal(size=(12, 3)), axis=0))
             tracks.append(sparse.sample(np.arange(times[-1] + 1), method=method, translation="cubic"))
         cases.append((f"baked by {method} (5 tracks x 12 keys)", Animation(tracks, 60.0), 5 * 12))
+        # Rotations alone: the Hermite translations above bind slerp's linear ones.
+        cases.append((f"baked by {method}, rotations only", Animation(
+            [Track(t.name, t.times, t.rotations) for t in tracks], 60.0), 5 * 12))
     cases += [(path.name, as_float32(parse_bvh(path)), 0) for path in clips]
     rows = []
     for name, animation, sparse_keys in cases:

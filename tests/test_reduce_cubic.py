@@ -6,10 +6,14 @@ import base64
 import json
 import math
 import struct
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from quatanim import io as qio
@@ -187,6 +191,32 @@ def test_bound_holds_on_the_written_file(tmp_path, seed, suffix):
     assert worst["scale"] <= 1e-3
     counts = {name: len(outputs) // 3 for (name, _), (_, _, outputs) in file_channels(out).items()}
     assert counts["a"] < 240 and counts["b"] < len(animation.tracks[1])  # it did reduce
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 60), degrees=st.sampled_from([0.0, 0.001, 0.05, 2.0, 30.0]),
+       uneven=st.booleans(), rate=st.sampled_from([24.0, 60.0, 1.0]))
+def test_bound_holds_on_the_file_for_any_input(seed, n, degrees, uneven, rate):
+    rng = np.random.default_rng(seed)
+    track = wander(rng, n, speed=rng.uniform(0, 0.3), noise=rng.uniform(0, 0.05), scales=True)
+    if uneven:
+        track = Track("t", np.cumsum(rng.uniform(0.3, 3.0, n)), track.rotations, track.translations,
+                      scales=track.scales)
+    animation = Animation([track], time_codes_per_second=rate)
+    distance = math.radians(degrees)  # the same number in file units, to vary the vector bounds as well
+    try:
+        result = reduce_animation(animation, max_angle=math.radians(degrees), max_distance=distance,
+                                  max_scale=distance, method="cubicspline")
+    except OutputError as exc:
+        # Only a bound below what float32 holds at a key may be refused, and then loudly.
+        assert "glTF stores float32" in exc.message and degrees <= 0.001
+        return
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder, "keys.glb")
+        gltf.write(result.animation, str(out), interpolation="CUBICSPLINE")
+        worst = file_errors(out, animation)
+    assert worst["rotation"] <= math.radians(degrees)
+    assert worst["translation"] <= distance and worst["scale"] <= distance
 
 
 def test_report_is_the_error_of_the_file(rng, tmp_path):
