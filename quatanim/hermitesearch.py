@@ -13,17 +13,18 @@ in-tangent of key ``j`` (per unit of time); rotations are normalized afterwards.
 Tangents
     Tangents are derivatives of the *input* keys at the kept key, per second:
     the parabola through the key and its two input neighbours (central), or the
-    cubic through the key and the three before (left) or after (right); see
-    :func:`tangents`. glTF gives every key an in- and an out-tangent, and the
-    out-tangent of key ``i`` shapes only the segment that starts there (the
-    in-tangent of ``j`` only the one that ends there), so every segment picks its
-    own pair, central first (where both neighbours pick central the curve is C1),
-    then the one-sided ones, which fit curves whose second derivative jumps at
-    keys (baked Hermite, Bezier or squad keys). Whether segment ``[i, j]`` holds the
+    cubic through the key and the three before (left) or after (right), or the
+    parabola through the key and the two before or after; see :func:`tangents`.
+    glTF gives every key an in- and an out-tangent, and the out-tangent of key
+    ``i`` shapes only the segment that starts there (the in-tangent of ``j``
+    only the one that ends there), so every segment picks its own pair: central
+    first (where both neighbours pick central the curve is C1), then the
+    one-sided ones, which fit curves whose second derivative jumps at keys
+    (baked Hermite, Bezier or squad keys). Whether segment ``[i, j]`` holds the
     bound therefore depends on keys ``i..j`` only, and every segment the search
     accepts is exactly the segment of the final curve. Rotations are the input's,
-    sign-continuous along the *input* keys (what the tangents differentiate), so a
-    kept segment may turn by more than 180 degrees.
+    sign-continuous along the *input* keys (what the tangents differentiate), so
+    a kept segment may turn by more than 180 degrees.
 
 Storage
     glTF holds float32: the curve searched and measured is the stored one (knots
@@ -67,9 +68,10 @@ _LOOK_PAST = 4
 _LOOK_PAST_ROUNDS = 2
 # Elements (segments x skipped keys) evaluated per numpy call: bounds the working memory.
 _CHUNK = 1 << 18
-#: (out, in) tangent pairs a segment may use, as indices into ``_Channel.outs`` / ``ins``: central
-#: (a C1 curve) first, then the one-sided ones, which fit curves whose second derivative jumps at keys.
-_COMBOS = ((0, 0), (0, 1), (1, 0), (1, 1))
+#: (out, in) tangent pairs a segment may use, as indices into ``_Channel.outs`` / ``ins`` (central, then
+#: one-sided by a cubic, then by a parabola): central (a C1 curve) first; the one-sided ones fit curves
+#: whose second derivative jumps at keys.
+_COMBOS = tuple((out, in_) for out in range(3) for in_ in range(3))
 # Keys probed before a long segment is tested in full.
 _PROBES = 6
 
@@ -221,8 +223,8 @@ class _Channel:
 
     name: str
     values: Array
-    outs: tuple[Array, Array]
-    ins: tuple[Array, Array]
+    outs: tuple[Array, ...]
+    ins: tuple[Array, ...]
     reference: Array
     bound: float
     error: Callable[[Array, Array], Array]
@@ -257,9 +259,10 @@ def _curves(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: S
                                        ("translations", batch.translations, bounds.distance, distances),
                                        ("scales", batch.scales, bounds.scale, axis_errors)):
         if values is not None:
-            central, left, right = (_stored(tangents(seconds, values, first, batch.last, side, points))
-                                    for side, points in ((0, 3), (-1, 4), (1, 4)))
-            out.append(_Channel(name, _stored(values), (central, right), (central, left), values, bound, error))
+            central, *outs = (_stored(tangents(seconds, values, first, batch.last, side, points))
+                              for side, points in ((0, 3), (1, 4), (1, 3)))
+            ins = [_stored(tangents(seconds, values, first, batch.last, -1, points)) for points in (4, 3)]
+            out.append(_Channel(name, _stored(values), (central, *outs), (central, *ins), values, bound, error))
     return _Curves(batch, knots, seconds, out)
 
 
@@ -399,7 +402,7 @@ def _tangents_for(curves: _Curves, kept: Index) -> _Tangents:
     for channel in curves.channels:
         combo = np.asarray(_COMBOS)[np.maximum(chosen[channel.name], 0)]
         out_tangent, in_tangent = channel.outs[0].copy(), channel.ins[0].copy()
-        for side in (0, 1):
+        for side in range(len(channel.outs)):
             rows = combo[:, 0] == side
             out_tangent[i[rows]] = channel.outs[side][i[rows]]
             rows = combo[:, 1] == side
@@ -444,6 +447,7 @@ class Result:
 
     kept: Index
     minimal: Mask  # per track: proven fewest (one key, or two keys); the walk is greedy
+    restored: int  # keys the final measure put back (none, unless the search and the measure disagree)
     errors: dict[str, Array]
     values: dict[str, Array]
     tangents: _Tangents
@@ -491,6 +495,7 @@ def search(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Se
     constant = holds_first_key(batch, bounds)
     firsts = batch.firsts
     kept = np.sort(np.concatenate([firsts[constant], _walk(curves, firsts[~constant])]))
+    walked = kept.size
     while True:
         chosen = _tangents_for(curves, kept)
         measured = _errors(curves, kept, chosen)
@@ -505,7 +510,7 @@ def search(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: Se
         kept = np.union1d(kept, np.flatnonzero(over))
     sizes = np.diff(np.append(firsts, batch.times.size))
     minimal = constant | (sizes <= 2)
-    return Result(kept, minimal, measured, {c.name: c.reference for c in curves.channels}, chosen,
+    return Result(kept, minimal, kept.size - walked, measured, {c.name: c.reference for c in curves.channels}, chosen,
                   time_codes_per_second)
 
 

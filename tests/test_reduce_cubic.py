@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from quatanim import io as qio
-from quatanim import hermitesearch
+from quatanim import hermitesearch, keysearch
 from quatanim.cli import main
 from quatanim.errors import OutputError
 from quatanim.io import gltf
@@ -217,6 +217,20 @@ def test_bound_holds_on_the_file_for_any_input(seed, n, degrees, uneven, rate):
         worst = file_errors(out, animation)
     assert worst["rotation"] <= math.radians(degrees)
     assert worst["translation"] <= distance and worst["scale"] <= distance
+
+
+@pytest.mark.parametrize("degrees", [0.01, 0.2, 3.0])
+def test_the_final_curve_is_the_one_the_search_accepted(rng, degrees):
+    # Every segment the walk accepts, with the tangent pair it accepted it with, is the final
+    # curve's: the final measure finds nothing to put back.
+    tracks = [wander(rng, 150, noise=0.01, scales=True, name="a"), smooth(rng, name="b"),
+              Track("c", np.arange(30.0), translations=np.cumsum(rng.normal(size=(30, 3)), axis=0))]
+    batch = keysearch.Batch.of([(np.asarray(t.times), t.rotations, t.translations, t.scales) for t in tracks])
+    bounds = keysearch.Bounds(math.radians(degrees), 1e-3 * degrees, 1e-3 * degrees)
+    result = hermitesearch.search(batch, bounds, FPS, [t.name for t in tracks])
+    assert result.restored == 0
+    assert all((result.errors[name] <= bound).all() for name, bound in (
+        ("rotations", bounds.angle), ("translations", bounds.distance), ("scales", bounds.scale)))
 
 
 def test_report_is_the_error_of_the_file(rng, tmp_path):
