@@ -399,15 +399,37 @@ def test_times_colliding_as_float32_seconds_are_refused(tmp_path):
     assert caught.value.location.key == 2
 
 
+def central_differences(values, step):
+    """Derivative of the parabola through neighbours on an even grid, one-sided at the ends (closed form)."""
+    out = np.empty_like(values)
+    out[1:-1] = (values[2:] - values[:-2]) / (2 * step)
+    out[0] = (-3 * values[0] + 4 * values[1] - values[2]) / (2 * step)
+    out[-1] = (3 * values[-1] - 4 * values[-2] + values[-3]) / (2 * step)
+    return out
+
+
 def test_writer_makes_tangents_for_tracks_without_a_record(rng, tmp_path):
     track = smooth(rng, sparse=5, every=4)
     animation = Animation([track], time_codes_per_second=FPS)
     out = tmp_path / "plain.gltf"
     gltf.write(animation, str(out), interpolation="CUBICSPLINE")
-    interpolation, times, outputs = file_channels(out)[("s", "rotation")]
+    interpolation, times, outputs = file_channels(out)[("s", "translation")]
     assert interpolation == "CUBICSPLINE" and len(outputs) == 3 * len(track)
-    values = xyzw_to_wxyz(outputs[1::3].astype(np.float64))
-    assert rotation_angle_between(values, track.rotations).max() <= 3e-7  # the keys themselves, as float32
-    resampled = animation.resample(times=np.asarray(track.times)[::2] + 0.5)
-    stale = Track(resampled.tracks[0].name, resampled.tracks[0].times, resampled.tracks[0].rotations)
-    assert hermitesearch.keys_of(stale, "rotations", FPS)[0].shape == (len(stale), 4)
+    np.testing.assert_array_equal(times, (np.asarray(track.times) / FPS).astype(np.float32))
+    np.testing.assert_array_equal(outputs[1::3], np.asarray(track.translations, dtype=np.float32))
+    expected = central_differences(np.asarray(track.translations), 1 / FPS)
+    np.testing.assert_allclose(outputs[0::3], expected, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(outputs[0::3], outputs[2::3])  # in == out: C1
+
+
+def test_a_record_that_no_longer_describes_the_track_is_not_used(rng):
+    reduced = reduce_animation(Animation([smooth(rng)], time_codes_per_second=FPS), method="cubicspline")
+    (track,) = reduced.animation.tracks
+    assert "cubicspline" in track.source
+    shifted = track.sample(np.arange(0.0, 40.0), "slerp", translation="linear")  # carries the source along
+    values, ins, outs = hermitesearch.keys_of(shifted, "translations", FPS)
+    np.testing.assert_array_equal(values, shifted.translations)
+    np.testing.assert_allclose(ins, central_differences(np.asarray(shifted.translations), 1 / FPS), atol=1e-9)
+    np.testing.assert_array_equal(ins, outs)
+    record_ins = hermitesearch.keys_of(track, "translations", FPS)[1]
+    assert record_ins is track.source["cubicspline"].in_tangents["translations"]
