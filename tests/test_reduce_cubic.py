@@ -352,6 +352,21 @@ def test_gltf_asset_reduces_into_its_own_asset(node_tools, tmp_path):  # noqa: F
             assert np.linalg.norm(sampled.translations - track.translations, axis=1).max() <= 1e-4
 
 
+def test_batch_writes_cubic_keys_for_each_input(rng, tmp_path):
+    animations = {name: Animation([wander(rng, 120, name="arm")], time_codes_per_second=FPS) for name in "ab"}
+    for name, animation in animations.items():
+        qio.save(animation, str(tmp_path / f"{name}.json"))
+    result = CliRunner().invoke(main, ["reduce", str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--output-dir",
+                                       str(tmp_path / "out"), "--format", "glb", "--method", "cubicspline",
+                                       "--max-angle", "0.05", "--max-distance", "1e-3", "--quiet"])
+    assert result.exit_code == 0, result.output
+    for name, animation in animations.items():
+        out = tmp_path / "out" / f"{name}.glb"
+        worst = file_errors(out, animation)
+        assert worst["rotation"] <= math.radians(0.05) and worst["translation"] <= 1e-3
+        assert file_channels(out)[("arm", "rotation")][0] == "CUBICSPLINE"
+
+
 # --- refusals ------------------------------------------------------------------------------------------------
 
 
