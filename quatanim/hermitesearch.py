@@ -37,8 +37,8 @@ Search
     span, bisection and looking a few keys past the boundary (validity is not
     monotone in the end), every trial testing every skipped key (a few probe keys
     first); all tracks walk in step, vectorized over tracks. The walk is greedy,
-    so its count is not proven minimal (on CMU tracks it is within a few percent of
-    a dynamic programme over the same segments). Finally every input key is
+    so its count is not proven minimal (on CMU tracks a dynamic programme over the
+    same segments keeps as many keys at 0.01 degree, 5-8 % fewer at 0.1-1 degree). Finally every input key is
     measured once more on the final curve; a skipped key over the bound is kept.
 """
 
