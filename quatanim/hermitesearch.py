@@ -518,7 +518,10 @@ def _refuse(curves: _Curves, measured: dict[str, Array], names: Sequence[str], r
     batch = curves.batch
     number = int(np.searchsorted(batch.firsts, row, side="right")) - 1
     channel = next(c for c in curves.channels if not measured[c.name][row] <= c.bound)
+    seconds = float(curves.seconds[row])
+    grain = float(np.spacing(np.float32(abs(seconds))))
     raise OutputError(
-        f"glTF stores float32 values and seconds: this key itself is {measured[channel.name][row]:.3g} from the input "
-        f"in {channel.name}, over the bound of {channel.bound:.3g}; use a larger tolerance",
+        f"glTF stores float32 values and seconds (float32 times near {seconds:.6g} s are {grain:.3g} s apart): "
+        f"this key itself is {measured[channel.name][row]:.3g} from the input in {channel.name}, over the bound of "
+        f"{channel.bound:.3g}; use a larger tolerance",
         Location(track=names[number], key=row - int(batch.firsts[number])))

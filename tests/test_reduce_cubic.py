@@ -394,8 +394,9 @@ def test_a_bound_below_float32_storage_is_refused_naming_the_key(tmp_path):
     angles = np.arange(n) / 3.0
     keys = np.stack([np.cos(angles / 2), np.sin(angles / 2), np.zeros(n), np.zeros(n)], axis=1)
     animation = Animation([Track("arm", np.arange(n, dtype=np.float64) / 3.0, keys)], time_codes_per_second=1.0)
-    with pytest.raises(OutputError, match=r"glTF stores float32 values and seconds: this key itself is .* from the "
-                                          r"input in rotations, over the bound of 1e-12") as caught:
+    with pytest.raises(OutputError, match=r"glTF stores float32 values and seconds \(float32 times near .* s are "
+                                          r".* s apart\): this key itself is .* from the input in rotations, over "
+                                          r"the bound of 1e-12") as caught:
         reduce_animation(animation, max_angle=1e-12, method="cubicspline")
     assert caught.value.location.track == "arm"
     source = tmp_path / "in.json"
