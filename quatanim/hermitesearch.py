@@ -72,6 +72,7 @@ _CHUNK = 1 << 18
 #: one-sided by a cubic, then by a parabola): central (a C1 curve) first; the one-sided ones fit curves
 #: whose second derivative jumps at keys.
 _COMBOS = tuple((out, in_) for out in range(3) for in_ in range(3))
+_OUT, _IN = (np.array(side) for side in zip(*_COMBOS, strict=True))
 # Keys probed before a long segment is tested in full.
 _PROBES = 6
 
@@ -223,8 +224,8 @@ class _Channel:
 
     name: str
     values: Array
-    outs: tuple[Array, ...]
-    ins: tuple[Array, ...]
+    outs: Array  # (candidates, N, k)
+    ins: Array
     reference: Array
     bound: float
     error: Callable[[Array, Array], Array]
@@ -262,14 +263,17 @@ def _curves(batch: Batch, bounds: Bounds, time_codes_per_second: float, names: S
             central, *outs = (_stored(tangents(seconds, values, first, batch.last, side, points))
                               for side, points in ((0, 3), (1, 4), (1, 3)))
             ins = [_stored(tangents(seconds, values, first, batch.last, -1, points)) for points in (4, 3)]
-            out.append(_Channel(name, _stored(values), (central, *outs), (central, *ins), values, bound, error))
+            out.append(_Channel(name, _stored(values), np.stack([central, *outs]), np.stack([central, *ins]), values,
+                                bound, error))
     return _Curves(batch, knots, seconds, out)
 
 
-def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index, outs: Array, ins: Array) -> Array:
-    """The stored segments [i, j] at the input key times of `k` (n, m) -> (n, m, c), rotations normalized.
+def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index, out_tangents: Array,
+           in_tangents: Array) -> Array:
+    """The stored segments [i, j] at the input key times of `k` (n, m) -> (..., n, m, c), rotations normalized.
 
-    `outs` and `ins` (N, k): the out-tangents of the keys `i` and the in-tangents of the keys `j`.
+    `out_tangents` and `in_tangents` (..., n, c): of the keys `i` and `j`, per row (a leading axis
+    evaluates several tangent pairs at once).
     `s` is clipped to the segment, as the spec holds the first and last key outside the
     knots; where ``j == i`` (a track held at one key, or past its last) the curve is that key.
     """
@@ -278,7 +282,8 @@ def _curve(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index, out
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(span > 0, np.clip((curves.seconds[k] - ti) / span, 0.0, 1.0), 0.0)
     v = channel.values
-    p = hermite(v[i][:, None], outs[i][:, None], v[j][:, None], ins[j][:, None], span[..., None], s[..., None])
+    p = hermite(v[i][:, None], out_tangents[..., None, :], v[j][:, None], in_tangents[..., None, :], span[..., None],
+                s[..., None])
     if channel.name == "rotations":
         norms = np.sqrt(np.einsum("...i,...i->...", p, p))[..., None]
         # A curve through (near) zero has no rotation there, and one that overflows is not
@@ -303,7 +308,7 @@ def _choices(curves: _Curves, i: Index, j: Index) -> tuple[Mask, dict[str, Index
     if i.size == 0:
         return ok, chosen
     columns = np.arange(1, max(int((j - i).max()), 2))
-    for rows in _chunks(i.size, columns.size):
+    for rows in _chunks(i.size, columns.size * len(_COMBOS)):
         si, sj = i[rows], j[rows]
         # Rows padded by repeating j - 1 (or i itself when nothing is skipped, which the curve starts at).
         k = np.maximum(np.minimum(si[:, None] + columns, sj[:, None] - 1), si[:, None])
@@ -313,22 +318,28 @@ def _choices(curves: _Curves, i: Index, j: Index) -> tuple[Mask, dict[str, Index
             spread = np.rint(1 + ((sj - si) - 2)[:, None] * np.linspace(0, 1, _PROBES)).astype(np.intp)
             probe = np.maximum(np.minimum(si[:, None] + spread, sj[:, None] - 1), si[:, None])
         for channel in curves.channels:
-            choice = chosen[channel.name][rows]  # a view: writes go through
-            for number, combo in enumerate(_COMBOS):
-                live = np.flatnonzero(ok[rows] & (choice < 0))
-                if probe is not None:
-                    live = live[_holds(curves, channel, combo, si[live], sj[live], probe[live])]
-                if live.size:
-                    choice[live[_holds(curves, channel, combo, si[live], sj[live], k[live])]] = number
+            live = np.flatnonzero(ok[rows])
+            passing = None
+            if probe is not None and live.size:
+                passing = _holds(curves, channel, si[live], sj[live], probe[live])
+                hopeful = passing.any(axis=0)
+                live, passing = live[hopeful], passing[:, hopeful]
+            choice = np.full(rows.stop - rows.start, -1, dtype=np.intp)
+            if live.size:
+                good = _holds(curves, channel, si[live], sj[live], k[live])
+                if passing is not None:
+                    good &= passing
+                choice[live] = np.where(good.any(axis=0), good.argmax(axis=0), -1)
+            chosen[channel.name][rows] = choice
             ok[rows] &= choice >= 0
     return ok, chosen
 
 
-def _holds(curves: _Curves, channel: _Channel, combo: tuple[int, int], i: Index, j: Index, k: Index) -> Mask:
-    """Segments [i, j] with the tangent pair `combo` hold the channel's bound at the keys `k` (n, m)."""
-    got = _curve(curves, channel, i, j, k, channel.outs[combo[0]], channel.ins[combo[1]])
+def _holds(curves: _Curves, channel: _Channel, i: Index, j: Index, k: Index) -> NDArray[np.bool_]:
+    """For every pair of ``_COMBOS``: segments [i, j] hold the channel's bound at the keys `k` (n, m) -> (pairs, n)."""
+    got = _curve(curves, channel, i, j, k, channel.outs[:, i][_OUT], channel.ins[:, j][_IN])
     # `e <= bound`: a nan error is over the bound, never silently within it.
-    return np.asarray((channel.error(got, channel.reference[k]) <= channel.bound).all(axis=1), dtype=bool)
+    return np.asarray((channel.error(got, channel.reference[k]) <= channel.bound).all(axis=-1), dtype=bool)
 
 
 def _valid(curves: _Curves, i: Index, j: Index) -> Mask:
@@ -435,7 +446,7 @@ def _errors(curves: _Curves, kept: Index, chosen: _Tangents) -> dict[str, Array]
         error = np.empty(n)
         for rows in _chunks(n, 1):
             got = _curve(curves, channel, i[rows], j[rows], np.arange(rows.start, rows.stop)[:, None],
-                         chosen.outs[channel.name], chosen.ins[channel.name])[:, 0]
+                         chosen.outs[channel.name][i[rows]], chosen.ins[channel.name][j[rows]])[:, 0]
             error[rows] = channel.error(got, channel.reference[rows])
         out[channel.name] = error
     return out
