@@ -23,7 +23,7 @@ import click
 
 from . import io
 from ._version import __version__
-from .choices import EXTRAPOLATIONS, METHODS, REDUCE_METHODS, TRANSLATION_MODES
+from .choices import EXTRAPOLATIONS, METHODS, REDUCE_CHOICES, REDUCE_METHODS, TRANSLATION_MODES
 
 if TYPE_CHECKING:
     from .errors import QuatanimError
@@ -556,6 +556,7 @@ Examples:
   quatanim reduce mocap.json -o keys.json --max-angle 0.05 --report reduce.json
   quatanim reduce shot.usda -o shot_keys.usda --max-distance 0.001
   quatanim reduce baked.json -o keys.json --method squad --quiet
+  quatanim reduce mocap.bvh -o keys.glb --method cubicspline
 """
 
 
@@ -579,8 +580,9 @@ def _tolerance_flag(ctx, param, value: float) -> float:
               help="Largest translation error (Euclidean), in the file's units.")
 @click.option("--max-scale", type=float, default=1e-4, show_default=True, callback=_tolerance_flag,
               help="Largest scale error, per axis.")
-@click.option("--method", type=click.Choice(REDUCE_METHODS), default=REDUCE_METHODS[0], show_default=True,
-              help="How the kept keys will be interpolated (USD: slerp; glTF: slerp or step).")
+@click.option("--method", type=click.Choice(REDUCE_CHOICES), default=REDUCE_METHODS[0], show_default=True,
+              help="How the kept keys will be interpolated (USD: slerp; glTF: slerp, step or cubicspline, "
+                   "glTF's CUBICSPLINE with tangents chosen by quatanim).")
 @selection_options
 @batch_options
 @reports_errors
@@ -593,7 +595,9 @@ def reduce_command(input_paths: tuple[str, ...], output_path: str | None, output
     At every input key time, the kept keys interpolated with --method stay
     within --max-angle of the input rotation, --max-distance of the
     translation and --max-scale of the scale (translations and scales are
-    linear). Kept keys are input keys, unchanged; the first and last are kept,
+    linear; with cubicspline, glTF's CUBICSPLINE for every channel, with
+    tangents chosen by quatanim and the bound checked on the curve as glTF
+    stores it). Kept keys are input keys, unchanged; the first and last are kept,
     and a track that never leaves the bound of its first key becomes that key.
     The result is checked against every input key before it is written.
     With one INPUT and -o, the per-track report goes to stderr and --report

@@ -253,7 +253,7 @@ def test_bound_holds_for_any_input(seed, n, degrees, method):
     ("max_distance", float("nan"), "Expected `max_distance` to be a finite number >= 0, got nan."),
     ("max_scale", float("inf"), "Expected `max_scale` to be a finite number >= 0, got inf."),
     ("max_angle", "1", "Expected `max_angle` to be a number, got '1'."),
-    ("method", "nlerp", "Expected `method` to be one of 'slerp', 'squad', 'step', got 'nlerp'."),
+    ("method", "nlerp", "Expected `method` to be one of 'slerp', 'squad', 'step', 'cubicspline', got 'nlerp'."),
 ])
 def test_bad_arguments_name_the_parameter(name, value, message):
     track = wander(np.random.default_rng(0), 5)
@@ -331,8 +331,9 @@ def test_cli_refuses_bad_tolerances(baked, tmp_path, flag, value):
     ("keys.usda", "squad", "usd output cannot represent 'squad' keys: USD interpolates quaternion time samples "
                            "by slerp only; use method 'slerp'"),
     ("keys.usd", "step", "usd output cannot represent 'step' keys"),
-    ("keys.gltf", "squad", "gltf output cannot represent 'squad' keys: glTF samplers are LINEAR (slerp) or STEP; "
-                           "CUBICSPLINE is not squad; use method 'slerp' or 'step'"),
+    ("keys.gltf", "squad", "gltf output cannot represent 'squad' keys: glTF samplers are LINEAR (slerp), STEP or "
+                           "CUBICSPLINE (cubicspline, with quatanim's tangents), none of them squad; use method "
+                           "'slerp' or 'step' or 'cubicspline'"),
     ("keys.bvh", "slerp", "bvh output cannot represent 'slerp' keys: BVH stores every frame at one frame time"),
 ])
 def test_cli_refuses_a_method_the_output_cannot_represent(baked, tmp_path, output, method, why):
