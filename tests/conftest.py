@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pytest
+from gltf_node import node_tools  # noqa: F401 - a session fixture for every test module
 from hypothesis import settings
 
 # CI explores the same examples on every run (a build step must not fail at random); a developer's runs

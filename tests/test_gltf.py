@@ -6,7 +6,6 @@ import base64
 import json
 import os
 import pickle
-import shutil
 import struct
 import subprocess
 import sys
@@ -19,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from helpers import rotation_angle_between, xyzw_to_wxyz
 from gltf_builder import Builder
+from gltf_node import issue_codes, three_sample, validate
 
 from quatanim import io as qio
 from quatanim.errors import InvalidDataError
@@ -27,8 +27,6 @@ from quatanim.model import Animation, Hierarchy, Joint, Track
 
 ROOT = Path(__file__).resolve().parent.parent
 ASSETS = Path(os.environ.get("QUATANIM_TEST_ASSETS", ROOT.parent / "shared" / "assets"))
-NODE_DIR = Path.home() / ".cache" / "quatanim-tests" / "gltf-node"
-JS = Path(__file__).resolve().parent / "js"
 
 
 def asset(*parts: str) -> Path:
@@ -36,47 +34,6 @@ def asset(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"shared test assets not present ({path}); set QUATANIM_TEST_ASSETS")
     return path
-
-
-# --- node tools ----------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="session")
-def node_tools() -> Path:
-    """gltf-validator and three installed into a cache folder, with the scripts beside them."""
-    if shutil.which("node") is None or shutil.which("npm") is None:
-        pytest.skip("node and npm are needed for the validator and three.js checks")
-    NODE_DIR.mkdir(parents=True, exist_ok=True)
-    modules = NODE_DIR / "node_modules"
-    if not ((modules / "gltf-validator").is_dir() and (modules / "three").is_dir()):
-        result = subprocess.run(
-            ["npm", "install", "--prefix", str(NODE_DIR), "--no-audit", "--no-fund", "gltf-validator", "three"],
-            capture_output=True, text=True, timeout=300, check=False,
-        )
-        if result.returncode != 0:
-            pytest.skip(f"npm install failed (offline?): {result.stderr.strip()[-300:]}")
-    for script in JS.glob("*.mjs"):
-        shutil.copyfile(script, NODE_DIR / script.name)  # ES modules resolve packages from their own folder
-    return NODE_DIR
-
-
-def validate(tools: Path, path: Path) -> dict:
-    result = subprocess.run(["node", "validate.mjs", str(path)], cwd=tools, capture_output=True, text=True,
-                            timeout=120, check=True)
-    return json.loads(result.stdout)["issues"]
-
-
-def issue_codes(report: dict) -> set[tuple[str, int]]:
-    """Errors and warnings (severity 0 and 1) by code."""
-    return {(m["code"], m["severity"]) for m in report["messages"] if m["severity"] <= 1}
-
-
-def three_sample(tools: Path, path: Path, times: dict[int, np.ndarray], tmp_path: Path) -> dict:
-    spec = tmp_path / "times.json"
-    spec.write_text(json.dumps({str(k): [float(t) for t in v] for k, v in times.items()}))
-    result = subprocess.run(["node", "three_sample.mjs", str(path), str(spec)], cwd=tools, capture_output=True,
-                            text=True, timeout=120, check=True)
-    return json.loads(result.stdout)
 
 
 def dense_times(clip: Animation, count: int = 157) -> np.ndarray:
@@ -1236,3 +1193,4 @@ def test_image_uris_follow_the_same_rules_when_rewriting(tmp_path, uri, expected
     (tmp_path / "tex.png").write_bytes(_png())
     source = b.write_gltf(source_dir / "in.gltf", bin_name="in.bin")
     _cli_refuses(source, out_dir / "out.gltf", f"images[0].uri: {uri!r} {expected}")
+

@@ -25,7 +25,7 @@ from quatanim.model import Animation, Track
 from quatanim.reduction import reduce_animation
 
 from helpers import rotation_angle_between, shared_asset, xyzw_to_wxyz
-from test_gltf import issue_codes, node_tools, three_sample, validate  # noqa: F401 - node_tools is a fixture
+from gltf_node import issue_codes, three_sample, validate
 
 FPS = 60.0
 
@@ -314,7 +314,7 @@ def test_constant_track_is_one_linear_key_and_two_keys_stay_cubic(tmp_path):
 # --- glTF in, glTF out, and the validator ------------------------------------------------------------------
 
 
-def test_written_files_pass_the_validator_and_match_three_js(node_tools, rng, tmp_path):  # noqa: F811
+def test_written_files_pass_the_validator_and_match_three_js(node_tools, rng, tmp_path):
     animation = Animation([wander(rng, 240, scales=True, name="a"), smooth(rng, name="b")],
                           time_codes_per_second=FPS)
     for suffix in (".gltf", ".glb"):
@@ -331,7 +331,7 @@ def test_written_files_pass_the_validator_and_match_three_js(node_tools, rng, tm
     assert rotation_angle_between(got, animation.tracks[0].rotations).max() <= math.radians(0.05) + 1e-6
 
 
-def test_gltf_asset_reduces_into_its_own_asset(node_tools, tmp_path):  # noqa: F811
+def test_gltf_asset_reduces_into_its_own_asset(node_tools, tmp_path):
     source = shared_asset("gltf", "RiggedFigure.glb")
     out = tmp_path / "keys.glb"
     result = CliRunner().invoke(main, ["reduce", str(source), "-o", str(out), "--method", "cubicspline",
