@@ -381,32 +381,33 @@ def main() -> None:
     parser.add_argument("--cubic-only", action="store_true", help="only cubicspline against slerp")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
+    print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
     if args.cubic_only:
-        print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
         for row in cubic_vs_slerp(clips, args.runs):
             print(json.dumps(row))
         return
-    script = None if args.no_peers else ensure_node()
-    print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
-    if args.squad_only:
-        for row in squad_recovery(args.runs, clips, args.squad_greedy):
-            print(json.dumps({"squad_recovery": row}))
-        return
-    for clip in clips:
-        for row in compare_clip(clip, script, args.runs):
-            print(json.dumps(row))
-    if script is not None:
-        for asset in sorted(Path(args.assets, "gltf").glob("*.gl*")):
-            gltf = gltf_animation(script, asset)
-            if gltf is None:
-                print(json.dumps({"asset": asset.name, "skipped": "no LINEAR rotation channel with 3+ keys"}))
-                continue
-            for row in compare_clip(asset, script, args.runs, gltf):
-                print(json.dumps(row))
+    if not args.squad_only:
+        peer_tables(clips, Path(args.assets), args.runs, None if args.no_peers else ensure_node())
     for row in squad_recovery(args.runs, clips, args.squad_greedy):
         print(json.dumps({"squad_recovery": row}))
-    print(json.dumps({"throughput": throughput(clips, args.runs)}))
+    if not args.squad_only:
+        print(json.dumps({"throughput": throughput(clips, args.runs)}))
 
+
+def peer_tables(clips: list[Path], assets: Path, runs: int, script: Path | None) -> None:
+    """Key counts against glTF-Transform and gltfpack at their true errors (without peers: quatanim alone)."""
+    for clip in clips:
+        for row in compare_clip(clip, script, runs):
+            print(json.dumps(row))
+    if script is None:
+        return
+    for asset in sorted(Path(assets, "gltf").glob("*.gl*")):
+        gltf = gltf_animation(script, asset)
+        if gltf is None:
+            print(json.dumps({"asset": asset.name, "skipped": "no LINEAR rotation channel with 3+ keys"}))
+            continue
+        for row in compare_clip(asset, script, runs, gltf):
+            print(json.dumps(row))
 
 if __name__ == "__main__":
     main()
