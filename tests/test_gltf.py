@@ -1194,3 +1194,31 @@ def test_image_uris_follow_the_same_rules_when_rewriting(tmp_path, uri, expected
     source = b.write_gltf(source_dir / "in.gltf", bin_name="in.bin")
     _cli_refuses(source, out_dir / "out.gltf", f"images[0].uri: {uri!r} {expected}")
 
+
+def _passed_through_channel(tmp_path: Path, damage) -> tuple[Path, bytes]:
+    """A rotation channel quatanim reads and a weights channel it passes through, the latter damaged."""
+    build = Builder()
+    node = build.node("n")
+    clip = build.animation("a")
+    build.channel(clip, node, "rotation", [0.0, 1.0], np.array([[0, 0, 0, 1], [0, 0, 1, 0]], np.float32))
+    build.channel(clip, node, "weights", [0.0, 1.0], np.array([0.0, 1.0], np.float32))
+    damage(clip["channels"][1])
+    path = build.write_gltf(tmp_path / "in.gltf")
+    return path, path.read_bytes()
+
+
+@pytest.mark.parametrize(("damage", "where", "what"), [
+    (lambda c: c.pop("sampler"), "animations[0].channels[1]", "sampler index None is out of range (the animation has 2)"),
+    (lambda c: c.update(sampler=7), "animations[0].channels[1]", "sampler index 7 is out of range (the animation has 2)"),
+    (lambda c: c["target"].update(path=None), "animations[0].channels[1].target.path", "expected a string, got None"),
+])
+def test_a_passed_through_channel_is_checked_too(tmp_path, damage, where, what):
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    path, before = _passed_through_channel(tmp_path, damage)
+    out = tmp_path / "out.gltf"
+    result = CliRunner().invoke(main, ["resample", str(path), "-o", str(out)])
+    assert (result.exit_code, result.output) == (1, f"quatanim: error: {path}: {where}: {what}\n")
+    assert not out.exists() and path.read_bytes() == before

@@ -173,11 +173,17 @@ def select_clips(doc: Document, selectors: Sequence[str]) -> list[int]:
     return chosen
 
 
-def _sampler_data(doc: Document, clip: int, sampler_index: Any, where: str) -> tuple[NDArray, NDArray, str]:
+def _check_sampler_index(doc: Document, clip: int, sampler_index: Any, where: str) -> list[Any]:
+    """The animation's samplers, once `sampler_index` is known to be one of them."""
     samplers = doc.tree["animations"][clip].get("samplers", [])
     count = len(samplers) if isinstance(samplers, list) else 0
     if isinstance(sampler_index, bool) or not isinstance(sampler_index, int) or not 0 <= sampler_index < count:
         raise fail(doc.path, where, f"sampler index {sampler_index!r} is out of range (the animation has {count})")
+    return samplers
+
+
+def _sampler_data(doc: Document, clip: int, sampler_index: Any, where: str) -> tuple[NDArray, NDArray, str]:
+    samplers = _check_sampler_index(doc, clip, sampler_index, where)
     place = f"animations[{clip}].samplers[{sampler_index}]"
     sampler = samplers[sampler_index]
     if not isinstance(sampler, dict):
@@ -208,11 +214,15 @@ def _channel(doc: Document, clip: int, index: int, channel: dict[str, Any]) -> t
     if not isinstance(target, dict):
         raise fail(doc.path, where, "expected a target object")
     path = target.get("path")
-    if not isinstance(path, str) or path not in CHANNELS or "node" not in target:
+    if not isinstance(path, str):
+        raise fail(doc.path, f"{where}.target.path", f"expected a string, got {path!r}")
+    # Every channel needs a valid sampler, also one quatanim passes through: the writer renumbers them all.
+    sampler_index = channel.get("sampler")
+    _check_sampler_index(doc, clip, sampler_index, where)
+    if path not in CHANNELS or "node" not in target:
         return None  # weights, KHR_animation_pointer and the like: kept untouched by the writer
     node = target["node"]
     doc.item("nodes", node, f"{where}.target.node")
-    sampler_index = channel.get("sampler")
     times, values, interpolation = _sampler_data(doc, clip, sampler_index, where)
     place = f"animations[{clip}].samplers[{sampler_index}].output"
     width = CHANNELS[path][1]
