@@ -58,10 +58,15 @@ EXHAUSTIVE_SPAN = 16
 # Open keys' ends are looked past by this many keys, for at most this many rounds.
 _LOOK_PAST = 8
 _LOOK_PAST_ROUNDS = 4
+# Below this many walks still going, the walk is a pointer chase in Python.
+_FEW_WALKS = 32
+_CHASE_WINDOW = 4096
 # Pieces longer than this are left to the walk (the programme loops over the position in a piece).
 _LONGEST_PIECE = 20000
 # Keys probed before a long candidate segment is tested in full.
 _PROBES = 6
+# Keys per track probed before a track is tested in full for being constant.
+_HOLD_PROBES = 8
 # Rounding slack of the pruning tests, which may only ever be looser than the truth.
 _SLACK = 1e-7
 # Rounding guard of the fast rotation test, in |dot| units (a 4-vector dot is good to ~3e-16).
@@ -148,18 +153,58 @@ class Batch:
         return cls(np.concatenate([t[0] for t in tracks]).astype(np.float64), rotations,
                    joined(2, np.zeros(3)), joined(3, np.ones(3)), last, firsts)
 
+    @property
+    def sizes(self) -> Index:
+        """Keys per track, shape (T,)."""
+        return np.diff(np.append(self.firsts, self.times.size))
+
+    def subset(self, numbers: Index) -> Batch:
+        """The tracks `numbers` (sorted) alone, sharing this batch's values (no second hemisphere pass)."""
+        if numbers.size == self.firsts.size:
+            return self
+        sizes = self.sizes[numbers]
+        rows = _ranges(self.firsts[numbers], sizes)
+        firsts = (np.cumsum(sizes) - sizes).astype(np.intp)
+
+        def pick(values: Array | None) -> Array | None:
+            return None if values is None else values[rows]
+
+        return Batch(self.times[rows], pick(self.rotations), pick(self.translations), pick(self.scales),
+                     np.repeat(firsts + sizes - 1, sizes), firsts)
+
 
 def holds_first_key(batch: Batch, bounds: Bounds) -> Mask:
     """Per track: every key within the bound of the track's first key (the track can be that one key)."""
-    first = np.repeat(batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
-    ok = np.ones(batch.times.size, dtype=bool)
+    firsts, sizes = batch.firsts, batch.sizes
+    # Most tracks move: one of a few spread keys beyond the bound settles those cheaply, and only
+    # the remaining candidates are checked key by key.
+    probes = (firsts[:, None] + (sizes - 1)[:, None] * np.arange(1, _HOLD_PROBES + 1) // _HOLD_PROBES).ravel()
+    candidate = _within(batch, bounds, np.repeat(firsts, _HOLD_PROBES), probes).reshape(-1, _HOLD_PROBES).all(axis=1)
+    holds = np.zeros(firsts.size, dtype=bool)
+    numbers = np.flatnonzero(candidate)
+    if numbers.size:
+        keys = _ranges(firsts[numbers], sizes[numbers])
+        ok = _within(batch, bounds, np.repeat(firsts[numbers], sizes[numbers]), keys)
+        holds[numbers] = np.logical_and.reduceat(ok, np.cumsum(sizes[numbers]) - sizes[numbers])
+    return holds
+
+
+def _within(batch: Batch, bounds: Bounds, a: Index, b: Index) -> Mask:
+    """Keys `b` within the bound of keys `a`, every channel."""
+    ok = np.ones(a.size, dtype=bool)
     if batch.rotations is not None:
-        ok &= rotation_errors(batch.rotations[first], batch.rotations) <= bounds.angle
+        ok &= rotation_errors(batch.rotations[a], batch.rotations[b]) <= bounds.angle
     if batch.translations is not None:
-        ok &= distances(batch.translations[first], batch.translations) <= bounds.distance
+        ok &= distances(batch.translations[a], batch.translations[b]) <= bounds.distance
     if batch.scales is not None:
-        ok &= axis_errors(batch.scales[first], batch.scales) <= bounds.scale
-    return np.asarray(np.logical_and.reduceat(ok, batch.firsts), dtype=bool)
+        ok &= axis_errors(batch.scales[a], batch.scales[b]) <= bounds.scale
+    return ok
+
+
+def _ranges(starts: Index, sizes: Index) -> Index:
+    """The concatenated ranges ``starts[p] .. starts[p] + sizes[p] - 1``."""
+    offsets = np.cumsum(sizes) - sizes
+    return np.arange(int(sizes.sum()), dtype=np.intp) + np.repeat(starts - offsets, sizes)
 
 
 # --- segment tests ----------------------------------------------------------------------------
@@ -263,12 +308,13 @@ def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) ->
         bad[rows[~valid]] = mid[~valid]
         open_[rows] = bad[rows] - good[rows] > 1
     # Validity is not monotone in the end: look a little past the boundary found.
+    ahead = np.arange(1, _LOOK_PAST + 1)
     for _ in range(_LOOK_PAST_ROUNDS):
-        better = good.copy()
-        for ahead in range(1, _LOOK_PAST + 1):
-            trial = np.minimum(good + ahead, last)
-            valid = _segments_valid(batch, bounds, x, trial, method, step_rotations=True)
-            better = np.where(valid, np.maximum(better, trial), better)
+        # All the ends past each boundary in one test: rows (x, good + ahead).
+        trial = np.minimum(good[:, None] + ahead, last[:, None])
+        valid = _segments_valid(batch, bounds, np.repeat(x, _LOOK_PAST), trial.ravel(), method,
+                                step_rotations=True).reshape(trial.shape)
+        better = np.maximum(good, np.where(valid, trial, good[:, None]).max(axis=1))
         if (better == good).all():
             break
         good = better
@@ -465,35 +511,51 @@ def _gallop(valid: Callable[[int], bool], low: int, last: int) -> int:
 def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> tuple[Index, Index]:
     """Greedy-furthest walks through every track, keys open at the span cap extended on the way.
 
-    A pointer chase is sequential by nature: it runs once per kept key with O(1) work. The
-    walks of all tracks stop at their next open key; those are extended together
-    (vectorized), and the walks go on. Returns the path and the furthest known valid
-    end of every key (open keys that were visited now extended).
+    The walks of all tracks advance together, one kept key per round (vectorized over
+    the tracks). A walk that reaches an open key waits; when every walk waits or is
+    done, the waiting keys are extended together (vectorized) and the walks go on.
+    Returns the path and the furthest known valid end of every key (open keys that
+    were visited now extended).
     """
     far = segments.reach.copy()
     unknown = segments.open_at_cap.copy()
-    far_list, unknown_list, last = far.tolist(), unknown.tolist(), batch.last.tolist()
-    paths: list[list[int]] = [[first] for first in batch.firsts.tolist()]
-    waiting = list(range(len(paths)))
-    while waiting:
-        stopped = []
-        for track in waiting:
-            path = paths[track]
-            x = path[-1]
-            end = last[x]
-            while x < end and not unknown_list[x]:
-                x = far_list[x]
-                path.append(x)
-            if x < end:
-                stopped.append(track)
-        if not stopped:
-            break
-        nodes = np.array([paths[track][-1] for track in stopped], dtype=np.intp)
-        far[nodes] = _extend(batch, bounds, method, nodes, far[nodes])
-        for node, end in zip(nodes.tolist(), far[nodes].tolist(), strict=True):
-            far_list[node], unknown_list[node] = end, False
-        waiting = stopped
-    return np.concatenate([np.asarray(p, dtype=np.intp) for p in paths]), far
+    on_path = np.zeros(far.size, dtype=bool)
+    at = batch.firsts.copy()
+    on_path[at] = True
+    ends = batch.last[at]
+    while at.size:
+        going = at < ends
+        at, ends = at[going], ends[going]
+        movable = ~unknown[at]
+        if movable.all() and at.size <= _FEW_WALKS:
+            # Rounds over a handful of walks cost more than chasing each one in Python.
+            at = _chase(far, unknown, on_path, at, ends)
+            continue
+        if movable.any():
+            at = np.where(movable, far[at], at)
+            on_path[at] = True
+            continue
+        far[at] = _extend(batch, bounds, method, at, far[at])
+        unknown[at] = False
+    return np.flatnonzero(on_path), far
+
+
+def _chase(far: Index, unknown: Mask, on_path: Mask, at: Index, ends: Index) -> Index:
+    """Walk each of a few walks on to its end or its next open key, marking `on_path`; their new positions."""
+    stops, visited = [], []
+    for x, end in zip(at.tolist(), ends.tolist(), strict=True):
+        while x < end:
+            # Python lists of a window of keys at a time: cheap steps, and no pass over the whole batch.
+            low, high = x, min(x + _CHASE_WINDOW, end)
+            steps, open_ = far[low:high].tolist(), unknown[low:high].tolist()
+            while x < high and not open_[x - low]:
+                x = steps[x - low]
+                visited.append(x)
+            if x < high:
+                break  # at an open key
+        stops.append(x)
+    on_path[visited] = True
+    return np.asarray(stops, dtype=np.intp)
 
 
 def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: Index, trusted: Mask) -> Index:

@@ -174,7 +174,7 @@ def _arrays(track: Track) -> tuple[Array, Array | None, Array | None, Array | No
 
 def _subset(track: Track, kept: Index, method: str) -> Track:
     def pick(values: Array | None) -> Array | None:
-        return None if values is None else np.array(values[kept])
+        return None if values is None else values[kept]  # a fresh array: indexing by an index array copies
 
     # Rows of a validated track: no need to validate them again.
     reduced = track._trusted(np.asarray(track.times)[kept], pick(track.rotations), pick(track.translations),
@@ -199,7 +199,7 @@ def _select(tracks: tuple[Track, ...], everything: keysearch.Batch, tol: Toleran
             parts.append(firsts[number] + keysearch.squad_search(keysearch.Batch.of([_arrays(tracks[number])]), tol))
         minimal[searched] = False
     elif searched.size:
-        batch = keysearch.Batch.of([_arrays(tracks[number]) for number in searched])
+        batch = everything.subset(searched)
         kept, proven = keysearch.search(batch, tol, method)
         # Back from the searched tracks' numbering to everything's.
         shift = np.repeat(firsts[searched] - batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
@@ -300,20 +300,25 @@ def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
     return kept, errors
 
 
-def _worst(values: Array, times: Array) -> tuple[float, float | None]:
-    if not values.size or not values.any():
-        return 0.0, None
-    where = int(np.argmax(values))
-    return float(values[where]), float(times[where])
+def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[float | None]]:
+    """Per track: the largest of `values` and the first key time where it occurs (None where all are 0)."""
+    worst = np.maximum.reduceat(values, batch.firsts)
+    sizes = batch.sizes
+    rows = np.arange(values.size)
+    # np.argmax's choice among equal maxima: the first.
+    where = np.minimum.reduceat(np.where(values == np.repeat(worst, sizes), rows, values.size), batch.firsts)
+    times = batch.times[where].tolist()
+    return worst.tolist(), [None if w == 0 else t for w, t in zip(worst.tolist(), times, strict=True)]
 
 
-def _report(track: Track, rows: slice, kept: int, errors: _Errors, minimal: bool) -> TrackReduction:
-    times = np.asarray(track.times)
-    angle, angle_at = _worst(errors.angle[rows], times)
-    distance, distance_at = _worst(errors.distance[rows], times)
-    scale, scale_at = _worst(errors.scale[rows], times)
-    return TrackReduction(track.name, len(track), kept, angle, angle_at, distance, distance_at, scale, scale_at,
-                          minimal)
+def _reports(tracks: tuple[Track, ...], batch: keysearch.Batch, kept: Index, errors: _Errors,
+             minimal: NDArray[np.bool_]) -> list[TrackReduction]:
+    worst = [_worst(values, batch) for values in (errors.angle, errors.distance, errors.scale)]
+    kept_per_track = np.diff(np.searchsorted(kept, np.append(batch.firsts, batch.times.size))).tolist()
+    return [TrackReduction(track.name, len(track), kept_per_track[number], worst[0][0][number], worst[0][1][number],
+                           worst[1][0][number], worst[1][1][number], worst[2][0][number], worst[2][1][number],
+                           bool(minimal[number]))
+            for number, track in enumerate(tracks)]
 
 
 def reduce_track(
@@ -367,13 +372,10 @@ def reduce_animation(
         kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
-    reduced, reports = [], []
-    for number, track in enumerate(tracks):
-        own = kept[cuts[number]:cuts[number + 1]] - bounds[number]
-        reduced.append(_subset(track, own, method))
-        reports.append(_report(track, slice(bounds[number], bounds[number + 1]), own.size, errors,
-                               bool(minimal[number])))
-    return Reduction(animation.replace_tracks(reduced), tuple(reports), method, tol)
+    reduced = [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
+               for number, track in enumerate(tracks)]
+    return Reduction(animation.replace_tracks(reduced), tuple(_reports(tracks, batch, kept, errors, minimal)), method,
+                     tol)
 
 
 def reduce(
