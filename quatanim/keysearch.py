@@ -61,6 +61,8 @@ _LOOK_PAST_ROUNDS = 4
 # Below this many walks still going, the walk is a pointer chase in Python.
 _FEW_WALKS = 32
 _CHASE_WINDOW = 4096
+# Starts swept together (a loop over blocks, so that the temporaries stay in cache).
+_SWEEP_BLOCK = 32768
 # Pieces longer than this are left to the walk (the programme loops over the position in a piece).
 _LONGEST_PIECE = 20000
 # Keys probed before a long candidate segment is tested in full.
@@ -217,12 +219,22 @@ def _linear(values: Array, times: Array, i: Index, j: Index, k: Index) -> Array:
     return slope[:, None, :] * offset[..., None] + values[i][:, None, :]
 
 
-def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Index) -> Mask:
-    """The slerp from key i to key j stays within the angle at every key k, via 4-vector dot products."""
+def _arcs(q: Array, i: Index, j: Index) -> tuple[Array, Array]:
+    """Per segment [i, j]: the signed dot product of its keys and their 4-vector angle (shorter way)."""
     qi, qj = q[i], q[j]
-    sign = np.where(np.einsum("ij,ij->i", qi, qj) < 0, -1.0, 1.0)
-    qj = qj * sign[:, None]
-    theta = np.maximum(quat.half_angle_between(qi, qj), 1e-200)[:, None]
+    dot = np.einsum("ij,ij->i", qi, qj)
+    return dot, quat.half_angle_between(qi, qj * np.where(dot < 0, -1.0, 1.0)[:, None])
+
+
+def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Index, dot: Array,
+                          theta: Array) -> Mask:
+    """The slerp from key i to key j stays within the angle at every key k, via 4-vector dot products.
+
+    `dot`, `theta`: as :func:`_arcs` gives them.
+    """
+    qi = q[i]
+    qj = q[j] * np.where(dot < 0, -1.0, 1.0)[:, None]
+    theta = np.maximum(theta, 1e-200)[:, None]
     sin_theta = np.sin(theta)
     u = (t[k] - t[i][:, None]) / (t[j] - t[i])[:, None]
     qk = q[k]
@@ -263,8 +275,11 @@ def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, k: Index) -
 
 
 def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: str,
-                    step_rotations: bool = False) -> Mask:
-    """Full test of segments [i, j] (any spans). For ``step`` rotations are tested only if `step_rotations`."""
+                    step_rotations: bool = False, arcs: tuple[Array, Array] | None = None) -> Mask:
+    """Full test of segments [i, j] (any spans). For ``step`` rotations are tested only if `step_rotations`.
+
+    `arcs`: for ``slerp``, each segment's signed key dot product and 4-vector angle, if known.
+    """
     k = _skipped(i, j)
     ok = _vectors_valid(batch, bounds, i, j, k)
     if batch.rotations is None or not ok.any():
@@ -275,15 +290,16 @@ def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: st
         if step_rotations:
             ok[rows] = (rotation_errors(q[i[rows], None], q[k[rows]]) <= bounds.angle).all(axis=1)
         return ok
+    dot, theta = _arcs(q, i, j) if arcs is None else arcs
     if k.shape[1] > 2 * _PROBES:
         # A few evenly spread keys first: most invalid candidates fail there, cheaply.
         spans = (j[rows] - i[rows])[:, None]
         probe = i[rows, None] + np.rint(1 + (spans - 2) * np.linspace(0, 1, _PROBES)).astype(np.intp)
         probe = np.maximum(np.minimum(probe, j[rows, None] - 1), i[rows, None])
-        rows = rows[_slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], probe)]
+        rows = rows[_slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], probe, dot[rows], theta[rows])]
         ok[:] = False
         ok[rows] = True
-    ok[rows] = _slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], k[rows])
+    ok[rows] = _slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], k[rows], dot[rows], theta[rows])
     return ok
 
 
@@ -324,116 +340,156 @@ def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) ->
 # --- the cones -----------------------------------------------------------------------------------
 
 
+def _norms(v: Array) -> Array:
+    """Euclidean lengths of the columns of `v` (3, n)."""
+    return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
 class _Ball:
-    """Per-start balls enclosing the admissible velocities (vectorized over starts)."""
+    """Per-start balls enclosing the admissible velocities (vectorized over starts), centres (3, n)."""
 
     def __init__(self, count: int):
-        self.center = np.zeros((count, 3))
+        self.center = np.zeros((3, count))
         self.radius = np.full(count, np.inf)
-
-    def keep(self, rows: Mask) -> None:
-        self.center = self.center[rows]
-        self.radius = self.radius[rows]
+        self.bounded = False  # False while every radius is still infinite
 
     def admits(self, point: Array) -> Mask:
-        return ~(distances(point, self.center) > self.radius * (1 + _SLACK) + 1e-300)
+        return ~(_norms(point - self.center) > self.radius * (1 + _SLACK) + 1e-300)
 
-    def intersect(self, center: Array, radius: Array) -> Mask:
-        """Shrink to a ball containing self ∩ B(center, radius); False where that is empty.
+    def gap(self, center: Array, radius: Array) -> tuple[Array, Mask]:
+        """Distances from the centres to `center`, and where ``self ∩ B(center, radius)`` is empty."""
+        d = _norms(center - self.center)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return d, d > (self.radius + radius) * (1 + _SLACK) + 1e-300
 
-        An infinite `radius` is no constraint. Where the two spheres cross with
-        the plane of their circle between the centres, the circle's ball
-        contains the lens; otherwise the smaller ball that contains it is kept.
+    def intersect(self, rows: Index | None, center: Array, radius: Array, d: Array) -> None:
+        """Keep `rows` only (all if None), each shrunk to a ball containing ``self ∩ B(center, radius)``.
+
+        `d` is :meth:`gap`'s distance. An infinite `radius` is no constraint. Where the
+        two spheres cross with the plane of their circle between the centres, the
+        circle's ball contains the lens; otherwise the smaller ball that contains it is kept.
         """
+        if rows is not None:
+            self.center, self.radius = self.center[:, rows], self.radius[rows]
+            center, radius, d = center[:, rows], radius[rows], d[rows]
+        finite = np.isfinite(radius)
+        if not self.bounded:  # every radius infinite: the new ball is the intersection
+            self.center = np.where(finite, center, self.center)
+            self.radius = radius
+            self.bounded = True
+            return
         e, big = self.center, self.radius
-        d = distances(center, e)
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            empty = d > (big + radius) * (1 + _SLACK) + 1e-300
             x = (d * d + big * big - radius * radius) / (2 * d)  # the circle's plane, from e
             h = np.sqrt(np.maximum(big * big - x * x, 0.0))
             between = (x >= 0) & (x <= d) & (h < np.minimum(big, radius))
-            mid = e + (center - e) * (x / np.where(d > 0, d, 1.0))[:, None]
-        finite = np.isfinite(radius)
+            mid = e + (center - e) * (x / np.where(d > 0, d, 1.0))
         take_new = finite & ((d + radius <= big) | ~np.isfinite(big) | (x > d))
         between &= finite & ~take_new
-        self.center = np.where(take_new[:, None], center, np.where(between[:, None], mid, e))
+        self.center = np.where(take_new, center, np.where(between, mid, e))
         self.radius = np.where(take_new, radius, np.where(between, h * (1 + _SLACK), big))
-        return ~empty
 
 
-def _rotvecs(q: Array, i: Index, k: Index) -> Array:
-    """Rotation vectors of ``q_i^-1 q_k`` (the shorter way), shape (n, 3)."""
-    a, b = q[i], q[k]
-    w = np.einsum("ij,ij->i", a, b)
-    ax, ay, az = a[:, 1], a[:, 2], a[:, 3]
-    bx, by, bz = b[:, 1], b[:, 2], b[:, 3]
-    # vec(conj(a) b) = a_w b_v - b_w a_v - a_v x b_v
-    v = a[:, :1] * b[:, 1:] - b[:, :1] * a[:, 1:]
-    v[:, 0] -= ay * bz - az * by
-    v[:, 1] -= az * bx - ax * bz
-    v[:, 2] -= ax * by - ay * bx
-    v *= np.where(w < 0, -1.0, 1.0)[:, None]
-    sin_half = np.sqrt(np.einsum("ij,ij->i", v, v))
-    angle = 2.0 * np.arctan2(sin_half, np.abs(w))
-    scale = np.where(sin_half > 0, angle / np.where(sin_half > 0, sin_half, 1.0), 2.0)
-    return v * scale[:, None]
+@dataclass(frozen=True)
+class _Turn:
+    """From each start to one later key: the body angular velocity ``omega`` (3, n), and the keys'
+    signed dot product ``dot`` and 4-vector angle ``theta`` (half the rotation angle), (n,)."""
+
+    omega: Array
+    dot: Array
+    theta: Array
+
+    def __getitem__(self, rows: Index | Mask) -> _Turn:
+        return _Turn(self.omega[:, rows], self.dot[rows], self.theta[rows])
+
+
+def _turn(columns: Array, times: Array, i: Index, k: Index) -> _Turn:
+    """:class:`_Turn` from keys `i` to keys `k`; `columns` are the rotations by component (4, N)."""
+    a, b = columns[:, i], columns[:, k]
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    dot = aw * bw + ax * bx + ay * by + az * bz
+    # vec(conj(a) b) = a_w b_v - b_w a_v - a_v x b_v, taken the shorter way (the sign of the dot)
+    v = aw * b[1:]
+    v -= bw * a[1:]
+    v[0] -= ay * bz - az * by
+    v[1] -= az * bx - ax * bz
+    v[2] -= ax * by - ay * bx
+    sin_half = _norms(v)
+    theta = np.arctan2(sin_half, np.abs(dot))
+    # |rotation vector| / |v| = 2 theta / sin(theta), 2 in the limit; then per time code, signed.
+    rate = np.divide(2.0 * theta, sin_half, out=np.full(sin_half.shape, 2.0), where=sin_half > 0)
+    rate /= times[k] - times[i]
+    v *= np.copysign(rate, dot)
+    return _Turn(v, dot, theta)
 
 
 class _Cone:
-    """What the keys skipped so far allow, per start: balls and boxes of velocities."""
+    """What the keys skipped so far allow, per start: balls and boxes of velocities (3, n)."""
 
     def __init__(self, batch: Batch, bounds: Bounds, method: str, count: int):
         self.batch, self.bounds, self.method = batch, bounds, method
         self.rotation = _Ball(count)
         self.translation = _Ball(count)
-        self.low = np.full((count, 3), -np.inf)
-        self.high = np.full((count, 3), np.inf)
+        # By component, so that the gathers and the arithmetic run on contiguous rows.
+        self.positions = None if batch.translations is None else np.ascontiguousarray(batch.translations.T)
+        self.scales = None if batch.scales is None else np.ascontiguousarray(batch.scales.T)
+        self.low = np.full((3, count), -np.inf)
+        self.high = np.full((3, count), np.inf)
 
-    def keep(self, rows: Mask) -> None:
-        self.rotation.keep(rows)
-        self.translation.keep(rows)
-        self.low, self.high = self.low[rows], self.high[rows]
+    def add(self, starts: Index, k: Index, turn: _Turn | None, going: Mask) -> Mask:
+        """Add key k's constraint to the cones of the `going` starts; where they stay open (only those are kept).
 
-    def add(self, starts: Index, k: Index, omega: Array | None) -> Mask:
-        """Add key k's constraint; False where the cone closes. `omega`: the angular velocities to k."""
+        `turn`: from each start to k (``slerp`` rotations), else None.
+        """
         b, bounds = self.batch, self.bounds
         tau = b.times[k] - b.times[starts]
-        open_ = np.ones(starts.size, dtype=bool)
-        if b.translations is not None:
-            p = b.translations
-            open_ &= self.translation.intersect((p[k] - p[starts]) / tau[:, None], bounds.distance / tau)
-        if b.scales is not None:
-            s = b.scales
-            slope = (s[k] - s[starts]) / tau[:, None]
-            pad = (bounds.scale / tau)[:, None] * (1 + _SLACK) + 1e-300
+        open_ = going.copy()
+        # Every channel's emptiness first, so that the new balls are computed for the open rows only.
+        updates = []
+        if self.positions is not None:
+            slope = (self.positions[:, k] - self.positions[:, starts]) / tau
+            radius = bounds.distance / tau
+            d, empty = self.translation.gap(slope, radius)
+            open_ &= ~empty
+            updates.append((self.translation, slope, radius, d))
+        if self.scales is not None:
+            slope = (self.scales[:, k] - self.scales[:, starts]) / tau
+            pad = (bounds.scale / tau) * (1 + _SLACK) + 1e-300
             self.low = np.maximum(self.low, slope - pad)
             self.high = np.minimum(self.high, slope + pad)
-            open_ &= ~(self.low > self.high).any(axis=1)
+            open_ &= ~(self.low > self.high).any(axis=0)
         if b.rotations is not None:
             if self.method == "step":
                 open_ &= rotation_errors(b.rotations[starts], b.rotations[k]) <= bounds.angle
-            elif omega is not None:
+            elif turn is not None:
                 # |omega tau - phi| <= angle * L(r) is necessary, r = |phi| + angle < pi/2.
-                r = np.sqrt(np.einsum("ij,ij->i", omega, omega)) * tau + bounds.angle
+                r = 2.0 * turn.theta + bounds.angle
                 half = np.maximum(r / 2, 1e-300)
-                near = r < 0.99 * math.pi / 2  # else the ball is not convex: no constraint
-                radius = np.full(starts.size, np.inf)
-                radius[near] = bounds.angle * (half[near] / np.sin(half[near])) / tau[near]
-                open_ &= self.rotation.intersect(omega, radius)
+                radius = np.where(r < 0.99 * math.pi / 2,  # else the ball is not convex: no constraint
+                                  bounds.angle * (half / np.sin(half)) / tau, np.inf)
+                d, empty = self.rotation.gap(turn.omega, radius)
+                open_ &= ~empty
+                updates.append((self.rotation, turn.omega, radius, d))
+        rows = None if open_.all() else np.flatnonzero(open_)
+        for ball, center, radius, d in updates:
+            ball.intersect(rows, center, radius, d)
+        if rows is not None and self.scales is not None:
+            self.low, self.high = self.low[:, rows], self.high[:, rows]
         return open_
 
-    def admits(self, starts: Index, j: Index, omega: Array | None) -> Mask:
-        """A necessary condition for segment [start, j] to be valid."""
+    def admits(self, starts: Index, j: Index, turn: _Turn | None) -> Mask:
+        """A necessary condition for segment [start, j] to be valid. `turn`: from each start to j, or None."""
         b = self.batch
         tau = b.times[j] - b.times[starts]
         ok = np.ones(starts.size, dtype=bool)
-        if b.translations is not None:
-            ok &= self.translation.admits((b.translations[j] - b.translations[starts]) / tau[:, None])
-        if b.scales is not None:
-            slope = (b.scales[j] - b.scales[starts]) / tau[:, None]
-            ok &= ((slope >= self.low) & (slope <= self.high)).all(axis=1)
-        if omega is not None:
-            ok &= self.rotation.admits(omega)
+        if self.positions is not None:
+            ok &= self.translation.admits((self.positions[:, j] - self.positions[:, starts]) / tau)
+        if self.scales is not None:
+            slope = (self.scales[:, j] - self.scales[:, starts]) / tau
+            ok &= ((slope >= self.low) & (slope <= self.high)).all(axis=0)
+        if turn is not None:
+            ok &= self.rotation.admits(turn.omega)
         return ok
 
 
@@ -450,38 +506,48 @@ def _all_segments(batch: Batch, bounds: Bounds, method: str) -> _Segments:
     n = batch.times.shape[0]
     reach = np.minimum(np.arange(n, dtype=np.intp) + 1, batch.last)
     open_at_cap = np.zeros(n, dtype=bool)
-    found_starts: list[Index] = []
-    found_ends: list[Index] = []
-    starts = np.flatnonzero(batch.last - np.arange(n) >= 2)
+    found: list[tuple[Index, Index]] = []
+    every = np.flatnonzero(batch.last - np.arange(n) >= 2)
+    columns = None if batch.rotations is None or method != "slerp" else np.ascontiguousarray(batch.rotations.T)
+    # A start's sweep reads only the keys up to its span cap, so blocks of starts are independent;
+    # blocks keep the temporaries in cache.
+    for low in range(0, every.size, _SWEEP_BLOCK):
+        still_open = _sweep(batch, bounds, method, columns, every[low:low + _SWEEP_BLOCK], reach, found)
+        open_at_cap[still_open] = True
+    empty = np.zeros(0, dtype=np.intp)
+    return _Segments(reach, open_at_cap, np.concatenate([f[0] for f in found] or [empty]),
+                     np.concatenate([f[1] for f in found] or [empty]))
+
+
+def _sweep(batch: Batch, bounds: Bounds, method: str, columns: Array | None, starts: Index, reach: Index,
+           found: list[tuple[Index, Index]]) -> Index:
+    """Spans 2 to ``EXHAUSTIVE_SPAN`` from `starts`: valid segments into `found` and `reach`; the starts left open.
+
+    `columns`: the rotations by component (4, N) for ``slerp``, else None.
+    """
     cone = _Cone(batch, bounds, method, starts.size)
-    rotations = batch.rotations if method == "slerp" else None
-    omega = None  # angular velocities from each start to its previous candidate end
-    for span in range(2, EXHAUSTIVE_SPAN + 2):
-        if span > EXHAUSTIVE_SPAN:
-            open_at_cap[starts] = True
-            break
+    times = batch.times
+    to_k = None if columns is None else _turn(columns, times, starts, starts + 1)
+    for span in range(2, EXHAUSTIVE_SPAN + 1):
         k = starts + span - 1
-        if rotations is not None and omega is None:
-            omega = _rotvecs(rotations, starts, k) / (batch.times[k] - batch.times[starts])[:, None]
-        alive = cone.add(starts, k, omega) & (starts + span <= batch.last[starts])
+        alive = cone.add(starts, k, to_k, starts + span <= batch.last[starts])
         if not alive.all():
             starts = starts[alive]
-            cone.keep(alive)
-        if starts.size == 0:
-            break
+            if starts.size == 0:
+                return starts
+            if to_k is not None:
+                to_k = to_k[alive]
         j = starts + span
-        if rotations is not None:
-            omega = _rotvecs(rotations, starts, j) / (batch.times[j] - batch.times[starts])[:, None]
-        rows = np.flatnonzero(cone.admits(starts, j, omega))
+        to_j = None if columns is None else _turn(columns, times, starts, j)
+        rows = np.flatnonzero(cone.admits(starts, j, to_j))
         if rows.size:
-            valid = rows[_segments_valid(batch, bounds, starts[rows], j[rows], method)]
+            arcs = None if to_j is None else (to_j.dot[rows], to_j.theta[rows])
+            valid = rows[_segments_valid(batch, bounds, starts[rows], j[rows], method, arcs=arcs)]
             if valid.size:
                 reach[starts[valid]] = j[valid]
-                found_starts.append(starts[valid])
-                found_ends.append(j[valid])
-    empty = np.zeros(0, dtype=np.intp)
-    return _Segments(reach, open_at_cap, np.concatenate(found_starts or [empty]),
-                     np.concatenate(found_ends or [empty]))
+                found.append((starts[valid], j[valid]))
+        to_k = to_j
+    return starts
 
 
 # --- from segments to keys ---------------------------------------------------------------------
