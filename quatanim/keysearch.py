@@ -61,8 +61,10 @@ _LOOK_PAST_ROUNDS = 4
 # Below this many walks still going, the walk is a pointer chase in Python.
 _FEW_WALKS = 32
 _CHASE_WINDOW = 4096
-# Starts swept together (a loop over blocks, so that the temporaries stay in cache).
+# Starts swept together, and rows of a long error measure (loops over blocks, so that the
+# temporaries stay in cache).
 _SWEEP_BLOCK = 32768
+_BLOCK = 16384
 # Pieces longer than this are left to the walk (the programme loops over the position in a piece).
 _LONGEST_PIECE = 20000
 # Keys probed before a long candidate segment is tested in full.
@@ -94,6 +96,16 @@ def rotation_errors(a: Array, b: Array) -> Array:
     ``4 atan2(|a - s b|, |a + s b|)`` with ``s`` the sign of ``a . b``: full relative
     precision at small angles, where ``2 arccos |a . b|`` loses half the digits.
     """
+    if a.ndim == 2 and a.shape == b.shape and a.shape[0] > _BLOCK:
+        # Long lists in blocks, so that the temporaries stay in cache.
+        out = np.empty(a.shape[0])
+        for low in range(0, a.shape[0], _BLOCK):
+            out[low:low + _BLOCK] = _rotation_errors(a[low:low + _BLOCK], b[low:low + _BLOCK])
+        return out
+    return _rotation_errors(a, b)
+
+
+def _rotation_errors(a: Array, b: Array) -> Array:
     sign = np.where(np.einsum("...i,...i->...", a, b) < 0, -1.0, 1.0)[..., None]
     near = b * sign
     diff = a - near
@@ -634,9 +646,7 @@ def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: 
     """
     n = batch.times.shape[0]
     # Keys no valid segment skips: every solution keeps them, so they split the problem.
-    cover = np.zeros(n + 1, dtype=np.intp)
-    np.add.at(cover, starts + 1, 1)
-    np.add.at(cover, ends, -1)
+    cover = np.bincount(starts + 1, minlength=n + 1) - np.bincount(ends, minlength=n + 1)
     cut = np.cumsum(cover[:n]) == 0
     cut[batch.firsts] = True
     piece = np.cumsum(cut) - 1  # piece number of each key; a piece starts at its cut
@@ -661,15 +671,16 @@ def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: 
     if lo.size == 0:
         return path
     kept = _shortest_paths(n, starts, ends, lo, hi)
-    # Sorted and disjoint: the pieces' own keys (ends included) replace the walk's there.
-    return np.sort(np.concatenate([path[~_in_ranges(n, lo, hi)[path]], kept]))
+    # The pieces' own keys (ends included) replace the walk's there.
+    chosen = np.zeros(n, dtype=bool)
+    chosen[path[~_in_ranges(n, lo, hi)[path]]] = True
+    chosen[kept] = True
+    return np.flatnonzero(chosen)
 
 
 def _in_ranges(n: int, lo: Index, hi: Index) -> Mask:
     """Keys inside any of the closed ranges [lo[p], hi[p]] (disjoint but for shared ends)."""
-    count = np.zeros(n + 1, dtype=np.intp)
-    np.add.at(count, lo, 1)
-    np.add.at(count, hi + 1, -1)
+    count = np.bincount(lo, minlength=n + 1) - np.bincount(hi + 1, minlength=n + 1)
     return np.cumsum(count[:n]) > 0
 
 

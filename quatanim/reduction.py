@@ -205,7 +205,10 @@ def _select(tracks: tuple[Track, ...], everything: keysearch.Batch, tol: Toleran
         shift = np.repeat(firsts[searched] - batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
         parts.append(kept + shift[kept])
         minimal[searched] = proven
-    return np.sort(np.concatenate(parts)), minimal
+    chosen = np.zeros(everything.times.size, dtype=bool)  # sorted by a mask: cheaper than a sort
+    for part in parts:
+        chosen[part] = True
+    return np.flatnonzero(chosen), minimal
 
 
 @dataclass(frozen=True)
