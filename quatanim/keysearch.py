@@ -414,9 +414,17 @@ class _Turn:
     def __getitem__(self, rows: Index | Mask) -> _Turn:
         return _Turn(self.omega[:, rows], self.dot[rows], self.theta[rows])
 
+    def per(self, tau: Array) -> _Turn:
+        """The same turn with ``omega`` divided by the times `tau` (n,): a rotation vector becomes a velocity."""
+        return _Turn(self.omega / tau, self.dot, self.theta)
 
-def _turn(columns: Array, times: Array, i: Index, k: Index) -> _Turn:
-    """:class:`_Turn` from keys `i` to keys `k`; `columns` are the rotations by component (4, N)."""
+
+def _turn(columns: Array, i: Index | slice, k: Index | slice) -> _Turn:
+    """:class:`_Turn` from keys `i` to keys `k`, with ``omega`` the rotation vector (per unit time).
+
+    `columns` are the rotations by component (4, N); `i`, `k` index arrays or slices
+    (a slice reads the keys in place, much cheaper than a gather).
+    """
     a, b = columns[:, i], columns[:, k]
     aw, ax, ay, az = a
     bw, bx, by, bz = b
@@ -429,9 +437,8 @@ def _turn(columns: Array, times: Array, i: Index, k: Index) -> _Turn:
     v[2] -= ax * by - ay * bx
     sin_half = _norms(v)
     theta = np.arctan2(sin_half, np.abs(dot))
-    # |rotation vector| / |v| = 2 theta / sin(theta), 2 in the limit; then per time code, signed.
+    # |rotation vector| / |v| = 2 theta / sin(theta), 2 in the limit; signed.
     rate = np.divide(2.0 * theta, sin_half, out=np.full(sin_half.shape, 2.0), where=sin_half > 0)
-    rate /= times[k] - times[i]
     v *= np.copysign(rate, dot)
     return _Turn(v, dot, theta)
 
@@ -449,13 +456,12 @@ class _Cone:
         self.low = np.full((3, count), -np.inf)
         self.high = np.full((3, count), np.inf)
 
-    def add(self, starts: Index, k: Index, turn: _Turn | None, going: Mask) -> Mask:
+    def add(self, starts: Index, k: Index, tau: Array, turn: _Turn | None, going: Mask) -> Mask:
         """Add key k's constraint to the cones of the `going` starts; where they stay open (only those are kept).
 
-        `turn`: from each start to k (``slerp`` rotations), else None.
+        `tau`: the time from each start to k; `turn`: from each start to k (``slerp`` rotations), else None.
         """
         b, bounds = self.batch, self.bounds
-        tau = b.times[k] - b.times[starts]
         open_ = going.copy()
         # Every channel's emptiness first, so that the new balls are computed for the open rows only.
         updates = []
@@ -490,10 +496,8 @@ class _Cone:
             self.low, self.high = self.low[:, rows], self.high[:, rows]
         return open_
 
-    def admits(self, starts: Index, j: Index, turn: _Turn | None) -> Mask:
-        """A necessary condition for segment [start, j] to be valid. `turn`: from each start to j, or None."""
-        b = self.batch
-        tau = b.times[j] - b.times[starts]
+    def admits(self, starts: Index, j: Index, tau: Array, turn: _Turn | None) -> Mask:
+        """A necessary condition for segment [start, j] to be valid. `tau`, `turn`: from each start to j."""
         ok = np.ones(starts.size, dtype=bool)
         if self.positions is not None:
             ok &= self.translation.admits((self.positions[:, j] - self.positions[:, starts]) / tau)
@@ -535,30 +539,43 @@ def _sweep(batch: Batch, bounds: Bounds, method: str, columns: Array | None, sta
            found: list[tuple[Index, Index]]) -> Index:
     """Spans 2 to ``EXHAUSTIVE_SPAN`` from `starts`: valid segments into `found` and `reach`; the starts left open.
 
-    `columns`: the rotations by component (4, N) for ``slerp``, else None.
+    `columns`: the rotations by component (4, N) for ``slerp``, else None. Per start the
+    sweep carries its time, room to its track's end, and the time and turn to its last
+    candidate end, so that each key is gathered once per span.
     """
     cone = _Cone(batch, bounds, method, starts.size)
     times = batch.times
-    to_k = None if columns is None else _turn(columns, times, starts, starts + 1)
+    start_time, room = times[starts], batch.last[starts] - starts
+    # Every start of the block for the first two spans: read the keys in place (slices), then pick the starts.
+    first, rows = int(starts[0]), starts - starts[0]
+    block = slice(first, int(starts[-1]) + 1)
+    ahead = [slice(first + d, int(starts[-1]) + 1 + d) for d in (1, 2)]
+    tau_k = (times[ahead[0]] - times[block])[rows]
+    to_k = None if columns is None else _turn(columns, block, ahead[0])[rows].per(tau_k)
     for span in range(2, EXHAUSTIVE_SPAN + 1):
         k = starts + span - 1
-        alive = cone.add(starts, k, to_k, starts + span <= batch.last[starts])
+        alive = cone.add(starts, k, tau_k, to_k, room >= span)
         if not alive.all():
-            starts = starts[alive]
+            starts, start_time, room, tau_k = starts[alive], start_time[alive], room[alive], tau_k[alive]
             if starts.size == 0:
                 return starts
             if to_k is not None:
                 to_k = to_k[alive]
         j = starts + span
-        to_j = None if columns is None else _turn(columns, times, starts, j)
-        rows = np.flatnonzero(cone.admits(starts, j, to_j))
-        if rows.size:
-            arcs = None if to_j is None else (to_j.dot[rows], to_j.theta[rows])
-            valid = rows[_segments_valid(batch, bounds, starts[rows], j[rows], method, arcs=arcs)]
+        if span == 2 and starts.size == rows.size:
+            tau_j = (times[ahead[1]] - times[block])[rows]
+            to_j = None if columns is None else _turn(columns, block, ahead[1])[rows].per(tau_j)
+        else:
+            tau_j = times[j] - start_time
+            to_j = None if columns is None else _turn(columns, starts, j).per(tau_j)
+        admitted = np.flatnonzero(cone.admits(starts, j, tau_j, to_j))
+        if admitted.size:
+            arcs = None if to_j is None else (to_j.dot[admitted], to_j.theta[admitted])
+            valid = admitted[_segments_valid(batch, bounds, starts[admitted], j[admitted], method, arcs=arcs)]
             if valid.size:
                 reach[starts[valid]] = j[valid]
                 found.append((starts[valid], j[valid]))
-        to_k = to_j
+        to_k, tau_k = to_j, tau_j
     return starts
 
 
