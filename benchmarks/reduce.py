@@ -254,18 +254,47 @@ def _chain(steps: np.ndarray) -> np.ndarray:
     return np.asarray(keys)
 
 
-def throughput(clips: list[Path], runs: int, copies: int = 10) -> dict:
-    """Slerp reduction speed at the default tolerance: every CMU track, repeated as separate tracks."""
+def throughput(clips: list[Path], runs: int, script: Path | None = None, copies: int = 10) -> dict:
+    """Slerp reduction speed at the default bound: every CMU track, repeated `copies` times as separate tracks.
+
+    `runs` runs of quatanim, interleaved with glTF-Transform's resample() (its default tolerance
+    1e-4) on the same tracks when node is available. quatanim's CPU and wall time per run (the
+    reduction and its own check, not building the Animation); glTF-Transform's time is wall time of
+    resample() alone, measured inside node (start-up and JSON transfer not counted). Medians and
+    ranges; the speed ratio compares wall with wall, in the same run.
+    """
     tracks = []
     for path in clips:
+        parsed = parse_bvh(path)
         for copy in range(copies):
-            for t in parse_bvh(path).tracks:
+            for t in parsed.tracks:
                 tracks.append(Track(f"{path.stem}/{copy}/{t.name}", t.times, t.rotations))
     animation = Animation(tracks, 60.0)
     keys = sum(len(t) for t in tracks)
-    wall, cpu, reduction = timed(lambda: reduce_animation(animation), runs)
-    return {"keys_in": keys, "keys_out": reduction.keys_out, "wall_s": wall, "cpu_s": cpu,
-            "mkeys_per_s_wall": keys / wall / 1e6, "mkeys_per_s_cpu": keys / cpu / 1e6}
+    peer_job_input = {"mode": "resample", "tolerance": 1e-4, "tracks": gltf_tracks(animation) if script else []}
+    walls, cpus, peer_walls = [], [], []
+    reduction = reduce_animation(animation)  # warm-up: imports, first-touch of the arrays
+    for _ in range(runs):
+        wall, cpu = time.perf_counter(), time.process_time()
+        reduction = reduce_animation(animation)
+        cpus.append(time.process_time() - cpu)
+        walls.append(time.perf_counter() - wall)
+        if script is not None:
+            peer_walls.append(peer_job(script, peer_job_input)["seconds"])
+    row = {
+        "cpu_model": cpu_model(), "load_average": os.getloadavg(), "runs": runs,
+        "keys_in": keys, "keys_out": reduction.keys_out,
+        "cpu_s": statistics.median(cpus), "cpu_s_range": [min(cpus), max(cpus)],
+        "wall_s": statistics.median(walls), "wall_s_range": [min(walls), max(walls)],
+        "mkeys_per_s_cpu": keys / statistics.median(cpus) / 1e6,
+        "mkeys_per_s_wall": keys / statistics.median(walls) / 1e6,
+    }
+    if peer_walls:
+        row.update({"gltf_transform_wall_s": statistics.median(peer_walls),
+                    "gltf_transform_wall_s_range": [min(peer_walls), max(peer_walls)],
+                    "gltf_transform_mkeys_per_s_wall": keys / statistics.median(peer_walls) / 1e6,
+                    "speed_ratio_to_gltf_transform_wall": statistics.median(peer_walls) / statistics.median(walls)})
+    return row
 
 
 def main() -> None:
@@ -273,10 +302,14 @@ def main() -> None:
     parser.add_argument("--assets", default=str(HERE.parent.parent / "shared" / "assets"))
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--no-peers", action="store_true")
+    parser.add_argument("--throughput-only", action="store_true", help="only the slerp reduction speed")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
     script = None if args.no_peers else ensure_node()
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
+    if args.throughput_only:
+        print(json.dumps({"throughput": throughput(clips, args.runs, script)}))
+        return
     for clip in clips:
         for row in compare_clip(clip, script, args.runs):
             print(json.dumps(row))
@@ -289,7 +322,7 @@ def main() -> None:
             for row in compare_clip(asset, script, args.runs, gltf):
                 print(json.dumps(row))
     print(json.dumps({"squad_recovery": squad_recovery(1)}))
-    print(json.dumps({"throughput": throughput(clips, args.runs)}))
+    print(json.dumps({"throughput": throughput(clips, args.runs, script)}))
 
 
 if __name__ == "__main__":

@@ -162,9 +162,9 @@ class Batch:
                                    else np.asarray(t[column]) for t in tracks])
 
         rotations = joined(1, np.array([1.0, 0.0, 0.0, 0.0]))
-        if rotations is not None:
-            rotations = quat.make_continuous(rotations)
-        return cls(np.concatenate([t[0] for t in tracks]).astype(np.float64), rotations,
+        if rotations is not None:  # a fresh array (the concatenation): corrected in place
+            rotations = quat.make_continuous_in_place(np.asarray(rotations, dtype=np.float64))
+        return cls(np.asarray(np.concatenate([t[0] for t in tracks]), dtype=np.float64), rotations,
                    joined(2, np.zeros(3)), joined(3, np.ones(3)), last, firsts)
 
     @property

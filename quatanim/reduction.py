@@ -305,6 +305,8 @@ def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
 
 def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[float | None]]:
     """Per track: the largest of `values` and the first key time where it occurs (None where all are 0)."""
+    if not values.any():  # a channel no track has, or no error anywhere
+        return [0.0] * batch.firsts.size, [None] * batch.firsts.size
     worst = np.maximum.reduceat(values, batch.firsts)
     sizes = batch.sizes
     rows = np.arange(values.size)
