@@ -17,7 +17,7 @@ from quatanim.cli import main
 from quatanim.errors import InvalidDataError, OptionError
 from quatanim.io import jsonio
 from quatanim.model import Animation, Track
-from quatanim.reduction import reduce, reduce_track
+from quatanim.reduction import reduce, reduce_animation, reduce_track
 
 from helpers import rotation_angle_between, wxyz_to_xyzw
 
@@ -221,6 +221,69 @@ def test_batch_of_tracks_equals_each_track_alone():
     for track, reduced in zip(tracks, together.tracks, strict=True):
         alone, _ = reduce_track(track, max_angle=math.radians(0.5), max_distance=0.05)
         np.testing.assert_array_equal(alone.times, reduced.times)
+
+
+def _short_tracks(seed, count):
+    rng = np.random.default_rng(seed)
+    tracks = [wander(rng, int(rng.integers(3, 28)), speed=0.1, noise=0.05) for _ in range(count)]
+    return [Track(f"t{k}", t.times, t.rotations, t.translations) for k, t in enumerate(tracks)]
+
+
+@pytest.mark.parametrize("method", ["slerp", "step"])
+def test_counts_match_brute_force_across_sweep_blocks_and_walk_rounds(monkeypatch, method):
+    """Tiny sweep blocks, walk rounds over many tracks, a Python chase with refilled windows: still minimal."""
+    monkeypatch.setattr(keysearch, "_SWEEP_BLOCK", 7)
+    monkeypatch.setattr(keysearch, "_FEW_WALKS", 3)
+    monkeypatch.setattr(keysearch, "_CHASE_WINDOW", 2)
+    tracks = _short_tracks(31, 12)
+    max_angle, max_distance = math.radians(2.0), 0.2
+    together = reduce(Animation(tracks), max_angle=max_angle, max_distance=max_distance, method=method)
+    for track, reduced in zip(tracks, together.tracks, strict=True):
+        assert len(reduced) == brute_force_count(track, max_angle, max_distance, method), track.name
+        angle, distance, _ = errors(track, reduced, method)
+        assert angle <= max_angle + 1e-12 and distance <= max_distance + 1e-12
+
+
+def test_walks_of_many_tracks_extend_open_keys_as_a_lone_walk_does(monkeypatch):
+    """The walk rounds over many tracks, waiting at open keys, choose the keys a single track's chase chooses."""
+    monkeypatch.setattr(keysearch, "EXHAUSTIVE_SPAN", 3)
+    monkeypatch.setattr(keysearch, "_FEW_WALKS", 2)
+    rng = np.random.default_rng(13)
+    tracks = [Track(f"t{k}", t.times, t.rotations, t.translations)
+              for k, t in enumerate(wander(rng, int(rng.integers(40, 90)), speed=0.02, noise=0.002) for _ in range(8))]
+    together = reduce(Animation(tracks), max_angle=math.radians(2), max_distance=1.0)
+    for track, reduced in zip(tracks, together.tracks, strict=True):
+        alone, report = reduce_track(track, max_angle=math.radians(2), max_distance=1.0)
+        np.testing.assert_array_equal(alone.times, reduced.times)
+        assert errors(track, reduced, "slerp")[0] <= math.radians(2) + 1e-12
+        assert len(reduced) < len(track) / 3  # the open keys were extended past the span cap
+
+
+def test_a_track_over_the_bound_between_the_probed_keys_is_not_constant():
+    times = np.arange(41.0)
+    keys = np.tile(quat.from_axis_angle([0, 0, 1], 0.3), (41, 1))
+    still = Track("still", times, keys * np.where(times % 3 == 0, -1.0, 1.0)[:, None])
+    bumped = keys.copy()
+    bumped[7] = quat.from_axis_angle([0, 0, 1], 0.3 + math.radians(0.02))  # key 7 is not one of the probes
+    nearly = Track("nearly", times, quat.from_axis_angle(np.tile([0.0, 0, 1], (41, 1)),
+                                                         0.3 + math.radians(0.009) * np.sin(times)))
+    tracks = (still, Track("bump", times, bumped), nearly)
+    result = reduce_animation(Animation(tracks))
+    assert [len(t) for t in result.animation.tracks] == [1, 5, 1]
+    # The bump is twice the bound, so its neighbours are needed too (a wrong "constant" verdict,
+    # repaired by the final check alone, would not choose these keys).
+    np.testing.assert_array_equal(result.animation.tracks[1].times, [0.0, 6.0, 7.0, 8.0, 40.0])
+    for track, reduced in zip(tracks, result.animation.tracks, strict=True):
+        assert errors(track, reduced, "slerp")[0] <= math.radians(0.01)
+
+
+def test_rotation_errors_of_long_lists_match_an_independent_measure():
+    rng = np.random.default_rng(14)
+    a = rng.normal(size=(3 * keysearch._BLOCK + 5, 4))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = a + rng.normal(size=a.shape) * np.geomspace(1e-9, 1.0, a.shape[0])[:, None]
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    np.testing.assert_allclose(keysearch.rotation_errors(a, b), rotation_angle_between(a, b), rtol=1e-9, atol=1e-15)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
