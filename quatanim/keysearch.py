@@ -368,13 +368,15 @@ class _Ball:
     def admits(self, point: Array) -> Mask:
         return ~(_norms(point - self.center) > self.radius * (1 + _SLACK) + 1e-300)
 
-    def gap(self, center: Array, radius: Array) -> tuple[Array, Mask]:
+    def gap(self, center: Array, radius: Array) -> tuple[Array | None, Mask]:
         """Distances from the centres to `center`, and where ``self ∩ B(center, radius)`` is empty."""
+        if not self.bounded:  # infinite balls meet every ball (the distances are not needed)
+            return None, np.zeros(radius.shape, dtype=bool)
         d = _norms(center - self.center)
         with np.errstate(invalid="ignore", over="ignore"):
             return d, d > (self.radius + radius) * (1 + _SLACK) + 1e-300
 
-    def intersect(self, rows: Index | None, center: Array, radius: Array, d: Array) -> None:
+    def intersect(self, rows: Index | None, center: Array, radius: Array, d: Array | None) -> None:
         """Keep `rows` only (all if None), each shrunk to a ball containing ``self ∩ B(center, radius)``.
 
         `d` is :meth:`gap`'s distance. An infinite `radius` is no constraint. Where the
@@ -383,13 +385,15 @@ class _Ball:
         """
         if rows is not None:
             self.center, self.radius = self.center[:, rows], self.radius[rows]
-            center, radius, d = center[:, rows], radius[rows], d[rows]
+            center, radius = center[:, rows], radius[rows]
         finite = np.isfinite(radius)
-        if not self.bounded:  # every radius infinite: the new ball is the intersection
+        if d is None:  # every radius infinite: the new ball is the intersection
             self.center = np.where(finite, center, self.center)
             self.radius = radius
             self.bounded = True
             return
+        if rows is not None:
+            d = d[rows]
         e, big = self.center, self.radius
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             x = (d * d + big * big - radius * radius) / (2 * d)  # the circle's plane, from e
