@@ -287,12 +287,14 @@ def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, k: Index) -
 
 
 def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: str,
-                    step_rotations: bool = False, arcs: tuple[Array, Array] | None = None) -> Mask:
+                    step_rotations: bool = False, arcs: tuple[Array, Array] | None = None,
+                    span: int | None = None) -> Mask:
     """Full test of segments [i, j] (any spans). For ``step`` rotations are tested only if `step_rotations`.
 
-    `arcs`: for ``slerp``, each segment's signed key dot product and 4-vector angle, if known.
+    `arcs`: for ``slerp``, each segment's signed key dot product and 4-vector angle, if known;
+    `span`: ``j - i`` if it is the same for every segment (then nothing needs padding).
     """
-    k = _skipped(i, j)
+    k = _skipped(i, j) if span is None else i[:, None] + np.arange(1, span)
     ok = _vectors_valid(batch, bounds, i, j, k)
     if batch.rotations is None or not ok.any():
         return ok
@@ -575,7 +577,8 @@ def _sweep(batch: Batch, bounds: Bounds, method: str, columns: Array | None, sta
         admitted = np.flatnonzero(cone.admits(starts, j, tau_j, to_j))
         if admitted.size:
             arcs = None if to_j is None else (to_j.dot[admitted], to_j.theta[admitted])
-            valid = admitted[_segments_valid(batch, bounds, starts[admitted], j[admitted], method, arcs=arcs)]
+            valid = admitted[_segments_valid(batch, bounds, starts[admitted], j[admitted], method, arcs=arcs,
+                                             span=span)]
             if valid.size:
                 reach[starts[valid]] = j[valid]
                 found.append((starts[valid], j[valid]))
