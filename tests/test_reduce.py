@@ -253,7 +253,7 @@ def test_walks_of_many_tracks_extend_open_keys_as_a_lone_walk_does(monkeypatch):
               for k, t in enumerate(wander(rng, int(rng.integers(40, 90)), speed=0.02, noise=0.002) for _ in range(8))]
     together = reduce(Animation(tracks), max_angle=math.radians(2), max_distance=1.0)
     for track, reduced in zip(tracks, together.tracks, strict=True):
-        alone, report = reduce_track(track, max_angle=math.radians(2), max_distance=1.0)
+        alone, _ = reduce_track(track, max_angle=math.radians(2), max_distance=1.0)
         np.testing.assert_array_equal(alone.times, reduced.times)
         assert errors(track, reduced, "slerp")[0] <= math.radians(2) + 1e-12
         assert len(reduced) < len(track) / 3  # the open keys were extended past the span cap
