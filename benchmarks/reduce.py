@@ -357,18 +357,47 @@ def interleaved_ranges(contenders: dict, runs: int) -> tuple[dict, dict, dict]:
     return summary(0), summary(1), rounds[-1][2]
 
 
-def throughput(clips: list[Path], runs: int, copies: int = 10) -> dict:
-    """Slerp reduction speed at the default tolerance: every CMU track, repeated as separate tracks."""
+def throughput(clips: list[Path], runs: int, script: Path | None = None, copies: int = 10) -> dict:
+    """Slerp reduction speed at the default bound: every CMU track, repeated `copies` times as separate tracks.
+
+    `runs` runs of quatanim, interleaved with glTF-Transform's resample() (its default tolerance
+    1e-4) on the same tracks when node is available. quatanim's CPU and wall time per run (the
+    reduction and its own check, not building the Animation); glTF-Transform's time is wall time of
+    resample() alone, measured inside node (start-up and JSON transfer not counted). Medians and
+    ranges; the speed ratio compares wall with wall, in the same run.
+    """
     tracks = []
     for path in clips:
+        parsed = parse_bvh(path)
         for copy in range(copies):
-            for t in parse_bvh(path).tracks:
+            for t in parsed.tracks:
                 tracks.append(Track(f"{path.stem}/{copy}/{t.name}", t.times, t.rotations))
     animation = Animation(tracks, 60.0)
     keys = sum(len(t) for t in tracks)
-    wall, cpu, reduction = timed(lambda: reduce_animation(animation), runs)
-    return {"keys_in": keys, "keys_out": reduction.keys_out, "wall_s": wall, "cpu_s": cpu,
-            "mkeys_per_s_wall": keys / wall / 1e6, "mkeys_per_s_cpu": keys / cpu / 1e6}
+    peer_job_input = {"mode": "resample", "tolerance": 1e-4, "tracks": gltf_tracks(animation) if script else []}
+    walls, cpus, peer_walls = [], [], []
+    reduction = reduce_animation(animation)  # warm-up: imports, first-touch of the arrays
+    for _ in range(runs):
+        wall, cpu = time.perf_counter(), time.process_time()
+        reduction = reduce_animation(animation)
+        cpus.append(time.process_time() - cpu)
+        walls.append(time.perf_counter() - wall)
+        if script is not None:
+            peer_walls.append(peer_job(script, peer_job_input)["seconds"])
+    row = {
+        "cpu_model": cpu_model(), "load_average": os.getloadavg(), "runs": runs,
+        "keys_in": keys, "keys_out": reduction.keys_out,
+        "cpu_s": statistics.median(cpus), "cpu_s_range": [min(cpus), max(cpus)],
+        "wall_s": statistics.median(walls), "wall_s_range": [min(walls), max(walls)],
+        "mkeys_per_s_cpu": keys / statistics.median(cpus) / 1e6,
+        "mkeys_per_s_wall": keys / statistics.median(walls) / 1e6,
+    }
+    if peer_walls:
+        row.update({"gltf_transform_wall_s": statistics.median(peer_walls),
+                    "gltf_transform_wall_s_range": [min(peer_walls), max(peer_walls)],
+                    "gltf_transform_mkeys_per_s_wall": keys / statistics.median(peer_walls) / 1e6,
+                    "speed_ratio_to_gltf_transform_wall": statistics.median(peer_walls) / statistics.median(walls)})
+    return row
 
 
 def main() -> None:
@@ -379,6 +408,7 @@ def main() -> None:
     parser.add_argument("--squad-only", action="store_true", help="only the squad recovery table")
     parser.add_argument("--squad-greedy", action="store_true", help="add the old greedy squad search (slow)")
     parser.add_argument("--cubic-only", action="store_true", help="only cubicspline against slerp")
+    parser.add_argument("--throughput-only", action="store_true", help="only the slerp reduction speed")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
@@ -386,12 +416,16 @@ def main() -> None:
         for row in cubic_vs_slerp(clips, args.runs):
             print(json.dumps(row))
         return
+    script = None if args.no_peers or args.squad_only else ensure_node()
+    if args.throughput_only:
+        print(json.dumps({"throughput": throughput(clips, args.runs, script)}))
+        return
     if not args.squad_only:
-        peer_tables(clips, Path(args.assets), args.runs, None if args.no_peers else ensure_node())
+        peer_tables(clips, Path(args.assets), args.runs, script)
     for row in squad_recovery(args.runs, clips, args.squad_greedy):
         print(json.dumps({"squad_recovery": row}))
     if not args.squad_only:
-        print(json.dumps({"throughput": throughput(clips, args.runs)}))
+        print(json.dumps({"throughput": throughput(clips, args.runs, script)}))
 
 
 def peer_tables(clips: list[Path], assets: Path, runs: int, script: Path | None) -> None:
@@ -408,6 +442,7 @@ def peer_tables(clips: list[Path], assets: Path, runs: int, script: Path | None)
             continue
         for row in compare_clip(asset, script, runs, gltf):
             print(json.dumps(row))
+
 
 if __name__ == "__main__":
     main()

@@ -55,10 +55,19 @@ EXHAUSTIVE_SPAN = 16
 # Open keys' ends are looked past by this many keys, for at most this many rounds.
 _LOOK_PAST = 8
 _LOOK_PAST_ROUNDS = 4
+# Below this many walks still going, the walk is a pointer chase in Python.
+_FEW_WALKS = 32
+_CHASE_WINDOW = 4096
+# Starts swept together, and rows of a long error measure (loops over blocks, so that the
+# temporaries stay in cache).
+_SWEEP_BLOCK = 32768
+_BLOCK = 16384
 # Pieces longer than this are left to the walk (the programme loops over the position in a piece).
 _LONGEST_PIECE = 20000
 # Keys probed before a long candidate segment is tested in full.
 _PROBES = 6
+# Keys per track probed before a track is tested in full for being constant.
+_HOLD_PROBES = 8
 # Rounding slack of the pruning tests, which may only ever be looser than the truth.
 _SLACK = 1e-7
 # Rounding guard of the fast rotation test, in |dot| units (a 4-vector dot is good to ~3e-16).
@@ -84,6 +93,16 @@ def rotation_errors(a: Array, b: Array) -> Array:
     ``4 atan2(|a - s b|, |a + s b|)`` with ``s`` the sign of ``a . b``: full relative
     precision at small angles, where ``2 arccos |a . b|`` loses half the digits.
     """
+    if a.ndim == 2 and a.shape == b.shape and a.shape[0] > _BLOCK:
+        # Long lists in blocks, so that the temporaries stay in cache.
+        out = np.empty(a.shape[0])
+        for low in range(0, a.shape[0], _BLOCK):
+            out[low:low + _BLOCK] = _rotation_errors(a[low:low + _BLOCK], b[low:low + _BLOCK])
+        return out
+    return _rotation_errors(a, b)
+
+
+def _rotation_errors(a: Array, b: Array) -> Array:
     sign = np.where(np.einsum("...i,...i->...", a, b) < 0, -1.0, 1.0)[..., None]
     near = b * sign
     diff = a - near
@@ -140,23 +159,63 @@ class Batch:
                                    else np.asarray(t[column]) for t in tracks])
 
         rotations = joined(1, np.array([1.0, 0.0, 0.0, 0.0]))
-        if rotations is not None:
-            rotations = quat.make_continuous(rotations)
-        return cls(np.concatenate([t[0] for t in tracks]).astype(np.float64), rotations,
+        if rotations is not None:  # a fresh array (the concatenation): corrected in place
+            rotations = quat.make_continuous_in_place(np.asarray(rotations, dtype=np.float64))
+        return cls(np.asarray(np.concatenate([t[0] for t in tracks]), dtype=np.float64), rotations,
                    joined(2, np.zeros(3)), joined(3, np.ones(3)), last, firsts)
+
+    @property
+    def sizes(self) -> Index:
+        """Keys per track, shape (T,)."""
+        return np.diff(np.append(self.firsts, self.times.size))
+
+    def subset(self, numbers: Index) -> Batch:
+        """The tracks `numbers` (sorted) alone, sharing this batch's values (no second hemisphere pass)."""
+        if numbers.size == self.firsts.size:
+            return self
+        sizes = self.sizes[numbers]
+        rows = _ranges(self.firsts[numbers], sizes)
+        firsts = (np.cumsum(sizes) - sizes).astype(np.intp)
+
+        def pick(values: Array | None) -> Array | None:
+            return None if values is None else values[rows]
+
+        return Batch(self.times[rows], pick(self.rotations), pick(self.translations), pick(self.scales),
+                     np.repeat(firsts + sizes - 1, sizes), firsts)
 
 
 def holds_first_key(batch: Batch, bounds: Bounds) -> Mask:
     """Per track: every key within the bound of the track's first key (the track can be that one key)."""
-    first = np.repeat(batch.firsts, np.diff(np.append(batch.firsts, batch.times.size)))
-    ok = np.ones(batch.times.size, dtype=bool)
+    firsts, sizes = batch.firsts, batch.sizes
+    # Most tracks move: one of a few spread keys beyond the bound settles those cheaply, and only
+    # the remaining candidates are checked key by key.
+    probes = (firsts[:, None] + (sizes - 1)[:, None] * np.arange(1, _HOLD_PROBES + 1) // _HOLD_PROBES).ravel()
+    candidate = _within(batch, bounds, np.repeat(firsts, _HOLD_PROBES), probes).reshape(-1, _HOLD_PROBES).all(axis=1)
+    holds = np.zeros(firsts.size, dtype=bool)
+    numbers = np.flatnonzero(candidate)
+    if numbers.size:
+        keys = _ranges(firsts[numbers], sizes[numbers])
+        ok = _within(batch, bounds, np.repeat(firsts[numbers], sizes[numbers]), keys)
+        holds[numbers] = np.logical_and.reduceat(ok, np.cumsum(sizes[numbers]) - sizes[numbers])
+    return holds
+
+
+def _within(batch: Batch, bounds: Bounds, a: Index, b: Index) -> Mask:
+    """Keys `b` within the bound of keys `a`, every channel."""
+    ok = np.ones(a.size, dtype=bool)
     if batch.rotations is not None:
-        ok &= rotation_errors(batch.rotations[first], batch.rotations) <= bounds.angle
+        ok &= rotation_errors(batch.rotations[a], batch.rotations[b]) <= bounds.angle
     if batch.translations is not None:
-        ok &= distances(batch.translations[first], batch.translations) <= bounds.distance
+        ok &= distances(batch.translations[a], batch.translations[b]) <= bounds.distance
     if batch.scales is not None:
-        ok &= axis_errors(batch.scales[first], batch.scales) <= bounds.scale
-    return np.asarray(np.logical_and.reduceat(ok, batch.firsts), dtype=bool)
+        ok &= axis_errors(batch.scales[a], batch.scales[b]) <= bounds.scale
+    return ok
+
+
+def _ranges(starts: Index, sizes: Index) -> Index:
+    """The concatenated ranges ``starts[p] .. starts[p] + sizes[p] - 1``."""
+    offsets = np.cumsum(sizes) - sizes
+    return np.arange(int(sizes.sum()), dtype=np.intp) + np.repeat(starts - offsets, sizes)
 
 
 # --- segment tests ----------------------------------------------------------------------------
@@ -169,12 +228,22 @@ def _linear(values: Array, times: Array, i: Index, j: Index, k: Index) -> Array:
     return slope[:, None, :] * offset[..., None] + values[i][:, None, :]
 
 
-def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Index) -> Mask:
-    """The slerp from key i to key j stays within the angle at every key k, via 4-vector dot products."""
+def _arcs(q: Array, i: Index, j: Index) -> tuple[Array, Array]:
+    """Per segment [i, j]: the signed dot product of its keys and their 4-vector angle (shorter way)."""
     qi, qj = q[i], q[j]
-    sign = np.where(np.einsum("ij,ij->i", qi, qj) < 0, -1.0, 1.0)
-    qj = qj * sign[:, None]
-    theta = np.maximum(quat.half_angle_between(qi, qj), 1e-200)[:, None]
+    dot = np.einsum("ij,ij->i", qi, qj)
+    return dot, quat.half_angle_between(qi, qj * np.where(dot < 0, -1.0, 1.0)[:, None])
+
+
+def _slerp_rotation_valid(q: Array, t: Array, bounds: Bounds, i: Index, j: Index, k: Index, dot: Array,
+                          theta: Array) -> Mask:
+    """The slerp from key i to key j stays within the angle at every key k, via 4-vector dot products.
+
+    `dot`, `theta`: as :func:`_arcs` gives them.
+    """
+    qi = q[i]
+    qj = q[j] * np.where(dot < 0, -1.0, 1.0)[:, None]
+    theta = np.maximum(theta, 1e-200)[:, None]
     sin_theta = np.sin(theta)
     u = (t[k] - t[i][:, None]) / (t[j] - t[i])[:, None]
     qk = q[k]
@@ -215,9 +284,14 @@ def _vectors_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, k: Index) -
 
 
 def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: str,
-                    step_rotations: bool = False) -> Mask:
-    """Full test of segments [i, j] (any spans). For ``step`` rotations are tested only if `step_rotations`."""
-    k = _skipped(i, j)
+                    step_rotations: bool = False, arcs: tuple[Array, Array] | None = None,
+                    span: int | None = None) -> Mask:
+    """Full test of segments [i, j] (any spans). For ``step`` rotations are tested only if `step_rotations`.
+
+    `arcs`: for ``slerp``, each segment's signed key dot product and 4-vector angle, if known;
+    `span`: ``j - i`` if it is the same for every segment (then nothing needs padding).
+    """
+    k = _skipped(i, j) if span is None else i[:, None] + np.arange(1, span)
     ok = _vectors_valid(batch, bounds, i, j, k)
     if batch.rotations is None or not ok.any():
         return ok
@@ -227,15 +301,16 @@ def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: st
         if step_rotations:
             ok[rows] = (rotation_errors(q[i[rows], None], q[k[rows]]) <= bounds.angle).all(axis=1)
         return ok
+    dot, theta = _arcs(q, i, j) if arcs is None else arcs
     if k.shape[1] > 2 * _PROBES:
         # A few evenly spread keys first: most invalid candidates fail there, cheaply.
         spans = (j[rows] - i[rows])[:, None]
         probe = i[rows, None] + np.rint(1 + (spans - 2) * np.linspace(0, 1, _PROBES)).astype(np.intp)
         probe = np.maximum(np.minimum(probe, j[rows, None] - 1), i[rows, None])
-        rows = rows[_slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], probe)]
+        rows = rows[_slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], probe, dot[rows], theta[rows])]
         ok[:] = False
         ok[rows] = True
-    ok[rows] = _slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], k[rows])
+    ok[rows] = _slerp_rotation_valid(q, batch.times, bounds, i[rows], j[rows], k[rows], dot[rows], theta[rows])
     return ok
 
 
@@ -260,12 +335,13 @@ def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) ->
         bad[rows[~valid]] = mid[~valid]
         open_[rows] = bad[rows] - good[rows] > 1
     # Validity is not monotone in the end: look a little past the boundary found.
+    ahead = np.arange(1, _LOOK_PAST + 1)
     for _ in range(_LOOK_PAST_ROUNDS):
-        better = good.copy()
-        for ahead in range(1, _LOOK_PAST + 1):
-            trial = np.minimum(good + ahead, last)
-            valid = _segments_valid(batch, bounds, x, trial, method, step_rotations=True)
-            better = np.where(valid, np.maximum(better, trial), better)
+        # All the ends past each boundary in one test: rows (x, good + ahead).
+        trial = np.minimum(good[:, None] + ahead, last[:, None])
+        valid = _segments_valid(batch, bounds, np.repeat(x, _LOOK_PAST), trial.ravel(), method,
+                                step_rotations=True).reshape(trial.shape)
+        better = np.maximum(good, np.where(valid, trial, good[:, None]).max(axis=1))
         if (better == good).all():
             break
         good = better
@@ -275,116 +351,164 @@ def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) ->
 # --- the cones -----------------------------------------------------------------------------------
 
 
+def _norms(v: Array) -> Array:
+    """Euclidean lengths of the columns of `v` (3, n)."""
+    return np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
 class _Ball:
-    """Per-start balls enclosing the admissible velocities (vectorized over starts)."""
+    """Per-start balls enclosing the admissible velocities (vectorized over starts), centres (3, n)."""
 
     def __init__(self, count: int):
-        self.center = np.zeros((count, 3))
+        self.center = np.zeros((3, count))
         self.radius = np.full(count, np.inf)
-
-    def keep(self, rows: Mask) -> None:
-        self.center = self.center[rows]
-        self.radius = self.radius[rows]
+        self.bounded = False  # False while every radius is still infinite
 
     def admits(self, point: Array) -> Mask:
-        return ~(distances(point, self.center) > self.radius * (1 + _SLACK) + 1e-300)
+        return ~(_norms(point - self.center) > self.radius * (1 + _SLACK) + 1e-300)
 
-    def intersect(self, center: Array, radius: Array) -> Mask:
-        """Shrink to a ball containing self ∩ B(center, radius); False where that is empty.
+    def gap(self, center: Array, radius: Array) -> tuple[Array | None, Mask]:
+        """Distances from the centres to `center`, and where ``self ∩ B(center, radius)`` is empty."""
+        if not self.bounded:  # infinite balls meet every ball (the distances are not needed)
+            return None, np.zeros(radius.shape, dtype=bool)
+        d = _norms(center - self.center)
+        with np.errstate(invalid="ignore", over="ignore"):
+            return d, d > (self.radius + radius) * (1 + _SLACK) + 1e-300
 
-        An infinite `radius` is no constraint. Where the two spheres cross with
-        the plane of their circle between the centres, the circle's ball
-        contains the lens; otherwise the smaller ball that contains it is kept.
+    def intersect(self, rows: Index | None, center: Array, radius: Array, d: Array | None) -> None:
+        """Keep `rows` only (all if None), each shrunk to a ball containing ``self ∩ B(center, radius)``.
+
+        `d` is :meth:`gap`'s distance. An infinite `radius` is no constraint. Where the
+        two spheres cross with the plane of their circle between the centres, the
+        circle's ball contains the lens; otherwise the smaller ball that contains it is kept.
         """
+        if rows is not None:
+            self.center, self.radius = self.center[:, rows], self.radius[rows]
+            center, radius = center[:, rows], radius[rows]
+        finite = np.isfinite(radius)
+        if d is None:  # every radius infinite: the new ball is the intersection
+            self.center = np.where(finite, center, self.center)
+            self.radius = radius
+            self.bounded = True
+            return
+        if rows is not None:
+            d = d[rows]
         e, big = self.center, self.radius
-        d = distances(center, e)
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            empty = d > (big + radius) * (1 + _SLACK) + 1e-300
             x = (d * d + big * big - radius * radius) / (2 * d)  # the circle's plane, from e
             h = np.sqrt(np.maximum(big * big - x * x, 0.0))
             between = (x >= 0) & (x <= d) & (h < np.minimum(big, radius))
-            mid = e + (center - e) * (x / np.where(d > 0, d, 1.0))[:, None]
-        finite = np.isfinite(radius)
+            mid = e + (center - e) * (x / np.where(d > 0, d, 1.0))
         take_new = finite & ((d + radius <= big) | ~np.isfinite(big) | (x > d))
         between &= finite & ~take_new
-        self.center = np.where(take_new[:, None], center, np.where(between[:, None], mid, e))
+        self.center = np.where(take_new, center, np.where(between, mid, e))
         self.radius = np.where(take_new, radius, np.where(between, h * (1 + _SLACK), big))
-        return ~empty
 
 
-def _rotvecs(q: Array, i: Index, k: Index) -> Array:
-    """Rotation vectors of ``q_i^-1 q_k`` (the shorter way), shape (n, 3)."""
-    a, b = q[i], q[k]
-    w = np.einsum("ij,ij->i", a, b)
-    ax, ay, az = a[:, 1], a[:, 2], a[:, 3]
-    bx, by, bz = b[:, 1], b[:, 2], b[:, 3]
-    # vec(conj(a) b) = a_w b_v - b_w a_v - a_v x b_v
-    v = a[:, :1] * b[:, 1:] - b[:, :1] * a[:, 1:]
-    v[:, 0] -= ay * bz - az * by
-    v[:, 1] -= az * bx - ax * bz
-    v[:, 2] -= ax * by - ay * bx
-    v *= np.where(w < 0, -1.0, 1.0)[:, None]
-    sin_half = np.sqrt(np.einsum("ij,ij->i", v, v))
-    angle = 2.0 * np.arctan2(sin_half, np.abs(w))
-    scale = np.where(sin_half > 0, angle / np.where(sin_half > 0, sin_half, 1.0), 2.0)
-    return v * scale[:, None]
+@dataclass(frozen=True)
+class _Turn:
+    """From each start to one later key: the body angular velocity ``omega`` (3, n), and the keys'
+    signed dot product ``dot`` and 4-vector angle ``theta`` (half the rotation angle), (n,)."""
+
+    omega: Array
+    dot: Array
+    theta: Array
+
+    def __getitem__(self, rows: Index | Mask) -> _Turn:
+        return _Turn(self.omega[:, rows], self.dot[rows], self.theta[rows])
+
+    def per(self, tau: Array) -> _Turn:
+        """The same turn with ``omega`` divided by the times `tau` (n,): a rotation vector becomes a velocity."""
+        return _Turn(self.omega / tau, self.dot, self.theta)
+
+
+def _turn(columns: Array, i: Index | slice, k: Index | slice) -> _Turn:
+    """:class:`_Turn` from keys `i` to keys `k`, with ``omega`` the rotation vector (per unit time).
+
+    `columns` are the rotations by component (4, N); `i`, `k` index arrays or slices
+    (a slice reads the keys in place, much cheaper than a gather).
+    """
+    a, b = columns[:, i], columns[:, k]
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    dot = aw * bw + ax * bx + ay * by + az * bz
+    # vec(conj(a) b) = a_w b_v - b_w a_v - a_v x b_v, taken the shorter way (the sign of the dot)
+    v = aw * b[1:]
+    v -= bw * a[1:]
+    v[0] -= ay * bz - az * by
+    v[1] -= az * bx - ax * bz
+    v[2] -= ax * by - ay * bx
+    sin_half = _norms(v)
+    theta = np.arctan2(sin_half, np.abs(dot))
+    # |rotation vector| / |v| = 2 theta / sin(theta), 2 in the limit; signed.
+    rate = np.divide(2.0 * theta, sin_half, out=np.full(sin_half.shape, 2.0), where=sin_half > 0)
+    v *= np.copysign(rate, dot)
+    return _Turn(v, dot, theta)
 
 
 class _Cone:
-    """What the keys skipped so far allow, per start: balls and boxes of velocities."""
+    """What the keys skipped so far allow, per start: balls and boxes of velocities (3, n)."""
 
     def __init__(self, batch: Batch, bounds: Bounds, method: str, count: int):
         self.batch, self.bounds, self.method = batch, bounds, method
         self.rotation = _Ball(count)
         self.translation = _Ball(count)
-        self.low = np.full((count, 3), -np.inf)
-        self.high = np.full((count, 3), np.inf)
+        # By component, so that the gathers and the arithmetic run on contiguous rows.
+        self.positions = None if batch.translations is None else np.ascontiguousarray(batch.translations.T)
+        self.scales = None if batch.scales is None else np.ascontiguousarray(batch.scales.T)
+        self.low = np.full((3, count), -np.inf)
+        self.high = np.full((3, count), np.inf)
 
-    def keep(self, rows: Mask) -> None:
-        self.rotation.keep(rows)
-        self.translation.keep(rows)
-        self.low, self.high = self.low[rows], self.high[rows]
+    def add(self, starts: Index, k: Index, tau: Array, turn: _Turn | None, going: Mask) -> Mask:
+        """Add key k's constraint to the cones of the `going` starts; where they stay open (only those are kept).
 
-    def add(self, starts: Index, k: Index, omega: Array | None) -> Mask:
-        """Add key k's constraint; False where the cone closes. `omega`: the angular velocities to k."""
+        `tau`: the time from each start to k; `turn`: from each start to k (``slerp`` rotations), else None.
+        """
         b, bounds = self.batch, self.bounds
-        tau = b.times[k] - b.times[starts]
-        open_ = np.ones(starts.size, dtype=bool)
-        if b.translations is not None:
-            p = b.translations
-            open_ &= self.translation.intersect((p[k] - p[starts]) / tau[:, None], bounds.distance / tau)
-        if b.scales is not None:
-            s = b.scales
-            slope = (s[k] - s[starts]) / tau[:, None]
-            pad = (bounds.scale / tau)[:, None] * (1 + _SLACK) + 1e-300
+        open_ = going.copy()
+        # Every channel's emptiness first, so that the new balls are computed for the open rows only.
+        updates = []
+        if self.positions is not None:
+            slope = (self.positions[:, k] - self.positions[:, starts]) / tau
+            radius = bounds.distance / tau
+            d, empty = self.translation.gap(slope, radius)
+            open_ &= ~empty
+            updates.append((self.translation, slope, radius, d))
+        if self.scales is not None:
+            slope = (self.scales[:, k] - self.scales[:, starts]) / tau
+            pad = (bounds.scale / tau) * (1 + _SLACK) + 1e-300
             self.low = np.maximum(self.low, slope - pad)
             self.high = np.minimum(self.high, slope + pad)
-            open_ &= ~(self.low > self.high).any(axis=1)
+            open_ &= ~(self.low > self.high).any(axis=0)
         if b.rotations is not None:
             if self.method == "step":
                 open_ &= rotation_errors(b.rotations[starts], b.rotations[k]) <= bounds.angle
-            elif omega is not None:
+            elif turn is not None:
                 # |omega tau - phi| <= angle * L(r) is necessary, r = |phi| + angle < pi/2.
-                r = np.sqrt(np.einsum("ij,ij->i", omega, omega)) * tau + bounds.angle
+                r = 2.0 * turn.theta + bounds.angle
                 half = np.maximum(r / 2, 1e-300)
-                near = r < 0.99 * math.pi / 2  # else the ball is not convex: no constraint
-                radius = np.full(starts.size, np.inf)
-                radius[near] = bounds.angle * (half[near] / np.sin(half[near])) / tau[near]
-                open_ &= self.rotation.intersect(omega, radius)
+                radius = np.where(r < 0.99 * math.pi / 2,  # else the ball is not convex: no constraint
+                                  bounds.angle * (half / np.sin(half)) / tau, np.inf)
+                d, empty = self.rotation.gap(turn.omega, radius)
+                open_ &= ~empty
+                updates.append((self.rotation, turn.omega, radius, d))
+        rows = None if open_.all() else np.flatnonzero(open_)
+        for ball, center, radius, d in updates:
+            ball.intersect(rows, center, radius, d)
+        if rows is not None and self.scales is not None:
+            self.low, self.high = self.low[:, rows], self.high[:, rows]
         return open_
 
-    def admits(self, starts: Index, j: Index, omega: Array | None) -> Mask:
-        """A necessary condition for segment [start, j] to be valid."""
-        b = self.batch
-        tau = b.times[j] - b.times[starts]
+    def admits(self, starts: Index, j: Index, tau: Array, turn: _Turn | None) -> Mask:
+        """A necessary condition for segment [start, j] to be valid. `tau`, `turn`: from each start to j."""
         ok = np.ones(starts.size, dtype=bool)
-        if b.translations is not None:
-            ok &= self.translation.admits((b.translations[j] - b.translations[starts]) / tau[:, None])
-        if b.scales is not None:
-            slope = (b.scales[j] - b.scales[starts]) / tau[:, None]
-            ok &= ((slope >= self.low) & (slope <= self.high)).all(axis=1)
-        if omega is not None:
-            ok &= self.rotation.admits(omega)
+        if self.positions is not None:
+            ok &= self.translation.admits((self.positions[:, j] - self.positions[:, starts]) / tau)
+        if self.scales is not None:
+            slope = (self.scales[:, j] - self.scales[:, starts]) / tau
+            ok &= ((slope >= self.low) & (slope <= self.high)).all(axis=0)
+        if turn is not None:
+            ok &= self.rotation.admits(turn.omega)
         return ok
 
 
@@ -401,38 +525,62 @@ def _all_segments(batch: Batch, bounds: Bounds, method: str) -> _Segments:
     n = batch.times.shape[0]
     reach = np.minimum(np.arange(n, dtype=np.intp) + 1, batch.last)
     open_at_cap = np.zeros(n, dtype=bool)
-    found_starts: list[Index] = []
-    found_ends: list[Index] = []
-    starts = np.flatnonzero(batch.last - np.arange(n) >= 2)
+    found: list[tuple[Index, Index]] = []
+    every = np.flatnonzero(batch.last - np.arange(n) >= 2)
+    columns = None if batch.rotations is None or method != "slerp" else np.ascontiguousarray(batch.rotations.T)
+    # A start's sweep reads only the keys up to its span cap, so blocks of starts are independent;
+    # blocks keep the temporaries in cache.
+    for low in range(0, every.size, _SWEEP_BLOCK):
+        still_open = _sweep(batch, bounds, method, columns, every[low:low + _SWEEP_BLOCK], reach, found)
+        open_at_cap[still_open] = True
+    empty = np.zeros(0, dtype=np.intp)
+    return _Segments(reach, open_at_cap, np.concatenate([f[0] for f in found] or [empty]),
+                     np.concatenate([f[1] for f in found] or [empty]))
+
+
+def _sweep(batch: Batch, bounds: Bounds, method: str, columns: Array | None, starts: Index, reach: Index,
+           found: list[tuple[Index, Index]]) -> Index:
+    """Spans 2 to ``EXHAUSTIVE_SPAN`` from `starts`: valid segments into `found` and `reach`; the starts left open.
+
+    `columns`: the rotations by component (4, N) for ``slerp``, else None. Per start the
+    sweep carries its time, room to its track's end, and the time and turn to its last
+    candidate end, so that each key is gathered once per span.
+    """
     cone = _Cone(batch, bounds, method, starts.size)
-    rotations = batch.rotations if method == "slerp" else None
-    omega = None  # angular velocities from each start to its previous candidate end
-    for span in range(2, EXHAUSTIVE_SPAN + 2):
-        if span > EXHAUSTIVE_SPAN:
-            open_at_cap[starts] = True
-            break
+    times = batch.times
+    start_time, room = times[starts], batch.last[starts] - starts
+    # Every start of the block for the first two spans: read the keys in place (slices), then pick the starts.
+    first, rows = int(starts[0]), starts - starts[0]
+    block = slice(first, int(starts[-1]) + 1)
+    ahead = [slice(first + d, int(starts[-1]) + 1 + d) for d in (1, 2)]
+    tau_k = (times[ahead[0]] - times[block])[rows]
+    to_k = None if columns is None else _turn(columns, block, ahead[0])[rows].per(tau_k)
+    for span in range(2, EXHAUSTIVE_SPAN + 1):
         k = starts + span - 1
-        if rotations is not None and omega is None:
-            omega = _rotvecs(rotations, starts, k) / (batch.times[k] - batch.times[starts])[:, None]
-        alive = cone.add(starts, k, omega) & (starts + span <= batch.last[starts])
+        alive = cone.add(starts, k, tau_k, to_k, room >= span)
         if not alive.all():
-            starts = starts[alive]
-            cone.keep(alive)
-        if starts.size == 0:
-            break
+            starts, start_time, room, tau_k = starts[alive], start_time[alive], room[alive], tau_k[alive]
+            if starts.size == 0:
+                return starts
+            if to_k is not None:
+                to_k = to_k[alive]
         j = starts + span
-        if rotations is not None:
-            omega = _rotvecs(rotations, starts, j) / (batch.times[j] - batch.times[starts])[:, None]
-        rows = np.flatnonzero(cone.admits(starts, j, omega))
-        if rows.size:
-            valid = rows[_segments_valid(batch, bounds, starts[rows], j[rows], method)]
+        if span == 2 and starts.size == rows.size:
+            tau_j = (times[ahead[1]] - times[block])[rows]
+            to_j = None if columns is None else _turn(columns, block, ahead[1])[rows].per(tau_j)
+        else:
+            tau_j = times[j] - start_time
+            to_j = None if columns is None else _turn(columns, starts, j).per(tau_j)
+        admitted = np.flatnonzero(cone.admits(starts, j, tau_j, to_j))
+        if admitted.size:
+            arcs = None if to_j is None else (to_j.dot[admitted], to_j.theta[admitted])
+            valid = admitted[_segments_valid(batch, bounds, starts[admitted], j[admitted], method, arcs=arcs,
+                                             span=span)]
             if valid.size:
                 reach[starts[valid]] = j[valid]
-                found_starts.append(starts[valid])
-                found_ends.append(j[valid])
-    empty = np.zeros(0, dtype=np.intp)
-    return _Segments(reach, open_at_cap, np.concatenate(found_starts or [empty]),
-                     np.concatenate(found_ends or [empty]))
+                found.append((starts[valid], j[valid]))
+        to_k, tau_k = to_j, tau_j
+    return starts
 
 
 # --- from segments to keys ---------------------------------------------------------------------
@@ -441,35 +589,51 @@ def _all_segments(batch: Batch, bounds: Bounds, method: str) -> _Segments:
 def _walk(batch: Batch, bounds: Bounds, method: str, segments: _Segments) -> tuple[Index, Index]:
     """Greedy-furthest walks through every track, keys open at the span cap extended on the way.
 
-    A pointer chase is sequential by nature: it runs once per kept key with O(1) work. The
-    walks of all tracks stop at their next open key; those are extended together
-    (vectorized), and the walks go on. Returns the path and the furthest known valid
-    end of every key (open keys that were visited now extended).
+    The walks of all tracks advance together, one kept key per round (vectorized over
+    the tracks). A walk that reaches an open key waits; when every walk waits or is
+    done, the waiting keys are extended together (vectorized) and the walks go on.
+    Returns the path and the furthest known valid end of every key (open keys that
+    were visited now extended).
     """
     far = segments.reach.copy()
     unknown = segments.open_at_cap.copy()
-    far_list, unknown_list, last = far.tolist(), unknown.tolist(), batch.last.tolist()
-    paths: list[list[int]] = [[first] for first in batch.firsts.tolist()]
-    waiting = list(range(len(paths)))
-    while waiting:
-        stopped = []
-        for track in waiting:
-            path = paths[track]
-            x = path[-1]
-            end = last[x]
-            while x < end and not unknown_list[x]:
-                x = far_list[x]
-                path.append(x)
-            if x < end:
-                stopped.append(track)
-        if not stopped:
-            break
-        nodes = np.array([paths[track][-1] for track in stopped], dtype=np.intp)
-        far[nodes] = _extend(batch, bounds, method, nodes, far[nodes])
-        for node, end in zip(nodes.tolist(), far[nodes].tolist(), strict=True):
-            far_list[node], unknown_list[node] = end, False
-        waiting = stopped
-    return np.concatenate([np.asarray(p, dtype=np.intp) for p in paths]), far
+    on_path = np.zeros(far.size, dtype=bool)
+    at = batch.firsts.copy()
+    on_path[at] = True
+    ends = batch.last[at]
+    while at.size:
+        going = at < ends
+        at, ends = at[going], ends[going]
+        movable = ~unknown[at]
+        if movable.all() and at.size <= _FEW_WALKS:
+            # Rounds over a handful of walks cost more than chasing each one in Python.
+            at = _chase(far, unknown, on_path, at, ends)
+            continue
+        if movable.any():
+            at = np.where(movable, far[at], at)
+            on_path[at] = True
+            continue
+        far[at] = _extend(batch, bounds, method, at, far[at])
+        unknown[at] = False
+    return np.flatnonzero(on_path), far
+
+
+def _chase(far: Index, unknown: Mask, on_path: Mask, at: Index, ends: Index) -> Index:
+    """Walk each of a few walks on to its end or its next open key, marking `on_path`; their new positions."""
+    stops, visited = [], []
+    for x, end in zip(at.tolist(), ends.tolist(), strict=True):
+        while x < end:
+            # Python lists of a window of keys at a time: cheap steps, and no pass over the whole batch.
+            low, high = x, min(x + _CHASE_WINDOW, end)
+            steps, open_ = far[low:high].tolist(), unknown[low:high].tolist()
+            while x < high and not open_[x - low]:
+                x = steps[x - low]
+                visited.append(x)
+            if x < high:
+                break  # at an open key
+        stops.append(x)
+    on_path[visited] = True
+    return np.asarray(stops, dtype=np.intp)
 
 
 def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: Index, trusted: Mask) -> Index:
@@ -482,9 +646,7 @@ def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: 
     """
     n = batch.times.shape[0]
     # Keys no valid segment skips: every solution keeps them, so they split the problem.
-    cover = np.zeros(n + 1, dtype=np.intp)
-    np.add.at(cover, starts + 1, 1)
-    np.add.at(cover, ends, -1)
+    cover = np.bincount(starts + 1, minlength=n + 1) - np.bincount(ends, minlength=n + 1)
     cut = np.cumsum(cover[:n]) == 0
     cut[batch.firsts] = True
     piece = np.cumsum(cut) - 1  # piece number of each key; a piece starts at its cut
@@ -509,15 +671,16 @@ def _exact_pieces(batch: Batch, starts: Index, ends: Index, reach: Index, path: 
     if lo.size == 0:
         return path
     kept = _shortest_paths(n, starts, ends, lo, hi)
-    # Sorted and disjoint: the pieces' own keys (ends included) replace the walk's there.
-    return np.sort(np.concatenate([path[~_in_ranges(n, lo, hi)[path]], kept]))
+    # The pieces' own keys (ends included) replace the walk's there.
+    chosen = np.zeros(n, dtype=bool)
+    chosen[path[~_in_ranges(n, lo, hi)[path]]] = True
+    chosen[kept] = True
+    return np.flatnonzero(chosen)
 
 
 def _in_ranges(n: int, lo: Index, hi: Index) -> Mask:
     """Keys inside any of the closed ranges [lo[p], hi[p]] (disjoint but for shared ends)."""
-    count = np.zeros(n + 1, dtype=np.intp)
-    np.add.at(count, lo, 1)
-    np.add.at(count, hi + 1, -1)
+    count = np.bincount(lo, minlength=n + 1) - np.bincount(hi + 1, minlength=n + 1)
     return np.cumsum(count[:n]) > 0
 
 
