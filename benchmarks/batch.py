@@ -74,6 +74,7 @@ def main() -> None:
     parser.add_argument("--files", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--loop-files", type=int, default=40)
+    parser.add_argument("--no-cluster", action="store_true", help="Skip the Dask LocalCluster contender.")
     args = parser.parse_args()
     quatanim = [sys.executable, "-m", "quatanim"]
     root = tempfile.mkdtemp(prefix="quatanim-batch-")
@@ -87,12 +88,14 @@ def main() -> None:
         os.makedirs(os.path.join(root, "loop"))
         cluster = None
         try:
+            if args.no_cluster:
+                raise ImportError("--no-cluster")
             from distributed import LocalCluster
 
             cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=50)
         except ImportError:
-            print("distributed is not installed: skipping the cluster", file=sys.stderr)
+            print("no distributed, or --no-cluster: skipping the cluster", file=sys.stderr)
         runs: dict[str, list[tuple[float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
         for _ in range(args.repeat):
             runs["loop"].append(timed(script=loop_script))

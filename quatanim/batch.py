@@ -9,9 +9,11 @@ Executors
 ---------
 :func:`run_local`
     ``jobs`` worker processes started once for the whole batch (spawned: USD's
-    thread pools do not survive a fork). Each worker holds one task at a time,
-    so a worker that dies (a crash inside a native library, the OOM killer) is
-    reported against the input it was working on; a fresh worker takes its place.
+    thread pools do not survive a fork). Each worker holds a few tasks ahead
+    and reports their outcomes in order, so a worker that dies (a crash inside
+    a native library, the OOM killer) is reported against the input it was
+    working on; a fresh worker takes its place and the inputs it had not
+    started.
 :func:`run_dask`
     Each input is one task on an existing Dask ``distributed`` cluster (the
     ``quatanim[distributed]`` extra). Paths must be visible to the workers.
@@ -23,6 +25,7 @@ remains of an in-flight output's temporary file is removed by the parent.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import glob
 import os
@@ -218,17 +221,21 @@ def _remove_temporaries(outputs: Sequence[str]) -> None:
 
 
 def _worker_main(conn: Any, job: Job, settings: Any) -> None:
+    from .io.atomic import deferred_directory_sync
+
     # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
     # SIGTERM unwinds through the atomic writer, which removes its temporary file.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGHUP, _raise_interrupted)
     try:
-        while True:
-            task = conn.recv()
-            if task is None:
-                return
-            conn.send(run_one(job, task, settings))
+        # Output folders are synced once, when the worker ends, and again by the parent (see run_local).
+        with deferred_directory_sync():
+            while True:
+                task = conn.recv()
+                if task is None:
+                    return
+                conn.send(run_one(job, task, settings))
     except (Interrupted, EOFError, BrokenPipeError):
         return
 
@@ -244,8 +251,13 @@ def _death_message(task: Task, exitcode: int | None) -> str:
     return f"{task.input}: the worker process died while working on this input ({how})"
 
 
+#: Tasks a worker holds at once. The next ones wait in its pipe, so that it starts them as soon as it
+#: sends an outcome, without waiting for the parent (which shares the cores with the workers) to run.
+_AHEAD = 3
+
+
 class _Pool:
-    """Worker processes that each hold at most one task, so a death is pinned to its input."""
+    """Worker processes fed through pipes; each works through its tasks in order, one outcome per task."""
 
     def __init__(self, size: int, job: Job, settings: Any):
         import multiprocessing
@@ -312,25 +324,40 @@ def run_local(job: Job, tasks: Sequence[Task], settings: Any, jobs: int = 1,
 
     With ``jobs == 1`` (or a single task) the tasks run in this process.
 
+    Each output is fsynced before its atomic rename, but its folder is fsynced
+    once for the whole batch (:func:`quatanim.io.atomic.deferred_directory_sync`),
+    before this returns or raises: the renames are durable before the caller
+    writes its report or exits. A power loss before then can undo renames the
+    batch never reported as durable, never leave a partial output.
+
     Raises
     ------
     KeyboardInterrupt, Interrupted
         After ending the workers and removing in-flight temporary files.
     """
+    from .io.atomic import deferred_directory_sync
+
     results: dict[int, Outcome] = {}
 
-    def finish(index: int, outcome: Outcome) -> None:
-        results[index] = outcome
-        if on_done is not None:
-            on_done(outcome)
+    with deferred_directory_sync() as folders:
 
-    with _signals_raise():
-        if jobs <= 1 or len(tasks) <= 1:
-            for index, task in enumerate(tasks):
-                finish(index, run_one(job, task, settings))
-        else:
-            _run_pool(job, tasks, settings, min(jobs, len(tasks)), finish)
+        def finish(index: int, outcome: Outcome) -> None:
+            results[index] = outcome
+            if not outcome.failed:  # also written by a worker that may die before it syncs its folders
+                folders.add(os.path.dirname(os.path.realpath(outcome.output)))
+            if on_done is not None:
+                on_done(outcome)
+
+        with _signals_raise():
+            if jobs <= 1 or len(tasks) <= 1:
+                for index, task in enumerate(tasks):
+                    finish(index, run_one(job, task, settings))
+            else:
+                _run_pool(job, tasks, settings, min(jobs, len(tasks)), finish)
     return [results[index] for index in range(len(tasks))]
+
+
+Held = dict[int, collections.deque[tuple[int, Task]]]  # worker slot -> its tasks not yet reported, in order
 
 
 def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
@@ -338,50 +365,67 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
     from multiprocessing.connection import wait
 
     pool = _Pool(size, job, settings)
-    pending = list(enumerate(tasks))[::-1]  # popped from the end, in order
-    held: dict[int, tuple[int, Task]] = {}  # worker slot -> the task it is working on
+    pending = collections.deque(enumerate(tasks))
+    held: Held = {slot: collections.deque() for slot in range(size)}
     try:
         for slot in range(size):
             _hand_out(pool, slot, pending, held)
-        while held:
+        while any(held.values()):
             by_handle = {}
-            for slot in held:
-                process, conn = pool.workers[slot]
-                by_handle[conn] = by_handle[process.sentinel] = slot
-            for handle in wait(list(by_handle)):
-                slot = by_handle[handle]
-                process, conn = pool.workers[slot]
-                if slot not in held or handle not in (conn, process.sentinel):
-                    continue  # the other handle of a worker already dealt with in this round
-                index, task = held[slot]
-                try:
-                    outcome = conn.recv() if conn.poll() else None
-                except (EOFError, OSError):
-                    outcome = None
-                if outcome is None:
-                    if process.is_alive() and handle is conn:
-                        continue
-                    process.join(5)
-                    del held[slot]
-                    _remove_temporaries([task.output])
-                    finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
-                    pool.replace(slot)
-                else:
-                    del held[slot]
-                    finish(index, outcome)
+            for slot, queue in held.items():
+                if queue:
+                    process, conn = pool.workers[slot]
+                    by_handle[conn] = by_handle[process.sentinel] = slot
+            for slot in {by_handle[handle] for handle in wait(list(by_handle))}:
+                _collect(pool, slot, held, pending, finish)
                 _hand_out(pool, slot, pending, held)
     except BaseException:
         pool.terminate()
-        _remove_temporaries([task.output for _, task in held.values()])
+        _remove_temporaries([task.output for queue in held.values() for _, task in queue])
         raise
     pool.close()
 
 
-def _hand_out(pool: _Pool, slot: int, pending: list[tuple[int, Task]], held: dict[int, tuple[int, Task]]) -> None:
-    if pending:
-        index, task = pending.pop()
-        pool.workers[slot][1].send(task)
-        held[slot] = (index, task)
+def _collect(pool: _Pool, slot: int, held: Held, pending: collections.deque[tuple[int, Task]],
+             finish: Callable[[int, Outcome], None]) -> None:
+    """Every outcome worker `slot` has sent; if it died, fail the input it was on and requeue the rest."""
+    process, conn = pool.workers[slot]
+    queue = held[slot]
+    try:
+        while queue and conn.poll():
+            outcome = conn.recv()
+            finish(queue.popleft()[0], outcome)
+        if process.is_alive():
+            return
+    except (EOFError, OSError):
+        pass  # the worker is gone; what it sent before is all read
+    process.join(5)
+    if queue:
+        # Outcomes come in task order, so the worker died on the first input it has not reported.
+        index, task = queue.popleft()
+        _remove_temporaries([task.output])
+        finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
+        pending.extendleft(reversed(queue))  # the inputs it held but had not started, first in line again
+        queue.clear()
+    pool.replace(slot)
+
+
+def _hand_out(pool: _Pool, slot: int, pending: collections.deque[tuple[int, Task]], held: Held) -> None:
+    """Give worker `slot` tasks until it holds :data:`_AHEAD` (a worker found dead is replaced first)."""
+    queue = held[slot]
+    while pending and len(queue) < _AHEAD:
+        index, task = pending.popleft()
+        try:
+            pool.workers[slot][1].send(task)
+        except (BrokenPipeError, OSError):
+            # It died after its last outcome, holding nothing: nothing to report, a fresh worker takes over.
+            pending.appendleft((index, task))
+            if queue:
+                return  # its death is found, and its tasks requeued, when the pool waits on it
+            pool.replace(slot)
+            pool.workers[slot][1].send(task)
+            pending.popleft()
+        queue.append((index, task))
 
 
 # --- Dask ---------------------------------------------------------------------------------------

@@ -9,12 +9,12 @@ import re
 import signal
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from types import FrameType
 
 from ..errors import Location, OutputError
 
-__all__ = ["Terminated", "atomic_path"]
+__all__ = ["Terminated", "atomic_path", "deferred_directory_sync", "sync_directories"]
 
 # Signals whose default action would kill the process with the temporary file in place.
 _FATAL_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -64,6 +64,38 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+#: Folders whose fsync :func:`deferred_directory_sync` holds back, or None (sync after every rename).
+_deferred: set[str] | None = None
+
+
+@contextlib.contextmanager
+def deferred_directory_sync() -> Iterator[set[str]]:
+    """Within the block, :func:`atomic_path` syncs each output's folder once, at the end, not after every rename.
+
+    Yields the set of folders written in (also synced when the block raises).
+    Each output's own data is still fsynced before its rename, so an output
+    is always either the old file or the whole new one; only the rename's
+    durability waits for the end of the block. A batch uses this and reports
+    an input done only after the block (or :func:`sync_directories`) has
+    synced its folder, so a power loss in between can undo renames that were
+    never reported, and a rerun writes the same bytes.
+    """
+    global _deferred
+    previous, _deferred = _deferred, set()
+    folders = _deferred
+    try:
+        yield folders
+    finally:
+        _deferred = previous
+        sync_directories(folders)
+
+
+def sync_directories(folders: Iterable[str]) -> None:
+    """fsync each folder once (making the renames in it durable)."""
+    for folder in sorted(set(folders)):
+        _fsync_directory(folder)
 
 
 def _fsync_directory(directory: str) -> None:
@@ -136,4 +168,7 @@ def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temp)
         raise
-    _fsync_directory(directory)
+    if _deferred is None:
+        _fsync_directory(directory)
+    else:
+        _deferred.add(directory)
