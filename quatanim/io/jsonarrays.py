@@ -70,9 +70,16 @@ class Cut:
 def _parsed_at(data: bytes, start: int, width: int | None) -> tuple[int, np.ndarray | None]:
     """The end of the array literal opening at `start`, and its numbers if it is large and certainly valid.
 
-    Returns ``(end, None)`` for an array below :data:`MIN_BYTES` (left to orjson),
-    and ``(0, None)`` when the array is large but not certainly a valid number array.
+    Returns ``(end, None)`` for an array below :data:`MIN_BYTES` (left to orjson; `end`
+    is then only a position where the search for the next field may resume, at or after
+    the array's end if it holds numbers only), and ``(0, None)`` when the array is large
+    but not certainly a valid number array.
     """
+    # Numbers hold no quote, so a quote this close ends the array (or shows it is not numbers) before
+    # MIN_BYTES: one memchr, where finding the end of rows would take a slower two-byte search.
+    quote = data.find(b'"', start, start + MIN_BYTES)
+    if quote >= 0:
+        return quote, None
     if width is None:
         end = data.find(b"]", start) + 1
         if 0 < end - start < MIN_BYTES:

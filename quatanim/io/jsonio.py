@@ -26,13 +26,14 @@ from __future__ import annotations
 import re
 from importlib import resources
 from itertools import chain
-from typing import Any
+from typing import Any, NamedTuple
 from collections.abc import Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 import orjson
 
 from . import jsonarrays
+from .. import quat
 from ..choices import REDUCE_METHODS
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
@@ -95,7 +96,113 @@ def _unknown_keys(obj: dict, allowed: tuple[str, ...], where: Location) -> None:
 def _may_have_bools(data: bytes) -> bool:
     # Booleans are the one JSON value numpy silently turns into numbers (True -> 1.0);
     # only a document that spells true/false anywhere needs the exact type scan.
-    return b"true" in data or b"false" in data
+    return _spells(data, b"true", 2) or _spells(data, b"false", 0)
+
+
+def _spells(data: bytes, word: bytes, rare: int, tries: int = 16) -> bool:
+    """Whether `word` occurs in `data`, found through its letter ``word[rare]``, which numbers never hold.
+
+    A one-byte search (memchr) skips the numbers that fill a key file many
+    times faster than a search for the whole word; after `tries` occurrences of
+    the letter elsewhere (text in names and metadata) the whole word is searched.
+    """
+    letter = word[rare:rare + 1]
+    position = data.find(letter)
+    for _ in range(tries):
+        if position < 0:
+            return False
+        if data.startswith(word, position - rare):
+            return True
+        position = data.find(letter, position + 1)
+    return position >= 0 and word in data[max(0, position - rare):]
+
+
+class _Keys(NamedTuple):
+    """One track's fields as read, before the checks of :class:`~quatanim.model.Track`."""
+
+    name: str
+    times: np.ndarray
+    rotations: np.ndarray | None
+    translations: np.ndarray | None
+    scales: np.ndarray | None
+    metadata: dict
+    source: dict
+
+
+#: Documents with at most this many keys in all are checked in one numpy pass over every track
+#: (many small tracks: per-track checks would cost more than the numbers); larger ones track by track,
+#: which copies one track at a time instead of all of them at once.
+_AT_ONCE_KEYS = 65_536
+
+
+def _validated_at_once(parsed: list[_Keys]) -> list[Track] | None:
+    """Every track of `parsed`, checked as :class:`~quatanim.model.Track` checks each; None if any is at fault.
+
+    The checks run on the concatenation of every track's arrays: finite,
+    strictly increasing times with a finite span; finite channels of one row
+    per key; nonzero rotations, normalized as ``Track`` does it (row by row:
+    the same bits); translation and scale steps that do not overflow. Where
+    anything fails, the caller builds the tracks one by one, which names the
+    first fault exactly.
+    """
+    counts = np.array([len(keys.times) for keys in parsed], dtype=np.intp)
+    if not parsed or not counts.all():
+        return None
+    ends = np.cumsum(counts)
+    starts = ends - counts
+    times = np.concatenate([keys.times for keys in parsed])
+    with np.errstate(over="ignore"):
+        steps = np.diff(times)
+        spans = times[ends - 1] - times[starts]
+    within = np.ones(steps.shape[0], dtype=bool)
+    within[starts[1:] - 1] = False  # the step from one track's last key to the next track's first
+    if not (np.isfinite(times).all() and np.isfinite(spans).all() and (steps[within] > 0).all()):
+        return None
+    channels: dict[str, np.ndarray | None] = {}
+    for field, width in (("rotations", 4), ("translations", 3), ("scales", 3)):
+        values = [getattr(keys, field) for keys in parsed]
+        if all(v is None for v in values):
+            channels[field] = None
+            continue
+        block = _channel_block(values, counts, width, within)
+        if block is None:
+            return None
+        channels[field] = block
+    if all(block is None for block in channels.values()):
+        return None  # tracks without a channel: Track names the fault
+    norms = None
+    if channels["rotations"] is not None:
+        channels["rotations"], norms = quat.scaled_unit(channels["rotations"])
+        if not (norms >= quat.MIN_NORM).all():
+            return None
+
+    def part(block: np.ndarray | None, index: int) -> np.ndarray | None:
+        return None if block is None else block[starts[index]:ends[index]]
+
+    tracks = []
+    for index, keys in enumerate(parsed):
+        track = Track._from_validated(keys.name, times[starts[index]:ends[index]], part(channels["rotations"], index),
+                                      part(channels["translations"], index), part(norms, index),
+                                      part(channels["scales"], index))
+        track.metadata, track.source = dict(keys.metadata), dict(keys.source)
+        tracks.append(track)
+    return tracks
+
+
+def _channel_block(values: list[np.ndarray | None], counts: np.ndarray, width: int,
+                   within: np.ndarray) -> np.ndarray | None:
+    """One channel of every track, concatenated, if every track has it, one finite row per key, and
+    (vectors) steps that do not overflow; else None."""
+    if any(v is None or v.shape != (n, width) for v, n in zip(values, counts, strict=True)):
+        return None  # a mix of tracks with and without the channel, or a row count the caller explains
+    block: np.ndarray = np.concatenate(values)  # type: ignore[arg-type]  # no None left
+    if not np.isfinite(block).all():
+        return None
+    if width == 3:
+        with np.errstate(over="ignore", invalid="ignore"):
+            if not np.isfinite(np.diff(block, axis=0)[within]).all():
+                return None
+    return block
 
 
 class _Reader:
@@ -194,16 +301,36 @@ class _Reader:
         if not isinstance(tracks, list):
             raise InvalidDataError(f"expected an array, got {_kind(tracks)}", self.location(field="tracks"))
         seen: set[str] = set()
-        parsed = []
-        for index, entry in enumerate(tracks):
-            track = self.track(entry, index, order)
-            if track.name in seen:
-                raise InvalidDataError(f"duplicate track name (track {index})", self.location(track=track.name))
-            seen.add(track.name)
-            parsed.append(track)
-        return Animation(parsed, float(tcps), metadata, source={"format": "json", "quaternion_order": order})
+        parsed: list[_Keys] = []
+        try:
+            for index, entry in enumerate(tracks):
+                keys = self.track(entry, index, order)
+                parsed.append(keys)
+                if keys.name in seen:
+                    raise InvalidDataError(f"duplicate track name (track {index})", self.location(track=keys.name))
+                seen.add(keys.name)
+        except QuatanimError:
+            self.tracks(parsed)  # the keys of an earlier track may be at fault first, as one by one
+            raise
+        return Animation(self.tracks(parsed), float(tcps), metadata,
+                         source={"format": "json", "quaternion_order": order})
 
-    def track(self, entry: Any, index: int, order: str) -> Track:  # noqa: C901 - one check per track key
+    def tracks(self, parsed: list[_Keys]) -> list[Track]:
+        """The Tracks of `parsed`, checked all at once when small, else (or to name a fault) one by one."""
+        if sum(len(keys.times) for keys in parsed) <= _AT_ONCE_KEYS:
+            tracks = _validated_at_once(parsed)
+            if tracks is not None:
+                return tracks
+        built = []
+        for keys in parsed:
+            try:
+                built.append(Track(keys.name, keys.times, keys.rotations, keys.translations, keys.metadata,
+                                   keys.source, scales=keys.scales))
+            except QuatanimError as exc:
+                raise exc.at(path=self.path, track=keys.name) from None
+        return built
+
+    def track(self, entry: Any, index: int, order: str) -> _Keys:  # noqa: C901 - one check per track key
         where = self.location(field=f"tracks[{index}]")
         if not isinstance(entry, dict):
             raise InvalidDataError(f"expected a track object, got {_kind(entry)}", where)
@@ -239,10 +366,7 @@ class _Reader:
                 raise InvalidDataError(f"expected one of {', '.join(map(repr, INTERPOLATIONS))}, got {shown}",
                                        self.location(track=name, field="interpolation"))
             source["interpolation"] = value
-        try:
-            return Track(name, times, rotations, translations, metadata, source, scales=scales)
-        except QuatanimError as exc:
-            raise exc.at(path=self.path, track=name) from None
+        return _Keys(name, times, rotations, translations, scales, metadata, source)
 
     def euler(self, spec: Any, name: str) -> np.ndarray:
         from .. import euler
