@@ -139,70 +139,88 @@ def _validated_at_once(parsed: list[_Keys]) -> list[Track] | None:
     """Every track of `parsed`, checked as :class:`~quatanim.model.Track` checks each; None if any is at fault.
 
     The checks run on the concatenation of every track's arrays: finite,
-    strictly increasing times with a finite span; finite channels of one row
-    per key; nonzero rotations, normalized as ``Track`` does it (row by row:
-    the same bits); translation and scale steps that do not overflow. Where
-    anything fails, the caller builds the tracks one by one, which names the
-    first fault exactly.
+    strictly increasing times with a finite span; at least one channel per
+    track, each finite with one row per key; nonzero rotations, normalized as
+    ``Track`` does it (row by row: the same bits); translation and scale steps
+    that do not overflow. Where anything fails, the caller builds the tracks
+    one by one, which names the first fault exactly.
     """
-    counts = np.array([len(keys.times) for keys in parsed], dtype=np.intp)
-    if not parsed or not counts.all():
+    counts = [len(keys.times) for keys in parsed]
+    if not parsed or not all(counts):
         return None
-    ends = np.cumsum(counts)
-    starts = ends - counts
-    times = np.concatenate([keys.times for keys in parsed])
-    with np.errstate(over="ignore"):
-        steps = np.diff(times)
-        spans = times[ends - 1] - times[starts]
-    within = np.ones(steps.shape[0], dtype=bool)
-    within[starts[1:] - 1] = False  # the step from one track's last key to the next track's first
-    if not (np.isfinite(times).all() and np.isfinite(spans).all() and (steps[within] > 0).all()):
-        return None
-    channels: dict[str, np.ndarray | None] = {}
+    if not all(keys.rotations is not None or keys.translations is not None or keys.scales is not None
+               for keys in parsed):
+        return None  # a track without a channel: Track names the fault
+    times = _block([keys.times for keys in parsed], counts, None)
+    channels: dict[str, list[np.ndarray | None]] = {}
     for field, width in (("rotations", 4), ("translations", 3), ("scales", 3)):
-        values = [getattr(keys, field) for keys in parsed]
-        if all(v is None for v in values):
-            channels[field] = None
-            continue
-        block = _channel_block(values, counts, width, within)
+        block = _block([getattr(keys, field) for keys in parsed], counts, width)
         if block is None:
             return None
         channels[field] = block
-    if all(block is None for block in channels.values()):
-        return None  # tracks without a channel: Track names the fault
-    norms = None
-    if channels["rotations"] is not None:
-        channels["rotations"], norms = quat.scaled_unit(channels["rotations"])
-        if not (norms >= quat.MIN_NORM).all():
-            return None
-
-    def part(block: np.ndarray | None, index: int) -> np.ndarray | None:
-        return None if block is None else block[starts[index]:ends[index]]
-
+    normalized = _normalized(channels["rotations"])
+    if times is None or normalized is None:
+        return None
+    rotations, norms = normalized
     tracks = []
     for index, keys in enumerate(parsed):
-        track = Track._from_validated(keys.name, times[starts[index]:ends[index]], part(channels["rotations"], index),
-                                      part(channels["translations"], index), part(norms, index),
-                                      part(channels["scales"], index))
+        track = Track._from_validated(keys.name, times[index], rotations[index],  # type: ignore[arg-type]
+                                      channels["translations"][index], norms[index], channels["scales"][index])
         track.metadata, track.source = dict(keys.metadata), dict(keys.source)
         tracks.append(track)
     return tracks
 
 
-def _channel_block(values: list[np.ndarray | None], counts: np.ndarray, width: int,
-                   within: np.ndarray) -> np.ndarray | None:
-    """One channel of every track, concatenated, if every track has it, one finite row per key, and
-    (vectors) steps that do not overflow; else None."""
-    if any(v is None or v.shape != (n, width) for v, n in zip(values, counts, strict=True)):
-        return None  # a mix of tracks with and without the channel, or a row count the caller explains
-    block: np.ndarray = np.concatenate(values)  # type: ignore[arg-type]  # no None left
+Parts = list[np.ndarray | None]
+
+
+def _normalized(rotations: Parts) -> tuple[Parts, Parts] | None:
+    """Each track's unit rotations and their norms (None where it has none), normalized in one pass as
+    :class:`~quatanim.model.Track` normalizes each; None if any is too small to normalize."""
+    norms: Parts = [None] * len(rotations)
+    if all(part is None for part in rotations):
+        return rotations, norms
+    unit, all_norms = quat.scaled_unit(np.concatenate([part for part in rotations if part is not None]))
+    if not (all_norms >= quat.MIN_NORM).all():
+        return None
+    units: Parts = list(rotations)
+    start = 0
+    for index, part in enumerate(rotations):
+        if part is not None:
+            stop = start + part.shape[0]
+            units[index], norms[index] = unit[start:stop], all_norms[start:stop]
+            start = stop
+    return units, norms
+
+
+def _block(values: Parts, counts: list[int], width: int | None) -> Parts | None:
+    """Fresh copies of one field of every track (None where a track lacks it), checked in one pass over their
+    concatenation: one finite row per key, and times strictly increasing with a finite span, or vector steps
+    that do not overflow. None if any check fails."""
+    shapes = [None if v is None else ((n,) if width is None else (n, width)) for v, n in zip(values, counts,
+                                                                                            strict=True)]
+    present = [v for v in values if v is not None]
+    if not present:
+        return list(values)
+    if any(v is not None and v.shape != shape for v, shape in zip(values, shapes, strict=True)):
+        return None  # a row count the caller explains
+    block = np.concatenate(present)
     if not np.isfinite(block).all():
         return None
-    if width == 3:
-        with np.errstate(over="ignore", invalid="ignore"):
-            if not np.isfinite(np.diff(block, axis=0)[within]).all():
+    lengths = np.array([v.shape[0] for v in present])
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    within = np.ones(max(block.shape[0] - 1, 0), dtype=bool)
+    within[starts[1:] - 1] = False  # the step from one track's last key to the next one's first
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(block, axis=0)[within]
+        if width is None:
+            if not ((steps > 0).all() and np.isfinite(block[ends - 1] - block[starts]).all()):
                 return None
-    return block
+        elif width == 3 and not np.isfinite(steps).all():
+            return None
+    parts = iter(np.split(block, ends[:-1]))
+    return [None if v is None else next(parts) for v in values]
 
 
 class _Reader:
