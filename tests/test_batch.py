@@ -174,6 +174,63 @@ def test_a_dying_worker_is_reported_by_input_and_the_others_go_on(tmp_path, inpu
     assert leftovers(tmp_path) == []
 
 
+def die_on_shot1(source, target, settings):
+    if source.endswith("shot1.json"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return pipeline.resample_file(source, target, settings)
+
+
+def test_inputs_a_dying_worker_held_but_had_not_started_are_run_by_another(tmp_path):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    good = [shot(folder / f"shot{k}.json", k) for k in range(9)]
+    out = tmp_path / "out"
+    tasks = [batch.Task(s, t) for s, t in pipeline.batch_outputs(map(str, good), str(out), None)]
+    assert batch._AHEAD > 1  # the first worker holds shot0..shot2 when it dies on shot1
+    outcomes = batch.run_local(die_on_shot1, tasks, pipeline.Settings(), jobs=2)
+    assert [o.input for o in outcomes] == [t.input for t in tasks]
+    assert [o.status for o in outcomes] == ["ok", "failed", *["ok"] * 7]
+    assert "shot1.json: the worker process died" in outcomes[1].message
+    clean = tmp_path / "clean"
+    run("resample", *good, "--output-dir", clean, "--quiet")
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in clean.iterdir() if p.name != "shot1.json")
+    for path in out.iterdir():
+        assert path.read_bytes() == (clean / path.name).read_bytes()
+    assert leftovers(tmp_path) == []
+
+
+def test_a_batch_syncs_each_output_folder_once_before_it_returns(tmp_path, inputs, monkeypatch):
+    from quatanim.io import atomic
+
+    good, _, _ = inputs
+    synced = []
+
+    def record(folder):
+        synced.append((folder, sorted(p.name for p in (tmp_path / "out").iterdir())))
+
+    monkeypatch.setattr(atomic, "_fsync_directory", record)
+    pairs = pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)
+    outcomes = batch.run_local(pipeline.resample_file, [batch.Task(s, t) for s, t in pairs], pipeline.Settings())
+    assert all(o.status == "ok" for o in outcomes)
+    # Once for the folder, after every output is in place: not once per output.
+    assert synced == [(str(tmp_path / "out"), sorted(p.name for p in good))]
+    synced.clear()
+    pipeline.resample_file(str(good[0]), str(tmp_path / "out" / "single.json"), pipeline.Settings())
+    assert [folder for folder, _ in synced] == [str(tmp_path / "out")]  # a single output syncs at once
+
+
+def test_the_pool_syncs_the_output_folders_its_workers_wrote(tmp_path, inputs, monkeypatch):
+    from quatanim.io import atomic
+
+    good, _, _ = inputs
+    synced = []
+    monkeypatch.setattr(atomic, "_fsync_directory", synced.append)  # in this process only, not the workers
+    pairs = pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)
+    outcomes = batch.run_local(die_on_shot2, [batch.Task(s, t) for s, t in pairs], pipeline.Settings(), jobs=2)
+    assert [o.status for o in outcomes] == ["ok", "ok", "failed", "ok", "ok"]
+    assert synced == [str(tmp_path / "out")]  # also the renames of the worker that was killed
+
+
 def slow_inputs(folder, count=40, keys=4000):
     folder.mkdir()
     return [shot(folder / f"s{k:03d}.json", k, keys) for k in range(count)]
