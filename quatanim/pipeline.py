@@ -174,6 +174,11 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
                             "--fps) or fewer tracks", Location(path=input_path)) from None
 
 
+#: Samples (over all tracks) below which the memory and disk budget is not looked up: a few MB at most,
+#: less than the interpreter's own working set, where reading /proc would cost more than the resample.
+#: A shortfall that small still ends as a MemoryError, reported as out of memory for this input.
+SMALL_WORK = 65_536
+
 #: Grids longer than this are streamed to writers that can take them block by block; shorter ones are
 #: evaluated at once (one lookup for every channel of a track, cheaper for the many small files of a batch).
 STREAM_ABOVE = 65_536
@@ -206,7 +211,8 @@ def _resample_to(animation: Animation, input_path: str, output_path: str, settin
     writer = fmt.adapter()
 
     def affordable(samples: int) -> None:  # before the grid itself is allocated
-        budget.check(animation.tracks, samples, input_path, writer, output_path)
+        if samples * len(animation.tracks) > SMALL_WORK:
+            budget.check(animation.tracks, samples, input_path, writer, output_path)
 
     grid = _grid(animation, input_path, settings, affordable, fmt)
     options = _writer_options(fmt, settings, animation)

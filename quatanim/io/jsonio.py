@@ -60,6 +60,8 @@ _NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 #: The writer takes a :class:`~quatanim.resampled.ResampledAnimation` and streams it.
 STREAMS = True
+#: Bytes of text gathered before each write (a small document is written at once).
+_WRITE_BYTES = 1 << 20
 
 
 def schema() -> str:
@@ -739,6 +741,14 @@ def write(animation: Animation | ResampledAnimation, path: str, rotation_format:
     number of samples. The bytes are the same either way.
     """
     with open(path, "wb") as handle:
-        # Piece by piece as produced: no field is ever held whole, in arrays or in text.
+        # Piece by piece as produced, gathered into writes of about _WRITE_BYTES: no field is ever held
+        # whole, in arrays or in text, and a small document is one system call, not one per array.
+        pending: list[bytes | memoryview] = []
+        size = 0
         for chunk in _chunks(animation, rotation_format, angular_velocities):
-            handle.write(chunk)
+            pending.append(chunk)
+            size += len(chunk)
+            if size >= _WRITE_BYTES:
+                handle.write(b"".join(pending))
+                pending, size = [], 0
+        handle.write(b"".join(pending))

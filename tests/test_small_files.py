@@ -1,4 +1,5 @@
-"""Small JSON documents: the reader's one-pass checks of every track agree with Track's own, track by track."""
+"""Small inputs of a batch: the JSON reader's one-pass checks of every track agree with Track's own, track by
+track; the memory budget is looked up only for work that could exceed it."""
 
 from __future__ import annotations
 
@@ -134,3 +135,25 @@ def test_booleans_in_small_key_arrays_are_refused():
         data = json.dumps({"tracks": [{"name": "u", "times": [0, 1], "rotations": [[1, 0, 0, 0], row]}]})
         with pytest.raises(QuatanimError, match=r"expected a number, got (true|false)"):
             jsonio.loads(data.encode())
+
+
+def test_the_memory_budget_is_looked_up_only_above_small_work(tmp_path, monkeypatch):
+    from quatanim import budget, pipeline
+
+    looked_up = []
+    check = budget.check
+
+    def spy(*args, **kwargs):
+        looked_up.append(True)
+        return check(*args, **kwargs)
+
+    monkeypatch.setattr(budget, "check", spy)
+    monkeypatch.setattr(budget, "available_memory", lambda: 1 << 20)  # 1 MiB: more than the small work needs
+    source = tmp_path / "a.json"
+    source.write_text(json.dumps({"tracks": [{"name": "a", "times": [0, 10], "translations": [[0, 0, 0], [1, 0, 0]]}]}))
+    pipeline.resample_file(str(source), str(tmp_path / "small.json"), pipeline.Settings())
+    assert looked_up == [] and (tmp_path / "small.json").exists()
+    step = 10 / pipeline.SMALL_WORK  # one sample more than SMALL_WORK
+    with pytest.raises(QuatanimError, match=r"would need about .* of memory") as info:
+        pipeline.resample_file(str(source), str(tmp_path / "big.json"), pipeline.Settings(step=step))
+    assert looked_up and str(source) in str(info.value) and not (tmp_path / "big.json").exists()
