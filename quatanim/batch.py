@@ -33,7 +33,7 @@ import re
 import signal
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from .errors import Location, OptionError, OutputError, QuatanimError
@@ -220,8 +220,14 @@ def _remove_temporaries(outputs: Sequence[str]) -> None:
 # --- the local pool -----------------------------------------------------------------------------
 
 
+#: Sent by a worker when it starts a task while outcomes of earlier ones still wait for their commits.
+_STARTED = "started"
+#: Outputs a worker may have waiting for their fsync and rename while it works on the next input.
+_IN_FLIGHT = 4
+
+
 def _worker_main(conn: Any, job: Job, settings: Any) -> None:
-    from .io.atomic import deferred_directory_sync
+    from .io.atomic import background_commits, deferred_directory_sync
 
     # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
     # SIGTERM unwinds through the atomic writer, which removes its temporary file.
@@ -229,15 +235,38 @@ def _worker_main(conn: Any, job: Job, settings: Any) -> None:
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGHUP, _raise_interrupted)
     try:
-        # Output folders are synced once, when the worker ends, and again by the parent (see run_local).
-        with deferred_directory_sync():
+        # Output folders are synced once, when the worker ends, and again by the parent (see run_local);
+        # outputs are committed in the background while the next input is worked on.
+        with deferred_directory_sync(), background_commits(_IN_FLIGHT) as commits:
+            waiting: collections.deque[tuple[Task, Outcome, list[Any]]] = collections.deque()
             while True:
+                # An outcome is sent once its output is in place. Wait for the oldest when no task is
+                # queued (the parent sends more on outcomes) or too many outputs are in flight.
+                while waiting and (all(c.done() for c in waiting[0][2]) or len(waiting) >= _IN_FLIGHT
+                                   or not conn.poll()):
+                    conn.send(_committed(*waiting.popleft()))
                 task = conn.recv()
                 if task is None:
                     return
-                conn.send(run_one(job, task, settings))
+                if waiting:
+                    conn.send(_STARTED)  # so that a death during this task is pinned to it
+                outcome = run_one(job, task, settings)
+                waiting.append((task, outcome, commits.take()))
     except (Interrupted, EOFError, BrokenPipeError):
         return
+
+
+def _committed(task: Task, outcome: Outcome, commits: list[Any]) -> Outcome:
+    """`outcome` once its outputs' commits are done: failed, naming the input, if one of them failed."""
+    for commit in commits:
+        try:
+            commit.result()
+        except QuatanimError as exc:
+            if not outcome.failed:
+                text = _one_line(exc)
+                outcome = replace(outcome, status="failed", tracks=0, keys=0, samples=0,
+                                  message=text if text.startswith(task.input) else f"{task.input}: {text}")
+    return outcome
 
 
 def _death_message(task: Task, exitcode: int | None) -> str:
@@ -251,9 +280,9 @@ def _death_message(task: Task, exitcode: int | None) -> str:
     return f"{task.input}: the worker process died while working on this input ({how})"
 
 
-#: Tasks a worker holds at once. The next ones wait in its pipe, so that it starts them as soon as it
-#: sends an outcome, without waiting for the parent (which shares the cores with the workers) to run.
-_AHEAD = 3
+#: Tasks a worker holds at once, at most. The next ones wait in its pipe, so that it starts them as soon as
+#: it is done with one, without waiting for the parent (which shares the cores with the workers) to run.
+_AHEAD = _IN_FLIGHT + 2
 
 
 class _Pool:
@@ -357,7 +386,12 @@ def run_local(job: Job, tasks: Sequence[Task], settings: Any, jobs: int = 1,
     return [results[index] for index in range(len(tasks))]
 
 
-Held = dict[int, collections.deque[tuple[int, Task]]]  # worker slot -> its tasks not yet reported, in order
+class _Held:
+    """A worker's tasks not yet reported, in order, and how many after the first it said it started."""
+
+    def __init__(self) -> None:
+        self.tasks: collections.deque[tuple[int, Task]] = collections.deque()
+        self.started = 0
 
 
 def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
@@ -366,66 +400,75 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
 
     pool = _Pool(size, job, settings)
     pending = collections.deque(enumerate(tasks))
-    held: Held = {slot: collections.deque() for slot in range(size)}
+    held = {slot: _Held() for slot in range(size)}
+    # Only a long batch of small inputs gains from holding tasks ahead; a short one keeps every worker busy.
+    ahead = max(1, min(_AHEAD, len(tasks) // (4 * size)))
     try:
-        for slot in range(size):
-            _hand_out(pool, slot, pending, held)
-        while any(held.values()):
+        for _ in range(ahead):  # in turn, so that a short batch is spread over every worker
+            for slot in range(size):
+                _hand_out(pool, slot, pending, held[slot], len(held[slot].tasks) + 1)
+        while any(h.tasks for h in held.values()):
             by_handle = {}
-            for slot, queue in held.items():
-                if queue:
+            for slot, h in held.items():
+                if h.tasks:
                     process, conn = pool.workers[slot]
                     by_handle[conn] = by_handle[process.sentinel] = slot
             for slot in {by_handle[handle] for handle in wait(list(by_handle))}:
-                _collect(pool, slot, held, pending, finish)
-                _hand_out(pool, slot, pending, held)
+                _collect(pool, slot, held[slot], pending, finish)
+                _hand_out(pool, slot, pending, held[slot], ahead)
     except BaseException:
         pool.terminate()
-        _remove_temporaries([task.output for queue in held.values() for _, task in queue])
+        _remove_temporaries([task.output for h in held.values() for _, task in h.tasks])
         raise
     pool.close()
 
 
-def _collect(pool: _Pool, slot: int, held: Held, pending: collections.deque[tuple[int, Task]],
+def _collect(pool: _Pool, slot: int, held: _Held, pending: collections.deque[tuple[int, Task]],
              finish: Callable[[int, Outcome], None]) -> None:
-    """Every outcome worker `slot` has sent; if it died, fail the input it was on and requeue the rest."""
+    """Every message worker `slot` has sent; if it died, fail the input it was on and requeue the others."""
     process, conn = pool.workers[slot]
-    queue = held[slot]
     try:
-        while queue and conn.poll():
-            outcome = conn.recv()
-            finish(queue.popleft()[0], outcome)
+        while held.tasks and conn.poll():
+            message = conn.recv()
+            if message == _STARTED:
+                held.started += 1
+                continue
+            held.started = max(0, held.started - 1)  # the next task, started, is now the first
+            finish(held.tasks.popleft()[0], message)
         if process.is_alive():
             return
     except (EOFError, OSError):
         pass  # the worker is gone; what it sent before is all read
     process.join(5)
-    if queue:
-        # Outcomes come in task order, so the worker died on the first input it has not reported.
-        index, task = queue.popleft()
-        _remove_temporaries([task.output])
+    if held.tasks:
+        # Outcomes come in task order and starts are announced: the worker died on the last one it started.
+        # The inputs before it may have lost their commit, those after it were not started: all run again.
+        tasks = list(held.tasks)
+        index, task = tasks.pop(min(held.started, len(tasks) - 1))
+        _remove_temporaries([task.output for _, task in held.tasks])
         finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
-        pending.extendleft(reversed(queue))  # the inputs it held but had not started, first in line again
-        queue.clear()
+        pending.extendleft(reversed(tasks))  # first in line again
+        held.tasks.clear()
+    held.started = 0
     pool.replace(slot)
 
 
-def _hand_out(pool: _Pool, slot: int, pending: collections.deque[tuple[int, Task]], held: Held) -> None:
-    """Give worker `slot` tasks until it holds :data:`_AHEAD` (a worker found dead is replaced first)."""
-    queue = held[slot]
-    while pending and len(queue) < _AHEAD:
+def _hand_out(pool: _Pool, slot: int, pending: collections.deque[tuple[int, Task]], held: _Held,
+              limit: int) -> None:
+    """Give worker `slot` tasks until it holds `limit` (a worker found dead is replaced first)."""
+    while pending and len(held.tasks) < limit:
         index, task = pending.popleft()
         try:
             pool.workers[slot][1].send(task)
         except (BrokenPipeError, OSError):
             # It died after its last outcome, holding nothing: nothing to report, a fresh worker takes over.
             pending.appendleft((index, task))
-            if queue:
+            if held.tasks:
                 return  # its death is found, and its tasks requeued, when the pool waits on it
             pool.replace(slot)
             pool.workers[slot][1].send(task)
             pending.popleft()
-        queue.append((index, task))
+        held.tasks.append((index, task))
 
 
 # --- Dask ---------------------------------------------------------------------------------------

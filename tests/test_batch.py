@@ -180,22 +180,67 @@ def die_on_shot1(source, target, settings):
     return pipeline.resample_file(source, target, settings)
 
 
-def test_inputs_a_dying_worker_held_but_had_not_started_are_run_by_another(tmp_path):
+def test_inputs_a_dying_worker_held_are_run_by_another(tmp_path):
     folder = tmp_path / "in"
     folder.mkdir()
-    good = [shot(folder / f"shot{k}.json", k) for k in range(9)]
+    good = [shot(folder / f"shot{k}.json", k) for k in range(40)]
     out = tmp_path / "out"
     tasks = [batch.Task(s, t) for s, t in pipeline.batch_outputs(map(str, good), str(out), None)]
-    assert batch._AHEAD > 1  # the first worker holds shot0..shot2 when it dies on shot1
+    # 40 inputs on 2 workers: each holds several at once (shot1 and the inputs after it in the second one).
+    assert 40 // (4 * 2) > 1 and batch._AHEAD > 1
     outcomes = batch.run_local(die_on_shot1, tasks, pipeline.Settings(), jobs=2)
     assert [o.input for o in outcomes] == [t.input for t in tasks]
-    assert [o.status for o in outcomes] == ["ok", "failed", *["ok"] * 7]
-    assert "shot1.json: the worker process died" in outcomes[1].message
+    assert [o.status for o in outcomes] == ["ok", "failed", *["ok"] * 38]
+    assert outcomes[1].message.endswith("shot1.json: the worker process died while working on this input "
+                                        "(killed by SIGKILL)")
     clean = tmp_path / "clean"
     run("resample", *good, "--output-dir", clean, "--quiet")
     assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in clean.iterdir() if p.name != "shot1.json")
     for path in out.iterdir():
         assert path.read_bytes() == (clean / path.name).read_bytes()
+    assert leftovers(tmp_path) == []
+
+
+def slow_commit_then_die(source, target, settings):
+    """shot0's output waits 0.5 s for its commit; meanwhile its worker dies on shot2; shot3 cannot commit."""
+    from quatanim.io import atomic
+
+    commit = atomic._commit
+
+    def slow(temp, path, directory):
+        time.sleep(0.5)
+        commit(temp, path, directory)
+
+    def refused(temp, path, directory):
+        os.unlink(temp)
+        raise atomic.OutputError("cannot write: disk quota exceeded", atomic.Location(path=path))
+
+    name = os.path.basename(source)
+    if name == "shot2.json":
+        time.sleep(0.1)
+        os.kill(os.getpid(), signal.SIGKILL)
+    atomic._commit = {"shot0.json": slow, "shot3.json": refused}.get(name, commit)
+    try:
+        return pipeline.resample_file(source, target, settings)
+    finally:
+        atomic._commit = commit
+
+
+def test_a_death_while_an_earlier_output_commits_is_pinned_to_the_input_being_worked_on(tmp_path):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    good = [shot(folder / f"shot{k}.json", k) for k in range(16)]
+    tasks = [batch.Task(s, t) for s, t in pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)]
+    # Handed out in turn, two each: the first worker holds shot0 and shot2, and starts shot2 while shot0's
+    # output is still being committed.
+    assert len(tasks) // (4 * 2) == 2
+    outcomes = batch.run_local(slow_commit_then_die, tasks, pipeline.Settings(), jobs=2)
+    statuses = {os.path.basename(o.input): o.status for o in outcomes}
+    assert statuses.pop("shot2.json") == "failed" and statuses.pop("shot3.json") == "failed"
+    assert set(statuses.values()) == {"ok"}  # shot0 lost its commit with the worker: it ran again elsewhere
+    assert "shot2.json: the worker process died while working on this input" in outcomes[2].message
+    assert outcomes[3].message == f"{good[3]}: {tmp_path / 'out' / 'shot3.json'}: cannot write: disk quota exceeded"
+    assert (tmp_path / "out" / "shot0.json").exists() and not (tmp_path / "out" / "shot3.json").exists()
     assert leftovers(tmp_path) == []
 
 

@@ -11,10 +11,15 @@ import tempfile
 import threading
 from collections.abc import Iterable, Iterator
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from ..errors import Location, OutputError
 
-__all__ = ["Terminated", "atomic_path", "deferred_directory_sync", "sync_directories"]
+if TYPE_CHECKING:  # concurrent.futures only where a batch uses it: not in a single run's start-up
+    from concurrent.futures import Future
+
+__all__ = ["Commits", "Terminated", "atomic_path", "background_commits", "deferred_directory_sync",
+           "sync_directories"]
 
 # Signals whose default action would kill the process with the temporary file in place.
 _FATAL_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -92,6 +97,89 @@ def deferred_directory_sync() -> Iterator[set[str]]:
         sync_directories(folders)
 
 
+class Commits:
+    """The commits (fsync, then rename) that :func:`background_commits` runs on its threads."""
+
+    def __init__(self, threads: int):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="quatanim-commit")
+        self._new: list[Future[None]] = []
+        self._temporaries: dict[Future[None], str] = {}
+
+    def submit(self, temp: str, path: str, directory: str) -> None:
+        future = self._pool.submit(_commit, temp, path, directory)
+        self._new.append(future)
+        self._temporaries[future] = temp
+        # Done: renamed, or removed on failure. Cancelled: still there, removed by close().
+        future.add_done_callback(lambda done: None if done.cancelled() else self._temporaries.pop(done, None))
+
+    def take(self) -> list[Future[None]]:
+        """The commits submitted since the last call: each one's ``result()`` raises its OutputError."""
+        new, self._new = self._new, []
+        return new
+
+    def close(self, abandon: bool) -> None:
+        """Wait for every commit; with `abandon`, remove the temporaries of those not yet started instead."""
+        self._pool.shutdown(wait=True, cancel_futures=abandon)
+        for temp in list(self._temporaries.values()):  # cancelled: never renamed
+            with contextlib.suppress(OSError):
+                os.unlink(temp)
+
+
+#: Where :func:`atomic_path` hands finished temporaries, or None (commit them before returning).
+_commits: Commits | None = None
+
+
+@contextlib.contextmanager
+def background_commits(threads: int = 4) -> Iterator[Commits]:
+    """Within the block, :func:`atomic_path` returns once the temporary file is written; its fsync and
+    rename run on one of `threads` threads, so that the next input's work overlaps the wait for the disk.
+
+    The caller must not report an output written until its commit (from
+    :meth:`Commits.take`) is done. An output is still either the old file or
+    the whole new one: the rename follows the fsync, and a commit that fails
+    removes its temporary file. Leaving the block waits for every commit; when
+    it raises, commits not yet started are dropped and their temporaries removed.
+    """
+    global _commits
+    commits = Commits(threads)
+    previous, _commits = _commits, commits
+    abandon = True
+    try:
+        yield commits
+        abandon = False
+    finally:
+        _commits = previous
+        commits.close(abandon)
+
+
+def _commit(temp: str, path: str, directory: str) -> None:
+    try:
+        fd = os.open(temp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(temp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            os.unlink(temp)
+        raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=path)) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(temp)
+        raise
+    _synced(directory)
+
+
+def _synced(directory: str) -> None:
+    if _deferred is None:
+        _fsync_directory(directory)
+    else:
+        _deferred.add(directory)
+
+
 def sync_directories(folders: Iterable[str]) -> None:
     """fsync each folder once (making the renames in it durable)."""
     for folder in sorted(set(folders)):
@@ -161,6 +249,9 @@ def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
         except FileNotFoundError:
             mode = 0o666 & ~_umask()
         os.chmod(temp, mode)
+        if _commits is not None:
+            _commits.submit(temp, path, directory)  # it owns the temporary file from here
+            return
         with open(temp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.replace(temp, path)
@@ -168,7 +259,4 @@ def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temp)
         raise
-    if _deferred is None:
-        _fsync_directory(directory)
-    else:
-        _deferred.add(directory)
+    _synced(directory)
