@@ -63,10 +63,12 @@ def timed(command: list[str] | None = None, script: str | None = None) -> tuple[
 
 def summary(name: str, files: int, runs: list[tuple[float, float]]) -> dict:
     rates = [files / wall for wall, _ in runs]
+    cpu = [c for _, c in runs]
     return {"name": name, "files": files, "files_per_s_median": statistics.median(rates),
             "files_per_s_range": [min(rates), max(rates)],
             "wall_s_median": statistics.median(w for w, _ in runs),
-            "cpu_s_median": statistics.median(c for _, c in runs)}
+            "cpu_s_median": statistics.median(cpu), "cpu_s_range": [min(cpu), max(cpu)],
+            "cpu_ms_per_file_median": 1000 * statistics.median(cpu) / files}
 
 
 def main() -> None:
