@@ -261,9 +261,10 @@ def _committed(task: Task, outcome: Outcome, commits: list[Any]) -> Outcome:
     for commit in commits:
         try:
             commit.result()
-        except QuatanimError as exc:
+        except Exception as exc:  # an OutputError naming the output; anything else is ours
+            text = _one_line(exc) if isinstance(exc, QuatanimError) else (
+                f"internal error ({type(exc).__name__}: {_one_line(exc)})")
             if not outcome.failed:
-                text = _one_line(exc)
                 outcome = replace(outcome, status="failed", tracks=0, keys=0, samples=0,
                                   message=text if text.startswith(task.input) else f"{task.input}: {text}")
     return outcome
