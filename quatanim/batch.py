@@ -9,11 +9,13 @@ Executors
 ---------
 :func:`run_local`
     ``jobs`` worker processes started once for the whole batch (spawned: USD's
-    thread pools do not survive a fork). Each worker holds a few tasks ahead
-    and reports their outcomes in order, so a worker that dies (a crash inside
-    a native library, the OOM killer) is reported against the input it was
-    working on; a fresh worker takes its place and the inputs it had not
-    started.
+    thread pools do not survive a fork). Each worker holds a few tasks ahead,
+    commits each output (fsync, rename) on a background thread while it works
+    on the next input, and reports outcomes in order, once their outputs are in
+    place. It announces each start made while earlier outputs are still being
+    committed, so a worker that dies (a crash inside a native library, the OOM
+    killer) is reported against the input it was working on; a fresh worker
+    takes its place and runs the inputs it held again.
 :func:`run_dask`
     Each input is one task on an existing Dask ``distributed`` cluster (the
     ``quatanim[distributed]`` extra). Paths must be visible to the workers.
