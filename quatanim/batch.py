@@ -9,9 +9,13 @@ Executors
 ---------
 :func:`run_local`
     ``jobs`` worker processes started once for the whole batch (spawned: USD's
-    thread pools do not survive a fork). Each worker holds one task at a time,
-    so a worker that dies (a crash inside a native library, the OOM killer) is
-    reported against the input it was working on; a fresh worker takes its place.
+    thread pools do not survive a fork). Each worker holds a few tasks ahead,
+    commits each output (fsync, rename) on a background thread while it works
+    on the next input, and reports outcomes in order, once their outputs are in
+    place. It announces each start made while earlier outputs are still being
+    committed, so a worker that dies (a crash inside a native library, the OOM
+    killer) is reported against the input it was working on; a fresh worker
+    takes its place and runs the inputs it held again.
 :func:`run_dask`
     Each input is one task on an existing Dask ``distributed`` cluster (the
     ``quatanim[distributed]`` extra). Paths must be visible to the workers.
@@ -23,6 +27,7 @@ remains of an in-flight output's temporary file is removed by the parent.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import glob
 import os
@@ -30,7 +35,7 @@ import re
 import signal
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from .errors import Location, OptionError, OutputError, QuatanimError
@@ -217,20 +222,54 @@ def _remove_temporaries(outputs: Sequence[str]) -> None:
 # --- the local pool -----------------------------------------------------------------------------
 
 
+#: Sent by a worker when it starts a task while outcomes of earlier ones still wait for their commits.
+_STARTED = "started"
+#: Outputs a worker may have waiting for their fsync and rename while it works on the next input.
+_IN_FLIGHT = 4
+
+
 def _worker_main(conn: Any, job: Job, settings: Any) -> None:
+    from .io.atomic import background_commits, deferred_directory_sync
+
     # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
     # SIGTERM unwinds through the atomic writer, which removes its temporary file.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGHUP, _raise_interrupted)
     try:
-        while True:
-            task = conn.recv()
-            if task is None:
-                return
-            conn.send(run_one(job, task, settings))
+        # Output folders are synced once, when the worker ends, and again by the parent (see run_local);
+        # outputs are committed in the background while the next input is worked on.
+        with deferred_directory_sync(), background_commits(_IN_FLIGHT) as commits:
+            waiting: collections.deque[tuple[Task, Outcome, list[Any]]] = collections.deque()
+            while True:
+                # An outcome is sent once its output is in place. Wait for the oldest when no task is
+                # queued (the parent sends more on outcomes) or too many outputs are in flight.
+                while waiting and (all(c.done() for c in waiting[0][2]) or len(waiting) >= _IN_FLIGHT
+                                   or not conn.poll()):
+                    conn.send(_committed(*waiting.popleft()))
+                task = conn.recv()
+                if task is None:
+                    return
+                if waiting:
+                    conn.send(_STARTED)  # so that a death during this task is pinned to it
+                outcome = run_one(job, task, settings)
+                waiting.append((task, outcome, commits.take()))
     except (Interrupted, EOFError, BrokenPipeError):
         return
+
+
+def _committed(task: Task, outcome: Outcome, commits: list[Any]) -> Outcome:
+    """`outcome` once its outputs' commits are done: failed, naming the input, if one of them failed."""
+    for commit in commits:
+        try:
+            commit.result()
+        except Exception as exc:  # an OutputError naming the output; anything else is ours
+            text = _one_line(exc) if isinstance(exc, QuatanimError) else (
+                f"internal error ({type(exc).__name__}: {_one_line(exc)})")
+            if not outcome.failed:
+                outcome = replace(outcome, status="failed", tracks=0, keys=0, samples=0,
+                                  message=text if text.startswith(task.input) else f"{task.input}: {text}")
+    return outcome
 
 
 def _death_message(task: Task, exitcode: int | None) -> str:
@@ -244,8 +283,13 @@ def _death_message(task: Task, exitcode: int | None) -> str:
     return f"{task.input}: the worker process died while working on this input ({how})"
 
 
+#: Tasks a worker holds at once, at most. The next ones wait in its pipe, so that it starts them as soon as
+#: it is done with one, without waiting for the parent (which shares the cores with the workers) to run.
+_AHEAD = _IN_FLIGHT + 2
+
+
 class _Pool:
-    """Worker processes that each hold at most one task, so a death is pinned to its input."""
+    """Worker processes fed through pipes; each works through its tasks in order, one outcome per task."""
 
     def __init__(self, size: int, job: Job, settings: Any):
         import multiprocessing
@@ -312,25 +356,45 @@ def run_local(job: Job, tasks: Sequence[Task], settings: Any, jobs: int = 1,
 
     With ``jobs == 1`` (or a single task) the tasks run in this process.
 
+    Each output is fsynced before its atomic rename, but its folder is fsynced
+    once for the whole batch (:func:`quatanim.io.atomic.deferred_directory_sync`),
+    before this returns or raises: the renames are durable before the caller
+    writes its report or exits. A power loss before then can undo renames the
+    batch never reported as durable, never leave a partial output.
+
     Raises
     ------
     KeyboardInterrupt, Interrupted
         After ending the workers and removing in-flight temporary files.
     """
+    from .io.atomic import deferred_directory_sync
+
     results: dict[int, Outcome] = {}
 
-    def finish(index: int, outcome: Outcome) -> None:
-        results[index] = outcome
-        if on_done is not None:
-            on_done(outcome)
+    with deferred_directory_sync() as folders:
 
-    with _signals_raise():
-        if jobs <= 1 or len(tasks) <= 1:
-            for index, task in enumerate(tasks):
-                finish(index, run_one(job, task, settings))
-        else:
-            _run_pool(job, tasks, settings, min(jobs, len(tasks)), finish)
+        def finish(index: int, outcome: Outcome) -> None:
+            results[index] = outcome
+            if not outcome.failed:  # also written by a worker that may die before it syncs its folders
+                folders.add(os.path.dirname(os.path.realpath(outcome.output)))
+            if on_done is not None:
+                on_done(outcome)
+
+        with _signals_raise():
+            if jobs <= 1 or len(tasks) <= 1:
+                for index, task in enumerate(tasks):
+                    finish(index, run_one(job, task, settings))
+            else:
+                _run_pool(job, tasks, settings, min(jobs, len(tasks)), finish)
     return [results[index] for index in range(len(tasks))]
+
+
+class _Held:
+    """A worker's tasks not yet reported, in order, and how many after the first it said it started."""
+
+    def __init__(self) -> None:
+        self.tasks: collections.deque[tuple[int, Task]] = collections.deque()
+        self.started = 0
 
 
 def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
@@ -338,50 +402,76 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
     from multiprocessing.connection import wait
 
     pool = _Pool(size, job, settings)
-    pending = list(enumerate(tasks))[::-1]  # popped from the end, in order
-    held: dict[int, tuple[int, Task]] = {}  # worker slot -> the task it is working on
+    pending = collections.deque(enumerate(tasks))
+    held = {slot: _Held() for slot in range(size)}
+    # Only a long batch of small inputs gains from holding tasks ahead; a short one keeps every worker busy.
+    ahead = max(1, min(_AHEAD, len(tasks) // (4 * size)))
     try:
-        for slot in range(size):
-            _hand_out(pool, slot, pending, held)
-        while held:
+        for _ in range(ahead):  # in turn, so that a short batch is spread over every worker
+            for slot in range(size):
+                _hand_out(pool, slot, pending, held[slot], len(held[slot].tasks) + 1)
+        while any(h.tasks for h in held.values()):
             by_handle = {}
-            for slot in held:
-                process, conn = pool.workers[slot]
-                by_handle[conn] = by_handle[process.sentinel] = slot
-            for handle in wait(list(by_handle)):
-                slot = by_handle[handle]
-                process, conn = pool.workers[slot]
-                if slot not in held or handle not in (conn, process.sentinel):
-                    continue  # the other handle of a worker already dealt with in this round
-                index, task = held[slot]
-                try:
-                    outcome = conn.recv() if conn.poll() else None
-                except (EOFError, OSError):
-                    outcome = None
-                if outcome is None:
-                    if process.is_alive() and handle is conn:
-                        continue
-                    process.join(5)
-                    del held[slot]
-                    _remove_temporaries([task.output])
-                    finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
-                    pool.replace(slot)
-                else:
-                    del held[slot]
-                    finish(index, outcome)
-                _hand_out(pool, slot, pending, held)
+            for slot, h in held.items():
+                if h.tasks:
+                    process, conn = pool.workers[slot]
+                    by_handle[conn] = by_handle[process.sentinel] = slot
+            for slot in {by_handle[handle] for handle in wait(list(by_handle))}:
+                _collect(pool, slot, held[slot], pending, finish)
+                _hand_out(pool, slot, pending, held[slot], ahead)
     except BaseException:
         pool.terminate()
-        _remove_temporaries([task.output for _, task in held.values()])
+        _remove_temporaries([task.output for h in held.values() for _, task in h.tasks])
         raise
     pool.close()
 
 
-def _hand_out(pool: _Pool, slot: int, pending: list[tuple[int, Task]], held: dict[int, tuple[int, Task]]) -> None:
-    if pending:
-        index, task = pending.pop()
-        pool.workers[slot][1].send(task)
-        held[slot] = (index, task)
+def _collect(pool: _Pool, slot: int, held: _Held, pending: collections.deque[tuple[int, Task]],
+             finish: Callable[[int, Outcome], None]) -> None:
+    """Every message worker `slot` has sent; if it died, fail the input it was on and requeue the others."""
+    process, conn = pool.workers[slot]
+    try:
+        while held.tasks and conn.poll():
+            message = conn.recv()
+            if message == _STARTED:
+                held.started += 1
+                continue
+            held.started = max(0, held.started - 1)  # the next task, started, is now the first
+            finish(held.tasks.popleft()[0], message)
+        if process.is_alive():
+            return
+    except (EOFError, OSError):
+        pass  # the worker is gone; what it sent before is all read
+    process.join(5)
+    if held.tasks:
+        # Outcomes come in task order and starts are announced: the worker died on the last one it started.
+        # The inputs before it may have lost their commit, those after it were not started: all run again.
+        tasks = list(held.tasks)
+        index, task = tasks.pop(min(held.started, len(tasks) - 1))
+        _remove_temporaries([task.output for _, task in held.tasks])
+        finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
+        pending.extendleft(reversed(tasks))  # first in line again
+        held.tasks.clear()
+    held.started = 0
+    pool.replace(slot)
+
+
+def _hand_out(pool: _Pool, slot: int, pending: collections.deque[tuple[int, Task]], held: _Held,
+              limit: int) -> None:
+    """Give worker `slot` tasks until it holds `limit` (a worker found dead is replaced first)."""
+    while pending and len(held.tasks) < limit:
+        index, task = pending.popleft()
+        try:
+            pool.workers[slot][1].send(task)
+        except (BrokenPipeError, OSError):
+            # It died after its last outcome, holding nothing: nothing to report, a fresh worker takes over.
+            pending.appendleft((index, task))
+            if held.tasks:
+                return  # its death is found, and its tasks requeued, when the pool waits on it
+            pool.replace(slot)
+            pool.workers[slot][1].send(task)
+            pending.popleft()
+        held.tasks.append((index, task))
 
 
 # --- Dask ---------------------------------------------------------------------------------------

@@ -26,13 +26,14 @@ from __future__ import annotations
 import re
 from importlib import resources
 from itertools import chain
-from typing import Any
+from typing import Any, NamedTuple
 from collections.abc import Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 import orjson
 
 from . import jsonarrays
+from .. import quat
 from ..choices import REDUCE_METHODS
 from ..errors import InvalidDataError, Location, QuatanimError, UnsupportedFormatError
 from ..model import Animation, Track
@@ -59,6 +60,8 @@ _NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 #: The writer takes a :class:`~quatanim.resampled.ResampledAnimation` and streams it.
 STREAMS = True
+#: Bytes of text gathered before each write (a small document is written at once).
+_WRITE_BYTES = 1 << 20
 
 
 def schema() -> str:
@@ -95,7 +98,131 @@ def _unknown_keys(obj: dict, allowed: tuple[str, ...], where: Location) -> None:
 def _may_have_bools(data: bytes) -> bool:
     # Booleans are the one JSON value numpy silently turns into numbers (True -> 1.0);
     # only a document that spells true/false anywhere needs the exact type scan.
-    return b"true" in data or b"false" in data
+    return _spells(data, b"true", 2) or _spells(data, b"false", 0)
+
+
+def _spells(data: bytes, word: bytes, rare: int, tries: int = 16) -> bool:
+    """Whether `word` occurs in `data`, found through its letter ``word[rare]``, which numbers never hold.
+
+    A one-byte search (memchr) skips the numbers that fill a key file many
+    times faster than a search for the whole word; after `tries` occurrences of
+    the letter elsewhere (text in names and metadata) the whole word is searched.
+    """
+    letter = word[rare:rare + 1]
+    position = data.find(letter)
+    for _ in range(tries):
+        if position < 0:
+            return False
+        if data.startswith(word, position - rare):
+            return True
+        position = data.find(letter, position + 1)
+    return position >= 0 and word in data[max(0, position - rare):]
+
+
+class _Keys(NamedTuple):
+    """One track's fields as read, before the checks of :class:`~quatanim.model.Track`."""
+
+    name: str
+    times: np.ndarray
+    rotations: np.ndarray | None
+    translations: np.ndarray | None
+    scales: np.ndarray | None
+    metadata: dict
+    source: dict
+
+
+#: Documents with at most this many keys in all are checked in one numpy pass over every track
+#: (many small tracks: per-track checks would cost more than the numbers); larger ones track by track,
+#: which copies one track at a time instead of all of them at once.
+_AT_ONCE_KEYS = 65_536
+
+
+def _validated_at_once(parsed: list[_Keys]) -> list[Track] | None:
+    """Every track of `parsed`, checked as :class:`~quatanim.model.Track` checks each; None if any is at fault.
+
+    The checks run on the concatenation of every track's arrays: finite,
+    strictly increasing times with a finite span; at least one channel per
+    track, each finite with one row per key; nonzero rotations, normalized as
+    ``Track`` does it (row by row: the same bits); translation and scale steps
+    that do not overflow. Where anything fails, the caller builds the tracks
+    one by one, which names the first fault exactly.
+    """
+    counts = [len(keys.times) for keys in parsed]
+    if not parsed or not all(counts):
+        return None
+    if not all(keys.rotations is not None or keys.translations is not None or keys.scales is not None
+               for keys in parsed):
+        return None  # a track without a channel: Track names the fault
+    times = _block([keys.times for keys in parsed], counts, None)
+    channels: dict[str, list[np.ndarray | None]] = {}
+    for field, width in (("rotations", 4), ("translations", 3), ("scales", 3)):
+        block = _block([getattr(keys, field) for keys in parsed], counts, width)
+        if block is None:
+            return None
+        channels[field] = block
+    normalized = _normalized(channels["rotations"])
+    if times is None or normalized is None:
+        return None
+    rotations, norms = normalized
+    tracks = []
+    for index, keys in enumerate(parsed):
+        track = Track._from_validated(keys.name, times[index], rotations[index],  # type: ignore[arg-type]
+                                      channels["translations"][index], norms[index], channels["scales"][index])
+        track.metadata, track.source = dict(keys.metadata), dict(keys.source)
+        tracks.append(track)
+    return tracks
+
+
+Parts = list[np.ndarray | None]
+
+
+def _normalized(rotations: Parts) -> tuple[Parts, Parts] | None:
+    """Each track's unit rotations and their norms (None where it has none), normalized in one pass as
+    :class:`~quatanim.model.Track` normalizes each; None if any is too small to normalize."""
+    norms: Parts = [None] * len(rotations)
+    if all(part is None for part in rotations):
+        return rotations, norms
+    unit, all_norms = quat.scaled_unit(np.concatenate([part for part in rotations if part is not None]))
+    if not (all_norms >= quat.MIN_NORM).all():
+        return None
+    units: Parts = list(rotations)
+    start = 0
+    for index, part in enumerate(rotations):
+        if part is not None:
+            stop = start + part.shape[0]
+            units[index], norms[index] = unit[start:stop], all_norms[start:stop]
+            start = stop
+    return units, norms
+
+
+def _block(values: Parts, counts: list[int], width: int | None) -> Parts | None:
+    """Fresh copies of one field of every track (None where a track lacks it), checked in one pass over their
+    concatenation: one finite row per key, and times strictly increasing with a finite span, or vector steps
+    that do not overflow. None if any check fails."""
+    shapes = [None if v is None else ((n,) if width is None else (n, width)) for v, n in zip(values, counts,
+                                                                                            strict=True)]
+    present = [v for v in values if v is not None]
+    if not present:
+        return list(values)
+    if any(v is not None and v.shape != shape for v, shape in zip(values, shapes, strict=True)):
+        return None  # a row count the caller explains
+    block = np.concatenate(present)
+    if not np.isfinite(block).all():
+        return None
+    lengths = np.array([v.shape[0] for v in present])
+    ends = np.cumsum(lengths)
+    starts = ends - lengths
+    within = np.ones(max(block.shape[0] - 1, 0), dtype=bool)
+    within[starts[1:] - 1] = False  # the step from one track's last key to the next one's first
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(block, axis=0)[within]
+        if width is None:
+            if not ((steps > 0).all() and np.isfinite(block[ends - 1] - block[starts]).all()):
+                return None
+        elif width == 3 and not np.isfinite(steps).all():
+            return None
+    parts = iter(np.split(block, ends[:-1]))
+    return [None if v is None else next(parts) for v in values]
 
 
 class _Reader:
@@ -194,16 +321,36 @@ class _Reader:
         if not isinstance(tracks, list):
             raise InvalidDataError(f"expected an array, got {_kind(tracks)}", self.location(field="tracks"))
         seen: set[str] = set()
-        parsed = []
-        for index, entry in enumerate(tracks):
-            track = self.track(entry, index, order)
-            if track.name in seen:
-                raise InvalidDataError(f"duplicate track name (track {index})", self.location(track=track.name))
-            seen.add(track.name)
-            parsed.append(track)
-        return Animation(parsed, float(tcps), metadata, source={"format": "json", "quaternion_order": order})
+        parsed: list[_Keys] = []
+        try:
+            for index, entry in enumerate(tracks):
+                keys = self.track(entry, index, order)
+                parsed.append(keys)
+                if keys.name in seen:
+                    raise InvalidDataError(f"duplicate track name (track {index})", self.location(track=keys.name))
+                seen.add(keys.name)
+        except QuatanimError:
+            self.tracks(parsed)  # the keys of an earlier track may be at fault first, as one by one
+            raise
+        return Animation(self.tracks(parsed), float(tcps), metadata,
+                         source={"format": "json", "quaternion_order": order})
 
-    def track(self, entry: Any, index: int, order: str) -> Track:  # noqa: C901 - one check per track key
+    def tracks(self, parsed: list[_Keys]) -> list[Track]:
+        """The Tracks of `parsed`, checked all at once when small, else (or to name a fault) one by one."""
+        if sum(len(keys.times) for keys in parsed) <= _AT_ONCE_KEYS:
+            tracks = _validated_at_once(parsed)
+            if tracks is not None:
+                return tracks
+        built = []
+        for keys in parsed:
+            try:
+                built.append(Track(keys.name, keys.times, keys.rotations, keys.translations, keys.metadata,
+                                   keys.source, scales=keys.scales))
+            except QuatanimError as exc:
+                raise exc.at(path=self.path, track=keys.name) from None
+        return built
+
+    def track(self, entry: Any, index: int, order: str) -> _Keys:  # noqa: C901 - one check per track key
         where = self.location(field=f"tracks[{index}]")
         if not isinstance(entry, dict):
             raise InvalidDataError(f"expected a track object, got {_kind(entry)}", where)
@@ -239,10 +386,7 @@ class _Reader:
                 raise InvalidDataError(f"expected one of {', '.join(map(repr, INTERPOLATIONS))}, got {shown}",
                                        self.location(track=name, field="interpolation"))
             source["interpolation"] = value
-        try:
-            return Track(name, times, rotations, translations, metadata, source, scales=scales)
-        except QuatanimError as exc:
-            raise exc.at(path=self.path, track=name) from None
+        return _Keys(name, times, rotations, translations, scales, metadata, source)
 
     def euler(self, spec: Any, name: str) -> np.ndarray:
         from .. import euler
@@ -597,6 +741,14 @@ def write(animation: Animation | ResampledAnimation, path: str, rotation_format:
     number of samples. The bytes are the same either way.
     """
     with open(path, "wb") as handle:
-        # Piece by piece as produced: no field is ever held whole, in arrays or in text.
+        # Piece by piece as produced, gathered into writes of about _WRITE_BYTES: no field is ever held
+        # whole, in arrays or in text, and a small document is one system call, not one per array.
+        pending: list[bytes | memoryview] = []
+        size = 0
         for chunk in _chunks(animation, rotation_format, angular_velocities):
-            handle.write(chunk)
+            pending.append(chunk)
+            size += len(chunk)
+            if size >= _WRITE_BYTES:
+                handle.write(b"".join(pending))
+                pending, size = [], 0
+        handle.write(b"".join(pending))
