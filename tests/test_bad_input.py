@@ -411,7 +411,10 @@ write = jsonio.write
 def slow(animation, path, **options):
     write(animation, path, **options)
     print("writing", flush=True)  # the temporary file exists now
-    time.sleep(60)
+    # A slow writer returns to Python often, as a real one does (one 60 s sleep would not: a signal that the
+    # kernel hands to another thread, such as OpenBLAS's, leaves the main thread asleep and the handler unrun).
+    for _ in range(1200):
+        time.sleep(0.05)
 
 jsonio.write = slow
 from quatanim.cli import main
@@ -419,10 +422,32 @@ main(["resample", sys.argv[1], "-o", sys.argv[2]], prog_name="quatanim")
 """
 
 
+def _other_threads(pid):
+    return [int(tid) for tid in os.listdir(f"/proc/{pid}/task") if int(tid) != pid]
+
+
+def _send_to_thread(pid, tid, signum):
+    """The signal to one thread of `pid`, as the kernel may pick any thread that does not block it."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.tgkill(pid, tid, signum) != 0:
+        raise OSError(ctypes.get_errno(), "tgkill failed")
+
+
+def _can_send_to_thread():
+    import ctypes
+
+    return sys.platform.startswith("linux") and hasattr(ctypes.CDLL(None), "tgkill")
+
+
+@pytest.mark.parametrize("receiver", ["process", "other thread"])
 @pytest.mark.parametrize("signame, status", [("SIGTERM", 143), ("SIGHUP", 129), ("SIGINT", 130)])
-def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status):
+def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status, receiver):
     import signal
 
+    if receiver == "other thread" and not _can_send_to_thread():
+        pytest.skip("needs Linux's tgkill to pick the receiving thread")
     out = tmp_path / "out.json"
     def default_disposition():  # as from a shell; an inherited SIG_IGN (nohup) is rightly left alone
         signal.signal(getattr(signal, signame), signal.SIG_DFL)
@@ -432,7 +457,13 @@ def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status):
     try:
         assert proc.stdout.readline() == "writing\n"
         assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]  # the temporary exists
-        proc.send_signal(getattr(signal, signame))
+        if receiver == "process":
+            proc.send_signal(getattr(signal, signame))
+        else:  # what a kill(1) of the process occasionally amounts to: the kernel chose a helper thread
+            threads = _other_threads(proc.pid)
+            if not threads:
+                pytest.skip("this numpy build starts no helper thread")
+            _send_to_thread(proc.pid, threads[0], getattr(signal, signame))
         _, stderr = proc.communicate(timeout=20)
     finally:
         proc.kill()
