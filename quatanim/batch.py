@@ -29,7 +29,7 @@ import os
 import re
 import signal
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -449,7 +449,10 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
 
     Each input is one task (retried by Dask if its worker dies; an input that
     keeps killing workers is reported as failed). Start-up and imports are paid
-    once per Dask worker.
+    once per Dask worker. The tasks go to the scheduler as one graph, and
+    finished outcomes come back in batches, one gather for all the tasks that
+    finished since the last one, so that the scheduler, the workers' event
+    loops and this process exchange a few messages per batch, not per input.
 
     Raises
     ------
@@ -460,37 +463,85 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
     """
     client = _connect(address, timeout)
     results: dict[int, Outcome] = {}
-    futures: list[Any] = []
+    pending: dict[Any, Any] = {}  # key -> future not yet gathered: a gathered result is released on the workers
     try:
         with _signals_raise():
             from distributed import as_completed
 
             futures = client.map(run_one, [job] * len(tasks), list(tasks), [settings] * len(tasks), pure=False)
             index_of = {future.key: index for index, future in enumerate(futures)}
-            for future in as_completed(futures, loop=client.loop):
-                index = index_of[future.key]
-                task = tasks[index]
-                try:
-                    outcome = future.result()
-                except Exception as exc:  # a lost worker, or a task Dask gave up on
-                    outcome = Outcome(task.input, task.output, "failed",
-                                      f"{task.input}: the Dask task failed ({type(exc).__name__}: {_one_line(exc)})")
-                results[index] = outcome
-                if on_done is not None:
-                    on_done(outcome)
+            pending.update((future.key, future) for future in futures)
+            completed = as_completed(futures, loop=client.loop)
+            del futures
+            for finished in _batches(completed, _GATHER_INTERVAL):
+                for key, outcome in _gather_outcomes(client, finished):
+                    index = index_of[key]
+                    results[index] = outcome if isinstance(outcome, Outcome) else _lost(tasks[index], outcome)
+                    del pending[key]
+                    if on_done is not None:
+                        on_done(results[index])
     except Exception as exc:
-        with contextlib.suppress(Exception):
-            client.cancel(futures)
+        _cancel(client, pending)
         # The cluster itself failed (typically a scheduler that cannot unpickle quatanim's tasks).
         raise SchedulerError(
             f"the Dask cluster at {address} failed ({type(exc).__name__}: {_one_line(exc)}); quatanim must be "
             "installed, at the same version, on the scheduler and every worker: pip install \"quatanim[distributed]\""
         ) from None
     except BaseException:
-        with contextlib.suppress(Exception):
-            client.cancel(futures)
+        _cancel(client, pending)
         raise
     finally:
         with contextlib.suppress(Exception):
             client.close()
     return [results[index] for index in range(len(tasks))]
+
+
+def _cancel(client: Any, pending: dict[Any, Any]) -> None:
+    with contextlib.suppress(Exception):
+        client.cancel(list(pending.values()))
+
+
+#: At most this many gathers per second: a batch of outcomes arrives in one round trip, and the progress bar
+#: still moves ten times a second.
+_GATHER_INTERVAL = 0.1
+
+
+def _batches(completed: Any, interval: float) -> Iterator[list[Any]]:
+    """The futures of `completed` (a ``distributed.as_completed``) in lists, at most one list per `interval` s.
+
+    A list holds every future that finished since the last one: while tasks
+    finish faster than `interval`, each gather brings many outcomes.
+    """
+    while not completed.is_empty():
+        began = time.monotonic()
+        batch = completed.next_batch(block=True)
+        time.sleep(max(0.0, began + interval - time.monotonic()))
+        yield batch + completed.next_batch(block=False)
+
+
+def _gather_outcomes(client: Any, futures: Sequence[Any]) -> list[tuple[Any, Any]]:
+    """``(key, Outcome or the exception Dask gave for it)`` for these done futures, in one gather if it can.
+
+    Each :meth:`Future.result` would be a round trip through the scheduler to a
+    worker; one gather for the batch is one round trip for all of them.
+    """
+    finished = [future for future in futures if future.status == "finished"]
+    try:
+        gathered = dict(zip((future.key for future in finished), client.gather(finished), strict=True))
+    except Exception:  # a result lost after it finished (its worker died): each future on its own, below
+        gathered = {}
+    pairs: list[tuple[Any, Any]] = []
+    for future in futures:
+        if future.key in gathered:
+            pairs.append((future.key, gathered[future.key]))
+            continue
+        try:
+            pairs.append((future.key, future.result()))
+        except Exception as exc:  # a lost worker, or a task Dask gave up on
+            pairs.append((future.key, exc))
+    return pairs
+
+
+def _lost(task: Task, exc: BaseException) -> Outcome:
+    return Outcome(task.input, task.output, "failed",
+                   f"{task.input}: the Dask task failed ({type(exc).__name__}: {_one_line(exc)})")
