@@ -7,9 +7,16 @@ The workload is issue 19's: FILES small JSON inputs of 10 tracks x 100 keys, res
 on the default grid. The shell loop (one `quatanim resample` process per file, as a
 farm task or a Makefile would run it) is timed on the first LOOP_FILES files; its rate
 per file does not depend on how many files there are. Contenders are interleaved,
-REPEAT rounds; medians and ranges are reported, with CPU time (this process's children)
-beside wall time. The Dask cluster is started once, outside the timings, as a studio's
-cluster would already be running.
+REPEAT rounds; medians and ranges are reported, with CPU time beside wall time.
+
+The Dask cluster is started once, outside the timings, as a studio's cluster would
+already be running: a scheduler and two worker processes (each under its nanny) with
+one thread each and no dashboard, what ``dask scheduler`` and ``dask worker
+--nworkers 2 --nthreads 1`` start on this machine. Its scheduler and nannies run in this
+process, on the same cores. For the cluster, "cpu_s" is the command's own (the client)
+and "all_cpu_s" adds the scheduler's and the workers' CPU time in the same round,
+so that CPU per file compares with ``--jobs 2``, whose workers are the command's
+children.
 """
 
 from __future__ import annotations
@@ -52,21 +59,51 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def timed(command: list[str] | None = None, script: str | None = None) -> tuple[float, float]:
-    cpu0, wall0 = children_cpu(), time.perf_counter()
+def own_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def workers_cpu(cluster) -> float:
+    """CPU seconds of the cluster's worker processes so far (live children: getrusage cannot see them)."""
+    import psutil
+
+    total = 0.0
+    for child in psutil.Process().children(recursive=True):
+        if child.pid in cluster_worker_pids(cluster):
+            times = child.cpu_times()
+            total += times.user + times.system
+    return total
+
+
+def cluster_worker_pids(cluster) -> set[int]:
+    return {nanny.process.process.pid for nanny in cluster.workers.values()}
+
+
+def timed(command: list[str] | None = None, script: str | None = None, cluster=None) -> tuple[float, float, float]:
+    """Wall seconds, the command's CPU seconds and, with a `cluster`, the CPU seconds of the cluster as well."""
+    cpu0, own0, wall0 = children_cpu(), own_cpu(), time.perf_counter()
+    workers0 = workers_cpu(cluster) if cluster is not None else 0.0
     if script is not None:
         subprocess.run(["bash", "-c", script], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     else:
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - wall0, children_cpu() - cpu0
+    wall, cpu = time.perf_counter() - wall0, children_cpu() - cpu0
+    if cluster is None:
+        return wall, cpu, cpu
+    return wall, cpu, cpu + (own_cpu() - own0) + (workers_cpu(cluster) - workers0)
 
 
-def summary(name: str, files: int, runs: list[tuple[float, float]]) -> dict:
-    rates = [files / wall for wall, _ in runs]
+def summary(name: str, files: int, runs: list[tuple[float, float, float]]) -> dict:
+    rates = [files / wall for wall, _, _ in runs]
+    total_cpu = statistics.median(t for _, _, t in runs)
     return {"name": name, "files": files, "files_per_s_median": statistics.median(rates),
             "files_per_s_range": [min(rates), max(rates)],
-            "wall_s_median": statistics.median(w for w, _ in runs),
-            "cpu_s_median": statistics.median(c for _, c in runs)}
+            "wall_s_median": statistics.median(w for w, _, _ in runs),
+            "wall_s_range": [min(w for w, _, _ in runs), max(w for w, _, _ in runs)],
+            "cpu_s_median": statistics.median(c for _, c, _ in runs),
+            "all_cpu_s_median": total_cpu,
+            "cpu_ms_per_file": 1e3 * total_cpu / files}
 
 
 def main() -> None:
@@ -93,14 +130,15 @@ def main() -> None:
                                    silence_logs=50)
         except ImportError:
             print("distributed is not installed: skipping the cluster", file=sys.stderr)
-        runs: dict[str, list[tuple[float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
+        runs: dict[str, list[tuple[float, float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
+        load_before = os.getloadavg()
         for _ in range(args.repeat):
             runs["loop"].append(timed(script=loop_script))
             runs["jobs2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
                                         "--jobs", "2", "--quiet"]))
             if cluster is not None:
                 runs["dask2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "d"),
-                                            "--scheduler", cluster.scheduler_address, "--quiet"]))
+                                            "--scheduler", cluster.scheduler_address, "--quiet"], cluster=cluster))
         results = [summary("shell loop", len(loop_inputs), runs["loop"]),
                    summary("--jobs 2", len(inputs), runs["jobs2"])]
         if runs["dask2"]:
@@ -111,7 +149,8 @@ def main() -> None:
             result["vs_shell_loop"] = result["files_per_s_median"] / loop_rate
             result["vs_jobs2"] = result["files_per_s_median"] / jobs_rate
         print(json.dumps({"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-                          "repeat": args.repeat, "results": results}, indent=2))
+                          "repeat": args.repeat, "load_average_before": load_before,
+                          "load_average_after": os.getloadavg(), "results": results}, indent=2))
         if cluster is not None:
             cluster.close()
     finally:
