@@ -386,3 +386,83 @@ def test_a_failing_cluster_is_one_scheduler_error(monkeypatch):
     with pytest.raises(batch.SchedulerError, match=r"the Dask cluster at tcp://h:1 failed \(RuntimeError: Error "
                                                    r"during deserialization.*installed, at the same version"):
         batch.run_dask(pipeline.resample_file, [batch.Task("a.json", "b.json")], pipeline.Settings(), "tcp://h:1")
+
+
+def test_a_dask_task_that_kills_its_worker_fails_only_its_input(tmp_path, inputs):
+    """Dask gives up on an input that kills its worker (here at once: no retries allowed); the others go on.
+
+    One task per worker at a time (saturation 1): Dask also counts a death against a task merely queued on
+    the dying worker, which would make a neighbour fail with it.
+    """
+    distributed = pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    import dask
+
+    good, _, _ = inputs
+    pairs = pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)
+    tasks = [batch.Task(source, target) for source, target in pairs]
+    config = {"distributed.scheduler.allowed-failures": 0, "distributed.scheduler.worker-saturation": 1.0}
+    with dask.config.set(config), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50) as local:
+        outcomes = batch.run_dask(die_on_shot2, tasks, pipeline.Settings(), local.scheduler_address)
+    assert [o.status for o in outcomes] == ["ok", "ok", "failed", "ok", "ok"]
+    assert outcomes[2].message.startswith(f"{good[2]}: the Dask task failed (KilledWorker: ")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["shot0.json", "shot1.json", "shot3.json",
+                                                                    "shot4.json"]
+    assert leftovers(tmp_path) == []
+
+
+class _Done:
+    """A finished or failed future, as ``distributed.as_completed`` yields them."""
+
+    def __init__(self, key, status, value):
+        self.key, self.status, self._value = key, status, value
+
+    def result(self):
+        if isinstance(self._value, BaseException):
+            raise self._value
+        return self._value
+
+
+class _LosingClient:
+    """A client whose batch gather fails, as when a worker holding one of the results has just died."""
+
+    def __init__(self):
+        self.gathers = []
+
+    def gather(self, futures):
+        self.gathers.append([future.key for future in futures])
+        raise OSError("the worker holding 'b' is gone")
+
+
+def test_a_failed_batch_gather_falls_back_to_each_future():
+    pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    a = batch.Outcome("a.json", "out/a.json", "ok", tracks=1)
+    lost = RuntimeError("the task was lost")
+    client = _LosingClient()
+    pairs = batch._gather_outcomes(client, [_Done("a", "finished", a), _Done("b", "finished", lost),
+                                            _Done("c", "error", lost)])
+    assert client.gathers == [["a", "b"]]  # one gather for the finished ones, none for the failed one
+    assert pairs == [("a", a), ("b", lost), ("c", lost)]
+
+
+class _Client:
+    def __init__(self):
+        self.gathers = []
+
+    def gather(self, futures):
+        self.gathers.append([future.key for future in futures])
+        return [future._value for future in futures]
+
+
+class _Unasked(_Done):
+    def result(self):
+        raise AssertionError("a result was asked for on its own, outside the batch's gather")
+
+
+def test_a_batch_of_outcomes_is_one_gather():
+    pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    outcomes = [batch.Outcome(f"{k}.json", f"out/{k}.json", "ok", tracks=k) for k in range(4)]
+    client = _Client()
+    pairs = batch._gather_outcomes(client, [_Unasked(str(k), "finished", o) for k, o in enumerate(outcomes)])
+    assert client.gathers == [["0", "1", "2", "3"]]
+    assert pairs == [(str(k), o) for k, o in enumerate(outcomes)]
