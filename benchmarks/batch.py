@@ -1,7 +1,7 @@
 """Batch throughput: files per second for --jobs 2, a 2-worker Dask LocalCluster, and a shell loop.
 
     pip install ".[bench,distributed]"
-    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40]
+    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40] [--tuned-cluster]
 
 The workload is issue 19's: FILES small JSON inputs of 10 tracks x 100 keys, resampled
 on the default grid. The shell loop (one `quatanim resample` process per file, as a
@@ -106,43 +106,74 @@ def summary(name: str, files: int, runs: list[tuple[float, float, float]]) -> di
             "cpu_ms_per_file": 1e3 * total_cpu / files}
 
 
+#: The --tuned-cluster row: the same cluster with the workers' statistical profiler off (it samples every
+#: thread's stack every 10 ms, for the dashboard's profile page, which a farm cluster without a dashboard
+#: never shows).
+TUNED = {"distributed.worker.profile.enabled": False}
+
+
+def start_cluster(config: dict | None = None):
+    """A scheduler (in this process) and 2 worker processes with 1 thread each, no dashboard; None without Dask."""
+    try:
+        import dask
+        from distributed import LocalCluster
+    except ImportError:
+        print("distributed is not installed: skipping the cluster", file=sys.stderr)
+        return None
+    with dask.config.set(config or {}):  # the nannies hand this configuration to their workers
+        return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=50)
+
+
+def same_outputs(first: str, second: str) -> None:
+    """Refuse to time contenders whose outputs differ."""
+    names = sorted(os.listdir(first))
+    if names != sorted(os.listdir(second)):
+        raise SystemExit(f"{first} and {second} hold different files")
+    for name in names:
+        with open(os.path.join(first, name), "rb") as a, open(os.path.join(second, name), "rb") as b:
+            if a.read() != b.read():
+                raise SystemExit(f"{name}: the outputs differ between {first} and {second}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--files", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--loop-files", type=int, default=40)
+    parser.add_argument("--tuned-cluster", action="store_true",
+                        help="also time a second cluster whose workers run without the statistical profiler")
     args = parser.parse_args()
     quatanim = [sys.executable, "-m", "quatanim"]
     root = tempfile.mkdtemp(prefix="quatanim-batch-")
+    clusters = {}
     try:
-        inputs = make_inputs(os.path.join(root, "in") if os.makedirs(os.path.join(root, "in")) is None else "",
-                             args.files)
+        os.makedirs(os.path.join(root, "in"))
+        os.makedirs(os.path.join(root, "loop"))
+        inputs = make_inputs(os.path.join(root, "in"), args.files)
         loop_inputs = inputs[: args.loop_files]
         loop_script = " ; ".join(
             f"{' '.join(quatanim)} resample {p} -o {os.path.join(root, 'loop', os.path.basename(p))}"
             for p in loop_inputs)
-        os.makedirs(os.path.join(root, "loop"))
-        cluster = None
-        try:
-            from distributed import LocalCluster
-
-            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=50)
-        except ImportError:
-            print("distributed is not installed: skipping the cluster", file=sys.stderr)
-        runs: dict[str, list[tuple[float, float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
+        configs = {"2-worker LocalCluster": None, "2-worker LocalCluster, profiler off": TUNED}
+        for name, config in list(configs.items())[: 2 if args.tuned_cluster else 1]:
+            cluster = start_cluster(config)
+            if cluster is not None:
+                clusters[name] = cluster
+        runs: dict[str, list[tuple[float, float, float]]] = {"shell loop": [], "--jobs 2": []}
+        runs.update((name, []) for name in clusters)
         load_before = os.getloadavg()
         for _ in range(args.repeat):
-            runs["loop"].append(timed(script=loop_script))
-            runs["jobs2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
-                                        "--jobs", "2", "--quiet"]))
-            if cluster is not None:
-                runs["dask2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "d"),
-                                            "--scheduler", cluster.scheduler_address, "--quiet"], cluster=cluster))
-        results = [summary("shell loop", len(loop_inputs), runs["loop"]),
-                   summary("--jobs 2", len(inputs), runs["jobs2"])]
-        if runs["dask2"]:
-            results.append(summary("2-worker LocalCluster", len(inputs), runs["dask2"]))
+            runs["shell loop"].append(timed(script=loop_script))
+            runs["--jobs 2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
+                                           "--jobs", "2", "--quiet"]))
+            for number, (name, cluster) in enumerate(clusters.items()):
+                out = os.path.join(root, f"d{number}")
+                runs[name].append(timed([*quatanim, "resample", *inputs, "--output-dir", out,
+                                         "--scheduler", cluster.scheduler_address, "--quiet"], cluster=cluster))
+                same_outputs(os.path.join(root, "j"), out)
+        results = [summary(name, len(loop_inputs) if name == "shell loop" else len(inputs), rounds)
+                   for name, rounds in runs.items()]
         loop_rate = results[0]["files_per_s_median"]
         jobs_rate = results[1]["files_per_s_median"]
         for result in results:
@@ -151,9 +182,9 @@ def main() -> None:
         print(json.dumps({"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
                           "repeat": args.repeat, "load_average_before": load_before,
                           "load_average_after": os.getloadavg(), "results": results}, indent=2))
-        if cluster is not None:
-            cluster.close()
     finally:
+        for cluster in clusters.values():
+            cluster.close()
         shutil.rmtree(root, ignore_errors=True)
 
 
