@@ -1,15 +1,22 @@
 """Batch throughput: files per second for --jobs 2, a 2-worker Dask LocalCluster, and a shell loop.
 
     pip install ".[bench,distributed]"
-    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40]
+    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40] [--tuned-cluster]
 
 The workload is issue 19's: FILES small JSON inputs of 10 tracks x 100 keys, resampled
 on the default grid. The shell loop (one `quatanim resample` process per file, as a
 farm task or a Makefile would run it) is timed on the first LOOP_FILES files; its rate
 per file does not depend on how many files there are. Contenders are interleaved,
-REPEAT rounds; medians and ranges are reported, with CPU time (this process's children)
-beside wall time. The Dask cluster is started once, outside the timings, as a studio's
-cluster would already be running.
+REPEAT rounds; medians and ranges are reported, with CPU time beside wall time.
+
+The Dask cluster is started once, outside the timings, as a studio's cluster would
+already be running: a scheduler and two worker processes (each under its nanny) with
+one thread each and no dashboard, what ``dask scheduler`` and ``dask worker
+--nworkers 2 --nthreads 1`` start on this machine. Its scheduler and nannies run in this
+process, on the same cores. For the cluster, "cpu_s" is the command's own (the client)
+and "all_cpu_s" adds the scheduler's and the workers' CPU time in the same round,
+so that CPU per file compares with ``--jobs 2``, whose workers are the command's
+children.
 """
 
 from __future__ import annotations
@@ -52,23 +59,81 @@ def children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def timed(command: list[str] | None = None, script: str | None = None) -> tuple[float, float]:
-    cpu0, wall0 = children_cpu(), time.perf_counter()
+def own_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def workers_cpu(cluster) -> float:
+    """CPU seconds of the cluster's worker processes so far (live children: getrusage cannot see them)."""
+    import psutil
+
+    total = 0.0
+    for child in psutil.Process().children(recursive=True):
+        if child.pid in cluster_worker_pids(cluster):
+            times = child.cpu_times()
+            total += times.user + times.system
+    return total
+
+
+def cluster_worker_pids(cluster) -> set[int]:
+    return {nanny.process.process.pid for nanny in cluster.workers.values()}
+
+
+def timed(command: list[str] | None = None, script: str | None = None, cluster=None) -> tuple[float, float, float]:
+    """Wall seconds, the command's CPU seconds and, with a `cluster`, the CPU seconds of the cluster as well."""
+    cpu0, own0, wall0 = children_cpu(), own_cpu(), time.perf_counter()
+    workers0 = workers_cpu(cluster) if cluster is not None else 0.0
     if script is not None:
         subprocess.run(["bash", "-c", script], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     else:
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - wall0, children_cpu() - cpu0
+    wall, cpu = time.perf_counter() - wall0, children_cpu() - cpu0
+    if cluster is None:
+        return wall, cpu, cpu
+    return wall, cpu, cpu + (own_cpu() - own0) + (workers_cpu(cluster) - workers0)
 
 
-def summary(name: str, files: int, runs: list[tuple[float, float]]) -> dict:
-    rates = [files / wall for wall, _ in runs]
-    cpu = [c for _, c in runs]
+def summary(name: str, files: int, runs: list[tuple[float, float, float]]) -> dict:
+    rates = [files / wall for wall, _, _ in runs]
+    total_cpu = statistics.median(t for _, _, t in runs)
     return {"name": name, "files": files, "files_per_s_median": statistics.median(rates),
             "files_per_s_range": [min(rates), max(rates)],
-            "wall_s_median": statistics.median(w for w, _ in runs),
-            "cpu_s_median": statistics.median(cpu), "cpu_s_range": [min(cpu), max(cpu)],
-            "cpu_ms_per_file_median": 1000 * statistics.median(cpu) / files}
+            "wall_s_median": statistics.median(w for w, _, _ in runs),
+            "wall_s_range": [min(w for w, _, _ in runs), max(w for w, _, _ in runs)],
+            "cpu_s_median": statistics.median(c for _, c, _ in runs),
+            "all_cpu_s_median": total_cpu,
+            "cpu_ms_per_file": 1e3 * total_cpu / files}
+
+
+#: The --tuned-cluster row: the same cluster with the workers' statistical profiler off (it samples every
+#: thread's stack every 10 ms, for the dashboard's profile page, which a farm cluster without a dashboard
+#: never shows).
+TUNED = {"distributed.worker.profile.enabled": False}
+
+
+def start_cluster(config: dict | None = None):
+    """A scheduler (in this process) and 2 worker processes with 1 thread each, no dashboard; None without Dask."""
+    try:
+        import dask
+        from distributed import LocalCluster
+    except ImportError:
+        print("distributed is not installed: skipping the cluster", file=sys.stderr)
+        return None
+    with dask.config.set(config or {}):  # the nannies hand this configuration to their workers
+        return LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                            silence_logs=50)
+
+
+def same_outputs(first: str, second: str) -> None:
+    """Refuse to time contenders whose outputs differ."""
+    names = sorted(os.listdir(first))
+    if names != sorted(os.listdir(second)):
+        raise SystemExit(f"{first} and {second} hold different files")
+    for name in names:
+        with open(os.path.join(first, name), "rb") as a, open(os.path.join(second, name), "rb") as b:
+            if a.read() != b.read():
+                raise SystemExit(f"{name}: the outputs differ between {first} and {second}")
 
 
 def main() -> None:
@@ -76,50 +141,51 @@ def main() -> None:
     parser.add_argument("--files", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--loop-files", type=int, default=40)
-    parser.add_argument("--no-cluster", action="store_true", help="Skip the Dask LocalCluster contender.")
+    parser.add_argument("--no-cluster", action="store_true", help="skip the Dask LocalCluster contenders")
+    parser.add_argument("--tuned-cluster", action="store_true",
+                        help="also time a second cluster whose workers run without the statistical profiler")
     args = parser.parse_args()
     quatanim = [sys.executable, "-m", "quatanim"]
     root = tempfile.mkdtemp(prefix="quatanim-batch-")
+    clusters = {}
     try:
-        inputs = make_inputs(os.path.join(root, "in") if os.makedirs(os.path.join(root, "in")) is None else "",
-                             args.files)
+        os.makedirs(os.path.join(root, "in"))
+        os.makedirs(os.path.join(root, "loop"))
+        inputs = make_inputs(os.path.join(root, "in"), args.files)
         loop_inputs = inputs[: args.loop_files]
         loop_script = " ; ".join(
             f"{' '.join(quatanim)} resample {p} -o {os.path.join(root, 'loop', os.path.basename(p))}"
             for p in loop_inputs)
-        os.makedirs(os.path.join(root, "loop"))
-        cluster = None
-        try:
-            if args.no_cluster:
-                raise ImportError("--no-cluster")
-            from distributed import LocalCluster
-
-            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=50)
-        except ImportError:
-            print("no distributed, or --no-cluster: skipping the cluster", file=sys.stderr)
-        runs: dict[str, list[tuple[float, float]]] = {"loop": [], "jobs2": [], "dask2": []}
-        for _ in range(args.repeat):
-            runs["loop"].append(timed(script=loop_script))
-            runs["jobs2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
-                                        "--jobs", "2", "--quiet"]))
+        configs = {"2-worker LocalCluster": None, "2-worker LocalCluster, profiler off": TUNED}
+        for name, config in list(configs.items())[: 0 if args.no_cluster else 2 if args.tuned_cluster else 1]:
+            cluster = start_cluster(config)
             if cluster is not None:
-                runs["dask2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "d"),
-                                            "--scheduler", cluster.scheduler_address, "--quiet"]))
-        results = [summary("shell loop", len(loop_inputs), runs["loop"]),
-                   summary("--jobs 2", len(inputs), runs["jobs2"])]
-        if runs["dask2"]:
-            results.append(summary("2-worker LocalCluster", len(inputs), runs["dask2"]))
+                clusters[name] = cluster
+        runs: dict[str, list[tuple[float, float, float]]] = {"shell loop": [], "--jobs 2": []}
+        runs.update((name, []) for name in clusters)
+        load_before = os.getloadavg()
+        for _ in range(args.repeat):
+            runs["shell loop"].append(timed(script=loop_script))
+            runs["--jobs 2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
+                                           "--jobs", "2", "--quiet"]))
+            for number, (name, cluster) in enumerate(clusters.items()):
+                out = os.path.join(root, f"d{number}")
+                runs[name].append(timed([*quatanim, "resample", *inputs, "--output-dir", out,
+                                         "--scheduler", cluster.scheduler_address, "--quiet"], cluster=cluster))
+                same_outputs(os.path.join(root, "j"), out)
+        results = [summary(name, len(loop_inputs) if name == "shell loop" else len(inputs), rounds)
+                   for name, rounds in runs.items()]
         loop_rate = results[0]["files_per_s_median"]
         jobs_rate = results[1]["files_per_s_median"]
         for result in results:
             result["vs_shell_loop"] = result["files_per_s_median"] / loop_rate
             result["vs_jobs2"] = result["files_per_s_median"] / jobs_rate
         print(json.dumps({"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-                          "repeat": args.repeat, "results": results}, indent=2))
-        if cluster is not None:
-            cluster.close()
+                          "repeat": args.repeat, "load_average_before": load_before,
+                          "load_average_after": os.getloadavg(), "results": results}, indent=2))
     finally:
+        for cluster in clusters.values():
+            cluster.close()
         shutil.rmtree(root, ignore_errors=True)
 
 
