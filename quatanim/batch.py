@@ -286,6 +286,7 @@ def _death_message(task: Task, exitcode: int | None) -> str:
 #: Tasks a worker holds at once, at most. The next ones wait in its pipe, so that it starts them as soon as
 #: it is done with one, without waiting for the parent (which shares the cores with the workers) to run.
 _AHEAD = _IN_FLIGHT + 2
+_WAKE_SECONDS = 0.25
 
 
 class _Pool:
@@ -416,7 +417,9 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
                 if h.tasks:
                     process, conn = pool.workers[slot]
                     by_handle[conn] = by_handle[process.sentinel] = slot
-            for slot in {by_handle[handle] for handle in wait(list(by_handle))}:
+            # Woken now and then: a signal the kernel gave another thread (numpy's BLAS pool) is handled
+            # when this thread next runs Python code, not when the next input finishes.
+            for slot in {by_handle[handle] for handle in wait(list(by_handle), timeout=_WAKE_SECONDS)}:
                 _collect(pool, slot, held[slot], pending, finish)
                 _hand_out(pool, slot, pending, held[slot], ahead)
     except BaseException:

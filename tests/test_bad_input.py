@@ -403,8 +403,12 @@ def test_file_size_limit_while_writing(tmp_path, suffix):
 
 
 SLOW_WRITE = """
-import sys, time
+import sys, threading, time
 from quatanim.io import jsonio
+
+# A helper thread for the kernel to pick, whether or not numpy's BLAS starts one here (Dask sets
+# OPENBLAS_NUM_THREADS=1 in the environment of the process that imports it).
+threading.Thread(target=time.sleep, args=(600,), daemon=True).start()
 
 write = jsonio.write
 
@@ -461,8 +465,6 @@ def test_signal_during_a_write_leaves_no_temporary(tmp_path, signame, status, re
             proc.send_signal(getattr(signal, signame))
         else:  # what a kill(1) of the process occasionally amounts to: the kernel chose a helper thread
             threads = _other_threads(proc.pid)
-            if not threads:
-                pytest.skip("this numpy build starts no helper thread")
             _send_to_thread(proc.pid, threads[0], getattr(signal, signame))
         _, stderr = proc.communicate(timeout=20)
     finally:

@@ -103,7 +103,7 @@ class Commits:
     def __init__(self, threads: int):
         from concurrent.futures import ThreadPoolExecutor
 
-        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="quatanim-commit")
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="quatanim-commit", initializer=_main_thread_signals)
         self._new: list[Future[None]] = []
         self._temporaries: dict[Future[None], str] = {}
 
@@ -125,6 +125,17 @@ class Commits:
         for temp in list(self._temporaries.values()):  # cancelled: never renamed
             with contextlib.suppress(OSError):
                 os.unlink(temp)
+
+
+def _main_thread_signals() -> None:
+    """Block the signals quatanim handles in this thread, so that the kernel delivers them to the main one.
+
+    Python runs handlers on the main thread only; a signal the kernel handed to a helper thread waits until the
+    main thread next runs Python code, which, blocked on a pipe, may be much later.
+    """
+    import signal
+
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
 
 
 #: Where :func:`atomic_path` hands finished temporaries, or None (commit them before returning).
