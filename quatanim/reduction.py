@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import hermitesearch, interpolate, keysearch, squadsearch
+from . import hermitesearch, interpolate, keysearch, quat, squadsearch
 from .choices import CUBICSPLINE, REDUCE_CHOICES, REDUCE_METHODS
 from .errors import InvalidDataError, Location, OptionError
 from .keysearch import axis_errors, distances, rotation_errors
@@ -181,8 +181,13 @@ def _subset(track: Track, kept: Index, method: str) -> Track:
     def pick(values: Array | None) -> Array | None:
         return None if values is None else values[kept]  # a fresh array: indexing by an index array copies
 
+    rotations = pick(track.rotations)
+    if rotations is not None and method != CUBICSPLINE:
+        # The same rotations, signs chosen so that the written keys are sign-continuous (as every output
+        # stream is); cubicspline keeps the signs its tangents were taken with (its record).
+        quat.make_continuous_in_place(rotations)
     # Rows of a validated track: no need to validate them again.
-    reduced = track._trusted(np.asarray(track.times)[kept], pick(track.rotations), pick(track.translations),
+    reduced = track._trusted(np.asarray(track.times)[kept], rotations, pick(track.translations),
                              pick(track.scales))
     reduced.source["interpolation"] = method
     return reduced
@@ -304,7 +309,27 @@ def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
         kept = np.union1d(kept, np.flatnonzero(over))
         errors = _measure(batch, kept, method)
         over = _over(errors, tol)
+    while method != "step" and (halves := _half_turns(batch, kept)).size:  # step holds: no path to tie
+        minimal[np.searchsorted(batch.firsts, halves, side="right") - 1] = False
+        kept, errors = _verified(batch, np.union1d(kept, halves), method, tol, minimal, tracks)
     return kept, errors
+
+
+#: A kept rotation segment that skips keys must turn visibly less than 180 degrees: at 180 the two shortest
+#: paths tie, and the signs a reader sees decide between them (float32 storage moves |dot| by about 1e-7).
+MIN_SEGMENT_DOT = 1e-5
+
+
+def _half_turns(batch: keysearch.Batch, kept: Index) -> Index:
+    """The middle input key of each kept segment that skips keys and turns by about 180 degrees."""
+    if batch.rotations is None or kept.size < 2:
+        return np.empty(0, dtype=np.intp)
+    a, b = kept[:-1], kept[1:]
+    spans = (b - a >= 2) & (batch.last[a] == batch.last[b])  # within one track
+    a, b = a[spans], b[spans]
+    dots = np.abs(np.einsum("nd,nd->n", batch.rotations[a], batch.rotations[b]))
+    tied = dots < MIN_SEGMENT_DOT
+    return np.asarray((a[tied] + b[tied]) // 2, dtype=np.intp)
 
 
 def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[float | None]]:

@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
+import quatanim
 from quatanim import keysearch, quat
 from quatanim.cli import main
 from quatanim.errors import InvalidDataError, OptionError
@@ -129,10 +130,41 @@ def test_kept_keys_are_input_keys_unchanged_first_and_last_kept():
     reduced, _ = reduce_track(track, max_angle=math.radians(0.3), max_distance=0.05, max_scale=0.05)
     rows = np.searchsorted(track.times, reduced.times)
     np.testing.assert_array_equal(track.times[rows], reduced.times)
-    np.testing.assert_array_equal(track.rotations[rows], reduced.rotations)
+    signs = np.where(np.einsum("nd,nd->n", track.rotations[rows], reduced.rotations) < 0, -1.0, 1.0)
+    np.testing.assert_array_equal(track.rotations[rows] * signs[:, None], reduced.rotations)  # q or -q, exactly
     np.testing.assert_array_equal(track.translations[rows], reduced.translations)
     np.testing.assert_array_equal(track.scales[rows], reduced.scales)
     assert rows[0] == 0 and rows[-1] == len(track) - 1
+
+
+@pytest.mark.parametrize("method", ["slerp", "squad"])
+def test_reduced_keys_are_sign_continuous(method):
+    rng = np.random.default_rng(8)
+    track = wander(rng, 300)
+    flipped = Track("t", track.times, track.rotations * rng.choice([-1.0, 1.0], size=(300, 1)))
+    reduced, _ = reduce_track(flipped, max_angle=math.radians(0.5), method=method)
+    assert len(reduced) < 300
+    assert (np.einsum("nd,nd->n", reduced.rotations[:-1], reduced.rotations[1:]) >= 0).all()
+
+
+@pytest.mark.parametrize("method", ["slerp", "squad"])
+@pytest.mark.parametrize("stored_sign", [1.0, -1.0])
+def test_no_kept_segment_turns_by_half_a_turn(tmp_path, method, stored_sign):
+    # A quarter turn per key (AnimatedTriangle): a segment over two keys turns 180 degrees, where the
+    # shortest path is a tie that the stored signs decide. Every key must stay; read back independently.
+    angles = np.radians([0.0, 90.0, 180.0, 270.0, 360.0])
+    rotations = np.stack([np.cos(angles / 2), 0 * angles, 0 * angles, np.sin(angles / 2)], axis=1)
+    rotations[-1] *= stored_sign  # the end as a file may store it: identity, either sign
+    source = tmp_path / "spin.json"
+    quatanim.save(Animation([Track("spin", np.arange(5) * 6.0, rotations)]), str(source))
+    out = tmp_path / "keys.json"
+    result = CliRunner().invoke(main, ["reduce", str(source), "-o", str(out), "--method", method, "--quiet"])
+    assert result.exit_code == 0, result.output
+    written = json.loads(out.read_text())["tracks"][0]
+    assert written["times"] == [0.0, 6.0, 12.0, 18.0, 24.0]
+    got = scipy_slerp(np.array(written["times"]), np.array(written["rotations"]), np.arange(25.0))
+    expected = scipy_slerp(np.arange(5) * 6.0, rotations, np.arange(25.0))
+    assert rotation_angle_between(got, expected).max() < 1e-9
 
 
 def test_input_is_not_modified():
