@@ -44,8 +44,9 @@ Search
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,7 +56,8 @@ from .errors import Location, OutputError
 from .model import Track
 from .keysearch import Batch, Bounds, axis_errors, distances, holds_first_key, rotation_errors
 
-__all__ = ["CHANNELS", "CubicKeys", "hermite", "keys_of", "search", "tangents"]
+__all__ = ["CHANNELS", "GLTF_STORAGE", "CubicKeys", "describe_storage", "hermite", "keys_of", "refuse_stored", "search",
+           "tangents"]
 
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
@@ -529,10 +531,41 @@ def _refuse(curves: _Curves, measured: dict[str, Array], names: Sequence[str], r
     batch = curves.batch
     number = int(np.searchsorted(batch.firsts, row, side="right")) - 1
     channel = next(c for c in curves.channels if not measured[c.name][row] <= c.bound)
-    seconds = float(curves.seconds[row])
-    grain = float(np.spacing(np.float32(abs(seconds))))
-    raise OutputError(
-        f"glTF stores float32 values and seconds (float32 times near {seconds:.6g} s are {grain:.3g} s apart): "
-        f"this key itself is {measured[channel.name][row]:.3g} from the input in {channel.name}, over the bound of "
-        f"{channel.bound:.3g}; use a larger tolerance",
-        Location(track=names[number], key=row - int(batch.firsts[number])))
+    refuse_stored(GLTF_STORAGE, float(curves.seconds[row]), channel.name, float(measured[channel.name][row]),
+                  channel.bound, Location(track=names[number], key=row - int(batch.firsts[number])))
+
+
+#: How glTF holds every channel and its key times (see :func:`describe_storage`).
+GLTF_STORAGE = {"format": "glTF", "times": "float32 seconds", "rotations": "float32", "translations": "float32",
+                "scales": "float32"}
+
+
+def describe_storage(storage: Mapping[str, str], seconds: float, channel: str) -> str:
+    """What a file stores, for a message: ``storage`` maps ``format``, ``times`` and channels to their types.
+
+    Float32 seconds say how far apart they are near `seconds`: at 310 s, 3e-5 s.
+    """
+    times = storage.get("times", "float64")
+    if times == "float32 seconds":
+        if all(storage.get(c) == "float32" for c in CHANNELS if c in storage):
+            what = "float32 values and seconds"
+        else:
+            what = f"{channel} as {storage[channel]} and float32 seconds"
+        grain = float(np.spacing(np.float32(abs(seconds))))
+        return f"{storage['format']} stores {what} (float32 times near {seconds:.6g} s are {grain:.3g} s apart)"
+    return f"{storage['format']} stores {channel} as {storage.get(channel, 'float64')} and times as {times}"
+
+
+def refuse_stored(storage: Mapping[str, str], seconds: float, channel: str, error: float, bound: float,
+                  location: Location) -> NoReturn:
+    """Refuse a key whose own stored value (or time) is `error` from the input, over `bound`.
+
+    Keeping more keys cannot help there: the bound is finer than the storage can hold.
+
+    Raises
+    ------
+    OutputError
+        Always, at `location` (the track and key).
+    """
+    raise OutputError(f"{describe_storage(storage, seconds, channel)}: this key itself is {error:.3g} from the input "
+                      f"in {channel}, over the bound of {bound:.3g}; use a larger tolerance", location)

@@ -28,19 +28,28 @@ Finally the result is checked against every input key with the interpolation
 kernels themselves (:meth:`Track.sample`). Any key that rounding put over the
 bound is put back (this converges: with every key kept the error is zero), so
 the bound always holds.
+
+Given the output `format` (as :func:`reduce_file` always gives it), the check is
+made once more on the curve as that file will hold it: the kept keys' times and
+values rounded the way its writer stores them (:func:`quatanim.io.stored`: glTF
+float32 seconds and values, USD each attribute's own type), evaluated at the
+exact float64 input key times and compared with the float64 input. Skipped keys
+over the bound are put back; a kept key that is over the bound by its own
+rounding cannot be helped by more keys, and is refused (the bound is finer than
+the format can store).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import hermitesearch, interpolate, keysearch, squadsearch
+from . import hermitesearch, interpolate, keysearch, quat, squadsearch
 from .choices import CUBICSPLINE, REDUCE_CHOICES, REDUCE_METHODS
 from .errors import InvalidDataError, Location, OptionError
 from .keysearch import axis_errors, distances, rotation_errors
@@ -307,6 +316,85 @@ def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
     return kept, errors
 
 
+def _eval_times(times: Array, time_codes_per_second: float, held: Animation) -> Array:
+    """Input key times in the time base of the file's curve `held` (seconds for glTF), float64."""
+    if held.time_codes_per_second == time_codes_per_second:
+        return times
+    seconds = times / time_codes_per_second
+    return seconds if held.time_codes_per_second == 1 else seconds * held.time_codes_per_second
+
+
+def _stored_errors(batch: keysearch.Batch, held: Animation, method: str, time_codes_per_second: float) -> _Errors:
+    """Errors of the file's curve `held` (one track per batch track) at every input key time of `batch`.
+
+    Each stored track is sampled by :meth:`Track.sample` at the exact float64 input key
+    times, holding its end keys outside its (rounded) key range, as glTF and USD do, and
+    rounded as the reader resolves it (``source["resolves"]``: USD's quath stays half).
+    """
+    n = batch.times.size
+    errors = _Errors(np.zeros(n), np.zeros(n), np.zeros(n))
+    bounds = np.append(batch.firsts, n)
+    for number, track in enumerate(held.tracks):
+        rows = slice(int(bounds[number]), int(bounds[number + 1]))
+        got = track.sample(_eval_times(batch.times[rows], time_codes_per_second, held), method, "hold")
+        resolves = track.source.get("resolves", {})
+        for name, reference, measure, out in (("rotations", batch.rotations, rotation_errors, errors.angle),
+                                              ("translations", batch.translations, distances, errors.distance),
+                                              ("scales", batch.scales, axis_errors, errors.scale)):
+            values = getattr(got, name)
+            if values is not None and reference is not None:
+                out[rows] = measure(_resolved(values, resolves.get(name), name), reference[rows])
+    return errors
+
+
+def _resolved(values: Array, dtype: str | None, name: str) -> Array:
+    """Interpolated `values` as the reader hands them out: rounded to its `dtype` (None: float64)."""
+    if dtype is None or dtype == "float64":
+        return values
+    rounded = values.astype(dtype).astype(np.float64)
+    return quat.normalize(rounded) if name == "rotations" else rounded
+
+
+def _refuse_stored(batch: keysearch.Batch, errors: _Errors, tol: Tolerances, tracks: tuple[Track, ...],
+                   held: Animation, row: int, time_codes_per_second: float) -> None:
+    """A kept key over the bound: its own stored value or time is, and keeping more keys cannot help."""
+    _check_measurable(errors, batch, tracks)
+    number = int(np.searchsorted(batch.firsts, row, side="right")) - 1
+    channel, error, bound = next((name, float(e[row]), b) for name, e, b in (
+        ("rotations", errors.angle, tol.angle), ("translations", errors.distance, tol.distance),
+        ("scales", errors.scale, tol.scale)) if not e[row] <= b)
+    hermitesearch.refuse_stored(held.tracks[number].source.get("storage", {"format": "the output"}),
+                                float(batch.times[row]) / time_codes_per_second, channel, error, bound,
+                                Location(track=tracks[number].name, key=row - int(batch.firsts[number])))
+
+
+def _verified_stored(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
+                     minimal: NDArray[np.bool_], animation: Animation,
+                     hold: Callable[[Animation], Animation]) -> tuple[Index, _Errors]:
+    """Check the curve as the output file holds it (`hold`: the writer's rounding) against every input key.
+
+    A skipped key over the bound is put back; a kept key over it is refused (see
+    :func:`quatanim.hermitesearch.refuse_stored`). This ends: each round keeps more keys.
+    """
+    tracks = animation.tracks
+    tcps = animation.time_codes_per_second
+    bounds = np.append(batch.firsts, batch.times.size)
+    while True:
+        cuts = np.searchsorted(kept, bounds)
+        held = hold(animation.replace_tracks(
+            [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
+             for number, track in enumerate(tracks)]))
+        errors = _stored_errors(batch, held, method, tcps)
+        over = _over(errors, tol)
+        if not over.any():
+            return kept, errors
+        stuck = np.intersect1d(np.flatnonzero(over), kept)
+        if stuck.size:
+            _refuse_stored(batch, errors, tol, tracks, held, int(stuck[0]), tcps)
+        minimal[np.searchsorted(batch.firsts, np.flatnonzero(over), side="right") - 1] = False
+        kept = np.union1d(kept, np.flatnonzero(over))
+
+
 def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[float | None]]:
     """Per track: the largest of `values` and the first key time where it occurs (None where all are 0)."""
     if not values.any():  # a channel no track has, or no error anywhere
@@ -365,11 +453,17 @@ def reduce_track(
 
 def reduce_animation(
     animation: Animation, *, max_angle: float = DEFAULT_MAX_ANGLE, max_distance: float = DEFAULT_MAX_DISTANCE,
-    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
+    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp", format: str | None = None,
+    writer_options: Mapping[str, Any] | None = None,
 ) -> Reduction:
-    """:func:`reduce`, returning the per-track reports as well (a :class:`Reduction`)."""
+    """:func:`reduce`, returning the per-track reports as well (a :class:`Reduction`).
+
+    `writer_options` are those the result will be written with (e.g. USD's
+    ``frames_per_second``), which can change how `format` stores it.
+    """
     tol = tolerances(max_angle, max_distance, max_scale)
     method = _check_method(method)
+    hold = _holder(format, writer_options or {})
     tracks = animation.tracks
     if not tracks:
         return Reduction(animation.replace_tracks(()), (), method, tol)
@@ -385,6 +479,8 @@ def reduce_animation(
         else:
             kept, minimal = _select(tracks, batch, tol, method)
             kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
+            if hold is not None:
+                kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, hold)
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
     reduced = [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
@@ -396,9 +492,28 @@ def reduce_animation(
                      tol)
 
 
+def _holder(format: str | None, writer_options: Mapping[str, Any]) -> Callable[[Animation], Animation] | None:
+    """The writer's rounding for `format` (None where the format holds float64 exactly, or none is given)."""
+    if format is None:
+        return None
+    from . import io
+    from .errors import UnsupportedFormatError
+
+    if not isinstance(format, str):
+        raise OptionError(f"Expected `format` to be a format name or suffix such as 'gltf', got {format!r}.", "format")
+    try:
+        module = io.find_format(io.STDIO, format)[0].adapter()
+    except UnsupportedFormatError as exc:
+        raise OptionError(f"Expected `format` to be a format name or suffix such as 'gltf': {exc.message}",
+                          "format") from None
+    if not hasattr(module, "stored"):
+        return None
+    return lambda animation: io.stored(animation, io.STDIO, format, **writer_options)
+
+
 def reduce(
     animation: Animation, *, max_angle: float = DEFAULT_MAX_ANGLE, max_distance: float = DEFAULT_MAX_DISTANCE,
-    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp",
+    max_scale: float = DEFAULT_MAX_SCALE, method: str = "slerp", format: str | None = None,
 ) -> Animation:
     """Keep the fewest input keys of every track such that the error bound holds.
 
@@ -417,6 +532,14 @@ def reduce(
         ``cubicspline`` is glTF's CUBICSPLINE for every channel, with tangents
         chosen by quatanim (kept in ``source["cubicspline"]``, see
         :mod:`quatanim.hermitesearch`); only glTF output can hold it.
+    format : str, optional
+        The format the result will be written to (a name or suffix: ``'gltf'``,
+        ``'usdc'``). The bound is then verified on the curve as that format
+        stores it (:func:`quatanim.io.stored`: glTF float32 seconds and values,
+        USD each attribute's own type), at the exact float64 input key times,
+        and keys are put back where the rounding needs them. Without it (the
+        default) the bound holds in float64, as JSON stores it; ``cubicspline``
+        is always measured as glTF stores it.
 
     Returns
     -------
@@ -430,9 +553,12 @@ def reduce(
         A negative or non-finite tolerance, or an unknown `method` (``parameter`` names it).
     InvalidDataError
         Key values so large that the reduction error is not a number in float64.
+    OutputError
+        With `format`: a key whose own stored value or time is over the bound (the
+        bound is finer than the format can hold), or times that collide as stored.
     """
     return reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
-                            method=method).animation
+                            method=method, format=format).animation
 
 
 # --- files ---------------------------------------------------------------------------------------
@@ -521,8 +647,9 @@ def reduce_file(
     if method == CUBICSPLINE:
         options["interpolation"] = "CUBICSPLINE"
     try:
+        # Checked on the curve as the output file will hold it.
         result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
-                                  method=method)
+                                  method=method, format=_family(output_path, output_format), writer_options=options)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
     io.save(result.animation, output_path, output_format, **options)

@@ -18,6 +18,14 @@ Every format module (an *adapter*) offers the same functions:
     Optional: parse bytes, which lets the format be read from standard input.
 ``check_writable(animation, path, **options) -> None``
     Optional: refuse, before any file is created, what the format cannot store.
+``stored(animation, **options) -> Animation``
+    Optional, for formats that store less than float64: the animation as the
+    written file will hold it, read back in float64 (times rounded as stored, in
+    the file's time base; values rounded to each attribute's type), one track per
+    track in order, each with ``source["storage"]`` naming the types and
+    ``source["resolves"]`` the numpy dtype (per channel) a reader's interpolated
+    values come out in. Without it,
+    the format holds every float64 exactly (see :func:`stored`).
 
 A new format is one such module plus one :class:`Format` row below. Modules
 are imported on first use, so that JSON work never imports pxr.
@@ -56,6 +64,7 @@ __all__ = [
     "load",
     "load_clips",
     "save",
+    "stored",
 ]
 
 #: The path that means standard input or output.
@@ -531,6 +540,29 @@ def save(animation: Animation | ResampledAnimation | Sequence[Animation], path: 
             if not type(exc).__module__.startswith(fmt.library_errors or ("\0",)):
                 raise
             raise OutputError(f"cannot write: {_library_message(exc)}", Location(path=path)) from None
+
+
+def stored(animation: Animation, path: str, format: str | None = None, **options: Any) -> Animation:
+    """`animation` as the file `path` (or `format`) would hold it, read back in float64.
+
+    The writer's own rounding (its adapter's ``stored``), so that a result can be
+    checked as it will be read: glTF holds float32 seconds and values, USD each
+    attribute's own type. A format that stores float64 exactly (JSON) gives
+    `animation` itself. `options` are the writer's options.
+
+    Raises
+    ------
+    UnsupportedFormatError
+        An unknown format.
+    OutputError
+        What the writer would refuse while rounding (glTF times that collide as float32).
+    """
+    module = find_format(path, format)[0].adapter()
+    hook = getattr(module, "stored", None)
+    if hook is None:
+        return animation
+    held: Animation = hook(animation, **options)
+    return held
 
 
 # USD's Tf errors read "Error in 'Function' at line N in file F : 'what happened'".

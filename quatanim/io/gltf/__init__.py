@@ -55,11 +55,11 @@ from collections.abc import Sequence
 from ...model import Animation
 from ._evaluate import cubic_spline, resample, resample_clips, sample_track
 from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, read, read_clips
-from ._write import INTERPOLATION_OPTIONS, check, encode
+from ._write import INTERPOLATION_OPTIONS, check, encode, stored
 
 __all__ = [
     "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "check_writable",
-    "cubic_spline", "dumps", "read", "read_clips", "resample", "resample_clips", "sample_track", "write",
+    "cubic_spline", "dumps", "read", "read_clips", "resample", "resample_clips", "sample_track", "stored", "write",
 ]
 
 SUFFIXES = (".gltf", ".glb")

@@ -61,17 +61,50 @@ class _Packer:
         return len(accessors) - 1
 
     def times(self, seconds: NDArray[np.float64], track: str) -> int:
-        stored = seconds.astype(np.float32) + np.float32(0.0)  # -0.0 would count as negative
-        if stored[0] < 0:
-            raise OutputError(f"glTF times must be at least 0 s, got {float(stored[0]):.9g} s; resample from a start "
-                              "at or after 0", Location(track=track))
-        if stored.size > 1 and not (np.diff(stored) > 0).all():
-            raise OutputError("sample times collide when stored as float32 seconds; use a larger step",
-                              Location(track=track))
+        stored = stored_seconds(seconds, track)
         key = stored.tobytes()
         if key not in self._inputs:
             self._inputs[key] = self.accessor(stored.reshape(-1, 1), "SCALAR", bounds=True)
         return self._inputs[key]
+
+
+def stored_seconds(seconds: NDArray[np.float64], track: str) -> NDArray[np.float32]:
+    """Key times as glTF stores them: float32 seconds, refused where negative or no longer increasing."""
+    stored = seconds.astype(np.float32) + np.float32(0.0)  # -0.0 would count as negative
+    if stored[0] < 0:
+        raise OutputError(f"glTF times must be at least 0 s, got {float(stored[0]):.9g} s; resample from a start "
+                          "at or after 0", Location(track=track))
+    if stored.size > 1 and not (np.diff(stored) > 0).all():
+        raise OutputError("sample times collide when stored as float32 seconds; use a larger step",
+                          Location(track=track))
+    return stored
+
+
+def stored(animation: Animation, interpolation: str = "LINEAR") -> Animation:
+    """`animation` as a written glTF holds its LINEAR or STEP channels, read back in float64.
+
+    Times are the float32 seconds (so ``time_codes_per_second`` is 1) and values the
+    float32 ones, rotations normalized (the rotation the stored quaternion stands for).
+    Each track's ``source["storage"]`` is :data:`quatanim.hermitesearch.GLTF_STORAGE`, and
+    ``source["resolves"]`` says that runtimes evaluate in float32 (three.js: Float32Array).
+    A channel left as authored in the source asset holds the values it was read
+    from, which are float32 already, so it is described as well. CUBICSPLINE
+    curves are measured by :mod:`quatanim.hermitesearch` itself (`interpolation` changes
+    nothing stored: it is taken as the writer takes it).
+    """
+    from ...hermitesearch import GLTF_STORAGE
+
+    tracks = []
+    for track in animation:
+        times = stored_seconds(np.asarray(track.times) / animation.time_codes_per_second, track.name)
+        values = {attribute: _channel_values(track, attribute)[0].astype(np.float64)
+                  for attribute in ("rotations", "translations", "scales") if getattr(track, attribute) is not None}
+        if "rotations" in values:
+            values["rotations"] = quat.normalize(values["rotations"][:, [3, 0, 1, 2]])
+        tracks.append(Track(track.name, times.astype(np.float64), values.get("rotations"), values.get("translations"),
+                            source={"storage": dict(GLTF_STORAGE), "resolves": dict.fromkeys(values, "float32")},
+                            scales=values.get("scales")))
+    return Animation(tracks, 1.0, animation.metadata)
 
 
 def _channel_values(track: Track, attribute: str) -> tuple[NDArray[np.float32], str]:

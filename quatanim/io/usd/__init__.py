@@ -54,7 +54,7 @@ from . import writing
 
 __all__ = [
     "SUFFIXES", "OpSource", "OutsideStageRangeWarning", "QuatanimWarning", "SkelSource", "StageSource",
-    "UsdWarning", "XformSource", "dumps", "read", "write",
+    "UsdWarning", "XformSource", "dumps", "read", "stored", "write",
 ]
 
 SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
@@ -109,6 +109,11 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
         run_isolated(writing.write, args, writing.final_path(path), "writing")
     else:
         writing.write(*args)
+
+
+def stored(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> Animation:
+    """`animation` as a written USD file holds it, read back in float64 (see :func:`.writing.stored`); no pxr."""
+    return writing.stored(animation, override, frames_per_second)
 
 
 def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None, *,

@@ -21,6 +21,8 @@ NAMES_KEY = "quatanim:trackNames"
 
 __all__ = ["author_skel_animation", "author_skeleton", "skel_tracks", "skeleton_hierarchy"]
 
+#: The value types of a SkelAnimation quatanim creates (from a Hierarchy), per channel.
+NEW_SKELETON_TYPES = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}
 #: channel -> (width, types allowed by the UsdSkel schema and its precisions)
 _CHANNELS = {
     "rotations": (4, frozenset({"quatf[]", "quatd[]", "quath[]"})),
@@ -236,7 +238,7 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
     uniform(anim, "joints", Sdf.ValueTypeNames.TokenArray, paths)
     anim.SetInfo("customData", {NAMES_KEY: Vt.StringArray([j.track or j.name for j in hierarchy.joints])})
     for channel, values in _joint_channels(animation, hierarchy, times).items():
-        type_name = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}[channel]
+        type_name = NEW_SKELETON_TYPES[channel]
         attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))
         set_samples(layer, attr.path, times, [vt_array(type_name, frame) for frame in values])
 

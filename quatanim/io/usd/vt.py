@@ -13,7 +13,7 @@ import numpy as np
 
 from ...errors import UnsupportedFormatError
 
-__all__ = ["VECTOR3_TYPES", "set_samples", "to_numpy", "vt_array", "vt_type", "xyzw"]
+__all__ = ["VECTOR3_TYPES", "numpy_dtype", "set_samples", "to_numpy", "vt_array", "vt_type", "xyzw"]
 
 _VT_TYPES = {
     "quatf": ("QuatfArray", np.float32), "quatd": ("QuatdArray", np.float64), "quath": ("QuathArray", np.float16),
@@ -27,6 +27,14 @@ _VT_TYPES = {
 
 #: The value types of a 3-vector, in every precision.
 VECTOR3_TYPES = frozenset(name for name, (vt, _) in _VT_TYPES.items() if vt.startswith("Vec3"))
+
+
+def numpy_dtype(type_name: str) -> type[np.floating]:
+    """The numpy dtype USD stores an attribute type (array or not) in, without importing pxr."""
+    base = type_name.removesuffix("[]")
+    if base not in _VT_TYPES:
+        raise UnsupportedFormatError(f"cannot handle USD values of type {type_name}")
+    return _VT_TYPES[base][1]
 
 
 def vt_type(type_name: str):

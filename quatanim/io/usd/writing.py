@@ -31,16 +31,17 @@ import time
 import numpy as np
 
 from ...errors import InvalidDataError, Location, OutputError, UnsupportedFormatError
+from ... import quat
 from ...model import Animation, Hierarchy, Track
 from ..atomic import final_path
 from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
 from .records import SkelSource, StageSource, XformSource
-from .skel import author_skel_animation, author_skeleton
+from .skel import NEW_SKELETON_TYPES, author_skel_animation, author_skeleton, on_shared_times
 from .stage import reopen_stage, unique_path
-from .vt import set_samples, vt_array, xyzw
-from .xformops import NAME_KEY, op_values
+from .vt import numpy_dtype, set_samples, vt_array, xyzw
+from .xformops import NAME_KEY, op_values, rotations_of
 
-__all__ = ["dumps", "final_path", "write"]
+__all__ = ["dumps", "final_path", "stored", "write"]
 
 def _spec_for(layer, prim_path: str, name: str, type_name: str):
     """The attribute's path in `layer`, its time samples cleared (an ``over`` is created where it is missing)."""
@@ -316,3 +317,99 @@ def _write_usdz(animation: Animation, path: str, display: str, frames_per_second
 def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> bytes:
     """The stage as usda text (for ``-o -`` with ``--format usda``)."""
     return _layer_for(animation, "-.usda", override, frames_per_second, "-").ExportToString().encode("utf-8")
+
+
+# --- what the file holds ----------------------------------------------------------------------------
+
+#: The value types of the prims a new stage gets, per channel (see :func:`_author_prim`).
+_NEW_PRIM_TYPES = {"rotations": "quatd", "translations": "double3", "scales": "double3"}
+
+
+def _rounded(values: np.ndarray, type_name: str) -> np.ndarray:
+    return np.asarray(values, dtype=numpy_dtype(type_name)).astype(np.float64)
+
+
+def _stored_track(track: Track, times: np.ndarray, types: dict[str, str], values: dict[str, np.ndarray]) -> Track:
+    """A track of what the file holds: `values` per channel, read back in float64, and its ``storage`` record."""
+    storage = {"format": "USD", "times": "double time codes", **{c: t.removesuffix("[]") for c, t in types.items()}}
+    # USD resolves a value between samples in the attribute's own type (GfSlerp of two GfQuath is a GfQuath).
+    resolves = {c: np.dtype(numpy_dtype(t)).name for c, t in types.items() if t != "matrix4d"}
+    rotations = values.get("rotations")
+    return Track(track.name, times, None if rotations is None else quat.normalize(rotations),
+                 values.get("translations"), source={"storage": storage, "resolves": resolves},
+                 scales=values.get("scales"))
+
+
+def _stored_xform(track: Track, record: XformSource) -> Track:
+    if record.transform is not None:  # matrix4d: double precision, as the track's own values
+        types = {c: "matrix4d" for c in ("rotations", "translations") if getattr(track, c) is not None}
+        return _stored_track(track, track.times, types, {c: getattr(track, c) for c in types})
+    types, values = {}, {}
+    for channel, op in (("rotations", record.rotation), ("translations", record.translation),
+                        ("scales", record.scale)):
+        data = None if op is None else op_values(track, op)
+        if data is not None:
+            rounded = _rounded(data, op.type_name)
+            types[channel] = op.type_name
+            values[channel] = rotations_of(op, rounded) if channel == "rotations" else rounded
+    return _stored_track(track, track.times, types, values)
+
+
+def _stored_joints(tracks: list[Track], types: dict[str, str]) -> list[Track]:
+    """Joints of one SkelAnimation: on the union of their key times (as the writer puts them), rounded."""
+    out = []
+    for track in on_shared_times(tracks):
+        present = {c: t for c, t in types.items() if getattr(track, c) is not None}
+        values = {c: _rounded(xyzw(track.rotations) if c == "rotations" else getattr(track, c), t)
+                  for c, t in present.items()}
+        if "rotations" in values:
+            values["rotations"] = values["rotations"][:, [3, 0, 1, 2]]
+        out.append(_stored_track(track, track.times, present, values))
+    return out
+
+
+def _stored_tracks(animation: Animation, derived: bool) -> list[Track]:
+    by_name: dict[str, Track] = {}
+    groups: dict[str, list[Track]] = {}
+    group_types: dict[str, dict[str, str]] = {}
+    hierarchy = animation.source.get("hierarchy")
+    joints = {j.track for j in hierarchy.joints} if not derived and isinstance(hierarchy, Hierarchy) else set()
+    for track in animation.tracks:
+        record = track.source.get("usd") if derived else None
+        if isinstance(record, SkelSource):
+            groups.setdefault(record.prim, []).append(track)
+            group_types[record.prim] = dict(record.types)
+        elif isinstance(record, XformSource):
+            by_name[track.name] = _stored_xform(track, record)
+        elif track.name in joints:
+            groups.setdefault("", []).append(track)
+            group_types[""] = NEW_SKELETON_TYPES
+        elif derived:
+            by_name[track.name] = track  # not written (no USD record): nothing to round
+        else:
+            by_name[track.name] = _stored_track(track, track.times, dict(_NEW_PRIM_TYPES), {
+                c: getattr(track, c) for c in _NEW_PRIM_TYPES if getattr(track, c) is not None})
+    for prim, group in groups.items():
+        by_name.update((t.name, t) for t in _stored_joints(group, group_types[prim]))
+    return [by_name[track.name] for track in animation.tracks]
+
+
+def stored(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> Animation:
+    """`animation` as the written USD file holds it, read back in float64: what USD's own value resolution sees.
+
+    Each attribute's values are rounded to its value type, as the writer authors them
+    (a USD input's own types: ``quatf``, ``quath``, ``float3``, Euler angles in
+    ``float3``...; a new stage's ``quatd`` and ``double3``, a new skeleton's
+    ``quatf[]``, ``float3[]`` and ``half3[]``), rotations read back by the reader's
+    own conversion and normalized; the joints of one SkelAnimation are on the union
+    of their key times, as :func:`.skel.on_shared_times` writes them. Times are
+    double time codes, in the time base the file gets. Each track's
+    ``source["storage"]`` names the format, the times' and each channel's type, and
+    ``source["resolves"]`` the numpy dtype USD resolves each channel's values in.
+    Tracks correspond one to one, in order, with `animation`'s.
+    """
+    source = animation.source.get("usd") if animation.source.get("format") == "usd" else None
+    derived = isinstance(source, StageSource)
+    if not derived:
+        animation, _ = _in_time_codes(animation, frames_per_second)
+    return Animation(_stored_tracks(animation, derived), animation.time_codes_per_second, animation.metadata)

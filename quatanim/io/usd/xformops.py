@@ -95,14 +95,18 @@ def attribute_values(attr, times: list[float], display: str) -> list:
 
 
 def _rotations(source: OpSource, values: list) -> np.ndarray:
+    return rotations_of(source, to_numpy(values, source.type_name))
+
+
+def rotations_of(source: OpSource, values: np.ndarray) -> np.ndarray:
+    """Quaternions (N, 4), w first, of a rotation op's float64 values (N, 4) or (N, 3) or (N,): its reader."""
     if source.kind == "orient":
-        return to_numpy(values, source.type_name)[:, [3, 0, 1, 2]]
-    if source.kind == "euler":
-        per_axis = to_numpy(values, source.type_name)  # USD stores (x, y, z) angles whatever the order
-        return euler.from_euler(per_axis[:, _seq_axes(source.sequence)], source.sequence, degrees=True)
+        return values[:, [3, 0, 1, 2]]
+    if source.kind == "euler":  # USD stores (x, y, z) angles whatever the order
+        return euler.from_euler(values[:, _seq_axes(source.sequence)], source.sequence, degrees=True)
     axes = np.zeros((len(values), 3))
     axes[:, source.axis] = 1.0
-    return quat.from_axis_angle(axes, np.radians(to_numpy(values, source.type_name)))
+    return quat.from_axis_angle(axes, np.radians(values))
 
 
 def _seq_axes(seq: str) -> list[int]:
