@@ -1,0 +1,311 @@
+"""quatanim reduce checks the curve as the output file holds it: glTF float32, USD per attribute type.
+
+Every test writes the reduced file, reads it back with an independent evaluator (pygltflib's
+buffers with scipy's ``Slerp`` and numpy for glTF; pxr's own value resolution ``attr.Get(time)``
+for USD) and measures every input key time against the input.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.spatial.transform import Rotation, Slerp
+
+from quatanim import io as qio
+from quatanim.cli import main
+from quatanim.errors import OutputError
+from quatanim.model import Animation, Track
+from quatanim.reduction import DEFAULT_MAX_ANGLE, DEFAULT_MAX_DISTANCE, reduce, reduce_animation, reduce_file
+
+from helpers import rotation_angle_between, shared_asset, xyzw_to_wxyz
+
+# The independent readers interpolate as well as we do, but their last rounding is their own:
+# scipy's slerp of the float32 keys stays in float64 (we measure the float32 a runtime hands out),
+# and pxr's GfSlerp computes in the attribute's precision. These slacks are that rounding, far
+# below what the tests catch (float32 times at 333 s are 3e-5 s apart: 1e-4 rad at 3 rad/s).
+FLOAT32_SLACK = 4e-7  # radians, a few float32 ulps of a unit quaternion
+HALF_SLACK = 3e-3  # radians, two half-precision ulps of a unit quaternion
+
+
+def fast_long_track(n=20000, fps=60.0, name="fast"):
+    """A rotation turning ~3 rad/s for 333 s, wobbling so that not every key is redundant, and a drift."""
+    frames = np.arange(n, dtype=np.float64)
+    rotvec = np.zeros((n, 3))
+    rotvec[:, 2] = 0.05 * frames + 0.02 * np.sin(frames / 7)
+    rotvec[:, 0] = 0.01 * np.sin(frames / 13)
+    keys = Rotation.from_rotvec(rotvec).as_quat()[:, [3, 0, 1, 2]]
+    translations = np.stack([0.01 * frames, 0.5 * np.sin(frames / 500), np.zeros(n)], axis=1)
+    return Track(name, frames, keys, translations), fps
+
+
+def write_json_input(tmp_path, track, fps):
+    path = tmp_path / "in.json"
+    qio.save(Animation([track], fps), str(path))
+    return path
+
+
+# --- glTF: an independent reading (pygltflib for the bytes, scipy and numpy for the curve) --------------
+
+
+def gltf_channels(path):
+    """{(node name, path): (interpolation, times (N,), values (N, k))}, float32 as stored, as float64."""
+    from pygltflib import GLTF2
+
+    doc = GLTF2().load(str(path))
+    blob = doc.binary_blob() if str(path).endswith(".glb") else doc.get_data_from_buffer_uri(doc.buffers[0].uri)
+
+    def accessor(index):
+        spec = doc.accessors[index]
+        view = doc.bufferViews[spec.bufferView]
+        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[spec.type]
+        assert spec.componentType == 5126 and view.byteStride is None  # float32, tightly packed
+        start = (view.byteOffset or 0) + (spec.byteOffset or 0)
+        return np.frombuffer(blob, "<f4", spec.count * width, start).reshape(spec.count, width).astype(np.float64)
+
+    out = {}
+    for clip in doc.animations:
+        for channel in clip.channels:
+            sampler = clip.samplers[channel.sampler]
+            key = (doc.nodes[channel.target.node].name, channel.target.path)
+            out[key] = (sampler.interpolation, accessor(sampler.input)[:, 0], accessor(sampler.output))
+    return out
+
+
+def gltf_evaluate(interpolation, times, values, at, rotation):
+    """The glTF 2.0 LINEAR or STEP sampler at `at` seconds: end keys held, rotations slerped (w first)."""
+    clamped = np.clip(at, times[0], times[-1])
+    if interpolation == "STEP" or times.size == 1:
+        got = values[np.searchsorted(times, clamped, side="right") - 1]
+    elif rotation:
+        got = Slerp(times, Rotation.from_quat(values))(clamped).as_quat()
+    else:
+        got = np.stack([np.interp(clamped, times, values[:, axis]) for axis in range(values.shape[1])], axis=1)
+    if rotation:
+        got = xyzw_to_wxyz(got / np.linalg.norm(got, axis=1, keepdims=True))
+    return got
+
+
+def gltf_errors(path, track, time_codes_per_second, node=None):
+    """Worst rotation angle and translation distance of the file's curve for `track` at its key times."""
+    channels = gltf_channels(path)
+    node = node or track.name
+    seconds = np.asarray(track.times) / time_codes_per_second
+    worst = {}
+    for gltf_path, attribute in (("rotation", "rotations"), ("translation", "translations")):
+        if getattr(track, attribute) is None:
+            continue
+        interpolation, times, values = channels[(node, gltf_path)]
+        got = gltf_evaluate(interpolation, times, values, seconds, gltf_path == "rotation")
+        reference = np.asarray(getattr(track, attribute))
+        errors = (rotation_angle_between(got, reference) if attribute == "rotations"
+                  else np.linalg.norm(got - reference, axis=1))
+        worst[attribute] = float(errors.max())
+    return worst
+
+
+@pytest.mark.parametrize("suffix", [".gltf", ".glb"])
+def test_gltf_slerp_holds_the_bound_on_float32_times_of_a_long_fast_track(tmp_path, suffix):
+    track, fps = fast_long_track()
+    output = tmp_path / f"out{suffix}"
+    result = reduce_file(str(write_json_input(tmp_path, track, fps)), str(output))
+    worst = gltf_errors(output, track, fps)
+    assert worst["rotations"] <= DEFAULT_MAX_ANGLE + FLOAT32_SLACK
+    assert worst["translations"] <= DEFAULT_MAX_DISTANCE
+    assert result.tracks[0].keys_out < len(track) / 1.5  # still a reduction
+    assert result.tracks[0].max_angle <= DEFAULT_MAX_ANGLE
+
+
+def test_the_float64_reduction_written_to_gltf_breaks_the_bound(tmp_path):
+    """Why the check is needed: the float64 keys, stored as float32 seconds, overshoot by far more than the slack."""
+    track, fps = fast_long_track()
+    output = tmp_path / "float64.gltf"
+    qio.save(reduce(Animation([track], fps)), str(output))
+    assert gltf_errors(output, track, fps)["rotations"] > DEFAULT_MAX_ANGLE + 10 * FLOAT32_SLACK
+
+
+def test_gltf_step_holds_the_bound_at_float32_key_times(tmp_path):
+    """Times that float32 holds exactly (a glTF input's), so STEP reaches every key at its own time."""
+    track, fps = fast_long_track(n=12000)
+    seconds = (np.asarray(track.times) / fps).astype(np.float32).astype(np.float64)
+    stepped = Track("stepped", seconds, track.rotations)
+    output = tmp_path / "out.glb"
+    max_angle = math.radians(0.5)
+    reduce_file(str(write_json_input(tmp_path, stepped, 1.0)), str(output), method="step", max_angle=max_angle)
+    assert gltf_channels(output)[("stepped", "rotation")][0] == "STEP"
+    assert gltf_errors(output, stepped, 1.0)["rotations"] <= max_angle + FLOAT32_SLACK
+
+
+def test_gltf_step_is_refused_where_float32_seconds_fall_after_the_key_time(tmp_path):
+    """float32(1/60) > 1/60: at the input's own time a STEP curve still holds the key before (0.05 rad away)."""
+    track, fps = fast_long_track(n=100)
+    stepped = Track("stepped", track.times, track.rotations)
+    assert float(np.float32(1 / fps)) > 1 / fps
+    with pytest.raises(OutputError, match=r'track "stepped", key 1: glTF stores float32 values and seconds .*'
+                                          r"this key itself is 0.05\d* from the input in rotations"):
+        reduce_file(str(write_json_input(tmp_path, stepped, fps)), str(tmp_path / "out.glb"), method="step",
+                    max_angle=math.radians(0.5))
+
+
+def test_gltf_storage_costs_keys_only_where_rounding_needs_them():
+    track, fps = fast_long_track()
+    short = Track("short", track.times[:600], track.rotations[:600], track.translations[:600])
+    exact, stored = (reduce_animation(Animation([t], fps), format=f) for t, f in ((track, None), (track, "gltf")))
+    assert stored.keys_out > exact.keys_out  # float32 seconds at 333 s do need more keys
+    # Near t = 0 float32 seconds are fine-grained: the same keys as in float64.
+    assert reduce_animation(Animation([short], fps), format="glb").keys_out == reduce_animation(
+        Animation([short], fps)).keys_out
+    assert reduce_animation(Animation([track], fps), format="json").keys_out == exact.keys_out
+
+
+def test_a_bound_finer_than_float32_seconds_is_refused_naming_the_key(tmp_path):
+    track, fps = fast_long_track()
+    source = write_json_input(tmp_path, track, fps)
+    output = tmp_path / "out.gltf"
+    result = CliRunner().invoke(main, ["reduce", str(source), "-o", str(output), "--max-angle", "0.0001"])
+    assert result.exit_code == 1
+    message = result.output.strip()
+    assert message.startswith(f'quatanim: error: {source}: track "fast", key ')
+    assert "glTF stores float32 values and seconds (float32 times near " in message
+    assert "this key itself is" in message and "use a larger tolerance" in message
+    assert len(message.splitlines()) == 1 and not output.exists()
+
+
+def test_library_reduce_takes_the_target_format():
+    track, fps = fast_long_track(n=20000)
+    with pytest.raises(OutputError, match="this key itself is"):
+        reduce(Animation([track], fps), max_angle=math.radians(1e-4), format="gltf")
+    reduced = reduce(Animation([track], fps), max_angle=math.radians(1e-4))  # float64: holds
+    assert len(reduced.tracks[0]) < len(track)
+    with pytest.raises(Exception, match="format"):
+        reduce(Animation([track], fps), format="nosuch")
+
+
+def test_cmu_clips_reduced_to_gltf_hold_the_bound(tmp_path):
+    clip = shared_asset("bvh", "cmu_002_01.bvh")
+    animation = qio.load(str(clip))
+    output = tmp_path / "cmu.glb"
+    reduce_file(str(clip), str(output))
+    channels = gltf_channels(output)
+    nodes = {name for name, _ in channels}
+    checked = 0
+    for track in animation.tracks:
+        node = track.name if track.name in nodes else track.name.rsplit("/", 1)[-1]
+        worst = gltf_errors(output, track, animation.time_codes_per_second, node)
+        assert worst["rotations"] <= DEFAULT_MAX_ANGLE + FLOAT32_SLACK, track.name
+        assert worst.get("translations", 0.0) <= DEFAULT_MAX_DISTANCE, track.name
+        checked += 1
+    assert checked == len(animation.tracks) > 10
+
+
+# --- USD: pxr resolves the values --------------------------------------------------------------------
+
+
+def usd_source(tmp_path, orient_type, translate_type="float3", n=400, speed=0.05, name="src.usda"):
+    """A prim with orient and translate samples of the given precisions, one per time code at 60 per second."""
+    from pxr import Gf, Sdf, Usd, UsdGeom
+
+    track, _ = fast_long_track(n=n)
+    path = tmp_path / name
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(60)
+    xform = UsdGeom.Xform.Define(stage, "/Root/Arm")
+    orient = xform.AddOrientOp(UsdGeom.XformOp.PrecisionFloat if orient_type == "quatf"
+                               else UsdGeom.XformOp.PrecisionHalf)
+    translate = xform.AddTranslateOp(UsdGeom.XformOp.PrecisionFloat if translate_type == "float3"
+                                     else UsdGeom.XformOp.PrecisionDouble)
+    quat_type = Gf.Quatf if orient_type == "quatf" else Gf.Quath
+    rotations = Rotation.from_rotvec(Rotation.from_quat(track.rotations[:, [1, 2, 3, 0]]).as_rotvec()
+                                     * speed / 0.05).as_quat()
+    for frame, (q, t) in enumerate(zip(rotations, track.translations, strict=True)):
+        orient.Set(quat_type(float(q[3]), float(q[0]), float(q[1]), float(q[2])), frame)
+        translate.Set(Gf.Vec3d(*map(float, t)) if translate_type == "double3" else Gf.Vec3f(*map(float, t)), frame)
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(n - 1)
+    stage.GetRootLayer().Save()
+    assert str(orient.GetAttr().GetTypeName()) == orient_type
+    return path, n
+
+
+def usd_values(path, prim, attr, times):
+    """Values resolved by pxr at `times` (time codes): quaternions w first, as float64."""
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(path))  # held: a prim of a collected stage has expired
+    attribute = stage.GetPrimAtPath(prim).GetAttribute(attr)
+    values = [attribute.Get(float(t)) for t in times]
+    if hasattr(values[0], "GetReal"):
+        return np.array([[q.GetReal(), *q.GetImaginary()] for q in values], dtype=np.float64)
+    return np.array([list(v) for v in values], dtype=np.float64)
+
+
+def usd_errors(source, output, n):
+    times = np.arange(n, dtype=np.float64)
+    got, want = (usd_values(p, "/Root/Arm", "xformOp:orient", times) for p in (output, source))
+    got /= np.linalg.norm(got, axis=1, keepdims=True)
+    want /= np.linalg.norm(want, axis=1, keepdims=True)
+    moved = (usd_values(p, "/Root/Arm", "xformOp:translate", times) for p in (output, source))
+    return float(rotation_angle_between(got, want).max()), float(np.linalg.norm(np.subtract(*moved), axis=1).max())
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
+def test_usd_quatf_and_float3_hold_the_bound_as_pxr_resolves_them(tmp_path, suffix):
+    source, n = usd_source(tmp_path, "quatf")
+    output = tmp_path / f"out{suffix}"
+    result = reduce_file(str(source), str(output))
+    angle, distance = usd_errors(source, output, n)
+    assert angle <= DEFAULT_MAX_ANGLE + FLOAT32_SLACK
+    assert distance <= DEFAULT_MAX_DISTANCE
+    assert result.keys_out < result.keys_in
+    assert usd_values(output, "/Root/Arm", "xformOp:orient", [0.0]).shape == (1, 4)
+
+
+def test_usd_quath_is_refused_at_a_bound_finer_than_half_precision(tmp_path):
+    source, _ = usd_source(tmp_path, "quath", "double3")
+    output = tmp_path / "out.usda"
+    result = CliRunner().invoke(main, ["reduce", str(source), "-o", str(output)])
+    assert result.exit_code == 1
+    message = result.output.strip()
+    assert message.startswith(f"quatanim: error: {source}: track ")
+    assert "USD stores rotations as quath and times as double time codes: this key itself is " in message
+    assert "use a larger tolerance" in message and len(message.splitlines()) == 1 and not output.exists()
+
+
+def test_usd_quath_at_a_coarse_bound_holds_it(tmp_path):
+    source, n = usd_source(tmp_path, "quath", "double3", speed=0.01)
+    output = tmp_path / "out.usdc"
+    max_angle = math.radians(1.0)
+    result = reduce_file(str(source), str(output), max_angle=max_angle)
+    angle, distance = usd_errors(source, output, n)
+    assert angle <= max_angle + HALF_SLACK
+    assert distance <= DEFAULT_MAX_DISTANCE
+    assert result.keys_out < result.keys_in
+
+
+def test_cmu_clip_reduced_to_a_usd_skeleton_holds_the_bound(tmp_path):
+    """BVH into a new SkelAnimation: quatf[] and float3[] on the union of every joint's kept times."""
+    from pxr import Usd, UsdSkel
+
+    clip = shared_asset("bvh", "cmu_002_01.bvh")
+    animation = qio.load(str(clip))
+    output = tmp_path / "cmu.usda"
+    reduce_file(str(clip), str(output))
+    stage = Usd.Stage.Open(str(output))
+    anim = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    names = list(anim.GetPrim().GetCustomData()["quatanim:trackNames"])
+    column = {name: index for index, name in enumerate(names)}
+    rotations = anim.GetRotationsAttr()
+    translations = anim.GetTranslationsAttr()
+    times = np.asarray(animation.tracks[0].times)
+    got_rotations = np.array([[[q.GetReal(), *q.GetImaginary()] for q in rotations.Get(float(t))] for t in times])
+    got_translations = np.array([np.array(translations.Get(float(t)), dtype=np.float64) for t in times])
+    for track in animation.tracks:
+        assert np.array_equal(track.times, times)
+        got = got_rotations[:, column[track.name]]
+        got /= np.linalg.norm(got, axis=1, keepdims=True)
+        assert rotation_angle_between(got, track.rotations).max() <= DEFAULT_MAX_ANGLE + FLOAT32_SLACK, track.name
+        if track.translations is not None:
+            distance = np.linalg.norm(got_translations[:, column[track.name]] - track.translations, axis=1)
+            assert distance.max() <= DEFAULT_MAX_DISTANCE, track.name
