@@ -336,15 +336,29 @@ def _stored_errors(batch: keysearch.Batch, held: Animation, method: str, time_co
     bounds = np.append(batch.firsts, n)
     for number, track in enumerate(held.tracks):
         rows = slice(int(bounds[number]), int(bounds[number + 1]))
-        got = track.sample(_eval_times(batch.times[rows], time_codes_per_second, held), method, "hold")
+        at = _eval_times(batch.times[rows], time_codes_per_second, held)
+        got = track.sample(at, method, "hold")
         resolves = track.source.get("resolves", {})
         for name, reference, measure, out in (("rotations", batch.rotations, rotation_errors, errors.angle),
                                               ("translations", batch.translations, distances, errors.distance),
                                               ("scales", batch.scales, axis_errors, errors.scale)):
             values = getattr(got, name)
             if values is not None and reference is not None:
+                if name != "rotations" and track.source.get("lerp") == "rounded terms":
+                    values = _lerp_rounded_terms(track, name, at, resolves.get(name))
                 out[rows] = measure(_resolved(values, resolves.get(name), name), reference[rows])
     return errors
+
+
+def _lerp_rounded_terms(track: Track, name: str, at: Array, dtype: str | None) -> Array:
+    """``(1 - u) a + u b`` with each term rounded to `dtype` before the sum: USD's GfLerp of GfVec3h (or 3f)."""
+    keys = np.asarray(getattr(track, name))
+    lookup = interpolate.locate(np.asarray(track.times), at, "hold")
+    u = lookup.u[:, None]
+    after = np.minimum(lookup.segment + 1, keys.shape[0] - 1)  # the last key's virtual segment has u = 0
+    kind = np.dtype(dtype or "float64")
+    return ((1 - u) * keys[lookup.segment]).astype(kind).astype(np.float64) + (u * keys[after]).astype(kind).astype(
+        np.float64)
 
 
 def _resolved(values: Array, dtype: str | None, name: str) -> Array:

@@ -309,3 +309,37 @@ def test_cmu_clip_reduced_to_a_usd_skeleton_holds_the_bound(tmp_path):
         if track.translations is not None:
             distance = np.linalg.norm(got_translations[:, column[track.name]] - track.translations, axis=1)
             assert distance.max() <= DEFAULT_MAX_DISTANCE, track.name
+
+
+def skeleton_with_scales(n=2000):
+    """One joint whose scales wander in [0.7, 1.3]: a new SkelAnimation stores them as half3[]."""
+    from quatanim.model import Hierarchy, Joint
+
+    frames = np.arange(n, dtype=np.float64)
+    scales = 1.0 + np.stack([0.3 * np.sin(frames / 150), 0.2 * np.cos(frames / 90), 0.1 * np.sin(frames / 40)], axis=1)
+    track = Track("root", frames, np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), scales=scales)
+    return Animation([track], 60.0, source={"hierarchy": Hierarchy((Joint("root", -1, track="root"),))})
+
+
+def skeleton_scale_error(path, track):
+    from pxr import Usd, UsdSkel
+
+    stage = Usd.Stage.Open(str(path))
+    anim = next(UsdSkel.Animation(p) for p in stage.Traverse() if p.IsA(UsdSkel.Animation))
+    assert str(anim.GetScalesAttr().GetTypeName()) == "half3[]"
+    got = np.array([np.array(anim.GetScalesAttr().Get(float(t)), dtype=np.float64)[0] for t in track.times])
+    return float(np.abs(got - track.scales).max())
+
+
+@pytest.mark.parametrize("target", [None, "usd"])
+def test_half_scales_of_a_new_skeleton_hold_the_bound_only_when_checked_as_stored(tmp_path, target):
+    """pxr resolves half3 by GfLerp in half precision: the float64 keys overshoot by half an ulp and more."""
+    animation = skeleton_with_scales()
+    max_scale = 2e-3
+    output = tmp_path / "skel.usda"
+    qio.save(reduce(animation, max_scale=max_scale, format=target), str(output))
+    error = skeleton_scale_error(output, animation.tracks[0])
+    if target is None:
+        assert error > 1.2 * max_scale  # what an independent check finds without the stored curve
+    else:
+        assert error <= max_scale

@@ -336,7 +336,7 @@ def _stored_track(track: Track, times: np.ndarray, types: dict[str, str], values
     resolves = {c: np.dtype(numpy_dtype(t)).name for c, t in types.items() if t != "matrix4d"}
     rotations = values.get("rotations")
     return Track(track.name, times, None if rotations is None else quat.normalize(rotations),
-                 values.get("translations"), source={"storage": storage, "resolves": resolves},
+                 values.get("translations"), source={"storage": storage, "resolves": resolves, "lerp": "rounded terms"},
                  scales=values.get("scales"))
 
 
@@ -405,7 +405,9 @@ def stored(animation: Animation, override: bool = False, frames_per_second: floa
     of their key times, as :func:`.skel.on_shared_times` writes them. Times are
     double time codes, in the time base the file gets. Each track's
     ``source["storage"]`` names the format, the times' and each channel's type, and
-    ``source["resolves"]`` the numpy dtype USD resolves each channel's values in.
+    ``source["resolves"]`` the numpy dtype USD resolves each channel's values in;
+    ``source["lerp"] == "rounded terms"`` says that GfLerp rounds each of its two
+    weighted terms to that type before their sum (measured: exact for half3 and float3).
     Tracks correspond one to one, in order, with `animation`'s.
     """
     source = animation.source.get("usd") if animation.source.get("format") == "usd" else None
