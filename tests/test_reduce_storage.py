@@ -205,7 +205,7 @@ def test_cmu_clips_reduced_to_gltf_hold_the_bound(tmp_path):
 
 def usd_source(tmp_path, orient_type, translate_type="float3", n=400, speed=0.05, name="src.usda"):
     """A prim with orient and translate samples of the given precisions, one per time code at 60 per second."""
-    from pxr import Gf, Sdf, Usd, UsdGeom
+    from pxr import Gf, Usd, UsdGeom
 
     track, _ = fast_long_track(n=n)
     path = tmp_path / name

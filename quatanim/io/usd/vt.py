@@ -29,12 +29,12 @@ _VT_TYPES = {
 VECTOR3_TYPES = frozenset(name for name, (vt, _) in _VT_TYPES.items() if vt.startswith("Vec3"))
 
 
-def numpy_dtype(type_name: str) -> type[np.floating]:
+def numpy_dtype(type_name: str) -> np.dtype:
     """The numpy dtype USD stores an attribute type (array or not) in, without importing pxr."""
     base = type_name.removesuffix("[]")
     if base not in _VT_TYPES:
         raise UnsupportedFormatError(f"cannot handle USD values of type {type_name}")
-    return _VT_TYPES[base][1]
+    return np.dtype(_VT_TYPES[base][1])
 
 
 def vt_type(type_name: str):

@@ -333,7 +333,7 @@ def _stored_track(track: Track, times: np.ndarray, types: dict[str, str], values
     """A track of what the file holds: `values` per channel, read back in float64, and its ``storage`` record."""
     storage = {"format": "USD", "times": "double time codes", **{c: t.removesuffix("[]") for c, t in types.items()}}
     # USD resolves a value between samples in the attribute's own type (GfSlerp of two GfQuath is a GfQuath).
-    resolves = {c: np.dtype(numpy_dtype(t)).name for c, t in types.items() if t != "matrix4d"}
+    resolves = {c: numpy_dtype(t).name for c, t in types.items() if t != "matrix4d"}
     rotations = values.get("rotations")
     return Track(track.name, times, None if rotations is None else quat.normalize(rotations),
                  values.get("translations"), source={"storage": storage, "resolves": resolves, "lerp": "rounded terms"},
@@ -348,7 +348,7 @@ def _stored_xform(track: Track, record: XformSource) -> Track:
     for channel, op in (("rotations", record.rotation), ("translations", record.translation),
                         ("scales", record.scale)):
         data = None if op is None else op_values(track, op)
-        if data is not None:
+        if op is not None and data is not None:
             rounded = _rounded(data, op.type_name)
             types[channel] = op.type_name
             values[channel] = rotations_of(op, rounded) if channel == "rotations" else rounded
@@ -360,7 +360,7 @@ def _stored_joints(tracks: list[Track], types: dict[str, str]) -> list[Track]:
     out = []
     for track in on_shared_times(tracks):
         present = {c: t for c, t in types.items() if getattr(track, c) is not None}
-        values = {c: _rounded(xyzw(track.rotations) if c == "rotations" else getattr(track, c), t)
+        values = {c: _rounded(xyzw(getattr(track, c)) if c == "rotations" else getattr(track, c), t)
                   for c, t in present.items()}
         if "rotations" in values:
             values["rotations"] = values["rotations"][:, [3, 0, 1, 2]]
