@@ -76,6 +76,8 @@ DEFAULT_MAX_DISTANCE = 1e-4
 DEFAULT_MAX_SCALE = 1e-4
 
 Tolerances = keysearch.Bounds
+#: A format's evaluation of a stored track at times (its time codes): channel -> values.
+Resolver = Callable[[Track, Array], dict[str, Array]]
 
 
 @dataclass(frozen=True)
@@ -324,12 +326,14 @@ def _eval_times(times: Array, time_codes_per_second: float, held: Animation) -> 
     return seconds if held.time_codes_per_second == 1 else seconds * held.time_codes_per_second
 
 
-def _stored_errors(batch: keysearch.Batch, held: Animation, method: str, time_codes_per_second: float) -> _Errors:
+def _stored_errors(batch: keysearch.Batch, held: Animation, method: str, time_codes_per_second: float,
+                   resolve: Resolver | None) -> _Errors:
     """Errors of the file's curve `held` (one track per batch track) at every input key time of `batch`.
 
-    Each stored track is sampled by :meth:`Track.sample` at the exact float64 input key
-    times, holding its end keys outside its (rounded) key range, as glTF and USD do, and
-    rounded as the reader resolves it (``source["resolves"]``: USD's quath stays half).
+    Each stored track is evaluated at the exact float64 input key times, holding its end
+    keys outside its (rounded) key range, as glTF and USD do: by the format's own `resolve`
+    (USD: pxr's arithmetic) or else by :meth:`Track.sample`, rounded as the reader hands
+    values out (``source["resolves"]``: glTF runtimes' float32).
     """
     n = batch.times.size
     errors = _Errors(np.zeros(n), np.zeros(n), np.zeros(n))
@@ -337,28 +341,19 @@ def _stored_errors(batch: keysearch.Batch, held: Animation, method: str, time_co
     for number, track in enumerate(held.tracks):
         rows = slice(int(bounds[number]), int(bounds[number + 1]))
         at = _eval_times(batch.times[rows], time_codes_per_second, held)
-        got = track.sample(at, method, "hold")
-        resolves = track.source.get("resolves", {})
+        if resolve is not None:
+            got = resolve(track, at)
+        else:
+            sampled = track.sample(at, method, "hold")
+            resolves = track.source.get("resolves", {})
+            got = {name: _resolved(getattr(sampled, name), resolves.get(name), name) for name in hermitesearch.CHANNELS
+                   if getattr(sampled, name) is not None}
         for name, reference, measure, out in (("rotations", batch.rotations, rotation_errors, errors.angle),
                                               ("translations", batch.translations, distances, errors.distance),
                                               ("scales", batch.scales, axis_errors, errors.scale)):
-            values = getattr(got, name)
-            if values is not None and reference is not None:
-                if name != "rotations" and track.source.get("lerp") == "rounded terms":
-                    values = _lerp_rounded_terms(track, name, at, resolves.get(name))
-                out[rows] = measure(_resolved(values, resolves.get(name), name), reference[rows])
+            if name in got and reference is not None:
+                out[rows] = measure(got[name], reference[rows])
     return errors
-
-
-def _lerp_rounded_terms(track: Track, name: str, at: Array, dtype: str | None) -> Array:
-    """``(1 - u) a + u b`` with each term rounded to `dtype` before the sum: USD's GfLerp of GfVec3h (or 3f)."""
-    keys = np.asarray(getattr(track, name))
-    lookup = interpolate.locate(np.asarray(track.times), at, "hold")
-    u = lookup.u[:, None]
-    after = np.minimum(lookup.segment + 1, keys.shape[0] - 1)  # the last key's virtual segment has u = 0
-    kind = np.dtype(dtype or "float64")
-    return ((1 - u) * keys[lookup.segment]).astype(kind).astype(np.float64) + (u * keys[after]).astype(kind).astype(
-        np.float64)
 
 
 def _resolved(values: Array, dtype: str | None, name: str) -> Array:
@@ -383,9 +378,8 @@ def _refuse_stored(batch: keysearch.Batch, errors: _Errors, tol: Tolerances, tra
 
 
 def _verified_stored(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
-                     minimal: NDArray[np.bool_], animation: Animation,
-                     hold: Callable[[Animation], Animation]) -> tuple[Index, _Errors]:
-    """Check the curve as the output file holds it (`hold`: the writer's rounding) against every input key.
+                     minimal: NDArray[np.bool_], animation: Animation, target: _Target) -> tuple[Index, _Errors]:
+    """Check the curve as the output file holds it (`target`: the writer's rounding) against every input key.
 
     A skipped key over the bound is put back; a kept key over it is refused (see
     :func:`quatanim.hermitesearch.refuse_stored`). This ends: each round keeps more keys.
@@ -395,10 +389,10 @@ def _verified_stored(batch: keysearch.Batch, kept: Index, method: str, tol: Tole
     bounds = np.append(batch.firsts, batch.times.size)
     while True:
         cuts = np.searchsorted(kept, bounds)
-        held = hold(animation.replace_tracks(
+        held = target.hold(animation.replace_tracks(
             [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
              for number, track in enumerate(tracks)]))
-        errors = _stored_errors(batch, held, method, tcps)
+        errors = _stored_errors(batch, held, method, tcps, target.resolve)
         over = _over(errors, tol)
         if not over.any():
             return kept, errors
@@ -477,7 +471,7 @@ def reduce_animation(
     """
     tol = tolerances(max_angle, max_distance, max_scale)
     method = _check_method(method)
-    hold = _holder(format, writer_options or {})
+    target = _holder(format, writer_options or {})
     tracks = animation.tracks
     if not tracks:
         return Reduction(animation.replace_tracks(()), (), method, tol)
@@ -493,8 +487,8 @@ def reduce_animation(
         else:
             kept, minimal = _select(tracks, batch, tol, method)
             kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
-            if hold is not None:
-                kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, hold)
+            if target is not None:
+                kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, target)
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
     reduced = [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
@@ -506,7 +500,15 @@ def reduce_animation(
                      tol)
 
 
-def _holder(format: str | None, writer_options: Mapping[str, Any]) -> Callable[[Animation], Animation] | None:
+@dataclass(frozen=True)
+class _Target:
+    """An output format's rounding (`hold`, see :func:`quatanim.io.stored`) and its readers' evaluation."""
+
+    hold: Callable[[Animation], Animation]
+    resolve: Resolver | None
+
+
+def _holder(format: str | None, writer_options: Mapping[str, Any]) -> _Target | None:
     """The writer's rounding for `format` (None where the format holds float64 exactly, or none is given)."""
     if format is None:
         return None
@@ -522,7 +524,7 @@ def _holder(format: str | None, writer_options: Mapping[str, Any]) -> Callable[[
                           "format") from None
     if not hasattr(module, "stored"):
         return None
-    return lambda animation: io.stored(animation, io.STDIO, format, **writer_options)
+    return _Target(lambda animation: io.stored(animation, io.STDIO, format, **writer_options), io.resolver(format))
 
 
 def reduce(

@@ -24,10 +24,11 @@ from helpers import rotation_angle_between, shared_asset, xyzw_to_wxyz
 
 # The independent readers interpolate as well as we do, but their last rounding is their own:
 # scipy's slerp of the float32 keys stays in float64 (we measure the float32 a runtime hands out),
-# and pxr's GfSlerp computes in the attribute's precision. These slacks are that rounding, far
+# and pxr's GfSlerp takes its angle and sines in float (we model them in double, then round), so
+# now and then a component differs by one ulp of the type. These slacks are that rounding, far
 # below what the tests catch (float32 times at 333 s are 3e-5 s apart: 1e-4 rad at 3 rad/s).
 FLOAT32_SLACK = 4e-7  # radians, a few float32 ulps of a unit quaternion
-HALF_SLACK = 3e-3  # radians, two half-precision ulps of a unit quaternion
+HALF_SLACK = 1e-3  # radians, two half-precision ulps (2**-11) of a unit quaternion
 
 
 def fast_long_track(n=20000, fps=60.0, name="fast"):
@@ -343,3 +344,83 @@ def test_half_scales_of_a_new_skeleton_hold_the_bound_only_when_checked_as_store
         assert error > 1.2 * max_scale  # what an independent check finds without the stored curve
     else:
         assert error <= max_scale
+
+
+def test_the_model_of_pxr_value_resolution_matches_pxr():
+    """quatanim.io.usd.resolution against UsdAttribute::Get between samples: to an ulp of the type."""
+    from pxr import Gf, Sdf, Usd
+
+    from quatanim.io.usd.resolution import resolve
+
+    rng = np.random.default_rng(3)
+    n = 300
+    stage = Usd.Stage.CreateInMemory()
+    prim = stage.DefinePrim("/a")
+    times = np.sort(rng.uniform(-1, n, 3000))
+    for type_name, make, dtype, slack in (("quatf", Gf.Quatf, np.float32, 1e-7), ("quath", Gf.Quath, np.float16, 5e-4),
+                                          ("quatd", Gf.Quatd, np.float64, 1e-15)):
+        attr = prim.CreateAttribute(f"q_{type_name}", Sdf.ValueTypeNames.Find(type_name))
+        steps = rng.normal(size=(n, 3)) * rng.choice([0.001, 0.05, 0.5], size=(n, 1))  # lerp, slerp, far apart
+        raw = (Rotation.from_rotvec(np.cumsum(steps, axis=0)).as_quat() * rng.choice([-1, 1], size=(n, 1)))
+        raw = raw.astype(dtype).astype(np.float64)
+        for frame, q in enumerate(raw):
+            attr.Set(make(float(q[3]), float(q[0]), float(q[1]), float(q[2])), float(frame))
+        track = Track("t", np.arange(n, dtype=np.float64), xyzw_to_wxyz(raw),
+                      source={"resolves": {"rotations": np.dtype(dtype).name}, "usd_values": {"rotations": raw}})
+        mine = resolve(track, times)["rotations"]
+        got = np.array([[q.GetReal(), *q.GetImaginary()] for q in (attr.Get(float(t)) for t in times)])
+        got /= np.linalg.norm(got, axis=1, keepdims=True)
+        assert np.minimum(np.abs(mine - got).max(axis=1), np.abs(mine + got).max(axis=1)).max() <= slack, type_name
+    for type_name, make, dtype in (("half3", Gf.Vec3h, np.float16), ("float3", Gf.Vec3f, np.float32)):
+        attr = prim.CreateAttribute(f"v_{type_name}", Sdf.ValueTypeNames.Find(type_name))
+        raw = np.cumsum(rng.normal(size=(n, 3)), axis=0).astype(dtype).astype(np.float64)
+        for frame, v in enumerate(raw):
+            attr.Set(make(*map(float, v)), float(frame))
+        track = Track("t", np.arange(n, dtype=np.float64), translations=raw,
+                      source={"resolves": {"translations": np.dtype(dtype).name}, "usd_values": {"translations": raw}})
+        got = np.array([list(attr.Get(float(t))) for t in times], dtype=np.float64)
+        ulp = np.spacing(np.abs(got).astype(dtype)).astype(np.float64)
+        assert (np.abs(resolve(track, times)["translations"] - got) <= ulp).all(), type_name
+
+
+def euler_source(tmp_path, n=600):
+    """A prim with xformOp:rotateXYZ (float3 degrees), turning fast about a wandering axis, one sample per frame."""
+    from pxr import Gf, Usd, UsdGeom
+
+    frames = np.arange(n, dtype=np.float64)
+    angles = np.stack([40 * np.sin(frames / 37), 25 * np.sin(frames / 23 + 1), 3.0 * frames], axis=1)
+    path = tmp_path / "euler.usda"
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(60)
+    op = UsdGeom.Xform.Define(stage, "/Root/Arm").AddRotateXYZOp(UsdGeom.XformOp.PrecisionFloat)
+    for frame, a in enumerate(angles):
+        op.Set(Gf.Vec3f(*map(float, a)), float(frame))
+    stage.GetRootLayer().Save()
+    return path, frames
+
+
+def local_rotations(path, times):
+    """The prim's local rotation matrices as pxr computes them from its xformOps at `times` (scipy Rotations)."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    xform = UsdGeom.Xformable(stage.GetPrimAtPath("/Root/Arm"))
+    matrices = np.array([np.array(xform.GetLocalTransformation(float(t)), dtype=np.float64)[:3, :3] for t in times])
+    return Rotation.from_matrix(np.transpose(matrices, (0, 2, 1)))  # USD's row vectors
+
+
+@pytest.mark.parametrize("checked", [False, True])
+def test_an_euler_op_holds_the_bound_as_usd_interpolates_its_angles(tmp_path, checked):
+    """USD interpolates rotateXYZ's angles linearly, not the rotation by slerp: only the stored check knows."""
+    source, frames = euler_source(tmp_path)
+    output = tmp_path / "out.usda"
+    max_angle = math.radians(0.05)
+    if checked:
+        reduce_file(str(source), str(output), max_angle=max_angle)
+    else:
+        qio.save(reduce(qio.load(str(source)), max_angle=max_angle), str(output))
+    error = (local_rotations(output, frames) * local_rotations(source, frames).inv()).magnitude().max()
+    if checked:
+        assert error <= max_angle + FLOAT32_SLACK
+    else:
+        assert error > 1.5 * max_angle

@@ -26,6 +26,11 @@ Every format module (an *adapter*) offers the same functions:
     ``source["resolves"]`` the numpy dtype (per channel) a reader's interpolated
     values come out in. Without it,
     the format holds every float64 exactly (see :func:`stored`).
+``resolve(track, times) -> dict``
+    Optional, with ``stored``: a stored track's values at `times` (its time codes)
+    as the format's own readers compute them (USD: GfSlerp and GfLerp in the
+    attribute's precision). Without it, the stored keys are interpolated by
+    :meth:`~quatanim.model.Track.sample` and rounded to ``source["resolves"]``.
 
 A new format is one such module plus one :class:`Format` row below. Modules
 are imported on first use, so that JSON work never imports pxr.
@@ -63,6 +68,7 @@ __all__ = [
     "format_names",
     "load",
     "load_clips",
+    "resolver",
     "save",
     "stored",
 ]
@@ -563,6 +569,11 @@ def stored(animation: Animation, path: str, format: str | None = None, **options
         return animation
     held: Animation = hook(animation, **options)
     return held
+
+
+def resolver(format: str) -> Any:
+    """The adapter's ``resolve`` for the format named `format` (a name or suffix), or None if it has none."""
+    return getattr(find_format(STDIO, format)[0].adapter(), "resolve", None)
 
 
 # USD's Tf errors read "Error in 'Function' at line N in file F : 'what happened'".

@@ -46,7 +46,9 @@ pxr is imported only when a USD file is read or written.
 
 from __future__ import annotations
 
-from ...model import Animation
+import numpy as np
+
+from ...model import Animation, Track
 from .diagnostics import QuatanimWarning, UsdWarning
 from .reading import OutsideStageRangeWarning
 from .records import OpSource, SkelSource, StageSource, XformSource
@@ -54,7 +56,7 @@ from . import writing
 
 __all__ = [
     "SUFFIXES", "OpSource", "OutsideStageRangeWarning", "QuatanimWarning", "SkelSource", "StageSource",
-    "UsdWarning", "XformSource", "dumps", "read", "stored", "write",
+    "UsdWarning", "XformSource", "dumps", "read", "resolve", "stored", "write",
 ]
 
 SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
@@ -114,6 +116,16 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
 def stored(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> Animation:
     """`animation` as a written USD file holds it, read back in float64 (see :func:`.writing.stored`); no pxr."""
     return writing.stored(animation, override, frames_per_second)
+
+
+def resolve(track: Track, times: np.ndarray) -> dict[str, np.ndarray]:
+    """A track of :func:`stored` evaluated as pxr resolves it (see :func:`.resolution.resolve`); no pxr."""
+    from .resolution import resolve as resolved
+
+    if "usd_values" not in track.source:  # a matrix op's track, or one the writer does not write: float64
+        return {c: getattr(track.sample(times, "slerp", "hold"), c) for c in ("rotations", "translations", "scales")
+                if getattr(track, c) is not None}
+    return resolved(track, times)
 
 
 def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None, *,

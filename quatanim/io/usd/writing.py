@@ -31,11 +31,10 @@ import time
 import numpy as np
 
 from ...errors import InvalidDataError, Location, OutputError, UnsupportedFormatError
-from ... import quat
 from ...model import Animation, Hierarchy, Track
 from ..atomic import final_path
 from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
-from .records import SkelSource, StageSource, XformSource
+from .records import OpSource, SkelSource, StageSource, XformSource
 from .skel import NEW_SKELETON_TYPES, author_skel_animation, author_skeleton, on_shared_times
 from .stage import reopen_stage, unique_path
 from .vt import numpy_dtype, set_samples, vt_array, xyzw
@@ -329,30 +328,35 @@ def _rounded(values: np.ndarray, type_name: str) -> np.ndarray:
     return np.asarray(values, dtype=numpy_dtype(type_name)).astype(np.float64)
 
 
-def _stored_track(track: Track, times: np.ndarray, types: dict[str, str], values: dict[str, np.ndarray]) -> Track:
-    """A track of what the file holds: `values` per channel, read back in float64, and its ``storage`` record."""
+def _stored_track(track: Track, types: dict[str, str], raw: dict[str, np.ndarray], rotation_op: OpSource | None,
+                  times: np.ndarray | None = None) -> Track:
+    """A track of what the file holds, read back in float64, with its records for :func:`.resolution.resolve`.
+
+    `raw` holds each channel's values as the file stores them (quaternions x, y, z, w, or
+    a rotation op's angles); `rotation_op` reads rotations from them (None: a quaternion).
+    """
     storage = {"format": "USD", "times": "double time codes", **{c: t.removesuffix("[]") for c, t in types.items()}}
-    # USD resolves a value between samples in the attribute's own type (GfSlerp of two GfQuath is a GfQuath).
-    resolves = {c: numpy_dtype(t).name for c, t in types.items() if t != "matrix4d"}
-    rotations = values.get("rotations")
-    return Track(track.name, times, None if rotations is None else quat.normalize(rotations),
-                 values.get("translations"), source={"storage": storage, "resolves": resolves, "lerp": "rounded terms"},
-                 scales=values.get("scales"))
+    resolves = {c: numpy_dtype(t).name for c, t in types.items()}
+    rotations = raw.get("rotations")
+    if rotations is not None:
+        rotations = rotations[:, [3, 0, 1, 2]] if rotation_op is None else rotations_of(rotation_op, rotations)
+    return Track(track.name, track.times if times is None else times, rotations, raw.get("translations"),
+                 source={"storage": storage, "resolves": resolves, "usd_values": raw, "rotation_op": rotation_op},
+                 scales=raw.get("scales"))
 
 
 def _stored_xform(track: Track, record: XformSource) -> Track:
     if record.transform is not None:  # matrix4d: double precision, as the track's own values
-        types = {c: "matrix4d" for c in ("rotations", "translations") if getattr(track, c) is not None}
-        return _stored_track(track, track.times, types, {c: getattr(track, c) for c in types})
-    types, values = {}, {}
+        return track
+    types, raw = {}, {}
     for channel, op in (("rotations", record.rotation), ("translations", record.translation),
                         ("scales", record.scale)):
         data = None if op is None else op_values(track, op)
         if op is not None and data is not None:
-            rounded = _rounded(data, op.type_name)
             types[channel] = op.type_name
-            values[channel] = rotations_of(op, rounded) if channel == "rotations" else rounded
-    return _stored_track(track, track.times, types, values)
+            raw[channel] = _rounded(data, op.type_name)
+    orient = record.rotation is None or record.rotation.kind == "orient"
+    return _stored_track(track, types, raw, None if orient else record.rotation)
 
 
 def _stored_joints(tracks: list[Track], types: dict[str, str]) -> list[Track]:
@@ -360,11 +364,9 @@ def _stored_joints(tracks: list[Track], types: dict[str, str]) -> list[Track]:
     out = []
     for track in on_shared_times(tracks):
         present = {c: t for c, t in types.items() if getattr(track, c) is not None}
-        values = {c: _rounded(xyzw(getattr(track, c)) if c == "rotations" else getattr(track, c), t)
-                  for c, t in present.items()}
-        if "rotations" in values:
-            values["rotations"] = values["rotations"][:, [3, 0, 1, 2]]
-        out.append(_stored_track(track, track.times, present, values))
+        raw = {c: _rounded(xyzw(getattr(track, c)) if c == "rotations" else getattr(track, c), t)
+               for c, t in present.items()}
+        out.append(_stored_track(track, present, raw, None))
     return out
 
 
@@ -387,8 +389,10 @@ def _stored_tracks(animation: Animation, derived: bool) -> list[Track]:
         elif derived:
             by_name[track.name] = track  # not written (no USD record): nothing to round
         else:
-            by_name[track.name] = _stored_track(track, track.times, dict(_NEW_PRIM_TYPES), {
-                c: getattr(track, c) for c in _NEW_PRIM_TYPES if getattr(track, c) is not None})
+            present = {c: t for c, t in _NEW_PRIM_TYPES.items() if getattr(track, c) is not None}
+            by_name[track.name] = _stored_track(track, present, {
+                c: xyzw(getattr(track, c)) if c == "rotations" else np.asarray(getattr(track, c)) for c in present},
+                None)
     for prim, group in groups.items():
         by_name.update((t.name, t) for t in _stored_joints(group, group_types[prim]))
     return [by_name[track.name] for track in animation.tracks]
@@ -404,10 +408,11 @@ def stored(animation: Animation, override: bool = False, frames_per_second: floa
     own conversion and normalized; the joints of one SkelAnimation are on the union
     of their key times, as :func:`.skel.on_shared_times` writes them. Times are
     double time codes, in the time base the file gets. Each track's
-    ``source["storage"]`` names the format, the times' and each channel's type, and
-    ``source["resolves"]`` the numpy dtype USD resolves each channel's values in;
-    ``source["lerp"] == "rounded terms"`` says that GfLerp rounds each of its two
-    weighted terms to that type before their sum (measured: exact for half3 and float3).
+    ``source["storage"]`` names the format, the times' and each channel's type;
+    ``source["resolves"]`` (numpy dtypes), ``["usd_values"]`` (the stored values) and
+    ``["rotation_op"]`` (an Euler or single-axis op, or None) are what
+    :func:`.resolution.resolve` needs to evaluate the file as pxr does. A matrix op's
+    track (``matrix4d``, double) is returned as it is.
     Tracks correspond one to one, in order, with `animation`'s.
     """
     source = animation.source.get("usd") if animation.source.get("format") == "usd" else None
