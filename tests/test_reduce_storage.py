@@ -70,8 +70,9 @@ def gltf_channels(path):
     for clip in doc.animations:
         for channel in clip.channels:
             sampler = clip.samplers[channel.sampler]
-            key = (doc.nodes[channel.target.node].name, channel.target.path)
-            out[key] = (sampler.interpolation, accessor(sampler.input)[:, 0], accessor(sampler.output))
+            curve = (sampler.interpolation, accessor(sampler.input)[:, 0], accessor(sampler.output))
+            out[(doc.nodes[channel.target.node].name, channel.target.path)] = curve
+            out[(channel.target.node, channel.target.path)] = curve  # unnamed nodes: by index
     return out
 
 
@@ -92,7 +93,7 @@ def gltf_evaluate(interpolation, times, values, at, rotation):
 def gltf_errors(path, track, time_codes_per_second, node=None):
     """Worst rotation angle and translation distance of the file's curve for `track` at its key times."""
     channels = gltf_channels(path)
-    node = node or track.name
+    node = track.name if node is None else node
     seconds = np.asarray(track.times) / time_codes_per_second
     worst = {}
     for gltf_path, attribute in (("rotation", "rotations"), ("translation", "translations")):
@@ -424,3 +425,16 @@ def test_an_euler_op_holds_the_bound_as_usd_interpolates_its_angles(tmp_path, ch
         assert error <= max_angle + FLOAT32_SLACK
     else:
         assert error > 1.5 * max_angle
+
+
+@pytest.mark.parametrize("asset", ["RiggedFigure.glb", "RiggedSimple.gltf"])
+def test_a_gltf_asset_reduced_into_itself_holds_the_bound(tmp_path, asset):
+    """glTF into glTF: the asset is rewritten with new samplers; its float32 key times are checked exactly."""
+    source = shared_asset("gltf", asset)
+    animation = qio.load(str(source))
+    output = tmp_path / f"out{source.suffix}"
+    reduce_file(str(source), str(output), max_angle=math.radians(0.001))
+    for track in animation.tracks:  # the rewrite keeps the asset's nodes: the reader's record names the node
+        worst = gltf_errors(output, track, animation.time_codes_per_second, track.source["gltf"].node)
+        assert worst.get("rotations", 0.0) <= math.radians(0.001) + FLOAT32_SLACK, track.name
+        assert worst.get("translations", 0.0) <= DEFAULT_MAX_DISTANCE, track.name
