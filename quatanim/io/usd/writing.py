@@ -34,13 +34,13 @@ from ...errors import InvalidDataError, Location, OutputError, UnsupportedFormat
 from ...model import Animation, Hierarchy, Track
 from ..atomic import final_path
 from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
-from .records import SkelSource, StageSource, XformSource
-from .skel import author_skel_animation, author_skeleton
+from .records import OpSource, SkelSource, StageSource, XformSource
+from .skel import NEW_SKELETON_TYPES, author_skel_animation, author_skeleton, on_shared_times
 from .stage import reopen_stage, unique_path
-from .vt import set_samples, vt_array, xyzw
-from .xformops import NAME_KEY, op_values
+from .vt import numpy_dtype, set_samples, vt_array, xyzw
+from .xformops import NAME_KEY, op_values, rotations_of
 
-__all__ = ["dumps", "final_path", "write"]
+__all__ = ["dumps", "final_path", "stored", "write"]
 
 def _spec_for(layer, prim_path: str, name: str, type_name: str):
     """The attribute's path in `layer`, its time samples cleared (an ``over`` is created where it is missing)."""
@@ -316,3 +316,107 @@ def _write_usdz(animation: Animation, path: str, display: str, frames_per_second
 def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> bytes:
     """The stage as usda text (for ``-o -`` with ``--format usda``)."""
     return _layer_for(animation, "-.usda", override, frames_per_second, "-").ExportToString().encode("utf-8")
+
+
+# --- what the file holds ----------------------------------------------------------------------------
+
+#: The value types of the prims a new stage gets, per channel (see :func:`_author_prim`).
+_NEW_PRIM_TYPES = {"rotations": "quatd", "translations": "double3", "scales": "double3"}
+
+
+def _rounded(values: np.ndarray, type_name: str) -> np.ndarray:
+    return np.asarray(values, dtype=numpy_dtype(type_name)).astype(np.float64)
+
+
+def _stored_track(track: Track, types: dict[str, str], raw: dict[str, np.ndarray], rotation_op: OpSource | None,
+                  times: np.ndarray | None = None) -> Track:
+    """A track of what the file holds, read back in float64, with its records for :func:`.resolution.resolve`.
+
+    `raw` holds each channel's values as the file stores them (quaternions x, y, z, w, or
+    a rotation op's angles); `rotation_op` reads rotations from them (None: a quaternion).
+    """
+    storage = {"format": "USD", "times": "double time codes", **{c: t.removesuffix("[]") for c, t in types.items()}}
+    resolves = {c: numpy_dtype(t).name for c, t in types.items()}
+    rotations = raw.get("rotations")
+    if rotations is not None:
+        rotations = rotations[:, [3, 0, 1, 2]] if rotation_op is None else rotations_of(rotation_op, rotations)
+    return Track(track.name, track.times if times is None else times, rotations, raw.get("translations"),
+                 source={"storage": storage, "resolves": resolves, "usd_values": raw, "rotation_op": rotation_op},
+                 scales=raw.get("scales"))
+
+
+def _stored_xform(track: Track, record: XformSource) -> Track:
+    if record.transform is not None:  # matrix4d: double precision, as the track's own values
+        return track
+    types, raw = {}, {}
+    for channel, op in (("rotations", record.rotation), ("translations", record.translation),
+                        ("scales", record.scale)):
+        data = None if op is None else op_values(track, op)
+        if op is not None and data is not None:
+            types[channel] = op.type_name
+            raw[channel] = _rounded(data, op.type_name)
+    orient = record.rotation is None or record.rotation.kind == "orient"
+    return _stored_track(track, types, raw, None if orient else record.rotation)
+
+
+def _stored_joints(tracks: list[Track], types: dict[str, str]) -> list[Track]:
+    """Joints of one SkelAnimation: on the union of their key times (as the writer puts them), rounded."""
+    out = []
+    for track in on_shared_times(tracks):
+        present = {c: t for c, t in types.items() if getattr(track, c) is not None}
+        raw = {c: _rounded(xyzw(getattr(track, c)) if c == "rotations" else getattr(track, c), t)
+               for c, t in present.items()}
+        out.append(_stored_track(track, present, raw, None))
+    return out
+
+
+def _stored_tracks(animation: Animation, derived: bool) -> list[Track]:
+    by_name: dict[str, Track] = {}
+    groups: dict[str, list[Track]] = {}
+    group_types: dict[str, dict[str, str]] = {}
+    hierarchy = animation.source.get("hierarchy")
+    joints = {j.track for j in hierarchy.joints} if not derived and isinstance(hierarchy, Hierarchy) else set()
+    for track in animation.tracks:
+        record = track.source.get("usd") if derived else None
+        if isinstance(record, SkelSource):
+            groups.setdefault(record.prim, []).append(track)
+            group_types[record.prim] = dict(record.types)
+        elif isinstance(record, XformSource):
+            by_name[track.name] = _stored_xform(track, record)
+        elif track.name in joints:
+            groups.setdefault("", []).append(track)
+            group_types[""] = NEW_SKELETON_TYPES
+        elif derived:
+            by_name[track.name] = track  # not written (no USD record): nothing to round
+        else:
+            present = {c: t for c, t in _NEW_PRIM_TYPES.items() if getattr(track, c) is not None}
+            by_name[track.name] = _stored_track(track, present, {
+                c: xyzw(getattr(track, c)) if c == "rotations" else np.asarray(getattr(track, c)) for c in present},
+                None)
+    for prim, group in groups.items():
+        by_name.update((t.name, t) for t in _stored_joints(group, group_types[prim]))
+    return [by_name[track.name] for track in animation.tracks]
+
+
+def stored(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> Animation:
+    """`animation` as the written USD file holds it, read back in float64: what USD's own value resolution sees.
+
+    Each attribute's values are rounded to its value type, as the writer authors them
+    (a USD input's own types: ``quatf``, ``quath``, ``float3``, Euler angles in
+    ``float3``...; a new stage's ``quatd`` and ``double3``, a new skeleton's
+    ``quatf[]``, ``float3[]`` and ``half3[]``), rotations read back by the reader's
+    own conversion and normalized; the joints of one SkelAnimation are on the union
+    of their key times, as :func:`.skel.on_shared_times` writes them. Times are
+    double time codes, in the time base the file gets. Each track's
+    ``source["storage"]`` names the format, the times' and each channel's type;
+    ``source["resolves"]`` (numpy dtypes), ``["usd_values"]`` (the stored values) and
+    ``["rotation_op"]`` (an Euler or single-axis op, or None) are what
+    :func:`.resolution.resolve` needs to evaluate the file as pxr does. A matrix op's
+    track (``matrix4d``, double) is returned as it is.
+    Tracks correspond one to one, in order, with `animation`'s.
+    """
+    source = animation.source.get("usd") if animation.source.get("format") == "usd" else None
+    derived = isinstance(source, StageSource)
+    if not derived:
+        animation, _ = _in_time_codes(animation, frames_per_second)
+    return Animation(_stored_tracks(animation, derived), animation.time_codes_per_second, animation.metadata)
