@@ -140,15 +140,19 @@ def test_gltf_step_holds_the_bound_at_float32_key_times(tmp_path):
     assert gltf_errors(output, stepped, 1.0)["rotations"] <= max_angle + FLOAT32_SLACK
 
 
-def test_gltf_step_is_refused_where_float32_seconds_fall_after_the_key_time(tmp_path):
-    """float32(1/60) > 1/60: at the input's own time a STEP curve still holds the key before (0.05 rad away)."""
+def test_gltf_step_keys_at_sixtieths_of_a_second_hold_the_bound(tmp_path):
+    """float32(1/60) > 1/60: STEP times are stored rounded down, so each key shows from its own time on."""
     track, fps = fast_long_track(n=100)
     stepped = Track("stepped", track.times, track.rotations)
     assert float(np.float32(1 / fps)) > 1 / fps
-    with pytest.raises(OutputError, match=r'track "stepped", key 1: glTF stores float32 values and seconds .*'
-                                          r"this key itself is 0.05\d* from the input in rotations"):
-        reduce_file(str(write_json_input(tmp_path, stepped, fps)), str(tmp_path / "out.glb"), method="step",
-                    max_angle=math.radians(0.5))
+    output = tmp_path / "out.glb"
+    max_angle = math.radians(0.5)
+    reduce_file(str(write_json_input(tmp_path, stepped, fps)), str(output), method="step", max_angle=max_angle)
+    assert gltf_errors(output, stepped, fps)["rotations"] <= max_angle + FLOAT32_SLACK
+    interpolation, times, _ = gltf_channels(output)[("stepped", "rotation")]
+    exact = np.round(times * fps) / fps  # the kept keys' own times
+    assert interpolation == "STEP"
+    assert (times <= exact).all() and (exact - times <= np.spacing(exact.astype(np.float32))).all()  # 1 ulp
 
 
 def test_gltf_storage_costs_keys_only_where_rounding_needs_them():

@@ -60,17 +60,24 @@ class _Packer:
         accessors.append(spec)
         return len(accessors) - 1
 
-    def times(self, seconds: NDArray[np.float64], track: str) -> int:
-        stored = stored_seconds(seconds, track)
+    def times(self, seconds: NDArray[np.float64], track: str, interpolation: str = "LINEAR") -> int:
+        stored = stored_seconds(seconds, track, interpolation)
         key = stored.tobytes()
         if key not in self._inputs:
             self._inputs[key] = self.accessor(stored.reshape(-1, 1), "SCALAR", bounds=True)
         return self._inputs[key]
 
 
-def stored_seconds(seconds: NDArray[np.float64], track: str) -> NDArray[np.float32]:
-    """Key times as glTF stores them: float32 seconds, refused where negative or no longer increasing."""
+def stored_seconds(seconds: NDArray[np.float64], track: str, interpolation: str = "LINEAR") -> NDArray[np.float32]:
+    """Key times as glTF stores them: float32 seconds, refused where negative or no longer increasing.
+
+    A STEP key's time is rounded down, not to nearest: a key stored a hair after its time (1/60 s is) would
+    leave the previous key showing at the key's own time.
+    """
     stored = seconds.astype(np.float32) + np.float32(0.0)  # -0.0 would count as negative
+    if interpolation == "STEP":
+        late = stored.astype(np.float64) > seconds
+        stored[late] = np.nextafter(stored[late], np.float32(-np.inf))
     if stored[0] < 0:
         raise OutputError(f"glTF times must be at least 0 s, got {float(stored[0]):.9g} s; resample from a start "
                           "at or after 0", Location(track=track))
@@ -96,7 +103,7 @@ def stored(animation: Animation, interpolation: str = "LINEAR") -> Animation:
 
     tracks = []
     for track in animation:
-        times = stored_seconds(np.asarray(track.times) / animation.time_codes_per_second, track.name)
+        times = stored_seconds(np.asarray(track.times) / animation.time_codes_per_second, track.name, interpolation)
         values = {attribute: _channel_values(track, attribute)[0].astype(np.float64)
                   for attribute in ("rotations", "translations", "scales") if getattr(track, attribute) is not None}
         if "rotations" in values:
@@ -138,7 +145,7 @@ def _new_sampler(packer: _Packer, animation: Animation, track: Track, attribute:
         values, kind = _cubic_values(track, attribute, animation.time_codes_per_second)
     else:
         values, kind = _channel_values(track, attribute)
-    return {"input": packer.times(seconds, track.name), "interpolation": interpolation,
+    return {"input": packer.times(seconds, track.name, interpolation), "interpolation": interpolation,
             "output": packer.accessor(values, kind)}
 
 
