@@ -1061,3 +1061,38 @@ def test_cli_names_no_keep_end_for_an_end_pose_off_the_grid(tmp_path):
     assert "the last sample is off the frame grid" in result.output
     assert "resample without --keep-end" in result.output
     assert not out.exists()
+
+
+def _chain_bvh(orders: list[str], motion: np.ndarray) -> bytes:
+    """A chain of joints, one per order in `orders`, each with its three rotation channels; MOTION `motion`."""
+    lines, depth = ["HIERARCHY"], 0
+    for k, order in enumerate(orders):
+        pad = "\t" * depth
+        lines += [f"{pad}{'ROOT' if k == 0 else 'JOINT'} j{k}", pad + "{", f"{pad}\tOFFSET 0 1 0",
+                  f"{pad}\tCHANNELS 3 {' '.join(axis + 'rotation' for axis in order)}"]
+        depth += 1
+    lines += ["\t" * k + "}" for k in reversed(range(depth))]
+    lines += ["MOTION", f"Frames: {motion.shape[0]}", "Frame Time: 0.04"]
+    lines += [" ".join(repr(float(v)) for v in row) for row in motion]
+    return ("\n".join(lines) + "\n").encode()
+
+
+@settings(max_examples=40, deadline=None)
+@given(orders=st.lists(st.sampled_from(ORDERS), min_size=1, max_size=8), frames=st.integers(1, 12),
+       seed=st.integers(0, 2**32 - 1), steady=st.booleans())
+def test_block_conversion_is_the_generic_conversion_on_every_order(orders, frames, seed, steady):
+    """The read's block kernels give what from_euler, make_continuous and normalize give joint by joint."""
+    from quatanim import euler, quat
+
+    rng = np.random.default_rng(seed)
+    motion = rng.uniform(-400, 400, (frames, 3 * len(orders)))  # past ±180°: sign flips to undo
+    if steady:  # some joints hold one pose: they take the converted-once path
+        motion[:, ::2] = motion[0, ::2]
+    animation = bvh.loads(_chain_bvh(orders, motion))
+    for k, (order, track) in enumerate(zip(orders, animation.tracks, strict=True)):
+        angles = motion[:, 3 * k:3 * k + 3]
+        want = quat.normalize(quat.make_continuous(euler.from_euler(angles, order, degrees=True)))
+        np.testing.assert_allclose(track.rotations, want, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(track.rotation_norms, quat.norm(euler.from_euler(angles, order, degrees=True)),
+                                   rtol=0, atol=1e-15)
+        assert (np.sum(track.rotations[1:] * track.rotations[:-1], axis=1) >= 0).all()
