@@ -33,7 +33,6 @@ __all__ = [
     "SEQUENCES",
     "GimbalLockWarning",
     "from_euler",
-    "from_euler_planes",
     "is_valid_sequence",
     "lecture_matrix",
     "parse_rotation_format",
@@ -84,15 +83,8 @@ def _levi_civita(a: int, b: int) -> float:
     return 1.0 if (b - a) % 3 == 1 else -1.0
 
 
-def _compose(c: Array, s: Array, seq: str, out: Array, components: list[Array], work: Array | None = None) -> Array:
+def _compose(c: Array, s: Array, seq: str) -> Array:
     """The product of the three elementary rotations, from the cosines `c` and sines `s` (3, ...) of the half angles.
-
-    The components go to `components`, four views of `out` (w, x, y, z), each of
-    shape ``c.shape[1:]``: the last axis of a (..., 4) array for
-    :func:`from_euler`, or the planes of a (4, ...) one for
-    :func:`from_euler_planes`; the same operations either way, so the same bits.
-    `work` (6, ...) holds the intermediate products when given (else fresh
-    arrays do). Returns `out`.
 
     Written out in closed form: ``(cos h, sin h e_axis)`` has two nonzero
     components, so the product of the first two factors has one product per
@@ -106,21 +98,20 @@ def _compose(c: Array, s: Array, seq: str, out: Array, components: list[Array], 
     a_col, b_col = (0, 1) if intrinsic else (1, 0)
     a, b, k = axes[a_col], axes[b_col], axes[2]
     ca, sa, cb, sb, ck, sk = c[a_col], s[a_col], c[b_col], s[b_col], c[2], s[2]
-    if work is None:
-        work = np.empty((6, *c.shape[1:]))
-    pw, pa, pb, cross, first, second = work  # first, second: scratch, no fresh array per term
-    np.multiply(ca, cb, out=pw)
+    pw = ca * cb
     p = [pw, pw, pw]  # the vector part, by axis (every entry is set below)
-    p[a] = np.multiply(sa, cb, out=pa)
-    p[b] = np.multiply(ca, sb, out=pb)
-    p[3 - a - b] = np.multiply(sa, sb, out=cross)
+    p[a] = sa * cb
+    p[b] = ca * sb
+    cross = p[3 - a - b] = sa * sb
     if _levi_civita(a, b) < 0:
         np.negative(cross, out=cross)
+    out = np.empty((*c.shape[1:], 4))
+    first, second = np.empty(c.shape[1:]), np.empty(c.shape[1:])  # scratch: no fresh array per term
 
     def put(column: int, x: Array, y: Array, u: Array, v: Array, sign: float) -> None:
         np.multiply(x, y, out=first)
         np.multiply(u, v, out=second)
-        (np.add if sign > 0 else np.subtract)(first, second, out=components[column])
+        (np.add if sign > 0 else np.subtract)(first, second, out=out[..., column])
 
     # p e_k (intrinsic) or e_k p (extrinsic): the same products, so the same sums, but for the cross terms.
     put(0, pw, ck, p[k], sk, -1.0)
@@ -159,74 +150,8 @@ def from_euler(angles: ArrayLike, seq: str, degrees: bool = False) -> Array:
     single = angles.ndim == 1  # one triple: computed as a batch of one (the kernels write into arrays)
     half = np.multiply(np.moveaxis(angles[None] if single else angles, -1, 0), 0.5, order="C")
     sines = np.sin(half)
-    out = np.empty((*half.shape[1:], 4))
-    _compose(np.cos(half, out=half), sines, seq, out, [out[..., k] for k in range(4)])
+    out = _compose(np.cos(half, out=half), sines, seq)
     return out[0] if single else out
-
-
-def from_euler_planes(angles: ArrayLike, seq: str, degrees: bool = False, out: Array | None = None,
-                      work: Array | None = None) -> Array:
-    """:func:`from_euler` with the axis of angles and of components first: for whole blocks of joints.
-
-    The angles come as three arrays (one per axis of `seq`) and the quaternions
-    leave as four (w, x, y, z), each contiguous: every step of the closed-form
-    product is then one pass over contiguous memory, and a caller that
-    gathers, normalizes or transposes the result afterwards (a BVH reader
-    filling its tracks) does so once for the whole block. The values are
-    those of :func:`from_euler` bit for bit (the same operations, element by
-    element)::
-
-        from_euler_planes(angles, seq) == np.moveaxis(from_euler(np.moveaxis(angles, 0, -1), seq), -1, 0)
-
-    Parameters
-    ----------
-    angles : array_like, shape (3, ...)
-        The three angles, in the order of `seq`: ``angles[0]`` about its first axis.
-    seq : str
-        One of :data:`SEQUENCES`.
-    degrees : bool
-        Angles in degrees rather than radians.
-    out : ndarray, shape (4, ...), optional
-        Float64 array to write the components into (any strides; it must not
-        overlap `angles`).
-    work : ndarray, optional
-        Float64, C-contiguous, at least ``12 * angles[0].size`` elements: working
-        memory, for callers converting block after block (fresh pages cost more
-        than the arithmetic here). Without it, fresh arrays are used. It must not
-        overlap `angles` or `out`; its contents are overwritten.
-
-    Returns
-    -------
-    ndarray, shape (4, ...)
-        ``out`` when given: ``[w, x, y, z]``, unit quaternions to rounding.
-    """
-    _check_sequence(seq)
-    arr = np.asarray(angles, dtype=np.float64)
-    if arr.ndim == 0 or arr.shape[0] != 3:
-        raise InvalidDataError(f"Expected `angles` to have shape (3, ...), got {arr.shape}.")
-    if out is None:
-        out = np.empty((4, *arr.shape[1:]))
-    elif out.shape != (4, *arr.shape[1:]) or out.dtype != np.float64:
-        raise InvalidDataError(f"Expected `out` to be float64 of shape {(4, *arr.shape[1:])}, got {out.dtype} "
-                               f"{out.shape}.")
-    size = arr[0].size
-    if work is None:
-        work = np.empty(12 * size)
-    elif work.dtype != np.float64 or not work.flags.c_contiguous or work.size < 12 * size:
-        raise InvalidDataError(f"Expected `work` to be C-contiguous float64 of at least {12 * size} elements, got "
-                               f"{work.dtype} {work.shape}.")
-    work = work.reshape(-1)
-    # The half angles as from_euler computes them (radians, then halved: the same roundings), in working
-    # memory, which the cosines then overwrite: the caller's angles are never written.
-    half = work[:3 * size].reshape(arr.shape)
-    if degrees:
-        np.deg2rad(arr, out=half)
-    else:
-        half[...] = arr
-    half *= 0.5
-    sines = np.sin(half, out=work[3 * size:6 * size].reshape(arr.shape))
-    _compose(np.cos(half, out=half), sines, seq, out, list(out), work[6 * size:12 * size].reshape(6, *arr.shape[1:]))
-    return out
 
 
 def _wrap(angles: Array) -> Array:

@@ -1086,8 +1086,10 @@ def test_block_conversion_is_the_generic_conversion_on_every_order(orders, frame
 
     rng = np.random.default_rng(seed)
     motion = rng.uniform(-400, 400, (frames, 3 * len(orders)))  # past ±180°: sign flips to undo
-    if steady:  # some joints hold one pose: they take the converted-once path
-        motion[:, ::2] = motion[0, ::2]
+    if steady:  # every other joint holds one pose (the converted-once path), the others one channel
+        held = np.arange(motion.shape[1]).reshape(-1, 3)[::2].ravel()
+        motion[:, held] = motion[0, held]
+        motion[:, 4::6] = motion[0, 4::6]
     animation = bvh.loads(_chain_bvh(orders, motion))
     for k, (order, track) in enumerate(zip(orders, animation.tracks, strict=True)):
         angles = motion[:, 3 * k:3 * k + 3]

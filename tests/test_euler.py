@@ -6,14 +6,10 @@ import warnings
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 from scipy.spatial.transform import Rotation
 
 from quatanim import euler, quat
 from quatanim.cli import main
-from quatanim.errors import InvalidDataError, OptionError
 from quatanim.euler import GimbalLockWarning
 
 from helpers import random_quats, rotation_angle_between, wxyz_to_xyzw, xyzw_to_wxyz
@@ -248,46 +244,3 @@ def test_rotation_format_euler_writes_unwrapped_angles(tmp_path):
     back = CliRunner().invoke(main, ["resample", str(tmp_path / "e.json"), "-o", "-"], catch_exceptions=False)
     again = np.array(json.loads(back.stdout)["tracks"][0]["rotations"])
     assert rotation_angle_between(again, xyzw_to_wxyz(dense.as_quat())).max() < 1e-12
-
-
-_ANGLE = st.one_of(st.floats(-720.0, 720.0, allow_nan=False), st.sampled_from([0.0, -0.0, 90.0, -90.0, 180.0, 1e-300]))
-
-
-@settings(max_examples=60, deadline=None)
-@given(seq=st.sampled_from(euler.SEQUENCES), degrees=st.booleans(),
-       angles=hnp.arrays(np.float64, st.tuples(st.just(3), st.integers(1, 4), st.integers(1, 5)), elements=_ANGLE))
-def test_from_euler_planes_is_from_euler_on_planes(seq, degrees, angles):
-    """The block kernel gives the generic conversion's quaternions, component by component, on every order."""
-    before = angles.copy()
-    got = euler.from_euler_planes(angles, seq, degrees=degrees)
-    want = np.moveaxis(euler.from_euler(np.moveaxis(angles, 0, -1), seq, degrees=degrees), -1, 0)
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(got, want)  # the same operations per element: the same bits
-    np.testing.assert_array_equal(angles, before)  # the caller's angles are not written
-
-
-def test_from_euler_planes_writes_into_out_and_work(rng):
-    angles = rng.uniform(-180, 180, (3, 6, 7))
-    out = np.full((4, 6, 7), np.nan)
-    work = np.full(12 * 42 + 5, np.nan)
-    result = euler.from_euler_planes(angles, "ZYX", degrees=True, out=out, work=work)
-    assert result is out
-    np.testing.assert_array_equal(out, np.moveaxis(euler.from_euler(np.moveaxis(angles, 0, -1), "ZYX", True), -1, 0))
-
-
-@pytest.mark.parametrize(("kwargs", "message"), [
-    ({"angles": np.zeros((2, 5))}, r"Expected `angles` to have shape \(3, \.\.\.\), got \(2, 5\)\."),
-    ({"out": np.zeros((4, 4))}, r"Expected `out` to be float64 of shape \(4, 5\), got float64 \(4, 4\)\."),
-    ({"out": np.zeros((4, 5), dtype=np.float32)}, r"Expected `out` to be float64 of shape \(4, 5\), got float32"),
-    ({"work": np.zeros(59)}, r"Expected `work` to be C-contiguous float64 of at least 60 elements, got float64 \(59,\)"),
-    ({"work": np.zeros(120)[::2]}, r"Expected `work` to be C-contiguous float64"),
-])
-def test_from_euler_planes_refuses_bad_arrays(kwargs, message):
-    args = {"angles": np.zeros((3, 5)), **kwargs}
-    with pytest.raises(InvalidDataError, match=message):
-        euler.from_euler_planes(args.pop("angles"), "XYZ", **args)
-
-
-def test_from_euler_planes_refuses_a_bad_sequence():
-    with pytest.raises(OptionError, match="Expected `seq`"):
-        euler.from_euler_planes(np.zeros((3, 2)), "XXY")

@@ -950,7 +950,7 @@ def _checked_motion_values(data: bytes, start: int, frames: int, width: int, fir
 
 #: Joint-frames converted per pass from Euler angles: the working arrays (a few times 8 bytes times four
 #: per joint-frame) stay in the CPU cache and are reused by the allocator, instead of fresh pages per array.
-BLOCK_QUATERNIONS = 16384
+BLOCK_QUATERNIONS = 4096
 
 
 def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list[int]]], list[list[int]]]:
@@ -979,50 +979,6 @@ def _columns(drafts: list[_JointDraft]) -> tuple[dict[str, tuple[list[int], list
     return groups, positions
 
 
-def _unit_continuous(q: NDArray[np.float64], rotations: NDArray[np.float64], norms: NDArray[np.float64],
-                     work: NDArray[np.float64] | None = None) -> None:
-    """Sign-continuous unit quaternions and their norms, from component planes `q` (4, J, F), which it uses up.
-
-    Writes ``rotations`` (4, J, F), any strides (the planes of the tracks'
-    (J, F, 4) block), and ``norms`` (J, F). The values are those of
-    :func:`quatanim.quat.make_continuous` along F and then
-    :func:`quatanim.quat.scaled_unit`, bit for bit: the same operations, done on
-    contiguous planes, with the flips folded into the final division
-    (``x / -l`` is exactly ``-(x / l)``). `q` must hold quaternions of finite
-    nonzero norm (those of finite angles). `work`, if given, is C-contiguous
-    float64 working memory of at least ``8 * J * F`` elements.
-    """
-    size = q[0].size
-    if work is None:
-        work = np.empty(8 * size)
-    shape = q.shape[1:]
-    a = work[:4 * size].reshape(q.shape)
-    scale, length = work[4 * size:5 * size].reshape(shape), work[5 * size:6 * size].reshape(shape)
-    dot = work[6 * size:7 * size].reshape(shape)[:, 1:]
-    negative = work[7 * size:8 * size].view(np.bool_)[:dot.size].reshape(dot.shape)
-    w, x, y, z = q
-    # Frame k flips when an odd number of the steps up to it have a negative dot product (as make_continuous).
-    term = a[0, :, 1:]
-    np.multiply(w[:, 1:], w[:, :-1], out=dot)
-    for c in (x, y, z):
-        dot += np.multiply(c[:, 1:], c[:, :-1], out=term)
-    np.less(dot, 0, out=negative)
-    # scaled_unit: by the largest magnitude first, then by the length of what is left.
-    np.abs(q, out=a)
-    np.maximum(np.maximum(a[0], a[1], out=scale), np.maximum(a[2], a[3], out=length), out=scale)
-    scaled = np.divide(q, scale, out=a)
-    squares = np.multiply(scaled, scaled, out=q)
-    np.add(squares[0], squares[1], out=length)
-    length += squares[2]
-    length += squares[3]
-    np.sqrt(length, out=length)
-    np.multiply(scale, length, out=norms)
-    if negative.any():
-        odd = np.cumsum(negative, axis=1, dtype=np.int64) % 2 == 1
-        np.negative(length[:, 1:], out=length[:, 1:], where=odd)
-    np.divide(scaled, length, out=rotations)
-
-
 def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], joints: list[int],
                        columns: list[int], order: str, rotations: NDArray[np.float64],
                        norms: NDArray[np.float64]) -> list[int]:
@@ -1032,39 +988,30 @@ def _joint_quaternions(motion: NDArray[np.float64], steady: NDArray[np.bool_], j
     `steady` (C,) tells the channels that hold one value in every frame.
     Joints whose rotation never changes (a fifth of a retargeted CMU skeleton)
     are converted once; the others in blocks of :data:`BLOCK_QUATERNIONS`
-    joint-frames, through one working array reused from block to block (fresh
-    pages cost more than the arithmetic). Every step is elementwise per joint
-    and frame, so the values are those of one conversion of all joints at
-    once: of :func:`quatanim.euler.from_euler`, made sign-continuous and
-    normalized as ``Track(...)`` normalizes. Returns the joints in the order
-    their rows were written.
+    joint-frames. Every step is elementwise per joint and frame, so the values
+    are those of one conversion of all joints at once. Returns the joints in
+    the order their rows were written.
     """
-    from ..euler import from_euler_planes
-    from ..quat import MIN_NORM
+    from ..euler import from_euler
+    from ..quat import MIN_NORM, make_continuous_in_place, scaled_unit
 
     frames = motion.shape[0]
     table = np.array(columns, dtype=np.intp).reshape(-1, 3)
     still = steady[table].all(axis=1)
     moving, held = table[~still], table[still]
     step = max(1, BLOCK_QUATERNIONS // frames)
-    size = min(step, len(moving)) * frames
-    # Per block: the gathered angles (3 n), the component planes (4 n), then the kernels' working memory (12 n).
-    work = np.empty(19 * size)
     for first in range(0, len(moving), step):
         last = min(first + step, len(moving))
-        n = (last - first) * frames
-        gathered = np.take(motion, moving[first:last].T.ravel(), axis=1, out=work[:3 * n].reshape(frames, -1))
-        # Angle-major planes (3, joints, frames) in, component planes (4, joints, frames) out: each pass of
-        # the kernels runs over contiguous memory, and only the last one writes the tracks' interleaved block.
-        planes = from_euler_planes(gathered.reshape(frames, 3, last - first).transpose(1, 2, 0), order, degrees=True,
-                                   out=work[3 * n:7 * n].reshape(4, last - first, frames), work=work[7 * size:])
-        _unit_continuous(planes, rotations[first:last].transpose(2, 0, 1), norms[first:last], work[7 * size:])
+        # Joint-major (joints, frames, 4), as each track's rotations are one contiguous block.
+        quats = from_euler(motion[:, moving[first:last]].transpose(1, 0, 2), order, degrees=True)
+        # Angles past ±180° flip a quaternion's sign; every stream quatanim hands out is sign-continuous.
+        make_continuous_in_place(quats.transpose(1, 0, 2))
+        # What Track() would do per track, once for the block: the same normalization.
+        rotations[first:last], norms[first:last] = scaled_unit(quats)
     if len(held):
-        unit = np.empty((4, len(held), 1))
-        norm = np.empty((len(held), 1))
-        _unit_continuous(from_euler_planes(motion[0, held.T][:, :, None], order, degrees=True), unit, norm)
-        rotations[len(moving):] = unit.transpose(1, 2, 0)
-        norms[len(moving):] = norm
+        unit, norm = scaled_unit(from_euler(motion[0, held], order, degrees=True))
+        rotations[len(moving):] = unit[:, None]
+        norms[len(moving):] = norm[:, None]
     if not (norms >= MIN_NORM).all():  # finite angles give unit quaternions: a broken invariant, not bad input
         raise InvalidDataError("the rotation channels gave a quaternion that is not unit")
     order_written = np.concatenate([np.flatnonzero(~still), np.flatnonzero(still)])
