@@ -568,3 +568,41 @@ def test_a_batch_of_outcomes_is_one_gather():
     pairs = batch._gather_outcomes(client, [_Unasked(str(k), "finished", o) for k, o in enumerate(outcomes)])
     assert client.gathers == [["0", "1", "2", "3"]]
     assert pairs == [(str(k), o) for k, o in enumerate(outcomes)]
+
+
+def test_batches_in_two_threads_keep_their_own_folder_syncs(tmp_path, monkeypatch):
+    """Overlapping batches (A enters, B enters, A leaves, B leaves) neither mix their folders nor leave
+    folder syncs deferred for the rest of the process."""
+    import threading
+
+    from quatanim.io import atomic
+
+    synced: list[str] = []
+    monkeypatch.setattr(atomic, "_fsync_directory", synced.append)
+    entered, a_left = threading.Event(), threading.Event()
+    seen: dict[str, set[str]] = {}
+
+    def batch_b():
+        with atomic.deferred_directory_sync() as folders:
+            entered.set()
+            a_left.wait(10)
+            with atomic.atomic_path(str(tmp_path / "b" / "out.txt")) as temp:
+                open(temp, "w").close()
+        seen["b"] = set(folders)
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    other = threading.Thread(target=batch_b)
+    with atomic.deferred_directory_sync() as folders:
+        other.start()
+        entered.wait(10)
+        with atomic.atomic_path(str(tmp_path / "a" / "out.txt")) as temp:
+            open(temp, "w").close()
+    seen["a"] = set(folders)
+    a_left.set()
+    other.join(10)
+    assert seen == {"a": {str(tmp_path / "a")}, "b": {str(tmp_path / "b")}}
+    synced.clear()
+    with atomic.atomic_path(str(tmp_path / "a" / "later.txt")) as temp:  # no batch: synced at once
+        open(temp, "w").close()
+    assert synced == [str(tmp_path / "a")]

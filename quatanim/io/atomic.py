@@ -71,8 +71,16 @@ def _umask() -> int:
     return mask
 
 
-#: Folders whose fsync :func:`deferred_directory_sync` holds back, or None (sync after every rename).
-_deferred: set[str] | None = None
+class _Batching(threading.local):
+    """This thread's batch state: per thread, so that batches run in threads side by side don't mix."""
+
+    #: Folders whose fsync :func:`deferred_directory_sync` holds back, or None (sync after every rename).
+    deferred: set[str] | None = None
+    #: Where :func:`atomic_path` hands finished temporaries, or None (commit them before returning).
+    commits: Commits | None = None
+
+
+_batching = _Batching()
 
 
 @contextlib.contextmanager
@@ -87,13 +95,12 @@ def deferred_directory_sync() -> Iterator[set[str]]:
     synced its folder, so a power loss in between can undo renames that were
     never reported, and a rerun writes the same bytes.
     """
-    global _deferred
-    previous, _deferred = _deferred, set()
-    folders = _deferred
+    folders: set[str] = set()
+    previous, _batching.deferred = _batching.deferred, folders
     try:
         yield folders
     finally:
-        _deferred = previous
+        _batching.deferred = previous
         sync_directories(folders)
 
 
@@ -108,7 +115,8 @@ class Commits:
         self._temporaries: dict[Future[None], str] = {}
 
     def submit(self, temp: str, path: str, directory: str) -> None:
-        future = self._pool.submit(_commit, temp, path, directory)
+        # The submitting thread's deferred folders: the commit thread has its own (none).
+        future = self._pool.submit(_commit, temp, path, directory, _batching.deferred)
         self._new.append(future)
         self._temporaries[future] = temp
         # Done: renamed, or removed on failure. Cancelled: still there, removed by close().
@@ -138,10 +146,6 @@ def _main_thread_signals() -> None:
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM, signal.SIGHUP})
 
 
-#: Where :func:`atomic_path` hands finished temporaries, or None (commit them before returning).
-_commits: Commits | None = None
-
-
 @contextlib.contextmanager
 def background_commits(threads: int = 4) -> Iterator[Commits]:
     """Within the block, :func:`atomic_path` returns once the temporary file is written; its fsync and
@@ -153,19 +157,18 @@ def background_commits(threads: int = 4) -> Iterator[Commits]:
     removes its temporary file. Leaving the block waits for every commit; when
     it raises, commits not yet started are dropped and their temporaries removed.
     """
-    global _commits
     commits = Commits(threads)
-    previous, _commits = _commits, commits
+    previous, _batching.commits = _batching.commits, commits
     abandon = True
     try:
         yield commits
         abandon = False
     finally:
-        _commits = previous
+        _batching.commits = previous
         commits.close(abandon)
 
 
-def _commit(temp: str, path: str, directory: str) -> None:
+def _commit(temp: str, path: str, directory: str, deferred: set[str] | None) -> None:
     try:
         fd = os.open(temp, os.O_RDONLY)
         try:
@@ -181,14 +184,14 @@ def _commit(temp: str, path: str, directory: str) -> None:
         with contextlib.suppress(OSError):
             os.unlink(temp)
         raise
-    _synced(directory)
+    _synced(directory, deferred)
 
 
-def _synced(directory: str) -> None:
-    if _deferred is None:
+def _synced(directory: str, deferred: set[str] | None) -> None:
+    if deferred is None:
         _fsync_directory(directory)
     else:
-        _deferred.add(directory)
+        deferred.add(directory)
 
 
 def sync_directories(folders: Iterable[str]) -> None:
@@ -260,8 +263,8 @@ def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
         except FileNotFoundError:
             mode = 0o666 & ~_umask()
         os.chmod(temp, mode)
-        if _commits is not None:
-            _commits.submit(temp, path, directory)  # it owns the temporary file from here
+        if _batching.commits is not None:
+            _batching.commits.submit(temp, path, directory)  # it owns the temporary file from here
             return
         with open(temp, "rb+") as handle:
             os.fsync(handle.fileno())
@@ -270,4 +273,4 @@ def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temp)
         raise
-    _synced(directory)
+    _synced(directory, _batching.deferred)
