@@ -207,11 +207,11 @@ def slow_commit_then_die(source, target, settings):
 
     commit = atomic._commit
 
-    def slow(temp, path, directory):
+    def slow(temp, path, directory, deferred):
         time.sleep(0.5)
-        commit(temp, path, directory)
+        commit(temp, path, directory, deferred)
 
-    def refused(temp, path, directory):
+    def refused(temp, path, directory, deferred):
         os.unlink(temp)
         raise atomic.OutputError("cannot write: disk quota exceeded", atomic.Location(path=path))
 
