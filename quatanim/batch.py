@@ -298,6 +298,9 @@ class _Pool:
         self._context = multiprocessing.get_context("spawn")
         self._job, self._settings = job, settings
         self.workers: list[tuple[Any, Any]] = []  # (process, parent end of the pipe)
+        # Tasks a worker held when it died without being blamed: one of them may have killed it in its
+        # commit, which overlaps the next task. Each runs alone, so that another death is pinned to it.
+        self.suspects: set[int] = set()
         for _ in range(size):
             self.workers.append(self._start())
 
@@ -447,12 +450,16 @@ def _collect(pool: _Pool, slot: int, held: _Held, pending: collections.deque[tup
         pass  # the worker is gone; what it sent before is all read
     process.join(5)
     if held.tasks:
-        # Outcomes come in task order and starts are announced: the worker died on the last one it started.
-        # The inputs before it may have lost their commit, those after it were not started: all run again.
+        # Outcomes come in task order and starts are announced: the worker died on the last one it started,
+        # or in a commit of one before it; those after it were not started and simply run again.
         tasks = list(held.tasks)
-        index, task = tasks.pop(min(held.started, len(tasks) - 1))
         _remove_temporaries([task.output for _, task in held.tasks])
-        finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
+        started = min(held.started, len(tasks) - 1)
+        if started == 0:  # nothing else was committing: the death is its own
+            index, task = tasks.pop(0)
+            finish(index, Outcome(task.input, task.output, "failed", _death_message(task, process.exitcode)))
+        else:  # it, or a commit of an earlier one, killed the worker: each runs again alone, to tell which
+            pool.suspects.update(number for number, _ in tasks[:started + 1])
         pending.extendleft(reversed(tasks))  # first in line again
         held.tasks.clear()
     held.started = 0
@@ -461,8 +468,10 @@ def _collect(pool: _Pool, slot: int, held: _Held, pending: collections.deque[tup
 
 def _hand_out(pool: _Pool, slot: int, pending: collections.deque[tuple[int, Task]], held: _Held,
               limit: int) -> None:
-    """Give worker `slot` tasks until it holds `limit` (a worker found dead is replaced first)."""
+    """Give worker `slot` tasks until it holds `limit` (a worker found dead is replaced first); a suspect alone."""
     while pending and len(held.tasks) < limit:
+        if held.tasks and (pending[0][0] in pool.suspects or held.tasks[-1][0] in pool.suspects):
+            return
         index, task = pending.popleft()
         try:
             pool.workers[slot][1].send(task)

@@ -606,3 +606,34 @@ def test_batches_in_two_threads_keep_their_own_folder_syncs(tmp_path, monkeypatc
     with atomic.atomic_path(str(tmp_path / "a" / "later.txt")) as temp:  # no batch: synced at once
         open(temp, "w").close()
     assert synced == [str(tmp_path / "a")]
+
+
+def commit_kills_on_shot5(source, target, settings):
+    """The worker dies in the commit (the rename) of shot5's output, while it works on the inputs after it."""
+    from quatanim.io import atomic
+
+    commit = atomic._commit
+
+    def deadly(temp, path, directory, deferred):
+        time.sleep(0.2)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    atomic._commit = deadly if os.path.basename(source) == "shot5.json" else commit
+    try:
+        return pipeline.resample_file(source, target, settings)
+    finally:
+        atomic._commit = commit
+
+
+def test_a_death_in_a_commit_fails_only_its_own_input(tmp_path):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    good = [shot(folder / f"shot{k}.json", k) for k in range(40)]
+    tasks = [batch.Task(s, t) for s, t in pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)]
+    outcomes = batch.run_local(commit_kills_on_shot5, tasks, pipeline.Settings(), jobs=2)
+    failed = {os.path.basename(o.input) for o in outcomes if o.status != "ok"}
+    assert failed == {"shot5.json"}, [o.message for o in outcomes if o.status != "ok"]
+    assert "shot5.json: the worker process died while working on this input" in outcomes[5].message
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(f"shot{k}.json" for k in range(40)
+                                                                           if k != 5)
+    assert leftovers(tmp_path) == []
