@@ -574,21 +574,48 @@ def search(batch: Batch, bounds: Bounds) -> Index:
     return np.flatnonzero(kept)
 
 
+#: Keys of one track searched together at most: the programme's memory grows with a group's keys (about
+#: 4.5 kB a key), so a longer track is searched in windows that share their end keys, and then refined whole
+#: (keys put back where a segment at a window's end fails with its real neighbours).
+WINDOW = 8192
+
+
 def search_tracks(batch: Batch, tracks: Index, bounds: Bounds) -> Index:
     """:func:`search` over the tracks of `batch` numbered `tracks` only; indices into `batch`."""
     if tracks.size == 0:
         return np.zeros(0, dtype=np.intp)
-    sizes = np.diff(np.append(batch.firsts, batch.times.size))[tracks]
+    firsts, sizes = batch.firsts[tracks], np.diff(np.append(batch.firsts, batch.times.size))[tracks]
+    whole = _rows_of(batch, firsts, sizes)
+    if (sizes <= WINDOW + 1).all():
+        return whole.rows[search(whole.batch, bounds)]
+    ends = firsts + sizes - 1
+    starts = [start for first, end in zip(firsts.tolist(), ends.tolist(), strict=True)
+              for start in range(first, end, WINDOW)]
+    window_ends = np.minimum(np.array(starts) + WINDOW, np.repeat(ends, (sizes - 2) // WINDOW + 1))
+    windows = _rows_of(batch, np.array(starts, dtype=np.intp), window_ends - starts + 1)
+    found = np.unique(windows.rows[search(windows.batch, bounds)])  # a window's end key is the next one's first
+    kept = _Kept(whole.batch, np.isin(whole.rows, found))
+    _refine(whole.batch, bounds, kept)  # the segments across windows' ends, with their real neighbours
+    return whole.rows[kept.keys]
+
+
+@dataclass
+class _Rows:
+    rows: Index  # into the batch they were taken from
+    batch: Batch
+
+
+def _rows_of(batch: Batch, firsts: Index, sizes: Index) -> _Rows:
+    """The runs of keys ``firsts[i] : firsts[i] + sizes[i]`` of `batch`, each as one track of a new batch."""
     rows = np.concatenate([np.arange(first, first + size) for first, size in
-                           zip(batch.firsts[tracks].tolist(), sizes.tolist(), strict=True)])
-    firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+                           zip(firsts.tolist(), sizes.tolist(), strict=True)])
+    own = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
 
     def pick(values: Array | None) -> Array | None:
         return None if values is None else values[rows]
 
-    sub = Batch(batch.times[rows], pick(batch.rotations), pick(batch.translations), pick(batch.scales),
-                np.repeat(firsts + sizes - 1, sizes), firsts)
-    return rows[search(sub, bounds)]
+    return _Rows(rows, Batch(batch.times[rows], pick(batch.rotations), pick(batch.translations),
+                             pick(batch.scales), np.repeat(own + sizes - 1, sizes), own))
 
 
 # --- the verified greedy search (reference) -----------------------------------------------------

@@ -239,3 +239,17 @@ def test_keys_at_the_edge_of_float64_raise_no_numpy_warning(case):
         reduced, _ = reduce_track(track, method="squad")
     assert reduced.times[0] == times[0] and reduced.times[-1] == times[-1]
     assert set(reduced.times.tolist()) <= set(times.tolist())
+
+
+@pytest.mark.parametrize("window", [40, 97])
+def test_a_track_longer_than_a_window_is_searched_in_windows_and_holds_the_bound(monkeypatch, window):
+    rng = np.random.default_rng(window)
+    n = 600
+    rotvecs = np.cumsum(np.cumsum(rng.normal(size=(n, 3)) * 0.002, axis=0), axis=0)
+    track = Track("long", np.arange(float(n)), from_rotvec(rotvecs), np.cumsum(rng.normal(size=(n, 3)), axis=0))
+    bound = math.radians(0.2)
+    whole, _ = reduce_track(track, method="squad", max_angle=bound, max_distance=0.5)
+    monkeypatch.setattr(squadsearch, "WINDOW", window)
+    windowed, _ = reduce_track(track, method="squad", max_angle=bound, max_distance=0.5)
+    assert_subset_within_bound(track, windowed, bound, 0.5)
+    assert len(windowed) <= 1.1 * len(whole)  # the windows' ends cost a few keys at most
