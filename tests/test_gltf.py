@@ -1222,3 +1222,20 @@ def test_a_passed_through_channel_is_checked_too(tmp_path, damage, where, what):
     result = CliRunner().invoke(main, ["resample", str(path), "-o", str(out)])
     assert (result.exit_code, result.output) == (1, f"quatanim: error: {path}: {where}: {what}\n")
     assert not out.exists() and path.read_bytes() == before
+
+
+@pytest.mark.parametrize(("command", "named"), [(["resample"], "big.glb"), (["reduce", "--max-distance", "1"], "big.json")])
+def test_values_beyond_float32_are_refused_not_written_as_infinities(tmp_path, command, named):
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    source = tmp_path / "big.json"
+    qio.save(Animation([Track("big", [0.0, 1.0, 2.0], [[1, 0, 0, 0]] * 3, [[0, 0, 0], [1e39, 0, 0], [0, 0, 0]])]),
+             str(source))
+    out = tmp_path / "big.glb"
+    result = CliRunner().invoke(main, [command[0], str(source), "-o", str(out), *command[1:]])
+    assert result.exit_code == 1 and not out.exists(), result.output
+    # resample names the output's sample; reduce checks before writing, naming the input's key
+    assert result.output.startswith(f"quatanim: error: {tmp_path / named}: track \"big\", key 1: translations up to 1e+39")
+    assert "do not fit glTF's float32 (at most 3.40282e+38)" in result.output and len(result.output.splitlines()) == 1

@@ -74,6 +74,9 @@ def stored_seconds(seconds: NDArray[np.float64], track: str, interpolation: str 
     A STEP key's time is rounded down, not to nearest: a key stored a hair after its time (1/60 s is) would
     leave the previous key showing at the key's own time.
     """
+    if seconds.size and not float(np.abs(seconds).max()) <= np.finfo(np.float32).max:
+        raise OutputError(f"times up to {float(np.abs(seconds).max()):.6g} s do not fit glTF's float32 seconds",
+                          Location(track=track))
     stored = seconds.astype(np.float32) + np.float32(0.0)  # -0.0 would count as negative
     if interpolation == "STEP":
         late = stored.astype(np.float64) > seconds
@@ -119,7 +122,17 @@ def _channel_values(track: Track, attribute: str) -> tuple[NDArray[np.float32], 
     if attribute == "rotations":
         unit = quat.make_continuous(quat.normalize(values))
         return np.ascontiguousarray(unit[:, _XYZW], dtype=np.float32), "VEC4"
-    return np.ascontiguousarray(values, dtype=np.float32), "VEC3"
+    return _as_float32(values, track.name, attribute), "VEC3"
+
+
+def _as_float32(values: NDArray[np.float64], track: str, attribute: str) -> NDArray[np.float32]:
+    """`values` as float32, refused where float32 cannot hold them (they would be written as infinities)."""
+    big = np.abs(values) > np.finfo(np.float32).max
+    if big.any():
+        key = int(np.flatnonzero(big.any(axis=-1))[0])
+        raise OutputError(f"{attribute} up to {float(np.abs(values).max()):.6g} do not fit glTF's float32 "
+                          f"(at most {float(np.finfo(np.float32).max):.6g})", Location(track=track, key=key))
+    return np.ascontiguousarray(values, dtype=np.float32)
 
 
 def _cubic_values(track: Track, attribute: str, time_codes_per_second: float) -> tuple[NDArray[np.float32], str]:
@@ -134,7 +147,7 @@ def _cubic_values(track: Track, attribute: str, time_codes_per_second: float) ->
     triples = np.stack([in_tangents, values, out_tangents], axis=1).reshape(-1, values.shape[1])
     if attribute == "rotations":
         return np.ascontiguousarray(triples[:, _XYZW], dtype=np.float32), "VEC4"
-    return np.ascontiguousarray(triples, dtype=np.float32), "VEC3"
+    return _as_float32(triples, track.name, f"{attribute} and their tangents"), "VEC3"
 
 
 def _new_sampler(packer: _Packer, animation: Animation, track: Track, attribute: str, interpolation: str) -> dict:
