@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 from . import quat
 from .errors import Location, OutputError
 from .model import Track
-from .keysearch import Batch, Bounds, axis_errors, distances, holds_first_key, rotation_errors
+from .keysearch import Batch, Bounds, axis_errors, distances, gallop, holds_first_key, rotation_errors
 
 __all__ = ["CHANNELS", "GLTF_STORAGE", "CubicKeys", "describe_storage", "hermite", "keys_of", "refuse_stored", "search",
            "tangents"]
@@ -352,24 +352,7 @@ def _reach(curves: _Curves, x: Index) -> Index:
     """For every key x at once: a far valid end, by doubling the span, bisection, then looking past."""
     batch = curves.batch
     last = batch.last[x]
-    good = np.minimum(x + 1, last)
-    bad = np.full(x.size, -1, dtype=np.intp)
-    rising = good < last
-    while rising.any():
-        rows = np.flatnonzero(rising)
-        trial = np.minimum(x[rows] + 2 * (good[rows] - x[rows]), last[rows])
-        valid = _valid(curves, x[rows], trial)
-        good[rows[valid]] = trial[valid]
-        bad[rows[~valid]] = trial[~valid]
-        rising[rows] = valid & (trial < last[rows])
-    open_ = (bad >= 0) & (bad - good > 1)
-    while open_.any():
-        rows = np.flatnonzero(open_)
-        mid = (good[rows] + bad[rows]) // 2
-        valid = _valid(curves, x[rows], mid)
-        good[rows[valid]] = mid[valid]
-        bad[rows[~valid]] = mid[~valid]
-        open_[rows] = bad[rows] - good[rows] > 1
+    good = gallop(x, np.minimum(x + 1, last), last, lambda i, j: _valid(curves, i, j))
     for _ in range(_LOOK_PAST_ROUNDS):
         better = good.copy()
         for ahead in range(1, _LOOK_PAST + 1):

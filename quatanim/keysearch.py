@@ -34,7 +34,7 @@ segments known (never worse than the walk), and its count is not proven minimal.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from . import quat
 
 __all__ = [
-    "Batch", "Bounds", "axis_errors", "distances", "holds_first_key", "rotation_errors", "search",
+    "Batch", "Bounds", "axis_errors", "distances", "gallop", "holds_first_key", "rotation_errors", "search",
 ]
 
 Array = NDArray[np.float64]
@@ -314,26 +314,33 @@ def _segments_valid(batch: Batch, bounds: Bounds, i: Index, j: Index, method: st
     return ok
 
 
-def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) -> Index:
-    """For every x at once: a far valid end beyond `good` (valid), by doubling the span, then bisection."""
-    last = batch.last[x]
+def gallop(x: Index, good: Index, last: Index, valid: Callable[[Index, Index], Mask]) -> Index:
+    """For every start x at once: a far end in ``[good, last]`` that ``valid(x, end)`` accepts, by doubling the
+    span from x, then bisection. `good` (valid, and updated in place) is where each search starts."""
     bad = np.full(x.size, -1, dtype=np.intp)
     rising = good < last
     while rising.any():
         rows = np.flatnonzero(rising)
         trial = np.minimum(x[rows] + 2 * (good[rows] - x[rows]), last[rows])
-        valid = _segments_valid(batch, bounds, x[rows], trial, method, step_rotations=True)
-        good[rows[valid]] = trial[valid]
-        bad[rows[~valid]] = trial[~valid]
-        rising[rows] = valid & (trial < last[rows])
+        ok = valid(x[rows], trial)
+        good[rows[ok]] = trial[ok]
+        bad[rows[~ok]] = trial[~ok]
+        rising[rows] = ok & (trial < last[rows])
     open_ = (bad >= 0) & (bad - good > 1)
     while open_.any():
         rows = np.flatnonzero(open_)
         mid = (good[rows] + bad[rows]) // 2
-        valid = _segments_valid(batch, bounds, x[rows], mid, method, step_rotations=True)
-        good[rows[valid]] = mid[valid]
-        bad[rows[~valid]] = mid[~valid]
+        ok = valid(x[rows], mid)
+        good[rows[ok]] = mid[ok]
+        bad[rows[~ok]] = mid[~ok]
         open_[rows] = bad[rows] - good[rows] > 1
+    return good
+
+
+def _extend(batch: Batch, bounds: Bounds, method: str, x: Index, good: Index) -> Index:
+    """For every x at once: a far valid end beyond `good` (valid), by doubling the span, then bisection."""
+    last = batch.last[x]
+    gallop(x, good, last, lambda i, j: _segments_valid(batch, bounds, i, j, method, step_rotations=True))
     # Validity is not monotone in the end: look a little past the boundary found.
     ahead = np.arange(1, _LOOK_PAST + 1)
     for _ in range(_LOOK_PAST_ROUNDS):
