@@ -219,7 +219,15 @@ def slow_commit_then_die(source, target, settings):
     if name == "shot2.json":
         time.sleep(0.1)
         os.kill(os.getpid(), signal.SIGKILL)
-    atomic._commit = {"shot0.json": slow, "shot3.json": refused}.get(name, commit)
+    return resample_committing_with({"shot0.json": slow, "shot3.json": refused}.get(name), source, target, settings)
+
+
+def resample_committing_with(replacement, source, target, settings):
+    """``resample_file`` with the atomic writer's commit (fsync, rename) replaced by `replacement`, unless None."""
+    from quatanim.io import atomic
+
+    commit = atomic._commit
+    atomic._commit = replacement or commit
     try:
         return pipeline.resample_file(source, target, settings)
     finally:
@@ -610,19 +618,13 @@ def test_batches_in_two_threads_keep_their_own_folder_syncs(tmp_path, monkeypatc
 
 def commit_kills_on_shot5(source, target, settings):
     """The worker dies in the commit (the rename) of shot5's output, while it works on the inputs after it."""
-    from quatanim.io import atomic
-
-    commit = atomic._commit
 
     def deadly(temp, path, directory, deferred):
         time.sleep(0.2)
         os.kill(os.getpid(), signal.SIGKILL)
 
-    atomic._commit = deadly if os.path.basename(source) == "shot5.json" else commit
-    try:
-        return pipeline.resample_file(source, target, settings)
-    finally:
-        atomic._commit = commit
+    return resample_committing_with(deadly if os.path.basename(source) == "shot5.json" else None, source, target,
+                                    settings)
 
 
 def test_a_death_in_a_commit_fails_only_its_own_input(tmp_path):

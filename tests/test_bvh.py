@@ -843,19 +843,23 @@ def test_cli_reports_bad_bvh_on_one_line(tmp_path):
 # --------------------------------------------------------------------------- properties
 
 
-def chain_text(orders, angles, positions, frame_time="0.0333333"):
-    """A chain of joints, one per order, each with 6 channels: positions, then rotations in its order."""
+def chain_text(orders, angles, positions=None, frame_time="0.0333333"):
+    """A chain of joints, one per order, each with 6 channels: positions, then rotations in its order.
+
+    `angles` and `positions` have shape (frames, joints, 3); without `positions`, 3 rotation channels each.
+    """
     lines, depth = ["HIERARCHY"], 0
+    moves = "" if positions is None else "6 Xposition Yposition Zposition"
     for index, order in enumerate(orders):
         pad = "\t" * depth
         lines += [f"{pad}{'ROOT' if index == 0 else 'JOINT'} j{index}", pad + "{", f"{pad}\tOFFSET 0 1 0",
-                  f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {' '.join(a + 'rotation' for a in order)}"]
+                  f"{pad}\tCHANNELS {moves or '3'} {' '.join(a + 'rotation' for a in order)}"]
         depth += 1
     pad = "\t" * depth
     lines += [f"{pad}End Site", pad + "{", f"{pad}\tOFFSET 0 1 0", pad + "}"]
     lines += ["\t" * d + "}" for d in reversed(range(depth))]
-    frames = np.concatenate([np.concatenate([positions[:, k], angles[:, k]], axis=1) for k in range(len(orders))],
-                            axis=1)
+    channels = angles if positions is None else np.concatenate([positions, angles], axis=2)
+    frames = channels.reshape(channels.shape[0], -1)
     lines += ["MOTION", f"Frames: {frames.shape[0]}", f"Frame Time: {frame_time}"]
     lines += [" ".join(repr(float(v)) for v in row) for row in frames]
     return "\n".join(lines) + "\n"
@@ -1063,20 +1067,6 @@ def test_cli_names_no_keep_end_for_an_end_pose_off_the_grid(tmp_path):
     assert not out.exists()
 
 
-def _chain_bvh(orders: list[str], motion: np.ndarray) -> bytes:
-    """A chain of joints, one per order in `orders`, each with its three rotation channels; MOTION `motion`."""
-    lines, depth = ["HIERARCHY"], 0
-    for k, order in enumerate(orders):
-        pad = "\t" * depth
-        lines += [f"{pad}{'ROOT' if k == 0 else 'JOINT'} j{k}", pad + "{", f"{pad}\tOFFSET 0 1 0",
-                  f"{pad}\tCHANNELS 3 {' '.join(axis + 'rotation' for axis in order)}"]
-        depth += 1
-    lines += ["\t" * k + "}" for k in reversed(range(depth))]
-    lines += ["MOTION", f"Frames: {motion.shape[0]}", "Frame Time: 0.04"]
-    lines += [" ".join(repr(float(v)) for v in row) for row in motion]
-    return ("\n".join(lines) + "\n").encode()
-
-
 @settings(max_examples=40, deadline=None)
 @given(orders=st.lists(st.sampled_from(ORDERS), min_size=1, max_size=8), frames=st.integers(1, 12),
        seed=st.integers(0, 2**32 - 1), steady=st.booleans())
@@ -1090,7 +1080,7 @@ def test_block_conversion_is_the_generic_conversion_on_every_order(orders, frame
         held = np.arange(motion.shape[1]).reshape(-1, 3)[::2].ravel()
         motion[:, held] = motion[0, held]
         motion[:, 4::6] = motion[0, 4::6]
-    animation = bvh.loads(_chain_bvh(orders, motion))
+    animation = bvh.loads(chain_text(orders, motion.reshape(frames, len(orders), 3), frame_time="0.04").encode())
     for k, (order, track) in enumerate(zip(orders, animation.tracks, strict=True)):
         angles = motion[:, 3 * k:3 * k + 3]
         want = quat.normalize(quat.make_continuous(euler.from_euler(angles, order, degrees=True)))
