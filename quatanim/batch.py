@@ -115,24 +115,26 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
-def run_one(job: Job, task: Task, settings: Any) -> Outcome:
-    """Run `job` on one task; every failure becomes a ``failed`` Outcome naming the input."""
+def _failure_message(task: Task, exc: BaseException) -> str:
+    """One line naming the input: our errors as they are, anything else as an internal error."""
     from .timegrid import GridError  # not a QuatanimError on every branch yet
 
+    if isinstance(exc, MemoryError):
+        return f"{task.input}: out of memory"
+    if not isinstance(exc, (QuatanimError, GridError)):
+        return f"{task.input}: internal error ({type(exc).__name__}: {_one_line(exc)})"
+    text = _one_line(exc)
+    return text if text.startswith(task.input) else f"{task.input}: {text}"
+
+
+def run_one(job: Job, task: Task, settings: Any) -> Outcome:
+    """Run `job` on one task; every failure becomes a ``failed`` Outcome naming the input."""
     began = time.perf_counter()
-
-    def failed(message: str) -> Outcome:
-        return Outcome(task.input, task.output, "failed", message, seconds=time.perf_counter() - began)
-
     try:
         summary = job(task.input, task.output, settings) or Summary()
-    except (QuatanimError, GridError) as exc:
-        text = _one_line(exc)
-        return failed(text if text.startswith(task.input) else f"{task.input}: {text}")
-    except MemoryError:
-        return failed(f"{task.input}: out of memory")
     except Exception as exc:  # one bad input must not stop the others
-        return failed(f"{task.input}: internal error ({type(exc).__name__}: {_one_line(exc)})")
+        return Outcome(task.input, task.output, "failed", _failure_message(task, exc),
+                       seconds=time.perf_counter() - began)
     return Outcome(task.input, task.output, summary.status, None, summary.tracks, summary.keys, summary.samples,
                    time.perf_counter() - began)
 
@@ -264,11 +266,9 @@ def _committed(task: Task, outcome: Outcome, commits: list[Any]) -> Outcome:
         try:
             commit.result()
         except Exception as exc:  # an OutputError naming the output; anything else is ours
-            text = _one_line(exc) if isinstance(exc, QuatanimError) else (
-                f"internal error ({type(exc).__name__}: {_one_line(exc)})")
             if not outcome.failed:
                 outcome = replace(outcome, status="failed", tracks=0, keys=0, samples=0,
-                                  message=text if text.startswith(task.input) else f"{task.input}: {text}")
+                                  message=_failure_message(task, exc))
     return outcome
 
 
