@@ -309,21 +309,26 @@ def _verified(batch: keysearch.Batch, kept: Index, method: str, tol: Tolerances,
     """Check the kept keys against every input key; put back any that rounding pushed over the bound."""
     errors = _measure(batch, kept, method)
     over = _over(errors, tol)
-    while over.any():
+    if over.any():
         _check_measurable(errors, batch, tracks)
         if _over(errors, _loosened(tol)).any():
             raise RuntimeError("reduce: the reduced keys exceed the error bound (a bug in quatanim)")
-        # The search and the kernels round differently, so a key can land a hair over the bound:
-        # keep it. This ends: with every key kept, every error is zero.
-        track_of = np.searchsorted(batch.firsts, np.flatnonzero(over), side="right") - 1
-        minimal[track_of] = False
-        kept = np.union1d(kept, np.flatnonzero(over))
+    # The search and the kernels round differently, so a key can land a hair over the bound: keep it (and split
+    # half turns). This ends: with every key kept, every error is zero and no segment skips a key.
+    while (back := _put_back(batch, kept, over, method)).size:
+        minimal[np.searchsorted(batch.firsts, back, side="right") - 1] = False
+        kept = np.union1d(kept, back)
         errors = _measure(batch, kept, method)
         over = _over(errors, tol)
-    while method != "step" and (halves := _half_turns(batch, kept)).size:  # step holds: no path to tie
-        minimal[np.searchsorted(batch.firsts, halves, side="right") - 1] = False
-        kept, errors = _verified(batch, np.union1d(kept, halves), method, tol, minimal, tracks)
+        if over.any():
+            _check_measurable(errors, batch, tracks)
     return kept, errors
+
+
+def _put_back(batch: keysearch.Batch, kept: Index, over: NDArray[np.bool_], method: str) -> Index:
+    """The keys to keep as well: those over the bound, and the middle of each kept half turn (step holds: none)."""
+    halves = np.empty(0, dtype=np.intp) if method == "step" else _half_turns(batch, kept)
+    return np.union1d(np.flatnonzero(over), halves)
 
 
 #: A kept rotation segment that skips keys must turn visibly less than 180 degrees: at 180 the two shortest
@@ -422,12 +427,11 @@ def _verified_stored(batch: keysearch.Batch, kept: Index, method: str, tol: Tole
         stuck = np.intersect1d(np.flatnonzero(over), kept)
         if stuck.size:
             _refuse_stored(batch, errors, tol, tracks, held, int(stuck[0]), tcps)
-        # Keys put back can leave a shorter segment that turns by half a turn: split it as well.
-        back = np.union1d(np.flatnonzero(over), _half_turns(batch, kept) if method != "step" else [])
+        back = _put_back(batch, kept, over, method)  # put back keys can leave a shorter half turn: split it too
         if not back.size:
             return kept, errors
         minimal[np.searchsorted(batch.firsts, back, side="right") - 1] = False
-        kept = np.union1d(kept, back).astype(np.intp)
+        kept = np.union1d(kept, back)
 
 
 def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[float | None]]:
