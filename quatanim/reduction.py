@@ -671,7 +671,7 @@ def reduce_file(
         Bad input, an output format that cannot represent `method`, or an unwritable output.
     """
     from . import io
-    from .errors import Location, QuatanimError, UnsupportedFormatError
+    from .errors import QuatanimError
 
     tolerances(max_angle, max_distance, max_scale)
     _check_method(method)
@@ -682,17 +682,11 @@ def reduce_file(
     from .pipeline import select_tracks
 
     animation = select_tracks(animation, tracks, input_path)
-    options = {}
-    if _family(output_path, output_format) == "gltf" and method == "step":
-        moving = next((t.name for t in animation.tracks if t.translations is not None or t.scales is not None), None)
-        if moving is not None:
-            # glTF STEP holds every channel, while the bound is for linear translations and scales.
-            raise UnsupportedFormatError(
-                "glTF STEP would hold translations and scales too, which the bound does not cover; "
-                "use method 'slerp'", Location(path=output_path, track=moving))
-        options["interpolation"] = "STEP"
-    if method == CUBICSPLINE:
-        options["interpolation"] = "CUBICSPLINE"
+    options: dict[str, Any] = {}
+    if _family(output_path, output_format) == "gltf" and method != "slerp":
+        # glTF samplers are per channel: `step` steps rotations only, translations and scales stay linear (as
+        # the search measured them); cubicspline is every channel's.
+        options["interpolation"] = {"rotation": "STEP"} if method == "step" else "CUBICSPLINE"
     try:
         # Checked on the curve as the output file will hold it.
         result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,

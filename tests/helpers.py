@@ -45,3 +45,52 @@ def shared_asset(*parts) -> Path:
     if not path.exists():
         pytest.skip(f"shared test asset {path} is absent (set QUATANIM_TEST_ASSETS to the assets folder)")
     return path
+
+
+# --- glTF: an independent reading (pygltflib for the bytes, scipy and numpy for the curve) --------------
+
+
+def gltf_channels(path, clip=None):
+    """{(node name, path): (interpolation, times (N,), values (N, k))}, float32 as stored, as float64.
+
+    Of every clip (a later clip's channel replaces an earlier one's), or of the clip at index `clip`.
+    """
+    from pygltflib import GLTF2
+
+    doc = GLTF2().load(str(path))
+    blob = doc.binary_blob() if str(path).endswith(".glb") else doc.get_data_from_buffer_uri(doc.buffers[0].uri)
+
+    def accessor(index):
+        spec = doc.accessors[index]
+        view = doc.bufferViews[spec.bufferView]
+        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[spec.type]
+        assert spec.componentType == 5126 and view.byteStride is None  # float32, tightly packed
+        start = (view.byteOffset or 0) + (spec.byteOffset or 0)
+        return np.frombuffer(blob, "<f4", spec.count * width, start).reshape(spec.count, width).astype(np.float64)
+
+    out = {}
+    for number, animation in enumerate(doc.animations):
+        if clip is not None and number != clip:
+            continue
+        for channel in animation.channels:
+            sampler = animation.samplers[channel.sampler]
+            curve = (sampler.interpolation, accessor(sampler.input)[:, 0], accessor(sampler.output))
+            out[(doc.nodes[channel.target.node].name, channel.target.path)] = curve
+            out[(channel.target.node, channel.target.path)] = curve  # unnamed nodes: by index
+    return out
+
+
+def gltf_evaluate(interpolation, times, values, at, rotation):
+    """The glTF 2.0 LINEAR or STEP sampler at `at` seconds: end keys held, rotations slerped (w first)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    clamped = np.clip(at, times[0], times[-1])
+    if interpolation == "STEP" or times.size == 1:
+        got = values[np.searchsorted(times, clamped, side="right") - 1]
+    elif rotation:
+        got = Slerp(times, Rotation.from_quat(values))(clamped).as_quat()
+    else:
+        got = np.stack([np.interp(clamped, times, values[:, axis]) for axis in range(values.shape[1])], axis=1)
+    if rotation:
+        got = xyzw_to_wxyz(got / np.linalg.norm(got, axis=1, keepdims=True))
+    return got

@@ -992,9 +992,17 @@ def test_cli_gltf_to_gltf_resamples_every_clip_on_its_own_grid(wired, tmp_path):
     for old, new in zip(gltf.read_clips(str(source)), gltf.read_clips(str(tmp_path / "out.glb")), strict=True):
         first, last = old.tracks[0].times[0], old.tracks[0].times[-1]
         expected = gltf.resample(old, times=old.grid())
-        np.testing.assert_allclose(new.tracks[0].times, np.float32(expected.tracks[0].times), rtol=0, atol=0)
+        authored = {c.interpolation for c in old.tracks[0].source["gltf"].channels}
+        # A STEP channel stays STEP (its times stored rounded down, so each key shows from its own time on);
+        # LINEAR stays LINEAR and CUBICSPLINE is baked to LINEAR samples of the spec's curve.
+        kind = "STEP" if authored == {"STEP"} else "LINEAR"
+        times = np.float32(expected.tracks[0].times)
+        if kind == "STEP":
+            late = times.astype(np.float64) > expected.tracks[0].times
+            times[late] = np.nextafter(times[late], np.float32(-1))
+        np.testing.assert_allclose(new.tracks[0].times, times, rtol=0, atol=0)
         assert new.tracks[0].times[0] == first and new.tracks[0].times[-1] <= last
-        assert {c.interpolation for c in new.tracks[0].source["gltf"].channels} == {"LINEAR"}
+        assert {c.interpolation for c in new.tracks[0].source["gltf"].channels} == {kind}
 
 
 def test_cli_cubic_spline_to_json_follows_the_spec_curve(wired, tmp_path):

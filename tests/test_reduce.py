@@ -531,16 +531,6 @@ def test_constant_track_between_moving_ones(recwarn):
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
 
 
-def test_gltf_step_with_translations_is_refused(baked, tmp_path):
-    pytest.importorskip("quatanim.io.gltf", reason="the glTF adapter is not on this branch")
-    out = tmp_path / "keys.gltf"
-    result = run("reduce", baked, "-o", out, "--method", "step")
-    assert result.exit_code == 1
-    assert result.stderr == (f'quatanim: error: {out}: track "j0": glTF STEP would hold translations and scales '
-                             "too, which the bound does not cover; use method 'slerp'\n")
-    assert not out.exists()
-
-
 # --- batch mode ---------------------------------------------------------------------------------
 
 

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from quatanim import io as qio
 from quatanim.cli import main
@@ -20,7 +20,7 @@ from quatanim.errors import OutputError
 from quatanim.model import Animation, Track
 from quatanim.reduction import DEFAULT_MAX_ANGLE, DEFAULT_MAX_DISTANCE, reduce, reduce_animation, reduce_file
 
-from helpers import rotation_angle_between, shared_asset, xyzw_to_wxyz
+from helpers import gltf_channels, gltf_evaluate, rotation_angle_between, shared_asset, xyzw_to_wxyz
 
 # The independent readers interpolate as well as we do, but their last rounding is their own:
 # scipy's slerp of the float32 keys stays in float64 (we measure the float32 a runtime hands out),
@@ -49,45 +49,6 @@ def write_json_input(tmp_path, track, fps):
 
 
 # --- glTF: an independent reading (pygltflib for the bytes, scipy and numpy for the curve) --------------
-
-
-def gltf_channels(path):
-    """{(node name, path): (interpolation, times (N,), values (N, k))}, float32 as stored, as float64."""
-    from pygltflib import GLTF2
-
-    doc = GLTF2().load(str(path))
-    blob = doc.binary_blob() if str(path).endswith(".glb") else doc.get_data_from_buffer_uri(doc.buffers[0].uri)
-
-    def accessor(index):
-        spec = doc.accessors[index]
-        view = doc.bufferViews[spec.bufferView]
-        width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4}[spec.type]
-        assert spec.componentType == 5126 and view.byteStride is None  # float32, tightly packed
-        start = (view.byteOffset or 0) + (spec.byteOffset or 0)
-        return np.frombuffer(blob, "<f4", spec.count * width, start).reshape(spec.count, width).astype(np.float64)
-
-    out = {}
-    for clip in doc.animations:
-        for channel in clip.channels:
-            sampler = clip.samplers[channel.sampler]
-            curve = (sampler.interpolation, accessor(sampler.input)[:, 0], accessor(sampler.output))
-            out[(doc.nodes[channel.target.node].name, channel.target.path)] = curve
-            out[(channel.target.node, channel.target.path)] = curve  # unnamed nodes: by index
-    return out
-
-
-def gltf_evaluate(interpolation, times, values, at, rotation):
-    """The glTF 2.0 LINEAR or STEP sampler at `at` seconds: end keys held, rotations slerped (w first)."""
-    clamped = np.clip(at, times[0], times[-1])
-    if interpolation == "STEP" or times.size == 1:
-        got = values[np.searchsorted(times, clamped, side="right") - 1]
-    elif rotation:
-        got = Slerp(times, Rotation.from_quat(values))(clamped).as_quat()
-    else:
-        got = np.stack([np.interp(clamped, times, values[:, axis]) for axis in range(values.shape[1])], axis=1)
-    if rotation:
-        got = xyzw_to_wxyz(got / np.linalg.norm(got, axis=1, keepdims=True))
-    return got
 
 
 def gltf_errors(path, track, time_codes_per_second, node=None):

@@ -31,9 +31,20 @@ Time
 Resampling
     quatanim's kernels do not include glTF's cubic, so the reader keeps every
     channel's values and tangents in ``Track.source["gltf"]`` and :func:`resample`
-    (or :func:`sample_track`) evaluates each sampler as the specification does.
-    :meth:`Animation.resample` on a glTF clip applies quatanim's kernels to the
-    keys instead, which is exact for ``LINEAR`` with ``slerp`` only.
+    (or :func:`sample_track`, which :meth:`Animation.resample` uses for these
+    tracks too) evaluates each sampler as the specification does, whatever the
+    method: the file defines the curve.
+
+    - A track whose rotation sampler is ``STEP`` has ``source["interpolation"] =
+      "step"``, as a JSON track can: its default method (and JSON output says so).
+      What is resampled from a ``STEP`` sampler is written ``STEP`` again (the
+      held samples are a step curve on the new grid; ``source["gltf_step"]``).
+    - ``CUBICSPLINE`` channels are baked: the spec's cubic, exact at every grid
+      time, written ``LINEAR`` in between. quatanim has no resampling method that
+      keeps glTF's Hermite curve with its authored tangents; a channel that must
+      stay as authored is left out of the resampling (``--track``), and
+      ``quatanim reduce --method cubicspline`` writes CUBICSPLINE with tangents
+      of its own.
 
 Writing
 -------
@@ -54,12 +65,13 @@ from collections.abc import Sequence
 
 from ...model import Animation
 from ._evaluate import cubic_spline, resample, resample_clips, sample_track
-from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, read, read_clips
-from ._write import INTERPOLATION_OPTIONS, check, encode, stored
+from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, StepCurves, read, read_clips
+from ._write import INTERPOLATION_OPTIONS, Interpolation, channel_interpolations, check, encode, stored
 
 __all__ = [
-    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "check_writable",
-    "cubic_spline", "dumps", "read", "read_clips", "resample", "resample_clips", "sample_track", "stored", "write",
+    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "Interpolation",
+    "StepCurves", "channel_interpolations", "check_writable", "cubic_spline", "dumps", "read", "read_clips",
+    "resample", "resample_clips", "sample_track", "stored", "write",
 ]
 
 SUFFIXES = (".gltf", ".glb")
@@ -69,7 +81,7 @@ def _as_list(animations: Animation | Sequence[Animation]) -> list[Animation]:
     return [animations] if isinstance(animations, Animation) else list(animations)
 
 
-def write(animations: Animation | Sequence[Animation], path: str, interpolation: str = "LINEAR") -> None:
+def write(animations: Animation | Sequence[Animation], path: str, interpolation: Interpolation = "LINEAR") -> None:
     """Write one clip or a list of clips to `path` (``.glb`` binary, otherwise ``.gltf`` text).
 
     Parameters
@@ -77,8 +89,12 @@ def write(animations: Animation | Sequence[Animation], path: str, interpolation:
     animations : Animation or sequence of Animation
         Clips read from one glTF file are written back into it; others create new nodes.
     path : str
-    interpolation : {'LINEAR', 'STEP', 'CUBICSPLINE'}
-        Of the samplers written (``STEP`` for ``step`` resampling; other methods are baked as ``LINEAR``).
+    interpolation : {'LINEAR', 'STEP', 'CUBICSPLINE'} or mapping
+        Of the samplers written: one for every channel, or a mapping from glTF channel path
+        (``'rotation'``, ``'translation'``, ``'scale'``) to one, the paths it leaves out ``LINEAR``
+        (``reduce(method='step')`` is written ``{'rotation': 'STEP'}``: its translations are linear).
+        ``STEP`` is for ``step`` resampling; other methods are baked as ``LINEAR``, except that a
+        channel resampled from a STEP sampler stays ``STEP`` (see :func:`channel_interpolations`).
         ``CUBICSPLINE`` takes each track's tangents from ``reduce(..., method='cubicspline')``
         (``source["cubicspline"]``), else from its own keys (see :func:`quatanim.hermitesearch.keys_of`);
         a one-key channel is written ``LINEAR``.
@@ -89,7 +105,8 @@ def write(animations: Animation | Sequence[Animation], path: str, interpolation:
         handle.write(data)
 
 
-def check_writable(animations: Animation | Sequence[Animation], path: str, interpolation: str = "LINEAR") -> None:
+def check_writable(animations: Animation | Sequence[Animation], path: str,
+                   interpolation: Interpolation = "LINEAR") -> None:
     """Refuse, before any work, what :func:`write` would refuse without reading the source asset.
 
     Raises
@@ -102,7 +119,7 @@ def check_writable(animations: Animation | Sequence[Animation], path: str, inter
     check(_as_list(animations), interpolation)
 
 
-def dumps(animations: Animation | Sequence[Animation], interpolation: str = "LINEAR") -> bytes:
+def dumps(animations: Animation | Sequence[Animation], interpolation: Interpolation = "LINEAR") -> bytes:
     """The ``.gltf`` text of `animations` (buffers embedded as data URIs)."""
     return encode(_as_list(animations), False, os.getcwd(), interpolation)
 

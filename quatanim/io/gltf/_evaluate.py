@@ -22,7 +22,7 @@ from ... import interpolate, quat
 from ...hermitesearch import hermite
 from ...errors import InvalidDataError, Location
 from ...model import Animation, Track
-from ._read import CHANNELS, GltfChannel
+from ._read import CHANNELS, GltfChannel, StepCurves, keyed_at
 
 Array = NDArray[np.float64]
 
@@ -45,9 +45,7 @@ def cubic_spline(channel: GltfChannel, lookup: interpolate.Lookup) -> Array:
 
 def _record_matches(track: Track, channel: GltfChannel) -> bool:
     """The record still describes this track's keys (not a resampled or edited copy)."""
-    times: Array = np.asarray(track.times)
-    return channel.times is track.times or (channel.times.shape == times.shape
-                                            and np.array_equal(channel.times, times))
+    return keyed_at(track, channel.times)
 
 
 def _sample_channel(track: Track, attribute: str, channel: GltfChannel | None, grid: Array,
@@ -105,6 +103,7 @@ def sample_track(track: Track, times: ArrayLike, method: str | None = None, extr
     except interpolate.OutOfRangeError as exc:
         raise InvalidDataError(str(exc), Location(track=track.name)) from None
     arrays: list[Array | None] = []
+    stepped = set()
     for path in ("rotation", "translation", "scale"):
         attribute = CHANNELS[path][0]
         if getattr(track, attribute) is None:
@@ -114,8 +113,16 @@ def sample_track(track: Track, times: ArrayLike, method: str | None = None, extr
         if channel is not None and not _record_matches(track, channel):
             channel = None
         arrays.append(_sample_channel(track, attribute, channel, grid, lookup, method, translation))
+        kind = channel.interpolation if channel is not None else "LINEAR"
+        if kind == "STEP" or (kind == "LINEAR" and path == "rotation" and method == "step"):
+            stepped.add(path)
     grid.flags.writeable = False
-    return track._trusted(grid, *arrays)
+    sampled = track._trusted(grid, *arrays)
+    # Held samples of a STEP curve are a STEP curve again: the writer keeps such channels STEP.
+    sampled.source.pop("gltf_step", None)
+    if stepped:
+        sampled.source["gltf_step"] = StepCurves(grid, frozenset(stepped))
+    return sampled
 
 
 def resample(animation: Animation, step: float | None = None, fps: float | None = None,

@@ -66,6 +66,28 @@ class GltfChannel:
     out_tangents: NDArray[np.float64] | None = None
 
 
+def keyed_at(track: Track, times: NDArray[np.float64]) -> bool:
+    """`track` is keyed at exactly `times` (a record made for these keys still describes it)."""
+    own = np.asarray(track.times)
+    return times is track.times or (times.shape == own.shape and np.array_equal(times, own))
+
+
+@dataclass(frozen=True, eq=False)
+class StepCurves:
+    """``Track.source["gltf_step"]``: the channels (glTF paths) that hold STEP curves at `times`.
+
+    :func:`sample_track` records it on what it resamples from STEP samplers, so that the
+    writer keeps them STEP. It describes the track only while the track's times are
+    `times` (a reduced or edited copy is not a STEP curve any more).
+    """
+
+    times: NDArray[np.float64]
+    paths: frozenset[str]
+
+    def describes(self, track: Track) -> bool:
+        return keyed_at(track, self.times)
+
+
 @dataclass(frozen=True, eq=False)
 class GltfTrack:
     """``Track.source["gltf"]``: the node a track animates and the channels it came from."""
@@ -275,8 +297,12 @@ def _tracks(doc: Document, clip: int, names: NodePaths) -> list[Track]:
         for group in groups:
             name = names[node] if shared else f"{names[node]}:{group[0].path}"
             arrays: dict[str, Any] = {CHANNELS[c.path][0]: c.values for c in group}
+            source: dict[str, Any] = {"gltf": GltfTrack(node, tuple(group))}
+            if any(c.path == "rotation" and c.interpolation == "STEP" for c in group):
+                # As a JSON track's "interpolation": resample's default method for it (and JSON output says so).
+                source["interpolation"] = "step"
             try:
-                track = Track(name, group[0].times, source={"gltf": GltfTrack(node, tuple(group))}, **arrays)
+                track = Track(name, group[0].times, source=source, **arrays)
             except QuatanimError as exc:
                 bad = next((c for c in group if CHANNELS[c.path][0] == exc.location.field), group[0])
                 raise type(exc)(f"animations[{clip}].samplers[{bad.sampler}].output: {exc.message}",

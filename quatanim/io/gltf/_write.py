@@ -14,7 +14,7 @@ import base64
 import os
 import struct
 from typing import Any
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import orjson
@@ -27,9 +27,11 @@ from ...model import Animation, Track
 from ._accessors import view_bytes
 from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, fail, load, resolve_uri
 from ._evaluate import _record_matches
-from ._read import CHANNELS, GltfSource
+from ._read import CHANNELS, GltfSource, StepCurves
 
 INTERPOLATION_OPTIONS = ("LINEAR", "STEP", "CUBICSPLINE")
+#: The writer's `interpolation`: one for every channel, or one per glTF channel path (others LINEAR).
+Interpolation = str | Mapping[str, str]
 _XYZW = [1, 2, 3, 0]
 _ALIGN = 4
 _UNREPACKABLE = {"EXT_meshopt_compression", "KHR_meshopt_compression"}
@@ -68,6 +70,36 @@ class _Packer:
         return self._inputs[key]
 
 
+def channel_interpolations(track: Track, interpolation: Interpolation = "LINEAR") -> dict[str, str]:
+    """The sampler interpolation of each channel of `track` (glTF path -> ``LINEAR``, ``STEP``, ``CUBICSPLINE``).
+
+    `interpolation` is the writer's option (one for every channel, or per path).
+    A ``LINEAR`` channel that holds a STEP curve at the track's very times
+    (``source["gltf_step"]``, recorded by :func:`sample_track` on what it resampled
+    from a STEP sampler, or with ``step`` rotations) is written ``STEP``. A one-key
+    ``CUBICSPLINE`` channel is written ``LINEAR`` (the spec wants two keys; one held
+    key is the same curve).
+    """
+    held = track.source.get("gltf_step")
+    stepped = held.paths if isinstance(held, StepCurves) and held.describes(track) else frozenset()
+    out = {}
+    for path, (attribute, _) in CHANNELS.items():
+        if getattr(track, attribute) is None:
+            continue
+        kind = interpolation if isinstance(interpolation, str) else interpolation.get(path, "LINEAR")
+        if kind == "LINEAR" and path in stepped:
+            kind = "STEP"
+        elif kind == "CUBICSPLINE" and len(track) < 2:
+            kind = "LINEAR"
+        out[path] = kind
+    return out
+
+
+def _time_rounding(interpolations: Mapping[str, str]) -> str:
+    """How a track's times are stored: one input accessor for all its channels, rounded down if any is STEP."""
+    return "STEP" if "STEP" in interpolations.values() else "LINEAR"
+
+
 def stored_seconds(seconds: NDArray[np.float64], track: str, interpolation: str = "LINEAR") -> NDArray[np.float32]:
     """Key times as glTF stores them: float32 seconds, refused where negative or no longer increasing.
 
@@ -90,10 +122,11 @@ def stored_seconds(seconds: NDArray[np.float64], track: str, interpolation: str 
     return stored
 
 
-def stored(animation: Animation, interpolation: str = "LINEAR") -> Animation:
+def stored(animation: Animation, interpolation: Interpolation = "LINEAR") -> Animation:
     """`animation` as a written glTF holds its LINEAR or STEP channels, read back in float64.
 
-    Times are the float32 seconds (so ``time_codes_per_second`` is 1) and values the
+    Times are the float32 seconds (so ``time_codes_per_second`` is 1; rounded down
+    where any channel of the track is STEP, see :func:`channel_interpolations`) and values the
     float32 ones, rotations normalized (the rotation the stored quaternion stands for).
     Each track's ``source["storage"]`` is :data:`quatanim.hermitesearch.GLTF_STORAGE`, and
     ``source["resolves"]`` says that runtimes evaluate in float32 (three.js: Float32Array).
@@ -106,7 +139,8 @@ def stored(animation: Animation, interpolation: str = "LINEAR") -> Animation:
 
     tracks = []
     for track in animation:
-        times = stored_seconds(np.asarray(track.times) / animation.time_codes_per_second, track.name, interpolation)
+        rounding = _time_rounding(channel_interpolations(track, interpolation))
+        times = stored_seconds(np.asarray(track.times) / animation.time_codes_per_second, track.name, rounding)
         values = {attribute: _channel_values(track, attribute)[0].astype(np.float64)
                   for attribute in ("rotations", "translations", "scales") if getattr(track, attribute) is not None}
         if "rotations" in values:
@@ -150,16 +184,18 @@ def _cubic_values(track: Track, attribute: str, time_codes_per_second: float) ->
     return _as_float32(triples, track.name, f"{attribute} and their tangents"), "VEC3"
 
 
-def _new_sampler(packer: _Packer, animation: Animation, track: Track, attribute: str, interpolation: str) -> dict:
+def _new_sampler(packer: _Packer, animation: Animation, track: Track, path: str,
+                 interpolations: Mapping[str, str]) -> dict:
+    """A sampler for the `path` channel of `track` (`interpolations`: from :func:`channel_interpolations`)."""
     seconds = np.asarray(track.times) / animation.time_codes_per_second
-    if interpolation == "CUBICSPLINE" and len(track) < 2:
-        interpolation = "LINEAR"  # the spec wants two keys for CUBICSPLINE; one held key is the same curve
+    attribute = CHANNELS[path][0]
+    interpolation = interpolations[path]
     if interpolation == "CUBICSPLINE":
         values, kind = _cubic_values(track, attribute, animation.time_codes_per_second)
     else:
         values, kind = _channel_values(track, attribute)
-    return {"input": packer.times(seconds, track.name, interpolation), "interpolation": interpolation,
-            "output": packer.accessor(values, kind)}
+    return {"input": packer.times(seconds, track.name, _time_rounding(interpolations)),
+            "interpolation": interpolation, "output": packer.accessor(values, kind)}
 
 
 # --- references, for dropping and renumbering ------------------------------------------------------
@@ -236,20 +272,20 @@ def _source_of(animations: Sequence[Animation]) -> GltfSource | None:
     return sources[0]
 
 
-def _replace_channels(tree: dict[str, Any], animation: Animation, packer: _Packer, interpolation: str,
+def _replace_channels(tree: dict[str, Any], animation: Animation, packer: _Packer, interpolation: Interpolation,
                       new_node: Callable[[Track], int]) -> None:
     clip = tree["animations"][animation.source["gltf"].clip_index]
     samplers, channels = clip.setdefault("samplers", []), clip.setdefault("channels", [])
     for track in animation:
         record = track.source.get("gltf")
         node = record.node if record is not None else new_node(track)
-        for path, (attribute, _) in CHANNELS.items():
-            if getattr(track, attribute) is None:
-                continue
+        interpolations = channel_interpolations(track, interpolation)
+        for path in interpolations:
             channel = record.channel(path) if record is not None else None
-            if channel is not None and _record_matches(track, channel):
-                continue  # not resampled: the authored sampler stays
-            samplers.append(_new_sampler(packer, animation, track, attribute, interpolation))
+            if channel is not None and _record_matches(track, channel) and (
+                    interpolations[path] in (channel.interpolation, "LINEAR")):
+                continue  # not resampled (nor asked to step): the authored sampler stays
+            samplers.append(_new_sampler(packer, animation, track, path, interpolations))
             if channel is not None:
                 channels[channel.channel]["sampler"] = len(samplers) - 1
             else:
@@ -271,11 +307,21 @@ def _check_source(source: GltfSource) -> None:
                           Location(path=source.path))
 
 
-def check(animations: Sequence[Animation], interpolation: str = "LINEAR") -> GltfSource | None:
+def _check_interpolation(interpolation: Any) -> None:
+    choices = ", ".join(map(repr, INTERPOLATION_OPTIONS))
+    if isinstance(interpolation, str):
+        if interpolation not in INTERPOLATION_OPTIONS:
+            raise InvalidDataError(f"Expected `interpolation` to be one of {choices}, got {interpolation!r}.")
+        return
+    if not isinstance(interpolation, Mapping) or not set(interpolation) <= set(CHANNELS) or not all(
+            isinstance(v, str) and v in INTERPOLATION_OPTIONS for v in interpolation.values()):
+        raise InvalidDataError(f"Expected `interpolation` to be one of {choices}, or a mapping from "
+                               f"{', '.join(map(repr, CHANNELS))} to one of them, got {interpolation!r}.")
+
+
+def check(animations: Sequence[Animation], interpolation: Interpolation = "LINEAR") -> GltfSource | None:
     """Refuse what cannot be written, before any work; return the source asset to rewrite, if any."""
-    if interpolation not in INTERPOLATION_OPTIONS:
-        raise InvalidDataError(f"Expected `interpolation` to be one of {', '.join(map(repr, INTERPOLATION_OPTIONS))}, "
-                               f"got {interpolation!r}.")
+    _check_interpolation(interpolation)
     if not animations:
         raise OutputError("nothing to write: no animation")
     source = _source_of(animations)
@@ -284,7 +330,8 @@ def check(animations: Sequence[Animation], interpolation: str = "LINEAR") -> Glt
     return source
 
 
-def _rewrite(source: GltfSource, animations: Sequence[Animation], interpolation: str) -> tuple[Document, _Packer]:
+def _rewrite(source: GltfSource, animations: Sequence[Animation],
+             interpolation: Interpolation) -> tuple[Document, _Packer]:
     doc = load(source.path)
     tree = doc.tree
     unsafe = sorted(set(tree.get("extensionsUsed") or ()) & _UNREPACKABLE)
@@ -342,7 +389,7 @@ def _hierarchy_nodes(hierarchy: Any, nodes: list[dict[str, Any]], roots: list[in
     return node_of
 
 
-def _create(animations: Sequence[Animation], interpolation: str) -> tuple[Document, _Packer]:
+def _create(animations: Sequence[Animation], interpolation: Interpolation) -> tuple[Document, _Packer]:
     tree: dict[str, Any] = {"asset": {"generator": f"quatanim {__version__}", "version": "2.0"}, "scene": 0,
                             "scenes": [{"nodes": []}], "nodes": [], "animations": []}
     nodes, roots = tree["nodes"], tree["scenes"][0]["nodes"]
@@ -356,11 +403,11 @@ def _create(animations: Sequence[Animation], interpolation: str) -> tuple[Docume
                 nodes.append(_named(track.name))
                 node_of[track.name] = len(nodes) - 1
                 roots.append(len(nodes) - 1)
-            for path, (attribute, _) in CHANNELS.items():
-                if getattr(track, attribute) is not None:
-                    clip["samplers"].append(_new_sampler(packer, animation, track, attribute, interpolation))
-                    clip["channels"].append({"sampler": len(clip["samplers"]) - 1,
-                                             "target": {"node": node_of[track.name], "path": path}})
+            interpolations = channel_interpolations(track, interpolation)
+            for path in interpolations:
+                clip["samplers"].append(_new_sampler(packer, animation, track, path, interpolations))
+                clip["channels"].append({"sampler": len(clip["samplers"]) - 1,
+                                         "target": {"node": node_of[track.name], "path": path}})
         if clip["channels"]:
             tree["animations"].append(clip)
     if not tree["animations"]:
@@ -421,7 +468,8 @@ def _buffer_spec(doc: Document, length: int) -> dict[str, Any]:
     return {**spec, "byteLength": length}
 
 
-def encode(animations: Sequence[Animation], binary: bool, out_dir: str, interpolation: str = "LINEAR") -> bytes:
+def encode(animations: Sequence[Animation], binary: bool, out_dir: str,
+           interpolation: Interpolation = "LINEAR") -> bytes:
     """The bytes of a .glb (`binary`) or .gltf file holding `animations`."""
     source = check(animations, interpolation)
     doc, packer = _rewrite(source, animations, interpolation) if source else _create(animations, interpolation)
