@@ -455,7 +455,8 @@ def _selected(animation, patterns, input_path):
 @click.option("--track", "track_patterns", multiple=True, metavar="PATTERN",
               help="Only this track (its exact name) or the tracks matching this glob; repeatable.")
 @click.option("--animation", "animations", multiple=True, metavar="NAME|INDEX",
-              help="Files with several clips (glTF): the clip to inspect, by name or index.")
+              help="Files with several clips (glTF): the clip to inspect, by name or index; repeatable "
+                   "(default: every clip).")
 @reports_errors
 def inspect(input_path, as_json, track_patterns, animations) -> None:
     """Report FILE's tracks and what is wrong with their keys.
@@ -469,15 +470,27 @@ def inspect(input_path, as_json, track_patterns, animations) -> None:
     \b
       hold, large-step, sign-flip, non-unit, squad-control,
       non-positive-scale, outside-stage-range
+
+    A file with several clips (glTF) is reported clip by clip (in --json:
+    clips[]), as resample and reduce process every clip into a glTF.
     """
     from . import io
-    from .inspection import format_report, report
+    from .inspection import format_report, report, report_clips
 
-    animation = _selected(io.load(input_path, animations=animations), track_patterns, input_path)
-    data = report(animation, input_path)
-    for track in data["tracks"]:
-        for finding in track["warnings"]:  # the library names parameters; the CLI shows its flags
-            finding["message"] = _as_flags(finding["message"], _GRID_PARAMETERS)
+    if input_path != io.STDIO and io.find_format(input_path)[0].multi_clip:
+        clips = io.load_clips(input_path, animations) or [io.load(input_path)]  # no clip: its reader's refusal
+        chosen = [clip.select(track_patterns) if track_patterns else clip for clip in clips]
+        if track_patterns and not any(clip.tracks for clip in chosen):
+            from .pipeline import no_track_matches
+
+            raise no_track_matches(track_patterns, input_path)
+        data = report_clips(chosen, input_path)
+    else:
+        data = report(_selected(io.load(input_path, animations=animations), track_patterns, input_path), input_path)
+    for clip in data.get("clips", [data]):
+        for track in clip["tracks"]:
+            for finding in track["warnings"]:  # the library names parameters; the CLI shows its flags
+                finding["message"] = _as_flags(finding["message"], _GRID_PARAMETERS)
     if as_json:
         import json
 

@@ -31,7 +31,7 @@ import numpy as np
 from . import quat
 from .model import Animation, Track
 
-__all__ = ["CODES", "NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "format_report", "report"]
+__all__ = ["CODES", "NEAR_HALF_TURN_DEGREES", "UNIT_TOLERANCE", "format_report", "report", "report_clips"]
 
 #: A step between keys above this is nearly a half turn: which way it turns is ambiguous.
 NEAR_HALF_TURN_DEGREES = 170.0
@@ -258,9 +258,23 @@ def report(animation: Animation, path: str | None = None) -> dict[str, Any]:
     if stage:
         out["stage"] = stage
     out["tracks"] = [_track_report(t, tcps, stage_range) for t in animation.tracks]
+    if "clip" in animation.source:
+        out = {"clip": str(animation.source["clip"]), **out}
     if path is not None:
         out = {"file": path, **out}
     return out
+
+
+def report_clips(clips: list[Animation], path: str | None = None) -> dict[str, Any]:
+    """:func:`report` of each clip of a multi-clip file (glTF), under ``"clips"``.
+
+    One clip gives its own :func:`report` (with ``"clip"``, its name); several give
+    ``{"file": path, "clips": [report, ...]}``, each report with its ``"clip"``.
+    """
+    if len(clips) == 1:
+        return report(clips[0], path)
+    out: dict[str, Any] = {"clips": [report(clip) for clip in clips]}
+    return out if path is None else {"file": path, **out}
 
 
 def _vector(values: list[float]) -> str:
@@ -299,9 +313,14 @@ def _format_track(t: dict[str, Any]) -> list[str]:
 
 
 def format_report(data: dict[str, Any]) -> str:
-    """The report as text: a header, the stage's timing, then one block per track."""
+    """The report as text: a header, the stage's timing, then one block per track (and per clip)."""
+    if "clips" in data:
+        return "".join(format_report({"file": data["file"], **clip} if "file" in data else clip)
+                       for clip in data["clips"])
     head = f"{len(data['tracks'])} track(s), {_fmt(data['time_codes_per_second'])} time codes per second"
-    lines = [f"{data['file']}: {head}" if "file" in data else head]
+    where = ", ".join(part for part in (data.get("file"), f"clip {data['clip']!r}" if "clip" in data else None)
+                      if part)
+    lines = [f"{where}: {head}" if where else head]
     if "stage" in data:
         lines.append(_format_stage(data["stage"]))
     for t in data["tracks"]:

@@ -99,6 +99,8 @@ class TrackReduction:
         True when the key count is proven to be the fewest under the bound for
         this method (slerp, step); False when it comes from a heuristic search
         (squad, very long segments).
+    clip : str or None
+        The clip the track belongs to, when a multi-clip file (glTF) was reduced clip by clip.
     """
 
     name: str
@@ -111,6 +113,7 @@ class TrackReduction:
     max_scale: float
     max_scale_time: float | None
     minimal: bool
+    clip: str | None = None
 
     @property
     def ratio(self) -> float:
@@ -118,9 +121,10 @@ class TrackReduction:
         return self.keys_out / self.keys_in
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-ready fields (angles in degrees as well as radians)."""
+        """JSON-ready fields (angles in degrees as well as radians; ``clip`` where there is one)."""
         return {
-            "name": self.name, "keys_in": self.keys_in, "keys_out": self.keys_out, "ratio": self.ratio,
+            **({} if self.clip is None else {"clip": self.clip}), "name": self.name, "keys_in": self.keys_in,
+            "keys_out": self.keys_out, "ratio": self.ratio,
             "max_angle": self.max_angle, "max_angle_degrees": math.degrees(self.max_angle),
             "max_angle_time": self.max_angle_time, "max_distance": self.max_distance,
             "max_distance_time": self.max_distance_time, "max_scale": self.max_scale,
@@ -130,12 +134,17 @@ class TrackReduction:
 
 @dataclass(frozen=True)
 class Reduction:
-    """The reduced animation and one :class:`TrackReduction` per track."""
+    """The reduced animation and one :class:`TrackReduction` per track.
+
+    From a multi-clip file into a multi-clip one (glTF), `clips` holds every reduced
+    clip (`animation` is the first) and `tracks` the reports of all their tracks.
+    """
 
     animation: Animation
     tracks: tuple[TrackReduction, ...]
     method: str
     tolerances: Tolerances
+    clips: tuple[Animation, ...] = ()
 
     @property
     def keys_in(self) -> int:
@@ -630,8 +639,6 @@ def output_format(path: str, format: str | None = None) -> str | None:
         return None  # refused by the writer's own lookup, with its message
 
 
-_family = output_format  # `reduce_file` names its own parameter `output_format`
-
 
 def check_output_method(path: str, method: str, format: str | None = None) -> None:
     """Refuse a `method` that the format of `path` (or the explicit `format`) cannot represent.
@@ -676,25 +683,57 @@ def reduce_file(
     tolerances(max_angle, max_distance, max_scale)
     _check_method(method)
     check_output_method(output_path, method, output_format)
-    io.check_output(output_path, (input_path,), output_format)
+    fmt = io.check_output(output_path, (input_path,), output_format)
+    options: dict[str, Any] = {}
+    if fmt.name == "gltf" and method != "slerp":
+        # glTF samplers are per channel: `step` steps rotations only, translations and scales stay linear (as
+        # the search measured them); cubicspline is every channel's.
+        options["interpolation"] = {"rotation": "STEP"} if method == "step" else "CUBICSPLINE"
+    # Checked on the curve as the output will hold it.
+    settings: dict[str, Any] = {"max_angle": max_angle, "max_distance": max_distance, "max_scale": max_scale,
+                                "method": method, "format": fmt.name, "writer_options": options}
+    if fmt.multi_clip and io.find_format(input_path)[0].multi_clip:
+        result = _reduce_clips(io.load_clips(input_path, animations), input_path, tracks, settings)
+        io.save(list(result.clips), output_path, output_format, **options)
+        return result
     load: Callable[..., Animation] = io.load  # `animations` is for multi-clip formats (glTF)
     animation = load(input_path, animations=animations) if animations else load(input_path)
     from .pipeline import select_tracks
 
     animation = select_tracks(animation, tracks, input_path)
-    options: dict[str, Any] = {}
-    if _family(output_path, output_format) == "gltf" and method != "slerp":
-        # glTF samplers are per channel: `step` steps rotations only, translations and scales stay linear (as
-        # the search measured them); cubicspline is every channel's.
-        options["interpolation"] = {"rotation": "STEP"} if method == "step" else "CUBICSPLINE"
     try:
-        # Checked on the curve as the output file will hold it.
-        result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
-                                  method=method, format=_family(output_path, output_format), writer_options=options)
+        result = reduce_animation(animation, **settings)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
     io.save(result.animation, output_path, output_format, **options)
     return result
+
+
+def _reduce_clips(clips: list[Animation], input_path: str, tracks: tuple[str, ...],
+                  settings: dict[str, Any]) -> Reduction:
+    """Every clip reduced on its own (as ``resample`` resamples every clip of a glTF into a glTF).
+
+    With `tracks`, only matching tracks are reduced; the others keep their authored samplers.
+    """
+    from dataclasses import replace
+
+    from .errors import QuatanimError
+    from .pipeline import no_track_matches
+
+    chosen = [clip.select(tracks) if tracks else clip for clip in clips]
+    if tracks and not any(clip.tracks for clip in chosen):
+        raise no_track_matches(tracks, input_path)
+    results = []
+    try:
+        for clip in chosen:
+            results.append(reduce_animation(clip, **settings))
+    except QuatanimError as exc:
+        raise exc.at(path=input_path) from None
+    reports = tuple(replace(report, clip=str(clip.source.get("clip", number)))
+                    for number, (clip, result) in enumerate(zip(chosen, results, strict=True))
+                    for report in result.tracks)
+    reduced = tuple(result.animation for result in results)
+    return Reduction(reduced[0], reports, results[0].method, results[0].tolerances, reduced)
 
 
 @dataclass(frozen=True)
@@ -745,7 +784,8 @@ def format_report(reduction: Reduction) -> str:
         if t.max_scale_time is not None:
             worst.append(f"scale {t.max_scale:.3g} at t={t.max_scale_time:g}")
         proof = "" if t.minimal else " (not proven minimal)"
-        lines.append(f"{describe_track(t.name)}: {t.keys_in} -> {t.keys_out} keys ({100 * t.ratio:.1f}%), "
+        clip = "" if t.clip is None else f"clip {t.clip!r}, "
+        lines.append(f"{clip}{describe_track(t.name)}: {t.keys_in} -> {t.keys_out} keys ({100 * t.ratio:.1f}%), "
                      f"worst {', '.join(worst)}{proof}")
     total = reduction.keys_in
     ratio = reduction.keys_out / total if total else 1.0
