@@ -244,12 +244,33 @@ def _grid(animation: Animation, input_path: str, settings: Settings,
     if keep_end is None:
         keep_end = not (output is not None and output.uniform_grid)
     try:
-        return animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
+        grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
                               keep_end=keep_end, check_size=check_size)
+        if settings.keep_end is None and not keep_end:
+            _warn_end_left_out(animation, grid, settings, input_path)
+        return grid
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
         raise exc.at(path=input_path) from None
+
+
+def _warn_end_left_out(animation: Animation, grid: Any, settings: Settings, input_path: str) -> None:
+    """A fixed-rate output (BVH) holds whole frames only: warn, naming the remedy, when the end pose is left out."""
+    whole = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
+    if whole.size == grid.size:
+        return
+    from .io.bvh import EndPoseLeftOutWarning
+
+    tcps = animation.time_codes_per_second
+    fps = settings.fps or (None if settings.step else animation.source.get("frames_per_second"))
+    step = timegrid.resolve_step(tcps, step=settings.step, fps=fps)
+    end, after = float(whole[-1]), float(whole[-1] - grid[-1])
+    warnings.warn(EndPoseLeftOutWarning(
+        f"{input_path}: the clip ends at time code {end:.12g}, {after / tcps:.6g} s after its last whole frame; "
+        f"a fixed frame time holds whole frames only, so the end pose is not written: give `end` "
+        f"{float(grid[0]) + grid.size * step:.12g} for one more frame (the end pose, held), or a `step` or "
+        "`fps` that divides the clip's length"), stacklevel=2)
 
 
 def _resample(animation: Animation, input_path: str, settings: Settings) -> Animation:

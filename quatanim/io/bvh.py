@@ -54,7 +54,11 @@ Writing
 -------
 BVH needs ``source["hierarchy"]`` and one uniform time grid shared by every
 track (resample first; a grid that ends with the end pose as one more, closer
-sample, ``keep_end``, is refused with that remedy named). Each joint's rotation channels are computed from its
+sample, ``keep_end``, is refused with that remedy named). ``quatanim resample``
+into BVH therefore ends on the last whole frame; when the clip ends between two
+frames it warns (:class:`EndPoseLeftOutWarning`, naming the file and the `end`
+that adds one more frame holding the end pose), since BVH's one Frame Time
+cannot place a frame at the end itself. Each joint's rotation channels are computed from its
 quaternions in the joint's own channel order and unwrapped
 (:func:`quatanim.euler.unwrap`) so that no channel jumps by 360°; with a
 :class:`BvhLayout` the first frame starts from the Euler triple nearest the
@@ -178,6 +182,10 @@ class BvhLayout:
 
 class MovedToFrameZeroWarning(QuatanimWarning):
     """The animation's first frame is not at time 0, and BVH frames always start there."""
+
+
+class EndPoseLeftOutWarning(QuatanimWarning):
+    """The clip ends between two frames: BVH's one Frame Time holds whole frames, so its end pose is left out."""
 
 
 # --------------------------------------------------------------------------- numbers
