@@ -88,6 +88,8 @@ class TrackReduction:
     ----------
     name : str
     keys_in, keys_out : int
+        Input keys, and the keys the output holds: the kept ones, or for the joints of one UsdSkel
+        SkelAnimation (``format`` USD), the time samples they share.
     max_angle : float
         Worst rotation error over the input key times, radians (0 without rotations).
     max_angle_time : float or None
@@ -457,9 +459,9 @@ def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[flo
 
 
 def _reports(tracks: tuple[Track, ...], batch: keysearch.Batch, kept: Index, errors: _Errors,
-             minimal: NDArray[np.bool_]) -> list[TrackReduction]:
+             minimal: NDArray[np.bool_], groups: list[list[int]]) -> list[TrackReduction]:
     worst = [_worst(values, batch) for values in (errors.angle, errors.distance, errors.scale)]
-    kept_per_track = np.diff(np.searchsorted(kept, np.append(batch.firsts, batch.times.size))).tolist()
+    kept_per_track = _written_counts(batch, kept, groups)
     return [TrackReduction(track.name, len(track), kept_per_track[number], worst[0][0][number], worst[0][1][number],
                            worst[1][0][number], worst[1][1][number], worst[2][0][number], worst[2][1][number],
                            bool(minimal[number]))
@@ -519,6 +521,7 @@ def reduce_animation(
     # Key values near the float64 limit overflow in the error measures: an infinite error is
     # simply over the bound (the key is kept), and a nan one is refused in _verified.
     cubic = None
+    groups: list[list[int]] = []
     with np.errstate(over="ignore", invalid="ignore"):
         if method == CUBICSPLINE:  # its own curve and search, measured by the glTF formula
             cubic = hermitesearch.search(batch, tol, animation.time_codes_per_second, [t.name for t in tracks])
@@ -526,9 +529,17 @@ def reduce_animation(
             errors = _Errors(*(cubic.errors.get(name, np.zeros(batch.times.size)) for name in hermitesearch.CHANNELS))
         else:
             kept, minimal = _select(tracks, batch, tol, method)
-            kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
-            if target is not None:
-                kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, target)
+            groups = _time_groups(animation, format)
+            while True:
+                kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
+                if target is not None:
+                    kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, target)
+                shared = _on_shared_times(batch, kept, groups)
+                if shared.size == kept.size:
+                    break
+                # Put back keys can break the bound elsewhere (slerp is not monotone in its keys): check again.
+                minimal[np.searchsorted(batch.firsts, np.setdiff1d(shared, kept), side="right") - 1] = False
+                kept = shared
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
     reduced = [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
@@ -536,8 +547,52 @@ def reduce_animation(
     if cubic is not None:
         for number, track in enumerate(reduced):
             track.source["cubicspline"] = cubic.record(track, kept[cuts[number]:cuts[number + 1]])
-    return Reduction(animation.replace_tracks(reduced), tuple(_reports(tracks, batch, kept, errors, minimal)), method,
-                     tol)
+    return Reduction(animation.replace_tracks(reduced), tuple(_reports(tracks, batch, kept, errors, minimal, groups)),
+                     method, tol)
+
+
+def _time_groups(animation: Animation, format: str | None) -> list[list[int]]:
+    """Tracks the output file holds on one set of times (USD: the joints of a SkelAnimation), by index."""
+    from . import io
+
+    if format is None or output_format(io.STDIO, format) != "usd":
+        return []
+    from .io.usd.skel import shared_time_groups
+
+    return shared_time_groups(animation)
+
+
+def _group_times(batch: keysearch.Batch, kept: Index, group: list[int]) -> Array:
+    """The union of the kept key times of the tracks in `group`: the time samples they share in the file."""
+    cuts = np.searchsorted(kept, np.append(batch.firsts, batch.times.size))
+    return np.unique(np.concatenate([batch.times[kept[cuts[n]:cuts[n + 1]]] for n in group]))
+
+
+def _on_shared_times(batch: keysearch.Batch, kept: Index, groups: list[list[int]]) -> Index:
+    """`kept` and, in each group, every track's input keys at the times any track of the group keeps.
+
+    So that the samples a group shares are input keys with their values (not one track's reduced
+    curve evaluated at another's key times), and each track keeps the time samples the file holds.
+    """
+    ends = np.append(batch.firsts, batch.times.size)
+    parts = [kept]
+    for group in groups:
+        times = _group_times(batch, kept, group)
+        for n in group:
+            rows = np.arange(ends[n], ends[n + 1])
+            parts.append(rows[np.isin(batch.times[rows], times)])
+    return np.unique(np.concatenate(parts))
+
+
+def _written_counts(batch: keysearch.Batch, kept: Index, groups: list[list[int]]) -> list[int]:
+    """Per track, the keys the file holds: its kept keys, or its group's shared time samples (a track keyed
+    at other times than the rest of its group is evaluated at theirs)."""
+    counts = np.diff(np.searchsorted(kept, np.append(batch.firsts, batch.times.size))).tolist()
+    for group in groups:
+        shared = _group_times(batch, kept, group).size
+        for n in group:
+            counts[n] = shared
+    return counts
 
 
 @dataclass(frozen=True)

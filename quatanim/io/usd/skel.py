@@ -19,7 +19,7 @@ from .xformops import attribute_values, check_depth
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
 NAMES_KEY = "quatanim:trackNames"
 
-__all__ = ["author_skel_animation", "author_skeleton", "skel_tracks", "skeleton_hierarchy"]
+__all__ = ["author_skel_animation", "author_skeleton", "shared_time_groups", "skel_tracks", "skeleton_hierarchy"]
 
 #: The value types of a SkelAnimation quatanim creates (from a Hierarchy), per channel.
 NEW_SKELETON_TYPES = {"rotations": "quatf[]", "translations": "float3[]", "scales": "half3[]"}
@@ -115,6 +115,30 @@ def on_shared_times(tracks: list[Track]) -> list[Track]:
         return tracks
     union = np.unique(np.concatenate([t.times for t in tracks]))
     return [t.sample(union, method="slerp", extrapolate="hold", translation="linear") for t in tracks]
+
+
+def shared_time_groups(animation: Animation) -> list[list[int]]:
+    """Indices of `animation`'s tracks that a USD file holds on one set of time samples (no pxr).
+
+    The joints of one SkelAnimation share its time samples: those read from one
+    (``SkelSource``) when the animation is written back into its own stage, or
+    the joints of ``source["hierarchy"]`` when a new skeleton is created. Groups
+    of one track are left out (nothing is shared).
+    """
+    from .records import StageSource
+
+    derived = animation.source.get("format") == "usd" and isinstance(animation.source.get("usd"), StageSource)
+    groups: dict[str, list[int]] = {}
+    if derived:
+        for index, track in enumerate(animation.tracks):
+            record = track.source.get("usd")
+            if isinstance(record, SkelSource):
+                groups.setdefault(record.prim, []).append(index)
+    else:
+        hierarchy = animation.source.get("hierarchy")
+        joints = {j.track for j in hierarchy.joints} if isinstance(hierarchy, Hierarchy) else set()
+        groups[""] = [index for index, track in enumerate(animation.tracks) if track.name in joints]
+    return [group for group in groups.values() if len(group) > 1]
 
 
 def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: str) -> None:
