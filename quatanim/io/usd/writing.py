@@ -296,16 +296,20 @@ _USDZ_TIME = (2000, 1, 1, 0, 0, 0, 0, 0, -1)
 def _write_usdz(animation: Animation, path: str, display: str, frames_per_second: float | None) -> None:
     """The layer as usdc in a private folder, named after the output (``arm.usdz`` holds ``arm.usdc``), packaged.
 
-    Byte-deterministic: the same content, name and time stamp in every run.
+    The package holds its own copies of the textures and files the layer references, also those inside
+    a ``.usdz`` input (see :mod:`.package`), never the input package itself. Byte-deterministic: the same
+    content, names and time stamps in every run.
     """
     from pxr import Sdf, UsdUtils
+
+    from .package import localize_assets
 
     stem = os.path.splitext(os.path.basename(display))[0] or "animation"
     with tempfile.TemporaryDirectory(prefix="quatanim-usdz-") as folder:
         inner = os.path.join(folder, f"{stem}.usdc")
         _export(_layer_for(animation, inner, False, frames_per_second, display), inner, display)
         stamp = time.mktime(_USDZ_TIME)
-        os.utime(inner, (stamp, stamp))
+        localize_assets(inner, stamp, display)
         with usd_diagnostics() as said:
             ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(inner), path)
         if not ok:

@@ -1,0 +1,136 @@
+"""Packaging a written layer as ``.usdz``: the package holds its own copies of the files it references.
+
+A layer derived from a ``.usdz`` input refers to that package's textures by
+package-relative asset paths (``/in/arm.usdz[textures/skin.png]``), and
+``UsdUtils.CreateNewUsdzPackage`` follows such a path by packaging the whole input
+package inside the new one, the texture reached as
+``0/arm.usdz[textures/skin.png]``. Viewers that do not open nested packages
+(and every tool that lists the package) then see a second copy of the input
+instead of the texture. So, before packaging, every asset path into a package
+and every absolute path to a file is copied into the packaging folder and the
+path rewritten to that copy: a package-relative path keeps its path inside the
+package (``./textures/skin.png``), an absolute one is named after the file
+(``./skin.png``). The paths are anchored (``./``): the packager would move a bare
+search-path name such as ``skin.png`` into a folder of its own again. Names
+that would collide with other content get the package's or a numbered folder.
+Layers (sublayers, references) are left to ``CreateNewUsdzPackage``, which
+packages them with their own dependencies.
+
+Every file gets the same time stamp, so the package is the same bytes in every run.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import posixpath
+import zipfile
+
+from ...errors import Location, OutputError
+
+__all__ = ["localize_assets"]
+
+#: Suffixes of files that USD opens as layers: packaged by CreateNewUsdzPackage with their own dependencies.
+_LAYER_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz", ".sdf")
+
+
+def _packaged_bytes(asset: str, display: str) -> tuple[bytes, str]:
+    """The bytes of a package-relative `asset` (nested packages too) and its path in the innermost package."""
+    from pxr import Ar
+
+    outer, inner = Ar.SplitPackageRelativePathOuter(asset)
+    try:
+        with open(outer, "rb") as handle:
+            data = handle.read()
+        while True:
+            inner_package, rest = Ar.SplitPackageRelativePathOuter(inner)
+            name = inner_package if rest else inner
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                data = archive.read(name)
+            if not rest:
+                return data, inner
+            inner = rest
+    except (OSError, KeyError, zipfile.BadZipFile) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).strip("'\"")
+        raise OutputError(f"cannot copy {asset} into the package: {reason}", Location(path=display)) from None
+
+
+def _safe_name(path: str) -> str:
+    """`path` as a relative path inside the package: normalized, never above it (else its file name)."""
+    name = posixpath.normpath(path.replace("\\", "/")).lstrip("/")
+    if name in ("", ".") or name.startswith("../") or name == "..":
+        name = posixpath.basename(path.replace("\\", "/")) or "asset"
+    return name
+
+
+class _Copies:
+    """The files copied into the packaging folder, by name, with their bytes (to share identical copies)."""
+
+    def __init__(self, folder: str, taken: set[str], stamp: float):
+        self.folder, self.stamp = folder, stamp
+        self.names: dict[str, bytes] = {}
+        self.taken = taken
+
+    def add(self, wanted: str, data: bytes, package: str) -> str:
+        name = _safe_name(wanted)
+        candidates = [name, f"{_safe_name(package)}/{name}"] + [f"{n}/{name}" for n in range(1, 10_000)]
+        for candidate in candidates:
+            if self.names.get(candidate) == data:
+                return candidate
+            if candidate not in self.names and candidate not in self.taken:
+                break
+        target = os.path.join(self.folder, *candidate.split("/"))
+        os.makedirs(os.path.dirname(target), exist_ok=True)
+        with open(target, "wb") as handle:
+            handle.write(data)
+        os.utime(target, (self.stamp, self.stamp))
+        self.names[candidate] = data
+        return candidate
+
+
+def localize_assets(layer_path: str, stamp: float, display: str) -> None:
+    """Copy what the layer at `layer_path` references in packages or by absolute path beside it, and point there.
+
+    Parameters
+    ----------
+    layer_path : str
+        The layer to package, alone in its (private) folder.
+    stamp : float
+        The modification time given to every copy and to the layer (seconds since the epoch).
+    display : str
+        The output path errors name.
+
+    Raises
+    ------
+    OutputError
+        A referenced package or file that cannot be read.
+    """
+    from pxr import Ar, Sdf, UsdUtils
+
+    folder = os.path.dirname(os.path.abspath(layer_path))
+    copies = _Copies(folder, {os.path.basename(layer_path)}, stamp)
+
+    def localized(asset: str) -> str:
+        if not asset or asset.lower().endswith(_LAYER_SUFFIXES):
+            return asset
+        if Ar.IsPackageRelativePath(asset):
+            if Ar.SplitPackageRelativePathInner(asset)[1].lower().endswith(_LAYER_SUFFIXES):
+                return asset
+            data, inner = _packaged_bytes(asset, display)
+            package = os.path.splitext(os.path.basename(Ar.SplitPackageRelativePathOuter(asset)[0]))[0]
+            return "./" + copies.add(inner, data, package)
+        if os.path.isabs(asset) and os.path.isfile(asset):
+            try:
+                with open(asset, "rb") as handle:
+                    data = handle.read()
+            except OSError as exc:
+                raise OutputError(f"cannot copy {asset} into the package: {exc.strerror or exc}",
+                                  Location(path=display)) from None
+            return "./" + copies.add(os.path.basename(asset), data, "files")
+        return asset
+
+    layer = Sdf.Layer.FindOrOpen(layer_path)
+    UsdUtils.ModifyAssetPaths(layer, localized)
+    if copies.names and not layer.Save():
+        raise OutputError("USD could not save the layer to package", Location(path=display))
+    os.utime(layer_path, (stamp, stamp))
