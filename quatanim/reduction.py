@@ -530,6 +530,9 @@ def reduce_animation(
         else:
             kept, minimal = _select(tracks, batch, tol, method)
             groups = _time_groups(animation, format)
+            if groups and method != "squad":
+                kept = _shared_search(batch, kept, groups, tol, method)
+                minimal[[n for group in groups for n in group]] = False
             while True:
                 kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
                 if target is not None:
@@ -582,6 +585,50 @@ def _on_shared_times(batch: keysearch.Batch, kept: Index, groups: list[list[int]
             rows = np.arange(ends[n], ends[n + 1])
             parts.append(rows[np.isin(batch.times[rows], times)])
     return np.unique(np.concatenate(parts))
+
+
+def _joint_walk(batch: keysearch.Batch, firsts: Index, size: int, tol: Tolerances, method: str) -> Index:
+    """Positions (0 .. size-1) of keys that every track starting at `firsts` (all `size` keys, at the same
+    times) can share: from each kept key, the furthest end that is a valid segment of every track.
+
+    Greedy and exact in what it keeps (each segment is tested on every skipped key of every track), not
+    proven minimal. A Python step per kept key, each a few tests vectorized over the tracks.
+    """
+    def valid(starts: Index, ends: Index) -> NDArray[np.bool_]:
+        i = (firsts[None, :] + starts[:, None]).ravel()
+        j = (firsts[None, :] + ends[:, None]).ravel()
+        ok = keysearch._segments_valid(batch, tol, i, j, method, step_rotations=True)
+        return np.asarray(ok.reshape(starts.size, firsts.size).all(axis=1), dtype=bool)
+
+    ahead = np.arange(1, 9)  # validity is not monotone in the end: look a little past the boundary found
+    positions = [0]
+    at = 0
+    while at < size - 1:
+        good = keysearch.gallop(np.array([at]), np.array([at + 1]), np.array([size - 1]), valid)
+        trial = np.minimum(good[0] + ahead, size - 1)
+        passed = trial[valid(np.full(trial.size, at), trial)]
+        at = int(max(good[0], passed.max(initial=good[0])))
+        positions.append(at)
+    return np.array(positions, dtype=np.intp)
+
+
+def _shared_search(batch: keysearch.Batch, kept: Index, groups: list[list[int]], tol: Tolerances,
+                   method: str) -> Index:
+    """`kept`, with each group of tracks keyed at the same times searched together (:func:`_joint_walk`)
+    where that keeps fewer shared times than the union of the tracks' own kept times."""
+    ends = np.append(batch.firsts, batch.times.size)
+    for group in groups:
+        sizes = {int(ends[n + 1] - ends[n]) for n in group}
+        first = batch.times[ends[group[0]]:ends[group[0] + 1]]
+        if len(sizes) != 1 or not all(np.array_equal(batch.times[ends[n]:ends[n + 1]], first) for n in group):
+            continue  # keyed at different times: the union of their own keys (see _on_shared_times)
+        firsts = batch.firsts[group]
+        positions = _joint_walk(batch, firsts, first.size, tol, method)
+        if positions.size < _group_times(batch, kept, group).size:
+            rows = (firsts[:, None] + positions[None, :]).ravel()
+            in_group = np.isin(np.searchsorted(batch.firsts, kept, side="right") - 1, group)
+            kept = np.union1d(kept[~in_group], rows)
+    return kept
 
 
 def _written_counts(batch: keysearch.Batch, kept: Index, groups: list[list[int]]) -> list[int]:

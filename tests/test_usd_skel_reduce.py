@@ -106,3 +106,32 @@ def test_json_output_keeps_each_joint_its_own_keys(tmp_path):
     counts = [t["keys_out"] for t in json.loads(report.read_text())["tracks"]]
     assert counts == [len(t["times"]) for t in written]
     assert len(set(counts)) > 1  # the joints need different keys
+
+
+def test_a_new_skeleton_shares_fewer_times_than_the_union_of_each_joints_own_keys(tmp_path):
+    """CMU mocap into a new SkelAnimation: the joints searched together, checked by pxr at every frame."""
+    from quatanim import io as qio
+
+    clip = shared_asset("bvh", "cmu_002_01.bvh")
+    max_angle, max_distance = 2.0, 0.5
+    flags = ["--max-angle", max_angle, "--max-distance", max_distance, "--quiet"]
+    assert run("reduce", clip, "-o", tmp_path / "own.json", *flags).exit_code == 0
+    own = json.loads((tmp_path / "own.json").read_text())["tracks"]
+    union = {t for track in own for t in track["times"]}
+    out = tmp_path / "keys.usda"
+    assert run("reduce", clip, "-o", out, *flags).exit_code == 0
+    _stage, anim = skel_animation(out)
+    times = anim.GetRotationsAttr().GetTimeSamples()
+    assert len(times) < 0.8 * len(union)
+    animation = qio.load(str(clip))
+    column = {name: index for index, name in enumerate(anim.GetPrim().GetCustomData()["quatanim:trackNames"])}
+    frames = np.asarray(animation.tracks[0].times)
+    got_rotations = np.stack([values(anim.GetRotationsAttr(), t) for t in frames])
+    got_translations = np.stack([values(anim.GetTranslationsAttr(), t) for t in frames])
+    for track in animation.tracks:
+        got = got_rotations[:, column[track.name]]
+        got /= np.linalg.norm(got, axis=1, keepdims=True)
+        assert rotation_angle_between(got, track.rotations).max() <= math.radians(max_angle) + FLOAT32_SLACK
+        if track.translations is not None:
+            distance = np.linalg.norm(got_translations[:, column[track.name]] - track.translations, axis=1)
+            assert distance.max() <= max_distance
