@@ -262,7 +262,8 @@ def selection_options(command: F) -> F:
         click.option("--track", "tracks", multiple=True, metavar="PATTERN",
                      help="Only this track (an exact name) or tracks matching this glob; repeatable."),
         click.option("--animation", "animations", multiple=True, metavar="NAME|INDEX",
-                     help="Files with several clips (glTF): the clip to read, by name or index; repeatable."),
+                     help="Files with several clips (glTF): the clip to read, by name or index; repeatable "
+                          "(default into glTF: every clip; into other formats it is needed)."),
     )
 
 
