@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -180,6 +181,10 @@ def test_cubicspline_sources_are_baked_to_linear_samples_of_the_spec_curve(tmp_p
     out = tmp_path / "out.glb"
     result = run("resample", source, "-o", out, "--fps", 24, "--animation", "CubicSpline Translation")
     assert result.exit_code == 0, result.output
+    assert result.stderr == ("quatanim: warning: 1 CUBICSPLINE channel(s) are baked (/Cube.008 translation): the "
+                             "spec's cubic at each grid time, interpolated linearly in between (quatanim has no "
+                             "method that keeps glTF's authored tangents; resample only the other tracks to keep "
+                             "these as authored)\n")
     clip = _clip_index(source, "CubicSpline Translation")
     assert _clip_index(out, "CubicSpline Translation") == clip  # every clip is written back, this one resampled
     (authored,) = [v for k, v in gltf_channels(source, clip).items() if isinstance(k[0], int)]
@@ -215,3 +220,12 @@ def test_a_bad_per_channel_interpolation_is_refused(tmp_path):
     with pytest.raises(qio.InvalidDataError, match="`interpolation`"):
         gltf.write(Animation([track]), str(tmp_path / "a.gltf"), interpolation={"rotation": "CUBIC"})
     assert not (tmp_path / "a.gltf").exists()
+
+
+def test_the_python_api_warns_about_baked_cubicsplines_too():
+    source = shared_asset("gltf", "InterpolationTest.glb")
+    with pytest.warns(gltf.CubicSplineBakedWarning, match=r"^3 CUBICSPLINE channel\(s\) are baked \(/Cube.002 scale, "):
+        gltf.resample_clips(gltf.read_clips(str(source)), fps=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gltf.resample(gltf.read(str(source), ["Step Rotation"]), fps=10)  # nothing baked: no warning

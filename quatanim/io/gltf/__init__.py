@@ -40,11 +40,12 @@ Resampling
       What is resampled from a ``STEP`` sampler is written ``STEP`` again (the
       held samples are a step curve on the new grid; ``source["gltf_step"]``).
     - ``CUBICSPLINE`` channels are baked: the spec's cubic, exact at every grid
-      time, written ``LINEAR`` in between. quatanim has no resampling method that
-      keeps glTF's Hermite curve with its authored tangents; a channel that must
-      stay as authored is left out of the resampling (``--track``), and
-      ``quatanim reduce --method cubicspline`` writes CUBICSPLINE with tangents
-      of its own.
+      time, written ``LINEAR`` in between, with a :class:`CubicSplineBakedWarning`
+      from :func:`resample` and :func:`resample_clips` naming them. quatanim has no
+      resampling method that keeps glTF's Hermite curve with its authored tangents;
+      a channel that must stay as authored is left out of the resampling
+      (``--track``), and ``quatanim reduce --method cubicspline`` writes
+      CUBICSPLINE with tangents of its own.
 
 Writing
 -------
@@ -64,14 +65,14 @@ import os
 from collections.abc import Sequence
 
 from ...model import Animation
-from ._evaluate import cubic_spline, resample, resample_clips, sample_track
+from ._evaluate import CubicSplineBakedWarning, cubic_spline, resample, resample_clips, sample_track
 from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, StepCurves, read, read_clips
 from ._write import INTERPOLATION_OPTIONS, Interpolation, channel_interpolations, check, encode, stored
 
 __all__ = [
-    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "GltfChannel", "GltfSource", "GltfTrack", "Interpolation",
-    "StepCurves", "channel_interpolations", "check_writable", "cubic_spline", "dumps", "read", "read_clips",
-    "resample", "resample_clips", "sample_track", "stored", "write",
+    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "CubicSplineBakedWarning", "GltfChannel", "GltfSource",
+    "GltfTrack", "Interpolation", "StepCurves", "channel_interpolations", "check_writable", "cubic_spline", "dumps",
+    "read", "read_clips", "resample", "resample_clips", "sample_track", "stored", "write",
 ]
 
 SUFFIXES = (".gltf", ".glb")

@@ -13,6 +13,7 @@ afterwards for rotations), so resampling a glTF clip exactly goes through here:
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -22,9 +23,34 @@ from ... import interpolate, quat
 from ...hermitesearch import hermite
 from ...errors import InvalidDataError, Location
 from ...model import Animation, Track
+from ..usd.diagnostics import QuatanimWarning
 from ._read import CHANNELS, GltfChannel, StepCurves, keyed_at
 
 Array = NDArray[np.float64]
+
+
+class CubicSplineBakedWarning(QuatanimWarning):
+    """CUBICSPLINE channels were resampled: the spec's cubic at each grid time, linear in between."""
+
+
+def _cubic_channels(animation: Animation) -> list[str]:
+    """``track path`` of every channel of `animation` that is still an authored CUBICSPLINE curve."""
+    found = []
+    for track in animation:
+        record = track.source.get("gltf")
+        for channel in getattr(record, "channels", ()):
+            if channel.interpolation == "CUBICSPLINE" and keyed_at(track, channel.times):
+                found.append(f"{track.name} {channel.path}")
+    return found
+
+
+def _warn_baked(channels: list[str]) -> None:
+    if channels:
+        named = ", ".join(channels[:3]) + (f" and {len(channels) - 3} more" if len(channels) > 3 else "")
+        warnings.warn(CubicSplineBakedWarning(
+            f"{len(channels)} CUBICSPLINE channel(s) are baked ({named}): the spec's cubic at each grid time, "
+            "interpolated linearly in between (quatanim has no method that keeps glTF's authored tangents; "
+            "resample only the other tracks to keep these as authored)"), stacklevel=3)
 
 
 def cubic_spline(channel: GltfChannel, lookup: interpolate.Lookup) -> Array:
@@ -137,6 +163,13 @@ def resample(animation: Animation, step: float | None = None, fps: float | None 
     if not animation.tracks:
         return animation
     grid = animation.grid(step, fps, start, end) if times is None else times
+    out = _resample(animation, grid, method, extrapolate, translation)
+    _warn_baked(_cubic_channels(animation))
+    return out
+
+
+def _resample(animation: Animation, grid: ArrayLike, method: str | None, extrapolate: str,
+              translation: str) -> Animation:
     return animation.replace_tracks(sample_track(t, grid, method, extrapolate, translation) for t in animation)
 
 
@@ -164,6 +197,7 @@ def resample_clips(clips: Sequence[Animation], tracks: Sequence[str] = (), step:
         If `tracks` matches no track of any clip.
     """
     out = []
+    baked: list[str] = []
     matched = False
     for clip in clips:
         chosen = clip.select(tracks) if tracks else clip
@@ -173,7 +207,9 @@ def resample_clips(clips: Sequence[Animation], tracks: Sequence[str] = (), step:
             continue
         # A glTF animation has one clock: its grid spans all its channels, selected or not.
         grid = clip.grid(step, fps, start, end)
-        out.append(resample(chosen, method=method, extrapolate=extrapolate, translation=translation, times=grid))
+        out.append(_resample(chosen, grid, method, extrapolate, translation))
+        baked += _cubic_channels(chosen)
     if tracks and not matched:
         raise InvalidDataError(f"no track matches {', '.join(map(repr, tracks))} in any animation")
+    _warn_baked(baked)
     return out
