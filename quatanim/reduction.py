@@ -795,7 +795,8 @@ def reduce_file(
     settings: dict[str, Any] = {"max_angle": max_angle, "max_distance": max_distance, "max_scale": max_scale,
                                 "method": method, "format": fmt.name, "writer_options": options}
     if fmt.multi_clip and io.find_format(input_path)[0].multi_clip:
-        result = _reduce_clips(io.load_clips(input_path, animations), input_path, tracks, settings)
+        clips = io.load_clips(input_path, animations) or [io.load(input_path)]  # no clip: the reader's refusal
+        result = _reduce_clips(clips, input_path, tracks, settings)
         io.save(list(result.clips), output_path, output_format, **options)
         return result
     load: Callable[..., Animation] = io.load  # `animations` is for multi-clip formats (glTF)

@@ -134,3 +134,18 @@ def test_inspect_of_selected_clips_and_tracks(multi):
     unknown = run("inspect", multi, "--animation", "Walk")
     assert unknown.exit_code == 1
     assert unknown.stderr.startswith(f"quatanim: error: {multi}: no animation 'Walk' in the file (animations: 0 ")
+
+
+@pytest.mark.parametrize("command", ["reduce", "inspect"])
+def test_a_gltf_without_animations_is_refused_in_one_line(tmp_path, command):
+    import json as json_module
+
+    tree = json_module.loads(shared_asset("gltf", "BoxAnimated.gltf").read_text())
+    tree.pop("animations")
+    source = tmp_path / "static.gltf"
+    source.write_text(json_module.dumps(tree))
+    out = tmp_path / "out.gltf"
+    result = run(command, source, *(["-o", out] if command == "reduce" else []))
+    assert result.exit_code == 1
+    assert result.stderr == f"quatanim: error: {source}: the file has no animations\n"
+    assert not out.exists()
