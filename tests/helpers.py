@@ -94,3 +94,26 @@ def gltf_evaluate(interpolation, times, values, at, rotation):
     if rotation:
         got = xyzw_to_wxyz(got / np.linalg.norm(got, axis=1, keepdims=True))
     return got
+
+
+# --- the command line ---------------------------------------------------------------------------------
+
+
+def cli(*args):
+    """``quatanim ARGS`` in-process (click's runner), stdout and stderr apart; arguments may be paths or numbers."""
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    return CliRunner().invoke(main, list(map(str, args)), catch_exceptions=False)
+
+
+def reduce_with_report(source, out, max_angle, max_distance, max_scale, *extra):
+    """``quatanim reduce SOURCE -o OUT`` with the three tolerances; the result and its --report document."""
+    import json
+
+    report = Path(out).with_name("report.json")
+    result = cli("reduce", source, "-o", out, "--max-angle", max_angle, "--max-distance", max_distance,
+                 "--max-scale", max_scale, "--report", report, *extra)
+    assert result.exit_code == 0, result.output
+    return result, json.loads(report.read_text())

@@ -9,15 +9,8 @@ import math
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from quatanim.cli import main
-
-from helpers import shared_asset
-
-
-def run(*args):
-    return CliRunner().invoke(main, list(map(str, args)), catch_exceptions=False)
+from helpers import cli as run, shared_asset
 
 
 def motion(path):

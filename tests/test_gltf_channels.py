@@ -13,21 +13,15 @@ import warnings
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from quatanim import io as qio
-from quatanim.cli import main
 from quatanim.io import gltf
 from quatanim.model import Animation, Track
 
-from helpers import gltf_channels, gltf_evaluate, rotation_angle_between, shared_asset
+from helpers import cli as run, gltf_channels, gltf_evaluate, rotation_angle_between, shared_asset
 
 FLOAT32_SLACK = 4e-7  # radians: a few float32 ulps of a unit quaternion (scipy's slerp stays in float64)
-
-
-def run(*args):
-    return CliRunner().invoke(main, list(map(str, args)), catch_exceptions=False)
 
 
 def moving_track(name, n, spacing, seed):

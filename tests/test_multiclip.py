@@ -12,17 +12,10 @@ import math
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from quatanim.cli import main
-
-from helpers import gltf_channels, gltf_evaluate, rotation_angle_between, shared_asset
+from helpers import cli as run, gltf_channels, gltf_evaluate, reduce_with_report, rotation_angle_between, shared_asset
 
 FLOAT32_SLACK = 4e-7
-
-
-def run(*args):
-    return CliRunner().invoke(main, list(map(str, args)), catch_exceptions=False)
 
 
 def clip_names(path):
@@ -41,14 +34,12 @@ def multi():
 
 
 def test_reduce_into_gltf_reduces_and_writes_every_clip(multi, tmp_path):
-    out, report = tmp_path / "keys.glb", tmp_path / "report.json"
+    out = tmp_path / "keys.glb"
     max_angle, max_distance, max_scale = 0.5, 1e-3, 1e-3
-    result = run("reduce", multi, "-o", out, "--max-angle", max_angle, "--max-distance", max_distance,
-                 "--max-scale", max_scale, "--report", report)
-    assert result.exit_code == 0, result.output
+    result, document = reduce_with_report(multi, out, max_angle, max_distance, max_scale)
     names = clip_names(multi)
     assert clip_names(out) == names
-    tracks = json.loads(report.read_text())["tracks"]
+    tracks = document["tracks"]
     assert [t["clip"] for t in tracks] == names  # one track per clip in this asset
     lines = result.stderr.splitlines()
     assert [line.split(",")[0] for line in lines[:-1]] == [f"clip {name!r}" for name in names]

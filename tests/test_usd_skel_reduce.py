@@ -11,17 +11,10 @@ import math
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from quatanim.cli import main
-
-from helpers import rotation_angle_between, shared_asset
+from helpers import cli as run, reduce_with_report, rotation_angle_between, shared_asset
 
 FLOAT32_SLACK = 4e-7  # radians: pxr's GfSlerp of quatf, a few float ulps
-
-
-def run(*args):
-    return CliRunner().invoke(main, list(map(str, args)), catch_exceptions=False)
 
 
 def skel_animation(path):
@@ -55,18 +48,16 @@ def skel_input(request, tmp_path):
 
 
 def test_the_joints_of_a_skel_animation_are_reduced_on_shared_times(skel_input, tmp_path):
-    out, report = tmp_path / "keys.usda", tmp_path / "report.json"
+    out = tmp_path / "keys.usda"
     max_angle, max_distance, max_scale = 0.5, 1e-3, 1e-3
-    result = run("reduce", skel_input, "-o", out, "--max-angle", max_angle, "--max-distance", max_distance,
-                 "--max-scale", max_scale, "--report", report)
-    assert result.exit_code == 0, result.output
+    result, document = reduce_with_report(skel_input, out, max_angle, max_distance, max_scale)
     _stage_in, before = skel_animation(skel_input)  # the stages must outlive their prims
     _stage_out, after = skel_animation(out)
     input_times = before.GetRotationsAttr().GetTimeSamples()
     written = {name: attr.GetTimeSamples() for name, attr in channels(after).items() if attr.GetNumTimeSamples()}
     times = written["rotations"]
     assert all(t == times for t in written.values())  # one set of samples
-    tracks = json.loads(report.read_text())["tracks"]
+    tracks = document["tracks"]
     assert len(tracks) == len(before.GetJointsAttr().Get())
     assert {t["keys_out"] for t in tracks} == {len(times)}  # what the file holds, for every joint
     assert {t["keys_in"] for t in tracks} == {len(input_times)}

@@ -9,15 +9,8 @@ from __future__ import annotations
 import zipfile
 
 import pytest
-from click.testing import CliRunner
 
-from quatanim.cli import main
-
-from helpers import shared_asset
-
-
-def run(*args):
-    return CliRunner().invoke(main, list(map(str, args)), catch_exceptions=False)
+from helpers import cli as run, shared_asset
 
 
 def asset_values(path):
