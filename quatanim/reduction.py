@@ -88,6 +88,8 @@ class TrackReduction:
     ----------
     name : str
     keys_in, keys_out : int
+        Input keys, and the keys the output holds: the kept ones, or for the joints of one UsdSkel
+        SkelAnimation (``format`` USD), the time samples they share.
     max_angle : float
         Worst rotation error over the input key times, radians (0 without rotations).
     max_angle_time : float or None
@@ -99,6 +101,8 @@ class TrackReduction:
         True when the key count is proven to be the fewest under the bound for
         this method (slerp, step); False when it comes from a heuristic search
         (squad, very long segments).
+    clip : str or None
+        The clip the track belongs to, when a multi-clip file (glTF) was reduced clip by clip.
     """
 
     name: str
@@ -111,6 +115,7 @@ class TrackReduction:
     max_scale: float
     max_scale_time: float | None
     minimal: bool
+    clip: str | None = None
 
     @property
     def ratio(self) -> float:
@@ -118,9 +123,10 @@ class TrackReduction:
         return self.keys_out / self.keys_in
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-ready fields (angles in degrees as well as radians)."""
+        """JSON-ready fields (angles in degrees as well as radians; ``clip`` where there is one)."""
         return {
-            "name": self.name, "keys_in": self.keys_in, "keys_out": self.keys_out, "ratio": self.ratio,
+            **({} if self.clip is None else {"clip": self.clip}), "name": self.name, "keys_in": self.keys_in,
+            "keys_out": self.keys_out, "ratio": self.ratio,
             "max_angle": self.max_angle, "max_angle_degrees": math.degrees(self.max_angle),
             "max_angle_time": self.max_angle_time, "max_distance": self.max_distance,
             "max_distance_time": self.max_distance_time, "max_scale": self.max_scale,
@@ -130,12 +136,17 @@ class TrackReduction:
 
 @dataclass(frozen=True)
 class Reduction:
-    """The reduced animation and one :class:`TrackReduction` per track."""
+    """The reduced animation and one :class:`TrackReduction` per track.
+
+    From a multi-clip file into a multi-clip one (glTF), `clips` holds every reduced
+    clip (`animation` is the first) and `tracks` the reports of all their tracks.
+    """
 
     animation: Animation
     tracks: tuple[TrackReduction, ...]
     method: str
     tolerances: Tolerances
+    clips: tuple[Animation, ...] = ()
 
     @property
     def keys_in(self) -> int:
@@ -448,9 +459,9 @@ def _worst(values: Array, batch: keysearch.Batch) -> tuple[list[float], list[flo
 
 
 def _reports(tracks: tuple[Track, ...], batch: keysearch.Batch, kept: Index, errors: _Errors,
-             minimal: NDArray[np.bool_]) -> list[TrackReduction]:
+             minimal: NDArray[np.bool_], groups: list[list[int]]) -> list[TrackReduction]:
     worst = [_worst(values, batch) for values in (errors.angle, errors.distance, errors.scale)]
-    kept_per_track = np.diff(np.searchsorted(kept, np.append(batch.firsts, batch.times.size))).tolist()
+    kept_per_track = _written_counts(batch, kept, groups)
     return [TrackReduction(track.name, len(track), kept_per_track[number], worst[0][0][number], worst[0][1][number],
                            worst[1][0][number], worst[1][1][number], worst[2][0][number], worst[2][1][number],
                            bool(minimal[number]))
@@ -510,6 +521,7 @@ def reduce_animation(
     # Key values near the float64 limit overflow in the error measures: an infinite error is
     # simply over the bound (the key is kept), and a nan one is refused in _verified.
     cubic = None
+    groups: list[list[int]] = []
     with np.errstate(over="ignore", invalid="ignore"):
         if method == CUBICSPLINE:  # its own curve and search, measured by the glTF formula
             cubic = hermitesearch.search(batch, tol, animation.time_codes_per_second, [t.name for t in tracks])
@@ -517,9 +529,20 @@ def reduce_animation(
             errors = _Errors(*(cubic.errors.get(name, np.zeros(batch.times.size)) for name in hermitesearch.CHANNELS))
         else:
             kept, minimal = _select(tracks, batch, tol, method)
-            kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
-            if target is not None:
-                kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, target)
+            groups = _time_groups(animation, format)
+            if groups and method != "squad":
+                kept = _shared_search(batch, kept, groups, tol, method)
+                minimal[[n for group in groups for n in group]] = False
+            while True:
+                kept, errors = _verified(batch, kept, method, tol, minimal, tracks)
+                if target is not None:
+                    kept, errors = _verified_stored(batch, kept, method, tol, minimal, animation, target)
+                shared = _on_shared_times(batch, kept, groups)
+                if shared.size == kept.size:
+                    break
+                # Put back keys can break the bound elsewhere (slerp is not monotone in its keys): check again.
+                minimal[np.searchsorted(batch.firsts, np.setdiff1d(shared, kept), side="right") - 1] = False
+                kept = shared
     bounds = np.append(batch.firsts, batch.times.size)
     cuts = np.searchsorted(kept, bounds)
     reduced = [_subset(track, kept[cuts[number]:cuts[number + 1]] - bounds[number], method)
@@ -527,8 +550,96 @@ def reduce_animation(
     if cubic is not None:
         for number, track in enumerate(reduced):
             track.source["cubicspline"] = cubic.record(track, kept[cuts[number]:cuts[number + 1]])
-    return Reduction(animation.replace_tracks(reduced), tuple(_reports(tracks, batch, kept, errors, minimal)), method,
-                     tol)
+    return Reduction(animation.replace_tracks(reduced), tuple(_reports(tracks, batch, kept, errors, minimal, groups)),
+                     method, tol)
+
+
+def _time_groups(animation: Animation, format: str | None) -> list[list[int]]:
+    """Tracks the output file holds on one set of times (USD: the joints of a SkelAnimation), by index."""
+    from . import io
+
+    if format is None or output_format(io.STDIO, format) != "usd":
+        return []
+    from .io.usd.skel import shared_time_groups
+
+    return shared_time_groups(animation)
+
+
+def _group_times(batch: keysearch.Batch, kept: Index, group: list[int]) -> Array:
+    """The union of the kept key times of the tracks in `group`: the time samples they share in the file."""
+    cuts = np.searchsorted(kept, np.append(batch.firsts, batch.times.size))
+    return np.unique(np.concatenate([batch.times[kept[cuts[n]:cuts[n + 1]]] for n in group]))
+
+
+def _on_shared_times(batch: keysearch.Batch, kept: Index, groups: list[list[int]]) -> Index:
+    """`kept` and, in each group, every track's input keys at the times any track of the group keeps.
+
+    So that the samples a group shares are input keys with their values (not one track's reduced
+    curve evaluated at another's key times), and each track keeps the time samples the file holds.
+    """
+    ends = np.append(batch.firsts, batch.times.size)
+    parts = [kept]
+    for group in groups:
+        times = _group_times(batch, kept, group)
+        for n in group:
+            rows = np.arange(ends[n], ends[n + 1])
+            parts.append(rows[np.isin(batch.times[rows], times)])
+    return np.unique(np.concatenate(parts))
+
+
+def _joint_walk(batch: keysearch.Batch, firsts: Index, size: int, tol: Tolerances, method: str) -> Index:
+    """Positions (0 .. size-1) of keys that every track starting at `firsts` (all `size` keys, at the same
+    times) can share: from each kept key, the furthest end that is a valid segment of every track.
+
+    Greedy and exact in what it keeps (each segment is tested on every skipped key of every track), not
+    proven minimal. A Python step per kept key, each a few tests vectorized over the tracks.
+    """
+    def valid(starts: Index, ends: Index) -> NDArray[np.bool_]:
+        i = (firsts[None, :] + starts[:, None]).ravel()
+        j = (firsts[None, :] + ends[:, None]).ravel()
+        ok = keysearch._segments_valid(batch, tol, i, j, method, step_rotations=True)
+        return np.asarray(ok.reshape(starts.size, firsts.size).all(axis=1), dtype=bool)
+
+    ahead = np.arange(1, 9)  # validity is not monotone in the end: look a little past the boundary found
+    positions = [0]
+    at = 0
+    while at < size - 1:
+        good = keysearch.gallop(np.array([at]), np.array([at + 1]), np.array([size - 1]), valid)
+        trial = np.minimum(good[0] + ahead, size - 1)
+        passed = trial[valid(np.full(trial.size, at), trial)]
+        at = int(max(good[0], passed.max(initial=good[0])))
+        positions.append(at)
+    return np.array(positions, dtype=np.intp)
+
+
+def _shared_search(batch: keysearch.Batch, kept: Index, groups: list[list[int]], tol: Tolerances,
+                   method: str) -> Index:
+    """`kept`, with each group of tracks keyed at the same times searched together (:func:`_joint_walk`)
+    where that keeps fewer shared times than the union of the tracks' own kept times."""
+    ends = np.append(batch.firsts, batch.times.size)
+    for group in groups:
+        sizes = {int(ends[n + 1] - ends[n]) for n in group}
+        first = batch.times[ends[group[0]]:ends[group[0] + 1]]
+        if len(sizes) != 1 or not all(np.array_equal(batch.times[ends[n]:ends[n + 1]], first) for n in group):
+            continue  # keyed at different times: the union of their own keys (see _on_shared_times)
+        firsts = batch.firsts[group]
+        positions = _joint_walk(batch, firsts, first.size, tol, method)
+        if positions.size < _group_times(batch, kept, group).size:
+            rows = (firsts[:, None] + positions[None, :]).ravel()
+            in_group = np.isin(np.searchsorted(batch.firsts, kept, side="right") - 1, group)
+            kept = np.union1d(kept[~in_group], rows)
+    return kept
+
+
+def _written_counts(batch: keysearch.Batch, kept: Index, groups: list[list[int]]) -> list[int]:
+    """Per track, the keys the file holds: its kept keys, or its group's shared time samples (a track keyed
+    at other times than the rest of its group is evaluated at theirs)."""
+    counts = np.diff(np.searchsorted(kept, np.append(batch.firsts, batch.times.size))).tolist()
+    for group in groups:
+        shared = _group_times(batch, kept, group).size
+        for n in group:
+            counts[n] = shared
+    return counts
 
 
 @dataclass(frozen=True)
@@ -630,8 +741,6 @@ def output_format(path: str, format: str | None = None) -> str | None:
         return None  # refused by the writer's own lookup, with its message
 
 
-_family = output_format  # `reduce_file` names its own parameter `output_format`
-
 
 def check_output_method(path: str, method: str, format: str | None = None) -> None:
     """Refuse a `method` that the format of `path` (or the explicit `format`) cannot represent.
@@ -671,36 +780,63 @@ def reduce_file(
         Bad input, an output format that cannot represent `method`, or an unwritable output.
     """
     from . import io
-    from .errors import Location, QuatanimError, UnsupportedFormatError
+    from .errors import QuatanimError
 
     tolerances(max_angle, max_distance, max_scale)
     _check_method(method)
     check_output_method(output_path, method, output_format)
-    io.check_output(output_path, (input_path,), output_format)
+    fmt = io.check_output(output_path, (input_path,), output_format)
+    options: dict[str, Any] = {}
+    if fmt.name == "gltf" and method != "slerp":
+        # glTF samplers are per channel: `step` steps rotations only, translations and scales stay linear (as
+        # the search measured them); cubicspline is every channel's.
+        options["interpolation"] = {"rotation": "STEP"} if method == "step" else "CUBICSPLINE"
+    # Checked on the curve as the output will hold it.
+    settings: dict[str, Any] = {"max_angle": max_angle, "max_distance": max_distance, "max_scale": max_scale,
+                                "method": method, "format": fmt.name, "writer_options": options}
+    if fmt.multi_clip and io.find_format(input_path)[0].multi_clip:
+        clips = io.load_clips(input_path, animations) or [io.load(input_path)]  # no clip: the reader's refusal
+        result = _reduce_clips(clips, input_path, tracks, settings)
+        io.save(list(result.clips), output_path, output_format, **options)
+        return result
     load: Callable[..., Animation] = io.load  # `animations` is for multi-clip formats (glTF)
     animation = load(input_path, animations=animations) if animations else load(input_path)
     from .pipeline import select_tracks
 
     animation = select_tracks(animation, tracks, input_path)
-    options = {}
-    if _family(output_path, output_format) == "gltf" and method == "step":
-        moving = next((t.name for t in animation.tracks if t.translations is not None or t.scales is not None), None)
-        if moving is not None:
-            # glTF STEP holds every channel, while the bound is for linear translations and scales.
-            raise UnsupportedFormatError(
-                "glTF STEP would hold translations and scales too, which the bound does not cover; "
-                "use method 'slerp'", Location(path=output_path, track=moving))
-        options["interpolation"] = "STEP"
-    if method == CUBICSPLINE:
-        options["interpolation"] = "CUBICSPLINE"
     try:
-        # Checked on the curve as the output file will hold it.
-        result = reduce_animation(animation, max_angle=max_angle, max_distance=max_distance, max_scale=max_scale,
-                                  method=method, format=_family(output_path, output_format), writer_options=options)
+        result = reduce_animation(animation, **settings)
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
     io.save(result.animation, output_path, output_format, **options)
     return result
+
+
+def _reduce_clips(clips: list[Animation], input_path: str, tracks: tuple[str, ...],
+                  settings: dict[str, Any]) -> Reduction:
+    """Every clip reduced on its own (as ``resample`` resamples every clip of a glTF into a glTF).
+
+    With `tracks`, only matching tracks are reduced; the others keep their authored samplers.
+    """
+    from dataclasses import replace
+
+    from .errors import QuatanimError
+    from .pipeline import no_track_matches
+
+    chosen = [clip.select(tracks) if tracks else clip for clip in clips]
+    if tracks and not any(clip.tracks for clip in chosen):
+        raise no_track_matches(tracks, input_path)
+    results = []
+    try:
+        for clip in chosen:
+            results.append(reduce_animation(clip, **settings))
+    except QuatanimError as exc:
+        raise exc.at(path=input_path) from None
+    reports = tuple(replace(report, clip=str(clip.source.get("clip", number)))
+                    for number, (clip, result) in enumerate(zip(chosen, results, strict=True))
+                    for report in result.tracks)
+    reduced = tuple(result.animation for result in results)
+    return Reduction(reduced[0], reports, results[0].method, results[0].tolerances, reduced)
 
 
 @dataclass(frozen=True)
@@ -751,7 +887,8 @@ def format_report(reduction: Reduction) -> str:
         if t.max_scale_time is not None:
             worst.append(f"scale {t.max_scale:.3g} at t={t.max_scale_time:g}")
         proof = "" if t.minimal else " (not proven minimal)"
-        lines.append(f"{describe_track(t.name)}: {t.keys_in} -> {t.keys_out} keys ({100 * t.ratio:.1f}%), "
+        clip = "" if t.clip is None else f"clip {t.clip!r}, "
+        lines.append(f"{clip}{describe_track(t.name)}: {t.keys_in} -> {t.keys_out} keys ({100 * t.ratio:.1f}%), "
                      f"worst {', '.join(worst)}{proof}")
     total = reduction.keys_in
     ratio = reduction.keys_out / total if total else 1.0
