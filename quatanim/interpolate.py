@@ -207,7 +207,8 @@ def _held_keys(keys: Array, holds: NDArray[np.bool_]) -> tuple[Array, Array]:
     return keys, end
 
 
-def _slerp_plan(start: Array, end: Array, inverse_span: Array) -> Callable[[NDArray[np.intp], Array, Array], Array]:
+def _slerp_plan(start: Array, end: Array, inverse_span: Array,
+                theta: Array | None = None) -> Callable[[NDArray[np.intp], Array, Array], Array]:
     """SLERP from ``start[s]`` to ``end[s]`` along each sample's segment ``s``, on the arc as given.
 
     No shortest-path flip: the arc from ``start`` to ``end`` is followed even
@@ -220,8 +221,11 @@ def _slerp_plan(start: Array, end: Array, inverse_span: Array) -> Callable[[NDAr
     ``cos uθ = 1 - 2h²`` and ``sin uθ = 2h sqrt(1 - h²)``, accurate to rounding
     as ``uθ/2 <= 45°``. At a key ``h = 0``, so the factors are exactly
     ``(1, 0)`` and keys are reproduced bit for bit.
+
+    `theta`, if given, is ``quat.half_angle_between(start, end)`` computed already.
     """
-    theta = quat.half_angle_between(start, end)
+    if theta is None:
+        theta = quat.half_angle_between(start, end)
     clamped = np.maximum(theta, 1e-200)
     # For equal keys end - cos(θ) start is 0, so e = 0 and sin(uθ) e contributes nothing.
     toward = (end - np.cos(clamped)[:, None] * start) / np.sin(clamped)[:, None]

@@ -10,7 +10,8 @@ from typing import Any, overload
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import interpolate, quat, timegrid
+from . import interpolate, quat, stacked, timegrid
+from .choices import TRANSLATION_MODES
 from .errors import InvalidDataError, Location, OptionError
 
 __all__ = ["Animation", "Hierarchy", "Joint", "PatternsTypeError", "Track"]
@@ -353,6 +354,39 @@ class Track:
         return omega
 
 
+def _stackable(track: Track, method: str, translation: str) -> bool:
+    """Whether :func:`quatanim.stacked.sample_stacked` computes `track`'s samples as its own sampling would."""
+    return (track.source.get("gltf") is None and (track.rotations is None or method in stacked.METHODS)
+            and translation in TRANSLATION_MODES
+            and (translation == "linear" or len(track) <= 2 or (track.translations is None and track.scales is None)))
+
+
+def _sample_tracks(tracks: Sequence[Track], grid: Array, method: str | None, extrapolate: str,
+                   translation: str) -> list[Track]:
+    """Every track sampled on the shared, validated `grid`, as :meth:`Track._sample_on` samples each.
+
+    The tracks that :mod:`quatanim.stacked` covers are sampled as one stack (the
+    same samples, in far fewer numpy calls: the cost of a batch of small files);
+    the others, and all of them where the stack declines (so that a fault is
+    raised exactly as track by track), one by one.
+    """
+    methods = [t.method_or_own(method) for t in tracks]
+    chosen = [i for i, t in enumerate(tracks) if _stackable(t, methods[i], translation)]
+    done: dict[int, Track] = {}
+    if len(chosen) > 1:
+        parts = [tracks[i] for i in chosen]
+        result = stacked.sample_stacked(
+            [t.times for t in parts], [t.rotations for t in parts],
+            [[t.translations for t in parts], [t.scales for t in parts]], grid, [methods[i] for i in chosen],
+            extrapolate)
+        if result is not None:
+            translations, scales = result.vectors
+            for k, i in enumerate(chosen):
+                done[i] = tracks[i]._trusted(grid, result.rotations[k], translations[k], scales[k])
+    return [done[i] if i in done else t._sample_on(grid, methods[i], extrapolate, translation)
+            for i, t in enumerate(tracks)]
+
+
 class PatternsTypeError(OptionError, TypeError):
     """`patterns` is a single string, not a sequence of them: an OptionError, and a TypeError as before."""
 
@@ -541,8 +575,7 @@ class Animation:
         else:
             # Validated once for all tracks, under the first track's name as before.
             grid = _sample_times(times, self.tracks[0].name if self.tracks else None)
-        return self.replace_tracks(
-            t._sample_on(grid, t.method_or_own(method), extrapolate, translation) for t in self.tracks)
+        return self.replace_tracks(_sample_tracks(self.tracks, grid, method, extrapolate, translation))
 
     def angular_velocities(
         self, times: ArrayLike, method: str | None = None, extrapolate: str = "hold",
