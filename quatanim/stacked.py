@@ -73,10 +73,10 @@ def _continuous_runs(q: Array, starts: NDArray[np.intp], lengths: NDArray[np.int
     if q.shape[0] < 2:
         return q
     negative = np.einsum("...i,...i->...", q[1:], q[:-1]) < 0
-    negative[starts[1:] - 1] = False  # no step from one run into the next: each keeps its first sign
     if negative.any():
         before = np.zeros(q.shape[0], dtype=np.int64)
         np.cumsum(negative, out=before[1:])  # negative steps before each row, over the whole stack
+        # Counted from each run's first row, which keeps its sign: the step into a run does not count.
         odd = (before - np.repeat(before[starts], lengths)) % 2 == 1
         q[odd] *= -1.0
     return q
@@ -198,7 +198,7 @@ def sample_stacked(key_times: Sequence[Array], rotations: Parts, vectors: Sequen
     grid : ndarray, shape (M,)
         Strictly increasing sample times.
     methods : sequence of str
-        Each track's rotation method, one of :data:`METHODS`.
+        Each track's rotation method, one of :data:`METHODS` where it has rotations.
     extrapolate : {'hold', 'error'}
 
     Returns
@@ -209,9 +209,13 @@ def sample_stacked(key_times: Sequence[Array], rotations: Parts, vectors: Sequen
         would raise or when the stack does not cover the input (then resample track by track).
     """
     count = grid.shape[0]
+    rotating = [method for method, part in zip(methods, rotations, strict=True) if part is not None]
     if (not key_times or count == 0 or count > interpolate._BLOCK or count * len(key_times) > MAX_SAMPLES
-            or extrapolate not in ("hold", "error") or not set(methods) <= set(METHODS)):
+            or extrapolate not in ("hold", "error") or not set(rotating) <= set(METHODS)):
         return None
+    # A track without rotations has no method of its own here: it joins the others' evaluation.
+    filler = rotating[0] if rotating else METHODS[0]
+    methods = [method if part is not None else filler for method, part in zip(methods, rotations, strict=True)]
     lengths = np.array([times.shape[0] for times in key_times], dtype=np.intp)
     starts, ends = _runs(lengths)
     all_times = np.concatenate(key_times)
