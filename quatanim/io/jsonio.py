@@ -153,10 +153,11 @@ def _validated_at_once(parsed: list[_Keys]) -> list[Track] | None:
     if not all(keys.rotations is not None or keys.translations is not None or keys.scales is not None
                for keys in parsed):
         return None  # a track without a channel: Track names the fault
-    times = _block([keys.times for keys in parsed], counts, None)
+    runs = _Runs(counts)
+    times = _block([keys.times for keys in parsed], runs, None)
     channels: dict[str, list[np.ndarray | None]] = {}
     for field, width in (("rotations", 4), ("translations", 3), ("scales", 3)):
-        block = _block([getattr(keys, field) for keys in parsed], counts, width)
+        block = _block([getattr(keys, field) for keys in parsed], runs, width)
         if block is None:
             return None
         channels[field] = block
@@ -174,6 +175,17 @@ def _validated_at_once(parsed: list[_Keys]) -> list[Track] | None:
 
 
 Parts = list[np.ndarray | None]
+
+
+class _Runs:
+    """Where each track's keys lie in a concatenation of all of them (every track has `counts[j]` keys)."""
+
+    def __init__(self, counts: list[int]):
+        self.counts = counts
+        ends = np.cumsum(counts)
+        self.ends = ends.tolist()
+        self.starts = (ends - counts).tolist()
+        self.seams = ends[:-1] - 1  # the steps from one track's last key to the next one's first
 
 
 def _normalized(rotations: Parts) -> tuple[Parts, Parts] | None:
@@ -195,34 +207,40 @@ def _normalized(rotations: Parts) -> tuple[Parts, Parts] | None:
     return units, norms
 
 
-def _block(values: Parts, counts: list[int], width: int | None) -> Parts | None:
+def _block(values: Parts, runs: _Runs, width: int | None) -> Parts | None:
     """Fresh copies of one field of every track (None where a track lacks it), checked in one pass over their
     concatenation: one finite row per key, and times strictly increasing with a finite span, or vector steps
     that do not overflow. None if any check fails."""
-    shapes = [None if v is None else ((n,) if width is None else (n, width)) for v, n in zip(values, counts,
-                                                                                            strict=True)]
-    present = [v for v in values if v is not None]
-    if not present:
+    if all(v is None for v in values):
         return list(values)
-    if any(v is not None and v.shape != shape for v, shape in zip(values, shapes, strict=True)):
-        return None  # a row count the caller explains
-    block = np.concatenate(present)
-    if not np.isfinite(block).all():
-        return None
-    lengths = np.array([v.shape[0] for v in present])
-    ends = np.cumsum(lengths)
-    starts = ends - lengths
-    within = np.ones(max(block.shape[0] - 1, 0), dtype=bool)
-    within[starts[1:] - 1] = False  # the step from one track's last key to the next one's first
-    with np.errstate(over="ignore", invalid="ignore"):
-        steps = np.diff(block, axis=0)[within]
-        if width is None:
-            if not ((steps > 0).all() and np.isfinite(block[ends - 1] - block[starts]).all()):
-                return None
-        elif width == 3 and not np.isfinite(steps).all():
+    if any(v is None for v in values):
+        # Some tracks lack the field: a concatenation of the others, in runs of their own.
+        present = [(v, n) for v, n in zip(values, runs.counts, strict=True) if v is not None]
+        checked = _block([v for v, _ in present], _Runs([n for _, n in present]), width)
+        if checked is None:
             return None
-    parts = iter(np.split(block, ends[:-1]))
-    return [None if v is None else next(parts) for v in values]
+        parts = iter(checked)
+        return [None if v is None else next(parts) for v in values]
+    for v, n in zip(values, runs.counts, strict=True):
+        if v.shape != ((n,) if width is None else (n, width)):  # type: ignore[union-attr]
+            return None  # a row count the caller explains
+    block = np.concatenate(values)  # type: ignore[arg-type]
+    if not (np.isfinite(block).all() and _steps_hold(block, runs, width)):
+        return None
+    return [block[start:end] for start, end in zip(runs.starts, runs.ends, strict=True)]
+
+
+def _steps_hold(block: np.ndarray, runs: _Runs, width: int | None) -> bool:
+    """Times: strictly increasing within each track, with a finite span; vectors (width 3): finite steps."""
+    if width not in (None, 3):
+        return True
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(block, axis=0)
+        good = steps > 0 if width is None else np.isfinite(steps)
+        good[runs.seams] = True  # from one track's last key to the next one's first: no step of either
+        if width is None and not np.isfinite(block[np.array(runs.ends) - 1] - block[runs.starts]).all():
+            return False
+    return bool(good.all())
 
 
 class _Reader:
@@ -634,6 +652,27 @@ def _streamed(blocks: Iterable[np.ndarray], track: str, field: str,
     yield b"]"
 
 
+def _whole(values: np.ndarray, track: str, field: str, convert: Callable[[np.ndarray], np.ndarray] | None,
+           written: dict[int, tuple[np.ndarray, bytes]]) -> Iterable[bytes | memoryview]:
+    """One array held whole (a :class:`~quatanim.model.Track`'s field), as :func:`_streamed` writes it.
+
+    An array of at most :data:`~quatanim.resampled.BLOCK` rows is one block, serialized at once; an
+    array already serialized in this document (the grid that every resampled track shares as its
+    times) is written again from its text, kept in `written` (by identity, beside the array itself).
+    """
+    if values.shape[0] > BLOCK:
+        return _streamed([values], track, field, convert)
+    if convert is None:
+        known = written.get(id(values))
+        if known is not None and known[0] is values:
+            return [known[1]]
+    checked = _checked(values, 0, track, field)
+    text = _array(checked if convert is None else convert(checked))
+    if convert is None:
+        written[id(values)] = (values, text)
+    return [text]
+
+
 def _euler_body(rotations: np.ndarray, rotation_format: str) -> bytes:
     from .. import euler
 
@@ -649,11 +688,13 @@ def _reorder(order: str) -> Callable[[np.ndarray], np.ndarray] | None:
 
 def _track_fields(track: Track | ResampledTrack, order: str, rotation_format: str | None,
                   angular_velocities: Mapping[str, np.ndarray] | None = None,
+                  written: dict[int, tuple[np.ndarray, bytes]] | None = None,
                   ) -> list[tuple[str, Iterable[bytes | memoryview]]]:
     """The fields of one track, each as pieces of bytes produced when iterated.
 
     A :class:`ResampledTrack` is evaluated block by block as its fields are
-    written, so no field is ever held whole, in arrays or in text.
+    written, so no field is ever held whole, in arrays or in text. `written`
+    holds the arrays of this document serialized so far (see :func:`_whole`).
     """
     channels = track.channels if isinstance(track, ResampledTrack) else [
         c for c in ("rotations", *Track.VECTOR_CHANNELS) if getattr(track, c) is not None]
@@ -661,8 +702,9 @@ def _track_fields(track: Track | ResampledTrack, order: str, rotation_format: st
     Convert = Callable[[np.ndarray], np.ndarray]
 
     def field(name: str, convert: Convert | None = None) -> Iterable[bytes | memoryview]:
-        blocks = track.blocks(name) if isinstance(track, ResampledTrack) else [getattr(track, name)]
-        return _streamed(blocks, track.name, name, convert)
+        if isinstance(track, ResampledTrack):
+            return _streamed(track.blocks(name), track.name, name, convert)
+        return _whole(getattr(track, name), track.name, name, convert, {} if written is None else written)
 
     fields: list[tuple[str, Iterable[bytes | memoryview]]] = [
         ("name", [orjson.dumps(track.name)]), ("times", field("times"))]
@@ -704,9 +746,10 @@ def _chunks(animation: Animation | ResampledAnimation, rotation_format: str | No
         return
     yield b'  "tracks": [\n'
     tracks: tuple[Track | ResampledTrack, ...] = animation.tracks
+    written: dict[int, tuple[np.ndarray, bytes]] = {}
     for index, track in enumerate(tracks):
         yield b"    {\n"
-        fields = _track_fields(track, order, rotation_format, angular_velocities)
+        fields = _track_fields(track, order, rotation_format, angular_velocities, written)
         for number, (key, pieces) in enumerate(fields):
             yield b'      "%s": ' % key.encode()
             yield from pieces
