@@ -1,13 +1,19 @@
 """Batch throughput: files per second for --jobs 2, a 2-worker Dask LocalCluster, and a shell loop.
 
     pip install ".[bench,distributed]"
-    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40] [--tuned-cluster]
+    python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40] [--tuned-cluster] [--baseline DIR]
 
 The workload is issue 19's: FILES small JSON inputs of 10 tracks x 100 keys, resampled
 on the default grid. The shell loop (one `quatanim resample` process per file, as a
 farm task or a Makefile would run it) is timed on the first LOOP_FILES files; its rate
 per file does not depend on how many files there are. Contenders are interleaved,
 REPEAT rounds; medians and ranges are reported, with CPU time beside wall time.
+Every round checks that the loop's outputs are the same bytes as --jobs 2's.
+
+With --baseline DIR, --jobs 2 also runs with the quatanim package found in DIR (for
+example ``git archive <commit> quatanim | tar -x -C DIR``), interleaved with the
+others: a before/after in the same run, on the same load. Its outputs must be the
+same bytes too.
 
 The Dask cluster is started once, outside the timings, as a studio's cluster would
 already be running: a scheduler and two worker processes (each under its nanny) with
@@ -80,14 +86,15 @@ def cluster_worker_pids(cluster) -> set[int]:
     return {nanny.process.process.pid for nanny in cluster.workers.values()}
 
 
-def timed(command: list[str] | None = None, script: str | None = None, cluster=None) -> tuple[float, float, float]:
+def timed(command: list[str] | None = None, script: str | None = None, cluster=None,
+          env: dict[str, str] | None = None, cwd: str | None = None) -> tuple[float, float, float]:
     """Wall seconds, the command's CPU seconds and, with a `cluster`, the CPU seconds of the cluster as well."""
     cpu0, own0, wall0 = children_cpu(), own_cpu(), time.perf_counter()
     workers0 = workers_cpu(cluster) if cluster is not None else 0.0
     if script is not None:
         subprocess.run(["bash", "-c", script], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     else:
-        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=cwd)
     wall, cpu = time.perf_counter() - wall0, children_cpu() - cpu0
     if cluster is None:
         return wall, cpu, cpu
@@ -125,10 +132,10 @@ def start_cluster(config: dict | None = None):
                             silence_logs=50)
 
 
-def same_outputs(first: str, second: str) -> None:
-    """Refuse to time contenders whose outputs differ."""
+def same_outputs(first: str, second: str, subset: bool = False) -> None:
+    """Refuse to time contenders whose outputs differ (with `subset`, `first` holds some of `second`'s files)."""
     names = sorted(os.listdir(first))
-    if names != sorted(os.listdir(second)):
+    if not (set(names) <= set(os.listdir(second)) if subset else names == sorted(os.listdir(second))):
         raise SystemExit(f"{first} and {second} hold different files")
     for name in names:
         with open(os.path.join(first, name), "rb") as a, open(os.path.join(second, name), "rb") as b:
@@ -144,6 +151,9 @@ def main() -> None:
     parser.add_argument("--no-cluster", action="store_true", help="skip the Dask LocalCluster contenders")
     parser.add_argument("--tuned-cluster", action="store_true",
                         help="also time a second cluster whose workers run without the statistical profiler")
+    parser.add_argument("--baseline", metavar="DIR",
+                        help="also time --jobs 2 with the quatanim package in DIR (another version: a before/after "
+                             "in the same run), checking that its outputs are the same bytes")
     args = parser.parse_args()
     quatanim = [sys.executable, "-m", "quatanim"]
     root = tempfile.mkdtemp(prefix="quatanim-batch-")
@@ -162,12 +172,22 @@ def main() -> None:
             if cluster is not None:
                 clusters[name] = cluster
         runs: dict[str, list[tuple[float, float, float]]] = {"shell loop": [], "--jobs 2": []}
+        baseline = f"--jobs 2, baseline {args.baseline}"
+        if args.baseline:
+            runs[baseline] = []
         runs.update((name, []) for name in clusters)
+        jobs = [*quatanim, "resample", *inputs, "--jobs", "2", "--quiet", "--output-dir"]
         load_before = os.getloadavg()
         for _ in range(args.repeat):
             runs["shell loop"].append(timed(script=loop_script))
-            runs["--jobs 2"].append(timed([*quatanim, "resample", *inputs, "--output-dir", os.path.join(root, "j"),
-                                           "--jobs", "2", "--quiet"]))
+            runs["--jobs 2"].append(timed([*jobs, os.path.join(root, "j")]))
+            same_outputs(os.path.join(root, "loop"), os.path.join(root, "j"), subset=True)
+            if args.baseline:
+                # `python -m` puts the working folder first on sys.path: run there, not here.
+                folder = os.path.abspath(args.baseline)
+                env = {**os.environ, "PYTHONPATH": folder}
+                runs[baseline].append(timed([*jobs, os.path.join(root, "b")], env=env, cwd=folder))
+                same_outputs(os.path.join(root, "j"), os.path.join(root, "b"))
             for number, (name, cluster) in enumerate(clusters.items()):
                 out = os.path.join(root, f"d{number}")
                 runs[name].append(timed([*quatanim, "resample", *inputs, "--output-dir", out,

@@ -236,8 +236,10 @@ class Track:
         track.rotation_norms = _frozen(rotation_norms)
         return track
 
-    def _trusted(self, times, rotations, translations, scales=None) -> Track:
-        """A sibling of this track built from arrays the kernels produced, unvalidated."""
+    def _trusted(self, times, rotations, translations, scales=None, norms=None) -> Track:
+        """A sibling of this track built from arrays the kernels produced, unvalidated.
+
+        `norms`, if given, are read-only ones for the rotations (shared by the tracks of one grid)."""
         track = Track.__new__(Track)
         track.name = self.name
         track.times = _frozen(times)
@@ -246,7 +248,9 @@ class Track:
         track.scales = _frozen(scales)
         track.metadata = dict(self.metadata)
         track.source = dict(self.source)
-        track.rotation_norms = None if rotations is None else _frozen(np.ones(rotations.shape[0]))
+        if rotations is not None and norms is None:
+            norms = _frozen(np.ones(rotations.shape[0]))
+        track.rotation_norms = None if rotations is None else norms
         return track
 
     def __len__(self) -> int:
@@ -381,8 +385,9 @@ def _sample_tracks(tracks: Sequence[Track], grid: Array, method: str | None, ext
             extrapolate)
         if result is not None:
             translations, scales = result.vectors
+            ones = _frozen(np.ones(grid.shape[0]))
             for k, i in enumerate(chosen):
-                done[i] = tracks[i]._trusted(grid, result.rotations[k], translations[k], scales[k])
+                done[i] = tracks[i]._trusted(grid, result.rotations[k], translations[k], scales[k], ones)
     return [done[i] if i in done else t._sample_on(grid, methods[i], extrapolate, translation)
             for i, t in enumerate(tracks)]
 

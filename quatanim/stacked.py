@@ -140,6 +140,7 @@ def _rotations(key_times: Array, keys: Array, lookup: Lookup, starts: NDArray[np
     out = np.empty((lookup.segment.shape[0], 4))
     names = sorted(set(methods))
     for name in names:
+        evaluate: interpolate.Evaluator
         if name == "slerp":
             # The angles of the holds (and of the virtual segments) are 0, as _slerp_plan would find them.
             theta = np.zeros(keys.shape[0])
@@ -229,7 +230,7 @@ def sample_stacked(key_times: Sequence[Array], rotations: Parts, vectors: Sequen
         if not np.isfinite(samples).all():
             return None
         sampled_rotations = _split(samples, rotations, count)
-    sampled_vectors = []
+    sampled_vectors: list[list[Array | None]] = []
     for parts in vectors:
         present = next((part for part in parts if part is not None), None)
         if present is None:

@@ -224,7 +224,7 @@ def _block(values: Parts, runs: _Runs, width: int | None) -> Parts | None:
     for v, n in zip(values, runs.counts, strict=True):
         if v.shape != ((n,) if width is None else (n, width)):  # type: ignore[union-attr]
             return None  # a row count the caller explains
-    block = np.concatenate(values)  # type: ignore[arg-type]
+    block: np.ndarray = np.concatenate(values)  # type: ignore[arg-type]
     if not (np.isfinite(block).all() and _steps_hold(block, runs, width)):
         return None
     return [block[start:end] for start, end in zip(runs.starts, runs.ends, strict=True)]
