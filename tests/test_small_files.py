@@ -157,3 +157,29 @@ def test_the_memory_budget_is_looked_up_only_above_small_work(tmp_path, monkeypa
     with pytest.raises(QuatanimError, match=r"would need about .* of memory") as info:
         pipeline.resample_file(str(source), str(tmp_path / "big.json"), pipeline.Settings(step=step))
     assert looked_up and str(source) in str(info.value) and not (tmp_path / "big.json").exists()
+
+
+@pytest.mark.parametrize("order", ["wxyz", "xyzw"])
+def test_small_fields_and_the_shared_grid_are_written_as_the_block_stream_writes_them(order):
+    from quatanim.resampled import ResampledAnimation
+
+    animation = jsonio.loads(json.dumps(document(np.random.default_rng(3), order=order)).encode())
+    grid = animation.grid(step=0.25)
+    whole = animation.resample(times=grid)
+    assert len({id(t.times) for t in whole.tracks}) == 1  # one grid shared: written once, from its text
+    streamed = ResampledAnimation(animation, whole.tracks[0].times, block=7, block_per_key=0)
+    # Each track with its own copy of the times: nothing to reuse.
+    apart = whole.replace_tracks(t._trusted(t.times.copy(), t.rotations, t.translations, t.scales)
+                                 for t in whole.tracks)
+    assert jsonio.dumps(whole) == jsonio.dumps(streamed) == jsonio.dumps(apart)
+
+
+def test_a_non_finite_field_is_refused_even_beside_an_equal_one_written_already():
+    times = np.arange(4.0)
+    good = Track._from_validated("good", times.copy(), translations=np.zeros((4, 3)))
+    bad_times = times.copy()
+    bad_times[2] = np.nan
+    bad = Track._from_validated("bad", bad_times, translations=np.zeros((4, 3)))
+    with pytest.raises(QuatanimError, match="non-finite value at sample 2") as info:
+        jsonio.dumps(jsonio.Animation([good, bad]))
+    assert (info.value.location.track, info.value.location.field) == ("bad", "times")
