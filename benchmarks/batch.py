@@ -200,6 +200,14 @@ def main() -> None:
         for result in results:
             result["vs_shell_loop"] = result["files_per_s_median"] / loop_rate
             result["vs_jobs2"] = result["files_per_s_median"] / jobs_rate
+        if args.baseline:
+            # Round by round (the same load on both): this version's rate and CPU against the baseline's.
+            rounds = list(zip(runs["--jobs 2"], runs[baseline], strict=True))
+            speed = [before[0] / after[0] for after, before in rounds]
+            cpu = [after[2] / before[2] for after, before in rounds]
+            results[1]["vs_baseline_rate_by_round"] = {"median": statistics.median(speed),
+                                                       "range": [min(speed), max(speed)]}
+            results[1]["vs_baseline_cpu_by_round"] = {"median": statistics.median(cpu), "range": [min(cpu), max(cpu)]}
         print(json.dumps({"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
                           "repeat": args.repeat, "load_average_before": load_before,
                           "load_average_after": os.getloadavg(), "results": results}, indent=2))
