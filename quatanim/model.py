@@ -303,7 +303,7 @@ class Track:
             # specification evaluates it, from Python as from the CLI.
             from .io.gltf import sample_track
 
-            return sample_track(self, grid, method, extrapolate, translation)
+            return _sampled_with(sample_track(self, grid, method, extrapolate, translation), method)
         lookup = self._lookup(grid, extrapolate)
         rot = None
         if self.rotations is not None:
@@ -321,7 +321,7 @@ class Track:
                     f"interpolating `{field}` gave non-finite values; the keys are too close together or too "
                     "large for float64", Location(track=self.name, field=field),
                 )
-        return self._trusted(grid, rot, *vectors)
+        return _sampled_with(self._trusted(grid, rot, *vectors), method)
 
     def angular_velocity(
         self, times: ArrayLike, method: str = "slerp", extrapolate: str = "hold",
@@ -358,6 +358,19 @@ class Track:
         return omega
 
 
+def _sampled_with(sampled: Track, method: str) -> Track:
+    """`sampled`, recording the method its samples came from, not its source's (slerp, the default, unrecorded).
+
+    The record is each track's default method when it is resampled again, and JSON writes it as the track's
+    ``"interpolation"``: a step track resampled by slerp must not go on being labelled step.
+    """
+    if method == "slerp":
+        sampled.source.pop("interpolation", None)
+    else:
+        sampled.source["interpolation"] = method
+    return sampled
+
+
 def _stackable(track: Track, method: str, translation: str) -> bool:
     """Whether :func:`quatanim.stacked.sample_stacked` computes `track`'s samples as its own sampling would."""
     return (track.source.get("gltf") is None and (track.rotations is None or method in stacked.METHODS)
@@ -387,7 +400,8 @@ def _sample_tracks(tracks: Sequence[Track], grid: Array, method: str | None, ext
             translations, scales = result.vectors
             ones = _frozen(np.ones(grid.shape[0]))
             for k, i in enumerate(chosen):
-                done[i] = tracks[i]._trusted(grid, result.rotations[k], translations[k], scales[k], ones)
+                done[i] = _sampled_with(tracks[i]._trusted(grid, result.rotations[k], translations[k], scales[k],
+                                                           ones), methods[i])
     return [done[i] if i in done else t._sample_on(grid, methods[i], extrapolate, translation)
             for i, t in enumerate(tracks)]
 

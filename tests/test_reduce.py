@@ -509,6 +509,26 @@ def test_json_interpolation_round_trips_and_is_validated(tmp_path):
                                "got 'cubic'")
 
 
+@pytest.mark.parametrize("stack", [False, True], ids=["one track", "stacked tracks"])
+def test_resampled_tracks_record_the_method_they_were_sampled_with(stack, tmp_path):
+    # A step track resampled by slerp holds slerp samples: labelled "step" still, a second resample (or a
+    # reader of the JSON) would treat them as a staircase.
+    tracks = [Track(name, [0.0, 10.0], [[1, 0, 0, 0], [0, 1, 0, 0]], source={"interpolation": "step"})
+              for name in ("a", "b")[: 1 + stack]]
+    for method, label in (("slerp", None), (None, "step"), ("squad", "squad"), ("nlerp", "nlerp")):
+        out = Animation(tracks).resample(step=1.0, method=method)
+        assert [t.source.get("interpolation") for t in out.tracks] == [label] * len(tracks)
+        doc = json.loads(jsonio.dumps(out))
+        assert [t.get("interpolation") for t in doc["tracks"]] == [label if label != "nlerp" else None] * len(tracks)
+    source = tmp_path / "step.json"
+    source.write_bytes(jsonio.dumps(Animation(tracks)))
+    twice = tmp_path / "twice.json"
+    assert run("resample", source, "-o", twice, "--method", "slerp", "--step", 2).exit_code == 0
+    again = jsonio.loads(twice.read_bytes()).resample(times=[1.0])
+    halfway = Track("x", [0.0, 10.0], [[1, 0, 0, 0], [0, 1, 0, 0]]).sample([1.0]).rotations
+    np.testing.assert_allclose(again.tracks[0].rotations, halfway, atol=1e-15)
+
+
 def test_squad_finds_the_keys_of_an_evenly_keyed_squad_curve():
     rng = np.random.default_rng(4)
     times = np.arange(8) * 20.0
