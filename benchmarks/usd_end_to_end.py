@@ -57,7 +57,8 @@ FLOOR = textwrap.dedent('''
 ''')
 
 # quatanim's own phases, in the order `quatanim resample in.usdc -o out.usdc` runs them in-process. The writer's
-# set_samples is wrapped to split the SetTimeSample calls from the rest of building the layer.
+# steps are wrapped to split USD's export (of the layer without the resampled samples) from the crate patch and
+# its check; Vt arrays and SetTimeSample calls are the fallback's (zero when the patch is taken).
 PHASES = textwrap.dedent('''
     import json, os, sys, time
     marks = [("process start", time.process_time())]
@@ -67,12 +68,13 @@ PHASES = textwrap.dedent('''
     mark("import quatanim")
     import pxr.Sdf, pxr.Usd, pxr.UsdGeom, pxr.UsdSkel, pxr.UsdUtils  # noqa: F401
     mark("import pxr")
-    from quatanim.io.usd import reading, vt, writing
+    from quatanim.io.usd import crate, reading, vt, writing
     animation = reading.read_stage(sys.argv[1])
     mark("read the stage")
     animation = animation.resample(times=animation.grid())
     mark("resample")
-    spent = {"Vt arrays": 0.0, "SetTimeSample calls": 0.0}
+    spent = {"export (USD, no resampled samples)": 0.0, "crate patch": 0.0, "check (reopen with Sdf)": 0.0,
+             "fallback: SetTimeSample calls": 0.0}
     def timed(name, function):
         def wrapper(*args):
             start = time.process_time()
@@ -81,21 +83,22 @@ PHASES = textwrap.dedent('''
             finally:
                 spent[name] += time.process_time() - start
         return wrapper
-    writing.vt_array = timed("Vt arrays", vt.vt_array)
-    writing.set_samples = timed("SetTimeSample calls", vt.set_samples)
-    layer = writing._layer_for(animation, sys.argv[2], False, None, sys.argv[2])
-    mark("build the layer")
-    writing._export(layer, sys.argv[2], sys.argv[2])
-    mark("export")
+    writing._export_layer = timed("export (USD, no resampled samples)", writing._export_layer)
+    crate.patch = timed("crate patch", crate.patch)
+    writing._check_patched = timed("check (reopen with Sdf)", writing._check_patched)
+    vt.set_samples = timed("fallback: SetTimeSample calls", vt.set_samples)
+    with vt.deferring_samples():
+        layer = writing._layer_for(animation, sys.argv[2], False, None, sys.argv[2])
+        mark("build the layer")
+        writing._export(layer, sys.argv[2], sys.argv[2])
+    mark("export and patch")
     fd = os.open(sys.argv[2], os.O_RDONLY)
     os.fsync(fd)
     os.close(fd)
     mark("fsync")
     steps = {name: now - before for (name, now), (_, before) in zip(marks[1:], marks[:-1])}
-    build = steps.pop("build the layer")
     steps = {"process start": marks[0][1], **{k: steps[k] for k in list(steps)[:4]},
-             "reopen, flatten, the rest": build - sum(spent.values()), **spent,
-             "export": steps["export"], "fsync": steps["fsync"]}
+             "reopen, flatten, the rest": steps["build the layer"], **spent, "fsync": steps["fsync"]}
     print(json.dumps(steps))
 ''')
 
@@ -241,7 +244,7 @@ class AuthoringPaths:
     def contenders(self) -> dict[str, Callable[[], object]]:
         return {
             "SetTimeSample, Python loop": self.loop,
-            "SetTimeSample via map() over Vt (ours)": self.map_vt,
+            "SetTimeSample via map() over Vt (fallback)": self.map_vt,
             "SetTimeSample via map(), Gf prebuilt": self.map_prebuilt,
             "Usd.Attribute.Set + Usd.TimeCode": self.usd_set,
             "ImportFromString usda (parse only)": self.parse_usda,
@@ -352,7 +355,7 @@ def report(runs, load_before, load_after, wall, cpu, export_wall, export_cpu, ph
         iso = {"usd->usdc": "quatanim usd->usdc"}.get(kind, inproc.replace("in-process", "isolated"))
         print(f"isolation overhead, {kind}: {(median(cpu[iso]) - median(cpu[inproc])) * 1e3:+.0f} ms cpu, "
               f"{(median(wall[iso]) - median(wall[inproc])) * 1e3:+.0f} ms wall")
-    ours = median(authored["cpu"]["SetTimeSample via map() over Vt (ours)"])
+    ours = median(authored["cpu"]["SetTimeSample via map() over Vt (fallback)"])
     print("authoring 1.6M samples into a layer, cpu (median [range]; / ours; same layer as ours):")
     for name, values in authored["cpu"].items():
         print(f"  {name:40s} {summary(values)}  {median(values) / ours:5.2f}x  {authored['same'][name]}")

@@ -13,7 +13,7 @@ from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
 from .records import SkelSource
 from .stage import unique_path
-from .vt import VECTOR3_TYPES, set_samples, vt_array, xyzw
+from .vt import VECTOR3_TYPES, author_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
@@ -141,8 +141,7 @@ def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: 
             attr = stage.GetPrimAtPath(record.prim).GetAttribute(channel)
             # Vt arrays of quaternions are (x, y, z, w), like `values`.
             values[:, ~present] = _samples(attr, times.tolist(), width, count, display)[:, ~present]
-        path = spec_for(layer, record.prim, channel, type_name)
-        set_samples(layer, path, times, [vt_array(type_name, frame) for frame in values])
+        author_samples(layer, spec_for(layer, record.prim, channel, type_name), times, type_name, values)
 
 
 # --- a Hierarchy as a new skeleton ------------------------------------------------------------
@@ -240,7 +239,7 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
     for channel, values in _joint_channels(animation, hierarchy, times).items():
         type_name = NEW_SKELETON_TYPES[channel]
         attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))
-        set_samples(layer, attr.path, times, [vt_array(type_name, frame) for frame in values])
+        author_samples(layer, attr.path, times, type_name, values)
 
 
 # --- a Skeleton as a Hierarchy ----------------------------------------------------------------

@@ -7,13 +7,17 @@ to quatanim's (w, x, y, z).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from itertools import repeat
 
 import numpy as np
 
 from ...errors import UnsupportedFormatError
 
-__all__ = ["VECTOR3_TYPES", "numpy_dtype", "set_samples", "to_numpy", "vt_array", "vt_type", "xyzw"]
+__all__ = ["VECTOR3_TYPES", "author_samples", "deferred_samples", "deferring_samples", "numpy_dtype", "set_samples",
+           "to_numpy", "vt_array", "vt_type", "xyzw"]
 
 _VT_TYPES = {
     "quatf": ("QuatfArray", np.float32), "quatd": ("QuatdArray", np.float64), "quath": ("QuathArray", np.float16),
@@ -82,3 +86,60 @@ def set_samples(layer, attr_path, times: np.ndarray, values) -> None:
     if len(values) != len(times):
         raise ValueError(f"Expected one value per time ({len(times)}), got {len(values)}.")
     deque(map(layer.SetTimeSample, repeat(attr_path, len(times)), times.tolist(), values), maxlen=0)
+
+
+#: While a crate file is being made: the samples :func:`author_samples` leaves for the crate patcher.
+_DEFERRED: ContextVar[list | None] = ContextVar("quatanim_usd_deferred_samples", default=None)
+
+
+@contextmanager
+def deferring_samples(enabled: bool = True) -> Iterator[list]:
+    """Within the block, :func:`author_samples` collects samples into the yielded list instead of authoring them.
+
+    The writer of a crate output (.usdc, .usd, the usdc of a .usdz) exports
+    the layer without them and has :func:`.crate.patch` write them into the
+    file (see :func:`.writing.write`); a context variable rather than a
+    parameter, so that every authoring function between the writer and
+    :func:`author_samples` (xform ops, UsdSkel) stays as it is. With
+    `enabled` False the block authors as usual and the list stays empty.
+    """
+    deferred: list = []
+    token = _DEFERRED.set(deferred if enabled else None)
+    try:
+        yield deferred
+    finally:
+        _DEFERRED.reset(token)
+
+
+def deferred_samples() -> list:
+    """The samples :func:`author_samples` has left for the crate patcher in the current block (none outside)."""
+    return list(_DEFERRED.get() or ())
+
+
+def author_samples(layer, attr_path, times: np.ndarray, type_name: str, values: np.ndarray) -> None:
+    """Author `values` at `times` on the attribute, or leave them for the crate patcher.
+
+    Parameters
+    ----------
+    layer : Sdf.Layer
+    attr_path : Sdf.Path
+        The attribute, its spec present and its time samples cleared.
+    times : numpy.ndarray, shape (N,)
+    type_name : str
+        The attribute's value type (``quatf``, ``float3[]``...).
+    values : numpy.ndarray, shape (N, ...) or (N, M, ...) for an array type
+        float64 in Vt's layout (quaternions x, y, z, w), rounded to the type
+        when stored.
+    """
+    from .crate import TYPES, Samples
+
+    deferred = _DEFERRED.get()
+    if deferred is not None and type_name in TYPES:
+        # Copies: the caller's arrays may be views of buffers it reuses or of read-only track arrays.
+        deferred.append(Samples(str(attr_path), type_name, np.array(times, dtype=np.float64),
+                                np.array(values, dtype=numpy_dtype(type_name))))
+        return
+    if type_name.endswith("[]"):
+        set_samples(layer, attr_path, times, [vt_array(type_name, frame) for frame in values])
+    else:
+        set_samples(layer, attr_path, times, vt_array(type_name, values))

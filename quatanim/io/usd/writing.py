@@ -24,6 +24,7 @@ and its times multiplied by it, so that grid samples fall on integer time codes
 
 from __future__ import annotations
 
+import logging
 import os
 import tempfile
 import time
@@ -33,14 +34,17 @@ import numpy as np
 from ...errors import InvalidDataError, Location, OutputError, UnsupportedFormatError
 from ...model import Animation, Hierarchy, Track
 from ..atomic import final_path
+from . import crate
 from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
 from .records import OpSource, SkelSource, StageSource, XformSource
 from .skel import NEW_SKELETON_TYPES, author_skel_animation, author_skeleton, on_shared_times
 from .stage import reopen_stage, unique_path
-from .vt import numpy_dtype, set_samples, vt_array, xyzw
+from .vt import author_samples, deferred_samples, deferring_samples, numpy_dtype, to_numpy, xyzw
 from .xformops import NAME_KEY, op_values, rotations_of
 
 __all__ = ["dumps", "final_path", "stored", "write"]
+
+_log = logging.getLogger(__name__)
 
 def _spec_for(layer, prim_path: str, name: str, type_name: str):
     """The attribute's path in `layer`, its time samples cleared (an ``over`` is created where it is missing)."""
@@ -62,7 +66,7 @@ def _author_xform(layer, track: Track, record: XformSource) -> None:
         values = op_values(track, op)
         if values is not None:
             path = _spec_for(layer, record.prim, op.attr, op.type_name)
-            set_samples(layer, path, track.times, vt_array(op.type_name, values))
+            author_samples(layer, path, track.times, op.type_name, values)
 
 
 def _author_tracks(layer, animation: Animation, stage, display: str) -> None:
@@ -146,7 +150,7 @@ def _author_prim(layer, track: Track, prim_path: str, Sdf) -> None:
         if data is None:
             continue
         attr = Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.Find(type_name))
-        set_samples(layer, attr.path, track.times, vt_array(type_name, data))
+        author_samples(layer, attr.path, track.times, type_name, data)
         order.append(name)
     order_attr = Sdf.AttributeSpec(spec, "xformOpOrder", Sdf.ValueTypeNames.TokenArray,
                                    variability=Sdf.VariabilityUniform)
@@ -259,7 +263,73 @@ def _layer_for(animation: Animation, path: str, override: bool, frames_per_secon
     return layer
 
 
+#: Suffixes whose files USD writes as crate (usdc) files: .usd is usdc unless USD is told otherwise (the patcher
+#: checks the file's first bytes), and a .usdz packages a .usdc.
+_CRATE_SUFFIXES = (".usdc", ".usd", ".usdz")
+
+
 def _export(layer, path: str, display: str) -> None:
+    """Export `layer` to `path`; samples deferred by :func:`.vt.deferring_samples` go into the file after.
+
+    The crate patcher writes them (see :mod:`.crate`); where it cannot, they
+    are authored through Sdf and the layer exported again, as before.
+    """
+    _export_layer(layer, path, display)
+    deferred = deferred_samples()
+    if not deferred:
+        return
+    try:
+        crate.patch(path, deferred)
+    except crate.CrateUnsupported as reason:
+        _log.debug("crate patch declined for %s: %s; authoring through Sdf", display, reason)
+        _author_deferred(layer, deferred)
+        _export_layer(layer, path, display)
+        return
+    except OSError as exc:
+        raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=display)) from None
+    _log.debug("crate patch wrote %d attributes' samples into %s", len(deferred), display)
+    _check_patched(path, deferred, display)
+
+
+def _author_deferred(layer, deferred: list) -> None:
+    from pxr import Sdf
+
+    with Sdf.ChangeBlock(), deferring_samples(enabled=False):
+        for item in deferred:
+            author_samples(layer, Sdf.Path(item.path), item.times, item.type_name, item.values)
+
+
+def _check_patched(path: str, deferred: list, display: str) -> None:
+    """Reopen the patched file with Sdf: each attribute's sample count, first and last sample, bit for bit.
+
+    Cheap (USD reads only the structural sections and the few values asked
+    for) and meaningful: a wrong offset, type or count shows in one of them.
+    """
+    from pxr import Sdf
+
+    with usd_diagnostics() as said:
+        layer = Sdf.Layer.OpenAsAnonymous(path)
+        wrong = None if layer is not None and not said else "USD cannot read it back"
+        for item in deferred if wrong is None else ():
+            if layer.GetNumTimeSamplesForPath(item.path) != len(item.times):
+                wrong = f"{item.path} holds the wrong number of time samples"
+                break
+            for index in (0, -1):
+                value = layer.QueryTimeSample(item.path, float(item.times[index]))
+                read = np.asarray(value if item.type_name.endswith("[]") else to_numpy([value], item.type_name))
+                expected = np.asarray(item.values[index], dtype=read.dtype)
+                if value is None or read.tobytes() != expected.tobytes():
+                    wrong = f"{item.path} reads back another value at time {item.times[index]}"
+                    break
+            if wrong is not None:
+                break
+    if wrong is not None:
+        reason = f" ({said[-1]})" if said else ""
+        raise OutputError(f"the written crate file is wrong: {wrong}{reason}; nothing was written",
+                          Location(path=display))
+
+
+def _export_layer(layer, path: str, display: str) -> None:
     from pxr import Tf
 
     with usd_diagnostics() as said:
@@ -279,13 +349,15 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
     Its suffix picks usda, usdc or usdz (see the module docs); the parameters are documented there.
     """
     display = final_path(path)
-    if os.path.splitext(path)[1].lower() == ".usdz":
-        if override:
-            raise UnsupportedFormatError("override cannot be packaged as .usdz; write .usda or .usdc",
-                                         Location(path=display))
-        _write_usdz(animation, path, display, frames_per_second)
-        return
-    _export(_layer_for(animation, path, override, frames_per_second, display), path, display)
+    suffix = os.path.splitext(path)[1].lower()
+    with deferring_samples(enabled=suffix in _CRATE_SUFFIXES):
+        if suffix == ".usdz":
+            if override:
+                raise UnsupportedFormatError("override cannot be packaged as .usdz; write .usda or .usdc",
+                                             Location(path=display))
+            _write_usdz(animation, path, display, frames_per_second)
+            return
+        _export(_layer_for(animation, path, override, frames_per_second, display), path, display)
 
 
 #: The zip time stamp of every file in a .usdz: USD takes it from the file's mtime, in local time, so a fixed

@@ -1,0 +1,494 @@
+"""The crate patcher (quatanim.io.usd.crate) against USD's own reading of the files it writes.
+
+Each output of the patch is compared with the output of USD's own authoring
+(``SetTimeSample`` then ``Export``, the writer's fallback), through pxr: the
+layers' text, every time sample bit for bit, ``Usd.Attribute.Get`` at and
+between the samples, and what USD's checkers and its own re-export make of it.
+"""
+
+import logging
+import os
+import re
+import shutil
+import struct
+import zipfile
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+pxr = pytest.importorskip("pxr")
+from pxr import Gf, Sdf, Usd, UsdGeom  # noqa: E402
+
+import quatanim  # noqa: E402
+from quatanim.errors import OutputError  # noqa: E402
+from quatanim.io.usd import crate, writing  # noqa: E402
+from quatanim.model import Animation, Track  # noqa: E402
+
+from helpers import random_quats, shared_asset  # noqa: E402
+from test_usd import build_stage, validation_errors  # noqa: E402  (the broad scene: every op type, UsdSkel...)
+
+PATCHED = "crate patch wrote"
+DECLINED = "crate patch declined"
+
+
+# --- writing both ways -----------------------------------------------------------------------------
+
+
+def write_patched(animation, path, caplog, **options):
+    """Write through the patch; the log proves it was taken (not the fallback), and the file holds exactly
+    the values the writer handed to the patch, bit for bit in each attribute's precision."""
+    caplog.clear()
+    handed = []
+    real = crate.patch
+
+    def recording(target, samples):
+        samples = list(samples)
+        handed.extend(samples)
+        return real(target, samples)
+
+    crate.patch = recording
+    try:
+        with caplog.at_level(logging.DEBUG, logger="quatanim.io.usd.writing"):
+            writing.write(animation, str(path), **options)
+    finally:
+        crate.patch = real
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(PATCHED in m for m in messages) and not any(DECLINED in m for m in messages), messages
+    if path.suffix != ".usdz":
+        assert_holds(path, handed)
+    return path
+
+
+def assert_holds(path, samples):
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    assert samples
+    for item in samples:
+        assert layer.ListTimeSamplesForPath(item.path) == item.times.tolist()
+        stored = np.array([as_array(layer.QueryTimeSample(item.path, t)) for t in item.times.tolist()])
+        expected = item.values.astype(crate.TYPES[item.type_name].dtype).astype(np.float64)
+        assert stored.reshape(expected.shape).tobytes() == expected.tobytes(), item.path
+
+
+def write_reference(animation, path, monkeypatch, **options):
+    """Write through USD's own authoring: the patch declines, as it does for what it does not handle."""
+    def decline(*args, **kwargs):
+        raise crate.CrateUnsupported("declined by the test")
+
+    with monkeypatch.context() as patched:
+        patched.setattr(crate, "patch", decline)
+        writing.write(animation, str(path), **options)
+    return path
+
+
+def as_array(value):
+    """A Gf or Vt value as float64 (exact for half, float and double), quaternions x, y, z, w."""
+    if hasattr(value, "GetReal"):
+        value = [*value.GetImaginary(), value.GetReal()]
+    elif hasattr(value, "__len__") and len(value) and hasattr(value[0], "GetReal"):
+        value = [[*v.GetImaginary(), v.GetReal()] for v in value]
+    return np.asarray(value, dtype=np.float64)
+
+
+def as_bits(value):
+    """The value's bits, but 0.0 for -0.0: USD's crate writer keeps one of values that compare equal
+    (its de-duplication table merges (-1, -0, 0, 0) into an earlier (-1, -0, -0, -0)), so the sign of a
+    zero in USD's own output depends on what came first. The patch's exact bits are checked by
+    :func:`assert_holds`."""
+    return (as_array(value) + 0.0).tobytes()
+
+
+_NEGATIVE_ZERO = re.compile(r"(?<![\w.])-0(?=[,)\]\s])")
+
+
+def samples_of(layer):
+    """Every attribute's time samples: path -> (times, [value bits])."""
+    out = {}
+
+    def visit(path):
+        if path.IsPropertyPath() and layer.GetNumTimeSamplesForPath(path):
+            times = layer.ListTimeSamplesForPath(path)
+            out[str(path)] = (times, [as_bits(layer.QueryTimeSample(path, t)) for t in times])
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return out
+
+
+def assert_same_as_usd(fast, reference, contents=None):
+    """`fast` (patched) holds what `reference` (USD-authored) holds, as pxr reads them."""
+    fast_layer, ref_layer = Sdf.Layer.OpenAsAnonymous(str(fast)), Sdf.Layer.OpenAsAnonymous(str(reference))
+    assert fast_layer is not None and ref_layer is not None
+    # The text has every spec, every field and every value at full precision, and the layer metadata.
+    assert _NEGATIVE_ZERO.sub("0", fast_layer.ExportToString()) == _NEGATIVE_ZERO.sub("0", ref_layer.ExportToString())
+    assert fast_layer.pseudoRoot.ListInfoKeys() == ref_layer.pseudoRoot.ListInfoKeys()  # their values: in the text
+    fast_samples, ref_samples = samples_of(fast_layer), samples_of(ref_layer)
+    assert fast_samples == ref_samples
+    assert fast_samples, "nothing animated: the comparison would prove nothing"
+    # USD's value resolution, at the samples and between them.
+    fast_stage, ref_stage = Usd.Stage.Open(fast_layer), Usd.Stage.Open(ref_layer)
+    for path, (times, _) in fast_samples.items():
+        probes = [*times, *(np.add(times[:-1], times[1:]) / 2).tolist(), times[0] - 1, times[-1] + 1]
+        fast_attr, ref_attr = fast_stage.GetAttributeAtPath(path), ref_stage.GetAttributeAtPath(path)
+        assert [as_bits(fast_attr.Get(t)) for t in probes] == [as_bits(ref_attr.Get(t)) for t in probes], path
+    if contents is not None:
+        assert set(fast_samples) >= contents
+    return fast_samples
+
+
+def compliance(path):
+    """USD's validators' errors (usdchecker's successor in this USD: UsdValidation)."""
+    return {(name, message.replace(str(path), "FILE")) for name, message in validation_errors(Usd.Stage.Open(str(path)))}
+
+
+# --- the format's pieces against their specifications ---------------------------------------------
+
+
+def test_integer_coding_matches_usds_documented_example():
+    # integerCoding.cpp's own worked example: deltas [123, 1, 1, 100000, 0, 1, 0], most common 1.
+    encoded = crate.encode_integers(np.array([123, 124, 125, 100125, 100125, 100126, 100126]))
+    codes = [0b01, 0b00, 0b00, 0b11, 0b01, 0b00, 0b01]
+    packed = bytes([codes[0] | codes[1] << 2 | codes[2] << 4 | codes[3] << 6, codes[4] | codes[5] << 2 | codes[6] << 4])
+    assert encoded == struct.pack("<i", 1) + packed + struct.pack("<bibb", 123, 100000, 0, 0)
+    assert crate.decode_integers(encoded, 7).tolist() == [123, 124, 125, 100125, 100125, 100126, 100126]
+
+
+def test_integer_coding_takes_the_largest_common_delta_on_a_tie():
+    assert crate.encode_integers(np.array([5, 5, 7]))[:4] == struct.pack("<i", 5)  # deltas 5, 0, 2
+    assert crate.encode_integers(np.array([1, 1, 2, 2]))[:4] == struct.pack("<i", 1)  # deltas 1, 0, 1, 0
+    assert crate.encode_integers(np.array([-4, -8, -8, -12]))[:4] == struct.pack("<i", -4)  # -4, -4, 0, -4
+
+
+@given(st.lists(st.integers(-2**31, 2**31 - 1), max_size=300))
+def test_integer_coding_round_trips_int32(values):
+    encoded = crate.encode_integers(np.array(values, dtype=np.int64))
+    decoded = crate.decode_integers(encoded, len(values)).astype(np.uint32).view(np.int32)
+    assert decoded.tolist() == values
+
+
+@given(st.lists(st.integers(0, 2**32 - 1), max_size=300))
+def test_integer_coding_round_trips_uint32(values):
+    assert crate.decode_integers(crate.encode_integers(np.array(values)), len(values)).tolist() == values
+
+
+def test_lz4_decodes_matches_and_overlapping_matches():
+    # LZ4 block format: token (literals << 4 | match - 4), literals, 2-byte offset; the last sequence literals only.
+    block = bytes([0x35]) + b"abc" + b"\x03\x00" + bytes([0x50]) + b"12345"
+    assert crate.lz4_decompress(b"\0" + block, 17) == b"abc" * 4 + b"12345"
+    long_match = bytes([0x1F]) + b"z" + b"\x01\x00" + bytes([255, 10]) + bytes([0x10]) + b"!"
+    assert crate.lz4_decompress(b"\0" + long_match, 1 + 15 + 4 + 265 + 1) == b"z" * 285 + b"!"
+
+
+@given(st.binary(max_size=5000))
+def test_lz4_literal_blocks_round_trip(data):
+    assert crate.lz4_decompress(crate.lz4_compress(data), len(data)) == data
+
+
+@pytest.mark.parametrize("data", [b"", b"\0", b"\0\xf0", b"\0\x35abc\x09\x00"])
+def test_lz4_refuses_corrupt_blocks(data):
+    with pytest.raises(crate.CrateUnsupported):
+        crate.lz4_decompress(data, 100)
+
+
+# --- the benchmark's scene and the broad test scene ----------------------------------------------
+
+
+def make_shot(path, prims=20, keys=8, seed=3):
+    """The benchmark's scene in small: prims with quatf orient and double3 translate keys, plus a mesh."""
+    rng = np.random.default_rng(seed)
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(24)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(keys * 10)
+    root = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(root.GetPrim())
+    UsdGeom.Mesh.Define(stage, "/World/Static").GetPointsAttr().Set([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+    for i in range(prims):
+        xf = UsdGeom.Xform.Define(stage, f"/World/p{i}")
+        translate, orient = xf.AddTranslateOp(), xf.AddOrientOp()
+        for k, (q, p) in enumerate(zip(random_quats(rng, keys), rng.normal(size=(keys, 3)), strict=True)):
+            orient.Set(Gf.Quatf(*map(float, q)), 1 + 10 * k)
+            translate.Set(Gf.Vec3d(*map(float, p)), 1 + 10 * k)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.fixture
+def shot(tmp_path):
+    return make_shot(tmp_path / "shot.usdc")
+
+
+@pytest.mark.parametrize("suffix", [".usdc", ".usd"])
+def test_benchmark_scene_takes_the_patch_and_matches_usd(shot, tmp_path, caplog, monkeypatch, suffix):
+    baked = quatanim.load(shot).resample()
+    fast = write_patched(baked, tmp_path / f"fast{suffix}", caplog)
+    reference = write_reference(baked, tmp_path / f"ref{suffix}", monkeypatch)
+    assert fast.read_bytes()[:8] == b"PXR-USDC"
+    samples = assert_same_as_usd(fast, reference, {f"/World/p{i}.xformOp:orient" for i in range(20)})
+    assert len(samples) == 40 and all(times == baked.tracks[0].times.tolist() for times, _ in samples.values())
+
+
+def test_broad_scene_matches_usd(tmp_path, caplog, monkeypatch, rng):
+    # half, float and double quaternions, Euler float3, rotateX double, matrix4d, UsdSkel quatf[] / float3[],
+    # a sublayer with an offset and scale, static content and layer metadata.
+    scene = build_stage(tmp_path, rng)
+    baked = quatanim.load(scene).resample(step=0.5)
+    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
+    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    assert_same_as_usd(fast, reference, {"/World/H.xformOp:orient", "/World/M.xformOp:transform",
+                                         "/World/E/Spin.xformOp:rotateX", "/World/Skel/Anim.rotations"})
+
+
+def test_override_layer_matches_usd(tmp_path, caplog, monkeypatch, rng):
+    scene = build_stage(tmp_path, rng)
+    baked = quatanim.load(scene).resample(step=0.5)
+    fast = write_patched(baked, tmp_path / "fast.usdc", caplog, override=True)
+    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch, override=True)
+    assert_same_as_usd(fast, reference)
+
+
+def test_new_stage_and_new_skeleton_match_usd(tmp_path, caplog, monkeypatch):
+    # A BVH input: a new skeleton (quatf[], float3[], half3[]) on the patch.
+    bvh = shared_asset("bvh")
+    clip = sorted(p for p in bvh.rglob("*.bvh"))[0]
+    baked = quatanim.load(clip).resample()
+    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
+    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    samples = assert_same_as_usd(fast, reference)
+    assert {p.rsplit(".", 1)[1] for p in samples} == {"rotations", "translations", "scales"}
+
+
+def test_new_stage_of_xforms_matches_usd(tmp_path, caplog, monkeypatch, rng):
+    times = np.arange(30.0)
+    tracks = [Track(f"t{i}", times, random_quats(rng, 30), rng.normal(size=(30, 3)), scales=rng.uniform(1, 2, (30, 3)))
+              for i in range(4)]
+    animation = Animation(tracks, 24)
+    fast = write_patched(animation, tmp_path / "fast.usdc", caplog)
+    reference = write_reference(animation, tmp_path / "ref.usdc", monkeypatch)
+    assert_same_as_usd(fast, reference)
+
+
+def test_usdz_holds_a_patched_usdc(shot, tmp_path, caplog, monkeypatch):
+    baked = quatanim.load(shot).resample()
+    fast = write_patched(baked, tmp_path / "fast.usdz", caplog)
+    reference = write_reference(baked, tmp_path / "ref.usdz", monkeypatch)
+    for package in (fast, reference):
+        with zipfile.ZipFile(package) as archive:
+            archive.extractall(tmp_path / package.stem)
+    assert_same_as_usd(tmp_path / "fast" / "fast.usdc", tmp_path / "ref" / "ref.usdc")
+    assert Usd.Stage.Open(str(fast)).GetAttributeAtPath("/World/p0.xformOp:orient").GetNumTimeSamples() == len(baked.tracks[0].times)
+
+
+# --- the shared assets ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("parts", [("AnimatedTriangle.usdz",), ("BoxAnimated.usdz",), ("InterpolationTest.usdz",),
+                                   ("RiggedSimple.usdz",), ("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda"),
+                                   ("usdwg_test_assets", "_common", "animated_cube_translation.usda")])
+def test_shared_assets_take_the_patch_and_match_usd(tmp_path, caplog, monkeypatch, parts):
+    path = shared_asset(*parts)
+    local = tmp_path / "in" / parts[-1]
+    shutil.copytree(path.parent, local.parent)  # the asset's neighbours (sublayers, textures) beside it
+    baked = quatanim.load(local).resample(step=0.5)
+    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
+    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    assert_same_as_usd(fast, reference)
+    assert compliance(fast) == compliance(reference)
+
+
+# --- what USD makes of the file ------------------------------------------------------------------
+
+
+def test_usd_checkers_and_reexport_accept_the_patched_file(shot, tmp_path, caplog, monkeypatch):
+    baked = quatanim.load(shot).resample()
+    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
+    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    errors = compliance(fast)
+    assert errors == compliance(reference) and not errors
+    layer = Sdf.Layer.FindOrOpen(str(fast))
+    assert layer.Export(str(tmp_path / "again.usdc"))
+    assert_same_as_usd(tmp_path / "again.usdc", reference)
+
+
+def test_patched_bytes_are_deterministic(shot, tmp_path, caplog):
+    baked = quatanim.load(shot).resample()
+    first = write_patched(baked, tmp_path / "a.usdc", caplog).read_bytes()
+    assert write_patched(baked, tmp_path / "b.usdc", caplog).read_bytes() == first
+
+
+def test_the_cli_takes_the_patch_in_a_child_process(shot, tmp_path, monkeypatch):
+    # The default run (USD isolated in a child) writes the same file as the in-process writer.
+    from click.testing import CliRunner
+
+    from quatanim.cli import main
+
+    result = CliRunner().invoke(main, ["resample", str(shot), "-o", str(tmp_path / "cli.usdc")])
+    assert result.exit_code == 0, result.output
+    reference = write_reference(quatanim.load(shot).resample(), tmp_path / "ref.usdc", monkeypatch)
+    assert_same_as_usd(tmp_path / "cli.usdc", reference)
+
+
+_TYPES = {"quatf": Gf.Quatf, "quatd": Gf.Quatd, "quath": Gf.Quath}
+_VECTORS = {"float3": Gf.Vec3f, "double3": Gf.Vec3d, "half3": Gf.Vec3h}
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_any_tracks_and_types_match_usd(tmp_path_factory, data):
+    folder = tmp_path_factory.mktemp("crate")
+    prims = data.draw(st.integers(1, 4))
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    stage = Usd.Stage.CreateNew(str(folder / "in.usda"))
+    for i in range(prims):
+        keys = data.draw(st.integers(1, 12))
+        xf = UsdGeom.Xform.Define(stage, f"/W/p{i}")
+        orient_type = data.draw(st.sampled_from(sorted(_TYPES)))
+        vector_type = data.draw(st.sampled_from(sorted(_VECTORS)))
+        precision = {"quatf": UsdGeom.XformOp.PrecisionFloat, "quatd": UsdGeom.XformOp.PrecisionDouble,
+                     "quath": UsdGeom.XformOp.PrecisionHalf}
+        orient = xf.AddOrientOp(precision[orient_type])
+        translate = xf.AddTranslateOp(precision[{"float3": "quatf", "double3": "quatd", "half3": "quath"}[vector_type]])
+        key_times = np.sort(rng.choice(200, keys, replace=False)).astype(float)
+        for t, q, p in zip(key_times, random_quats(rng, keys), rng.normal(size=(keys, 3)), strict=True):
+            orient.Set(_TYPES[orient_type](*map(float, q)), float(t))
+            translate.Set(_VECTORS[vector_type](*map(float, p)), float(t))
+    stage.GetRootLayer().Save()
+    step = data.draw(st.sampled_from([0.25, 1.0, 7.0]))
+    baked = quatanim.load(folder / "in.usda").resample(step=step)
+
+    class Log(logging.Handler):
+        def __init__(self):
+            super().__init__(logging.DEBUG)
+            self.messages = []
+
+        def emit(self, record):
+            self.messages.append(record.getMessage())
+
+    log, logger = Log(), logging.getLogger("quatanim.io.usd.writing")
+    logger.addHandler(log)
+    old_level = logger.level
+    logger.setLevel(logging.DEBUG)
+    try:
+        writing.write(baked, str(folder / "fast.usdc"))
+    finally:
+        logger.removeHandler(log)
+        logger.setLevel(old_level)
+    assert any(PATCHED in m for m in log.messages), log.messages
+    original = crate.patch
+    crate.patch = lambda *a: (_ for _ in ()).throw(crate.CrateUnsupported("reference"))
+    try:
+        writing.write(baked, str(folder / "ref.usdc"))
+    finally:
+        crate.patch = original
+    assert_same_as_usd(folder / "fast.usdc", folder / "ref.usdc")
+
+
+# --- hostile and edge cases ----------------------------------------------------------------------
+
+
+def test_one_sample_tracks_and_an_animation_without_tracks(tmp_path, caplog, monkeypatch, rng):
+    one = Animation([Track("still", np.array([5.0]), random_quats(rng, 1), rng.normal(size=(1, 3)))], 24)
+    assert_same_as_usd(write_patched(one, tmp_path / "one.usdc", caplog),
+                       write_reference(one, tmp_path / "one_ref.usdc", monkeypatch))
+    writing.write(Animation([], 24), str(tmp_path / "empty.usdc"))  # nothing to patch: USD's export alone
+    assert Sdf.Layer.OpenAsAnonymous(str(tmp_path / "empty.usdc")).GetPrimAtPath("/Root")
+
+
+@pytest.mark.parametrize("suffix", [".usdc", ".usd", ".usdz"])
+def test_non_finite_samples_never_reach_a_crate_file(tmp_path, suffix):
+    track = Track("t", [0, 1], translations=[[0, 0, 0], [1, 1, 1]])
+    bad = track._trusted(np.array([0.0, 1.0]), None, np.array([[0, 0, 0], [np.nan, 1, 1]]))  # as a kernel might
+    with pytest.raises(OutputError, match="non-finite translations; nothing was written"):
+        quatanim.save(Animation([bad]), tmp_path / f"o{suffix}")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _samples(path="/A.q", type_name="quatf", count=3):
+    return crate.Samples(path, type_name, np.arange(float(count)), np.tile([0.0, 0.0, 0.0, 1.0], (count, 1)))
+
+
+def _attribute_file(path, type_name=Sdf.ValueTypeNames.Quatf, with_samples=False):
+    layer = Sdf.Layer.CreateAnonymous(".usdc")
+    prim = Sdf.CreatePrimInLayer(layer, "/A")
+    prim.specifier = Sdf.SpecifierDef
+    attr = Sdf.AttributeSpec(prim, "q", type_name)
+    if with_samples:
+        layer.SetTimeSample(attr.path, 0.0, Gf.Quatf(1, 0, 0, 0))
+    layer.Export(str(path))
+    return path
+
+
+@pytest.mark.parametrize(("case", "message"), [
+    ("usda", "not a crate file"),
+    ("version", "crate version 0.99.0"),
+    ("missing", "no attribute spec"),
+    ("has samples", "already has time samples"),
+    ("other type", "value type"),
+    ("unknown type", "not one this writer encodes"),
+    ("twice", "given twice"),
+    ("not increasing", "strictly increasing"),
+    ("empty", "one float value per time"),
+])
+def test_refusals_leave_the_file_unchanged(tmp_path, case, message):
+    path = _attribute_file(tmp_path / "a.usdc", with_samples=case == "has samples")
+    samples = [_samples()]
+    if case == "usda":
+        path.write_text("#usda 1.0\n")
+    elif case == "version":
+        data = bytearray(path.read_bytes())
+        data[9] = 99
+        path.write_bytes(bytes(data))
+    elif case == "missing":
+        samples = [_samples("/B.q")]
+    elif case == "other type":
+        samples = [crate.Samples("/A.q", "quatd", np.arange(3.0), np.zeros((3, 4)))]
+    elif case == "unknown type":
+        samples = [crate.Samples("/A.q", "string", np.arange(3.0), np.zeros((3, 1)))]
+    elif case == "twice":
+        samples = [_samples(), _samples()]
+    elif case == "not increasing":
+        samples = [crate.Samples("/A.q", "quatf", np.array([0.0, 2.0, 1.0]), np.zeros((3, 4)))]
+    elif case == "empty":
+        samples = [_samples(count=0)]
+    before = path.read_bytes()
+    with pytest.raises(crate.CrateUnsupported, match=message):
+        crate.patch(path, samples)
+    assert path.read_bytes() == before
+
+
+def test_a_file_past_the_format_offsets_falls_back_to_usd(shot, tmp_path, caplog, monkeypatch):
+    monkeypatch.setattr(crate, "_PAYLOAD_LIMIT", 1000)  # as if the values ran past 2**48 bytes
+    baked = quatanim.load(shot).resample()
+    with caplog.at_level(logging.DEBUG, logger="quatanim.io.usd.writing"):
+        writing.write(baked, str(tmp_path / "big.usdc"))
+    assert any("2**48" in r.getMessage() and DECLINED in r.getMessage() for r in caplog.records)
+    monkeypatch.undo()
+    assert_same_as_usd(tmp_path / "big.usdc", write_reference(baked, tmp_path / "ref.usdc", monkeypatch))
+
+
+def test_a_refusal_inside_the_file_falls_back_to_usd(shot, tmp_path, caplog, monkeypatch):
+    # The spec check happens before the file changes: a refusal there leaves USD's export, then the fallback.
+    monkeypatch.setattr(crate, "_NEWEST", (0, 7, 0))  # pretend 0.8.0 is unknown
+    baked = quatanim.load(shot).resample()
+    with caplog.at_level(logging.DEBUG, logger="quatanim.io.usd.writing"):
+        writing.write(baked, str(tmp_path / "v.usdc"))
+    assert any(DECLINED in r.getMessage() and "0.8.0" in r.getMessage() for r in caplog.records)
+    monkeypatch.undo()
+    assert_same_as_usd(tmp_path / "v.usdc", write_reference(baked, tmp_path / "ref.usdc", monkeypatch))
+
+
+def test_a_wrong_patch_is_caught_and_nothing_is_written(shot, tmp_path, monkeypatch):
+    real = crate._value_reps
+
+    def off_by_one(out, kind, values, is_array):  # every value rep points one value further
+        reps = real(out, kind, values, is_array)
+        return np.roll(reps, -1)
+
+    monkeypatch.setattr(crate, "_value_reps", off_by_one)
+    monkeypatch.setenv("QUATANIM_USD_ISOLATION", "0")  # the stand-in lives in this process
+    target = tmp_path / "out.usdc"
+    with pytest.raises(OutputError, match=r"the written crate file is wrong: /World/p0\.xformOp:\w+ reads back"):
+        quatanim.save(quatanim.load(shot).resample(), target)
+    assert not target.exists() and os.listdir(tmp_path) == ["shot.usdc"]
