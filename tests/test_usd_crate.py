@@ -6,6 +6,7 @@ layers' text, every time sample bit for bit, ``Usd.Attribute.Get`` at and
 between the samples, and what USD's checkers and its own re-export make of it.
 """
 
+import contextlib
 import logging
 import os
 import re
@@ -15,7 +16,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 pxr = pytest.importorskip("pxr")
@@ -36,28 +37,65 @@ DECLINED = "crate patch declined"
 # --- writing both ways -----------------------------------------------------------------------------
 
 
-def write_patched(animation, path, caplog, **options):
+class _Log(logging.Handler):
+    """The writer's log records (its debug line says whether the patch was taken)."""
+
+    def __init__(self):
+        super().__init__(logging.DEBUG)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+@contextlib.contextmanager
+def writer_log():
+    log, logger = _Log(), logging.getLogger("quatanim.io.usd.writing")
+    level = logger.level
+    logger.addHandler(log)
+    logger.setLevel(logging.DEBUG)
+    try:
+        yield log.messages
+    finally:
+        logger.removeHandler(log)
+        logger.setLevel(level)
+
+
+@contextlib.contextmanager
+def patch_replaced(replacement):
+    real = crate.patch
+    crate.patch = replacement
+    try:
+        yield real
+    finally:
+        crate.patch = real
+
+
+def write_patched(animation, path, **options):
     """Write through the patch; the log proves it was taken (not the fallback), and the file holds exactly
     the values the writer handed to the patch, bit for bit in each attribute's precision."""
-    caplog.clear()
     handed = []
-    real = crate.patch
 
     def recording(target, samples):
         samples = list(samples)
         handed.extend(samples)
         return real(target, samples)
 
-    crate.patch = recording
-    try:
-        with caplog.at_level(logging.DEBUG, logger="quatanim.io.usd.writing"):
-            writing.write(animation, str(path), **options)
-    finally:
-        crate.patch = real
-    messages = [r.getMessage() for r in caplog.records]
+    with writer_log() as messages, patch_replaced(recording) as real:
+        writing.write(animation, str(path), **options)
     assert any(PATCHED in m for m in messages) and not any(DECLINED in m for m in messages), messages
     if path.suffix != ".usdz":
         assert_holds(path, handed)
+    return path
+
+
+def write_reference(animation, path, **options):
+    """Write through USD's own authoring: the patch declines, as it does for what it does not handle."""
+    def decline(*args):
+        raise crate.CrateUnsupported("declined by the test")
+
+    with patch_replaced(decline):
+        writing.write(animation, str(path), **options)
     return path
 
 
@@ -69,17 +107,6 @@ def assert_holds(path, samples):
         stored = np.array([as_array(layer.QueryTimeSample(item.path, t)) for t in item.times.tolist()])
         expected = item.values.astype(crate.TYPES[item.type_name].dtype).astype(np.float64)
         assert stored.reshape(expected.shape).tobytes() == expected.tobytes(), item.path
-
-
-def write_reference(animation, path, monkeypatch, **options):
-    """Write through USD's own authoring: the patch declines, as it does for what it does not handle."""
-    def decline(*args, **kwargs):
-        raise crate.CrateUnsupported("declined by the test")
-
-    with monkeypatch.context() as patched:
-        patched.setattr(crate, "patch", decline)
-        writing.write(animation, str(path), **options)
-    return path
 
 
 def as_array(value):
@@ -221,59 +248,59 @@ def shot(tmp_path):
 
 
 @pytest.mark.parametrize("suffix", [".usdc", ".usd"])
-def test_benchmark_scene_takes_the_patch_and_matches_usd(shot, tmp_path, caplog, monkeypatch, suffix):
+def test_benchmark_scene_takes_the_patch_and_matches_usd(shot, tmp_path, suffix):
     baked = quatanim.load(shot).resample()
-    fast = write_patched(baked, tmp_path / f"fast{suffix}", caplog)
-    reference = write_reference(baked, tmp_path / f"ref{suffix}", monkeypatch)
+    fast = write_patched(baked, tmp_path / f"fast{suffix}")
+    reference = write_reference(baked, tmp_path / f"ref{suffix}")
     assert fast.read_bytes()[:8] == b"PXR-USDC"
     samples = assert_same_as_usd(fast, reference, {f"/World/p{i}.xformOp:orient" for i in range(20)})
     assert len(samples) == 40 and all(times == baked.tracks[0].times.tolist() for times, _ in samples.values())
 
 
-def test_broad_scene_matches_usd(tmp_path, caplog, monkeypatch, rng):
+def test_broad_scene_matches_usd(tmp_path, rng):
     # half, float and double quaternions, Euler float3, rotateX double, matrix4d, UsdSkel quatf[] / float3[],
     # a sublayer with an offset and scale, static content and layer metadata.
     scene = build_stage(tmp_path, rng)
     baked = quatanim.load(scene).resample(step=0.5)
-    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
-    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    fast = write_patched(baked, tmp_path / "fast.usdc")
+    reference = write_reference(baked, tmp_path / "ref.usdc")
     assert_same_as_usd(fast, reference, {"/World/H.xformOp:orient", "/World/M.xformOp:transform",
                                          "/World/E/Spin.xformOp:rotateX", "/World/Skel/Anim.rotations"})
 
 
-def test_override_layer_matches_usd(tmp_path, caplog, monkeypatch, rng):
+def test_override_layer_matches_usd(tmp_path, rng):
     scene = build_stage(tmp_path, rng)
     baked = quatanim.load(scene).resample(step=0.5)
-    fast = write_patched(baked, tmp_path / "fast.usdc", caplog, override=True)
-    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch, override=True)
+    fast = write_patched(baked, tmp_path / "fast.usdc", override=True)
+    reference = write_reference(baked, tmp_path / "ref.usdc", override=True)
     assert_same_as_usd(fast, reference)
 
 
-def test_new_stage_and_new_skeleton_match_usd(tmp_path, caplog, monkeypatch):
+def test_new_stage_and_new_skeleton_match_usd(tmp_path):
     # A BVH input: a new skeleton (quatf[], float3[], half3[]) on the patch.
     bvh = shared_asset("bvh")
     clip = sorted(p for p in bvh.rglob("*.bvh"))[0]
     baked = quatanim.load(clip).resample()
-    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
-    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    fast = write_patched(baked, tmp_path / "fast.usdc")
+    reference = write_reference(baked, tmp_path / "ref.usdc")
     samples = assert_same_as_usd(fast, reference)
     assert {p.rsplit(".", 1)[1] for p in samples} == {"rotations", "translations", "scales"}
 
 
-def test_new_stage_of_xforms_matches_usd(tmp_path, caplog, monkeypatch, rng):
+def test_new_stage_of_xforms_matches_usd(tmp_path, rng):
     times = np.arange(30.0)
     tracks = [Track(f"t{i}", times, random_quats(rng, 30), rng.normal(size=(30, 3)), scales=rng.uniform(1, 2, (30, 3)))
               for i in range(4)]
     animation = Animation(tracks, 24)
-    fast = write_patched(animation, tmp_path / "fast.usdc", caplog)
-    reference = write_reference(animation, tmp_path / "ref.usdc", monkeypatch)
+    fast = write_patched(animation, tmp_path / "fast.usdc")
+    reference = write_reference(animation, tmp_path / "ref.usdc")
     assert_same_as_usd(fast, reference)
 
 
-def test_usdz_holds_a_patched_usdc(shot, tmp_path, caplog, monkeypatch):
+def test_usdz_holds_a_patched_usdc(shot, tmp_path):
     baked = quatanim.load(shot).resample()
-    fast = write_patched(baked, tmp_path / "fast.usdz", caplog)
-    reference = write_reference(baked, tmp_path / "ref.usdz", monkeypatch)
+    fast = write_patched(baked, tmp_path / "fast.usdz")
+    reference = write_reference(baked, tmp_path / "ref.usdz")
     for package in (fast, reference):
         with zipfile.ZipFile(package) as archive:
             archive.extractall(tmp_path / package.stem)
@@ -287,13 +314,13 @@ def test_usdz_holds_a_patched_usdc(shot, tmp_path, caplog, monkeypatch):
 @pytest.mark.parametrize("parts", [("AnimatedTriangle.usdz",), ("BoxAnimated.usdz",), ("InterpolationTest.usdz",),
                                    ("RiggedSimple.usdz",), ("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda"),
                                    ("usdwg_test_assets", "_common", "animated_cube_translation.usda")])
-def test_shared_assets_take_the_patch_and_match_usd(tmp_path, caplog, monkeypatch, parts):
+def test_shared_assets_take_the_patch_and_match_usd(tmp_path, parts):
     path = shared_asset(*parts)
     local = tmp_path / "in" / parts[-1]
     shutil.copytree(path.parent, local.parent)  # the asset's neighbours (sublayers, textures) beside it
     baked = quatanim.load(local).resample(step=0.5)
-    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
-    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    fast = write_patched(baked, tmp_path / "fast.usdc")
+    reference = write_reference(baked, tmp_path / "ref.usdc")
     assert_same_as_usd(fast, reference)
     assert compliance(fast) == compliance(reference)
 
@@ -301,10 +328,10 @@ def test_shared_assets_take_the_patch_and_match_usd(tmp_path, caplog, monkeypatc
 # --- what USD makes of the file ------------------------------------------------------------------
 
 
-def test_usd_checkers_and_reexport_accept_the_patched_file(shot, tmp_path, caplog, monkeypatch):
+def test_usd_checkers_and_reexport_accept_the_patched_file(shot, tmp_path):
     baked = quatanim.load(shot).resample()
-    fast = write_patched(baked, tmp_path / "fast.usdc", caplog)
-    reference = write_reference(baked, tmp_path / "ref.usdc", monkeypatch)
+    fast = write_patched(baked, tmp_path / "fast.usdc")
+    reference = write_reference(baked, tmp_path / "ref.usdc")
     errors = compliance(fast)
     assert errors == compliance(reference) and not errors
     layer = Sdf.Layer.FindOrOpen(str(fast))
@@ -312,21 +339,25 @@ def test_usd_checkers_and_reexport_accept_the_patched_file(shot, tmp_path, caplo
     assert_same_as_usd(tmp_path / "again.usdc", reference)
 
 
-def test_patched_bytes_are_deterministic(shot, tmp_path, caplog):
+def test_patched_bytes_are_deterministic(shot, tmp_path):
     baked = quatanim.load(shot).resample()
-    first = write_patched(baked, tmp_path / "a.usdc", caplog).read_bytes()
-    assert write_patched(baked, tmp_path / "b.usdc", caplog).read_bytes() == first
+    first = write_patched(baked, tmp_path / "a.usdc").read_bytes()
+    assert write_patched(baked, tmp_path / "b.usdc").read_bytes() == first
 
 
-def test_the_cli_takes_the_patch_in_a_child_process(shot, tmp_path, monkeypatch):
-    # The default run (USD isolated in a child) writes the same file as the in-process writer.
+def test_the_cli_takes_the_patch_in_a_child_process(shot, tmp_path):
+    # The default run (USD isolated in a child process) writes the very bytes of the in-process patch, which
+    # differ from USD's own authoring: the child took the patch too.
     from click.testing import CliRunner
 
     from quatanim.cli import main
 
     result = CliRunner().invoke(main, ["resample", str(shot), "-o", str(tmp_path / "cli.usdc")])
     assert result.exit_code == 0, result.output
-    reference = write_reference(quatanim.load(shot).resample(), tmp_path / "ref.usdc", monkeypatch)
+    baked = quatanim.load(shot).resample()
+    patched = write_patched(baked, tmp_path / "fast.usdc").read_bytes()
+    reference = write_reference(baked, tmp_path / "ref.usdc")
+    assert (tmp_path / "cli.usdc").read_bytes() == patched != reference.read_bytes()
     assert_same_as_usd(tmp_path / "cli.usdc", reference)
 
 
@@ -334,7 +365,7 @@ _TYPES = {"quatf": Gf.Quatf, "quatd": Gf.Quatd, "quath": Gf.Quath}
 _VECTORS = {"float3": Gf.Vec3f, "double3": Gf.Vec3d, "half3": Gf.Vec3h}
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=15, deadline=None)
 @given(st.data())
 def test_any_tracks_and_types_match_usd(tmp_path_factory, data):
     folder = tmp_path_factory.mktemp("crate")
@@ -358,40 +389,18 @@ def test_any_tracks_and_types_match_usd(tmp_path_factory, data):
     step = data.draw(st.sampled_from([0.25, 1.0, 7.0]))
     baked = quatanim.load(folder / "in.usda").resample(step=step)
 
-    class Log(logging.Handler):
-        def __init__(self):
-            super().__init__(logging.DEBUG)
-            self.messages = []
-
-        def emit(self, record):
-            self.messages.append(record.getMessage())
-
-    log, logger = Log(), logging.getLogger("quatanim.io.usd.writing")
-    logger.addHandler(log)
-    old_level = logger.level
-    logger.setLevel(logging.DEBUG)
-    try:
-        writing.write(baked, str(folder / "fast.usdc"))
-    finally:
-        logger.removeHandler(log)
-        logger.setLevel(old_level)
-    assert any(PATCHED in m for m in log.messages), log.messages
-    original = crate.patch
-    crate.patch = lambda *a: (_ for _ in ()).throw(crate.CrateUnsupported("reference"))
-    try:
-        writing.write(baked, str(folder / "ref.usdc"))
-    finally:
-        crate.patch = original
+    write_patched(baked, folder / "fast.usdc")
+    write_reference(baked, folder / "ref.usdc")
     assert_same_as_usd(folder / "fast.usdc", folder / "ref.usdc")
 
 
 # --- hostile and edge cases ----------------------------------------------------------------------
 
 
-def test_one_sample_tracks_and_an_animation_without_tracks(tmp_path, caplog, monkeypatch, rng):
+def test_one_sample_tracks_and_an_animation_without_tracks(tmp_path, rng):
     one = Animation([Track("still", np.array([5.0]), random_quats(rng, 1), rng.normal(size=(1, 3)))], 24)
-    assert_same_as_usd(write_patched(one, tmp_path / "one.usdc", caplog),
-                       write_reference(one, tmp_path / "one_ref.usdc", monkeypatch))
+    assert_same_as_usd(write_patched(one, tmp_path / "one.usdc"),
+                       write_reference(one, tmp_path / "one_ref.usdc"))
     writing.write(Animation([], 24), str(tmp_path / "empty.usdc"))  # nothing to patch: USD's export alone
     assert Sdf.Layer.OpenAsAnonymous(str(tmp_path / "empty.usdc")).GetPrimAtPath("/Root")
 
@@ -458,25 +467,25 @@ def test_refusals_leave_the_file_unchanged(tmp_path, case, message):
     assert path.read_bytes() == before
 
 
-def test_a_file_past_the_format_offsets_falls_back_to_usd(shot, tmp_path, caplog, monkeypatch):
+def test_a_file_past_the_format_offsets_falls_back_to_usd(shot, tmp_path, monkeypatch):
     monkeypatch.setattr(crate, "_PAYLOAD_LIMIT", 1000)  # as if the values ran past 2**48 bytes
     baked = quatanim.load(shot).resample()
-    with caplog.at_level(logging.DEBUG, logger="quatanim.io.usd.writing"):
+    with writer_log() as messages:
         writing.write(baked, str(tmp_path / "big.usdc"))
-    assert any("2**48" in r.getMessage() and DECLINED in r.getMessage() for r in caplog.records)
+    assert any("2**48" in m and DECLINED in m for m in messages), messages
     monkeypatch.undo()
-    assert_same_as_usd(tmp_path / "big.usdc", write_reference(baked, tmp_path / "ref.usdc", monkeypatch))
+    assert_same_as_usd(tmp_path / "big.usdc", write_reference(baked, tmp_path / "ref.usdc"))
 
 
-def test_a_refusal_inside_the_file_falls_back_to_usd(shot, tmp_path, caplog, monkeypatch):
+def test_a_refusal_inside_the_file_falls_back_to_usd(shot, tmp_path, monkeypatch):
     # The spec check happens before the file changes: a refusal there leaves USD's export, then the fallback.
     monkeypatch.setattr(crate, "_NEWEST", (0, 7, 0))  # pretend 0.8.0 is unknown
     baked = quatanim.load(shot).resample()
-    with caplog.at_level(logging.DEBUG, logger="quatanim.io.usd.writing"):
+    with writer_log() as messages:
         writing.write(baked, str(tmp_path / "v.usdc"))
-    assert any(DECLINED in r.getMessage() and "0.8.0" in r.getMessage() for r in caplog.records)
+    assert any(DECLINED in m and "0.8.0" in m for m in messages), messages
     monkeypatch.undo()
-    assert_same_as_usd(tmp_path / "v.usdc", write_reference(baked, tmp_path / "ref.usdc", monkeypatch))
+    assert_same_as_usd(tmp_path / "v.usdc", write_reference(baked, tmp_path / "ref.usdc"))
 
 
 def test_a_wrong_patch_is_caught_and_nothing_is_written(shot, tmp_path, monkeypatch):
@@ -492,3 +501,14 @@ def test_a_wrong_patch_is_caught_and_nothing_is_written(shot, tmp_path, monkeypa
     with pytest.raises(OutputError, match=r"the written crate file is wrong: /World/p0\.xformOp:\w+ reads back"):
         quatanim.save(quatanim.load(shot).resample(), target)
     assert not target.exists() and os.listdir(tmp_path) == ["shot.usdc"]
+
+
+def test_the_offset_limit_is_checked_before_the_file_changes(tmp_path, monkeypatch):
+    path = _attribute_file(tmp_path / "a.usdc")
+    before = path.read_bytes()
+    monkeypatch.setattr(crate, "_PAYLOAD_LIMIT", len(before) + 100)  # as if the values ran past 2**48 bytes
+    with pytest.raises(crate.CrateUnsupported, match="2\\*\\*48"):
+        crate.patch(path, [_samples(count=100)])
+    assert path.read_bytes() == before
+    crate.patch(path, [_samples(count=1)])  # what fits is written
+    assert Sdf.Layer.OpenAsAnonymous(str(path)).GetNumTimeSamplesForPath("/A.q") == 1

@@ -400,10 +400,12 @@ def _decode_paths(data: bytes, tokens: list[str]) -> tuple[int, dict[str, int]]:
     index_list, element_list, jump_list = indexes.tolist(), elements.tolist(), jumps.tolist()
     names: dict[str, int] = {}
     stack: list[tuple[int, str | None]] = [(0, None)] if encoded else []
+    visits = 0
     while stack:
         current, parent = stack.pop()
         while True:
-            if current >= encoded:
+            visits += 1
+            if current >= encoded or visits > encoded:  # a well-formed tree visits each path once
                 raise CrateUnsupported("corrupt PATHS section")
             path = "/" if parent is None else _child(parent, element_list[current], tokens)
             names[path] = index_list[current]
@@ -453,7 +455,24 @@ def _read_crate(handle, size: int) -> _Crate:
 # --- the new value data ----------------------------------------------------------------------------
 
 
-def _check(samples: Samples) -> tuple[_Type, np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class _Checked:
+    samples: Samples
+    kind: _Type
+    times: np.ndarray
+    values: np.ndarray  # (N, width) or (N, M, width), in the type's own dtype
+
+    @property
+    def is_array(self) -> bool:
+        return self.samples.type_name.endswith("[]")
+
+    def most_bytes(self) -> int:
+        """An upper bound of the value data it adds (times, values with their array headers, the record)."""
+        count = len(self.times)
+        return 16 + 8 * count + self.values.nbytes + 16 * count * self.is_array + 32 + 8 * count
+
+
+def _check(samples: Samples) -> _Checked:
     kind = TYPES.get(samples.type_name)
     if kind is None:
         raise CrateUnsupported(f"value type {samples.type_name} is not one this writer encodes")
@@ -468,7 +487,7 @@ def _check(samples: Samples) -> tuple[_Type, np.ndarray, np.ndarray]:
     elements = int(np.prod(values.shape[1:], dtype=np.int64))
     if elements % kind.width or (not is_array and elements != kind.width):
         raise CrateUnsupported(f"{samples.path}: values of shape {values.shape} are not {samples.type_name}")
-    return kind, times, np.ascontiguousarray(values.reshape(shape), dtype=kind.dtype)
+    return _Checked(samples, kind, times, np.ascontiguousarray(values.reshape(shape), dtype=kind.dtype))
 
 
 class _Appender:
@@ -486,8 +505,6 @@ class _Appender:
         at = self.offset
         self.handle.write(data)
         self.offset += len(data)
-        if self.offset >= _PAYLOAD_LIMIT:
-            raise CrateUnsupported("the file would exceed the crate format's 2**48-byte offsets")
         return at
 
     def times_rep(self, times: np.ndarray) -> int:
@@ -522,11 +539,10 @@ def _value_reps(out: _Appender, kind: _Type, values: np.ndarray, is_array: bool)
     return type_bits | (at + itemsize * np.arange(count, dtype=np.uint64))
 
 
-def _time_samples(out: _Appender, samples: Samples) -> int:
+def _time_samples(out: _Appender, item: _Checked) -> int:
     """Write one attribute's TimeSamples record; its ValueRep."""
-    kind, times, values = _check(samples)
-    times_rep = out.times_rep(times)
-    reps = _value_reps(out, kind, values, samples.type_name.endswith("[]"))
+    times_rep = out.times_rep(item.times)
+    reps = _value_reps(out, item.kind, item.values, item.is_array)
     # Two forward jumps of 8 (the times and the values were written before the record), the times' rep,
     # the count, the values' reps.
     head = struct.pack("<qQqQ", 8, times_rep, 8, len(reps))
@@ -620,24 +636,25 @@ def patch(path: str | os.PathLike, samples: Iterable[Samples]) -> None:
     ------
     CrateUnsupported
         When the file or the samples are outside what this writer handles
-        (see the module docs); raised before the file is changed.
+        (see the module docs), or the file would outgrow the format's
+        2**48-byte offsets; always raised before the file is changed.
     OSError
         When the file cannot be read or written; the file may then be partly
         written, and the caller discards it.
     """
-    samples = list(samples)
-    for item in samples:
-        _check(item)
+    checked = [_check(item) for item in samples]
     with open(path, "r+b") as handle:
         size = os.fstat(handle.fileno()).st_size
         crate = _read_crate(handle, size)
-        specs = _targets(crate, samples)
+        specs = _targets(crate, [item.samples for item in checked])
+        if crate.start + sum(item.most_bytes() for item in checked) + 8 * len(checked) >= _PAYLOAD_LIMIT:
+            raise CrateUnsupported("the file would exceed the crate format's 2**48-byte offsets")
         # From here on the file changes: cut it where the structural sections started, as USD does when it
         # saves edits to an existing crate file, and append the values, then the sections.
         handle.seek(crate.start)
         handle.truncate()
         out = _Appender(handle, crate.start)
-        reps = [_time_samples(out, item) for item in samples]
+        reps = [_time_samples(out, item) for item in checked]
         table = []
         for name, data in _sections(crate, specs, reps).items():
             table.append(_SECTION.pack(name.encode("ascii"), out.write(data), len(data)))
