@@ -16,12 +16,15 @@ the machine may be shared.
   inside it (the floor), and the whole process outside.
 * USD-native script: ``Get`` at every frame and ``Set`` on a new stage.
 * phases: quatanim's in-process pipeline in a fresh process, CPU time per
-  phase (start-up and imports, reading, resampling, building Vt arrays, the
-  ``SetTimeSample`` calls, export, fsync).
+  phase (start-up and imports, reading, resampling, building the layer, USD's
+  export of it without the resampled samples, the crate patch that writes
+  them into the file, the check that reopens it, the fallback's
+  ``SetTimeSample`` calls -- zero when the patch is taken -- and fsync).
 * isolation on small and large USD -> JSON runs.
 * authoring paths, in one process, interleaved: every way USD's Python API
   offers to put the same 1.6M samples into a layer, each checked to author the
-  same layer as the ``SetTimeSample`` loop (the layers' text compared).
+  same layer as the ``SetTimeSample`` loop (the layers' text compared). The
+  ``map()`` path is quatanim's fallback when the crate patch declines.
 """
 
 from __future__ import annotations
@@ -73,7 +76,7 @@ PHASES = textwrap.dedent('''
     mark("read the stage")
     animation = animation.resample(times=animation.grid())
     mark("resample")
-    spent = {"export (USD, no resampled samples)": 0.0, "crate patch": 0.0, "check (reopen with Sdf)": 0.0,
+    spent = {"USD export (without the samples)": 0.0, "crate patch": 0.0, "check (reopen with Sdf)": 0.0,
              "fallback: SetTimeSample calls": 0.0}
     def timed(name, function):
         def wrapper(*args):
@@ -83,7 +86,7 @@ PHASES = textwrap.dedent('''
             finally:
                 spent[name] += time.process_time() - start
         return wrapper
-    writing._export_layer = timed("export (USD, no resampled samples)", writing._export_layer)
+    writing._export_layer = timed("USD export (without the samples)", writing._export_layer)
     crate.patch = timed("crate patch", crate.patch)
     writing._check_patched = timed("check (reopen with Sdf)", writing._check_patched)
     vt.set_samples = timed("fallback: SetTimeSample calls", vt.set_samples)

@@ -10,8 +10,8 @@ import contextlib
 import logging
 import os
 import re
-import shutil
 import struct
+import warnings
 import zipfile
 
 import numpy as np
@@ -311,14 +311,28 @@ def test_usdz_holds_a_patched_usdc(shot, tmp_path):
 # --- the shared assets ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("parts", [("AnimatedTriangle.usdz",), ("BoxAnimated.usdz",), ("InterpolationTest.usdz",),
-                                   ("RiggedSimple.usdz",), ("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda"),
-                                   ("usdwg_test_assets", "_common", "animated_cube_translation.usda")])
+_STAGE_CONFIG = ("usdwg_test_assets", "foundation", "stage_configuration")
+
+
+@pytest.mark.parametrize("parts", [
+    ("AnimatedTriangle.usdz",), ("BoxAnimated.usdz",), ("InterpolationTest.usdz",), ("RiggedSimple.usdz",),
+    ("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda"),
+    ("usdwg_test_assets", "_common", "animated_cube_translation.usda"),
+    (*_STAGE_CONFIG, "framesPerSecond_timeCodesPerSecond_mixed", "24_48.usda"),
+    (*_STAGE_CONFIG, "framesPerSecond_timeCodesPerSecond_mixed", "48_24.usda"),
+    (*_STAGE_CONFIG, "start_end_timeCode", "missing_start_end_timeCodes.usda"),
+    (*_STAGE_CONFIG, "start_end_timeCode", "start_end_timeCodes_swapped.usda"),
+    (*_STAGE_CONFIG, "timeCodesPerSecond", "timeCodesPerSecond_48.usda"),
+])
 def test_shared_assets_take_the_patch_and_match_usd(tmp_path, parts):
+    # Every shared asset quatanim resamples (axis.usda has no animation; tcps 0 and -1 are refused on reading).
     path = shared_asset(*parts)
-    local = tmp_path / "in" / parts[-1]
-    shutil.copytree(path.parent, local.parent)  # the asset's neighbours (sublayers, textures) beside it
-    baked = quatanim.load(local).resample(step=0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", quatanim.io.usd.QuatanimWarning)  # keys outside the stage's range
+        animation = quatanim.load(path)
+    start = min(t.times[0] for t in animation.tracks)
+    end = max(t.times[-1] for t in animation.tracks)
+    baked = animation.resample(times=np.arange(start, end + 0.25, 0.5))  # the keys' range, whatever the stage says
     fast = write_patched(baked, tmp_path / "fast.usdc")
     reference = write_reference(baked, tmp_path / "ref.usdc")
     assert_same_as_usd(fast, reference)
@@ -418,7 +432,8 @@ def _samples(path="/A.q", type_name="quatf", count=3):
     return crate.Samples(path, type_name, np.arange(float(count)), np.tile([0.0, 0.0, 0.0, 1.0], (count, 1)))
 
 
-def _attribute_file(path, type_name=Sdf.ValueTypeNames.Quatf, with_samples=False):
+def _attribute_file(path, type_name=None, with_samples=False):
+    type_name = type_name or Sdf.ValueTypeNames.Quatf
     layer = Sdf.Layer.CreateAnonymous(".usdc")
     prim = Sdf.CreatePrimInLayer(layer, "/A")
     prim.specifier = Sdf.SpecifierDef
@@ -512,3 +527,70 @@ def test_the_offset_limit_is_checked_before_the_file_changes(tmp_path, monkeypat
     assert path.read_bytes() == before
     crate.patch(path, [_samples(count=1)])  # what fits is written
     assert Sdf.Layer.OpenAsAnonymous(str(path)).GetNumTimeSamplesForPath("/A.q") == 1
+
+
+@pytest.mark.parametrize("elements", [0, 1, 5])
+def test_arrays_of_any_length_read_back_as_usd_reads_them(tmp_path, rng, elements):
+    # UsdSkel arrays: one array per time; an empty one is inlined (payload 0), as USD writes it.
+    path = _attribute_file(tmp_path / "a.usdc", Sdf.ValueTypeNames.QuatfArray)
+    values = rng.normal(size=(4, elements, 4))
+    crate.patch(path, [crate.Samples("/A.q", "quatf[]", np.array([0.0, 1.0, 2.5, 4.0]), values)])
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))
+    assert layer.ListTimeSamplesForPath("/A.q") == [0.0, 1.0, 2.5, 4.0]
+    for t, expected in zip([0.0, 1.0, 2.5, 4.0], values, strict=True):
+        read = layer.QueryTimeSample("/A.q", t)
+        assert len(read) == elements
+        assert as_array(read).reshape(elements, 4).tobytes() == expected.astype(np.float32).astype(float).tobytes()
+
+
+def test_a_scene_of_many_alike_prims_takes_the_patch(tmp_path):
+    # Thousands of alike specs make structural sections that LZ4 shrinks far below 2 bits per index.
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "many.usdc"))
+    with Sdf.ChangeBlock():
+        Sdf.PrimSpec(layer, "W", Sdf.SpecifierDef, "Xform")
+        for i in range(3000):
+            prim = Sdf.CreatePrimInLayer(layer, f"/W/p{i}")
+            prim.specifier, prim.typeName = Sdf.SpecifierDef, "Xform"
+            attr = Sdf.AttributeSpec(prim, "xformOp:translate", Sdf.ValueTypeNames.Double3)
+            attr.default = Gf.Vec3d(1, 2, 3)
+            order = Sdf.AttributeSpec(prim, "xformOpOrder", Sdf.ValueTypeNames.TokenArray,
+                                      variability=Sdf.VariabilityUniform)
+            order.default = ["xformOp:translate"]
+        for i in range(0, 3000, 500):
+            layer.SetTimeSample(f"/W/p{i}.xformOp:translate", 0.0, Gf.Vec3d(0, 0, 0))
+            layer.SetTimeSample(f"/W/p{i}.xformOp:translate", 10.0, Gf.Vec3d(i, 1, 0))
+    layer.Save()
+    baked = quatanim.load(tmp_path / "many.usdc").resample()
+    assert_same_as_usd(write_patched(baked, tmp_path / "fast.usdc"), write_reference(baked, tmp_path / "ref.usdc"))
+
+
+@pytest.mark.parametrize("cut", [100, 20, -4, -40])
+def test_a_truncated_crate_file_is_refused_unchanged(tmp_path, cut):
+    path = _attribute_file(tmp_path / "a.usdc")
+    data = path.read_bytes()
+    # Cut: the table of contents gone, or the header itself; negative: the header points near the end.
+    data = data[:cut] if cut > 0 else data[:16] + struct.pack("<q", len(data) + cut) + data[24:]
+    path.write_bytes(data)
+    with pytest.raises(crate.CrateUnsupported):
+        crate.patch(path, [_samples()])
+    assert path.read_bytes() == data
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_corrupt_structural_sections_are_refused_or_patched_never_crash(tmp_path_factory, data):
+    # A byte flipped anywhere in the structural sections or the table of contents: the patcher refuses
+    # (CrateUnsupported, nothing else) or writes a file; the writer's reopening check judges the latter.
+    folder = tmp_path_factory.mktemp("corrupt")
+    path = _attribute_file(folder / "a.usdc")
+    raw = bytearray(path.read_bytes())
+    (toc,) = struct.unpack_from("<q", raw, 16)
+    (count,) = struct.unpack_from("<Q", raw, toc)
+    first = min(struct.unpack_from("<q", raw, toc + 8 + 32 * i + 16)[0] for i in range(count))
+    at = data.draw(st.integers(first, len(raw) - 1))
+    raw[at] ^= data.draw(st.integers(1, 255))
+    path.write_bytes(bytes(raw))
+    try:
+        crate.patch(path, [_samples()])
+    except crate.CrateUnsupported:
+        assert path.read_bytes() == raw

@@ -313,7 +313,8 @@ class _Cursor:
         return self.data[self.pos - size:self.pos]
 
     def integers(self, count: int) -> np.ndarray:
-        if count > len(self.data) * 8:  # each integer costs at least 2 bits: a bigger count is corrupt
+        # Each integer costs 2 bits of codes, and LZ4 shrinks data at most 255-fold: a bigger count is corrupt.
+        if count > 4 * 255 * len(self.data) + 64:
             raise CrateUnsupported(f"corrupt {self.name} section")
         # The coded size is not stored: decode up to the largest it can be (4-byte deltas throughout).
         limit = 4 + (2 * count + 7) // 8 + 4 * count if count else 0
@@ -344,6 +345,7 @@ class _Crate:
 
 
 def _read_header(handle, size: int) -> tuple[tuple[int, int, int], dict[str, tuple[int, int]], int]:
+    """The version, the sections (name -> start, size) and the table of contents' offset."""
     handle.seek(0)
     head = handle.read(_BOOTSTRAP.size)
     if len(head) < _BOOTSTRAP.size:
@@ -356,8 +358,14 @@ def _read_header(handle, size: int) -> tuple[tuple[int, int, int], dict[str, tup
         raise CrateUnsupported(f"crate version {'.'.join(map(str, version))} is not one this writer knows")
     if not _BOOTSTRAP.size <= toc < size:
         raise CrateUnsupported("corrupt table of contents offset")
+    return version, _read_sections(handle, toc, size), toc
+
+
+def _read_sections(handle, toc: int, size: int) -> dict[str, tuple[int, int]]:
     handle.seek(toc)
     count_bytes = handle.read(8)
+    if len(count_bytes) != 8:
+        raise CrateUnsupported("truncated table of contents")
     (count,) = _U64.unpack(count_bytes)
     if toc + 8 + count * _SECTION.size != size:
         raise CrateUnsupported("the table of contents is not the end of the file")
@@ -373,7 +381,7 @@ def _read_header(handle, size: int) -> tuple[tuple[int, int, int], dict[str, tup
         sections[key] = (start, length)
     if set(sections) != set(_SECTION_NAMES):
         raise CrateUnsupported("a structural section is missing")
-    return version, sections, toc
+    return sections
 
 
 def _child(parent: str, element: int, tokens: list[str]) -> str:
@@ -575,7 +583,8 @@ def _targets(crate: _Crate, samples: Sequence[Samples]) -> list[int]:
         type_fields = fields[names == type_token]
         reps = crate.field_reps[type_fields]
         # typeName is a token, inlined: its payload is the token's index.
-        written = [tokens[int(r) & 0xFFFFFFFF] if int(r) >> _TYPE_SHIFT & 0xFF == 11 else None for r in reps]
+        written = [tokens[int(r) & 0xFFFFFFFF] if int(r) >> _TYPE_SHIFT & 0xFF == 11
+                   and int(r) & 0xFFFFFFFF < len(tokens) else None for r in reps]
         if written != [item.type_name]:
             raise CrateUnsupported(f"{item.path}: the file's value type is {written}, not {item.type_name}")
         specs.append(spec)
@@ -650,7 +659,8 @@ def patch(path: str | os.PathLike, samples: Iterable[Samples]) -> None:
         if crate.start + sum(item.most_bytes() for item in checked) + 8 * len(checked) >= _PAYLOAD_LIMIT:
             raise CrateUnsupported("the file would exceed the crate format's 2**48-byte offsets")
         # From here on the file changes: cut it where the structural sections started, as USD does when it
-        # saves edits to an existing crate file, and append the values, then the sections.
+        # saves edits to an existing crate file (it too relies on all value data lying before them), and
+        # append the values, then the sections.
         handle.seek(crate.start)
         handle.truncate()
         out = _Appender(handle, crate.start)
