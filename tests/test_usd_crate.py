@@ -594,3 +594,19 @@ def test_corrupt_structural_sections_are_refused_or_patched_never_crash(tmp_path
         crate.patch(path, [_samples()])
     except crate.CrateUnsupported:
         assert path.read_bytes() == raw
+
+
+def test_held_values_are_written_once_and_zero_signs_are_kept(tmp_path):
+    held = _attribute_file(tmp_path / "held.usdc")
+    varied = _attribute_file(tmp_path / "varied.usdc")
+    times = np.arange(1000.0)
+    values = np.tile([0.0, 0.0, 0.0, 1.0], (1000, 1))
+    values[500:, 0] = -0.0  # a run of (-0, 0, 0, 1) after one of (0, 0, 0, 1): equal as numbers, not as bits
+    crate.patch(held, [crate.Samples("/A.q", "quatf", times, values)])
+    distinct = values.copy()
+    distinct[:, 1] = np.arange(1000)
+    crate.patch(varied, [crate.Samples("/A.q", "quatf", times, distinct)])
+    assert held.stat().st_size <= varied.stat().st_size - 998 * 16  # two quaternions written, not 1000
+    layer = Sdf.Layer.OpenAsAnonymous(str(held))
+    signs = [np.signbit(as_array(layer.QueryTimeSample("/A.q", t))[0]) for t in (0.0, 499.0, 500.0, 999.0)]
+    assert signs == [False, False, True, True]

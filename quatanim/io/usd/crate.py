@@ -523,28 +523,40 @@ class _Appender:
         return _DOUBLE_VECTOR_TYPE << _TYPE_SHIFT | self.times[data]
 
 
+def _runs(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first row of each run of equal rows (bytes compared: -0.0 is not 0.0), and each row's run.
+
+    A held value (a constant channel, scales of 1, a pose between keys) is
+    written once, as USD's de-duplication writes it; runs rather than all
+    duplicates, because finding runs costs one comparison per row.
+    """
+    whole = np.ascontiguousarray(rows).view(f"V{rows.shape[1]}").reshape(-1)  # a row as one opaque value
+    starts = np.ones(len(rows), dtype=bool)
+    starts[1:] = whole[1:] != whole[:-1]  # numpy compares opaque values byte by byte
+    if starts.all():  # nothing held: no copy
+        return rows, np.arange(len(rows))
+    return rows[starts], np.cumsum(starts) - 1
+
+
 def _value_reps(out: _Appender, kind: _Type, values: np.ndarray, is_array: bool) -> np.ndarray:
     """Write one attribute's values; their ValueReps, shape (N,) uint64."""
     count = len(values)
     type_bits = np.uint64(kind.code << _TYPE_SHIFT)
-    if is_array:
-        elements = values.shape[1]
-        if elements == 0:  # empty arrays are inlined: payload 0
-            return np.full(count, np.uint64(_ARRAY) | type_bits, dtype=np.uint64)
-        body = elements * values.dtype.itemsize * kind.width
-        stride = 8 + body + (-(8 + body) % 8)  # each array 8-aligned, as USD aligns them for zero-copy reads
-        block = np.zeros((count, stride), dtype=np.uint8)
-        block[:, :8] = np.frombuffer(_U64.pack(elements), dtype=np.uint8)
-        block[:, 8:8 + body] = values.reshape(count, -1).view(np.uint8)
-        at = out.write(block.reshape(-1).data, align=8)
-        offsets = at + stride * np.arange(count, dtype=np.uint64)
-        return np.uint64(_ARRAY) | type_bits | offsets
-    if kind.inlined:  # float and half: the value's own bits are the payload
+    if kind.inlined and not is_array:  # float and half: the value's own bits are the payload
         bits = values.reshape(count).view(np.uint32 if values.dtype.itemsize == 4 else np.uint16)
         return np.uint64(_INLINED) | type_bits | bits.astype(np.uint64)
-    itemsize = values.dtype.itemsize * kind.width
-    at = out.write(values.reshape(-1).view(np.uint8).data)
-    return type_bits | (at + itemsize * np.arange(count, dtype=np.uint64))
+    if is_array and values.shape[1] == 0:  # empty arrays are inlined: payload 0
+        return np.full(count, np.uint64(_ARRAY) | type_bits, dtype=np.uint64)
+    rows = values.reshape(count, -1).view(np.uint8)
+    if is_array:
+        # Each array: its element count (uint64), its elements, padding to 8 (USD aligns arrays for zero-copy).
+        body = rows.shape[1]
+        rows = np.concatenate([np.tile(np.frombuffer(_U64.pack(values.shape[1]), dtype=np.uint8), (count, 1)), rows,
+                               np.zeros((count, -body % 8), dtype=np.uint8)], axis=1)
+        type_bits |= np.uint64(_ARRAY)
+    unique, run = _runs(rows)
+    at = out.write(unique.reshape(-1).data, align=8 if is_array else 1)
+    return type_bits | (at + rows.shape[1] * run.astype(np.uint64))
 
 
 def _time_samples(out: _Appender, item: _Checked) -> int:
