@@ -11,8 +11,10 @@ import logging
 import os
 import re
 import struct
+import sys
 import warnings
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,7 +223,7 @@ def test_lz4_refuses_corrupt_blocks(data):
 
 
 def make_shot(path, prims=20, keys=8, seed=3):
-    """The benchmark's scene in small: prims with quatf orient and double3 translate keys, plus a mesh."""
+    """Prims with quatf orient and double3 translate keys, a static mesh, stage metadata."""
     rng = np.random.default_rng(seed)
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetTimeCodesPerSecond(24)
@@ -247,8 +249,41 @@ def shot(tmp_path):
     return make_shot(tmp_path / "shot.usdc")
 
 
+def benchmark_scene(path, **size):
+    """The scene of benchmarks/usd_end_to_end.py (its generator, benchmarks/end_to_end.make_usd)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    try:
+        from end_to_end import make_usd
+    finally:
+        sys.path.pop(0)
+    make_usd(str(path), **size)
+    return path
+
+
+def test_the_benchmarks_workload_takes_the_patch(tmp_path):
+    # 200 prims x 4,000 frames, 1.6M samples: the patch is taken, the writer's own check passed, and three
+    # attributes hold every sample of the resampled tracks bit for bit.
+    baked = quatanim.load(benchmark_scene(tmp_path / "shot.usdc")).resample()
+    handed = []
+
+    def recording(target, samples):
+        handed.extend(samples)
+        return real(target, handed)
+
+    with writer_log() as messages, patch_replaced(recording) as real:
+        writing.write(baked, str(tmp_path / "out.usdc"))
+    assert any(PATCHED in m for m in messages), messages
+    assert len(handed) == 400 and sum(len(item.times) for item in handed) == 1_600_000
+    assert_holds(tmp_path / "out.usdc", [handed[0], handed[201], handed[-1]])
+
+
+def test_the_benchmarks_scene_in_small_matches_usd(tmp_path):
+    baked = quatanim.load(benchmark_scene(tmp_path / "shot.usdc", prims=10, frames=300, keys=12)).resample()
+    assert_same_as_usd(write_patched(baked, tmp_path / "fast.usdc"), write_reference(baked, tmp_path / "ref.usdc"))
+
+
 @pytest.mark.parametrize("suffix", [".usdc", ".usd"])
-def test_benchmark_scene_takes_the_patch_and_matches_usd(shot, tmp_path, suffix):
+def test_a_shot_with_static_content_takes_the_patch_and_matches_usd(shot, tmp_path, suffix):
     baked = quatanim.load(shot).resample()
     fast = write_patched(baked, tmp_path / f"fast{suffix}")
     reference = write_reference(baked, tmp_path / f"ref{suffix}")
