@@ -645,3 +645,33 @@ def test_held_values_are_written_once_and_zero_signs_are_kept(tmp_path):
     layer = Sdf.Layer.OpenAsAnonymous(str(held))
     signs = [np.signbit(as_array(layer.QueryTimeSample("/A.q", t))[0]) for t in (0.0, 499.0, 500.0, 999.0)]
     assert signs == [False, False, True, True]
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.data())
+def test_any_skel_animations_and_single_axis_ops_match_usd(tmp_path_factory, data):
+    # UsdSkel arrays of any joint count (quatf[], float3[], half3[]) and rotateX ops of every precision.
+    from pxr import UsdSkel, Vt
+
+    folder = tmp_path_factory.mktemp("skel")
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    stage = Usd.Stage.CreateNew(str(folder / "in.usda"))
+    joints = data.draw(st.integers(1, 6))
+    anim = UsdSkel.Animation.Define(stage, "/W/Skel/Anim")
+    anim.GetJointsAttr().Set(["j0", *(f"j0/j{i}" for i in range(1, joints))])
+    keys = np.sort(rng.choice(100, data.draw(st.integers(1, 8)), replace=False)).astype(float)
+    scales = data.draw(st.booleans())
+    for t in keys.tolist():
+        anim.GetRotationsAttr().Set(Vt.QuatfArray.FromNumpy(random_quats(rng, joints)[:, [1, 2, 3, 0]].astype("f4")), t)
+        anim.GetTranslationsAttr().Set(Vt.Vec3fArray.FromNumpy(rng.normal(size=(joints, 3)).astype("f4")), t)
+        if scales:
+            anim.GetScalesAttr().Set(Vt.Vec3hArray.FromNumpy(rng.uniform(0.5, 2, (joints, 3)).astype("f2")), t)
+    precision = data.draw(st.sampled_from([UsdGeom.XformOp.PrecisionFloat, UsdGeom.XformOp.PrecisionDouble,
+                                           UsdGeom.XformOp.PrecisionHalf]))
+    spin = UsdGeom.Xform.Define(stage, "/W/Spin").AddRotateXOp(precision)
+    for t in keys.tolist():
+        spin.Set(float(rng.uniform(-90, 90)), t)
+    stage.GetRootLayer().Save()
+    baked = quatanim.load(folder / "in.usda").resample(step=data.draw(st.sampled_from([0.5, 1.0, 3.0])))
+    samples = assert_same_as_usd(write_patched(baked, folder / "fast.usdc"), write_reference(baked, folder / "ref.usdc"))
+    assert {"/W/Skel/Anim.rotations", "/W/Spin.xformOp:rotateX"} <= set(samples)

@@ -309,24 +309,26 @@ def _check_patched(path: str, deferred: list, display: str) -> None:
 
     with usd_diagnostics() as said:
         layer = Sdf.Layer.OpenAsAnonymous(path)
-        wrong = None if layer is not None and not said else "USD cannot read it back"
-        for item in deferred if wrong is None else ():
-            if layer.GetNumTimeSamplesForPath(item.path) != len(item.times):
-                wrong = f"{item.path} holds the wrong number of time samples"
-                break
-            for index in (0, -1):
-                value = layer.QueryTimeSample(item.path, float(item.times[index]))
-                read = np.asarray(value if item.type_name.endswith("[]") else to_numpy([value], item.type_name))
-                expected = np.asarray(item.values[index], dtype=read.dtype)
-                if value is None or read.tobytes() != expected.tobytes():
-                    wrong = f"{item.path} reads back another value at time {item.times[index]}"
-                    break
-            if wrong is not None:
-                break
+        wrong = "USD cannot read it back" if layer is None or said else None
+        for item in deferred:
+            wrong = wrong or _mismatch(layer, item)
     if wrong is not None:
         reason = f" ({said[-1]})" if said else ""
         raise OutputError(f"the written crate file is wrong: {wrong}{reason}; nothing was written",
                           Location(path=display))
+
+
+def _mismatch(layer, item) -> str | None:
+    """What is wrong with one patched attribute in `layer`, or None."""
+    if layer.GetNumTimeSamplesForPath(item.path) != len(item.times):
+        return f"{item.path} holds the wrong number of time samples"
+    for index in (0, -1):
+        value = layer.QueryTimeSample(item.path, float(item.times[index]))
+        read = None if value is None else np.asarray(
+            value if item.type_name.endswith("[]") else to_numpy([value], item.type_name))
+        if read is None or read.tobytes() != np.asarray(item.values[index], dtype=read.dtype).tobytes():
+            return f"{item.path} reads back another value at time {item.times[index]}"
+    return None
 
 
 def _export_layer(layer, path: str, display: str) -> None:
