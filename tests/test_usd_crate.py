@@ -675,3 +675,17 @@ def test_any_skel_animations_and_single_axis_ops_match_usd(tmp_path_factory, dat
     baked = quatanim.load(folder / "in.usda").resample(step=data.draw(st.sampled_from([0.5, 1.0, 3.0])))
     samples = assert_same_as_usd(write_patched(baked, folder / "fast.usdc"), write_reference(baked, folder / "ref.usdc"))
     assert {"/W/Skel/Anim.rotations", "/W/Spin.xformOp:rotateX"} <= set(samples)
+
+
+def test_a_usd_file_that_usd_writes_as_text_falls_back(shot, tmp_path):
+    # USD_DEFAULT_FILE_FORMAT=usda makes USD write .usd as text: the patch declines it ("not a crate file").
+    import subprocess
+
+    env = {**os.environ, "USD_DEFAULT_FILE_FORMAT": "usda"}
+    out = tmp_path / "text.usd"
+    proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(shot), "-o", str(out)], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes().startswith(b"#usda")
+    reference = write_reference(quatanim.load(shot).resample(), tmp_path / "ref.usdc")
+    assert_same_as_usd(out, reference)
