@@ -12,8 +12,8 @@ adds the samples to that file with numpy:
    sections (TOKENS, STRINGS, FIELDS, FIELDSETS, PATHS, SPECS);
 2. cut the file where the structural sections start and append the new value
    data there: each distinct times array, the values (one block per
-   attribute), and one TimeSamples record per attribute -- what USD itself
-   does when it saves edits to an existing crate file;
+   attribute, a held value once), and one TimeSamples record per attribute --
+   what USD itself does when it saves edits to an existing crate file;
 3. add a ``timeSamples`` field per attribute and a field set holding it, point
    the attribute's spec at that field set, write the sections again (STRINGS
    and PATHS as the same bytes), then the table of contents, then the
