@@ -84,10 +84,25 @@ def _author_tracks(layer, animation: Animation, stage, display: str) -> None:
             author_skel_animation(layer, group, stage, _spec_for, display)
 
 
+def _check_not_composed_from(stage, source: StageSource, output: str) -> None:
+    """Refuse an output that is one of the layers the input stage is composed from.
+
+    The CLI's check that the output is not the input sees only the file given; a sublayer, reference or
+    payload of it is found here, once the stage is open. Writing over one would destroy the data being
+    copied, and an override layer that sublayers the input would make the layer stack a cycle.
+    """
+    target = os.path.realpath(output)
+    for layer in stage.GetUsedLayers():
+        if layer.realPath and os.path.realpath(layer.realPath) == target:
+            raise OutputError(f"the output is a layer that the input {os.path.basename(source.path)} is composed "
+                              "from; write somewhere else", Location(path=output))
+
+
 def _derived_layer(animation: Animation, source: StageSource, path: str, override: bool):
     from pxr import Sdf
 
     stage = reopen_stage(source)
+    _check_not_composed_from(stage, source, final_path(path))
     if override:
         root = stage.GetRootLayer()
         layer = Sdf.Layer.CreateAnonymous(os.path.splitext(path)[1] or ".usda")
