@@ -51,6 +51,7 @@ __all__ = [
     "run_dask",
     "run_local",
     "select_shard",
+    "unfinished",
     "write_report",
 ]
 
@@ -191,17 +192,82 @@ def write_report(path: str, outcomes: Sequence[Outcome]) -> None:
 # --- signals ------------------------------------------------------------------------------------
 
 
-def _raise_interrupted(signum: int, frame: object) -> None:
-    raise Interrupted(signum)
+class _Gate:
+    """This process's handler for SIGINT, SIGTERM and SIGHUP during a batch: it raises, unless held.
+
+    An outcome is lost to the report if the signal lands between an output's
+    rename and the outcome's arrival in the parent's list (or between a task
+    sent to a worker and its entry among that worker's tasks). Those short
+    steps run *held*: the signal waits for the end of the step, and is raised
+    there. `hold_if` also holds it while the current input's output is being
+    committed and its outcome not yet recorded, however that step is reached.
+    """
+
+    def __init__(self) -> None:
+        self.holds = 0
+        self.pending: int | None = None
+        self.hold_if: Callable[[], bool] | None = None
+
+    def handler(self, signum: int, frame: object) -> None:
+        if self.holds or (self.hold_if is not None and self.hold_if()):
+            self.pending = self.pending or signum
+            return
+        self.raise_for(signum)
+
+    @staticmethod
+    def raise_for(signum: int) -> None:
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Interrupted(signum)
+
+    @contextlib.contextmanager
+    def held(self) -> Iterator[None]:
+        self.holds += 1
+        try:
+            yield
+        finally:
+            self.holds -= 1
+        if not self.holds and self.pending is not None:
+            signum, self.pending = self.pending, None
+            self.raise_for(signum)
+
+    @contextlib.contextmanager
+    def ignoring(self) -> Iterator[None]:
+        """Swallow further signals while a batch that was stopped cleans up (once stopped is enough)."""
+        self.holds += 1
+        try:
+            yield
+        finally:
+            self.holds -= 1
+            if not self.holds:
+                self.pending = None
+
+    @contextlib.contextmanager
+    def holding_while(self, pending: Callable[[], bool]) -> Iterator[None]:
+        """Hold signals whenever `pending()` is true (in the main thread only: handlers are per process)."""
+        if not _main_thread():
+            yield
+            return
+        previous, self.hold_if = self.hold_if, pending
+        try:
+            yield
+        finally:
+            self.hold_if = previous
+
+
+_GATE = _Gate()
 
 
 @contextlib.contextmanager
 def _signals_raise() -> Any:
-    """SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread while the batch runs."""
+    """SIGTERM and SIGHUP raise :class:`Interrupted`, and Ctrl-C KeyboardInterrupt, in the main thread, through
+    :data:`_GATE`, while the batch runs. A SIGINT that was ignored (``nohup``, a background job) stays ignored."""
     previous = {}
-    for signum in (signal.SIGTERM, signal.SIGHUP):
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        if signum == signal.SIGINT and signal.getsignal(signum) is not signal.default_int_handler:
+            continue
         try:
-            previous[signum] = signal.signal(signum, _raise_interrupted)
+            previous[signum] = signal.signal(signum, _GATE.handler)
         except ValueError:  # not the main thread: leave the process's handlers alone
             break
     try:
@@ -209,6 +275,25 @@ def _signals_raise() -> Any:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        _GATE.pending = None  # held when the batch stopped for another reason: not this caller's signal
+
+
+def unfinished(tasks: Sequence[Task], outcomes: Sequence[Outcome], exc: BaseException) -> list[Outcome]:
+    """Every task's outcome in task order, for the report of a batch stopped by `exc`.
+
+    The inputs without an outcome are ``failed``, with a message saying that
+    they were not finished: their outputs were not replaced, unless the batch
+    lost a worker (SIGKILL after its grace period) in the middle of a commit.
+    """
+    if isinstance(exc, KeyboardInterrupt):
+        why = "the batch was interrupted by SIGINT"
+    elif isinstance(exc, Interrupted):
+        why = f"the batch was interrupted by {signal.Signals(exc.signum).name}"
+    else:
+        why = f"the batch stopped ({type(exc).__name__})"
+    done = {(o.input, o.output): o for o in outcomes}
+    return [done.get((t.input, t.output)) or Outcome(t.input, t.output, "failed", f"{t.input}: not finished: {why}")
+            for t in tasks]
 
 
 def _remove_temporaries(outputs: Sequence[str]) -> None:
@@ -236,27 +321,41 @@ def _worker_main(conn: Any, job: Job, settings: Any) -> None:
     # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
     # SIGTERM unwinds through the atomic writer, which removes its temporary file.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _raise_interrupted)
-    signal.signal(signal.SIGHUP, _raise_interrupted)
+    signal.signal(signal.SIGTERM, _GATE.handler)
+    signal.signal(signal.SIGHUP, _GATE.handler)
+    waiting: collections.deque[tuple[Task, Outcome, list[Any]]] = collections.deque()
     try:
         # Output folders are synced once, when the worker ends, and again by the parent (see run_local);
         # outputs are committed in the background while the next input is worked on.
-        with deferred_directory_sync(), background_commits(_IN_FLIGHT) as commits:
-            waiting: collections.deque[tuple[Task, Outcome, list[Any]]] = collections.deque()
+        with deferred_directory_sync(), background_commits(_IN_FLIGHT) as commits, \
+                _GATE.holding_while(commits.pending):
             while True:
                 # An outcome is sent once its output is in place. Wait for the oldest when no task is
                 # queued (the parent sends more on outcomes) or too many outputs are in flight.
                 while waiting and (all(c.done() for c in waiting[0][2]) or len(waiting) >= _IN_FLIGHT
                                    or not conn.poll()):
-                    conn.send(_committed(*waiting.popleft()))
+                    with _GATE.held():  # sent, then forgotten: a signal in between must not lose it
+                        conn.send(_committed(*waiting[0]))
+                        waiting.popleft()
                 task = conn.recv()
                 if task is None:
                     return
                 if waiting:
                     conn.send(_STARTED)  # so that a death during this task is pinned to it
                 outcome = run_one(job, task, settings)
-                waiting.append((task, outcome, commits.take()))
-    except (Interrupted, EOFError, BrokenPipeError):
+                with _GATE.held():  # its output may be committed already: it must be among the waiting
+                    waiting.append((task, outcome, commits.take()))
+    except Interrupted:
+        # Leaving the block waited for the commits under way and dropped those not started: send the outcomes
+        # of the outputs now in place, which the parent reads after this process ends.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+        with contextlib.suppress(OSError):
+            for task, outcome, commits_of_task in waiting:
+                if any(commit.cancelled() for commit in commits_of_task):
+                    break  # commits start in order: none after it ran either
+                conn.send(_committed(task, outcome, commits_of_task))
+    except (EOFError, BrokenPipeError):
         return
 
 
@@ -344,6 +443,8 @@ class _Pool:
             if process.is_alive():
                 process.kill()
                 process.join()
+
+    def close_pipes(self) -> None:
         for _, conn in self.workers:
             conn.close()
 
@@ -386,11 +487,22 @@ def run_local(job: Job, tasks: Sequence[Task], settings: Any, jobs: int = 1,
 
         with _signals_raise():
             if jobs <= 1 or len(tasks) <= 1:
-                for index, task in enumerate(tasks):
-                    finish(index, run_one(job, task, settings))
+                _run_here(job, tasks, settings, finish)
             else:
                 _run_pool(job, tasks, settings, min(jobs, len(tasks)), finish)
     return [results[index] for index in range(len(tasks))]
+
+
+def _run_here(job: Job, tasks: Sequence[Task], settings: Any, finish: Callable[[int, Outcome], None]) -> None:
+    """Every task in this process, in order; a signal never falls between an output's rename and its outcome."""
+    from .io.atomic import background_commits
+
+    # One commit thread, waited for at once: it only lets the gate see that an output is being committed.
+    with background_commits(1) as commits, _GATE.holding_while(commits.pending):
+        for index, task in enumerate(tasks):
+            outcome = run_one(job, task, settings)
+            with _GATE.held():
+                finish(index, _committed(task, outcome, commits.take()))
 
 
 class _Held:
@@ -411,9 +523,10 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
     # Only a long batch of small inputs gains from holding tasks ahead; a short one keeps every worker busy.
     ahead = max(1, min(_AHEAD, len(tasks) // (4 * size)))
     try:
-        for _ in range(ahead):  # in turn, so that a short batch is spread over every worker
-            for slot in range(size):
-                _hand_out(pool, slot, pending, held[slot], len(held[slot].tasks) + 1)
+        with _GATE.held():  # a task sent is a task held: a signal in between would lose its outcome
+            for _ in range(ahead):  # in turn, so that a short batch is spread over every worker
+                for slot in range(size):
+                    _hand_out(pool, slot, pending, held[slot], len(held[slot].tasks) + 1)
         while any(h.tasks for h in held.values()):
             by_handle = {}
             for slot, h in held.items():
@@ -423,13 +536,30 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
             # Woken now and then: a signal the kernel gave another thread (numpy's BLAS pool) is handled
             # when this thread next runs Python code, not when the next input finishes.
             for slot in {by_handle[handle] for handle in wait(list(by_handle), timeout=_WAKE_SECONDS)}:
-                _collect(pool, slot, held[slot], pending, finish)
-                _hand_out(pool, slot, pending, held[slot], ahead)
+                with _GATE.held():  # an outcome read is an outcome recorded
+                    _collect(pool, slot, held[slot], pending, finish)
+                    _hand_out(pool, slot, pending, held[slot], ahead)
     except BaseException:
-        pool.terminate()
-        _remove_temporaries([task.output for h in held.values() for _, task in h.tasks])
+        with _GATE.ignoring():
+            # The workers end after sending the outcomes of the outputs they put in place: record those,
+            # so that the report holds every output this batch committed.
+            pool.terminate()
+            for slot, h in held.items():
+                _drain(pool, slot, h, finish)
+            pool.close_pipes()
+            _remove_temporaries([task.output for h in held.values() for _, task in h.tasks])
         raise
     pool.close()
+
+
+def _drain(pool: _Pool, slot: int, held: _Held, finish: Callable[[int, Outcome], None]) -> None:
+    """The outcomes ended worker `slot` sent before it ended, for the tasks it held, in order."""
+    conn = pool.workers[slot][1]
+    with contextlib.suppress(EOFError, OSError):
+        while held.tasks and conn.poll():
+            message = conn.recv()
+            if message != _STARTED:
+                finish(held.tasks.popleft()[0], message)
 
 
 def _collect(pool: _Pool, slot: int, held: _Held, pending: collections.deque[tuple[int, Task]],

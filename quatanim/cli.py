@@ -416,9 +416,9 @@ def _run_batch(job: Callable[..., Any], input_paths: Sequence[str], output_dir: 
                 results = batch.run_dask(job, tasks, settings, options.scheduler, done)
             else:
                 results = batch.run_local(job, tasks, settings, options.jobs, done)
-        except BaseException:
-            if options.report:  # what finished is still worth a record
-                batch.write_report(options.report, outcomes)
+        except BaseException as exc:
+            if options.report:  # what finished is still worth a record, and what did not is named
+                batch.write_report(options.report, batch.unfinished(tasks, outcomes, exc))
             raise
     if options.report:
         batch.write_report(options.report, results)

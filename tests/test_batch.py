@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import signal
@@ -373,6 +374,86 @@ def test_a_signal_stops_the_batch_quickly_and_cleanly(tmp_path, signum, status):
     assert leftovers(tmp_path) == [] and len(written) < len(inputs)
     for path in written:  # every output that exists is whole
         assert json.loads(path.read_text())["tracks"][0]["name"] == "a"
+
+
+def report_lines(path):
+    return {line["input"]: line for line in map(json.loads, path.read_text().splitlines())}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals a POSIX process group")
+@pytest.mark.parametrize("after", [1, 6, 25])
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_after_sigterm_the_report_matches_the_files_on_disk_and_a_rerun_completes(tmp_path, after, jobs):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    inputs = [shot(folder / f"s{k:03d}.json", k % 4, keys=400) for k in range(120)]
+    report, out = tmp_path / "r.jsonl", tmp_path / "out"
+    cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(out),
+           "--step", "0.02", "--jobs", jobs, "--report", str(report)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_signals)
+    wait_for_outputs(out, after, proc)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and "Traceback" not in stderr.decode()
+    lines = report_lines(report)
+    assert sorted(lines) == sorted(map(str, inputs))  # every input has its line: finished, or said not to be
+    on_disk = {p.name for p in out.iterdir()}
+    assert leftovers(tmp_path) == []
+    for line in lines.values():
+        name = os.path.basename(line["output"])
+        if line["status"] == "ok":
+            assert name in on_disk
+        else:
+            assert line["status"] == "failed" and name not in on_disk
+            assert line["message"] == f"{line['input']}: not finished: the batch was interrupted by SIGTERM"
+    assert 0 < sum(line["status"] == "ok" for line in lines.values()) < len(inputs)
+    written = {name: (out / name).read_bytes() for name in on_disk}
+    again = subprocess.run([*cmd[:-1], str(tmp_path / "again.jsonl")], capture_output=True, timeout=300)
+    assert again.returncode == 0
+    rerun = report_lines(tmp_path / "again.jsonl")
+    assert sorted(rerun) == sorted(lines) and {line["status"] for line in rerun.values()} == {"ok"}
+    for name, data in written.items():  # what the interrupted batch committed, a rerun writes the same
+        assert (out / name).read_bytes() == data
+
+
+def die_while_writing_shot2(source, target, settings):
+    """On shot2, the worker is killed half-way through writing the output's temporary file."""
+    if source.endswith("shot2.json"):
+        from quatanim.io import jsonio
+
+        def half_then_die(animation, path, **options):
+            with open(path, "wb") as handle:
+                handle.write(b'{"tra')
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        jsonio.write = half_then_die  # this worker dies with it: its replacement starts unpatched
+    return pipeline.resample_file(source, target, settings)
+
+
+def test_a_killed_workers_temporary_beside_a_linked_outputs_target_is_removed(tmp_path, inputs):
+    good, _, _ = inputs
+    out, store = tmp_path / "out", tmp_path / "store"
+    out.mkdir()
+    store.mkdir()
+    (store / "real2.data").write_bytes(b"old")
+    (out / "shot2.json").symlink_to(store / "real2.data")  # a pipeline's link into an asset store
+    tasks = [batch.Task(s, t) for s, t in pipeline.batch_outputs(map(str, good), str(out), None)]
+    outcomes = batch.run_local(die_while_writing_shot2, tasks, pipeline.Settings(), jobs=2)
+    assert [o.status for o in outcomes] == ["ok", "ok", "failed", "ok", "ok"]
+    assert "the worker process died while working on this input (killed by SIGKILL)" in outcomes[2].message
+    assert leftovers(tmp_path) == []  # the temporary was beside real2.data, not beside the link
+    assert (out / "shot2.json").is_symlink() and (store / "real2.data").read_bytes() == b"old"
+
+
+def test_temporaries_of_a_linked_output_are_beside_its_target(tmp_path):
+    from quatanim.io import atomic
+
+    (tmp_path / "store").mkdir()
+    link = tmp_path / "shot.json"
+    link.symlink_to(tmp_path / "store" / "real.data")  # dangling: the first write creates the target
+    with atomic.atomic_path(atomic.replaced_path(str(link)), ".json") as temp:
+        assert glob.glob(atomic.temporaries_of(str(link))) == [temp]
+    assert glob.glob(atomic.temporaries_of(str(link))) == []
 
 
 # --- Dask ---------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ if TYPE_CHECKING:  # concurrent.futures only where a batch uses it: not in a sin
     from concurrent.futures import Future
 
 __all__ = ["Commits", "Terminated", "atomic_path", "background_commits", "deferred_directory_sync",
-           "sync_directories"]
+           "replaced_path", "sync_directories", "temporaries_of"]
 
 # Signals whose default action would kill the process with the temporary file in place.
 _FATAL_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -121,6 +121,10 @@ class Commits:
         self._temporaries[future] = temp
         # Done: renamed, or removed on failure. Cancelled: still there, removed by close().
         future.add_done_callback(lambda done: None if done.cancelled() else self._temporaries.pop(done, None))
+
+    def pending(self) -> bool:
+        """Whether commits were submitted since the last :meth:`take` (an output not yet accounted for)."""
+        return bool(self._new)
 
     def take(self) -> list[Future[None]]:
         """The commits submitted since the last call: each one's ``result()`` raises its OutputError."""
@@ -239,10 +243,22 @@ def final_path(path: str) -> str:
     return os.path.join(directory, match["stem"] + match["suffix"]) if match else path
 
 
+def replaced_path(path: str) -> str:
+    """The file that writing `path` replaces: through a symbolic link, the file it points to (the link stays)."""
+    return os.path.realpath(path) if os.path.islink(path) else path
+
+
 def temporaries_of(path: str) -> str:
-    """A glob pattern for the temporaries :func:`atomic_path` may leave for `path` when killed."""
-    directory = os.path.dirname(os.path.abspath(path))
-    stem, suffix = os.path.splitext(os.path.basename(path))
+    """A glob pattern for the temporaries :func:`atomic_path` may leave for the output `path` when killed.
+
+    An output that is a symbolic link is written beside the file it points to
+    (:func:`replaced_path`), in a temporary named after that file but ending
+    in the output's own suffix (which picks the format).
+    """
+    target = replaced_path(path)
+    directory = os.path.dirname(os.path.abspath(target))
+    stem = os.path.splitext(os.path.basename(target))[0]
+    suffix = os.path.splitext(path)[1]
     return os.path.join(glob.escape(directory), f".{glob.escape(stem)}.*.tmp{suffix}")
 
 
