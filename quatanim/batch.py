@@ -685,6 +685,8 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
     finished outcomes come back in batches, one gather for all the tasks that
     finished since the last one, so that the scheduler, the workers' event
     loops and this process exchange a few messages per batch, not per input.
+    Each output is fsynced before its rename; the output folders are synced
+    once, by every worker, before this returns (see :class:`_DaskTask`).
 
     Raises
     ------
@@ -700,18 +702,25 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
         with _signals_raise():
             from distributed import as_completed
 
-            futures = client.map(run_one, [job] * len(tasks), list(tasks), [settings] * len(tasks), pure=False)
+            folders: set[str] = set()
+            futures = client.map(_DaskTask(job, settings), list(tasks), pure=False)
             index_of = {future.key: index for index, future in enumerate(futures)}
             pending.update((future.key, future) for future in futures)
             completed = as_completed(futures, loop=client.loop)
             del futures
             for finished in _batches(completed, _GATHER_INTERVAL):
-                for key, outcome in _gather_outcomes(client, finished):
+                for key, value in _gather_outcomes(client, finished):
                     index = index_of[key]
-                    results[index] = outcome if isinstance(outcome, Outcome) else _lost(tasks[index], outcome)
+                    if isinstance(value, tuple):
+                        results[index], written_in = value
+                        folders.update(written_in)
+                    else:
+                        results[index] = _lost(tasks[index], value)
                     del pending[key]
                     if on_done is not None:
                         on_done(results[index])
+            if folders:  # before the caller writes the report: every worker (one may have died), once
+                client.run(_sync_folders, sorted(folders))
     except Exception as exc:
         _cancel(client, pending)
         # The cluster itself failed (typically a scheduler that cannot unpickle quatanim's tasks).
@@ -726,6 +735,39 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
         with contextlib.suppress(Exception):
             client.close()
     return [results[index] for index in range(len(tasks))]
+
+
+class _DaskTask:
+    """The task of one input on a Dask worker: `job` with its `settings`.
+
+    One picklable callable for every task of the batch (Dask serializes the
+    graph in one go, so the job and its settings are pickled once, not once
+    per input). Its value is the input's :class:`Outcome` and the folders
+    its outputs were renamed in, not yet synced: each output is fsynced
+    before its rename, as always, but its folder is synced once for the
+    batch, by every worker at the end (:func:`_sync_folders`), instead of
+    after every rename, as ``--jobs`` does.
+    """
+
+    __name__ = "quatanim"  # the prefix of the tasks' keys (dask.utils.funcname), as the dashboard shows them
+
+    def __init__(self, job: Job, settings: Any):
+        self.job, self.settings = job, settings
+
+    def __call__(self, task: Task) -> tuple[Outcome, list[str]]:
+        from .io.atomic import deferred_directory_sync
+
+        with deferred_directory_sync(sync=False) as folders:
+            outcome = run_one(self.job, task, self.settings)
+        return outcome, sorted(folders)
+
+
+def _sync_folders(folders: list[str]) -> None:
+    """On a Dask worker: make the renames of the batch durable (a folder of the shared file system, synced
+    where it was written)."""
+    from .io.atomic import sync_directories
+
+    sync_directories(folders)
 
 
 def _cancel(client: Any, pending: dict[Any, Any]) -> None:

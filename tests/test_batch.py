@@ -484,6 +484,35 @@ def test_dask_outputs_equal_local_outputs_and_failures_are_isolated(tmp_path, in
     assert leftovers(tmp_path) == []
 
 
+def test_a_dask_task_defers_its_folder_sync_to_the_end_of_the_batch(tmp_path, inputs, monkeypatch):
+    from quatanim.io import atomic
+
+    good, _, _ = inputs
+    synced = []
+    monkeypatch.setattr(atomic, "_fsync_directory", synced.append)
+    (tmp_path / "out").mkdir()
+    task = batch.Task(str(good[0]), str(tmp_path / "out" / "shot0.json"))
+    outcome, folders = batch._DaskTask(pipeline.resample_file, pipeline.Settings())(task)
+    assert outcome.status == "ok" and (tmp_path / "out" / "shot0.json").exists()
+    assert synced == [] and folders == [str(tmp_path / "out")]  # renamed, its folder left to the batch's end
+
+
+def test_a_dask_batch_syncs_each_output_folder_on_every_worker_once(tmp_path, inputs, monkeypatch):
+    distributed = pytest.importorskip("distributed", reason="the distributed extra is not installed")
+    from quatanim.io import atomic
+
+    good, _, _ = inputs
+    synced = []
+    monkeypatch.setattr(atomic, "_fsync_directory", synced.append)  # the workers are threads of this process
+    pairs = pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+                                  silence_logs=50) as local:
+        outcomes = batch.run_dask(pipeline.resample_file, [batch.Task(s, t) for s, t in pairs],
+                                  pipeline.Settings(), local.scheduler_address)
+    assert [o.status for o in outcomes] == ["ok"] * 5
+    assert synced == [str(tmp_path / "out")] * 2
+
+
 def test_dask_with_shards(tmp_path, inputs, cluster):
     good, _, _ = inputs
     for index in range(2):

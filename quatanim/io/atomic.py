@@ -84,7 +84,7 @@ _batching = _Batching()
 
 
 @contextlib.contextmanager
-def deferred_directory_sync() -> Iterator[set[str]]:
+def deferred_directory_sync(sync: bool = True) -> Iterator[set[str]]:
     """Within the block, :func:`atomic_path` syncs each output's folder once, at the end, not after every rename.
 
     Yields the set of folders written in (also synced when the block raises).
@@ -94,6 +94,10 @@ def deferred_directory_sync() -> Iterator[set[str]]:
     an input done only after the block (or :func:`sync_directories`) has
     synced its folder, so a power loss in between can undo renames that were
     never reported, and a rerun writes the same bytes.
+
+    With ``sync=False`` the block leaves the folders to its caller, which
+    must pass them to :func:`sync_directories` (a Dask task returns them, and
+    the client has every worker sync them once at the end of the batch).
     """
     folders: set[str] = set()
     previous, _batching.deferred = _batching.deferred, folders
@@ -101,7 +105,8 @@ def deferred_directory_sync() -> Iterator[set[str]]:
         yield folders
     finally:
         _batching.deferred = previous
-        sync_directories(folders)
+        if sync:
+            sync_directories(folders)
 
 
 class Commits:
