@@ -1,7 +1,8 @@
-"""Batch throughput: files per second for --jobs 2, a 2-worker Dask LocalCluster, and a shell loop.
+"""Batch throughput: files per second for --jobs 2, a 2-worker Dask cluster, and a shell loop.
 
     pip install ".[bench,distributed]"
     python benchmarks/batch.py [--files 1000] [--repeat 5] [--loop-files 40] [--tuned-cluster]
+        [--cluster local|command|both] [--no-stealing-cluster]
 
 The workload is issue 19's: FILES small JSON inputs of 10 tracks x 100 keys, resampled
 on the default grid. The shell loop (one `quatanim resample` process per file, as a
@@ -11,12 +12,23 @@ REPEAT rounds; medians and ranges are reported, with CPU time beside wall time.
 
 The Dask cluster is started once, outside the timings, as a studio's cluster would
 already be running: a scheduler and two worker processes (each under its nanny) with
-one thread each and no dashboard, what ``dask scheduler`` and ``dask worker
---nworkers 2 --nthreads 1`` start on this machine. Its scheduler and nannies run in this
-process, on the same cores. For the cluster, "cpu_s" is the command's own (the client)
-and "all_cpu_s" adds the scheduler's and the workers' CPU time in the same round,
-so that CPU per file compares with ``--jobs 2``, whose workers are the command's
-children.
+one thread each and no dashboard. ``--cluster local`` (the default) is a LocalCluster,
+whose scheduler and nannies run in this process, on the same cores; ``--cluster command``
+is what a user starts by hand, ``dask scheduler`` and two ``dask worker --nworkers 1
+--nthreads 1``, each a process of its own. ``--tuned-cluster`` adds the same cluster with
+the workers' statistical profiler off, ``--no-stealing-cluster`` one without work
+stealing; each variant is named as such in the output. For a cluster, "cpu_s" is the
+command's own (the client) and "all_cpu_s" adds the scheduler's, the nannies' and the
+workers' CPU time in the same round ("cpu_ms_per_file_by_process" splits it), so that
+CPU per file compares with ``--jobs 2``, whose workers are the command's children.
+
+The floor: on each cluster, in the same rounds, ``_dask_floor.py`` submits the same
+inputs through quatanim's own ``run_dask`` (one task per input, the same graph, the same
+gathers) with a job that returns at once ("no-op tasks") and one that burns the CPU time
+one input's work takes in a warm process ("tasks spinning"; "work_per_input_cpu_ms",
+measured before the rounds). The spinning floor is the best rate any client can reach
+with one task per input on that cluster; "quatanim_rate_over_floor_rate" is the fraction
+of it that quatanim reaches.
 """
 
 from __future__ import annotations

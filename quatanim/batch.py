@@ -738,15 +738,13 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
 
 
 class _DaskTask:
-    """The task of one input on a Dask worker: `job` with its `settings`.
+    """The task of one input on a Dask worker: `job` with its `settings`, one picklable callable for the batch.
 
-    One picklable callable for every task of the batch (Dask serializes the
-    graph in one go, so the job and its settings are pickled once, not once
-    per input). Its value is the input's :class:`Outcome` and the folders
-    its outputs were renamed in, not yet synced: each output is fsynced
-    before its rename, as always, but its folder is synced once for the
-    batch, by every worker at the end (:func:`_sync_folders`), instead of
-    after every rename, as ``--jobs`` does.
+    Its value is the input's :class:`Outcome` and the folders its outputs
+    were renamed in, not yet synced: each output is fsynced before its
+    rename, as always, but its folder is synced once for the batch, by every
+    worker at the end (:func:`_sync_folders`), as ``--jobs`` does, instead of
+    after every rename.
     """
 
     __name__ = "quatanim"  # the prefix of the tasks' keys (dask.utils.funcname), as the dashboard shows them
