@@ -221,26 +221,19 @@ class _Gate:
         raise Interrupted(signum)
 
     @contextlib.contextmanager
-    def held(self) -> Iterator[None]:
+    def held(self, discard: bool = False) -> Iterator[None]:
+        """A signal during the block is raised at its end; with `discard`, forgotten (a batch that was
+        stopped cleans up: once stopped is enough)."""
         self.holds += 1
         try:
             yield
         finally:
             self.holds -= 1
+            if discard and not self.holds:
+                self.pending = None
         if not self.holds and self.pending is not None:
             signum, self.pending = self.pending, None
             self.raise_for(signum)
-
-    @contextlib.contextmanager
-    def ignoring(self) -> Iterator[None]:
-        """Swallow further signals while a batch that was stopped cleans up (once stopped is enough)."""
-        self.holds += 1
-        try:
-            yield
-        finally:
-            self.holds -= 1
-            if not self.holds:
-                self.pending = None
 
     @contextlib.contextmanager
     def holding_while(self, pending: Callable[[], bool]) -> Iterator[None]:
@@ -540,7 +533,7 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
                     _collect(pool, slot, held[slot], pending, finish)
                     _hand_out(pool, slot, pending, held[slot], ahead)
     except BaseException:
-        with _GATE.ignoring():
+        with _GATE.held(discard=True):
             # The workers end after sending the outcomes of the outputs they put in place: record those,
             # so that the report holds every output this batch committed.
             pool.terminate()
