@@ -22,7 +22,10 @@ Executors
 
 Interruption (Ctrl-C, SIGTERM, SIGHUP) ends the workers: they remove their
 temporary files on the way out (outputs are written atomically), and whatever
-remains of an in-flight output's temporary file is removed by the parent.
+remains of an in-flight output's temporary file is removed by the parent. The
+outcomes of the outputs already renamed into place still reach the caller's
+``on_done`` before the signal's exception does, so a report made from them
+holds every output the batch committed (:func:`unfinished` names the rest).
 """
 
 from __future__ import annotations
