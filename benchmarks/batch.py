@@ -124,14 +124,18 @@ class CommandCluster:
         quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": environ}
         self._processes = [subprocess.Popen([*dask, "--no-dashboard", "--port", "0", "--scheduler-file", file],
                                             **quiet)]
-        self.scheduler_address = self._address(file)
-        worker = [sys.executable, "-m", "distributed.cli.dask_worker", self.scheduler_address, "--nworkers", "1",
-                  "--nthreads", "1", "--no-dashboard"]
-        self._processes += [subprocess.Popen(worker, **quiet) for _ in range(2)]
-        from distributed import Client
+        try:  # a cluster that fails to start leaves no process behind
+            self.scheduler_address = self._address(file)
+            worker = [sys.executable, "-m", "distributed.cli.dask_worker", self.scheduler_address, "--nworkers",
+                      "1", "--nthreads", "1", "--no-dashboard"]
+            self._processes += [subprocess.Popen(worker, **quiet) for _ in range(2)]
+            from distributed import Client
 
-        with Client(self.scheduler_address, set_as_default=False) as client:
-            client.wait_for_workers(2, timeout=120)
+            with Client(self.scheduler_address, set_as_default=False) as client:
+                client.wait_for_workers(2, timeout=120)
+        except BaseException:
+            self.close()
+            raise
         self._psutil = [psutil.Process(process.pid) for process in self._processes]
 
     @staticmethod
@@ -198,7 +202,7 @@ def work_per_input(inputs: list[str], folder: str) -> float:
     for index, path in enumerate(inputs):
         began = time.thread_time()
         pipeline.resample_file(path, os.path.join(folder, os.path.basename(path)), settings)
-        if index >= 20:  # the first ones pay for imports and caches
+        if index >= min(20, len(inputs) // 2):  # the first ones pay for imports and caches
             times.append(time.thread_time() - began)
     return statistics.median(times)
 
