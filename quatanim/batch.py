@@ -37,6 +37,7 @@ import os
 import re
 import signal
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
@@ -44,6 +45,7 @@ from typing import Any
 from .errors import Location, OptionError, OutputError, QuatanimError
 
 __all__ = [
+    "InputWarning",
     "Interrupted",
     "Outcome",
     "SchedulerError",
@@ -105,10 +107,24 @@ class Outcome:
     keys: int = 0
     samples: int = 0
     seconds: float = 0.0
+    warnings: tuple[str, ...] = ()  # what the job warned of, each naming the input
 
     @property
     def failed(self) -> bool:
         return self.status == "failed"
+
+
+class InputWarning(UserWarning):
+    """A warning a batch job raised for one input, raised again in the batch's own process, naming the input.
+
+    Workers (processes of the local pool, Dask workers) cannot show a warning the way the caller does; their
+    warnings travel in the :class:`Outcome` and are raised again where the outcome arrives.
+    """
+
+
+def _warn_again(outcome: Outcome) -> None:
+    for text in outcome.warnings:
+        warnings.warn(text, InputWarning, stacklevel=2)
 
 
 Job = Callable[[str, str, Any], Summary | None]
@@ -134,13 +150,22 @@ def _failure_message(task: Task, exc: BaseException) -> str:
 def run_one(job: Job, task: Task, settings: Any) -> Outcome:
     """Run `job` on one task; every failure becomes a ``failed`` Outcome naming the input."""
     began = time.perf_counter()
-    try:
-        summary = job(task.input, task.output, settings) or Summary()
-    except Exception as exc:  # one bad input must not stop the others
-        return Outcome(task.input, task.output, "failed", _failure_message(task, exc),
-                       seconds=time.perf_counter() - began)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            summary = job(task.input, task.output, settings) or Summary()
+        except Exception as exc:  # one bad input must not stop the others
+            return Outcome(task.input, task.output, "failed", _failure_message(task, exc),
+                           seconds=time.perf_counter() - began, warnings=_warned(task, caught))
     return Outcome(task.input, task.output, summary.status, None, summary.tracks, summary.keys, summary.samples,
-                   time.perf_counter() - began)
+                   time.perf_counter() - began, _warned(task, caught))
+
+
+def _warned(task: Task, caught: list[warnings.WarningMessage]) -> tuple[str, ...]:
+    """The messages of `caught`, each naming the input (once: many already do)."""
+    names = (task.input, os.path.abspath(task.input))
+    texts = (_one_line(w.message) for w in caught)
+    return tuple(text if any(name in text for name in names) else f"{task.input}: {text}" for text in texts)
 
 
 # --- shards and reports -------------------------------------------------------------------------
@@ -173,6 +198,13 @@ def select_shard(inputs: Sequence[str], index: int, count: int) -> list[str]:
     return sorted(inputs)[index::count]
 
 
+def _report_line(outcome: Outcome) -> dict[str, Any]:
+    """The report's fields (issue 19's, fixed): the warnings went to stderr as they came."""
+    line = asdict(outcome)
+    del line["warnings"]
+    return line
+
+
 def write_report(path: str, outcomes: Sequence[Outcome]) -> None:
     """One JSON object per input and line, written atomically (``-`` writes to stdout)."""
     import json
@@ -180,7 +212,7 @@ def write_report(path: str, outcomes: Sequence[Outcome]) -> None:
 
     from .io.atomic import atomic_path
 
-    text = "".join(json.dumps(asdict(o), ensure_ascii=False) + "\n" for o in outcomes)
+    text = "".join(json.dumps(_report_line(o), ensure_ascii=False) + "\n" for o in outcomes)
     if path == "-":
         sys.stdout.write(text)
         sys.stdout.flush()
@@ -478,6 +510,7 @@ def run_local(job: Job, tasks: Sequence[Task], settings: Any, jobs: int = 1,
             results[index] = outcome
             if not outcome.failed:  # also written by a worker that may die before it syncs its folders
                 folders.add(os.path.dirname(os.path.realpath(outcome.output)))
+            _warn_again(outcome)
             if on_done is not None:
                 on_done(outcome)
 
@@ -713,6 +746,7 @@ def run_dask(job: Job, tasks: Sequence[Task], settings: Any, address: str, on_do
                     else:
                         results[index] = _lost(tasks[index], value)
                     del pending[key]
+                    _warn_again(results[index])
                     if on_done is not None:
                         on_done(results[index])
             if folders:  # before the caller writes the report: every worker (one may have died), once

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import pytest
 from click.testing import CliRunner
@@ -749,3 +750,43 @@ def test_a_death_in_a_commit_fails_only_its_own_input(tmp_path):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(f"shot{k}.json" for k in range(40)
                                                                            if k != 5)
     assert leftovers(tmp_path) == []
+
+
+# --- warnings from the workers -------------------------------------------------------------------
+
+
+def warn_on_shot1(source, target, settings):
+    """A job that warns on one input (as a reader or writer would), from whichever process runs it."""
+    if source.endswith("shot1.json"):
+        warnings.warn("the end pose is left out", UserWarning, stacklevel=1)
+    return pipeline.resample_file(source, target, settings)
+
+
+@pytest.mark.parametrize("jobs", [1, 2], ids=["in this process", "in worker processes"])
+def test_a_jobs_warnings_reach_the_caller_naming_the_input(tmp_path, inputs, jobs):
+    good, _, _ = inputs
+    pairs = pipeline.batch_outputs(map(str, good), str(tmp_path / "out"), None)
+    tasks = [batch.Task(source, target) for source, target in pairs]
+    with pytest.warns(batch.InputWarning) as caught:
+        outcomes = batch.run_local(warn_on_shot1, tasks, pipeline.Settings(), jobs=jobs)
+    assert [str(w.message) for w in caught] == [f"{good[1]}: the end pose is left out"]
+    assert [o.warnings for o in outcomes] == [(), (f"{good[1]}: the end pose is left out",), (), (), ()]
+
+
+def test_cli_warnings_are_the_same_lines_with_or_without_worker_processes(tmp_path):
+    from helpers import shared_asset
+
+    clip = shared_asset("bvh", "cmu_002_01.bvh").read_bytes()  # at 7 fps its end falls between two frames
+    clips = [tmp_path / "a.bvh", tmp_path / "b.bvh"]
+    for path in clips:
+        path.write_bytes(clip)
+    stderr = {}
+    for jobs in ("1", "2"):
+        result = CliRunner().invoke(main, ["resample", *map(str, clips), "--output-dir", str(tmp_path / jobs),
+                                           "--fps", "7", "--jobs", jobs, "--quiet"])
+        assert result.exit_code == 0, result.output
+        stderr[jobs] = result.output
+    lines = stderr["2"].splitlines()
+    assert [line.split(": the clip ends at")[0] for line in lines] == [f"quatanim: warning: {p}" for p in clips]
+    assert "--end" in lines[0] and "`end`" not in lines[0]
+    assert stderr["1"] == stderr["2"]
