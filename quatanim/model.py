@@ -358,16 +358,21 @@ class Track:
         return omega
 
 
-def _sampled_with(sampled: Track, method: str) -> Track:
-    """`sampled`, recording the method its samples came from, not its source's (slerp, the default, unrecorded).
+def record_method(source: dict[str, Any], method: str) -> None:
+    """Record in a resampled track's `source` the method its samples came from, not its input's.
 
-    The record is each track's default method when it is resampled again, and JSON writes it as the track's
-    ``"interpolation"``: a step track resampled by slerp must not go on being labelled step.
+    The record (``source["interpolation"]``; slerp, the default, unrecorded) is the track's default method when
+    it is resampled again, and JSON writes it as the track's ``"interpolation"``: a step track resampled by
+    slerp must not go on being labelled step.
     """
     if method == "slerp":
-        sampled.source.pop("interpolation", None)
+        source.pop("interpolation", None)
     else:
-        sampled.source["interpolation"] = method
+        source["interpolation"] = method
+
+
+def _sampled_with(sampled: Track, method: str) -> Track:
+    record_method(sampled.source, method)
     return sampled
 
 

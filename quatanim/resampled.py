@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import InvalidDataError, Location
-from .model import Animation, Track, _sample_times
+from .model import Animation, Track, _sample_times, record_method
 
 __all__ = ["BLOCK", "BLOCK_PER_KEY", "ResampledAnimation", "ResampledTrack"]
 
@@ -71,6 +71,7 @@ class ResampledTrack:
         self.name = track.name
         self.metadata = dict(track.metadata)
         self.source = dict(track.source)
+        record_method(self.source, settings[0])
         self.channels = tuple(c for c in _CHANNELS if getattr(track, c) is not None)
         self._cache: dict[tuple[str, int, int], Array] = {}
 

@@ -524,6 +524,7 @@ def test_resampled_tracks_record_the_method_they_were_sampled_with(stack, tmp_pa
     source.write_bytes(jsonio.dumps(Animation(tracks)))
     twice = tmp_path / "twice.json"
     assert run("resample", source, "-o", twice, "--method", "slerp", "--step", 2).exit_code == 0
+    assert all("interpolation" not in track for track in json.loads(twice.read_text())["tracks"])
     again = jsonio.loads(twice.read_bytes()).resample(times=[1.0])
     halfway = Track("x", [0.0, 10.0], [[1, 0, 0, 0], [0, 1, 0, 0]]).sample([1.0]).rotations
     np.testing.assert_allclose(again.tracks[0].rotations, halfway, atol=1e-15)
