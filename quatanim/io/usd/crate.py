@@ -206,8 +206,7 @@ def lz4_compress(data: bytes) -> bytes:
     if len(data) <= _LZ4_MAX_INPUT:
         return b"\0" + _lz4_literals(data)
     chunks = [data[i:i + _LZ4_MAX_INPUT] for i in range(0, len(data), _LZ4_MAX_INPUT)]
-    if len(chunks) > 127:
-        raise CrateUnsupported("a structural section over 127 LZ4 chunks")
+    _check_compressible(len(data))
     out = [bytes([len(chunks)])]
     for chunk in chunks:
         block = _lz4_literals(chunk)
@@ -388,8 +387,9 @@ def _child(parent: str, element: int, tokens: list[str]) -> str:
     token = tokens[abs(element)]
     if element < 0:  # a property
         return f"{parent}.{token}"
-    if token[:1] in "{[" or parent.endswith("}"):
-        return parent + token  # variant selections and targets: never a path patched here
+    if token.startswith((".", "{", "[")) or parent.endswith("}"):
+        # `.mapper[...]`, `.expression`, variant selections and targets: never a path patched here
+        return parent + token
     return ("" if parent == "/" else parent) + "/" + token
 
 
@@ -495,7 +495,11 @@ def _check(samples: Samples) -> _Checked:
     elements = int(np.prod(values.shape[1:], dtype=np.int64))
     if elements % kind.width or (not is_array and elements != kind.width):
         raise CrateUnsupported(f"{samples.path}: values of shape {values.shape} are not {samples.type_name}")
-    return _Checked(samples, kind, times, np.ascontiguousarray(values.reshape(shape), dtype=kind.dtype))
+    with np.errstate(over="ignore"):  # an overflow is refused just below, not warned about
+        stored = np.ascontiguousarray(values.reshape(shape), dtype=kind.dtype)
+    if not np.isfinite(stored).all():  # NaN, infinity, or a value beyond the type's range
+        raise CrateUnsupported(f"{samples.path}: values that are not finite as {samples.type_name}")
+    return _Checked(samples, kind, times, stored)
 
 
 class _Appender:
@@ -610,13 +614,40 @@ def _field_set(crate: _Crate, start: int) -> np.ndarray:
     return crate.field_sets[start:start + ends[0]].astype(np.int64)
 
 
-def _sections(crate: _Crate, specs: list[int], reps: list[int]) -> dict[str, bytes]:
+@dataclass(frozen=True)
+class _Layout:
+    """The new structural sections, all but the new fields' ValueReps (known once the values are written)."""
+
+    crate: _Crate
+    samples_token: int
+    sections: dict[str, bytes]  # every section but FIELDS
+
+    def with_reps(self, reps: list[int]) -> dict[str, bytes]:
+        """The sections in the file's order, FIELDS holding `reps` (one per patched spec, in order)."""
+        crate = self.crate
+        field_tokens = np.concatenate([crate.field_tokens, np.full(len(reps), self.samples_token)])
+        field_reps = np.concatenate([crate.field_reps, np.array(reps, dtype=np.uint64)])
+        reps_block = lz4_compress(field_reps.astype("<u8").tobytes())
+        fields = (_U64.pack(len(field_reps)) + _compressed_integers(field_tokens)
+                  + _U64.pack(len(reps_block)) + reps_block)
+        return {name: fields if name == "FIELDS" else self.sections[name] for name in _SECTION_NAMES}
+
+
+def _check_compressible(size: int) -> None:
+    if size > 127 * _LZ4_MAX_INPUT:
+        raise CrateUnsupported("a structural section over 127 LZ4 chunks")
+
+
+def _layout(crate: _Crate, specs: list[int]) -> _Layout:
+    """Everything of the new sections that can be refused, computed before the file changes."""
     tokens = list(crate.tokens)
     if "timeSamples" not in tokens:
         tokens.append("timeSamples")
     samples_token = tokens.index("timeSamples")
-    field_tokens = np.concatenate([crate.field_tokens, np.full(len(reps), samples_token)])
-    field_reps = np.concatenate([crate.field_reps, np.array(reps, dtype=np.uint64)])
+    # The FIELDS section's blocks: their largest sizes are known before the reps are.
+    count = len(crate.field_reps) + len(specs)
+    _check_compressible(8 * count)
+    _check_compressible(4 + (2 * count + 7) // 8 + 4 * count)
     new_sets, spec_sets, at = [], crate.spec_sets.copy(), len(crate.field_sets)
     for number, spec in enumerate(specs):
         # Each patched spec gets its own field set: USD shares one among specs with equal fields.
@@ -628,17 +659,14 @@ def _sections(crate: _Crate, specs: list[int], reps: list[int]) -> dict[str, byt
     field_sets = np.concatenate([crate.field_sets, *new_sets]) if new_sets else crate.field_sets
     text = "".join(token + "\0" for token in tokens).encode("utf-8", "surrogateescape")
     packed = lz4_compress(text)
-    reps_block = lz4_compress(field_reps.astype("<u8").tobytes())
-    return {
+    return _Layout(crate, samples_token, {
         "TOKENS": struct.pack("<QQQ", len(tokens), len(text), len(packed)) + packed,
         "STRINGS": crate.raw["STRINGS"],
-        "FIELDS": _U64.pack(len(field_reps)) + _compressed_integers(field_tokens)
-        + _U64.pack(len(reps_block)) + reps_block,
         "FIELDSETS": _U64.pack(len(field_sets)) + _compressed_integers(field_sets),
         "PATHS": crate.raw["PATHS"],
         "SPECS": _U64.pack(len(crate.spec_paths)) + b"".join(
             _compressed_integers(column) for column in (crate.spec_paths, spec_sets, crate.spec_types)),
-    }
+    })
 
 
 def patch(path: str | os.PathLike, samples: Iterable[Samples]) -> None:
@@ -670,6 +698,7 @@ def patch(path: str | os.PathLike, samples: Iterable[Samples]) -> None:
         specs = _targets(crate, [item.samples for item in checked])
         if crate.start + sum(item.most_bytes() for item in checked) + 8 * len(checked) >= _PAYLOAD_LIMIT:
             raise CrateUnsupported("the file would exceed the crate format's 2**48-byte offsets")
+        layout = _layout(crate, specs)
         # From here on the file changes: cut it where the structural sections started, as USD does when it
         # saves edits to an existing crate file (it too relies on all value data lying before them), and
         # append the values, then the sections.
@@ -678,7 +707,7 @@ def patch(path: str | os.PathLike, samples: Iterable[Samples]) -> None:
         out = _Appender(handle, crate.start)
         reps = [_time_samples(out, item) for item in checked]
         table = []
-        for name, data in _sections(crate, specs, reps).items():
+        for name, data in layout.with_reps(reps).items():
             table.append(_SECTION.pack(name.encode("ascii"), out.write(data), len(data)))
         toc = out.write(_U64.pack(len(table)) + b"".join(table))
         handle.seek(16)  # the bootstrap's TOC offset, after the ident and the version

@@ -13,7 +13,7 @@ from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
 from .records import SkelSource
 from .stage import unique_path
-from .vt import VECTOR3_TYPES, author_samples, vt_array, xyzw
+from .vt import VECTOR3_TYPES, Origin, author_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
@@ -165,7 +165,11 @@ def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: 
             attr = stage.GetPrimAtPath(record.prim).GetAttribute(channel)
             # Vt arrays of quaternions are (x, y, z, w), like `values`.
             values[:, ~present] = _samples(attr, times.tolist(), width, count, display)[:, ~present]
-        author_samples(layer, spec_for(layer, record.prim, channel, type_name), times, type_name, values)
+        names: list[str | None] = [None] * count
+        for track in tracks:
+            names[track.source["usd"].joint_index] = track.name
+        author_samples(layer, spec_for(layer, record.prim, channel, type_name), times, type_name, values,
+                       Origin(display, channel, names))
 
 
 # --- a Hierarchy as a new skeleton ------------------------------------------------------------
@@ -224,7 +228,7 @@ def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarra
     return {"rotations": rotations, "translations": translations, "scales": scales}
 
 
-def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> None:
+def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf, display: str) -> None:
     """``/Root`` as a SkelRoot with ``Skeleton`` and ``Skeleton/Animation`` for `hierarchy`.
 
     Joint paths come from the hierarchy, rest and bind transforms from its
@@ -263,7 +267,8 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf) -> N
     for channel, values in _joint_channels(animation, hierarchy, times).items():
         type_name = NEW_SKELETON_TYPES[channel]
         attr = Sdf.AttributeSpec(anim, channel, Sdf.ValueTypeNames.Find(type_name))
-        author_samples(layer, attr.path, times, type_name, values)
+        author_samples(layer, attr.path, times, type_name, values,
+                       Origin(display, channel, [joint.track for joint in hierarchy.joints]))
 
 
 # --- a Skeleton as a Hierarchy ----------------------------------------------------------------

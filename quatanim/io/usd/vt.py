@@ -7,17 +7,18 @@ to quatanim's (w, x, y, z).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from contextvars import ContextVar
+from dataclasses import dataclass
 from itertools import repeat
 
 import numpy as np
 
-from ...errors import UnsupportedFormatError
+from ...errors import InvalidDataError, Location, UnsupportedFormatError
 
-__all__ = ["VECTOR3_TYPES", "author_samples", "deferred_samples", "deferring_samples", "numpy_dtype", "set_samples",
-           "to_numpy", "vt_array", "vt_type", "xyzw"]
+__all__ = ["VECTOR3_TYPES", "Origin", "author_samples", "deferred_samples", "deferring_samples", "numpy_dtype",
+           "set_samples", "stored_values", "to_numpy", "vt_array", "vt_type", "xyzw"]
 
 _VT_TYPES = {
     "quatf": ("QuatfArray", np.float32), "quatd": ("QuatdArray", np.float64), "quath": ("QuathArray", np.float16),
@@ -112,11 +113,74 @@ def deferring_samples(enabled: bool = True) -> Iterator[list]:
 
 
 def deferred_samples() -> list:
-    """The samples :func:`author_samples` has left for the crate patcher in the current block (none outside)."""
-    return list(_DEFERRED.get() or ())
+    """The samples :func:`author_samples` has left for the crate patcher in the current block (none outside).
+
+    One per attribute: an attribute authored twice holds its last samples, as
+    authoring through Sdf (which clears the samples first) leaves it.
+    """
+    # A dict keeps the first authoring's place and the last one's samples.
+    return list({item.path: item for item in _DEFERRED.get() or ()}.values())
 
 
-def author_samples(layer, attr_path, times: np.ndarray, type_name: str, values: np.ndarray) -> None:
+@dataclass(frozen=True)
+class Origin:
+    """Where an attribute's values come from, for the error that refuses one its type cannot hold.
+
+    Parameters
+    ----------
+    display : str
+        The output as the user named it.
+    channel : str
+        The tracks' channel (``rotations``, ``translations``, ``scales``).
+    tracks : str or sequence of str or None
+        The track, or for an array type the track of each element (None:
+        an element no track wrote, e.g. a joint's rest pose).
+    """
+
+    display: str
+    channel: str
+    tracks: str | Sequence[str | None]
+
+    def track(self, element: int) -> str | None:
+        return self.tracks if isinstance(self.tracks, str) else self.tracks[element]
+
+
+_TYPE_WORDS = {np.dtype(np.float16): "half", np.dtype(np.float32): "float"}
+
+
+def stored_values(values: np.ndarray, type_name: str, attr_path, origin: Origin | None) -> np.ndarray:
+    """`values` in the attribute's own precision; a finite value that would become infinite there is refused.
+
+    Raises
+    ------
+    InvalidDataError
+        Naming the output, the track, the key (the sample's index), the
+        channel, the attribute and its type, before anything is written.
+    """
+    dtype = numpy_dtype(type_name)
+    values = np.asarray(values)
+    with np.errstate(over="ignore"):  # an overflow is reported below, as an error rather than numpy's warning
+        cast = np.array(values, dtype=dtype)
+    if dtype.itemsize == 8 or not (wild := np.isinf(cast) & np.isfinite(values)).any():
+        return cast
+    flat = wild.reshape(len(values), -1)
+    key = int(np.flatnonzero(flat.any(axis=1))[0])
+    # For an array type, the element (a joint) whose value overflows: each holds `width` scalars.
+    column = int(np.flatnonzero(flat[key])[0])
+    element = column // (flat.shape[1] // len(values[key])) if type_name.endswith("[]") else 0
+    value = float(values.reshape(len(values), -1)[key, column])
+    limit = np.finfo(dtype).max
+    word = _TYPE_WORDS[dtype]
+    message = (f"{value:g} exceeds {word}'s largest value {float(limit):g} ({type_name} {attr_path}); "
+               "nothing was written")
+    if origin is None:
+        raise InvalidDataError(message)
+    raise InvalidDataError(message, Location(path=origin.display, track=origin.track(element), key=key,
+                                             field=origin.channel))
+
+
+def author_samples(layer, attr_path, times: np.ndarray, type_name: str, values: np.ndarray,
+                   origin: Origin | None = None) -> None:
     """Author `values` at `times` on the attribute, or leave them for the crate patcher.
 
     Parameters
@@ -130,14 +194,23 @@ def author_samples(layer, attr_path, times: np.ndarray, type_name: str, values: 
     values : numpy.ndarray, shape (N, ...) or (N, M, ...) for an array type
         float64 in Vt's layout (quaternions x, y, z, w), rounded to the type
         when stored.
+    origin : Origin, optional
+        Where the values come from, named by the error that refuses a value
+        the type cannot hold (see :func:`stored_values`).
+
+    Raises
+    ------
+    InvalidDataError
+        When a value overflows the type (half: beyond 65504), whether the
+        samples are authored or deferred: USD would store it as infinity.
     """
     from .crate import TYPES, Samples
 
+    # A copy in the type's precision: the caller's arrays may be views of buffers it reuses or read-only.
+    values = stored_values(values, type_name, attr_path, origin)
     deferred = _DEFERRED.get()
     if deferred is not None and type_name in TYPES:
-        # Copies: the caller's arrays may be views of buffers it reuses or of read-only track arrays.
-        deferred.append(Samples(str(attr_path), type_name, np.array(times, dtype=np.float64),
-                                np.array(values, dtype=numpy_dtype(type_name))))
+        deferred.append(Samples(str(attr_path), type_name, np.array(times, dtype=np.float64), values))
         return
     if type_name.endswith("[]"):
         set_samples(layer, attr_path, times, [vt_array(type_name, frame) for frame in values])

@@ -28,6 +28,7 @@ import logging
 import os
 import tempfile
 import time
+import warnings
 
 import numpy as np
 
@@ -35,11 +36,11 @@ from ...errors import InvalidDataError, Location, OutputError, UnsupportedFormat
 from ...model import Animation, Hierarchy, Track
 from ..atomic import final_path
 from . import crate
-from .diagnostics import report_usd_warnings, tf_message, usd_diagnostics
+from .diagnostics import QuatanimWarning, report_usd_warnings, tf_message, usd_diagnostics
 from .records import OpSource, SkelSource, StageSource, XformSource
 from .skel import NEW_SKELETON_TYPES, author_skel_animation, author_skeleton, on_shared_times
 from .stage import reopen_stage, unique_path
-from .vt import author_samples, deferred_samples, deferring_samples, numpy_dtype, to_numpy, xyzw
+from .vt import Origin, author_samples, deferred_samples, deferring_samples, numpy_dtype, to_numpy, xyzw
 from .xformops import NAME_KEY, op_values, rotations_of
 
 __all__ = ["dumps", "final_path", "stored", "write"]
@@ -59,14 +60,15 @@ def _spec_for(layer, prim_path: str, name: str, type_name: str):
     return path
 
 
-def _author_xform(layer, track: Track, record: XformSource) -> None:
-    for op in (record.transform, record.rotation, record.translation, record.scale):
+def _author_xform(layer, track: Track, record: XformSource, display: str) -> None:
+    for channel, op in (("transform", record.transform), ("rotations", record.rotation),
+                        ("translations", record.translation), ("scales", record.scale)):
         if op is None:
             continue
         values = op_values(track, op)
         if values is not None:
             path = _spec_for(layer, record.prim, op.attr, op.type_name)
-            author_samples(layer, path, track.times, op.type_name, values)
+            author_samples(layer, path, track.times, op.type_name, values, Origin(display, channel, track.name))
 
 
 def _author_tracks(layer, animation: Animation, stage, display: str) -> None:
@@ -79,7 +81,7 @@ def _author_tracks(layer, animation: Animation, stage, display: str) -> None:
             if isinstance(record, SkelSource):
                 skel_groups.setdefault(record.prim, []).append(track)
             elif isinstance(record, XformSource):
-                _author_xform(layer, track, record)
+                _author_xform(layer, track, record, display)
         for group in skel_groups.values():
             author_skel_animation(layer, group, stage, _spec_for, display)
 
@@ -132,7 +134,7 @@ def _prim_paths(names: list[str]) -> list[str]:
     return paths
 
 
-def _author_prim(layer, track: Track, prim_path: str, Sdf) -> None:
+def _author_prim(layer, track: Track, prim_path: str, Sdf, display: str) -> None:
     spec = Sdf.CreatePrimInLayer(layer, prim_path)
     parent = spec
     while parent and parent.path != Sdf.Path.absoluteRootPath:
@@ -142,15 +144,15 @@ def _author_prim(layer, track: Track, prim_path: str, Sdf) -> None:
         parent = parent.nameParent
     spec.SetInfo("customData", {NAME_KEY: track.name})
     order = []
-    for name, type_name, data in (
-        ("xformOp:translate", "double3", track.translations),
-        ("xformOp:orient", "quatd", None if track.rotations is None else xyzw(track.rotations)),
-        ("xformOp:scale", "double3", track.scales),
+    for name, type_name, channel, data in (
+        ("xformOp:translate", "double3", "translations", track.translations),
+        ("xformOp:orient", "quatd", "rotations", None if track.rotations is None else xyzw(track.rotations)),
+        ("xformOp:scale", "double3", "scales", track.scales),
     ):
         if data is None:
             continue
         attr = Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.Find(type_name))
-        author_samples(layer, attr.path, track.times, type_name, data)
+        author_samples(layer, attr.path, track.times, type_name, data, Origin(display, channel, track.name))
         order.append(name)
     order_attr = Sdf.AttributeSpec(spec, "xformOpOrder", Sdf.ValueTypeNames.TokenArray,
                                    variability=Sdf.VariabilityUniform)
@@ -171,11 +173,11 @@ def _new_layer(animation: Animation, suffix: str, display: str):
         layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, 1.0)
         tracks = list(animation.tracks)
         if isinstance(hierarchy, Hierarchy) and hierarchy.joints:  # no joints (a morph-only glTF): no skeleton
-            author_skeleton(layer, animation, hierarchy, Sdf)
+            author_skeleton(layer, animation, hierarchy, Sdf, display)
             in_skeleton = {joint.track for joint in hierarchy.joints}
             tracks = [t for t in tracks if t.name not in in_skeleton]
         for track, prim_path in zip(tracks, _prim_paths([t.name for t in tracks]), strict=True):
-            _author_prim(layer, track, prim_path, Sdf)
+            _author_prim(layer, track, prim_path, Sdf, display)
     return layer
 
 
@@ -271,8 +273,9 @@ _CRATE_SUFFIXES = (".usdc", ".usd", ".usdz")
 def _export(layer, path: str, display: str) -> None:
     """Export `layer` to `path`; samples deferred by :func:`.vt.deferring_samples` go into the file after.
 
-    The crate patcher writes them (see :mod:`.crate`); where it cannot, they
-    are authored through Sdf and the layer exported again, as before.
+    The crate patcher writes them (see :mod:`.crate`); where it cannot, or
+    where the file it wrote does not read back as it should, they are
+    authored through Sdf and the layer exported again, as before.
     """
     _export_layer(layer, path, display)
     deferred = deferred_samples()
@@ -282,28 +285,38 @@ def _export(layer, path: str, display: str) -> None:
         crate.patch(path, deferred)
     except crate.CrateUnsupported as reason:
         _log.debug("crate patch declined for %s: %s; authoring through Sdf", display, reason)
-        _author_deferred(layer, deferred)
-        _export_layer(layer, path, display)
+        _export_through_sdf(layer, deferred, path, display)
         return
     except OSError as exc:
         raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=display)) from None
-    _log.debug("crate patch wrote %d attributes' samples into %s", len(deferred), display)
-    _check_patched(path, deferred, display)
+    wrong = _check_patched(path, deferred)
+    if wrong is None:
+        _log.debug("crate patch wrote %d attributes' samples into %s", len(deferred), display)
+        return
+    # A patcher bug: the user still gets a correct file, through USD's own (slower) authoring, and a warning
+    # that keeps the bug visible; only a failure of that fallback too stops the job.
+    warnings.warn(f"{display}: the crate patcher wrote a wrong file ({wrong}); "
+                  "wrote it through USD's own authoring instead", QuatanimWarning, stacklevel=2)
+    _export_through_sdf(layer, deferred, path, display)
 
 
-def _author_deferred(layer, deferred: list) -> None:
+def _export_through_sdf(layer, deferred: list, path: str, display: str) -> None:
     from pxr import Sdf
 
     with Sdf.ChangeBlock(), deferring_samples(enabled=False):
         for item in deferred:
             author_samples(layer, Sdf.Path(item.path), item.times, item.type_name, item.values)
+    _export_layer(layer, path, display)
 
 
-def _check_patched(path: str, deferred: list, display: str) -> None:
-    """Reopen the patched file with Sdf: each attribute's sample count, first and last sample, bit for bit.
+def _check_patched(path: str, deferred: list) -> str | None:
+    """Reopen the patched file with Sdf; what is wrong with it, or None.
 
-    Cheap (USD reads only the structural sections and the few values asked
-    for) and meaningful: a wrong offset, type or count shows in one of them.
+    Per attribute: the sample count and, bit for bit, the first, middle and
+    last samples and one inside a held run (written once, shared: see
+    :func:`.crate._runs`). Cheap (USD reads only the structural sections and
+    the few values asked for) and meaningful: a wrong offset, type, count or
+    run shows in one of them.
     """
     from pxr import Sdf
 
@@ -312,17 +325,22 @@ def _check_patched(path: str, deferred: list, display: str) -> None:
         wrong = "USD cannot read it back" if layer is None or said else None
         for item in deferred:
             wrong = wrong or _mismatch(layer, item)
-    if wrong is not None:
-        reason = f" ({said[-1]})" if said else ""
-        raise OutputError(f"the written crate file is wrong: {wrong}{reason}; nothing was written",
-                          Location(path=display))
+    return None if wrong is None else wrong + (f": {said[-1]}" if said else "")
+
+
+def _held(values: np.ndarray) -> list[int]:
+    """The index of the first sample that repeats the one before it (bytes compared), if any."""
+    rows = np.ascontiguousarray(values).reshape(len(values), -1).view(np.uint8)
+    repeats = np.flatnonzero((rows[1:] == rows[:-1]).all(axis=1)) if len(rows) > 1 else np.zeros(0, dtype=int)
+    return [int(repeats[0]) + 1] if len(repeats) else []
 
 
 def _mismatch(layer, item) -> str | None:
     """What is wrong with one patched attribute in `layer`, or None."""
     if layer.GetNumTimeSamplesForPath(item.path) != len(item.times):
         return f"{item.path} holds the wrong number of time samples"
-    for index in (0, -1):
+    count = len(item.times)
+    for index in sorted({0, count // 2, count - 1, *_held(item.values)}):
         value = layer.QueryTimeSample(item.path, float(item.times[index]))
         read = None if value is None else np.asarray(
             value if item.type_name.endswith("[]") else to_numpy([value], item.type_name))
