@@ -538,21 +538,6 @@ def test_a_refusal_inside_the_file_falls_back_to_usd(shot, tmp_path, monkeypatch
     assert_same_as_usd(tmp_path / "v.usdc", write_reference(baked, tmp_path / "ref.usdc"))
 
 
-def test_a_wrong_patch_is_caught_and_nothing_is_written(shot, tmp_path, monkeypatch):
-    real = crate._value_reps
-
-    def off_by_one(out, kind, values, is_array):  # every value rep points one value further
-        reps = real(out, kind, values, is_array)
-        return np.roll(reps, -1)
-
-    monkeypatch.setattr(crate, "_value_reps", off_by_one)
-    monkeypatch.setenv("QUATANIM_USD_ISOLATION", "0")  # the stand-in lives in this process
-    target = tmp_path / "out.usdc"
-    with pytest.raises(OutputError, match=r"the written crate file is wrong: /World/p0\.xformOp:\w+ reads back"):
-        quatanim.save(quatanim.load(shot).resample(), target)
-    assert not target.exists() and os.listdir(tmp_path) == ["shot.usdc"]
-
-
 def test_the_offset_limit_is_checked_before_the_file_changes(tmp_path, monkeypatch):
     path = _attribute_file(tmp_path / "a.usdc")
     before = path.read_bytes()

@@ -141,11 +141,12 @@ def shared_time_groups(animation: Animation) -> list[list[int]]:
     return [group for group in groups.values() if len(group) > 1]
 
 
-def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: str) -> None:
+def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: str, output: str) -> None:
     """Replace the samples of one SkelAnimation by its joints' tracks (all on one grid).
 
     Joints left out (by a track selection) keep USD's own values at the new times.
-    `spec_for(layer, prim, name, type_name)` returns the cleared attribute path.
+    `spec_for(layer, prim, name, type_name)` returns the cleared attribute path. `display` names the
+    input (its own values are read), `output` the file written.
     """
     tracks = on_shared_times(tracks)
     record: SkelSource = tracks[0].source["usd"]
@@ -169,7 +170,7 @@ def author_skel_animation(layer, tracks: list[Track], stage, spec_for, display: 
         for track in tracks:
             names[track.source["usd"].joint_index] = track.name
         author_samples(layer, spec_for(layer, record.prim, channel, type_name), times, type_name, values,
-                       Origin(display, channel, names))
+                       Origin(output, channel, names))
 
 
 # --- a Hierarchy as a new skeleton ------------------------------------------------------------
