@@ -161,7 +161,8 @@ def stored_values(values: np.ndarray, type_name: str, attr_path, origin: Origin 
     values = np.asarray(values)
     with np.errstate(over="ignore"):  # an overflow is reported below, as an error rather than numpy's warning
         cast = np.array(values, dtype=dtype)
-    if dtype.itemsize == 8 or not (wild := np.isinf(cast) & np.isfinite(values)).any():
+    # Inputs are finite (the writer refuses others first); the narrow test on `cast` alone keeps it one pass.
+    if dtype.itemsize == 8 or not np.isinf(cast).any() or not (wild := np.isinf(cast) & np.isfinite(values)).any():
         return cast
     flat = wild.reshape(len(values), -1)
     key = int(np.flatnonzero(flat.any(axis=1))[0])
