@@ -786,7 +786,8 @@ def test_cli_warnings_are_the_same_lines_with_or_without_worker_processes(tmp_pa
                                            "--fps", "7", "--jobs", jobs, "--quiet"])
         assert result.exit_code == 0, result.output
         stderr[jobs] = result.output
-    lines = stderr["2"].splitlines()
+    # Workers report as they finish, so the order of the lines may differ; the lines may not.
+    lines = sorted(stderr["2"].splitlines())
     assert [line.split(": the clip ends at")[0] for line in lines] == [f"quatanim: warning: {p}" for p in clips]
     assert "--end" in lines[0] and "`end`" not in lines[0]
-    assert stderr["1"] == stderr["2"]
+    assert sorted(stderr["1"].splitlines()) == lines
