@@ -344,6 +344,15 @@ def load_clips(path: str | os.PathLike[str], animations: Sequence[str] = (),
     return clips
 
 
+def _os_folder(path: str) -> str:
+    """The folder `path` is in, as the OS will walk it.
+
+    Not normalised: ``missing/../out.json`` is refused by the OS because ``missing`` does not exist, though
+    ``os.path.abspath`` folds it away to the current folder.
+    """
+    return os.path.dirname(path) or os.curdir
+
+
 def _refuse_output_path(path: str) -> None:
     """Refuse an output path that names a folder, lies in no folder, or is not a regular file."""
     if path.endswith(("/", os.sep)):
@@ -351,11 +360,15 @@ def _refuse_output_path(path: str) -> None:
                           Location(path=path))
     if os.path.isdir(path):
         raise OutputError("is a directory; give a file name", Location(path=path))
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.exists(directory):
-        raise OutputError("the output folder does not exist", Location(path=path))
+    directory = _os_folder(path)
+    try:
+        os.stat(directory)
+    except NotADirectoryError:  # `afile/../out.json`: a file where the path needs a folder
+        raise OutputError(f"{directory} goes through a file, not a folder", Location(path=path)) from None
+    except (OSError, ValueError):
+        raise OutputError("the output folder does not exist", Location(path=path)) from None
     if not os.path.isdir(directory):
-        raise OutputError(f"{os.path.dirname(path) or directory} is a file, not a folder", Location(path=path))
+        raise OutputError(f"{directory} is a file, not a folder", Location(path=path))
     try:
         kind = _file_kind(os.stat(path).st_mode)
     except FileNotFoundError:
@@ -371,7 +384,7 @@ def check_report_path(path: str) -> None:
     """Refuse a side file (such as a batch report) that cannot be written, before any work."""
     if os.path.isdir(path) or path.endswith(os.sep):
         raise OutputError("is a directory; give a file name", Location(path=path))
-    if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+    if not os.path.isdir(_os_folder(path)):
         raise OutputError("the folder for this file does not exist", Location(path=path))
 
 
