@@ -64,28 +64,61 @@ def _safe_name(path: str) -> str:
 
 
 class _Copies:
-    """The files copied into the packaging folder, by name, with their bytes (to share identical copies)."""
+    """The files copied into the packaging folder, by name, with their bytes (to share identical copies).
 
-    def __init__(self, folder: str, taken: set[str], stamp: float):
-        self.folder, self.stamp = folder, stamp
+    A name is taken when a file has it, when it is a folder of a file (``tex`` beside ``tex/a.png``), or when
+    one of its folders is a file (``tex/a.png`` beside ``tex``): the OS could write neither of the second pair.
+    """
+
+    #: Numbered folders tried after the name itself and the package's folder, before giving up.
+    numbered = 9_999
+
+    def __init__(self, folder: str, taken: set[str], stamp: float, display: str):
+        self.folder, self.stamp, self.display = folder, stamp, display
         self.names: dict[str, bytes] = {}
-        self.taken = taken
+        self.taken = set(taken)
+        self.folders: set[str] = set()
+
+    def _free(self, candidate: str) -> bool:
+        if candidate in self.names or candidate in self.taken or candidate in self.folders:
+            return False
+        parts = candidate.split("/")
+        prefixes = ("/".join(parts[:end]) for end in range(1, len(parts)))
+        return not any(prefix in self.names or prefix in self.taken for prefix in prefixes)
 
     def add(self, wanted: str, data: bytes, package: str) -> str:
+        """Copy `data` as `wanted` (or under a folder named after `package`, or numbered); the name used.
+
+        Raises
+        ------
+        OutputError
+            Every candidate name is taken, or the copy cannot be written.
+        """
         name = _safe_name(wanted)
-        candidates = [name, f"{_safe_name(package)}/{name}"] + [f"{n}/{name}" for n in range(1, 10_000)]
+        candidates = [name, f"{_safe_name(package)}/{name}"] + [f"{n}/{name}" for n in range(1, self.numbered + 1)]
+        chosen = None
         for candidate in candidates:
             if self.names.get(candidate) == data:
                 return candidate
-            if candidate not in self.names and candidate not in self.taken:
+            if self._free(candidate):
+                chosen = candidate
                 break
-        target = os.path.join(self.folder, *candidate.split("/"))
-        os.makedirs(os.path.dirname(target), exist_ok=True)
-        with open(target, "wb") as handle:
-            handle.write(data)
-        os.utime(target, (self.stamp, self.stamp))
-        self.names[candidate] = data
-        return candidate
+        if chosen is None:  # falling through would overwrite the last candidate's copy
+            raise OutputError(f"cannot copy {wanted} into the package: its {len(candidates)} candidate names "
+                              f"are all taken", Location(path=self.display))
+        target = os.path.join(self.folder, *chosen.split("/"))
+        try:
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            with open(target, "wb") as handle:
+                handle.write(data)
+            os.utime(target, (self.stamp, self.stamp))
+        except OSError as exc:
+            raise OutputError(f"cannot copy {wanted} into the package: {exc.strerror or exc}",
+                              Location(path=self.display)) from None
+        self.names[chosen] = data
+        parts = chosen.split("/")
+        self.folders.update("/".join(parts[:end]) for end in range(1, len(parts)))
+        return chosen
 
 
 def localize_assets(layer_path: str, stamp: float, display: str) -> None:
@@ -108,7 +141,7 @@ def localize_assets(layer_path: str, stamp: float, display: str) -> None:
     from pxr import Ar, Sdf, UsdUtils
 
     folder = os.path.dirname(os.path.abspath(layer_path))
-    copies = _Copies(folder, {os.path.basename(layer_path)}, stamp)
+    copies = _Copies(folder, {os.path.basename(layer_path)}, stamp, display)
 
     def localized(asset: str) -> str:
         if not asset or asset.lower().endswith(_LAYER_SUFFIXES):
