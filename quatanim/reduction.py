@@ -42,9 +42,10 @@ the format can store).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, replace
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +53,7 @@ from numpy.typing import NDArray
 from . import hermitesearch, interpolate, keysearch, quat, squadsearch
 from .choices import CUBICSPLINE, REDUCE_CHOICES, REDUCE_METHODS
 from .errors import InvalidDataError, Location, OptionError
+from .io.usd.diagnostics import QuatanimWarning
 from .keysearch import axis_errors, distances, rotation_errors
 from .model import Animation, Track
 
@@ -60,8 +62,10 @@ __all__ = [
     "DEFAULT_MAX_DISTANCE",
     "DEFAULT_MAX_SCALE",
     "METHODS",
+    "AuthoredCurveKeptWarning",
     "Reduction",
     "TrackReduction",
+    "authored_curve",
     "reduce",
     "reduce_animation",
     "reduce_track",
@@ -103,6 +107,12 @@ class TrackReduction:
         (squad, very long segments).
     clip : str or None
         The clip the track belongs to, when a multi-clip file (glTF) was reduced clip by clip.
+    method : str or None
+        The method this track was reduced with, where it is not the one asked for: ``'step'`` for a
+        track whose rotations are an authored step curve (see :func:`reduce_animation`).
+    authored : str or None
+        How and why the track was kept with every key, unchanged, because its authored curve cannot
+        be measured (``'as authored: CUBICSPLINE rotation'``); None for a reduced track.
     """
 
     name: str
@@ -116,6 +126,8 @@ class TrackReduction:
     max_scale_time: float | None
     minimal: bool
     clip: str | None = None
+    method: str | None = None
+    authored: str | None = None
 
     @property
     def ratio(self) -> float:
@@ -131,6 +143,8 @@ class TrackReduction:
             "max_angle_time": self.max_angle_time, "max_distance": self.max_distance,
             "max_distance_time": self.max_distance_time, "max_scale": self.max_scale,
             "max_scale_time": self.max_scale_time, "minimal": self.minimal,
+            **({} if self.method is None else {"method": self.method}),
+            **({} if self.authored is None else {"kept_as_authored": self.authored}),
         }
 
 
@@ -510,9 +524,139 @@ def reduce_animation(
 
     `writer_options` are those the result will be written with (e.g. USD's
     ``frames_per_second``), which can change how `format` stores it.
+
+    The bound is measured at the input key times, which is only the source curve's
+    error when the source curve between its keys is one the reduction knows. So tracks
+    whose authored curve is not the one `method` would replace are treated on their own
+    (see :func:`authored_curve`):
+
+    - a track whose rotations are a step curve (glTF ``STEP``, a JSON ``step`` track) is
+      reduced with ``step`` whatever `method` is, and written as a step curve (glTF
+      ``STEP``): a step curve's kept keys hold between the input keys exactly as the input
+      did, so the bound at the input key times is the bound everywhere;
+    - a track with a glTF ``CUBICSPLINE`` channel, or a ``STEP`` translation or scale (the
+      search measures those linearly), is kept with every key, unchanged, and written as
+      authored, with one :class:`AuthoredCurveKeptWarning` naming them; its report says so
+      (``authored``) instead of a ratio. Reducing a Hermite curve with its authored
+      tangents would need its own measure between keys, which quatanim does not have
+      (``cubicspline`` measures the curve it writes, with tangents of its own, at the key
+      times only).
     """
-    tol = tolerances(max_angle, max_distance, max_scale)
+    result, kept = _reduce_by_curve(animation, method=method, max_angle=max_angle, max_distance=max_distance,
+                                    max_scale=max_scale, format=format, writer_options=writer_options)
+    _warn_kept(kept)
+    return result
+
+
+def _reduce_by_curve(animation: Animation, *, method: str, **settings: Any) -> tuple[Reduction, list[tuple[str, str]]]:
+    """:func:`reduce_animation`, and the (name, why) of the tracks kept as authored (not warned of yet)."""
+    tol = tolerances(settings["max_angle"], settings["max_distance"], settings["max_scale"])
     method = _check_method(method)
+    format, writer_options = settings["format"], settings["writer_options"]
+    kinds = [authored_curve(track, method, format) for track in animation.tracks]
+    if all(kind is None for kind in kinds):
+        return _reduce_uniform(animation, method=method, **settings), []
+    by_kind: dict[str | None, list[int]] = {}
+    for number, curve in enumerate(kinds):
+        by_kind.setdefault(None if curve is None else curve[0], []).append(number)
+    tracks: list[Track | None] = [None] * len(kinds)
+    reports: list[TrackReduction | None] = [None] * len(kinds)
+    for kind, numbers in by_kind.items():
+        part = animation.replace_tracks([animation.tracks[n] for n in numbers])
+        if kind == "kept":
+            done: list[Track] = list(part.tracks)
+            notes = [TrackReduction(t.name, len(t), len(t), 0.0, None, 0.0, None, 0.0, None, False,
+                                    authored=cast(tuple[str, str], kinds[n])[1])
+                     for n, t in zip(numbers, done, strict=True)]
+            done = [_written_as_authored(track, format) for track in done]
+        else:
+            options = dict(writer_options or {})
+            if kind == "step" and _family(format) == "gltf":
+                options["interpolation"] = {"rotation": "STEP"}
+            result = _reduce_uniform(part, method=kind or method, **{**settings, "writer_options": options})
+            done = list(result.animation.tracks)
+            notes = [replace(r, method="step") if kind == "step" else r for r in result.tracks]
+            if kind == "step":
+                done = [_written_as_step(track, format) for track in done]
+        for n, track, note in zip(numbers, done, notes, strict=True):
+            tracks[n], reports[n] = track, note
+    kept = [(animation.tracks[n].name, cast(tuple[str, str], kinds[n])[1]) for n in by_kind.get("kept", [])]
+    return Reduction(animation.replace_tracks(cast(list[Track], tracks)), tuple(cast(list[TrackReduction], reports)),
+                     method, tol), kept
+
+
+class AuthoredCurveKeptWarning(QuatanimWarning):
+    """Tracks whose authored curve cannot be reduced with a measured bound were kept with every key."""
+
+
+def _family(format: str | None) -> str | None:
+    return None if format is None else output_format("-", format)
+
+
+def authored_curve(track: Track, method: str, format: str | None = None) -> tuple[str, str] | None:
+    """How `track`'s authored curve must be reduced: None (with `method`), ``('step', why)`` or ``('kept', why)``.
+
+    ``step``: its rotations are an authored step curve (glTF ``STEP`` or a track whose
+    ``source["interpolation"]`` is ``'step'``) and `method` is another. ``kept``: it has a glTF
+    ``CUBICSPLINE`` channel or a ``STEP`` translation or scale, or it is a step curve and the
+    output `format` cannot hold step keys (USD). See :func:`reduce_animation`.
+    """
+    record = track.source.get("gltf")
+    channels = [c for c in getattr(record, "channels", ()) if np.array_equal(c.times, np.asarray(track.times))]
+    family = _family(format)
+    # Unchanged, the glTF writer keeps the authored samplers; another format interpolates the keys its own way.
+    kept = "as authored" if family in (None, "gltf") else f"with every key, which {family} output interpolates"
+    odd = [f"{c.interpolation} {c.path}" for c in channels
+           if c.interpolation == "CUBICSPLINE" or (c.interpolation == "STEP" and c.path != "rotation")]
+    if odd:
+        return ("kept", f"{kept}: {', '.join(odd)}")
+    stepped = track.source.get("interpolation") == "step" or any(
+        c.interpolation == "STEP" and c.path == "rotation" for c in channels)
+    if not stepped or method == "step":
+        return None
+    if family is not None and "step" not in OUTPUT_METHODS[family][0]:
+        return ("kept", f"with every key: step rotations, which {family} output cannot hold")
+    return ("step", "step rotations")
+
+
+def _written_as_authored(track: Track, format: str | None) -> Track:
+    """`track` (unchanged) marked for the glTF writer to keep every channel's authored sampler."""
+    record = track.source.get("gltf")
+    if _family(format) != "gltf" or record is None:
+        return track
+    from .io.gltf import ChannelInterpolations
+
+    kept = track._trusted(track.times, track.rotations, track.translations, track.scales, track.rotation_norms)
+    kept.source["gltf_interpolation"] = ChannelInterpolations(
+        np.asarray(track.times), {c.path: c.interpolation for c in record.channels})
+    return kept
+
+
+def _written_as_step(track: Track, format: str | None) -> Track:
+    """A track reduced with ``step`` for a file reduced with another method: its rotations written STEP."""
+    if _family(format) != "gltf":
+        return track
+    from .io.gltf import ChannelInterpolations
+
+    track.source["gltf_interpolation"] = ChannelInterpolations(np.asarray(track.times), {"rotation": "STEP"})
+    return track
+
+
+def _warn_kept(kept: list[tuple[str, str]]) -> None:
+    if kept:
+        named = "; ".join(f"{name} kept {why}" for name, why in kept[:3]) + (
+            f"; and {len(kept) - 3} more" if len(kept) > 3 else "")
+        warnings.warn(AuthoredCurveKeptWarning(
+            f"{len(kept)} track(s) not reduced, their curve between keys is not one quatanim measures a reduction "
+            f"against: {named}"), stacklevel=3)
+
+
+def _reduce_uniform(
+    animation: Animation, *, max_angle: float, max_distance: float, max_scale: float, method: str,
+    format: str | None, writer_options: Mapping[str, Any] | None,
+) -> Reduction:
+    """:func:`reduce_animation` of tracks that are all reduced with `method`."""
+    tol = tolerances(max_angle, max_distance, max_scale)
     target = _holder(format, writer_options or {})
     tracks = animation.tracks
     if not tracks:
@@ -818,20 +962,22 @@ def _reduce_clips(clips: list[Animation], input_path: str, tracks: tuple[str, ..
 
     With `tracks`, only matching tracks are reduced; the others keep their authored samplers.
     """
-    from dataclasses import replace
-
     from .errors import QuatanimError
     from .pipeline import no_track_matches
 
     chosen = [clip.select(tracks) if tracks else clip for clip in clips]
     if tracks and not any(clip.tracks for clip in chosen):
         raise no_track_matches(tracks, input_path)
-    results = []
+    results, kept = [], []
     try:
-        for clip in chosen:
-            results.append(reduce_animation(clip, **settings))
+        for number, clip in enumerate(chosen):
+            result, kept_here = _reduce_by_curve(clip, **settings)
+            results.append(result)
+            named = f"clip {str(clip.source.get('clip', number))!r} " if len(chosen) > 1 else ""
+            kept += [(f"{named}{name}", why) for name, why in kept_here]
     except QuatanimError as exc:
         raise exc.at(path=input_path) from None
+    _warn_kept(kept)  # one line for the file, not one a clip
     reports = tuple(replace(report, clip=str(clip.source.get("clip", number)))
                     for number, (clip, result) in enumerate(zip(chosen, results, strict=True))
                     for report in result.tracks)
@@ -888,6 +1034,11 @@ def format_report(reduction: Reduction) -> str:
             worst.append(f"scale {t.max_scale:.3g} at t={t.max_scale_time:g}")
         proof = "" if t.minimal else " (not proven minimal)"
         clip = "" if t.clip is None else f"clip {t.clip!r}, "
+        if t.authored is not None:
+            lines.append(f"{clip}{describe_track(t.name)}: {t.keys_in} keys, kept {t.authored}")
+            continue
+        if t.method is not None:
+            proof += f", reduced with {t.method} (its authored curve)"
         lines.append(f"{clip}{describe_track(t.name)}: {t.keys_in} -> {t.keys_out} keys ({100 * t.ratio:.1f}%), "
                      f"worst {', '.join(worst)}{proof}")
     total = reduction.keys_in

@@ -41,7 +41,8 @@ def test_reduce_into_gltf_reduces_and_writes_every_clip(multi, tmp_path):
     assert clip_names(out) == names
     tracks = document["tracks"]
     assert [t["clip"] for t in tracks] == names  # one track per clip in this asset
-    lines = result.stderr.splitlines()
+    warning, *lines = result.stderr.splitlines()  # the STEP and CUBICSPLINE tracks kept as authored, in one line
+    assert warning.startswith("quatanim: warning: 5 track(s) not reduced")
     assert [line.split(",")[0] for line in lines[:-1]] == [f"clip {name!r}" for name in names]
     for number, entry in enumerate(tracks):
         ((node, path), (kind, times, values)), = node_channels(multi, number).items()

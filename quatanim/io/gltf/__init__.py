@@ -66,12 +66,14 @@ from collections.abc import Sequence
 
 from ...model import Animation
 from ._evaluate import CubicSplineBakedWarning, cubic_spline, resample, resample_clips, sample_track
-from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, StepCurves, read, read_clips
+from ._read import (DEFAULT_FPS, ChannelInterpolations, GltfChannel, GltfSource, GltfTrack, StepCurves, read,
+                    read_clips)
 from ._write import INTERPOLATION_OPTIONS, Interpolation, channel_interpolations, check, encode, stored
 
 __all__ = [
-    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "CubicSplineBakedWarning", "GltfChannel", "GltfSource",
-    "GltfTrack", "Interpolation", "StepCurves", "channel_interpolations", "check_writable", "cubic_spline", "dumps",
+    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "ChannelInterpolations", "CubicSplineBakedWarning",
+    "GltfChannel", "GltfSource", "GltfTrack", "Interpolation", "StepCurves", "channel_interpolations",
+    "check_writable", "cubic_spline", "dumps",
     "read", "read_clips", "resample", "resample_clips", "sample_track", "stored", "write",
 ]
 

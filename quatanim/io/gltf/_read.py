@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from typing import Any, cast
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -83,6 +83,23 @@ class StepCurves:
 
     times: NDArray[np.float64]
     paths: frozenset[str]
+
+    def describes(self, track: Track) -> bool:
+        return keyed_at(track, self.times)
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelInterpolations:
+    """``Track.source["gltf_interpolation"]``: the sampler interpolation of some channels (glTF paths), whatever
+    the writer's option, while the track is keyed at `times`.
+
+    :func:`quatanim.reduction.reduce_animation` records it on a track reduced as a step curve in a file
+    reduced with another method (``{'rotation': 'STEP'}``), and on a track kept as authored (every
+    channel's own interpolation, so that the writer keeps the authored samplers).
+    """
+
+    times: NDArray[np.float64]
+    kinds: Mapping[str, str]
 
     def describes(self, track: Track) -> bool:
         return keyed_at(track, self.times)

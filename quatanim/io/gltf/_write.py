@@ -27,7 +27,7 @@ from ...model import Animation, Track
 from ._accessors import view_bytes
 from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, fail, load, resolve_uri
 from ._evaluate import _record_matches
-from ._read import CHANNELS, GltfSource, StepCurves
+from ._read import CHANNELS, ChannelInterpolations, GltfSource, StepCurves
 
 INTERPOLATION_OPTIONS = ("LINEAR", "STEP", "CUBICSPLINE")
 #: The writer's `interpolation`: one for every channel, or one per glTF channel path (others LINEAR).
@@ -78,15 +78,20 @@ def channel_interpolations(track: Track, interpolation: Interpolation = "LINEAR"
     (``source["gltf_step"]``, recorded by :func:`sample_track` on what it resampled
     from a STEP sampler, or with ``step`` rotations) is written ``STEP``. A one-key
     ``CUBICSPLINE`` channel is written ``LINEAR`` (the spec wants two keys; one held
-    key is the same curve).
+    key is the same curve). A track's own ``source["gltf_interpolation"]``
+    (:class:`ChannelInterpolations`, while it describes the track) replaces `interpolation`.
     """
     held = track.source.get("gltf_step")
     stepped = held.paths if isinstance(held, StepCurves) and held.describes(track) else frozenset()
+    fixed = track.source.get("gltf_interpolation")
+    own = fixed.kinds if isinstance(fixed, ChannelInterpolations) and fixed.describes(track) else {}
     out = {}
     for path, (attribute, _) in CHANNELS.items():
         if getattr(track, attribute) is None:
             continue
         kind = interpolation if isinstance(interpolation, str) else interpolation.get(path, "LINEAR")
+        if own:  # the track's own curve (reduced as a step curve, or kept as authored): not the file's option
+            kind = own.get(path, "LINEAR")
         if kind == "LINEAR" and path in stepped:
             kind = "STEP"
         elif kind == "CUBICSPLINE" and len(track) < 2:
