@@ -256,20 +256,30 @@ def _grid(animation: Animation, input_path: str, settings: Settings,
 
 
 def _warn_end_left_out(animation: Animation, grid: Any, settings: Settings, input_path: str) -> None:
-    """A fixed-rate output (BVH) holds whole frames only: warn, naming the remedy, when the end pose is left out."""
-    whole = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end)
-    if whole.size == grid.size:
+    """A fixed-rate output (BVH) holds whole frames only: warn, naming the remedy, when the end pose is left out.
+
+    The step is the real grid's own, so the suggested `end` is its next frame whatever chose the step. The end
+    is found on a grid of at most three samples from the real grid's last step, made by the same rules (the
+    slack that snaps a last frame onto the end included).
+    """
+    tcps = animation.time_codes_per_second
+    if grid.size > 1:
+        step = (float(grid[-1]) - float(grid[0])) / (grid.size - 1)
+        before = float(grid[-2])
+    else:  # one frame: the step the grid would have taken (Animation.grid's rule)
+        fps = settings.fps or (None if settings.step else animation.source.get("frames_per_second"))
+        step = timegrid.resolve_step(tcps, step=settings.step, fps=fps)
+        before = float(grid[0]) - step
+    tail = animation.grid(step=settings.step, fps=settings.fps, start=before, end=settings.end)
+    if tail.size <= 2:  # the real grid's last frame is the clip's end
         return
     from .io.bvh import EndPoseLeftOutWarning
 
-    tcps = animation.time_codes_per_second
-    fps = settings.fps or (None if settings.step else animation.source.get("frames_per_second"))
-    step = timegrid.resolve_step(tcps, step=settings.step, fps=fps)
-    end, after = float(whole[-1]), float(whole[-1] - grid[-1])
+    end, after = float(tail[-1]), float(tail[-1] - grid[-1])
     warnings.warn(EndPoseLeftOutWarning(
         f"{input_path}: the clip ends at time code {end:.12g}, {after / tcps:.6g} s after its last whole frame; "
         f"a fixed frame time holds whole frames only, so the end pose is not written: give `end` "
-        f"{float(grid[0]) + grid.size * step:.12g} for one more frame (the end pose, held), or a `step` or "
+        f"{float(grid[-1]) + step:.12g} for one more frame (the end pose, held), or a `step` or "
         "`fps` that divides the clip's length"), stacklevel=2)
 
 
