@@ -24,6 +24,13 @@ a dynamic programme and refinement, not proven minimal).
 tangents that quatanim chooses; its search and its measure, on the curve as glTF
 stores it, are in :mod:`quatanim.hermitesearch`.
 
+The bound at the input key times is the curve's error only when the source curve
+between its keys is the one the search assumes. A track whose rotations are an
+authored step curve (glTF ``STEP``, JSON ``step``) is therefore reduced with ``step``
+whatever `method` is, and a track with a glTF ``CUBICSPLINE`` channel or a ``STEP``
+translation or scale is kept with every key, as authored, and named in one
+:class:`AuthoredCurveKeptWarning` (see :func:`reduce_animation`).
+
 Finally the result is checked against every input key with the interpolation
 kernels themselves (:meth:`Track.sample`). Any key that rounding put over the
 bound is put back (this converges: with every key kept the error is zero), so

@@ -52,7 +52,9 @@ Writing
 A clip read from glTF is written back into its own asset: only the resampled
 channels' samplers and accessors change (see :mod:`._write`). Any other animation
 creates a file with one node per track, arranged as ``source["hierarchy"]`` says
-when it is present. Rotations are stored unit and sign-continuous; input accessors
+when it is present. A track's ``source["gltf_interpolation"]`` (:class:`ChannelInterpolations`,
+set by ``reduce`` on step curves and on tracks kept as authored) fixes its channels'
+interpolation whatever the writer's option. Rotations are stored unit and sign-continuous; input accessors
 get ``min`` and ``max``; the output is deterministic, byte for byte.
 
 The document model is the JSON tree itself (orjson), not pygltflib, whose round
