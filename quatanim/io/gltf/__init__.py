@@ -52,7 +52,9 @@ Writing
 A clip read from glTF is written back into its own asset: only the resampled
 channels' samplers and accessors change (see :mod:`._write`). Any other animation
 creates a file with one node per track, arranged as ``source["hierarchy"]`` says
-when it is present. Rotations are stored unit and sign-continuous; input accessors
+when it is present. A track's ``source["gltf_interpolation"]`` (:class:`ChannelInterpolations`,
+set by ``reduce`` on step curves and on tracks kept as authored) fixes its channels'
+interpolation whatever the writer's option. Rotations are stored unit and sign-continuous; input accessors
 get ``min`` and ``max``; the output is deterministic, byte for byte.
 
 The document model is the JSON tree itself (orjson), not pygltflib, whose round
@@ -66,12 +68,14 @@ from collections.abc import Sequence
 
 from ...model import Animation
 from ._evaluate import CubicSplineBakedWarning, cubic_spline, resample, resample_clips, sample_track
-from ._read import DEFAULT_FPS, GltfChannel, GltfSource, GltfTrack, StepCurves, read, read_clips
+from ._read import (DEFAULT_FPS, ChannelInterpolations, GltfChannel, GltfSource, GltfTrack, StepCurves, read,
+                    read_clips)
 from ._write import INTERPOLATION_OPTIONS, Interpolation, channel_interpolations, check, encode, stored
 
 __all__ = [
-    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "CubicSplineBakedWarning", "GltfChannel", "GltfSource",
-    "GltfTrack", "Interpolation", "StepCurves", "channel_interpolations", "check_writable", "cubic_spline", "dumps",
+    "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "ChannelInterpolations", "CubicSplineBakedWarning",
+    "GltfChannel", "GltfSource", "GltfTrack", "Interpolation", "StepCurves", "channel_interpolations",
+    "check_writable", "cubic_spline", "dumps",
     "read", "read_clips", "resample", "resample_clips", "sample_track", "stored", "write",
 ]
 
