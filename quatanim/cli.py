@@ -537,7 +537,8 @@ def plot(input_path, output_path, methods, track_patterns, animations, step, tra
     suffix = output_path.rsplit(".", 1)[-1].lower() if "." in output_path else ""
     if suffix not in ("png", "svg", "pdf"):
         raise click.BadParameter("the image must end in .png, .svg or .pdf", param_hint="-o")
-    if not os.path.isdir(os.path.dirname(os.path.abspath(output_path))):
+    # The folder as the OS walks to it: abspath would fold `missing/..` away, and the save fail after the work.
+    if not os.path.isdir(os.path.dirname(output_path) or "."):
         raise OutputError("the output folder does not exist", Location(path=output_path))
     animation = _selected(io.load(input_path, animations=animations), track_patterns, input_path)
     if not animation.tracks:

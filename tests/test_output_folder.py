@@ -53,3 +53,12 @@ def test_batch_output_dir_through_a_missing_folder_is_created_as_mkdir_p_would(t
     result = cli("resample", ARM, TOP, "--fps", 30, "--output-dir", "missing/../out")
     assert result.exit_code == 0, result.output
     assert listing(tmp_path) == ["missing", "out", "out/arm.json", "out/top.json"]
+
+
+def test_plot_through_a_missing_folder_is_refused(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    monkeypatch.chdir(tmp_path)
+    result = cli("plot", ARM, "-o", "missing/../p.png")
+    assert result.exit_code == 1
+    assert result.output == "quatanim: error: missing/../p.png: the output folder does not exist\n"
+    assert listing(tmp_path) == []
