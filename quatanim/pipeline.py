@@ -120,7 +120,10 @@ class Settings:
 
     def blame(self, exc: OptionError, input_path: str) -> QuatanimError:
         """`exc` as the caller's error if it set the parameter at fault, else as the input file's."""
-        for name in _RELATED.get(exc.parameter or "", ()):
+        related = _RELATED.get(exc.parameter or "", ())
+        if isinstance(exc, timegrid.GridSizeError):  # too many samples: the range given is as much at fault
+            related = (*related, "end", "start")
+        for name in related:
             if getattr(self, name) is not None:
                 if name != exc.parameter:
                     return OptionError(exc.message, name, exc.location)

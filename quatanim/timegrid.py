@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from .errors import OptionError
 
-__all__ = ["MAX_SAMPLES", "GridError", "check_range", "key_range", "make_grid", "resolve_step"]
+__all__ = ["MAX_SAMPLES", "GridError", "GridSizeError", "check_range", "key_range", "make_grid", "resolve_step"]
 
 #: Refuse grids larger than this: a typo in --step should fail, not exhaust memory.
 MAX_SAMPLES = 100_000_000
@@ -26,6 +26,11 @@ class GridError(OptionError):
     `parameter` names the parameter at fault (``step``, ``fps``, ``start``,
     ``end``), or is None when the times themselves are the problem.
     """
+
+
+class GridSizeError(GridError):
+    """The grid would have more than :data:`MAX_SAMPLES` samples: a fault of its range and its step together,
+    so of whichever of ``start``, ``end``, ``step`` and ``fps`` the caller gave."""
 
 
 def _finite(value: float, option: str) -> float:
@@ -200,7 +205,7 @@ def make_grid(
     off_grid = keep_end and last < end and not near_end
     size = last_index + 1 + off_grid
     if size > MAX_SAMPLES:
-        raise GridError(
+        raise GridSizeError(
             f"The grid from {start:g} to {end:g} every {step:g} would have more than the limit of "
             f"{MAX_SAMPLES:,} samples; use a coarser grid (a larger step or a lower fps).",
             "step",

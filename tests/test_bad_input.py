@@ -178,6 +178,9 @@ FLAG_CASES = [
     (["--start", "10", "--end", "0"], "invalid value for --end: expected --end (0) to be at or after --start (10)"),
     (["--step", "1e-12"], "invalid value for --step: the grid from 0 to 1 every 1e-12 would have more than the limit"),
     (["--fps", "1e15"], "invalid value for --fps: the grid from 0 to 1 every 2.4e-14 would have more than the limit"),
+    # The file's own step with a far end the caller gave: the flag's fault (exit 2), not the file's.
+    (["--end", "1e12"], "invalid value for --end: the grid from 0 to 1e+12 every 1 would have more than the limit"),
+    (["--start", "-1e12"], "invalid value for --start: the grid from -1e+12 to 1 every 1 would have more than the"),
     (["--method", "bezier"], "invalid value for '--method': 'bezier' is not one of"),
     (["--extrapolate", "mirror"], "invalid value for '--extrapolate'"),
     (["--rotation-format", "euler:XXZ"], "invalid value for '--rotation-format': expected --rotation-format to be "
