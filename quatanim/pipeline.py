@@ -8,6 +8,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from . import budget, io, timegrid
 from .batch import Outcome, Summary, Task, run_local
 from .choices import EXTRAPOLATIONS, METHODS, TRANSLATION_MODES, check_choice
@@ -250,12 +252,36 @@ def _grid(animation: Animation, input_path: str, settings: Settings,
         grid = animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=settings.end,
                               keep_end=keep_end, check_size=check_size)
         if settings.keep_end is None and not keep_end:
+            grid = _frame_lost_to_rounding(animation, grid, settings, check_size)
             _warn_end_left_out(animation, grid, settings, input_path)
         return grid
     except OptionError as exc:
         raise settings.blame(exc, input_path) from None
     except QuatanimError as exc:  # the keys' own times cannot make a grid (overflowing span, resolution)
         raise exc.at(path=input_path) from None
+
+
+def _frame_lost_to_rounding(animation: Animation, grid: Any, settings: Settings,
+                            check_size: Callable[[int], None] | None) -> Any:
+    """`grid` with one more whole frame where the clip's end falls short of it only by the storage's rounding.
+
+    glTF stores seconds as float32: a clip baked at 30 fps ends at float32(68/30), 1.6e-8 s before frame 68,
+    and a fixed-rate output would lose the last frame to that rounding. The frame holds the end pose (the
+    distance is below what the file can tell apart from it), so it is added -- except under
+    ``extrapolate='error'``, which refuses any sample past the keys, and when the caller gave the end.
+    """
+    if animation.source.get("format") != "gltf" or settings.end is not None or settings.extrapolate == "error":
+        return grid
+    end = float(animation.grid(step=settings.step, fps=settings.fps, start=float(grid[-1]), end=None)[-1])
+    tcps = animation.time_codes_per_second
+    resolution = float(np.spacing(np.float32(abs(end) / tcps))) * tcps  # float32 seconds, in time codes
+    if grid.size < 2 or end <= float(grid[-1]):
+        return grid
+    step = (float(grid[-1]) - float(grid[0])) / (grid.size - 1)
+    if float(grid[-1]) + step - end > resolution:
+        return grid
+    return animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=float(grid[-1]) + step,
+                          keep_end=False, check_size=check_size)
 
 
 def _warn_end_left_out(animation: Animation, grid: Any, settings: Settings, input_path: str) -> None:
