@@ -599,6 +599,11 @@ class Animation:
         else:
             # Validated once for all tracks, under the first track's name as before.
             grid = _sample_times(times, self.tracks[0].name if self.tracks else None)
+        if extrapolate == "cycle" and self.tracks and all(t.source.get("gltf") is not None for t in self.tracks):
+            # A glTF clip cycles as a whole, on one clock (see quatanim.io.gltf.resample).
+            from .io.gltf import resample as resample_gltf
+
+            return resample_gltf(self, method=method, extrapolate=extrapolate, translation=translation, times=grid)
         return self.replace_tracks(_sample_tracks(self.tracks, grid, method, extrapolate, translation))
 
     def angular_velocities(

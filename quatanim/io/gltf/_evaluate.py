@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from ... import interpolate, quat
 from ...hermitesearch import hermite
 from ...errors import InvalidDataError, Location
-from ...model import Animation, Track
+from ...model import Animation, Track, record_method
 from ..usd.diagnostics import QuatanimWarning
 from ._read import CHANNELS, GltfChannel, StepCurves, keyed_at
 
@@ -170,7 +170,48 @@ def resample(animation: Animation, step: float | None = None, fps: float | None 
 
 def _resample(animation: Animation, grid: ArrayLike, method: str | None, extrapolate: str,
               translation: str) -> Animation:
-    return animation.replace_tracks(sample_track(t, grid, method, extrapolate, translation) for t in animation)
+    if extrapolate == "cycle":
+        out = _cycled(animation, np.asarray(grid, dtype=np.float64), method, translation)
+    else:
+        out = animation.replace_tracks(sample_track(t, grid, method, extrapolate, translation) for t in animation)
+    for source, sampled in zip(animation.tracks, out.tracks, strict=True):
+        record_method(sampled.source, source.method_or_own(method))
+    return out
+
+
+def _cycled(animation: Animation, grid: Array, method: str | None, translation: str) -> Animation:
+    """``extrapolate='cycle'`` for a glTF clip: the whole clip repeats, on one clock.
+
+    A glTF animation is played as a whole over its time range, every channel holding its end keys within it
+    (the specification's clamping). So each track is evaluated as inside the clip, with ``hold``, at the grid
+    times folded into the clip's range [c0, c1] -- not cycled over its own keys, which would set a channel that
+    is keyed on part of the clip spinning where the clip holds it. Times inside the range stay as they are
+    (c1 included); the others fold to ``c0 + (t - c0) mod (c1 - c0)``. The folded times are evaluated once,
+    sorted and unique, and gathered back: no loop per period.
+    """
+    if grid.ndim != 1 or grid.size == 0 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
+        return animation.replace_tracks(sample_track(t, grid, method, "cycle", translation) for t in animation)
+    first = min(float(t.times[0]) for t in animation.tracks)
+    last = max(float(t.times[-1]) for t in animation.tracks)
+    if not last > first:
+        return animation.replace_tracks(sample_track(t, grid, method, "hold", translation) for t in animation)
+    folded = grid.copy()
+    outside = (grid < first) | (grid > last)
+    folded[outside] = first + np.mod(grid[outside] - first, last - first)
+    unique, back = np.unique(folded, return_inverse=True)
+    tracks = []
+    for track in animation.tracks:
+        inside = sample_track(track, unique, method, "hold", translation)
+        rotations = None if inside.rotations is None else quat.make_continuous(inside.rotations.take(back, axis=0))
+        vectors = [None if v is None else v.take(back, axis=0) for v in (inside.translations, inside.scales)]
+        times = grid.copy()
+        times.flags.writeable = False
+        sampled = inside._trusted(times, rotations, *vectors)
+        stepped = sampled.source.pop("gltf_step", None)
+        if stepped is not None:  # held samples of a STEP curve are still a step curve, on the whole grid
+            sampled.source["gltf_step"] = StepCurves(times, stepped.paths)
+        tracks.append(sampled)
+    return animation.replace_tracks(tracks)
 
 
 def resample_clips(clips: Sequence[Animation], tracks: Sequence[str] = (), step: float | None = None,
