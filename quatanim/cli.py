@@ -651,6 +651,7 @@ def _reduce_one(input_path: str, output_path: str, settings: Any, quiet: bool, r
     from .reduction import format_report, reduce_file
 
     _check_reduce_method(output_path, settings.method, settings.output_format)
+    _check_targets([output_path], settings.output_format, {})  # binary to stdout: exit 2, as for resample
     if report_path == io.STDIO and output_path == io.STDIO:
         raise click.UsageError("-o - and --report - would both write to standard output; send one to a file")
     if report_path and report_path != io.STDIO:

@@ -183,14 +183,15 @@ def test_unknown_top_level_name_is_an_attribute_error():
         quatanim.Animtion  # noqa: B018
 
 
-@pytest.mark.parametrize("fmt", ["usdc", "usdz"])
-def test_binary_format_to_stdout_is_refused_before_any_work(tmp_path, fmt):
+@pytest.mark.parametrize("command", ["resample", "reduce"])
+@pytest.mark.parametrize("fmt", ["usdc", "usdz", "glb"])
+def test_binary_format_to_stdout_is_refused_before_any_work(tmp_path, fmt, command):
     missing = tmp_path / "not-read.json"  # never opened: the refusal comes first
-    result = run("resample", missing, "-o", "-", "--format", fmt)
+    result = run(command, missing, "-o", "-", "--format", fmt)
     assert result.exit_code == 2
     assert result.stdout == ""
     assert result.stderr == (f"quatanim: error: {fmt} is a binary format and cannot be written to standard output; "
-                             f"give -o FILE.{fmt} (see 'main resample --help')\n")
+                             f"give -o FILE.{fmt} (see 'main {command} --help')\n")
 
 
 def test_binary_format_to_stdout_is_refused_by_the_library():
