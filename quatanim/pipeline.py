@@ -273,10 +273,10 @@ def _frame_lost_to_rounding(animation: Animation, grid: Any, settings: Settings,
     if animation.source.get("format") != "gltf" or settings.end is not None or settings.extrapolate == "error":
         return grid
     end = float(animation.grid(step=settings.step, fps=settings.fps, start=float(grid[-1]), end=None)[-1])
-    tcps = animation.time_codes_per_second
-    resolution = float(np.spacing(np.float32(abs(end) / tcps))) * tcps  # float32 seconds, in time codes
     if grid.size < 2 or end <= float(grid[-1]):
         return grid
+    tcps = animation.time_codes_per_second
+    resolution = float(np.spacing(np.float32(abs(end) / tcps))) * tcps  # float32 seconds, in time codes
     step = (float(grid[-1]) - float(grid[0])) / (grid.size - 1)
     if float(grid[-1]) + step - end > resolution:
         return grid

@@ -49,6 +49,14 @@ def leftovers(folder):
     return [p.name for p in folder.rglob("*") if ".tmp" in p.name]
 
 
+def write_empty(path):
+    """An empty file committed through quatanim's atomic writer."""
+    from quatanim.io import atomic
+
+    with atomic.atomic_path(str(path)) as temp:
+        open(temp, "w").close()
+
+
 # --- shards -------------------------------------------------------------------------------------
 
 
@@ -705,8 +713,7 @@ def test_batches_in_two_threads_keep_their_own_folder_syncs(tmp_path, monkeypatc
         with atomic.deferred_directory_sync() as folders:
             entered.set()
             a_left.wait(10)
-            with atomic.atomic_path(str(tmp_path / "b" / "out.txt")) as temp:
-                open(temp, "w").close()
+            write_empty(tmp_path / "b" / "out.txt")
         seen["b"] = set(folders)
 
     (tmp_path / "a").mkdir()
@@ -715,15 +722,13 @@ def test_batches_in_two_threads_keep_their_own_folder_syncs(tmp_path, monkeypatc
     with atomic.deferred_directory_sync() as folders:
         other.start()
         entered.wait(10)
-        with atomic.atomic_path(str(tmp_path / "a" / "out.txt")) as temp:
-            open(temp, "w").close()
+        write_empty(tmp_path / "a" / "out.txt")
     seen["a"] = set(folders)
     a_left.set()
     other.join(10)
     assert seen == {"a": {str(tmp_path / "a")}, "b": {str(tmp_path / "b")}}
     synced.clear()
-    with atomic.atomic_path(str(tmp_path / "a" / "later.txt")) as temp:  # no batch: synced at once
-        open(temp, "w").close()
+    write_empty(tmp_path / "a" / "later.txt")  # no batch: synced at once
     assert synced == [str(tmp_path / "a")]
 
 

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ... import interpolate, quat
+from ... import interpolate, quat, timegrid
 from ...hermitesearch import hermite
 from ...errors import InvalidDataError, Location
 from ...model import Animation, Track, record_method
@@ -191,8 +191,7 @@ def _cycled(animation: Animation, grid: Array, method: str | None, translation: 
     """
     if grid.ndim != 1 or grid.size == 0 or not np.isfinite(grid).all() or (np.diff(grid) <= 0).any():
         return animation.replace_tracks(sample_track(t, grid, method, "cycle", translation) for t in animation)
-    first = min(float(t.times[0]) for t in animation.tracks)
-    last = max(float(t.times[-1]) for t in animation.tracks)
+    first, last = timegrid.key_range(t.times for t in animation.tracks)
     if not last > first:
         return animation.replace_tracks(sample_track(t, grid, method, "hold", translation) for t in animation)
     folded = grid.copy()
