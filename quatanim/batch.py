@@ -529,7 +529,13 @@ def _run_here(job: Job, tasks: Sequence[Task], settings: Any, finish: Callable[[
     # One commit thread, waited for at once: it only lets the gate see that an output is being committed.
     with background_commits(1) as commits, _GATE.holding_while(commits.pending):
         for index, task in enumerate(tasks):
-            outcome = run_one(job, task, settings)
+            try:
+                outcome = run_one(job, task, settings)
+            except BaseException:
+                # A signal raised here found none of this input's commits pending (the gate holds it then),
+                # but it may have landed inside mkstemp, before the writer knew its temporary file's name.
+                _remove_temporaries([task.output])
+                raise
             with _GATE.held():
                 finish(index, _committed(task, outcome, commits.take()))
 

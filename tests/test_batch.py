@@ -425,6 +425,60 @@ def test_after_sigterm_the_report_matches_the_files_on_disk_and_a_rerun_complete
         assert (out / name).read_bytes() == data
 
 
+def sigterm_on_call(count, real):
+    """`real`, which sends this process SIGTERM as its `count`-th call returns: the handler runs right there."""
+    calls = []
+
+    def wrapper(*args, **kwargs):
+        result = real(*args, **kwargs)
+        calls.append(args)
+        if len(calls) == count:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return result
+
+    return wrapper
+
+
+def interrupted_in_process_batch(tmp_path, count=5):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    inputs = [shot(folder / f"s{k}.json", k, keys=40) for k in range(count)]
+    tasks = [batch.Task(s, t) for s, t in pipeline.batch_outputs(map(str, inputs), str(tmp_path / "out"), None)]
+    done = []
+    with pytest.raises(batch.Interrupted):
+        batch.run_local(pipeline.resample_file, tasks, pipeline.Settings(step=0.5), jobs=1, on_done=done.append)
+    return done
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals this process")
+def test_sigterm_while_an_output_is_handed_to_its_commit_thread_is_held_until_its_outcome(tmp_path, monkeypatch):
+    # The handler runs after the commit is queued and before submit() returns: raised there, it once left the
+    # commit unknown (its temporary file behind when cancelled, its output unreported when renamed).
+    from concurrent.futures import ThreadPoolExecutor
+
+    real = ThreadPoolExecutor.submit
+    signalling = sigterm_on_call(3, real)
+    monkeypatch.setattr(ThreadPoolExecutor, "submit", lambda pool, *a, **k: (
+        signalling if pool._thread_name_prefix.startswith("quatanim-commit") else real)(pool, *a, **k))
+    done = interrupted_in_process_batch(tmp_path)
+    assert [os.path.basename(o.output) for o in done] == ["s0.json", "s1.json", "s2.json"]
+    assert all(o.status == "ok" for o in done)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["s0.json", "s1.json", "s2.json"]
+    assert leftovers(tmp_path) == []
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals this process")
+def test_sigterm_as_the_temporary_file_is_created_leaves_no_temporary(tmp_path, monkeypatch):
+    # Raised inside mkstemp, once the file exists but before the writer knows its name.
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "mkstemp", sigterm_on_call(3, tempfile.mkstemp))
+    done = interrupted_in_process_batch(tmp_path)
+    assert [os.path.basename(o.output) for o in done] == ["s0.json", "s1.json"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["s0.json", "s1.json"]
+    assert leftovers(tmp_path) == []
+
+
 def die_while_writing_shot2(source, target, settings):
     """On shot2, the worker is killed half-way through writing the output's temporary file."""
     if source.endswith("shot2.json"):

@@ -118,18 +118,27 @@ class Commits:
         self._pool = ThreadPoolExecutor(threads, thread_name_prefix="quatanim-commit", initializer=_main_thread_signals)
         self._new: list[Future[None]] = []
         self._temporaries: dict[Future[None], str] = {}
+        self._submitting = False
 
     def submit(self, temp: str, path: str, directory: str) -> None:
-        # The submitting thread's deferred folders: the commit thread has its own (none).
-        future = self._pool.submit(_commit, temp, path, directory, _batching.deferred)
-        self._new.append(future)
-        self._temporaries[future] = temp
-        # Done: renamed, or removed on failure. Cancelled: still there, removed by close().
-        future.add_done_callback(lambda done: None if done.cancelled() else self._temporaries.pop(done, None))
+        # From here the output counts as pending, so that a signal handler that asks (a batch's gate) holds
+        # the signal: raised between the commit's queueing and its entry below, it would leave the commit
+        # unknown to close(), its temporary file behind if cancelled, its output unreported if renamed.
+        self._submitting = True
+        try:
+            # The submitting thread's deferred folders: the commit thread has its own (none).
+            future = self._pool.submit(_commit, temp, path, directory, _batching.deferred)
+            self._temporaries[future] = temp
+            self._new.append(future)
+            # Done: renamed, or removed on failure. Cancelled: still there, removed by close().
+            future.add_done_callback(lambda done: None if done.cancelled() else self._temporaries.pop(done, None))
+        finally:
+            self._submitting = False
 
     def pending(self) -> bool:
-        """Whether commits were submitted since the last :meth:`take` (an output not yet accounted for)."""
-        return bool(self._new)
+        """Whether commits were submitted since the last :meth:`take`, or one is being submitted (an output
+        not yet accounted for)."""
+        return self._submitting or bool(self._new)
 
     def take(self) -> list[Future[None]]:
         """The commits submitted since the last call: each one's ``result()`` raises its OutputError."""
