@@ -437,7 +437,9 @@ def _batch_tasks(input_paths: Sequence[str], output_dir: str, settings: Any, opt
     if options.shard:
         inputs = batch.select_shard(inputs, *batch.parse_shard(options.shard))
     if options.report and options.report != "-":
-        io.check_report_path(options.report)
+        outputs = [target for _, target in pipeline.batch_outputs(inputs, output_dir, settings.output_format,
+                                                                   create=False)]
+        io.check_report_path(options.report, inputs, outputs, created_folder=output_dir)
     pairs = pipeline.batch_outputs(inputs, output_dir, settings.output_format)
     _check_targets([target for _, target in pairs], settings.output_format, settings.writer_options)
     return [batch.Task(source, target) for source, target in pairs]
@@ -655,7 +657,7 @@ def _reduce_one(input_path: str, output_path: str, settings: Any, quiet: bool, r
     if report_path == io.STDIO and output_path == io.STDIO:
         raise click.UsageError("-o - and --report - would both write to standard output; send one to a file")
     if report_path and report_path != io.STDIO:
-        io.check_report_path(report_path)
+        io.check_report_path(report_path, [input_path], [output_path])
     result = reduce_file(input_path, output_path, max_angle=settings.max_angle, max_distance=settings.max_distance,
                          max_scale=settings.max_scale, method=settings.method, tracks=settings.tracks,
                          animations=settings.animations, output_format=settings.output_format)

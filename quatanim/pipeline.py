@@ -275,13 +275,22 @@ def _frame_lost_to_rounding(animation: Animation, grid: Any, settings: Settings,
     end = float(animation.grid(step=settings.step, fps=settings.fps, start=float(grid[-1]), end=None)[-1])
     if grid.size < 2 or end <= float(grid[-1]):
         return grid
-    tcps = animation.time_codes_per_second
-    resolution = float(np.spacing(np.float32(abs(end) / tcps))) * tcps  # float32 seconds, in time codes
     step = (float(grid[-1]) - float(grid[0])) / (grid.size - 1)
-    if float(grid[-1]) + step - end > resolution:
+    if float(grid[-1]) + step - end > _stored_time_resolution(animation, end):
         return grid
     return animation.grid(step=settings.step, fps=settings.fps, start=settings.start, end=float(grid[-1]) + step,
                           keep_end=False, check_size=check_size)
+
+
+def _stored_time_resolution(animation: Animation, time: float) -> float:
+    """How far apart, in time codes, two times near `time` must be for the input file to tell them apart.
+
+    glTF stores seconds as float32; other formats' times are exact here (0).
+    """
+    if animation.source.get("format") != "gltf":
+        return 0.0
+    tcps = animation.time_codes_per_second
+    return float(np.spacing(np.float32(abs(time) / tcps))) * tcps
 
 
 def _warn_end_left_out(animation: Animation, grid: Any, settings: Settings, input_path: str) -> None:
@@ -305,6 +314,8 @@ def _warn_end_left_out(animation: Animation, grid: Any, settings: Settings, inpu
     from .io.bvh import EndPoseLeftOutWarning
 
     end, after = float(tail[-1]), float(tail[-1] - grid[-1])
+    if after <= _stored_time_resolution(animation, end):  # the last frame is the end, as the file stores it
+        return
     warnings.warn(EndPoseLeftOutWarning(
         f"{input_path}: the clip ends at time code {end:.12g}, {after / tcps:.6g} s after its last whole frame; "
         f"a fixed frame time holds whole frames only, so the end pose is not written: give `end` "

@@ -380,12 +380,38 @@ def _refuse_output_path(path: str) -> None:
                           Location(path=path))
 
 
-def check_report_path(path: str) -> None:
-    """Refuse a side file (such as a batch report) that cannot be written, before any work."""
+def check_report_path(path: str, inputs: Sequence[str] = (), outputs: Sequence[str] = (),
+                      created_folder: str | None = None) -> None:
+    """Refuse a side file (such as a batch report) that cannot be written, before any work.
+
+    Also refused: a path that is one of the `inputs` (the report would
+    replace it) or one of the `outputs` (the report would replace what was
+    just written, or be replaced by it), through links too. Its folder may be
+    `created_folder`, which the caller creates before it writes (``--output-dir``).
+    """
     if os.path.isdir(path) or path.endswith(os.sep):
         raise OutputError("is a directory; give a file name", Location(path=path))
-    if not os.path.isdir(_os_folder(path)):
+    folder = _os_folder(path)
+    if not os.path.isdir(folder) and not (
+            created_folder is not None and os.path.abspath(folder) == os.path.abspath(created_folder)):
         raise OutputError("the folder for this file does not exist", Location(path=path))
+    target = os.path.realpath(path)
+    for source in inputs:
+        if source != STDIO and (os.path.realpath(source) == target or _same_file(source, path)):
+            raise OutputError(f"the report would replace the input {source}; write it somewhere else",
+                              Location(path=path))
+    for output in outputs:
+        if output != STDIO and (os.path.realpath(output) == target or _same_file(output, path)):
+            raise OutputError(f"the report would replace the output {output}; write it somewhere else",
+                              Location(path=path))
+
+
+def _same_file(first: str, second: str) -> bool:
+    """Whether both paths exist and are one file (hard links included)."""
+    try:
+        return os.path.samefile(first, second)
+    except OSError:
+        return False
 
 
 def check_output(path: str, inputs: Sequence[str] = (), format: str | None = None) -> Format:
