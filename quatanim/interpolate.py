@@ -456,39 +456,58 @@ def _rotations_squad(key_times: Array, keys: Array, lookup: Lookup, holds: NDArr
     def evaluate(segment: NDArray[np.intp], offset: Array, out: Array) -> None:
         on_arc = on_arc_at(segment, offset, out)
         inner = inner_at(segment, offset, np.empty_like(out))
-        u = offset * inverse_span.take(segment)
-        weight = 2.0 * u * (1.0 - u)
-        # The outer angle φ = arccos(c) in [0, π] is used consistently (cos φ = c to rounding),
-        # so the weights
-        #   towards = sin(wφ)/sin φ,  stay = sin((1-w)φ)/sin φ = cos(wφ) - c·towards
-        # are insensitive to arccos's error at small angles (they tend to w and 1 - w). As
-        # w <= 1/2, wφ/2 <= 45°, and one half-angle sine gives both sin(wφ) and cos(wφ).
-        cos_phi = np.einsum("ij,ij->i", on_arc, inner)
-        np.minimum(cos_phi, 1.0, out=cos_phi)  # two ufuncs: np.clip is markedly slower
-        np.maximum(cos_phi, -1.0, out=cos_phi)
-        phi = np.arccos(cos_phi)
-        np.maximum(phi, 1e-200, out=phi)
-        # sin φ from the same c as φ (1 - c is exact near 1), cheaper than a sine; floored with φ.
-        sin_phi = 1.0 - cos_phi
-        sin_phi *= 1.0 + cos_phi
-        np.sqrt(sin_phi, out=sin_phi)
-        np.maximum(sin_phi, 1e-200, out=sin_phi)
-        half = weight
-        half *= 0.5
-        half *= phi  # wφ/2
-        np.sin(half, out=half)
-        square = half * half
-        towards = np.sqrt(1.0 - square)
-        towards *= half
-        towards *= 2.0  # sin(wφ)
-        towards /= sin_phi
-        stay = 1.0 - 2.0 * square  # cos(wφ)
-        stay -= cos_phi * towards
-        on_arc *= stay[:, None]
-        inner *= towards[:, None]
-        on_arc += inner
+        _squad_blend(on_arc, inner, offset * inverse_span.take(segment))
 
     return evaluate
+
+
+def _squad_blend(on_arc: Array, inner: Array, u: Array) -> Array:
+    """SQUAD's outer slerp ``slerp(on_arc, inner, 2u(1 - u))`` along the arc as given, into `on_arc`.
+
+    Parameters
+    ----------
+    on_arc, inner : ndarray, shape (M, 4)
+        The two inner slerps at each sample: between the keys and between the
+        controls. Both are overwritten (the result is in `on_arc`).
+    u : ndarray, shape (M,)
+        Each sample's parameter in its segment, in [0, 1].
+
+    Returns
+    -------
+    ndarray, shape (M, 4)
+        `on_arc`.
+    """
+    weight = 2.0 * u * (1.0 - u)
+    # The outer angle φ = arccos(c) in [0, π] is used consistently (cos φ = c to rounding),
+    # so the weights
+    #   towards = sin(wφ)/sin φ,  stay = sin((1-w)φ)/sin φ = cos(wφ) - c·towards
+    # are insensitive to arccos's error at small angles (they tend to w and 1 - w). As
+    # w <= 1/2, wφ/2 <= 45°, and one half-angle sine gives both sin(wφ) and cos(wφ).
+    cos_phi = np.einsum("ij,ij->i", on_arc, inner)
+    np.minimum(cos_phi, 1.0, out=cos_phi)  # two ufuncs: np.clip is markedly slower
+    np.maximum(cos_phi, -1.0, out=cos_phi)
+    phi = np.arccos(cos_phi)
+    np.maximum(phi, 1e-200, out=phi)
+    # sin φ from the same c as φ (1 - c is exact near 1), cheaper than a sine; floored with φ.
+    sin_phi = 1.0 - cos_phi
+    sin_phi *= 1.0 + cos_phi
+    np.sqrt(sin_phi, out=sin_phi)
+    np.maximum(sin_phi, 1e-200, out=sin_phi)
+    half = weight
+    half *= 0.5
+    half *= phi  # wφ/2
+    np.sin(half, out=half)
+    square = half * half
+    towards = np.sqrt(1.0 - square)
+    towards *= half
+    towards *= 2.0  # sin(wφ)
+    towards /= sin_phi
+    stay = 1.0 - 2.0 * square  # cos(wφ)
+    stay -= cos_phi * towards
+    on_arc *= stay[:, None]
+    inner *= towards[:, None]
+    on_arc += inner
+    return on_arc
 
 
 def _rotations_spline(key_times: Array, keys: Array, lookup: Lookup, holds: NDArray[np.bool_]) -> Evaluator:

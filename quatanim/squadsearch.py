@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import interpolate, quat
+from . import interpolate, quat, squadsegments
 from .keysearch import Batch, Bounds, axis_errors, distances, rotation_errors
 
 __all__ = ["candidates", "greedy", "search"]
@@ -101,7 +101,12 @@ def _virtual_neighbours(q: Array, t: Array, b: Index, c: Index) -> tuple[Array, 
     return quat.multiply(qb, quat.conjugate(step)), t[b] - span, quat.multiply(qc, step), t[c] + span
 
 
-def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> _Verdicts:
+def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> squadsegments.Verdicts:
+    """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end)."""
+    return squadsegments.verdicts(batch, bounds, squadsegments.factor(batch, a, b, c, d))
+
+
+def _evaluate_chain(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> _Verdicts:
     """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end).
 
     A segment that skips no key holds. The others are tested in chunks of
@@ -328,6 +333,48 @@ class _Transitions:
     fails: NDArray[np.int64]  # 1 where segment [b, c] breaks the bound
 
 
+def _compact(slots: Index, size: int) -> tuple[Index, Index]:
+    """The distinct `slots` (in ``0 .. size - 1``) numbered in order: (numbers of `slots`, the distinct slots)."""
+    used = np.zeros(size, dtype=bool)
+    used[slots] = True
+    number = np.cumsum(used) - 1
+    return number[slots], np.flatnonzero(used)
+
+
+def _runs(batch: Batch, chosen: Index, span: int, k: Index, s1: Index, s0: Index, s2: Index) -> squadsegments.Segments:
+    """The segments ``[b, c]`` of the runs ``a, b, c, d`` of :func:`_transitions`, factored by their structure.
+
+    Every link is ``chosen[j - s] -> chosen[j]`` for some ``1 <= s <= span``: its slot is
+    ``j * span + s - 1``. A run's outer links are those of its ``s0`` and ``s2``, and
+    its triples ``a, b, c`` and ``b, c, d`` are its link's slot with ``s0`` and ``s2``.
+    """
+    width = span + 1
+    own = k * span + s1 - 1
+    before = np.where(s0 > 0, (k - s1) * span + s0 - 1, -1)
+    after = np.where(s2 > 0, (k + s2) * span + s2 - 1, -1)
+    numbers, slots = _compact(np.concatenate([own, before[s0 > 0], after[s2 > 0]]), chosen.size * span)
+    link = np.full(chosen.size * span, -1, dtype=np.intp)
+    link[slots] = np.arange(slots.size)
+    ends = slots // span
+    near_rows, near_slots = _compact(own * width + s0, chosen.size * span * width)
+    far_rows, far_slots = _compact(own * width + s2, chosen.size * span * width)
+
+    def outer(triples: Index) -> Index:  # the outer link of each triple slot (own * width + s), -1 for s = 0
+        s = triples % width
+        j = np.where(s > 0, triples // width // span - (triples // width % span + 1), 0)
+        return np.where(s > 0, link[np.maximum(j * span + s - 1, 0)], -1)
+
+    def far_outer(triples: Index) -> Index:
+        s = triples % width
+        j = triples // width // span + s
+        return np.where(s > 0, link[np.minimum(j, chosen.size - 1) * span + np.maximum(s - 1, 0)], -1)
+
+    return squadsegments.Segments.of(
+        batch, chosen[ends - slots % span - 1], chosen[ends], numbers[:own.size],
+        (outer(near_slots), link[near_slots // width], near_rows), (link[far_slots // width], far_outer(far_slots),
+                                                                    far_rows))
+
+
 def _transitions(batch: Batch, bounds: Bounds, chosen: Index, track: Index, span: int) -> _Transitions:
     """Evaluate segment ``[b, c]`` for every run ``a, b, c, d`` of candidates at most `span` apart."""
     count = chosen.size
@@ -348,9 +395,7 @@ def _transitions(batch: Batch, bounds: Bounds, chosen: Index, track: Index, span
     ok &= np.where(s0 == 0, b_first, ~b_first & same(ia))
     ok &= np.where(s2 == 0, is_last[k], ~is_last[k] & same(id_))
     k, s1, s0, s2, ib, ia, id_ = (v[ok] for v in (k, s1, s0, s2, ib, ia, id_))
-    a = np.where(s0 == 0, -1, chosen[np.maximum(ia, 0)])
-    d = np.where(s2 == 0, -1, chosen[np.minimum(id_, count - 1)])
-    holds = _evaluate(batch, bounds, a, chosen[ib], chosen[k], d).holds
+    holds = squadsegments.holds(batch, bounds, _runs(batch, chosen, span, k, s1, s0, s2))
     width = span + 1
     source = (k * width + s1) * width + s0
     target = np.where(s2 == 0, -1, (id_ * width + s2) * width + s1)
