@@ -4,6 +4,7 @@ Usage::
 
     PYTHONPATH=. python benchmarks/reduce.py [--assets /work/shared/assets] [--runs 5]
     PYTHONPATH=. python benchmarks/reduce.py --squad-only [--squad-greedy]   # squad_recovery() alone
+    PYTHONPATH=. python benchmarks/reduce.py --squad-speed [--baseline DIR]   # the command on every shared BVH clip
 
 For each CMU clip (parsed here, minimally: R = Rc1 Rc2 Rc3 intrinsic in the
 channel order) the joint rotations are rounded to float32 (what a glTF file
@@ -26,6 +27,7 @@ import json
 import math
 import os
 import platform
+import resource
 import shutil
 import statistics
 import subprocess
@@ -400,6 +402,76 @@ def throughput(clips: list[Path], runs: int, script: Path | None = None, copies:
     return row
 
 
+def command_round(command: list[str], root: str) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system of the child, from wait4) of one command, with quatanim from `root`.
+
+    It runs in `root`: ``python -m`` puts the working folder first on the path.
+    """
+    env = {**os.environ, "PYTHONPATH": root}
+    before, wall = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+    subprocess.run(command, check=True, env=env, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wall, after = time.perf_counter() - wall, resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def kept_keys(path: str) -> dict[str, list[float]]:
+    """Per track of a file (quatanim reads it): its key times."""
+    from quatanim import io
+
+    return {track.name: track.times.tolist() for track in io.load(path).tracks}
+
+
+def squad_speed(files: list[Path], runs: int, baseline: str | None) -> list[dict]:
+    """`quatanim reduce IN -o OUT.json --method squad` (and ``slerp``) as commands: this tree against `baseline`.
+
+    Each round runs every contender once, interleaved (this tree's squad, the
+    baseline's squad, then the same for slerp), each a fresh process as a pipeline
+    runs it: start-up, reading, the search, the check and the write. Per file and
+    contender: median and [min, max] of CPU (user + system, wait4) and wall seconds
+    over `runs` rounds, and the baseline's CPU over this tree's, round by round. The
+    outputs are compared track by track: key counts (``more`` must be 0) and times.
+    """
+    trees = {"this": str(HERE.parent)}
+    if baseline:
+        trees["baseline"] = os.path.abspath(baseline)
+    rows = []
+    with tempfile.TemporaryDirectory() as folder:
+        for path in files:
+            contenders = {}
+            for method in ("squad", "slerp"):
+                for tree, root in trees.items():
+                    out = os.path.join(folder, f"{tree}-{method}.json")
+                    contenders[(tree, method)] = ([sys.executable, "-m", "quatanim", "reduce", str(path.resolve()),
+                                                   "-o", out, "--method", method, "-q"], root, out)
+            times: dict = {name: [] for name in contenders}
+            load = os.getloadavg()
+            for _ in range(runs):
+                for name, (command, root, _) in contenders.items():
+                    times[name].append(command_round(command, root))
+            row: dict = {"file": path.name, "cpu_model": cpu_model(), "runs": runs,
+                         "load_average_before": load, "load_average_after": os.getloadavg()}
+            for (tree, method), measured in times.items():
+                walls, cpus = [w for w, _ in measured], [c for _, c in measured]
+                kept = kept_keys(contenders[(tree, method)][2])
+                row[f"{tree}_{method}"] = {
+                    "cpu_s": statistics.median(cpus), "cpu_range": [min(cpus), max(cpus)],
+                    "wall_s": statistics.median(walls), "wall_range": [min(walls), max(walls)],
+                    "keys_out": sum(len(v) for v in kept.values())}
+                if tree == "baseline":
+                    this = kept_keys(contenders[("this", method)][2])
+                    ratios = [b[1] / t[1] for b, t in zip(measured, times[("this", method)], strict=True)]
+                    row[f"{method}_baseline_cpu_over_this"] = {"median": statistics.median(ratios),
+                                                               "range": [min(ratios), max(ratios)]}
+                    row[f"{method}_tracks"] = {
+                        "same_times": sum(this[n] == kept[n] for n in kept),
+                        "more": sum(len(this[n]) > len(kept[n]) for n in kept),
+                        "fewer": sum(len(this[n]) < len(kept[n]) for n in kept), "of": len(kept)}
+            row["keys_in"] = sum(len(v) for v in kept_keys(str(path)).values())
+            rows.append(row)
+            print(json.dumps({"squad_speed": row}), flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--assets", default=str(HERE.parent.parent / "shared" / "assets"))
@@ -409,9 +481,15 @@ def main() -> None:
     parser.add_argument("--squad-greedy", action="store_true", help="add the old greedy squad search (slow)")
     parser.add_argument("--cubic-only", action="store_true", help="only cubicspline against slerp")
     parser.add_argument("--throughput-only", action="store_true", help="only the slerp reduction speed")
+    parser.add_argument("--squad-speed", action="store_true",
+                        help="only `reduce --method squad` (and slerp) as a command on every shared BVH clip")
+    parser.add_argument("--baseline", metavar="DIR", help="with --squad-speed: also the quatanim package in DIR")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
+    if args.squad_speed:
+        squad_speed(sorted(Path(args.assets, "bvh").glob("*.bvh")), args.runs, args.baseline)
+        return
     if args.cubic_only:
         for row in cubic_vs_slerp(clips, args.runs):
             print(json.dumps(row))

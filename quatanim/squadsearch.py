@@ -434,12 +434,14 @@ def _choose_tracks(batch: Batch, bounds: Bounds, chosen: Index, span: int) -> Ma
     starts = moves.source[moves.source % width == 0]  # b is the track's first: the run holds b and c
     cost[starts] = 2
     finals = np.full(cost.size, -1, dtype=np.int64)
-    order = np.argsort(moves.source // (width * width), kind="stable")  # by c, which always moves forward
+    # Tracks are independent, and within a track c always moves forward: one step per candidate's place in its
+    # track handles that place in every track at once.
+    place = np.arange(chosen.size) - np.searchsorted(track, track)
+    c_of = moves.source // (width * width)
+    order = np.argsort(place[c_of], kind="stable")
     source, target, fails = moves.source[order], moves.target[order], moves.fails[order]
-    c_of = source // (width * width)
-    bounds_at = np.searchsorted(c_of, np.arange(chosen.size + 1))
-    for c in range(chosen.size):
-        lo, hi = bounds_at[c], bounds_at[c + 1]
+    bounds_at = np.searchsorted(place[c_of[order]], np.arange(int(place.max(initial=0)) + 2))
+    for lo, hi in zip(bounds_at[:-1].tolist(), bounds_at[1:].tolist(), strict=True):
         if lo == hi:
             continue
         src, dst, bad = source[lo:hi], target[lo:hi], fails[lo:hi]
@@ -449,19 +451,22 @@ def _choose_tracks(batch: Batch, bounds: Bounds, chosen: Index, span: int) -> Ma
         move = ~end
         better = value[move] + 1 < cost[dst[move]]
         np.minimum.at(cost, dst[move], value[move] + 1)
-        # The cheapest source of each target wins its backpointer (ties: any).
+        # The cheapest source of each target wins its backpointer (ties: the last in order).
         winners = dst[move][better]
         hit = value[move][better] + 1 == cost[winners]
         back[winners[hit]] = src[move][better][hit]
+    # Each track's cheapest final state (the first of equals), then all tracks' back pointers followed together.
+    ended = np.flatnonzero(finals >= 0)
+    owner = track[ended // (width * width)]
+    ranked = ended[np.lexsort((ended, finals[ended], owner))]
+    state = ranked[np.append(True, np.diff(track[ranked // (width * width)]) != 0)]
     mask = np.zeros(batch.times.size, dtype=bool)
-    for number in np.unique(track).tolist():
-        own = np.flatnonzero((finals >= 0) & (track[np.arange(cost.size) // (width * width)] == number))
-        state = int(own[np.argmin(finals[own])])
-        while state >= 0:
-            k, rest = divmod(state, width * width)
-            mask[chosen[k]] = True
-            mask[chosen[k - rest // width]] = True
-            state = int(back[state])
+    while state.size:
+        k, rest = np.divmod(state, width * width)
+        mask[chosen[k]] = True
+        mask[chosen[k - rest // width]] = True
+        state = back[state]
+        state = state[state >= 0]
     return mask
 
 
