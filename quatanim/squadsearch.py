@@ -6,8 +6,9 @@ the two adjacent secants (Boyle), so its curve is a function of the four kept
 keys ``a, b, c, d`` around it (a track's end has a secant rate instead).
 Inserting or removing a key therefore changes three or four segments, and every
 question the search asks is "do these segments, with these neighbours, hold
-every input key they skip?", asked for many segments of every track at once in
-one call of the real kernels (:func:`_evaluate`). The search:
+every input key they skip?", asked for many segments of every track at once
+(:mod:`quatanim.squadsegments`: the kernels' arithmetic, each part of a segment's
+curve computed once for all the neighbours it is tried with). The search:
 
 1. **Candidates.** A curve baked from sparse keys is one smooth piece per
    segment; at its keys a derivative jumps (angular acceleration for SQUAD, jerk
@@ -18,6 +19,8 @@ one call of the real kernels (:func:`_evaluate`). The search:
    the last three kept keys, so every segment is judged with its true
    neighbours; it finds the fewest failing segments, then the fewest keys. On a
    curve baked by SQUAD from sparse keys, these are the original keys, exactly.
+   Every run's segment is tested up front (:func:`squadsegments.holds`), then
+   the programme steps through all tracks at once, one place in a track a step.
 3. **Refinement and pruning.** Every failing segment gets its worst key until
    all hold; then kept keys are removed, cheapest first, in rounds of keys far
    enough apart not to interact, while their three changed segments hold.
@@ -58,8 +61,6 @@ _REACH = 3
 # and above this fraction of the values' magnitude (rounding of the differences is below it).
 _CLEAR = 4.0
 _FLOOR = 1e-12
-# Skipped keys per kernel call: bounds the memory of the temporaries (about 1 kB per key).
-_CHUNK = 1 << 17
 # Transitions of the dynamic programme per group of tracks (a few hundred bytes each while it runs).
 _TRANSITIONS = 1 << 21
 # Span (in keys) of the programme over every key, for tracks the candidates do not carry: three is most
@@ -78,113 +79,9 @@ _ORDERS = (1, 2, 3)
 # --- evaluating segments ------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Verdicts:
-    """Per evaluated segment: whether it holds every key it skips, and its worst key."""
-
-    holds: Mask
-    worst: Index  # -1 where the segment skips no key
-    score: Array  # worst error over the bound (0 where the segment skips nothing)
-
-
-def _virtual_neighbours(q: Array, t: Array, b: Index, c: Index) -> tuple[Array, Array, Array, Array]:
-    """Keys one span before ``b`` and after ``c`` that continue the secant of ``[b, c]``.
-
-    Beside a track's end the kernel takes the end segment's secant as the key
-    rate. A neighbour on the same secant makes the mean of the two secants that
-    rate (to rounding), so end segments can sit in the middle of a chain.
-    """
-    qb = q[b]
-    qc = q[c] * np.where(np.einsum("ij,ij->i", qb, q[c]) < 0, -1.0, 1.0)[:, None]
-    step = quat.multiply(quat.conjugate(qb), qc)
-    span = t[c] - t[b]
-    return quat.multiply(qb, quat.conjugate(step)), t[b] - span, quat.multiply(qc, step), t[c] + span
-
-
 def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> squadsegments.Verdicts:
     """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end)."""
     return squadsegments.verdicts(batch, bounds, squadsegments.factor(batch, a, b, c, d))
-
-
-def _evaluate_chain(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> _Verdicts:
-    """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end).
-
-    A segment that skips no key holds. The others are tested in chunks of
-    about :data:`_CHUNK` skipped keys, which bounds the memory of one call.
-    """
-    count = b.size
-    holds = np.ones(count, dtype=bool)
-    worst = np.full(count, -1, dtype=np.intp)
-    score = np.zeros(count)
-    busy = np.flatnonzero(c - b > 1)
-    if busy.size == 0:
-        return _Verdicts(holds, worst, score)
-    piece = (np.cumsum(c[busy] - b[busy] - 1) - 1) // _CHUNK  # non-decreasing
-    for rows in np.split(busy, np.flatnonzero(np.diff(piece)) + 1):
-        holds[rows], worst[rows], score[rows] = _evaluate_busy(batch, bounds, a[rows], b[rows], c[rows], d[rows])
-    return _Verdicts(holds, worst, score)
-
-
-def _evaluate_busy(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index,
-                   d: Index) -> tuple[Mask, Index, Array]:
-    """:func:`_evaluate` for segments that all skip keys.
-
-    The segments are laid out as one chain of four keys each, ``a b c d a b c d
-    ...``, and sampled by :func:`interpolate.sample_rotations` and
-    :func:`interpolate.sample_translations` with a lookup that puts every
-    skipped key on its own segment's middle link. Boyle's controls of a link
-    read only its two neighbours, so each middle link is exactly the segment of
-    the reduced track; the links between groups are never sampled, and their
-    controls (from unrelated keys, possibly zero spans) are ignored.
-    """
-    t = batch.times
-    count = b.size
-    skipped = c - b - 1
-    total = int(skipped.sum())
-    group = np.repeat(np.arange(count), skipped)
-    starts = np.cumsum(skipped) - skipped
-    keys = np.arange(total) - np.repeat(starts, skipped) + np.repeat(b + 1, skipped)
-    chain = np.stack([a, b, c, d], axis=1).ravel()
-    times = t[chain]
-    inverse_span = np.zeros(4 * count)
-    inverse_span[4 * np.arange(count) + 1] = 1.0 / (t[c] - t[b])
-    lookup = interpolate.Lookup(4 * group + 1, t[keys] - t[b][group], inverse_span, "hold")
-    ratio = np.zeros(total)
-    over = np.zeros(total, dtype=bool)
-
-    def account(errors: Array, bound: float) -> None:
-        nonlocal ratio, over
-        over |= ~(errors <= bound)  # nan is over
-        ratio = np.fmax(ratio, errors / max(bound, 1e-300))
-
-    if batch.rotations is not None:
-        q = batch.rotations
-        values = q[chain].reshape(count, 4, 4)
-        first, last = a < 0, d < 0
-        if first.any() or last.any():
-            before, t_before, after, t_after = _virtual_neighbours(q, t, b, c)
-            values[first, 0], values[last, 3] = before[first], after[last]
-            times = times.reshape(count, 4)
-            times[first, 0], times[last, 3] = t_before[first], t_after[last]
-            times = times.ravel()
-        # The links between groups may have zero or negative spans: their controls are not finite, unused.
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            got = interpolate.sample_rotations(times, values.reshape(-1, 4), t[keys], "squad", lookup=lookup)
-        account(rotation_errors(got, q[keys]), bounds.angle)
-    for channel, bound, error in ((batch.translations, bounds.distance, distances),
-                                  (batch.scales, bounds.scale, axis_errors)):
-        if channel is not None:
-            got = interpolate.sample_translations(times, channel[chain], t[keys], lookup=lookup)
-            account(error(got, channel[keys]), bound)
-    ratio[np.isnan(ratio)] = np.inf
-    holds = ~np.logical_or.reduceat(over, starts)
-    score = np.maximum.reduceat(ratio, starts)
-    # The first key of each group where its worst score is reached.
-    at_worst = np.flatnonzero(ratio == score[group])
-    first_of_group = at_worst[np.append(True, group[at_worst][1:] != group[at_worst][:-1])]
-    worst = np.empty(count, dtype=np.intp)
-    worst[group[first_of_group]] = keys[first_of_group]
-    return holds, worst, score
 
 
 # --- the kept set -------------------------------------------------------------------------------
@@ -378,23 +275,23 @@ def _runs(batch: Batch, chosen: Index, span: int, k: Index, s1: Index, s0: Index
 def _transitions(batch: Batch, bounds: Bounds, chosen: Index, track: Index, span: int) -> _Transitions:
     """Evaluate segment ``[b, c]`` for every run ``a, b, c, d`` of candidates at most `span` apart."""
     count = chosen.size
-    k, s1, s0, s2 = np.meshgrid(np.arange(count), np.arange(1, span + 1), np.arange(span + 1),
-                                np.arange(span + 1), indexing="ij")
-    k, s1, s0, s2 = k.ravel(), s1.ravel(), s0.ravel(), s2.ravel()
-
-    def same(offset: Index) -> Mask:
-        inside = (offset >= 0) & (offset < count)
-        return inside & (track[np.clip(offset, 0, count - 1)] == track[k])
-
-    is_first = np.append(True, track[1:] != track[:-1])
-    is_last = np.append(track[1:] != track[:-1], True)
-    ib, ia, id_ = k - s1, k - s1 - s0, k + s2
-    ok = same(ib) & (k > 0)
-    b_first = np.zeros(k.size, dtype=bool)
-    b_first[ok] = is_first[ib[ok]]
-    ok &= np.where(s0 == 0, b_first, ~b_first & same(ia))
-    ok &= np.where(s2 == 0, is_last[k], ~is_last[k] & same(id_))
-    k, s1, s0, s2, ib, ia, id_ = (v[ok] for v in (k, s1, s0, s2, ib, ia, id_))
+    place = np.arange(count) - np.searchsorted(track, track)  # each candidate's place in its track
+    room = np.bincount(track)[track] - 1 - place  # candidates after it in its track
+    # Runs in the order (k, s1, s0, s2): b = C[k - s1] in k's track; a run starts at a track's first b (s0 = 0)
+    # or reaches back s0 <= span candidates before b; it ends at a track's last c (s2 = 0) or goes on s2 <= span.
+    k = np.repeat(np.arange(count), span)
+    s1 = np.tile(np.arange(1, span + 1), count)
+    k, s1 = k[s1 <= place[k]], s1[s1 <= place[k]]
+    ib = k - s1
+    before = np.minimum(place[ib], span)
+    after = np.minimum(room[k], span)
+    choices = np.maximum(before, 1) * np.maximum(after, 1)
+    pick = np.arange(int(choices.sum())) - np.repeat(np.cumsum(choices) - choices, choices)
+    k, s1, before, after = (np.repeat(v, choices) for v in (k, s1, before, after))
+    s0, s2 = np.divmod(pick, np.maximum(after, 1))
+    s0 = np.where(before > 0, s0 + 1, 0)
+    s2 = np.where(after > 0, s2 + 1, 0)
+    id_ = k + s2
     holds = squadsegments.holds(batch, bounds, _runs(batch, chosen, span, k, s1, s0, s2))
     width = span + 1
     source = (k * width + s1) * width + s0
