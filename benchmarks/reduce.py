@@ -5,6 +5,7 @@ Usage::
     PYTHONPATH=. python benchmarks/reduce.py [--assets /work/shared/assets] [--runs 5]
     PYTHONPATH=. python benchmarks/reduce.py --squad-only [--squad-greedy]   # squad_recovery() alone
     PYTHONPATH=. python benchmarks/reduce.py --squad-speed [--baseline DIR]   # the command on every shared BVH clip
+    PYTHONPATH=. python benchmarks/reduce.py --optimum-check   # slerp key counts against an independent optimum
 
 For each CMU clip (parsed here, minimally: R = Rc1 Rc2 Rc3 intrinsic in the
 channel order) the joint rotations are rounded to float32 (what a glTF file
@@ -472,6 +473,97 @@ def squad_speed(files: list[Path], runs: int, baseline: str | None) -> list[dict
     return rows
 
 
+def _angles(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotation angles between unit quaternions (..., 4), sign-insensitive: the chord form, exact near 0."""
+    chord = np.minimum(np.linalg.norm(p - q, axis=-1), np.linalg.norm(p + q, axis=-1))
+    return 4 * np.arcsin(np.clip(chord / 2, 0, 1))
+
+
+def _slerp(p: np.ndarray, q: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The shortest-arc slerp from `p` to `q` (..., 4) at `u` (...), from its textbook formula."""
+    dot = np.sum(p * q, axis=-1)
+    q = np.where(dot[..., None] < 0, -q, q)
+    theta = np.arccos(np.clip(np.abs(dot), 0, 1))[..., None]
+    u = u[..., None]
+    small = theta < 1e-6
+    with np.errstate(invalid="ignore", divide="ignore"):
+        arc = (np.sin((1 - u) * theta) * p + np.sin(u * theta) * q) / np.sin(theta)
+    line = (1 - u) * p + u * q
+    out = np.where(small, line, arc)
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def optimal_slerp_keys(times: np.ndarray, q: np.ndarray, bound: float) -> int:
+    """The fewest keys of one track under ``slerp`` within `bound` at every key: an exhaustive dynamic programme.
+
+    Independent of quatanim's search: every segment ``[i, j]`` is tested at every key it skips with the
+    textbook slerp, up to the furthest ``j`` that the triangle inequality allows: the slerp is ``u θ_ij``
+    from ``q_i``, so a valid segment's mean speed ``θ_ij / (t_j - t_i)`` lies in ``[(d_ik - bound) / (t_k - t_i),
+    (d_ik + bound) / (t_k - t_i)]`` for every skipped ``k``, an interval that only shrinks as ``j`` grows.
+    """
+    n = len(times)
+    if n <= 2:
+        return n
+    best = np.full(n, n + 1)
+    best[0] = 1
+    slack = bound * (1 + 1e-9)
+    for i in range(n - 1):
+        d = _angles(q[i], q[i + 1:])
+        dt = times[i + 1:] - times[i]
+        low = np.maximum.accumulate((d - slack) / dt)
+        high = np.minimum.accumulate((d + slack) / dt)
+        shut = np.flatnonzero(low > high)  # no end past the first shut key can be valid
+        reach = n - 1 - i if shut.size == 0 else int(shut[0]) + 1
+        ends = np.arange(i + 1, i + 1 + reach)
+        valid = np.ones(ends.size, dtype=bool)
+        for low_end in range(0, ends.size, 256):  # blocks of ends: a triangle of skipped keys each
+            block = ends[low_end:low_end + 256]
+            j = np.repeat(block, block - i - 1)
+            k = np.arange(j.size) - np.repeat(np.cumsum(block - i - 1) - (block - i - 1), block - i - 1) + i + 1
+            u = (times[k] - times[i]) / (times[j] - times[i])
+            over = _angles(_slerp(q[i], q[j], u), q[k]) > bound
+            owner = np.repeat(np.arange(block.size), block - i - 1)
+            bad = np.zeros(block.size, dtype=bool)
+            np.logical_or.at(bad, owner, over)
+            valid[low_end:low_end + 256] = ~bad
+        targets = ends[valid]
+        best[targets] = np.minimum(best[targets], best[i] + 1)
+    return int(best[-1])
+
+
+def optimum_check(clips: list[Path], degrees: tuple[float, ...]) -> list[dict]:
+    """quatanim's slerp key counts against :func:`optimal_slerp_keys`, per clip and bound, track by track.
+
+    Joint rotations only (as the peer comparison: translations left out), rounded to float32 as a glTF
+    file holds them. Tracks quatanim makes one key (every key within the bound of the first) are
+    counted apart: the programme keeps both end keys.
+    """
+    rows = []
+    for path in clips:
+        animation = as_float32(parse_bvh(path))
+        for deg in degrees:
+            bound = math.radians(deg)
+            reduction = reduce_animation(animation, max_angle=bound)
+            worse, better, constant, total, optimum = [], 0, 0, 0, 0
+            for track, report in zip(animation.tracks, reduction.tracks, strict=True):
+                best = optimal_slerp_keys(np.asarray(track.times), track.rotations, bound)
+                if report.keys_out == 1:
+                    constant += 1
+                    continue
+                total += report.keys_out
+                optimum += best
+                if report.keys_out > best:
+                    worse.append({"track": track.name, "keys": report.keys_out, "optimum": best})
+                better += report.keys_out < best
+            row = {"clip": path.name, "max_angle_deg": deg, "tracks": len(animation.tracks),
+                   "one_key_tracks": constant, "quatanim_keys": total, "optimal_keys": optimum,
+                   "tracks_over_optimum": worse, "tracks_under_optimum": better,
+                   "all_proven_minimal": all(t.minimal for t in reduction.tracks)}
+            rows.append(row)
+            print(json.dumps({"optimum_check": row}), flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--assets", default=str(HERE.parent.parent / "shared" / "assets"))
@@ -484,11 +576,16 @@ def main() -> None:
     parser.add_argument("--squad-speed", action="store_true",
                         help="only `reduce --method squad` (and slerp) as a command on every shared BVH clip")
     parser.add_argument("--baseline", metavar="DIR", help="with --squad-speed: also the quatanim package in DIR")
+    parser.add_argument("--optimum-check", action="store_true",
+                        help="only slerp key counts against an independent optimum, every shared BVH clip")
     args = parser.parse_args()
     clips = sorted(Path(args.assets, "bvh").glob("cmu_*.bvh"))
     print(f"CPU: {cpu_model()}; Python {platform.python_version()}; numpy {np.__version__}")
     if args.squad_speed:
         squad_speed(sorted(Path(args.assets, "bvh").glob("*.bvh")), args.runs, args.baseline)
+        return
+    if args.optimum_check:
+        optimum_check(sorted(Path(args.assets, "bvh").glob("*.bvh")), (0.03, 0.05, 0.07, 0.6, 0.7, 0.8))
         return
     if args.cubic_only:
         for row in cubic_vs_slerp(clips, args.runs):
