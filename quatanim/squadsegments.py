@@ -14,11 +14,13 @@ pair or per triple, and only the slerp between the controls and the outer slerp 
 per segment. :func:`holds` also stops testing a segment at its first key over the
 bound: it tries first the key where another segment of the same pair was worst.
 
-The arithmetic is the kernels' own, on the same values (:func:`interpolate._squad_offsets`
-for the controls, :func:`interpolate._slerp_plan`, :func:`interpolate._squad_blend` and
+The arithmetic is the kernels' own, operation for operation, on the same values
+(:func:`interpolate._squad_offsets`'s, link by link, for the controls;
+:func:`interpolate._slerp_plan`, :func:`interpolate._squad_blend` and
 :func:`interpolate._onto_sphere` for the samples), so a segment with kept neighbours on
 both sides has the errors :func:`interpolate.sample_rotations` gives on the reduced
-track. Beside a track's end, a virtual neighbour continuing the end segment's secant
+track (tests/test_reduce_squad_segments.py checks them against the kernel and numpy-quaternion).
+Beside a track's end, a virtual neighbour continuing the end segment's secant
 stands in for the kernels' end rule (the same rate, to rounding); the reduction's
 final check on each whole track is the kernels' own.
 """
@@ -104,8 +106,12 @@ def _outer(batch: Batch, links: _Links, outer: Index, b: Index, c: Index, side: 
 
 
 def _offsets(before: _Links, after: _Links, own: _Links, side: int) -> Array:
-    """Control offsets of the middle link `own` of chains ``before, own`` (`side` -1: ``v_a`` at its start) or
-    ``own, after`` (1: ``v_b`` at its end): :func:`interpolate._squad_offsets`'s arithmetic, link by link."""
+    """SQUAD's control offsets of the links `own` (3-vectors, (P, 3)), link by link.
+
+    `side` -1: ``v_a`` at the start of `own`, whose rate reads the links ``before, own``;
+    1: ``v_b`` at its end, whose rate reads ``own, after``. The operations are those of
+    :func:`interpolate._squad_offsets` in the same order, so the results are the same.
+    """
     outer = before if side < 0 else after
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         slopes = (outer.logs / outer.spans[:, None], own.logs / own.spans[:, None])
@@ -126,6 +132,11 @@ class _Curves:
 
 def _curves(batch: Batch, x: Index, y: Index, inverse_span: Array, near: tuple[Index, Index],
             far: tuple[Index, Index]) -> _Curves:
+    """The links' slerps and the triples' controls (see :meth:`Segments.of` for `near` and `far`).
+
+    Links ``x -> y`` (L,); `near` = (outer link ``a -> b`` or -1, own link) per triple ``a, b, c``;
+    `far` = (own link, outer link ``c -> d`` or -1) per triple ``b, c, d``.
+    """
     q, t = np.asarray(batch.rotations), batch.times
     qy = _aligned(q[y], q[x])
     links = _Links.between(q[x], qy, t[x], t[y])
