@@ -6,8 +6,9 @@ the two adjacent secants (Boyle), so its curve is a function of the four kept
 keys ``a, b, c, d`` around it (a track's end has a secant rate instead).
 Inserting or removing a key therefore changes three or four segments, and every
 question the search asks is "do these segments, with these neighbours, hold
-every input key they skip?", asked for many segments of every track at once in
-one call of the real kernels (:func:`_evaluate`). The search:
+every input key they skip?", asked for many segments of every track at once
+(:mod:`quatanim.squadsegments`: the kernels' arithmetic, each part of a segment's
+curve computed once for all the neighbours it is tried with). The search:
 
 1. **Candidates.** A curve baked from sparse keys is one smooth piece per
    segment; at its keys a derivative jumps (angular acceleration for SQUAD, jerk
@@ -18,6 +19,8 @@ one call of the real kernels (:func:`_evaluate`). The search:
    the last three kept keys, so every segment is judged with its true
    neighbours; it finds the fewest failing segments, then the fewest keys. On a
    curve baked by SQUAD from sparse keys, these are the original keys, exactly.
+   Every run's segment is tested up front (:func:`squadsegments.holds`), then
+   the programme steps through all tracks at once, one place in a track a step.
 3. **Refinement and pruning.** Every failing segment gets its worst key until
    all hold; then kept keys are removed, cheapest first, in rounds of keys far
    enough apart not to interact, while their three changed segments hold.
@@ -43,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import interpolate, quat
+from . import interpolate, quat, squadsegments
 from .keysearch import Batch, Bounds, axis_errors, distances, rotation_errors
 
 __all__ = ["candidates", "greedy", "search"]
@@ -58,8 +61,6 @@ _REACH = 3
 # and above this fraction of the values' magnitude (rounding of the differences is below it).
 _CLEAR = 4.0
 _FLOOR = 1e-12
-# Skipped keys per kernel call: bounds the memory of the temporaries (about 1 kB per key).
-_CHUNK = 1 << 17
 # Transitions of the dynamic programme per group of tracks (a few hundred bytes each while it runs).
 _TRANSITIONS = 1 << 21
 # Span (in keys) of the programme over every key, for tracks the candidates do not carry: three is most
@@ -78,108 +79,9 @@ _ORDERS = (1, 2, 3)
 # --- evaluating segments ------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class _Verdicts:
-    """Per evaluated segment: whether it holds every key it skips, and its worst key."""
-
-    holds: Mask
-    worst: Index  # -1 where the segment skips no key
-    score: Array  # worst error over the bound (0 where the segment skips nothing)
-
-
-def _virtual_neighbours(q: Array, t: Array, b: Index, c: Index) -> tuple[Array, Array, Array, Array]:
-    """Keys one span before ``b`` and after ``c`` that continue the secant of ``[b, c]``.
-
-    Beside a track's end the kernel takes the end segment's secant as the key
-    rate. A neighbour on the same secant makes the mean of the two secants that
-    rate (to rounding), so end segments can sit in the middle of a chain.
-    """
-    qb = q[b]
-    qc = q[c] * np.where(np.einsum("ij,ij->i", qb, q[c]) < 0, -1.0, 1.0)[:, None]
-    step = quat.multiply(quat.conjugate(qb), qc)
-    span = t[c] - t[b]
-    return quat.multiply(qb, quat.conjugate(step)), t[b] - span, quat.multiply(qc, step), t[c] + span
-
-
-def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> _Verdicts:
-    """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end).
-
-    A segment that skips no key holds. The others are tested in chunks of
-    about :data:`_CHUNK` skipped keys, which bounds the memory of one call.
-    """
-    count = b.size
-    holds = np.ones(count, dtype=bool)
-    worst = np.full(count, -1, dtype=np.intp)
-    score = np.zeros(count)
-    busy = np.flatnonzero(c - b > 1)
-    if busy.size == 0:
-        return _Verdicts(holds, worst, score)
-    piece = (np.cumsum(c[busy] - b[busy] - 1) - 1) // _CHUNK  # non-decreasing
-    for rows in np.split(busy, np.flatnonzero(np.diff(piece)) + 1):
-        holds[rows], worst[rows], score[rows] = _evaluate_busy(batch, bounds, a[rows], b[rows], c[rows], d[rows])
-    return _Verdicts(holds, worst, score)
-
-
-def _evaluate_busy(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index,
-                   d: Index) -> tuple[Mask, Index, Array]:
-    """:func:`_evaluate` for segments that all skip keys.
-
-    The segments are laid out as one chain of four keys each, ``a b c d a b c d
-    ...``, and sampled by :func:`interpolate.sample_rotations` and
-    :func:`interpolate.sample_translations` with a lookup that puts every
-    skipped key on its own segment's middle link. Boyle's controls of a link
-    read only its two neighbours, so each middle link is exactly the segment of
-    the reduced track; the links between groups are never sampled, and their
-    controls (from unrelated keys, possibly zero spans) are ignored.
-    """
-    t = batch.times
-    count = b.size
-    skipped = c - b - 1
-    total = int(skipped.sum())
-    group = np.repeat(np.arange(count), skipped)
-    starts = np.cumsum(skipped) - skipped
-    keys = np.arange(total) - np.repeat(starts, skipped) + np.repeat(b + 1, skipped)
-    chain = np.stack([a, b, c, d], axis=1).ravel()
-    times = t[chain]
-    inverse_span = np.zeros(4 * count)
-    inverse_span[4 * np.arange(count) + 1] = 1.0 / (t[c] - t[b])
-    lookup = interpolate.Lookup(4 * group + 1, t[keys] - t[b][group], inverse_span, "hold")
-    ratio = np.zeros(total)
-    over = np.zeros(total, dtype=bool)
-
-    def account(errors: Array, bound: float) -> None:
-        nonlocal ratio, over
-        over |= ~(errors <= bound)  # nan is over
-        ratio = np.fmax(ratio, errors / max(bound, 1e-300))
-
-    if batch.rotations is not None:
-        q = batch.rotations
-        values = q[chain].reshape(count, 4, 4)
-        first, last = a < 0, d < 0
-        if first.any() or last.any():
-            before, t_before, after, t_after = _virtual_neighbours(q, t, b, c)
-            values[first, 0], values[last, 3] = before[first], after[last]
-            times = times.reshape(count, 4)
-            times[first, 0], times[last, 3] = t_before[first], t_after[last]
-            times = times.ravel()
-        # The links between groups may have zero or negative spans: their controls are not finite, unused.
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            got = interpolate.sample_rotations(times, values.reshape(-1, 4), t[keys], "squad", lookup=lookup)
-        account(rotation_errors(got, q[keys]), bounds.angle)
-    for channel, bound, error in ((batch.translations, bounds.distance, distances),
-                                  (batch.scales, bounds.scale, axis_errors)):
-        if channel is not None:
-            got = interpolate.sample_translations(times, channel[chain], t[keys], lookup=lookup)
-            account(error(got, channel[keys]), bound)
-    ratio[np.isnan(ratio)] = np.inf
-    holds = ~np.logical_or.reduceat(over, starts)
-    score = np.maximum.reduceat(ratio, starts)
-    # The first key of each group where its worst score is reached.
-    at_worst = np.flatnonzero(ratio == score[group])
-    first_of_group = at_worst[np.append(True, group[at_worst][1:] != group[at_worst][:-1])]
-    worst = np.empty(count, dtype=np.intp)
-    worst[group[first_of_group]] = keys[first_of_group]
-    return holds, worst, score
+def _evaluate(batch: Batch, bounds: Bounds, a: Index, b: Index, c: Index, d: Index) -> squadsegments.Verdicts:
+    """Test segments ``[b[m], c[m]]`` whose outer kept neighbours are ``a[m]``, ``d[m]`` (-1: a track's end)."""
+    return squadsegments.verdicts(batch, bounds, squadsegments.factor(batch, a, b, c, d))
 
 
 # --- the kept set -------------------------------------------------------------------------------
@@ -328,29 +230,69 @@ class _Transitions:
     fails: NDArray[np.int64]  # 1 where segment [b, c] breaks the bound
 
 
+def _compact(slots: Index, size: int) -> tuple[Index, Index]:
+    """The distinct `slots` (in ``0 .. size - 1``) numbered in order: (numbers of `slots`, the distinct slots)."""
+    used = np.zeros(size, dtype=bool)
+    used[slots] = True
+    number = np.cumsum(used) - 1
+    return number[slots], np.flatnonzero(used)
+
+
+def _runs(batch: Batch, chosen: Index, span: int, k: Index, s1: Index, s0: Index, s2: Index) -> squadsegments.Segments:
+    """The segments ``[b, c]`` of the runs ``a, b, c, d`` of :func:`_transitions`, factored by their structure.
+
+    Every link is ``chosen[j - s] -> chosen[j]`` for some ``1 <= s <= span``: its slot is
+    ``j * span + s - 1``. A run's outer links are those of its ``s0`` and ``s2``, and
+    its triples ``a, b, c`` and ``b, c, d`` are its link's slot with ``s0`` and ``s2``.
+    """
+    width = span + 1
+    own = k * span + s1 - 1
+    before = np.where(s0 > 0, (k - s1) * span + s0 - 1, -1)
+    after = np.where(s2 > 0, (k + s2) * span + s2 - 1, -1)
+    numbers, slots = _compact(np.concatenate([own, before[s0 > 0], after[s2 > 0]]), chosen.size * span)
+    link = np.full(chosen.size * span, -1, dtype=np.intp)
+    link[slots] = np.arange(slots.size)
+    ends = slots // span
+    near_rows, near_slots = _compact(own * width + s0, chosen.size * span * width)
+    far_rows, far_slots = _compact(own * width + s2, chosen.size * span * width)
+
+    def outer(triples: Index) -> Index:  # the outer link of each triple slot (own * width + s), -1 for s = 0
+        s = triples % width
+        j = np.where(s > 0, triples // width // span - (triples // width % span + 1), 0)
+        return np.where(s > 0, link[np.maximum(j * span + s - 1, 0)], -1)
+
+    def far_outer(triples: Index) -> Index:
+        s = triples % width
+        j = triples // width // span + s
+        return np.where(s > 0, link[np.minimum(j, chosen.size - 1) * span + np.maximum(s - 1, 0)], -1)
+
+    return squadsegments.Segments.of(
+        batch, chosen[ends - slots % span - 1], chosen[ends], numbers[:own.size],
+        (outer(near_slots), link[near_slots // width], near_rows), (link[far_slots // width], far_outer(far_slots),
+                                                                    far_rows))
+
+
 def _transitions(batch: Batch, bounds: Bounds, chosen: Index, track: Index, span: int) -> _Transitions:
     """Evaluate segment ``[b, c]`` for every run ``a, b, c, d`` of candidates at most `span` apart."""
     count = chosen.size
-    k, s1, s0, s2 = np.meshgrid(np.arange(count), np.arange(1, span + 1), np.arange(span + 1),
-                                np.arange(span + 1), indexing="ij")
-    k, s1, s0, s2 = k.ravel(), s1.ravel(), s0.ravel(), s2.ravel()
-
-    def same(offset: Index) -> Mask:
-        inside = (offset >= 0) & (offset < count)
-        return inside & (track[np.clip(offset, 0, count - 1)] == track[k])
-
-    is_first = np.append(True, track[1:] != track[:-1])
-    is_last = np.append(track[1:] != track[:-1], True)
-    ib, ia, id_ = k - s1, k - s1 - s0, k + s2
-    ok = same(ib) & (k > 0)
-    b_first = np.zeros(k.size, dtype=bool)
-    b_first[ok] = is_first[ib[ok]]
-    ok &= np.where(s0 == 0, b_first, ~b_first & same(ia))
-    ok &= np.where(s2 == 0, is_last[k], ~is_last[k] & same(id_))
-    k, s1, s0, s2, ib, ia, id_ = (v[ok] for v in (k, s1, s0, s2, ib, ia, id_))
-    a = np.where(s0 == 0, -1, chosen[np.maximum(ia, 0)])
-    d = np.where(s2 == 0, -1, chosen[np.minimum(id_, count - 1)])
-    holds = _evaluate(batch, bounds, a, chosen[ib], chosen[k], d).holds
+    place = np.arange(count) - np.searchsorted(track, track)  # each candidate's place in its track
+    room = np.bincount(track)[track] - 1 - place  # candidates after it in its track
+    # Runs in the order (k, s1, s0, s2): b = C[k - s1] in k's track; a run starts at a track's first b (s0 = 0)
+    # or reaches back s0 <= span candidates before b; it ends at a track's last c (s2 = 0) or goes on s2 <= span.
+    k = np.repeat(np.arange(count), span)
+    s1 = np.tile(np.arange(1, span + 1), count)
+    k, s1 = k[s1 <= place[k]], s1[s1 <= place[k]]
+    ib = k - s1
+    before = np.minimum(place[ib], span)
+    after = np.minimum(room[k], span)
+    choices = np.maximum(before, 1) * np.maximum(after, 1)
+    pick = np.arange(int(choices.sum())) - np.repeat(np.cumsum(choices) - choices, choices)
+    k, s1, before, after = (np.repeat(v, choices) for v in (k, s1, before, after))
+    s0, s2 = np.divmod(pick, np.maximum(after, 1))
+    s0 = np.where(before > 0, s0 + 1, 0)
+    s2 = np.where(after > 0, s2 + 1, 0)
+    id_ = k + s2
+    holds = squadsegments.holds(batch, bounds, _runs(batch, chosen, span, k, s1, s0, s2))
     width = span + 1
     source = (k * width + s1) * width + s0
     target = np.where(s2 == 0, -1, (id_ * width + s2) * width + s1)
@@ -389,12 +331,14 @@ def _choose_tracks(batch: Batch, bounds: Bounds, chosen: Index, span: int) -> Ma
     starts = moves.source[moves.source % width == 0]  # b is the track's first: the run holds b and c
     cost[starts] = 2
     finals = np.full(cost.size, -1, dtype=np.int64)
-    order = np.argsort(moves.source // (width * width), kind="stable")  # by c, which always moves forward
+    # Tracks are independent, and within a track c always moves forward: one step per candidate's place in its
+    # track handles that place in every track at once.
+    place = np.arange(chosen.size) - np.searchsorted(track, track)
+    c_of = moves.source // (width * width)
+    order = np.argsort(place[c_of], kind="stable")
     source, target, fails = moves.source[order], moves.target[order], moves.fails[order]
-    c_of = source // (width * width)
-    bounds_at = np.searchsorted(c_of, np.arange(chosen.size + 1))
-    for c in range(chosen.size):
-        lo, hi = bounds_at[c], bounds_at[c + 1]
+    bounds_at = np.searchsorted(place[c_of[order]], np.arange(int(place.max(initial=0)) + 2))
+    for lo, hi in zip(bounds_at[:-1].tolist(), bounds_at[1:].tolist(), strict=True):
         if lo == hi:
             continue
         src, dst, bad = source[lo:hi], target[lo:hi], fails[lo:hi]
@@ -404,19 +348,22 @@ def _choose_tracks(batch: Batch, bounds: Bounds, chosen: Index, span: int) -> Ma
         move = ~end
         better = value[move] + 1 < cost[dst[move]]
         np.minimum.at(cost, dst[move], value[move] + 1)
-        # The cheapest source of each target wins its backpointer (ties: any).
+        # The cheapest source of each target wins its backpointer (ties: the last in order).
         winners = dst[move][better]
         hit = value[move][better] + 1 == cost[winners]
         back[winners[hit]] = src[move][better][hit]
+    # Each track's cheapest final state (the first of equals), then all tracks' back pointers followed together.
+    ended = np.flatnonzero(finals >= 0)
+    owner = track[ended // (width * width)]
+    ranked = ended[np.lexsort((ended, finals[ended], owner))]
+    state = ranked[np.append(True, np.diff(track[ranked // (width * width)]) != 0)]
     mask = np.zeros(batch.times.size, dtype=bool)
-    for number in np.unique(track).tolist():
-        own = np.flatnonzero((finals >= 0) & (track[np.arange(cost.size) // (width * width)] == number))
-        state = int(own[np.argmin(finals[own])])
-        while state >= 0:
-            k, rest = divmod(state, width * width)
-            mask[chosen[k]] = True
-            mask[chosen[k - rest // width]] = True
-            state = int(back[state])
+    while state.size:
+        k, rest = np.divmod(state, width * width)
+        mask[chosen[k]] = True
+        mask[chosen[k - rest // width]] = True
+        state = back[state]
+        state = state[state >= 0]
     return mask
 
 
