@@ -429,12 +429,24 @@ class Joint:
         Rest translation relative to the parent, in the file's units.
     track : str or None
         Name of the :class:`Track` that animates this joint, if any.
+    rotation : tuple of 4 floats, default identity
+        Rest rotation relative to the parent, unit quaternion (w, x, y, z).
+    scale : tuple of 3 floats, default ones
+        Rest scale along the joint's own axes.
+
+    Notes
+    -----
+    The joint's local transform is ``T R S`` (glTF's and UsdSkel's order). Each channel its
+    track animates replaces that part of the rest pose; a channel it lacks (or a joint without a
+    track) holds ``offset``, ``rotation`` or ``scale``.
     """
 
     name: str
     parent: int
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     track: str | None = None
+    rotation: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 @dataclass(frozen=True)

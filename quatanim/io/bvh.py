@@ -87,9 +87,12 @@ taken gets a ``_2``, ``_3``... suffix.
 A joint whose track moves in a way its channels cannot express (a
 translation away from the OFFSET without position channels, a rotation
 without rotation channels, or a scale other than 1) is refused rather than
-silently dropped. Scales within ``SCALE_TOLERANCE`` (1e-6) of 1 on every axis
-count as 1: that is float32 rounding (glTF stores 0.99999988 for 1), not a
-scale.
+silently dropped. Scales within ``SCALE_TOLERANCE`` (1e-5) of 1 on every axis
+count as 1: that is float32 rounding left by exporters (glTF stores 0.99999988
+for 1, RiggedFigure.glb 1.07e-6 off), not a scale. A joint's rest rotation
+(``Joint.rotation``) has no place in BVH's HIERARCHY, so a joint without a
+rotation track holds it in its rotation channels on every frame; its rest
+scale must be 1 like an animated one.
 """
 
 from __future__ import annotations
@@ -98,7 +101,7 @@ import math
 import re
 import warnings
 from functools import lru_cache
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from collections.abc import Iterator
 from typing import Any, NamedTuple
 
@@ -108,6 +111,7 @@ from numpy.typing import NDArray
 
 from ..errors import InvalidDataError, Location, OutputError
 from ..model import Animation, Hierarchy, Joint, Track
+from .restpose import has_rest_rotation
 from .usd.diagnostics import QuatanimWarning
 
 __all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "dumps", "loads", "parse_numbers",
@@ -128,9 +132,11 @@ CHUNK_BYTES = 1 << 16
 _DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
-#: How far from 1 a scale may be and still be written (dropped) as 1: a few float32 steps (2**-23 each),
-#: the noise glTF files carry in unscaled joints.
-SCALE_TOLERANCE = 1e-6
+#: How far from 1 a scale may be and still be written (dropped) as 1: float32 noise, not a scale. Exporters
+#: that bake matrices into TRS leave a few dozen float32 steps (6e-8 each) on unscaled joints (RiggedFigure.glb
+#: has 1.07e-6); 1e-5 moves a 1 m bone's tip by 10 µm, far below what a skeleton shows, and any real scale
+#: (a 1.001 squash or more) is still refused.
+SCALE_TOLERANCE = 1e-5
 # How far a written channel may drift from what the hierarchy can express (relative to the skeleton's size).
 _WRITE_TOLERANCE = 1e-9
 
@@ -1158,8 +1164,7 @@ def _depth_first(hierarchy: Hierarchy) -> Hierarchy:
     if order == list(range(len(joints))):
         return hierarchy
     position = {old: new for new, old in enumerate(order)}
-    return Hierarchy(tuple(Joint(joints[old].name, position.get(joints[old].parent, -1), joints[old].offset,
-                                 joints[old].track) for old in order))
+    return Hierarchy(tuple(replace(joints[old], parent=position.get(joints[old].parent, -1)) for old in order))
 
 
 _WHITESPACE = re.compile(r"\s+")
@@ -1192,8 +1197,7 @@ def _writable_layout(animation: Animation, hierarchy: Hierarchy, tracks: dict[st
         return hierarchy, layout  # read from BVH: already depth-first, names as the file had them
     hierarchy = _depth_first(hierarchy)
     names = _bvh_names([j.name for j in hierarchy.joints])
-    hierarchy = Hierarchy(tuple(Joint(name, j.parent, j.offset, j.track) for name, j in zip(names, hierarchy.joints,
-                                                                                              strict=True)))
+    hierarchy = Hierarchy(tuple(replace(j, name=name) for name, j in zip(names, hierarchy.joints, strict=True)))
     return hierarchy, _default_layout(hierarchy, tracks, frame_time)
 
 
@@ -1265,13 +1269,19 @@ def _warn_start(animation: Animation, times: NDArray[np.float64]) -> None:
                       MovedToFrameZeroWarning, stacklevel=3)
 
 
-def _rotation_columns(track: Track | None, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
-    """The joint's rotation channels (frames, 3), in degrees, unwrapped from its reference angles."""
+def _rotation_columns(track: Track | None, rest: Joint, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
+    """The joint's rotation channels (frames, 3), in degrees, unwrapped from its reference angles.
+
+    Without a rotation track the joint holds its rest rotation: BVH's HIERARCHY has no place for it.
+    """
     from ..euler import to_euler, unwrap
 
     order = joint.rotation_order
     if track is None or track.rotations is None:
-        return np.zeros((frames, 3))
+        if not has_rest_rotation(rest):
+            return np.zeros((frames, 3))
+        held = to_euler(np.asarray(rest.rotation, dtype=np.float64), order, degrees=True, warn=False)
+        return np.broadcast_to(held, (frames, 3))
     angles = to_euler(track.rotations, order, degrees=True, warn=False)
     if len(joint.reference_angles) == 3:
         anchored = unwrap(np.vstack([joint.reference_angles, angles]), order, degrees=True)
@@ -1318,7 +1328,21 @@ def _hold_through_gimbal_lock(angles: NDArray[np.float64], rotations: NDArray[np
     return out
 
 
+def _check_rest(joint: Joint, bvh_joint: BvhJoint, track: Track | None) -> None:
+    """Refuse a rest pose BVH cannot hold: a scale, or a rotation on a joint without rotation channels."""
+    if track is None or track.scales is None:
+        off = max(abs(s - 1.0) for s in joint.scale)
+        if off > SCALE_TOLERANCE:
+            raise _refuse(f"joint {joint.name!r} has a rest scale of {' '.join(f'{s:.6g}' for s in joint.scale)}, "
+                          f"and BVH has no scale (only scales within {SCALE_TOLERANCE:g} of 1 are written as 1)",
+                          joint.track)
+    if not bvh_joint.rotation_order and (track is None or track.rotations is None) and has_rest_rotation(joint):
+        raise _refuse(f"joint {joint.name!r} has a rest rotation, and its BVH joint has no rotation channels to "
+                      "hold it (BVH's HIERARCHY keeps only an OFFSET)", joint.track)
+
+
 def _check_expressible(track: Track | None, joint: Joint, bvh_joint: BvhJoint, scale: float) -> None:
+    _check_rest(joint, bvh_joint, track)
     if track is None:
         return
     if track.scales is not None:
@@ -1345,7 +1369,7 @@ def _motion(hierarchy: Hierarchy, layout: BvhLayout, tracks: dict[str, Track], f
     for joint, bvh_joint in zip(hierarchy.joints, layout.joints, strict=True):
         track = tracks.get(joint.track) if joint.track is not None else None
         _check_expressible(track, joint, bvh_joint, scale)
-        rotation = iter(_rotation_columns(track, bvh_joint, frames).T) if bvh_joint.rotation_order else iter(())
+        rotation = iter(_rotation_columns(track, joint, bvh_joint, frames).T) if bvh_joint.rotation_order else iter(())
         for name in bvh_joint.channels:
             if name.endswith("rotation"):
                 columns.append(next(rotation))

@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
+from ..restpose import Rest, as_tuples, decompose
 from ._accessors import read_accessor
 from ._document import Document, fail, load
 
@@ -336,15 +337,26 @@ def _numbers(node: dict[str, Any], key: str, count: int, path: str, where: str) 
     return [float(v) for v in value]
 
 
-def _rest_offset(node: dict[str, Any], path: str, where: str) -> tuple[float, float, float]:
-    """The node's rest translation (its ``translation``, or the translation column of its ``matrix``)."""
-    if "translation" in node:
-        x, y, z = _numbers(node, "translation", 3, path, where)
-    elif "matrix" in node:
-        x, y, z = _numbers(node, "matrix", 16, path, where)[12:15]
-    else:
-        x = y = z = 0.0
-    return (x, y, z)
+def _rest_pose(node: dict[str, Any], path: str, where: str, name: str) -> Rest:
+    """The node's rest translation, rotation (w, x, y, z) and scale: its TRS properties, or its ``matrix``."""
+    if "matrix" in node:
+        # glTF matrices are column-major: the 16 numbers read row by row are the transpose.
+        matrix = np.array(_numbers(node, "matrix", 16, path, where)).reshape(4, 4).T
+        try:
+            offsets, rotations, scales = decompose(matrix, [name])
+        except InvalidDataError as exc:
+            raise fail(path, f"{where}.matrix", exc.message) from None
+        return as_tuples(offsets[0], rotations[0], scales[0])
+    offset = _numbers(node, "translation", 3, path, where) if "translation" in node else [0.0, 0.0, 0.0]
+    rotation = [1.0, 0.0, 0.0, 0.0]
+    if "rotation" in node:
+        x, y, z, w = _numbers(node, "rotation", 4, path, where)
+        length = float(np.sqrt(w * w + x * x + y * y + z * z))
+        if not np.isfinite(length) or length == 0:
+            raise fail(path, f"{where}.rotation", "expected a unit quaternion, got a zero or non-finite one")
+        rotation = [w / length, x / length, y / length, z / length]
+    scale = _numbers(node, "scale", 3, path, where) if "scale" in node else [1.0, 1.0, 1.0]
+    return as_tuples(offset, rotation, scale)
 
 
 def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: NodePaths) -> Hierarchy:
@@ -361,9 +373,15 @@ def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: No
     position = {node: i for i, node in enumerate(order)}
     nodes = doc.items("nodes")
     return Hierarchy(tuple(
-        Joint(names[n], position.get(parents[n], -1), _rest_offset(nodes[n], doc.path, f"nodes[{n}]"), track_of.get(n))
+        _joint(names[n], position.get(parents[n], -1), track_of.get(n),
+               _rest_pose(nodes[n], doc.path, f"nodes[{n}]", names[n]))
         for n in order
     ))
+
+
+def _joint(name: str, parent: int, track: str | None, rest: Rest) -> Joint:
+    offset, rotation, scale = rest
+    return Joint(name, parent, offset, track, rotation, scale)
 
 
 def _clips(doc: Document, animations: Sequence[str]) -> list[Animation]:

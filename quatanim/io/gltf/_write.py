@@ -24,6 +24,7 @@ from ... import quat
 from ..._version import __version__
 from ...errors import InvalidDataError, Location, OutputError
 from ...model import Animation, Track
+from ..restpose import has_rest_rotation
 from ._accessors import view_bytes
 from ._document import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, Document, decode_data_uri, fail, load, resolve_uri
 from ._evaluate import _record_matches
@@ -367,12 +368,15 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation],
 
 
 def _named(name: str) -> dict[str, Any]:
-    """A new node named after a track or joint; a glTF node path read earlier gives its last segment."""
+    """A new node named after a track or joint: a glTF node path read earlier, or a USD joint path
+    (``hip/knee``), gives its last segment."""
     if name.startswith("/"):
         name = name.rsplit("/", 1)[-1].split(":", 1)[0]
         base, _, index = name.rpartition("#")
         if index.isdigit():
             name = base
+    elif "/" in name:
+        name = name.rsplit("/", 1)[-1]
     return {"name": name} if name else {}  # an unnamed node read earlier stays unnamed
 
 
@@ -381,8 +385,14 @@ def _hierarchy_nodes(hierarchy: Any, nodes: list[dict[str, Any]], roots: list[in
     node_of: dict[str, int] = {}
     for joint in getattr(hierarchy, "joints", ()):
         node = _named(joint.name)
+        # The rest pose stays on the node: glTF holds it for every channel the clip does not animate.
         if any(joint.offset):
             node["translation"] = [float(v) for v in joint.offset]
+        if has_rest_rotation(joint):
+            w, x, y, z = joint.rotation
+            node["rotation"] = [float(x), float(y), float(z), float(w)]
+        if joint.scale != (1.0, 1.0, 1.0):
+            node["scale"] = [float(v) for v in joint.scale]
         nodes.append(node)
         index = len(nodes) - 1
         if joint.parent < 0:

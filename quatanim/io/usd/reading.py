@@ -63,7 +63,7 @@ def read_stage(path: str) -> Animation:
     with usd_diagnostics() as said:
         stage = open_stage(path)
         tracks, skeletons = _tracks(stage, path)
-        hierarchy = skeleton_hierarchy(skeletons, tracks)
+        hierarchy = skeleton_hierarchy(skeletons, tracks, path)
     report_usd_warnings(said, path)
     record = stage_source(stage, path)
     source: dict[str, Any] = {"format": "usd", "usd": record}

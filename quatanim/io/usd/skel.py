@@ -7,14 +7,22 @@ Each joint of a ``UsdSkel.Animation`` with time-sampled ``rotations``,
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
+from ..restpose import as_tuples, compose, decompose, rest_parts
+from .diagnostics import QuatanimWarning
 from .records import SkelSource
 from .stage import unique_path
 from .vt import VECTOR3_TYPES, Origin, author_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
+
+class RestPoseWarning(QuatanimWarning):
+    """A skeleton's rest transform shears: no joint pose holds it, so its hierarchy is not kept."""
+
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
 NAMES_KEY = "quatanim:trackNames"
@@ -192,11 +200,8 @@ def joint_paths(hierarchy: Hierarchy) -> list[str]:
 
 
 def _rest_matrices(hierarchy: Hierarchy) -> np.ndarray:
-    """Local rest transforms (J, 4, 4), row-vector USD matrices: the offsets as translations."""
-    offsets = np.array([joint.offset for joint in hierarchy.joints], dtype=np.float64).reshape(-1, 3)
-    matrices = np.tile(np.eye(4), (len(hierarchy.joints), 1, 1))
-    matrices[:, 3, :3] = offsets
-    return matrices
+    """Local rest transforms (J, 4, 4), row-vector USD matrices: each joint's rest ``T R S``."""
+    return compose(*rest_parts(hierarchy.joints)).transpose(0, 2, 1)
 
 
 def _world_matrices(hierarchy: Hierarchy, local: np.ndarray) -> np.ndarray:
@@ -207,13 +212,15 @@ def _world_matrices(hierarchy: Hierarchy, local: np.ndarray) -> np.ndarray:
 
 
 def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarray) -> dict[str, np.ndarray]:
-    """(T, J, width) rotations (x, y, z, w), translations and scales for every joint (rest pose where untracked)."""
-    count = len(hierarchy.joints)
-    rotations = np.zeros((len(times), count, 4))
-    rotations[..., 3] = 1.0
-    translations = np.broadcast_to(np.array([j.offset for j in hierarchy.joints], dtype=np.float64),
-                                   (len(times), count, 3)).copy()
-    scales = np.ones((len(times), count, 3))
+    """(T, J, width) rotations (x, y, z, w), translations and scales for every joint.
+
+    A channel a joint's track lacks (every channel of a joint without one) holds the joint's rest value.
+    """
+    offsets, rest_rotations, rest_scales = rest_parts(hierarchy.joints)
+    shape = (len(times), len(hierarchy.joints))
+    rotations = np.broadcast_to(xyzw(rest_rotations), (*shape, 4)).copy()
+    translations = np.broadcast_to(offsets, (*shape, 3)).copy()
+    scales = np.broadcast_to(rest_scales, (*shape, 3)).copy()
     by_name = {track.name: track for track in animation.tracks}
     for index, joint in enumerate(hierarchy.joints):
         track = by_name.get(joint.track) if joint.track is not None else None
@@ -225,7 +232,7 @@ def _joint_channels(animation: Animation, hierarchy: Hierarchy, times: np.ndarra
             translations[:, index] = track.translations
         if track.scales is not None:
             scales[:, index] = track.scales
-    # UsdSkel poses a joint only when all three channels are there: scales of 1 are written too.
+    # UsdSkel poses a joint only when all three channels are there: rest scales (of 1, mostly) are written too.
     return {"rotations": rotations, "translations": translations, "scales": scales}
 
 
@@ -233,8 +240,8 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf, disp
     """``/Root`` as a SkelRoot with ``Skeleton`` and ``Skeleton/Animation`` for `hierarchy`.
 
     Joint paths come from the hierarchy, rest and bind transforms from its
-    offsets, and the SkelAnimation holds every joint's rotations and
-    translations and scales on the tracks' grid (scales of 1 where tracks have none: UsdSkel needs all three). A
+    rest poses (offset, rotation, scale), and the SkelAnimation holds every joint's rotations and
+    translations and scales on the tracks' grid (rest values where tracks have none: UsdSkel needs all three). A
     joint without a track holds its rest pose. The track names are kept in the
     SkelAnimation's ``customData["quatanim:trackNames"]`` and read back from there.
     """
@@ -275,14 +282,80 @@ def author_skeleton(layer, animation: Animation, hierarchy: Hierarchy, Sdf, disp
 # --- a Skeleton as a Hierarchy ----------------------------------------------------------------
 
 
-def skeleton_hierarchy(skeletons: list, tracks: list[Track]) -> Hierarchy | None:
+def _stored_names(anim, joints: list[str]) -> dict[str, str]:
+    """Anim joint path -> the name quatanim stored for it (``customData``), where stored and usable."""
+    anim_joints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
+    custom = anim.GetPrim().GetCustomData().get(NAMES_KEY)
+    if custom is None or len(custom) != len(anim_joints) or len(set(custom)) != len(custom) or not all(custom):
+        return {}
+    stored = dict(zip(anim_joints, (str(name) for name in custom), strict=True))
+    # The stored names replace the joint paths only if every joint's name stays unique.
+    names = [stored.get(joint, joint) for joint in joints]
+    return stored if len(set(names)) == len(names) else {}
+
+
+def _held_channels(anim, joints: list[str], display: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Channel -> (joint indices, values (k, width)) a SkelAnimation holds without time samples.
+
+    A joint the animation covers takes such a channel's value, not its rest transform's part.
+    """
+    anim_joints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
+    index = {joint: i for i, joint in enumerate(joints)}
+    covered = np.array([index.get(joint, -1) for joint in anim_joints], dtype=np.intp)
+    held = {}
+    for channel, attr in (("rotations", anim.GetRotationsAttr()), ("translations", anim.GetTranslationsAttr()),
+                          ("scales", anim.GetScalesAttr())):
+        if not attr or attr.GetNumTimeSamples() != 0 or not attr.HasAuthoredValue():
+            continue
+        width = _CHANNELS[channel][0]
+        values = np.asarray(attr.Get(), dtype=np.float64)
+        if values.size != width * len(anim_joints):
+            raise InvalidDataError(f"{attr.GetPath()} has {values.size // width} entries for {len(anim_joints)} "
+                                   "joints", Location(path=display))
+        values = values.reshape(-1, width)
+        if channel == "rotations":
+            values = values[:, [3, 0, 1, 2]] / np.linalg.norm(values, axis=1, keepdims=True)
+        keep = covered >= 0
+        held[channel] = (covered[keep], values[keep])
+    return held
+
+
+def _rest_poses(skeleton, anim, joints: list[str], display: str) -> list | None:
+    """Each joint's rest (offset, rotation, scale): its ``restTransforms`` entry, with the channels its
+    SkelAnimation holds unanimated put in (identity where no rest transforms are authored).
+
+    None, with a warning, where a rest transform is no joint pose (it shears): the file still resamples
+    into itself, but no other hierarchy can be made from it.
+    """
+    rest = skeleton.GetRestTransformsAttr().Get()
+    count = len(joints)
+    if rest is not None and len(rest) == count:
+        try:
+            # USD matrices act on row vectors: their transposes act on columns.
+            parts = list(decompose(np.asarray(rest, dtype=np.float64).transpose(0, 2, 1), joints))
+        except InvalidDataError as exc:
+            warnings.warn(f"{display}: {skeleton.GetPath()}.restTransforms: {exc.message}, so the skeleton is not "
+                          "kept for BVH, glTF or new USD skeleton output", RestPoseWarning, stacklevel=2)
+            return None
+    else:
+        parts = [np.zeros((count, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (count, 1)), np.ones((count, 3))]
+    slot = {"translations": 0, "rotations": 1, "scales": 2}
+    for channel, (indices, values) in _held_channels(anim, joints, display).items():
+        parts[slot[channel]][indices] = values
+    return [as_tuples(*row) for row in zip(*parts, strict=True)]
+
+
+def skeleton_hierarchy(skeletons: list, tracks: list[Track], display: str = "") -> Hierarchy | None:
     """The :class:`Hierarchy` of the one Skeleton whose animation the tracks came from, else None.
 
-    Joint names are the skeleton's joint paths (``hip/knee``: unique where last names repeat), parents come
-    from those paths, offsets are the translations of the ``restTransforms`` (zero where none are
-    authored; rest rotations are not kept, as :class:`~quatanim.model.Joint` has none), and each joint names
+    Joint names are the names quatanim stored in the SkelAnimation's ``customData`` when it wrote the
+    file (so that names round-trip exactly), else the skeleton's joint paths (``hip/knee``: unique where
+    last names repeat). Parents come from those paths, each joint's rest offset, rotation and scale from
+    its ``restTransforms`` entry (identity where none are authored; a channel the SkelAnimation holds
+    without time samples overrides it, as UsdSkel poses the joint with that value), and each joint names
     the track its SkelAnimation gives it. Several bound skeletons, a topology whose parents do not come
-    before their children, or no animation read from: None.
+    before their children, no animation read from, or a rest transform that is no joint pose (it shears,
+    with a :class:`RestPoseWarning`): None.
     """
     from pxr import UsdSkel
 
@@ -295,10 +368,11 @@ def skeleton_hierarchy(skeletons: list, tracks: list[Track]) -> Hierarchy | None
     for prim in skeletons:
         anim = UsdSkel.BindingAPI(prim).GetInheritedAnimationSource()
         if anim and any(key[0] == str(anim.GetPath()) for key in by_joint):
-            bound.append((prim, str(anim.GetPath())))
+            bound.append((prim, anim))
     if len(bound) != 1:
         return None
-    prim, anim_path = bound[0]
+    prim, anim = bound[0]
+    anim_path = str(anim.GetPath())
     skeleton = UsdSkel.Skeleton(prim)
     joints = [str(j) for j in (skeleton.GetJointsAttr().Get() or [])]
     topology = UsdSkel.Topology(joints)
@@ -306,10 +380,11 @@ def skeleton_hierarchy(skeletons: list, tracks: list[Track]) -> Hierarchy | None
     parents = list(topology.GetParentIndices())
     if not valid or any(parent >= index for index, parent in enumerate(parents)):
         return None
-    rest = skeleton.GetRestTransformsAttr().Get()
-    offsets = np.asarray(rest, dtype=np.float64)[:, 3, :3] if rest is not None and len(rest) == len(joints) \
-        else np.zeros((len(joints), 3))
+    stored = _stored_names(UsdSkel.Animation(anim.GetPrim()), joints)
+    poses = _rest_poses(skeleton, UsdSkel.Animation(anim.GetPrim()), joints, display)
+    if poses is None:
+        return None
     return Hierarchy(tuple(
-        Joint(joint, int(parent), (float(x), float(y), float(z)), by_joint.get((anim_path, joint)))
-        for joint, parent, (x, y, z) in zip(joints, parents, offsets, strict=True)
+        Joint(stored.get(joint, joint), int(parent), offset, by_joint.get((anim_path, joint)), rotation, scale)
+        for joint, parent, (offset, rotation, scale) in zip(joints, parents, poses, strict=True)
     ))
