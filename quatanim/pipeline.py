@@ -172,6 +172,9 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
         io.save(animation, output_path, settings.output_format, **_writer_options(fmt, settings))
         return Summary("unchanged")
     animation = select_tracks(animation, settings.tracks, input_path)
+    early = getattr(fmt.adapter(), "check_structure", None)
+    if early is not None:  # what no grid can make writable is refused before the work (BVH without joints)
+        early(animation, input_path if output_path == io.STDIO else output_path)  # as a later refusal says
     try:
         return _resample_to(animation, input_path, output_path, settings, fmt)
     except MemoryError:

@@ -742,6 +742,25 @@ def test_frames_count_disagrees_with_the_lines(tmp_path, frames):
         MOTION_LINE + 1, f"Frames says {frames}, but 41 frame line(s) follow")
 
 
+@pytest.mark.parametrize("frames", ["100000000", "999999999999", "99999999999999999999999999"])
+def test_frames_beyond_the_bytes_is_the_count_error_within_bounded_memory(tmp_path, frames):
+    """A Frames claim is not trusted for allocation: under a 2 GB address-space limit the answer is the
+    usual count error naming the file and line (not "out of memory", nor an internal error)."""
+    import resource
+
+    path = tmp_path / "claim.bvh"
+    path.write_text(GOOD.replace("Frames: 41", f"Frames: {frames}"))
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (2_000_000_000, 2_000_000_000))
+
+    result = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(path), "-o", str(tmp_path / "o.json")],
+                            capture_output=True, text=True, preexec_fn=limit, timeout=120)
+    assert (result.returncode, result.stderr) == (
+        1, f"quatanim: error: {path}:{MOTION_LINE + 1}: Frames says {frames}, but 41 frame line(s) follow\n")
+    assert not (tmp_path / "o.json").exists()
+
+
 @pytest.mark.parametrize("frames", ["0", "-3", "4.5", "many", ""])
 def test_frames_not_a_count(tmp_path, frames):
     error = bad(GOOD.replace("Frames: 41", f"Frames: {frames}"), tmp_path)
@@ -996,17 +1015,33 @@ def scaled_shin(scale):
             animation.replace_tracks([animation["pelvis"], animation["thigh"], scaled]))
 
 
-@pytest.mark.parametrize("scale", [np.float32(1) - np.float32(2**-24), np.float32(1) + np.float32(2**-23), 1 - 9e-7])
+@pytest.mark.parametrize("scale", [np.float32(1) - np.float32(2**-24), np.float32(1) + np.float32(2**-23), 1 - 9e-7,
+                                   1 + 1.07e-6, 1 - 9e-6])  # 1.07e-6: RiggedFigure.glb's exporter noise
 def test_scales_within_float32_noise_of_one_are_written_as_one(scale):
     animation, noisy = scaled_shin(float(scale))
     assert bvh.dumps(noisy) == bvh.dumps(animation)
 
 
-@pytest.mark.parametrize("scale", [1 + 1.1e-6, 1 - 1.1e-6, 2.0])
+@pytest.mark.parametrize("scale", [1 + 1.1e-5, 1 - 1.1e-5, 1.001, 2.0])
 def test_scales_beyond_the_tolerance_are_refused(scale):
     _, scaled = scaled_shin(scale)
     with pytest.raises(OutputError, match=r"BVH has no scale channels, and the track scales its joint \(by up to"):
         bvh.dumps(scaled)
+
+
+@pytest.mark.parametrize(("scale", "refused"), [((1.0, 1 + 9e-6, 1.0), False), ((1.0, 1.0, 1 - 1.1e-5), True)])
+def test_rest_scales_obey_the_same_tolerance(scale, refused):
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    joints = animation.source["hierarchy"].joints
+    hierarchy = Hierarchy((joints[0], Joint(**{**joints[1].__dict__, "scale": scale}), *joints[2:]))
+    rescaled = Animation(animation.tracks, animation.time_codes_per_second,
+                         source={**animation.source, "hierarchy": hierarchy})
+    if refused:
+        with pytest.raises(OutputError, match=rf"joint '{joints[1].name}' has a rest scale of 1 1 0\.999989, and BVH has "
+                                              r"no scale \(only scales within 1e-05 of 1 are written as 1\)"):
+            bvh.dumps(rescaled)
+    else:
+        assert bvh.dumps(rescaled) == bvh.dumps(animation)
 
 
 def test_a_late_first_frame_warns_that_bvh_starts_at_zero():

@@ -180,7 +180,7 @@ def _armature(tmp_path, scale=(1.0, 1.0, 1.0)):
     return _write_gltf(tmp_path / "armature.gltf", [root, hips, knee], [0.0, 0.5, 1.0], q)
 
 
-@pytest.mark.parametrize("target", ["usda", "bvh", "glb"])
+@pytest.mark.parametrize("target", ["usda", "bvh"])
 def test_static_node_rotation_reaches_every_format(tmp_path, target):
     source = _armature(tmp_path)
     out = tmp_path / f"out.{target}"

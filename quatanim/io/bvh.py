@@ -109,12 +109,13 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from ..errors import InvalidDataError, Location, OutputError
+from ..errors import InvalidDataError, Location, OutputError, QuatanimError
 from ..model import Animation, Hierarchy, Joint, Track
 from .restpose import has_rest_rotation
 from .usd.diagnostics import QuatanimWarning
 
-__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "dumps", "loads", "parse_numbers",
+__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "check_structure", "dumps", "loads",
+           "parse_numbers",
            "read", "write"]
 
 SUFFIXES = (".bvh",)
@@ -908,6 +909,11 @@ def _whole_lines(b: NDArray[np.uint8], offset: int, stop: int, starts: NDArray[n
     return not ((per_line != width) & (per_line != 0)).any()
 
 
+def _most_values(data: bytes, start: int) -> int:
+    """The most numbers ``data[start:]`` can hold: each takes a character, and all but the last a separator."""
+    return (len(data) - start + 1) // 2
+
+
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
     """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count.
@@ -917,6 +923,10 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
     hands over to :func:`_checked_motion_values`, which finds and words the
     first error exactly as a whole-text parse would.
     """
+    if frames * width > _most_values(data, start) or (width == 0 and frames > data.count(b"\n", start) + 1):
+        # `Frames` promises more than the bytes can hold: count what is there (memory in proportion to the
+        # file, not to the claim) and say so, rather than allocate for it.
+        return _checked_motion_values(data, start, frames, width, first_line, frames_line, path)
     data, start = _padded(data, start)
     b = np.frombuffer(data, dtype=np.uint8)
     motion = np.empty(frames * width)
@@ -1423,6 +1433,37 @@ def _motion_text(values: NDArray[np.float64]) -> bytes:
     return text[2:-2].replace(b"],[", b"\n").translate(_COMMA_TO_SPACE) + b"\n"
 
 
+def _hierarchy_of(animation: Animation) -> Hierarchy:
+    hierarchy = animation.source.get("hierarchy")
+    if not isinstance(hierarchy, Hierarchy):
+        raise _refuse("BVH needs a joint hierarchy, and this animation has none (read it from a BVH, a USD "
+                      "skeleton or glTF nodes to keep one)")
+    return hierarchy
+
+
+def check_structure(animation: Animation, path: str) -> None:
+    """Refuse, before any resampling, an animation no grid can make writable as BVH.
+
+    What resampling keeps decides it: a hierarchy, every track animating one of its joints (and
+    every joint's track present), rest scales of 1. Sample values (scales, drift from an OFFSET)
+    and the grid are checked by :func:`dumps` on what is written.
+
+    Raises
+    ------
+    OutputError
+        As :func:`dumps` would for the same reason, naming `path`.
+    """
+    try:
+        hierarchy = _hierarchy_of(animation)
+        tracks = _joint_tracks(animation, hierarchy)
+        for joint in hierarchy.joints:
+            # The default layout gives every joint rotation channels: only a scale can fail here.
+            _check_rest(joint, BvhJoint(joint.name, _DEFAULT_ROTATION_CHANNELS, ()),
+                        tracks.get(joint.track) if joint.track is not None else None)
+    except QuatanimError as exc:
+        raise exc.at(path=path) from None
+
+
 def _no_options(options: dict[str, Any]) -> None:
     given = sorted(name for name, value in options.items() if value not in (None, False))
     if given:
@@ -1442,10 +1483,7 @@ def dumps(animation: Animation, **options: Any) -> bytes:
         grid, or they move in ways the BVH channels cannot express.
     """
     _no_options(options)
-    hierarchy = animation.source.get("hierarchy")
-    if not isinstance(hierarchy, Hierarchy):
-        raise _refuse("BVH needs a joint hierarchy, and this animation has none (read it from a BVH, a USD "
-                      "skeleton or glTF nodes to keep one)")
+    hierarchy = _hierarchy_of(animation)
     tracks = _joint_tracks(animation, hierarchy)
     times = _frame_grid(tracks)
     frame_time = _frame_time(animation, times)

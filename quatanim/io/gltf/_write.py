@@ -371,7 +371,10 @@ def _named(name: str) -> dict[str, Any]:
     """A new node named after a track or joint: a glTF node path read earlier, or a USD joint path
     (``hip/knee``), gives its last segment."""
     if name.startswith("/"):
-        name = name.rsplit("/", 1)[-1].split(":", 1)[0]
+        name = name.rsplit("/", 1)[-1]
+        stem, _, channel = name.rpartition(":")
+        if stem and channel in CHANNELS:  # one channel of a node read from glTF (``/arm:rotation``)
+            name = stem
         base, _, index = name.rpartition("#")
         if index.isdigit():
             name = base
