@@ -116,16 +116,13 @@ def usd_worlds(path, time_codes) -> dict[tuple[str, ...], np.ndarray]:
     return _keyed(names, parents, [per_time[:, j] for j in range(len(joints))])
 
 
-def bvh_worlds(path, frames=None) -> tuple[np.ndarray, dict[tuple[str, ...], np.ndarray | None]]:
-    """Frame times (F,) and world matrices (F, 4, 4) per joint, by forward kinematics of the file's text.
-
-    With `frames` (fractional frame numbers), the worlds there instead: each joint's local rotation
-    slerped and its position lerped between the frames around (BVH itself defines only whole frames).
-    """
-    from scipy.spatial.transform import Slerp
-
-    header, motion = open(path).read().split("MOTION", 1)
-    names, parents, offsets, channels, stack = [], [], [], [], []
+def _bvh_hierarchy(header: str) -> tuple[list[str], list[int], list[list[float]], list[list[str]]]:
+    """Names, parents, OFFSETs and CHANNELS of a HIERARCHY text (End Sites skipped)."""
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[list[float]] = []
+    channels: list[list[str]] = []
+    stack: list[int] = []
     site = False
     for words in (line.split() for line in header.splitlines()):
         if not words:
@@ -146,6 +143,20 @@ def bvh_worlds(path, frames=None) -> tuple[np.ndarray, dict[tuple[str, ...], np.
             offsets.append([float(v) for v in words[1:4]])
         elif words[0] == "CHANNELS":
             channels.append(words[2:])
+    return names, parents, offsets, channels
+
+
+def bvh_worlds(path, frames=None) -> tuple[np.ndarray, dict[tuple[str, ...], np.ndarray | None]]:
+    """Frame times (F,) and world matrices (F, 4, 4) per joint, by forward kinematics of the file's text.
+
+    With `frames` (fractional frame numbers), the worlds there instead: each joint's local rotation
+    slerped and its position lerped between the frames around (BVH itself defines only whole frames).
+    """
+    from scipy.spatial.transform import Slerp
+
+    with open(path) as handle:
+        header, motion = handle.read().split("MOTION", 1)
+    names, parents, offsets, channels = _bvh_hierarchy(header)
     motion_lines = [line for line in motion.strip().splitlines() if line.strip()]
     frame_time = float(motion_lines[1].split(":")[1])
     values = np.array([[float(v) for v in line.split()] for line in motion_lines[2:]]).reshape(len(motion_lines) - 2, -1)

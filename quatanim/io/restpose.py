@@ -64,14 +64,17 @@ def decompose(matrices: ArrayLike, names: list[str]) -> tuple[NDArray[np.float64
     nonzero = np.all(np.abs(scales) > 0, axis=1)
     rotation = linear / np.where(nonzero[:, None], scales, 1.0)[:, None, :]
     gram = np.abs(np.einsum("jik,jil->jkl", rotation, rotation) - np.eye(3)).max(axis=(1, 2))
-    bad = ~(finite & affine & nonzero & (gram <= MATRIX_TOLERANCE))
-    if bad.any():
-        index = int(np.flatnonzero(bad)[0])
-        what = ("is not finite" if not finite[index] else "is not affine (bottom row is not 0 0 0 1)"
-                if not affine[index] else "has a zero scale" if not nonzero[index]
-                else f"shears (columns off orthogonal by {gram[index]:.3g})")
-        raise InvalidDataError(f"the rest transform of joint {names[index]!r} {what}; a joint's translation, "
-                               "rotation and scale cannot hold it")
+    checks: list[tuple[NDArray[np.bool_], str]] = [
+        (np.asarray(finite, dtype=bool), "is not finite"),
+        (np.asarray(affine, dtype=bool), "is not affine (bottom row is not 0 0 0 1)"),
+        (np.asarray(nonzero, dtype=bool), "has a zero scale"),
+        (np.asarray(gram <= MATRIX_TOLERANCE, dtype=bool), "shears (columns off orthogonal by {:.3g})"),
+    ]
+    for passed, what in checks:
+        if not passed.all():
+            index = int(np.flatnonzero(~passed)[0])
+            raise InvalidDataError(f"the rest transform of joint {names[index]!r} {what.format(gram[index])}; "
+                                   "a joint's translation, rotation and scale cannot hold it")
     return m[:, :3, 3].copy(), from_matrix(rotation), scales
 
 
