@@ -15,14 +15,14 @@ from helpers import cli, gltf_channels, shared_asset
 from hierarchy_worlds import bvh_worlds, gltf_worlds, usd_worlds
 
 GLTF = [("gltf", "RiggedSimple.gltf"), ("gltf", "RiggedFigure.glb")]
-USD = [("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda")]
+USD = [("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda"), ("RiggedSimple.usdz",)]
 BVH = [("bvh", name) for name in ("bvhtoolbox_test_freebvh.bvh", "bvhtools_test3.bvh", "cmu_002_01.bvh")]
 SOURCES = [*GLTF, *USD, *BVH]
 
 
 def _kind(path) -> str:
     suffix = str(path).rsplit(".", 1)[-1]
-    return {"glb": "gltf", "usda": "usd", "usdc": "usd", "usd": "usd"}.get(suffix, suffix)
+    return {"glb": "gltf", "usda": "usd", "usdc": "usd", "usdz": "usd"}.get(suffix, suffix)
 
 
 def _usd_seconds(path) -> tuple[np.ndarray, float]:
@@ -203,6 +203,36 @@ def test_static_node_scale_reaches_usd(tmp_path):
 def test_bvh_refuses_a_rest_scale_naming_the_joint(tmp_path):
     source = _armature(tmp_path, scale=(2.0, 2.0, 2.0))
     result = cli("resample", source, "-o", tmp_path / "out.bvh")
-    assert result.exit_code == 1
-    assert "joint 'Armature' has a rest scale of 2 2 2, and BVH has no scale" in result.stderr
+    assert (result.exit_code, result.stderr) == (1, (
+        f"quatanim: error: {tmp_path / 'out.bvh'}: joint '/Armature' has a rest scale of 2 2 2, and BVH has no scale "
+        "(only scales within 1e-05 of 1 are written as 1)\n"))
     assert not (tmp_path / "out.bvh").exists()
+
+
+def test_a_sheared_usd_rest_transform_leaves_the_skeleton_out_with_a_warning(tmp_path):
+    text = shared_asset("skinnedArm.usda").read_text()
+    rest = "((1,0,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]"
+    source = tmp_path / "sheared.usda"
+    source.write_text(text.replace(rest, "((1,0.5,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]"))
+    result = cli("resample", source, "-o", tmp_path / "out.bvh")
+    assert result.exit_code == 1
+    assert (f"quatanim: warning: {source}: /Model/Skel.restTransforms: the rest transform of joint "
+            "'Shoulder/Elbow/Hand' shears (columns off orthogonal by 0.447); a joint's translation, rotation and "
+            "scale cannot hold it, so the skeleton is not kept for BVH, glTF or new USD skeleton output") \
+        in result.stderr
+    assert result.stderr.endswith(f"quatanim: error: {tmp_path / 'out.bvh'}: BVH needs a joint hierarchy, and this "
+                                  "animation has none (read it from a BVH, a USD skeleton or glTF nodes to keep one)\n")
+    assert cli("resample", source, "-o", tmp_path / "out.json").exit_code == 0  # the tracks still resample
+
+
+def test_a_sheared_gltf_matrix_is_refused(tmp_path):
+    import json
+
+    doc = json.loads(shared_asset("gltf", "RiggedSimple.gltf").read_text())
+    doc["nodes"][0]["matrix"] = [1, 0, 0, 0, 0.5, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
+    source = tmp_path / "sheared.gltf"
+    source.write_text(json.dumps(doc))
+    result = cli("resample", source, "-o", tmp_path / "out.json")
+    assert (result.exit_code, result.stderr) == (1, (
+        f"quatanim: error: {source}: nodes[0].matrix: the rest transform of joint '/#0' shears (columns off "
+        "orthogonal by 0.447); a joint's translation, rotation and scale cannot hold it\n"))
