@@ -55,12 +55,13 @@ def _keyed(names: list[str], parents: list[int],
     return out
 
 
-def gltf_worlds(path, times) -> dict[tuple[str, ...], np.ndarray]:
-    """World matrices of every node of the default scene at `times` seconds (one clip, LINEAR/STEP)."""
+def gltf_worlds(path, times, clip=None, moved_only=False) -> dict[tuple[str, ...], np.ndarray | None]:
+    """World matrices of the nodes of the default scene at `times` seconds (LINEAR/STEP samplers of every
+    clip, or of the clip at index `clip`): every node, or (`moved_only`) those animated and their ancestors."""
     from pygltflib import GLTF2
 
     doc = GLTF2().load(str(path))
-    curves = gltf_channels(path)
+    curves = gltf_channels(path, clip)
     at = np.asarray(times, dtype=np.float64)
     parent = {c: i for i, node in enumerate(doc.nodes) for c in (node.children or [])}
     order, stack = [], list(reversed(doc.scenes[doc.scene or 0].nodes))
@@ -83,6 +84,14 @@ def gltf_worlds(path, times) -> dict[tuple[str, ...], np.ndarray]:
                     if curve is None else gltf_evaluate(*curve, at, path_name == "rotation")
             local = trs(parts["translation"], parts["rotation"], parts["scale"])
         worlds[index] = local if index not in parent else worlds[parent[index]] @ local
+    if moved_only:
+        # The nodes the clip moves and their ancestors: the joints a hierarchy read from this file holds.
+        keep: set[int] = set()
+        for node in {n for n in (key[0] for key in curves) if isinstance(n, int)}:
+            while node is not None and node not in keep:
+                keep.add(node)
+                node = parent.get(node)
+        order = [n for n in order if n in keep]
     position = {node: i for i, node in enumerate(order)}
     return _keyed([doc.nodes[n].name or "" for n in order], [position.get(parent.get(n, -1), -1) for n in order],
                   [worlds[n] for n in order])

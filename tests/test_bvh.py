@@ -1123,3 +1123,53 @@ def test_block_conversion_is_the_generic_conversion_on_every_order(orders, frame
         np.testing.assert_allclose(track.rotation_norms, quat.norm(euler.from_euler(angles, order, degrees=True)),
                                    rtol=0, atol=1e-15)
         assert (np.sum(track.rotations[1:] * track.rotations[:-1], axis=1) >= 0).all()
+
+
+SLIDER = """HIERARCHY
+ROOT hips
+{
+\tOFFSET 0 0 0
+\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+\tJOINT slider
+\t{
+\t\tOFFSET 0 1 0
+\t\tCHANNELS 3 Xposition Yposition Zposition
+\t\tEnd Site
+\t\t{
+\t\t\tOFFSET 0 1 0
+\t\t}
+\t}
+}
+MOTION
+Frames: 2
+Frame Time: 0.5
+0 0 0 0 0 0 0 1 0
+0 0 0 10 0 0 0.5 1 0
+"""
+
+
+def test_a_rest_rotation_on_a_joint_without_rotation_channels_is_refused_naming_it():
+    animation = bvh.loads(SLIDER.encode())
+    hips, slider = animation.source["hierarchy"].joints
+    turned = Hierarchy((hips, Joint(**{**slider.__dict__, "rotation": (0.0, 0.0, 0.0, 1.0)})))
+    with pytest.raises(OutputError) as caught:
+        bvh.dumps(Animation(animation.tracks, animation.time_codes_per_second,
+                            source={**animation.source, "hierarchy": turned}))
+    assert caught.value.message == ("joint 'slider' has a rest rotation, and its BVH joint has no rotation channels "
+                                    "to hold it (BVH's HIERARCHY keeps only an OFFSET)")
+
+
+def test_a_rest_rotation_of_an_unrotated_track_fills_its_rotation_channels():
+    """A joint whose track has only translations holds its rest rotation: the channels say it on every frame."""
+    animation = bvh.loads(SLIDER.encode())
+    hips, slider = animation.source["hierarchy"].joints
+    quarter = Rotation.from_euler("x", 90, degrees=True).as_quat()  # x, y, z, w
+    turned = Hierarchy((Joint(**{**hips.__dict__, "name": "/hips"}), Joint(**{
+        **slider.__dict__, "name": "/hips/slider", "rotation": (quarter[3], *quarter[:3])})))
+    tracks = [animation["hips"], Track("slider", animation["slider"].times,
+                                       translations=animation["slider"].translations)]
+    text = bvh.dumps(Animation(tracks, animation.time_codes_per_second,
+                               source={"format": "json", "hierarchy": turned})).decode()
+    joints, motion, _ = naive_bvh(text)
+    assert joints[1]["name"] == "slider" and joints[1]["channels"][-3:] == ["Zrotation", "Xrotation", "Yrotation"]
+    np.testing.assert_allclose(np.asarray(motion)[:, -3:], [[0, 90, 0], [0, 90, 0]], atol=1e-12)

@@ -14,9 +14,10 @@ import pytest
 from helpers import cli, gltf_channels, shared_asset
 from hierarchy_worlds import bvh_worlds, gltf_worlds, usd_worlds
 
-GLTF = [("gltf", "RiggedSimple.gltf"), ("gltf", "RiggedFigure.glb")]
+GLTF = [("gltf", "RiggedSimple.gltf"), ("gltf", "RiggedFigure.glb"), ("gltf", "BoxAnimated.gltf")]
 USD = [("skinnedArm.usda",), ("testUsdSkelRoot", "root.usda"), ("RiggedSimple.usdz",)]
-BVH = [("bvh", name) for name in ("bvhtoolbox_test_freebvh.bvh", "bvhtools_test3.bvh", "cmu_002_01.bvh")]
+BVH = [("bvh", name) for name in ("bvhtoolbox_test_freebvh.bvh", "bvhtools_test3.bvh", "cmu_002_01.bvh",
+                                   "cmu_002_02.bvh", "cmu_003_01.bvh")]
 SOURCES = [*GLTF, *USD, *BVH]
 
 
@@ -35,17 +36,17 @@ def _usd_seconds(path) -> tuple[np.ndarray, float]:
     return np.asarray(times, dtype=np.float64) / tcps, tcps
 
 
-def _first_second(path) -> float:
+def _first_second(path, clip=None) -> float:
     kind = _kind(path)
     if kind == "gltf":
-        return min(float(times[0]) for _, times, _ in gltf_channels(path).values())
+        return min(float(times[0]) for _, times, _ in gltf_channels(path, clip).values())
     if kind == "usd":
         return float(_usd_seconds(path)[0][0])
     return 0.0
 
 
-def worlds(path, seconds=None):
-    """(seconds, {key: (T, 4, 4)}) of a file: at its own sample times, or at `seconds`."""
+def worlds(path, seconds=None, clip=None):
+    """(seconds, {key: (T, 4, 4)}) of a file: at its own sample times, or at `seconds` (of glTF clip `clip`)."""
     kind = _kind(path)
     if kind == "bvh":
         times, found = bvh_worlds(path)
@@ -55,31 +56,32 @@ def worlds(path, seconds=None):
         rate = 1.0 / (times[1] - times[0])
         rate = round(rate) if abs(rate - round(rate)) <= 1e-3 * rate else rate
         return seconds, bvh_worlds(path, seconds * rate)[1]
+    as_source = seconds is not None
     if seconds is None:
         if kind == "gltf":
-            seconds = np.unique(np.concatenate([times for _, times, _ in gltf_channels(path).values()]))
+            seconds = np.unique(np.concatenate([times for _, times, _ in gltf_channels(path, clip).values()]))
         else:
             seconds = _usd_seconds(path)[0]
     if kind == "gltf":
-        return seconds, gltf_worlds(path, seconds)
+        # As a source, the nodes the clip moves and their ancestors (meshes and cameras beside them are no joints).
+        return seconds, gltf_worlds(path, seconds, clip, moved_only=as_source)
     return seconds, usd_worlds(path, seconds * _usd_seconds(path)[1])
 
 
-def assert_same_worlds(source, output, tolerance=1e-4, through_bvh=False):
+def assert_same_worlds(source, output, tolerance=1e-4, through_bvh=False, clip=None):
     """`output`'s joints at its own times are `source`'s at the same seconds (or, when a BVH was written on
     the way, the same times from the source's first key: BVH frames start at 0)."""
     seconds, got = worlds(output)
     if through_bvh or _kind(output) == "bvh":
-        seconds = seconds + _first_second(source)
-    _, want = worlds(source, seconds)
+        seconds = seconds + _first_second(source, clip)
+    _, want = worlds(source, seconds, clip)
     assert got, "no joints written"
     missing = set(got) - set(want)
     assert not missing, f"joints not in the source: {sorted(missing)[:5]}"
-    if _kind(source) != "gltf":  # a glTF file may hold nodes the clip does not move (meshes, cameras)
-        assert set(got) == set(want)
+    assert set(got) == set(want)
     size = 1.0 + max(float(np.abs(w[:, :3, 3]).max()) for w in want.values() if w is not None)
     compared = [key for key, matrices in got.items() if matrices is not None and want[key] is not None]
-    assert len(compared) >= 0.75 * len(got), f"only {len(compared)} of {len(got)} joints tell apart"
+    assert len(compared) == len(got), f"only {len(compared)} of {len(got)} joints tell apart"
     for key in compared:
         off = np.abs(got[key] - want[key])
         assert off[:, :3, :3].max() <= tolerance, (key, off[:, :3, :3].max())
@@ -110,6 +112,23 @@ def test_world_transforms_survive_two_hops(tmp_path, parts):
         assert result.exit_code == 0, result.output
         current = out
     assert_same_worlds(source, current, through_bvh=True)
+
+
+@pytest.mark.parametrize("target", ["usda", "bvh"])
+@pytest.mark.parametrize("clip", [0, 1, 3, 5, 6, 8])
+def test_world_transforms_survive_each_linear_and_step_clip(tmp_path, clip, target):
+    """InterpolationTest: nine cubes placed by their rest translations, each moved by one clip. (Its
+    CUBICSPLINE clips are baked by the spec's cubic, tested in test_gltf against the spec's formula.)"""
+    source = shared_asset("gltf", "InterpolationTest.glb")
+    out = tmp_path / f"out.{target}"
+    result = cli("resample", source, "--animation", clip, "-o", out)
+    if clip in (0, 1) and target == "bvh":  # the scale clips: BVH has no scale channels
+        assert result.exit_code == 1
+        assert "BVH has no scale channels, and the track scales its joint" in result.stderr
+        return
+    assert result.exit_code == 0, result.output
+    # A new USD skeleton stores scales as half3 (11 significant bits): 1.7 comes back 1.7002.
+    assert_same_worlds(source, out, tolerance=1e-3 if clip in (0, 1) else 1e-4, clip=clip)
 
 
 def _rotated_hand(tmp_path):
