@@ -255,3 +255,25 @@ def test_a_sheared_gltf_matrix_is_refused(tmp_path):
     assert (result.exit_code, result.stderr) == (1, (
         f"quatanim: error: {source}: nodes[0].matrix: the rest transform of joint '/#0' shears (columns off "
         "orthogonal by 0.447); a joint's translation, rotation and scale cannot hold it\n"))
+
+
+def test_a_malformed_unanimated_channel_leaves_the_skeleton_out_with_a_warning(tmp_path):
+    text = shared_asset("skinnedArm.usda").read_text()
+    held = "float3[] translations = [(0,0,2)]"
+    assert held in text
+    source = tmp_path / "held.usda"
+    source.write_text(text.replace(held, "float3[] translations = [(0,0,2), (0,0,1)]"))
+    result = cli("resample", source, "-o", tmp_path / "out.gltf")
+    assert f"quatanim: warning: {source}: /Model/Skel/Anim.translations has 2 entries for 1 joints, so the " \
+        "skeleton is not kept for BVH, glTF or new USD skeleton output" in result.stderr
+
+
+def test_an_unanimated_channel_of_the_skelanimation_poses_its_joints(tmp_path):
+    """Elbow's translation is held by the SkelAnimation (not its rest transform): UsdSkel poses it there."""
+    text = shared_asset("skinnedArm.usda").read_text()
+    held = "float3[] translations = [(0,0,2)]"
+    source = tmp_path / "held.usda"
+    source.write_text(text.replace(held, "float3[] translations = [(0,1,3)]"))
+    out = tmp_path / "out.bvh"
+    assert cli("resample", source, "-o", out).exit_code == 0
+    assert_same_worlds(source, out)

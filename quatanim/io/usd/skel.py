@@ -20,8 +20,10 @@ from .stage import unique_path
 from .vt import VECTOR3_TYPES, Origin, author_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
 
+
 class RestPoseWarning(QuatanimWarning):
-    """A skeleton's rest transform shears: no joint pose holds it, so its hierarchy is not kept."""
+    """A skeleton's rest pose is no joint pose (a rest transform shears, an unanimated channel is malformed):
+    its hierarchy is not kept."""
 
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
@@ -294,10 +296,15 @@ def _stored_names(anim, joints: list[str]) -> dict[str, str]:
     return stored if len(set(names)) == len(names) else {}
 
 
-def _held_channels(anim, joints: list[str], display: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _held_channels(anim, joints: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Channel -> (joint indices, values (k, width)) a SkelAnimation holds without time samples.
 
     A joint the animation covers takes such a channel's value, not its rest transform's part.
+
+    Raises
+    ------
+    InvalidDataError
+        If such a channel has another number of entries than the animation has joints, or a zero rotation.
     """
     anim_joints = [str(j) for j in (anim.GetJointsAttr().Get() or [])]
     index = {joint: i for i, joint in enumerate(joints)}
@@ -311,10 +318,13 @@ def _held_channels(anim, joints: list[str], display: str) -> dict[str, tuple[np.
         values = np.asarray(attr.Get(), dtype=np.float64)
         if values.size != width * len(anim_joints):
             raise InvalidDataError(f"{attr.GetPath()} has {values.size // width} entries for {len(anim_joints)} "
-                                   "joints", Location(path=display))
+                                   "joints")
         values = values.reshape(-1, width)
         if channel == "rotations":
-            values = values[:, [3, 0, 1, 2]] / np.linalg.norm(values, axis=1, keepdims=True)
+            norms = np.linalg.norm(values, axis=1, keepdims=True)
+            if not np.all(np.isfinite(norms) & (norms > 0)):
+                raise InvalidDataError(f"{attr.GetPath()} holds a zero or non-finite rotation")
+            values = values[:, [3, 0, 1, 2]] / norms
         keep = covered >= 0
         held[channel] = (covered[keep], values[keep])
     return held
@@ -324,23 +334,27 @@ def _rest_poses(skeleton, anim, joints: list[str], display: str) -> list | None:
     """Each joint's rest (offset, rotation, scale): its ``restTransforms`` entry, with the channels its
     SkelAnimation holds unanimated put in (identity where no rest transforms are authored).
 
-    None, with a warning, where a rest transform is no joint pose (it shears): the file still resamples
+    None, with a warning, where that is no joint pose (a rest transform shears): the file still resamples
     into itself, but no other hierarchy can be made from it.
     """
     rest = skeleton.GetRestTransformsAttr().Get()
     count = len(joints)
-    if rest is not None and len(rest) == count:
-        try:
-            # USD matrices act on row vectors: their transposes act on columns.
-            parts = list(decompose(np.asarray(rest, dtype=np.float64).transpose(0, 2, 1), joints))
-        except InvalidDataError as exc:
-            warnings.warn(f"{display}: {skeleton.GetPath()}.restTransforms: {exc.message}, so the skeleton is not "
-                          "kept for BVH, glTF or new USD skeleton output", RestPoseWarning, stacklevel=2)
-            return None
-    else:
-        parts = [np.zeros((count, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (count, 1)), np.ones((count, 3))]
+    try:
+        if rest is not None and len(rest) == count:
+            try:
+                # USD matrices act on row vectors: their transposes act on columns.
+                parts = list(decompose(np.asarray(rest, dtype=np.float64).transpose(0, 2, 1), joints))
+            except InvalidDataError as exc:
+                raise InvalidDataError(f"{skeleton.GetPath()}.restTransforms: {exc.message}") from None
+        else:
+            parts = [np.zeros((count, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (count, 1)), np.ones((count, 3))]
+        held = _held_channels(anim, joints)
+    except InvalidDataError as exc:
+        warnings.warn(f"{display}: {exc.message}, so the skeleton is not kept for BVH, glTF or new USD skeleton "
+                      "output", RestPoseWarning, stacklevel=2)
+        return None
     slot = {"translations": 0, "rotations": 1, "scales": 2}
-    for channel, (indices, values) in _held_channels(anim, joints, display).items():
+    for channel, (indices, values) in held.items():
         parts[slot[channel]][indices] = values
     return [as_tuples(*row) for row in zip(*parts, strict=True)]
 
