@@ -98,6 +98,8 @@ def test_bvh_rest_scale_is_refused_before_resampling(tmp_path, monkeypatch):
     doc["nodes"][4]["scale"] = [1.0, 1.5, 1.0]
     source = tmp_path / "scaled.gltf"
     source.write_text(json.dumps(doc))
-    result = cli("resample", source, "-o", tmp_path / "out.bvh")
-    assert result.exit_code == 1
-    assert "has a rest scale of 1 1.5 1, and BVH has no scale" in result.stderr
+    out = tmp_path / "out.bvh"
+    result = cli("resample", source, "-o", out)
+    assert (result.exit_code, result.stderr) == (1, (
+        f"quatanim: error: {out}: joint '#4' has a rest scale of 1 1.5 1, and BVH has no scale "
+        "(only scales within 1e-05 of 1 are written as 1)\n"))

@@ -223,7 +223,7 @@ def test_bvh_refuses_a_rest_scale_naming_the_joint(tmp_path):
     source = _armature(tmp_path, scale=(2.0, 2.0, 2.0))
     result = cli("resample", source, "-o", tmp_path / "out.bvh")
     assert (result.exit_code, result.stderr) == (1, (
-        f"quatanim: error: {tmp_path / 'out.bvh'}: joint '/Armature' has a rest scale of 2 2 2, and BVH has no scale "
+        f"quatanim: error: {tmp_path / 'out.bvh'}: joint 'Armature' has a rest scale of 2 2 2, and BVH has no scale "
         "(only scales within 1e-05 of 1 are written as 1)\n"))
     assert not (tmp_path / "out.bvh").exists()
 

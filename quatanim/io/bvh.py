@@ -1445,8 +1445,9 @@ def check_structure(animation: Animation, path: str) -> None:
     """Refuse, before any resampling, an animation no grid can make writable as BVH.
 
     What resampling keeps decides it: a hierarchy, every track animating one of its joints (and
-    every joint's track present), rest scales of 1. Sample values (scales, drift from an OFFSET)
-    and the grid are checked by :func:`dumps` on what is written.
+    every joint's track present), rest scales of 1, rotation channels where a rest rotation must go.
+    Sample values (scales, drift from an OFFSET) and the grid are checked by :func:`dumps` on what
+    is written.
 
     Raises
     ------
@@ -1456,10 +1457,11 @@ def check_structure(animation: Animation, path: str) -> None:
     try:
         hierarchy = _hierarchy_of(animation)
         tracks = _joint_tracks(animation, hierarchy)
-        for joint in hierarchy.joints:
-            # The default layout gives every joint rotation channels: only a scale can fail here.
-            _check_rest(joint, BvhJoint(joint.name, _DEFAULT_ROTATION_CHANNELS, ()),
-                        tracks.get(joint.track) if joint.track is not None else None)
+        # The joints and channels as written (the frame time does not change them), so that the refusal
+        # names the joint as dumps would.
+        hierarchy, layout = _writable_layout(animation, hierarchy, tracks, 1.0)
+        for joint, bvh_joint in zip(hierarchy.joints, layout.joints, strict=True):
+            _check_rest(joint, bvh_joint, tracks.get(joint.track) if joint.track is not None else None)
     except QuatanimError as exc:
         raise exc.at(path=path) from None
 
