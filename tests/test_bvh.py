@@ -742,6 +742,25 @@ def test_frames_count_disagrees_with_the_lines(tmp_path, frames):
         MOTION_LINE + 1, f"Frames says {frames}, but 41 frame line(s) follow")
 
 
+@pytest.mark.parametrize("frames", ["100000000", "999999999999", "99999999999999999999999999"])
+def test_frames_beyond_the_bytes_is_the_count_error_within_bounded_memory(tmp_path, frames):
+    """A Frames claim is not trusted for allocation: under a 2 GB address-space limit the answer is the
+    usual count error naming the file and line (not "out of memory", nor an internal error)."""
+    import resource
+
+    path = tmp_path / "claim.bvh"
+    path.write_text(GOOD.replace("Frames: 41", f"Frames: {frames}"))
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (2_000_000_000, 2_000_000_000))
+
+    result = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(path), "-o", str(tmp_path / "o.json")],
+                            capture_output=True, text=True, preexec_fn=limit, timeout=120)
+    assert (result.returncode, result.stderr) == (
+        1, f"quatanim: error: {path}:{MOTION_LINE + 1}: Frames says {frames}, but 41 frame line(s) follow\n")
+    assert not (tmp_path / "o.json").exists()
+
+
 @pytest.mark.parametrize("frames", ["0", "-3", "4.5", "many", ""])
 def test_frames_not_a_count(tmp_path, frames):
     error = bad(GOOD.replace("Frames: 41", f"Frames: {frames}"), tmp_path)
@@ -996,17 +1015,33 @@ def scaled_shin(scale):
             animation.replace_tracks([animation["pelvis"], animation["thigh"], scaled]))
 
 
-@pytest.mark.parametrize("scale", [np.float32(1) - np.float32(2**-24), np.float32(1) + np.float32(2**-23), 1 - 9e-7])
+@pytest.mark.parametrize("scale", [np.float32(1) - np.float32(2**-24), np.float32(1) + np.float32(2**-23), 1 - 9e-7,
+                                   1 + 1.07e-6, 1 - 9e-6])  # 1.07e-6: RiggedFigure.glb's exporter noise
 def test_scales_within_float32_noise_of_one_are_written_as_one(scale):
     animation, noisy = scaled_shin(float(scale))
     assert bvh.dumps(noisy) == bvh.dumps(animation)
 
 
-@pytest.mark.parametrize("scale", [1 + 1.1e-6, 1 - 1.1e-6, 2.0])
+@pytest.mark.parametrize("scale", [1 + 1.1e-5, 1 - 1.1e-5, 1.001, 2.0])
 def test_scales_beyond_the_tolerance_are_refused(scale):
     _, scaled = scaled_shin(scale)
     with pytest.raises(OutputError, match=r"BVH has no scale channels, and the track scales its joint \(by up to"):
         bvh.dumps(scaled)
+
+
+@pytest.mark.parametrize(("scale", "refused"), [((1.0, 1 + 9e-6, 1.0), False), ((1.0, 1.0, 1 - 1.1e-5), True)])
+def test_rest_scales_obey_the_same_tolerance(scale, refused):
+    animation = bvh.read(str(DATA / "walk120.bvh"))
+    joints = animation.source["hierarchy"].joints
+    hierarchy = Hierarchy((joints[0], Joint(**{**joints[1].__dict__, "scale": scale}), *joints[2:]))
+    rescaled = Animation(animation.tracks, animation.time_codes_per_second,
+                         source={**animation.source, "hierarchy": hierarchy})
+    if refused:
+        with pytest.raises(OutputError, match=rf"joint '{joints[1].name}' has a rest scale of 1 1 0\.999989, and BVH has "
+                                              r"no scale \(only scales within 1e-05 of 1 are written as 1\)"):
+            bvh.dumps(rescaled)
+    else:
+        assert bvh.dumps(rescaled) == bvh.dumps(animation)
 
 
 def test_a_late_first_frame_warns_that_bvh_starts_at_zero():
@@ -1088,3 +1123,53 @@ def test_block_conversion_is_the_generic_conversion_on_every_order(orders, frame
         np.testing.assert_allclose(track.rotation_norms, quat.norm(euler.from_euler(angles, order, degrees=True)),
                                    rtol=0, atol=1e-15)
         assert (np.sum(track.rotations[1:] * track.rotations[:-1], axis=1) >= 0).all()
+
+
+SLIDER = """HIERARCHY
+ROOT hips
+{
+\tOFFSET 0 0 0
+\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+\tJOINT slider
+\t{
+\t\tOFFSET 0 1 0
+\t\tCHANNELS 3 Xposition Yposition Zposition
+\t\tEnd Site
+\t\t{
+\t\t\tOFFSET 0 1 0
+\t\t}
+\t}
+}
+MOTION
+Frames: 2
+Frame Time: 0.5
+0 0 0 0 0 0 0 1 0
+0 0 0 10 0 0 0.5 1 0
+"""
+
+
+def test_a_rest_rotation_on_a_joint_without_rotation_channels_is_refused_naming_it():
+    animation = bvh.loads(SLIDER.encode())
+    hips, slider = animation.source["hierarchy"].joints
+    turned = Hierarchy((hips, Joint(**{**slider.__dict__, "rotation": (0.0, 0.0, 0.0, 1.0)})))
+    with pytest.raises(OutputError) as caught:
+        bvh.dumps(Animation(animation.tracks, animation.time_codes_per_second,
+                            source={**animation.source, "hierarchy": turned}))
+    assert caught.value.message == ("joint 'slider' has a rest rotation, and its BVH joint has no rotation channels "
+                                    "to hold it (BVH's HIERARCHY keeps only an OFFSET)")
+
+
+def test_a_rest_rotation_of_an_unrotated_track_fills_its_rotation_channels():
+    """A joint whose track has only translations holds its rest rotation: the channels say it on every frame."""
+    animation = bvh.loads(SLIDER.encode())
+    hips, slider = animation.source["hierarchy"].joints
+    quarter = Rotation.from_euler("x", 90, degrees=True).as_quat()  # x, y, z, w
+    turned = Hierarchy((Joint(**{**hips.__dict__, "name": "/hips"}), Joint(**{
+        **slider.__dict__, "name": "/hips/slider", "rotation": (quarter[3], *quarter[:3])})))
+    tracks = [animation["hips"], Track("slider", animation["slider"].times,
+                                       translations=animation["slider"].translations)]
+    text = bvh.dumps(Animation(tracks, animation.time_codes_per_second,
+                               source={"format": "json", "hierarchy": turned})).decode()
+    joints, motion, _ = naive_bvh(text)
+    assert joints[1]["name"] == "slider" and joints[1]["channels"][-3:] == ["Zrotation", "Xrotation", "Yrotation"]
+    np.testing.assert_allclose(np.asarray(motion)[:, -3:], [[0, 90, 0], [0, 90, 0]], atol=1e-12)

@@ -87,9 +87,12 @@ taken gets a ``_2``, ``_3``... suffix.
 A joint whose track moves in a way its channels cannot express (a
 translation away from the OFFSET without position channels, a rotation
 without rotation channels, or a scale other than 1) is refused rather than
-silently dropped. Scales within ``SCALE_TOLERANCE`` (1e-6) of 1 on every axis
-count as 1: that is float32 rounding (glTF stores 0.99999988 for 1), not a
-scale.
+silently dropped. Scales within ``SCALE_TOLERANCE`` (1e-5) of 1 on every axis
+count as 1: that is float32 rounding left by exporters (glTF stores 0.99999988
+for 1, RiggedFigure.glb 1.07e-6 off), not a scale. A joint's rest rotation
+(``Joint.rotation``) has no place in BVH's HIERARCHY, so a joint without a
+rotation track holds it in its rotation channels on every frame; its rest
+scale must be 1 like an animated one.
 """
 
 from __future__ import annotations
@@ -98,7 +101,7 @@ import math
 import re
 import warnings
 from functools import lru_cache
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from collections.abc import Iterator
 from typing import Any, NamedTuple
 
@@ -106,11 +109,13 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from ..errors import InvalidDataError, Location, OutputError
+from ..errors import InvalidDataError, Location, OutputError, QuatanimError
 from ..model import Animation, Hierarchy, Joint, Track
+from .restpose import has_rest_rotation
 from .usd.diagnostics import QuatanimWarning
 
-__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "dumps", "loads", "parse_numbers",
+__all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "check_structure", "dumps", "loads",
+           "parse_numbers",
            "read", "write"]
 
 SUFFIXES = (".bvh",)
@@ -128,9 +133,11 @@ CHUNK_BYTES = 1 << 16
 _DEFAULT_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 _DEFAULT_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
-#: How far from 1 a scale may be and still be written (dropped) as 1: a few float32 steps (2**-23 each),
-#: the noise glTF files carry in unscaled joints.
-SCALE_TOLERANCE = 1e-6
+#: How far from 1 a scale may be and still be written (dropped) as 1: float32 noise, not a scale. Exporters
+#: that bake matrices into TRS leave a few dozen float32 steps (6e-8 each) on unscaled joints (RiggedFigure.glb
+#: has 1.07e-6); 1e-5 moves a 1 m bone's tip by 10 µm, far below what a skeleton shows, and any real scale
+#: (a 1.001 squash or more) is still refused.
+SCALE_TOLERANCE = 1e-5
 # How far a written channel may drift from what the hierarchy can express (relative to the skeleton's size).
 _WRITE_TOLERANCE = 1e-9
 
@@ -902,6 +909,11 @@ def _whole_lines(b: NDArray[np.uint8], offset: int, stop: int, starts: NDArray[n
     return not ((per_line != width) & (per_line != 0)).any()
 
 
+def _most_values(data: bytes, start: int) -> int:
+    """The most numbers ``data[start:]`` can hold: each takes a character, and all but the last a separator."""
+    return (len(data) - start + 1) // 2
+
+
 def _motion_values(data: bytes, start: int, frames: int, width: int, first_line: int, frames_line: int,
                    path: str) -> NDArray[np.float64]:
     """The MOTION numbers from ``data[start:]`` as a (frames, width) array, every line checked for its count.
@@ -911,6 +923,10 @@ def _motion_values(data: bytes, start: int, frames: int, width: int, first_line:
     hands over to :func:`_checked_motion_values`, which finds and words the
     first error exactly as a whole-text parse would.
     """
+    if frames * width > _most_values(data, start) or (width == 0 and frames > data.count(b"\n", start) + 1):
+        # `Frames` promises more than the bytes can hold: count what is there (memory in proportion to the
+        # file, not to the claim) and say so, rather than allocate for it.
+        return _checked_motion_values(data, start, frames, width, first_line, frames_line, path)
     data, start = _padded(data, start)
     b = np.frombuffer(data, dtype=np.uint8)
     motion = np.empty(frames * width)
@@ -1158,8 +1174,7 @@ def _depth_first(hierarchy: Hierarchy) -> Hierarchy:
     if order == list(range(len(joints))):
         return hierarchy
     position = {old: new for new, old in enumerate(order)}
-    return Hierarchy(tuple(Joint(joints[old].name, position.get(joints[old].parent, -1), joints[old].offset,
-                                 joints[old].track) for old in order))
+    return Hierarchy(tuple(replace(joints[old], parent=position.get(joints[old].parent, -1)) for old in order))
 
 
 _WHITESPACE = re.compile(r"\s+")
@@ -1192,8 +1207,7 @@ def _writable_layout(animation: Animation, hierarchy: Hierarchy, tracks: dict[st
         return hierarchy, layout  # read from BVH: already depth-first, names as the file had them
     hierarchy = _depth_first(hierarchy)
     names = _bvh_names([j.name for j in hierarchy.joints])
-    hierarchy = Hierarchy(tuple(Joint(name, j.parent, j.offset, j.track) for name, j in zip(names, hierarchy.joints,
-                                                                                              strict=True)))
+    hierarchy = Hierarchy(tuple(replace(j, name=name) for name, j in zip(names, hierarchy.joints, strict=True)))
     return hierarchy, _default_layout(hierarchy, tracks, frame_time)
 
 
@@ -1265,13 +1279,19 @@ def _warn_start(animation: Animation, times: NDArray[np.float64]) -> None:
                       MovedToFrameZeroWarning, stacklevel=3)
 
 
-def _rotation_columns(track: Track | None, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
-    """The joint's rotation channels (frames, 3), in degrees, unwrapped from its reference angles."""
+def _rotation_columns(track: Track | None, rest: Joint, joint: BvhJoint, frames: int) -> NDArray[np.float64]:
+    """The joint's rotation channels (frames, 3), in degrees, unwrapped from its reference angles.
+
+    Without a rotation track the joint holds its rest rotation: BVH's HIERARCHY has no place for it.
+    """
     from ..euler import to_euler, unwrap
 
     order = joint.rotation_order
     if track is None or track.rotations is None:
-        return np.zeros((frames, 3))
+        if not has_rest_rotation(rest):
+            return np.zeros((frames, 3))
+        held = to_euler(np.asarray(rest.rotation, dtype=np.float64), order, degrees=True, warn=False)
+        return np.broadcast_to(held, (frames, 3))
     angles = to_euler(track.rotations, order, degrees=True, warn=False)
     if len(joint.reference_angles) == 3:
         anchored = unwrap(np.vstack([joint.reference_angles, angles]), order, degrees=True)
@@ -1318,7 +1338,21 @@ def _hold_through_gimbal_lock(angles: NDArray[np.float64], rotations: NDArray[np
     return out
 
 
+def _check_rest(joint: Joint, bvh_joint: BvhJoint, track: Track | None) -> None:
+    """Refuse a rest pose BVH cannot hold: a scale, or a rotation on a joint without rotation channels."""
+    if track is None or track.scales is None:
+        off = max(abs(s - 1.0) for s in joint.scale)
+        if off > SCALE_TOLERANCE:
+            raise _refuse(f"joint {joint.name!r} has a rest scale of {' '.join(f'{s:.6g}' for s in joint.scale)}, "
+                          f"and BVH has no scale (only scales within {SCALE_TOLERANCE:g} of 1 are written as 1)",
+                          joint.track)
+    if not bvh_joint.rotation_order and (track is None or track.rotations is None) and has_rest_rotation(joint):
+        raise _refuse(f"joint {joint.name!r} has a rest rotation, and its BVH joint has no rotation channels to "
+                      "hold it (BVH's HIERARCHY keeps only an OFFSET)", joint.track)
+
+
 def _check_expressible(track: Track | None, joint: Joint, bvh_joint: BvhJoint, scale: float) -> None:
+    _check_rest(joint, bvh_joint, track)
     if track is None:
         return
     if track.scales is not None:
@@ -1345,7 +1379,7 @@ def _motion(hierarchy: Hierarchy, layout: BvhLayout, tracks: dict[str, Track], f
     for joint, bvh_joint in zip(hierarchy.joints, layout.joints, strict=True):
         track = tracks.get(joint.track) if joint.track is not None else None
         _check_expressible(track, joint, bvh_joint, scale)
-        rotation = iter(_rotation_columns(track, bvh_joint, frames).T) if bvh_joint.rotation_order else iter(())
+        rotation = iter(_rotation_columns(track, joint, bvh_joint, frames).T) if bvh_joint.rotation_order else iter(())
         for name in bvh_joint.channels:
             if name.endswith("rotation"):
                 columns.append(next(rotation))
@@ -1399,6 +1433,39 @@ def _motion_text(values: NDArray[np.float64]) -> bytes:
     return text[2:-2].replace(b"],[", b"\n").translate(_COMMA_TO_SPACE) + b"\n"
 
 
+def _hierarchy_of(animation: Animation) -> Hierarchy:
+    hierarchy = animation.source.get("hierarchy")
+    if not isinstance(hierarchy, Hierarchy):
+        raise _refuse("BVH needs a joint hierarchy, and this animation has none (read it from a BVH, a USD "
+                      "skeleton or glTF nodes to keep one)")
+    return hierarchy
+
+
+def check_structure(animation: Animation, path: str) -> None:
+    """Refuse, before any resampling, an animation no grid can make writable as BVH.
+
+    What resampling keeps decides it: a hierarchy, every track animating one of its joints (and
+    every joint's track present), rest scales of 1, rotation channels where a rest rotation must go.
+    Sample values (scales, drift from an OFFSET) and the grid are checked by :func:`dumps` on what
+    is written.
+
+    Raises
+    ------
+    OutputError
+        As :func:`dumps` would for the same reason, naming `path`.
+    """
+    try:
+        hierarchy = _hierarchy_of(animation)
+        tracks = _joint_tracks(animation, hierarchy)
+        # The joints and channels as written (the frame time does not change them), so that the refusal
+        # names the joint as dumps would.
+        hierarchy, layout = _writable_layout(animation, hierarchy, tracks, 1.0)
+        for joint, bvh_joint in zip(hierarchy.joints, layout.joints, strict=True):
+            _check_rest(joint, bvh_joint, tracks.get(joint.track) if joint.track is not None else None)
+    except QuatanimError as exc:
+        raise exc.at(path=path) from None
+
+
 def _no_options(options: dict[str, Any]) -> None:
     given = sorted(name for name, value in options.items() if value not in (None, False))
     if given:
@@ -1418,10 +1485,7 @@ def dumps(animation: Animation, **options: Any) -> bytes:
         grid, or they move in ways the BVH channels cannot express.
     """
     _no_options(options)
-    hierarchy = animation.source.get("hierarchy")
-    if not isinstance(hierarchy, Hierarchy):
-        raise _refuse("BVH needs a joint hierarchy, and this animation has none (read it from a BVH, a USD "
-                      "skeleton or glTF nodes to keep one)")
+    hierarchy = _hierarchy_of(animation)
     tracks = _joint_tracks(animation, hierarchy)
     times = _frame_grid(tracks)
     frame_time = _frame_time(animation, times)
