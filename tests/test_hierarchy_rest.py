@@ -244,17 +244,24 @@ def test_a_sheared_usd_rest_transform_leaves_the_skeleton_out_with_a_warning(tmp
     assert cli("resample", source, "-o", tmp_path / "out.json").exit_code == 0  # the tracks still resample
 
 
-def test_a_sheared_gltf_matrix_is_refused(tmp_path):
+def test_a_sheared_gltf_matrix_leaves_the_hierarchy_out_with_a_warning(tmp_path):
+    # The spec requires matrices that split into T, R, S; as for a sheared USD rest transform, the tracks still
+    # read and resample, and only outputs that need the hierarchy are refused.
     import json
 
     doc = json.loads(shared_asset("gltf", "RiggedSimple.gltf").read_text())
     doc["nodes"][0]["matrix"] = [1, 0, 0, 0, 0.5, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
     source = tmp_path / "sheared.gltf"
     source.write_text(json.dumps(doc))
+    warning = (f"quatanim: warning: {source}: nodes[0].matrix: the rest transform of joint '/#0' shears (columns "
+               "off orthogonal by 0.447); a joint's translation, rotation and scale cannot hold it, so the node "
+               "hierarchy is not kept for BVH or USD skeleton output\n")
     result = cli("resample", source, "-o", tmp_path / "out.json")
-    assert (result.exit_code, result.stderr) == (1, (
-        f"quatanim: error: {source}: nodes[0].matrix: the rest transform of joint '/#0' shears (columns off "
-        "orthogonal by 0.447); a joint's translation, rotation and scale cannot hold it\n"))
+    assert (result.exit_code, result.stderr) == (0, warning)
+    result = cli("resample", source, "-o", tmp_path / "out.bvh")
+    assert result.exit_code == 1 and result.stderr.startswith(warning)
+    assert "BVH needs a joint hierarchy, and this animation has none" in result.stderr
+    assert not (tmp_path / "out.bvh").exists()
 
 
 def test_a_malformed_unanimated_channel_leaves_the_skeleton_out_with_a_warning(tmp_path):

@@ -15,10 +15,16 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import InvalidDataError
 from ..model import Joint
 from ..quat import MATRIX_TOLERANCE, from_matrix, to_matrix
+from .usd.diagnostics import QuatanimWarning
 
-__all__ = ["Rest", "as_tuples", "compose", "decompose", "has_rest_rotation", "rest_parts"]
+__all__ = ["Rest", "RestPoseWarning", "as_tuples", "compose", "decompose", "has_rest_rotation", "rest_parts"]
 
 IDENTITY = (1.0, 0.0, 0.0, 0.0)
+
+
+class RestPoseWarning(QuatanimWarning):
+    """A rest pose is no joint pose (a rest transform or a glTF node's ``matrix`` shears, a skeleton's
+    unanimated channel is malformed): the tracks are read, their hierarchy is not kept."""
 
 
 def compose(offsets: ArrayLike, rotations: ArrayLike, scales: ArrayLike) -> NDArray[np.float64]:

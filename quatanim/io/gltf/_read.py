@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from typing import Any, cast
 from collections.abc import Mapping, Sequence
@@ -12,7 +13,7 @@ from numpy.typing import NDArray
 
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
-from ..restpose import Rest, as_tuples, decompose
+from ..restpose import Rest, RestPoseWarning, as_tuples, decompose
 from ._accessors import read_accessor
 from ._document import Document, fail, load
 
@@ -337,6 +338,10 @@ def _numbers(node: dict[str, Any], key: str, count: int, path: str, where: str) 
     return [float(v) for v in value]
 
 
+class _NoJointPose(Exception):
+    """A node's ``matrix`` is no translation, rotation and scale (the spec requires one; the tracks still read)."""
+
+
 def _rest_pose(node: dict[str, Any], path: str, where: str, name: str) -> Rest:
     """The node's rest translation, rotation (w, x, y, z) and scale: its TRS properties, or its ``matrix``."""
     if "matrix" in node:
@@ -345,7 +350,7 @@ def _rest_pose(node: dict[str, Any], path: str, where: str, name: str) -> Rest:
         try:
             offsets, rotations, scales = decompose(matrix, [name])
         except InvalidDataError as exc:
-            raise fail(path, f"{where}.matrix", exc.message) from None
+            raise _NoJointPose(f"{path}: {where}.matrix: {exc.message}") from None
         return as_tuples(offsets[0], rotations[0], scales[0])
     offset = _numbers(node, "translation", 3, path, where) if "translation" in node else [0.0, 0.0, 0.0]
     rotation = [1.0, 0.0, 0.0, 0.0]
@@ -359,8 +364,21 @@ def _rest_pose(node: dict[str, Any], path: str, where: str, name: str) -> Rest:
     return as_tuples(offset, rotation, scale)
 
 
-def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: NodePaths) -> Hierarchy:
-    """The animated nodes and their ancestors, parent before child (for BVH and USD writers)."""
+def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: NodePaths) -> Hierarchy | None:
+    """The animated nodes and their ancestors, parent before child (for BVH and USD writers).
+
+    None, with a :class:`RestPoseWarning`, when one of their ``matrix`` properties shears (or is otherwise no
+    joint pose): as for a USD skeleton's rest transforms, the tracks are read and the hierarchy is left out.
+    """
+    try:
+        return _joints(doc, tracks, parents, names)
+    except _NoJointPose as exc:
+        warnings.warn(f"{exc}, so the node hierarchy is not kept for BVH or USD skeleton output",
+                      RestPoseWarning, stacklevel=2)
+        return None
+
+
+def _joints(doc: Document, tracks: list[Track], parents: list[int], names: NodePaths) -> Hierarchy:
     track_of: dict[int, str] = {}
     for track in tracks:
         track_of.setdefault(track.source["gltf"].node, track.name)
@@ -401,8 +419,10 @@ def _clips(doc: Document, animations: Sequence[str]) -> list[Animation]:
             "gltf": GltfSource(os.path.abspath(doc.path), index, name, stat.st_size, stat.st_mtime_ns),
             "clip": name if name is not None else str(index),
             "frames_per_second": DEFAULT_FPS,
-            "hierarchy": _hierarchy(doc, tracks, parents, names),
         }
+        hierarchy = _hierarchy(doc, tracks, parents, names)
+        if hierarchy is not None:
+            source["hierarchy"] = hierarchy
         clips.append(Animation(tracks, time_codes_per_second=1.0, source=source))
     return clips
 

@@ -13,17 +13,13 @@ import numpy as np
 
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Animation, Hierarchy, Joint, Track
-from ..restpose import as_tuples, compose, decompose, rest_parts
-from .diagnostics import QuatanimWarning
+from ..restpose import RestPoseWarning, as_tuples, compose, decompose, rest_parts
 from .records import SkelSource
 from .stage import unique_path
 from .vt import VECTOR3_TYPES, Origin, author_samples, vt_array, xyzw
 from .xformops import attribute_values, check_depth
 
 
-class RestPoseWarning(QuatanimWarning):
-    """A skeleton's rest pose is no joint pose (a rest transform shears, an unanimated channel is malformed):
-    its hierarchy is not kept."""
 
 
 #: customData key of a SkelAnimation quatanim wrote: its joints' track names, in joint order.
