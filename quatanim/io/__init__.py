@@ -18,6 +18,9 @@ Every format module (an *adapter*) offers the same functions:
     Optional: parse bytes, which lets the format be read from standard input.
 ``check_writable(animation, path, **options) -> None``
     Optional: refuse, before any file is created, what the format cannot store.
+``check_structure(animation, path) -> None``
+    Optional: refuse, before any resampling, what no grid can make writable
+    (BVH: no joint hierarchy, a track for no joint, a rest scale).
 ``stored(animation, **options) -> Animation``
     Optional, for formats that store less than float64: the animation as the
     written file will hold it, read back in float64 (times rounded as stored, in
