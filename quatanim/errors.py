@@ -21,6 +21,7 @@ __all__ = [
     "OptionError",
     "OutputError",
     "QuatanimError",
+    "QuatanimWarning",
     "UnsupportedFormatError",
     "describe_track",
 ]
@@ -129,6 +130,10 @@ class UnsupportedFormatError(QuatanimError, ValueError):
 
 class OutputError(QuatanimError, OSError):
     """An output cannot be written where it was asked for."""
+
+
+class QuatanimWarning(UserWarning):
+    """Something in the input was left as it is rather than resampled, or needs the user's attention."""
 
 
 class OptionError(QuatanimError, ValueError):

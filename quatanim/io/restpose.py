@@ -12,10 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..errors import InvalidDataError
+from ..errors import InvalidDataError, QuatanimWarning
 from ..model import Joint
 from ..quat import MATRIX_TOLERANCE, from_matrix, to_matrix
-from .usd.diagnostics import QuatanimWarning
 
 __all__ = ["Rest", "RestPoseWarning", "as_tuples", "compose", "decompose", "has_rest_rotation", "rest_parts"]
 

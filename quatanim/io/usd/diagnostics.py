@@ -17,13 +17,9 @@ import re
 import warnings
 from collections.abc import Iterator
 
-from ...errors import InvalidDataError, Location
+from ...errors import InvalidDataError, Location, QuatanimWarning
 
 __all__ = ["QuatanimWarning", "UsdWarning", "report_usd_warnings", "tf_message", "usd_diagnostics", "usd_failure"]
-
-
-class QuatanimWarning(UserWarning):
-    """Something in the input was left as it is rather than resampled, or needs the user's attention."""
 
 
 class UsdWarning(QuatanimWarning):
