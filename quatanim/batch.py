@@ -236,24 +236,38 @@ class _Gate:
     steps run *held*: the signal waits for the end of the step, and is raised
     there. `hold_if` also holds it while the current input's output is being
     committed and its outcome not yet recorded, however that step is reached.
+
+    Once a signal is raised the gate is *stopped*: later signals are ignored,
+    so that a second Ctrl-C, or a SIGTERM sent both to a process group and by
+    the parent to its workers, cannot cut the clean-up short (the workers left
+    running, their outcomes unread, temporaries left). The clean-up is bounded
+    (a worker's grace period), so ignoring them cannot hang.
     """
 
     def __init__(self) -> None:
         self.holds = 0
         self.pending: int | None = None
         self.hold_if: Callable[[], bool] | None = None
+        self.stopped = False
 
     def handler(self, signum: int, frame: object) -> None:
+        if self.stopped:
+            return
         if self.holds or (self.hold_if is not None and self.hold_if()):
             self.pending = self.pending or signum
             return
         self.raise_for(signum)
 
-    @staticmethod
-    def raise_for(signum: int) -> None:
+    def raise_for(self, signum: int) -> None:
+        self.stopped = True
         if signum == signal.SIGINT:
             raise KeyboardInterrupt
         raise Interrupted(signum)
+
+    def reset(self) -> None:
+        """Forget a held or raised signal: the batch that saw it is over."""
+        self.pending = None
+        self.stopped = False
 
     @contextlib.contextmanager
     def held(self, discard: bool = False) -> Iterator[None]:
@@ -290,20 +304,20 @@ _GATE = _Gate()
 def _signals_raise() -> Any:
     """SIGTERM and SIGHUP raise :class:`Interrupted`, and Ctrl-C KeyboardInterrupt, in the main thread, through
     :data:`_GATE`, while the batch runs. A SIGINT that was ignored (``nohup``, a background job) stays ignored."""
+    if not _main_thread():  # leave the process's handlers, and the gate of its main thread's batch, alone
+        yield
+        return
     previous = {}
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        if signum == signal.SIGINT and signal.getsignal(signum) is not signal.default_int_handler:
-            continue
-        try:
-            previous[signum] = signal.signal(signum, _GATE.handler)
-        except ValueError:  # not the main thread: leave the process's handlers alone
-            break
+    _GATE.reset()
     try:
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            if signum != signal.SIGINT or signal.getsignal(signum) is signal.default_int_handler:
+                previous[signum] = signal.signal(signum, _GATE.handler)
         yield
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-        _GATE.pending = None  # held when the batch stopped for another reason: not this caller's signal
+        _GATE.reset()  # held when the batch stopped for another reason: not this caller's signal
 
 
 def unfinished(tasks: Sequence[Task], outcomes: Sequence[Outcome], exc: BaseException) -> list[Outcome]:
@@ -346,13 +360,14 @@ _IN_FLIGHT = 4
 def _worker_main(conn: Any, job: Job, settings: Any) -> None:
     from .io.atomic import background_commits, deferred_directory_sync
 
-    # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
-    # SIGTERM unwinds through the atomic writer, which removes its temporary file.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, _GATE.handler)
-    signal.signal(signal.SIGHUP, _GATE.handler)
     waiting: collections.deque[tuple[Task, Outcome, list[Any]]] = collections.deque()
     try:
+        # Ctrl-C reaches every process in the terminal's group: only the parent reacts to it.
+        # SIGTERM unwinds through the atomic writer, which removes its temporary file. Installed inside the
+        # try: a SIGTERM between the two would raise where nothing catches it (a traceback from the worker).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, _GATE.handler)
+        signal.signal(signal.SIGHUP, _GATE.handler)
         # Output folders are synced once, when the worker ends, and again by the parent (see run_local);
         # outputs are committed in the background while the next input is worked on.
         with deferred_directory_sync(), background_commits(_IN_FLIGHT) as commits, \
@@ -375,9 +390,8 @@ def _worker_main(conn: Any, job: Job, settings: Any) -> None:
                     waiting.append((task, outcome, commits.take()))
     except Interrupted:
         # Leaving the block waited for the commits under way and dropped those not started: send the outcomes
-        # of the outputs now in place, which the parent reads after this process ends.
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(signal.SIGHUP, signal.SIG_IGN)
+        # of the outputs now in place, which the parent reads after this process ends. The gate, stopped,
+        # ignores a second SIGTERM meanwhile.
         with contextlib.suppress(OSError):
             for task, outcome, commits_of_task in waiting:
                 if any(commit.cancelled() for commit in commits_of_task):
@@ -419,7 +433,7 @@ _WAKE_SECONDS = 0.25
 class _Pool:
     """Worker processes fed through pipes; each works through its tasks in order, one outcome per task."""
 
-    def __init__(self, size: int, job: Job, settings: Any):
+    def __init__(self, job: Job, settings: Any):
         import multiprocessing
 
         self._context = multiprocessing.get_context("spawn")
@@ -428,7 +442,9 @@ class _Pool:
         # Tasks a worker held when it died without being blamed: one of them may have killed it in its
         # commit, which overlaps the next task. Each runs alone, so that another death is pinned to it.
         self.suspects: set[int] = set()
-        for _ in range(size):
+
+    def start(self, size: int) -> None:
+        while len(self.workers) < size:
             self.workers.append(self._start())
 
     def _start(self) -> tuple[Any, Any]:
@@ -552,13 +568,16 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
               finish: Callable[[int, Outcome], None]) -> None:
     from multiprocessing.connection import wait
 
-    pool = _Pool(size, job, settings)
+    pool = _Pool(job, settings)
     pending = collections.deque(enumerate(tasks))
     held = {slot: _Held() for slot in range(size)}
     # Only a long batch of small inputs gains from holding tasks ahead; a short one keeps every worker busy.
     ahead = max(1, min(_AHEAD, len(tasks) // (4 * size)))
     try:
-        with _GATE.held():  # a task sent is a task held: a signal in between would lose its outcome
+        # A worker started is a worker in the pool (a signal in between would leave it running, unended),
+        # and a task sent is a task held (a signal in between would lose its outcome).
+        with _GATE.held():
+            pool.start(size)
             for _ in range(ahead):  # in turn, so that a short batch is spread over every worker
                 for slot in range(size):
                     _hand_out(pool, slot, pending, held[slot], len(held[slot].tasks) + 1)
@@ -574,6 +593,7 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
                 with _GATE.held():  # an outcome read is an outcome recorded
                     _collect(pool, slot, held[slot], pending, finish)
                     _hand_out(pool, slot, pending, held[slot], ahead)
+        pool.close()  # a signal while the workers end ends them below (one may not have been told to)
     except BaseException:
         with _GATE.held(discard=True):
             # The workers end after sending the outcomes of the outputs they put in place: record those,
@@ -584,7 +604,6 @@ def _run_pool(job: Job, tasks: Sequence[Task], settings: Any, size: int,
             pool.close_pipes()
             _remove_temporaries([task.output for h in held.values() for _, task in h.tasks])
         raise
-    pool.close()
 
 
 def _drain(pool: _Pool, slot: int, held: _Held, finish: Callable[[int, Outcome], None]) -> None:

@@ -469,10 +469,10 @@ def test_sigterm_while_an_output_is_handed_to_its_commit_thread_is_held_until_it
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals this process")
 def test_sigterm_as_the_temporary_file_is_created_leaves_no_temporary(tmp_path, monkeypatch):
-    # Raised inside mkstemp, once the file exists but before the writer knows its name.
-    import tempfile
+    # Raised as the file is created, before its name reaches the writer (inside tempfile.mkstemp, once).
+    from quatanim.io import atomic
 
-    monkeypatch.setattr(tempfile, "mkstemp", sigterm_on_call(3, tempfile.mkstemp))
+    monkeypatch.setattr(atomic, "_create_file", sigterm_on_call(3, atomic._create_file))
     done = interrupted_in_process_batch(tmp_path)
     assert [os.path.basename(o.output) for o in done] == ["s0.json", "s1.json"]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["s0.json", "s1.json"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
 import os
 import re
@@ -276,17 +277,51 @@ def temporaries_of(path: str) -> str:
     return os.path.join(glob.escape(directory), f".{glob.escape(stem)}.*.tmp{suffix}")
 
 
+# As tempfile.mkstemp opens its files: private until the commit gives the output's mode, never through a link.
+_CREATE_FLAGS = os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+
+
+def _create_file(path: str) -> None:
+    os.close(os.open(path, _CREATE_FLAGS, 0o600))
+
+
+def _new_temporary(directory: str, prefix: str, suffix: str) -> str:
+    """Create an empty file ``prefix + random + suffix`` in `directory`, as ``tempfile.mkstemp`` does, and
+    return its path.
+
+    Unlike mkstemp, the name is known before the file exists: a signal whose
+    handler raises as the file is created (mkstemp runs Python code after its
+    ``open``) removes the file here, instead of leaving it under a name that
+    only mkstemp knew.
+    """
+    for _ in range(tempfile.TMP_MAX):
+        temp = os.path.join(directory, f"{prefix}{os.urandom(6).hex()}{suffix}")
+        try:
+            _create_file(temp)
+        except FileExistsError:
+            continue
+        except OSError:
+            raise
+        except BaseException:
+            # Raised by a signal handler, after the open or while it waited: the file, if any, is ours
+            # (its random name was never handed out).
+            with contextlib.suppress(OSError):
+                os.unlink(temp)
+            raise
+        return temp
+    raise FileExistsError(errno.EEXIST, "no unused name for a temporary file")
+
+
 def _atomic_path(path: str, suffix: str | None) -> Iterator[str]:
     directory = os.path.dirname(os.path.abspath(path))
     base = os.path.basename(path)
     stem, own_suffix = os.path.splitext(base)
     suffix = own_suffix if suffix is None else suffix
     try:
-        fd, temp = tempfile.mkstemp(prefix=f".{stem}.", suffix=f".tmp{suffix}", dir=directory)
+        temp = _new_temporary(directory, f".{stem}.", f".tmp{suffix}")
     except OSError as exc:
         raise OutputError(f"cannot write in {directory}: {exc.strerror or exc}", Location(path=path)) from None
     try:
-        os.close(fd)
         yield temp
         try:
             mode = os.stat(path).st_mode & 0o7777
