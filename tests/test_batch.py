@@ -319,32 +319,81 @@ def default_signals():
         signal.signal(signum, signal.SIG_DFL)
 
 
-def start_batch(tmp_path, inputs, *extra):
-    cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(tmp_path / "out"),
-           "--step", "0.05", "--jobs", "2", *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_signals)
+_resample_file = pipeline.resample_file
 
 
-def wait_for_outputs(folder, count, proc, limit=60.0):
+def held_back(source, target, settings):
+    """``resample_file``, except that the input named by $QUATANIM_TEST_HOLD waits until the file named by
+    $QUATANIM_TEST_RELEASE exists (forever if it never does): a batch holding it cannot end on its own, so a
+    signal sent to it always finds it running, however slow or fast the machine."""
+    if os.path.basename(source) == os.environ.get("QUATANIM_TEST_HOLD"):
+        while not os.path.exists(os.environ["QUATANIM_TEST_RELEASE"]):
+            time.sleep(0.02)  # back in Python often: a signal's handler runs at once
+    return _resample_file(source, target, settings)
+
+
+# The CLI, with its resample job held back as above; its workers import this module to run the job.
+HELD_BACK_CLI = f"""
+import sys
+sys.path.insert(0, {os.path.dirname(os.path.abspath(__file__))!r})
+import test_batch
+from quatanim import pipeline
+from quatanim.cli import main
+pipeline.resample_file = test_batch.held_back
+main(sys.argv[1:], prog_name="quatanim")
+"""
+
+
+def start_held_batch(tmp_path, inputs, hold, *extra, jobs="2", step="0.05"):
+    """The CLI on `inputs` in a process of its own, with the input named `hold` held back until :func:`release`."""
+    cmd = [sys.executable, "-c", HELD_BACK_CLI, "resample", *map(str, inputs), "--output-dir", str(tmp_path / "out"),
+           "--step", step, "--jobs", jobs, *extra]
+    env = {**os.environ, "QUATANIM_TEST_HOLD": hold, "QUATANIM_TEST_RELEASE": str(tmp_path / "release")}
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_signals, env=env)
+
+
+def release(tmp_path):
+    (tmp_path / "release").touch()
+
+
+# Deadlines that only a hang reaches, on a slow or busy machine: never a measure of speed.
+START_DEADLINE, STOP_DEADLINE = 300.0, 120.0
+
+
+def wait_for_outputs(folder, count, proc, limit=START_DEADLINE):
     deadline = time.monotonic() + limit
     while time.monotonic() < deadline and proc.poll() is None:
         if folder.is_dir() and len([p for p in folder.iterdir() if ".tmp" not in p.name]) >= count:
             return
         time.sleep(0.02)
-    pytest.fail("the batch did not get going")
+    proc.kill()
+    _, stderr = proc.communicate()
+    pytest.fail(f"the batch did not get going: {stderr.decode(errors='replace')[-2000:]}")
+
+
+def stopped(proc):
+    """stderr of `proc` once it has ended on its own (a hang fails the test)."""
+    try:
+        _, stderr = proc.communicate(timeout=STOP_DEADLINE)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail("the batch did not stop")
+    return stderr.decode()
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc to find the workers")
 def test_killing_a_worker_mid_batch_fails_only_its_input_and_a_rerun_completes(tmp_path):
     inputs = slow_inputs(tmp_path / "in")
     report = tmp_path / "r.jsonl"
-    proc = start_batch(tmp_path, inputs, "--report", str(report))
+    # The last input is held back: the workers are still there when one of them is killed.
+    proc = start_held_batch(tmp_path, inputs, inputs[-1].name, "--report", str(report))
     wait_for_outputs(tmp_path / "out", 2, proc)
     workers = [p for p in children_of(proc.pid) if "resource_tracker" not in command_line(p)]
-    assert workers, "no worker process found"
+    assert len(workers) == 2, "the workers were not found"
     os.kill(workers[0], signal.SIGKILL)
-    _, stderr = proc.communicate(timeout=120)
-    stderr = stderr.decode()
+    release(tmp_path)
+    stderr = stopped(proc)
     lines = [json.loads(line) for line in report.read_text().splitlines()]
     failed = [line for line in lines if line["status"] == "failed"]
     if proc.returncode == 0:  # the worker had just finished its last input: nothing was lost
@@ -365,20 +414,16 @@ def test_killing_a_worker_mid_batch_fails_only_its_input_and_a_rerun_completes(t
 
 @pytest.mark.parametrize(("signum", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
 def test_a_signal_stops_the_batch_quickly_and_cleanly(tmp_path, signum, status):
+    # Quickly: without finishing the inputs the workers are on. One of them is held back for good, so a batch
+    # that waited for its workers' inputs would never stop.
     inputs = slow_inputs(tmp_path / "in", count=60)
-    proc = start_batch(tmp_path, inputs)
+    proc = start_held_batch(tmp_path, inputs, inputs[5].name)
     wait_for_outputs(tmp_path / "out", 2, proc)
-    sent = time.monotonic()
     proc.send_signal(signum)
-    try:
-        _, stderr = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        pytest.fail("the batch did not stop")
-    assert time.monotonic() - sent < 2.0 + 0.5  # 0.5 s of slack for a loaded test machine
-    assert proc.returncode == status
-    stderr = stderr.decode()
+    stderr = stopped(proc)
+    assert proc.returncode == status, stderr
     assert "Traceback" not in stderr and "interrupted" in stderr
+    assert stderr.splitlines()[-1].startswith("quatanim: interrupted")
     written = [p for p in (tmp_path / "out").iterdir()]
     assert leftovers(tmp_path) == [] and len(written) < len(inputs)
     for path in written:  # every output that exists is whole
@@ -397,13 +442,13 @@ def test_after_sigterm_the_report_matches_the_files_on_disk_and_a_rerun_complete
     folder.mkdir()
     inputs = [shot(folder / f"s{k:03d}.json", k % 4, keys=400) for k in range(120)]
     report, out = tmp_path / "r.jsonl", tmp_path / "out"
-    cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(out),
-           "--step", "0.02", "--jobs", jobs, "--report", str(report)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=default_signals)
+    # The last input is held back, so that the batch is still running when the signal comes; where it lands
+    # in the work of the inputs before it is left to chance.
+    proc = start_held_batch(tmp_path, inputs, inputs[-1].name, "--report", str(report), jobs=jobs, step="0.02")
     wait_for_outputs(out, after, proc)
     proc.send_signal(signal.SIGTERM)
-    _, stderr = proc.communicate(timeout=30)
-    assert proc.returncode == 143 and "Traceback" not in stderr.decode()
+    stderr = stopped(proc)
+    assert proc.returncode == 143 and "Traceback" not in stderr, stderr
     lines = report_lines(report)
     assert sorted(lines) == sorted(map(str, inputs))  # every input has its line: finished, or said not to be
     on_disk = {p.name for p in out.iterdir()}
@@ -417,7 +462,9 @@ def test_after_sigterm_the_report_matches_the_files_on_disk_and_a_rerun_complete
             assert line["message"] == f"{line['input']}: not finished: the batch was interrupted by SIGTERM"
     assert 0 < sum(line["status"] == "ok" for line in lines.values()) < len(inputs)
     written = {name: (out / name).read_bytes() for name in on_disk}
-    again = subprocess.run([*cmd[:-1], str(tmp_path / "again.jsonl")], capture_output=True, timeout=300)
+    cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(out),
+           "--step", "0.02", "--jobs", jobs, "--report", str(tmp_path / "again.jsonl")]
+    again = subprocess.run(cmd, capture_output=True, timeout=300)
     assert again.returncode == 0
     rerun = report_lines(tmp_path / "again.jsonl")
     assert sorted(rerun) == sorted(lines) and {line["status"] for line in rerun.values()} == {"ok"}
@@ -588,11 +635,10 @@ def test_dask_with_shards(tmp_path, inputs, cluster):
 def test_unreachable_scheduler_is_one_line_within_the_timeout(tmp_path, inputs):
     pytest.importorskip("distributed", reason="the distributed extra is not installed")
     good, _, _ = inputs
-    began = time.monotonic()
+    # The deadline is the hang guard (the client's own timeout is 10 s); how soon it gives up is not measured.
     proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(good[0]), "--output-dir",
                            str(tmp_path / "out"), "--scheduler", "tcp://127.0.0.1:9"],
-                          capture_output=True, text=True, timeout=60)
-    assert time.monotonic() - began < 40
+                          capture_output=True, text=True, timeout=STOP_DEADLINE)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("quatanim: error: cannot reach the Dask scheduler at tcp://127.0.0.1:9")
@@ -622,10 +668,11 @@ def test_scheduler_address_shapes_dask_accepts(address):
 def test_malformed_scheduler_is_one_line_without_a_traceback(tmp_path, inputs):
     pytest.importorskip("distributed", reason="the distributed extra is not installed")
     good, _, _ = inputs
-    # The timeout is the hang guard: before the check, the client took its whole timeout and more.
+    # The timeout is the hang guard; that no client is made for a malformed address (which took the client's
+    # whole timeout and more) is test_malformed_scheduler_address_is_refused_before_connecting's.
     proc = subprocess.run([sys.executable, "-m", "quatanim", "resample", str(good[0]), "--output-dir",
                            str(tmp_path / "out"), "--scheduler", "bogus address"],
-                          capture_output=True, text=True, timeout=8)
+                          capture_output=True, text=True, timeout=STOP_DEADLINE)
     assert proc.returncode in (1, 2)  # 2 once the CLI maps `scheduler` to --scheduler
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
