@@ -53,10 +53,11 @@ def pool_batch(tmp_path, count=12, keys=40):
     return tasks
 
 
-def run_interrupted(tasks, jobs=2):
+def run_interrupted(tasks, jobs=2, on_done=None):
     done = []
     with pytest.raises(batch.Interrupted):
-        batch.run_local(pipeline.resample_file, tasks, pipeline.Settings(step=0.5), jobs=jobs, on_done=done.append)
+        batch.run_local(pipeline.resample_file, tasks, pipeline.Settings(step=0.5), jobs=jobs,
+                        on_done=on_done(done.append) if on_done else done.append)
     return done
 
 
@@ -95,11 +96,43 @@ def test_sigterm_as_the_workers_are_told_to_end_ends_them(tmp_path, monkeypatch,
 
 
 def test_a_second_sigterm_cannot_cut_the_clean_up_of_the_first_short(tmp_path, monkeypatch, no_orphans):
-    # The first after a few outcomes are in; the second as the parent's clean-up begins, before it holds
+    # The first as the second outcome is recorded; the second as the parent's clean-up begins, before it holds
     # signals: raised there, it once left the workers running and the outcomes they sent unread.
-    monkeypatch.setattr(batch, "_collect", sigterm_on_call(3, batch._collect))
     real_held = batch._GATE.held
     monkeypatch.setattr(batch._GATE, "held", sigterm_before_call(1, real_held, lambda discard=False: discard))
-    done = run_interrupted(pool_batch(tmp_path, count=40))
-    assert done  # the first signal came after outcomes arrived
+    done = run_interrupted(pool_batch(tmp_path, count=40), on_done=lambda record: sigterm_on_call(2, record))
+    assert len(done) >= 2
     assert_reported_as_on_disk(tmp_path, done)
+
+
+def _arm_sigterm_once_the_workers_handler_is_installed():
+    """Run in a worker as its job is unpickled (before the worker's code): SIGTERM right after the worker
+    installs its handler for it, the first of its start-up steps that a signal can fall between."""
+    real = signal.signal
+
+    def installing(signum, handler):
+        previous = real(signum, handler)
+        if signum == signal.SIGTERM and handler == batch._GATE.handler:
+            signal.signal = real
+            os.kill(os.getpid(), signal.SIGTERM)
+        return previous
+
+    signal.signal = installing
+    return pipeline.resample_file
+
+
+class SigtermAtWorkerStartUp:
+    """A job that is ``resample_file`` in the workers, which get SIGTERM as they start (see above)."""
+
+    def __reduce__(self):
+        return _arm_sigterm_once_the_workers_handler_is_installed, ()
+
+
+def test_sigterm_as_a_worker_installs_its_handlers_is_no_traceback(tmp_path, capfd, no_orphans):
+    # As the parent's SIGTERM ending a batch can find a worker still starting: it raised where nothing caught it.
+    tasks = pool_batch(tmp_path, count=4)
+    outcomes = batch.run_local(SigtermAtWorkerStartUp(), tasks, pipeline.Settings(step=0.5), jobs=2)
+    stderr = capfd.readouterr().err
+    assert "Traceback" not in stderr, stderr
+    assert all("the worker process died while working on this input" in o.message for o in outcomes)
+    assert_reported_as_on_disk(tmp_path, [o for o in outcomes if not o.failed])
