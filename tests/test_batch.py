@@ -294,9 +294,11 @@ def test_the_pool_syncs_the_output_folders_its_workers_wrote(tmp_path, inputs, m
     assert synced == [str(tmp_path / "out")]  # also the renames of the worker that was killed
 
 
-def slow_inputs(folder, count=40, keys=4000):
+def slow_inputs(folder, count=40, keys=400):
+    """Inputs whose outputs take a while to write, a few hundred kB each: the batch holding one back keeps it
+    running for the signal, not their size (outputs of gigabytes filled a CI disk)."""
     folder.mkdir()
-    return [shot(folder / f"s{k:03d}.json", k, keys) for k in range(count)]
+    return [shot(folder / f"s{k:03d}.json", k % 4, keys) for k in range(count)]
 
 
 def command_line(pid):
@@ -444,7 +446,7 @@ def test_after_sigterm_the_report_matches_the_files_on_disk_and_a_rerun_complete
     report, out = tmp_path / "r.jsonl", tmp_path / "out"
     # The last input is held back, so that the batch is still running when the signal comes; where it lands
     # in the work of the inputs before it is left to chance.
-    proc = start_held_batch(tmp_path, inputs, inputs[-1].name, "--report", str(report), jobs=jobs, step="0.02")
+    proc = start_held_batch(tmp_path, inputs, inputs[-1].name, "--report", str(report), jobs=jobs, step="0.1")
     wait_for_outputs(out, after, proc)
     proc.send_signal(signal.SIGTERM)
     stderr = stopped(proc)
@@ -463,7 +465,7 @@ def test_after_sigterm_the_report_matches_the_files_on_disk_and_a_rerun_complete
     assert 0 < sum(line["status"] == "ok" for line in lines.values()) < len(inputs)
     written = {name: (out / name).read_bytes() for name in on_disk}
     cmd = [sys.executable, "-m", "quatanim", "resample", *map(str, inputs), "--output-dir", str(out),
-           "--step", "0.02", "--jobs", jobs, "--report", str(tmp_path / "again.jsonl")]
+           "--step", "0.1", "--jobs", jobs, "--report", str(tmp_path / "again.jsonl")]
     again = subprocess.run(cmd, capture_output=True, timeout=300)
     assert again.returncode == 0
     rerun = report_lines(tmp_path / "again.jsonl")
