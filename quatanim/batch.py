@@ -549,7 +549,8 @@ def _run_here(job: Job, tasks: Sequence[Task], settings: Any, finish: Callable[[
                 outcome = run_one(job, task, settings)
             except BaseException:
                 # A signal raised here found none of this input's commits pending (the gate holds it then),
-                # but it may have landed inside mkstemp, before the writer knew its temporary file's name.
+                # but it may have landed as the writer's `with atomic_path(...)` block ended, before the block's
+                # generator resumed: that generator removes the temporary only when it is collected.
                 _remove_temporaries([task.output])
                 raise
             with _GATE.held():
