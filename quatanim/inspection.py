@@ -43,6 +43,9 @@ _MAX_LISTED = 10
 _SAME_ANGLE = 1e-12
 #: Translation and scale keys closer than this, relative to their size (at least 1), too.
 _SAME_RELATIVE = 1e-12
+#: Parts a rotate op's curve is followed in between two keys, and at most this many in all.
+_CURVE_STEPS = 32
+_CURVE_SAMPLES = 1 << 20
 #: The stable warning codes, in the order a track's warnings are listed.
 CODES = ("outside-stage-range", "large-step", "sign-flip", "non-unit", "squad-control", "non-positive-scale",
          "hold")
@@ -69,13 +72,41 @@ def _runs(mask: np.ndarray) -> np.ndarray:
     return np.stack([np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1], axis=1)
 
 
+def _angle_curve(track: Track) -> Any:
+    """The track's USD rotate-op curve (:class:`quatanim.io.usd.angles.AuthoredAngles`) if it still has it."""
+    curve = track.source.get("usd_angles")
+    return curve if curve is not None and curve.describes(track) else None
+
+
+def _curve_turns(curve: Any) -> np.ndarray:
+    """Degrees turned along a rotate op's curve between consecutive keys, shape (N - 1,).
+
+    The angles move linearly, so each segment is followed in `_CURVE_STEPS` equal parts (fewer for very
+    long tracks); a part turns each angle by at most a `_CURVE_STEPS`-th of its change, so the sum is the
+    turn, not the short way between the end keys (a full turn between two keys is 360 degrees, not 0).
+    """
+    values = np.asarray(curve.values)
+    segments = values.shape[0] - 1
+    steps = max(1, min(_CURVE_STEPS, _CURVE_SAMPLES // max(segments, 1)))
+    u = np.arange(steps + 1) / steps
+    shape = (segments, steps + 1) + values.shape[1:]
+    lower, upper = values[:-1, None], values[1:, None]
+    weights = u.reshape((1, -1) + (1,) * (values.ndim - 1))
+    path = curve.rotations((lower + (upper - lower) * weights).reshape((-1,) + values.shape[1:]))
+    path = path.reshape(shape[:2] + (4,))
+    return np.degrees(quat.angle(path[:, :-1], path[:, 1:]).sum(axis=1))
+
+
 def _holds(track: Track) -> list[dict[str, Any]]:
     """One note per run of identical keys (every channel equal to the key before)."""
     n = len(track)
     if n < 2:
         return []
     same = np.ones(n - 1, dtype=bool)
-    if track.rotations is not None:
+    curve = _angle_curve(track)
+    if curve is not None:  # the op's angles: 0 and 360 degrees are the same pose, but a turn apart
+        same &= _curve_turns(curve) <= math.degrees(_SAME_ANGLE)
+    elif track.rotations is not None:
         same &= quat.angle(track.rotations[:-1], track.rotations[1:]) <= _SAME_ANGLE
     for values in (track.translations, track.scales):
         if values is not None:
@@ -118,17 +149,14 @@ def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, 
             keys=[int(non_unit[0]), int(non_unit[-1])], count=int(non_unit.size)))
     if len(track) < 2:
         return findings
+    curve = _angle_curve(track)
+    if curve is not None:
+        _steps(entry, _curve_turns(curve), times, tcps)  # along the curve: no half turn is ambiguous
+        return findings
     flips = np.flatnonzero(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0) + 1
     steps = np.degrees(quat.angle(q[:-1], q[1:]))
-    speeds = steps / np.diff(times)
-    largest, fastest = int(np.argmax(steps)), int(np.argmax(speeds))
     entry["hemisphere_flips"] = int(flips.size)
-    entry["largest_step"] = {"degrees": float(steps[largest]), "keys": [largest, largest + 1]}
-    entry["highest_angular_speed"] = {
-        "degrees_per_time_code": float(speeds[fastest]),
-        "degrees_per_second": float(speeds[fastest] * tcps),
-        "keys": [fastest, fastest + 1],
-    }
+    _steps(entry, steps, times, tcps)
     large = np.flatnonzero(steps > NEAR_HALF_TURN_DEGREES)
     for k in large[:_MAX_LISTED]:
         findings.append(_finding(
@@ -146,6 +174,17 @@ def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, 
             keys=[int(flips[0]), int(flips[-1])], count=int(flips.size)))
     findings.extend(_squad_controls(times, q))
     return findings
+
+
+def _steps(entry: dict[str, Any], steps: np.ndarray, times: np.ndarray, tcps: float) -> None:
+    speeds = steps / np.diff(times)
+    largest, fastest = int(np.argmax(steps)), int(np.argmax(speeds))
+    entry["largest_step"] = {"degrees": float(steps[largest]), "keys": [largest, largest + 1]}
+    entry["highest_angular_speed"] = {
+        "degrees_per_time_code": float(speeds[fastest]),
+        "degrees_per_second": float(speeds[fastest] * tcps),
+        "keys": [fastest, fastest + 1],
+    }
 
 
 def _squad_controls(times: np.ndarray, q: np.ndarray) -> list[dict[str, Any]]:
@@ -208,6 +247,9 @@ def _track_report(track: Track, tcps: float, stage_range: tuple[float, float] | 
         "time_range": [float(times[0]), float(times[-1])],
         "seconds": [float(times[0]) / tcps, float(times[-1]) / tcps],
     }
+    curve = _angle_curve(track)
+    if curve is not None:
+        entry["rotation_curve"] = curve.label
     findings = _outside_range(track, stage_range)
     if track.rotations is not None:
         findings += _rotation_report(track, track.rotations, tcps, entry)
@@ -296,6 +338,8 @@ def _format_track(t: dict[str, Any]) -> list[str]:
     s0, s1 = t["seconds"]
     lines = [f"{t['name']}: {t['keys']} keys, {'+'.join(t['channels'])}, "
              f"t {_fmt(start)} .. {_fmt(end)} ({_fmt(s0)} s .. {_fmt(s1)} s)"]
+    if "rotation_curve" in t:
+        lines.append(f"  rotation curve: {t['rotation_curve']} (not a slerp of the keys)")
     if "rotations" in t["channels"]:
         lines.append(f"  hemisphere flips: {t['hemisphere_flips']}; non-unit keys: {t['non_unit_keys']} "
                      f"(worst |norm - 1| = {t['worst_norm_deviation']:.3g})")

@@ -325,8 +325,10 @@ def _resampler(animation: Animation) -> Callable[..., Animation]:
     """The adapter's own ``resample`` for what it read (glTF samplers as the spec evaluates them), if it has one."""
     for fmt in io.FORMATS:
         if fmt.name == animation.source.get("format"):
-            resample: Callable[..., Animation] = getattr(fmt.adapter(), "resample", Animation.resample)
-            return resample
+            adapter = fmt.adapter()
+            resample: Callable[..., Animation] = getattr(adapter, "resample", Animation.resample)
+            needed = getattr(adapter, "resamples", None)  # only some of its animations need it (USD rotate ops)
+            return resample if needed is None or needed(animation) else Animation.resample
     return Animation.resample
 
 

@@ -18,7 +18,9 @@ from quatanim import io as qio
 from quatanim.cli import main
 from quatanim.errors import OutputError
 from quatanim.model import Animation, Track
-from quatanim.reduction import DEFAULT_MAX_ANGLE, DEFAULT_MAX_DISTANCE, reduce, reduce_animation, reduce_file
+from quatanim.reduction import (
+    DEFAULT_MAX_ANGLE, DEFAULT_MAX_DISTANCE, AuthoredCurveKeptWarning, reduce, reduce_animation, reduce_file,
+)
 
 from helpers import gltf_channels, gltf_evaluate, rotation_angle_between, shared_asset, xyzw_to_wxyz
 
@@ -377,19 +379,18 @@ def local_rotations(path, times):
 
 @pytest.mark.parametrize("checked", [False, True])
 def test_an_euler_op_holds_the_bound_as_usd_interpolates_its_angles(tmp_path, checked):
-    """USD interpolates rotateXYZ's angles linearly, not the rotation by slerp: only the stored check knows."""
+    """USD interpolates rotateXYZ's angles linearly, not the rotation by slerp: such a track is kept as authored
+    (every key, its angles written back), with or without the stored check."""
     source, frames = euler_source(tmp_path)
     output = tmp_path / "out.usda"
     max_angle = math.radians(0.05)
-    if checked:
-        reduce_file(str(source), str(output), max_angle=max_angle)
-    else:
-        qio.save(reduce(qio.load(str(source)), max_angle=max_angle), str(output))
+    with pytest.warns(AuthoredCurveKeptWarning, match="rotateXYZ"):
+        if checked:
+            reduce_file(str(source), str(output), max_angle=max_angle)
+        else:
+            qio.save(reduce(qio.load(str(source)), max_angle=max_angle), str(output))
     error = (local_rotations(output, frames) * local_rotations(source, frames).inv()).magnitude().max()
-    if checked:
-        assert error <= max_angle + FLOAT32_SLACK
-    else:
-        assert error > 1.5 * max_angle
+    assert error <= max_angle + FLOAT32_SLACK
 
 
 @pytest.mark.parametrize("asset", ["RiggedFigure.glb", "RiggedSimple.gltf"])

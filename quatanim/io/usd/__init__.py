@@ -56,7 +56,7 @@ from . import writing
 
 __all__ = [
     "SUFFIXES", "OpSource", "OutsideStageRangeWarning", "QuatanimWarning", "SkelSource", "StageSource",
-    "UsdWarning", "XformSource", "dumps", "read", "resolve", "stored", "write",
+    "UsdWarning", "XformSource", "dumps", "read", "resample", "resamples", "resolve", "stored", "write",
 ]
 
 SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
@@ -111,6 +111,55 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
         run_isolated(writing.write, args, writing.final_path(path), "writing")
     else:
         writing.write(*args)
+
+
+def _angle_curve(track: Track):
+    """The track's :class:`.angles.AuthoredAngles` if its rotations are still that curve, else None."""
+    from .angles import KEY, AuthoredAngles
+
+    record = track.source.get(KEY)
+    return record if isinstance(record, AuthoredAngles) and record.describes(track) else None
+
+
+def resamples(animation: Animation) -> bool:
+    """Whether `animation` needs :func:`resample` (a track of an Euler or single-axis rotate op), not
+    :meth:`Animation.resample`: the pipeline then evaluates it whole instead of streaming it."""
+    return any(_angle_curve(track) is not None for track in animation.tracks)
+
+
+def resample(animation: Animation, step: float | None = None, fps: float | None = None,
+             start: float | None = None, end: float | None = None, method: str | None = None,
+             extrapolate: str = "hold", translation: str = "linear", times=None) -> Animation:
+    """:meth:`Animation.resample` for a stage read from USD: rotate ops as USD evaluates them.
+
+    A track of an Euler or single-axis rotate op (``rotateY``, ``rotateXYZ:tilt``...)
+    gets, at each grid time, the rotation of the op's angles interpolated linearly
+    in the op's precision (USD's value resolution, :mod:`.angles`), whatever
+    `method` says, sign-continuous; its translations and scales are resampled as
+    by :meth:`Animation.resample`. The sampled track keeps the angles at the grid
+    (``source["usd_angles"]``), so a USD output authors them on the op: turns of
+    more than half a turn between samples survive. Other tracks are resampled by
+    :meth:`Animation.resample`. Same parameters.
+    """
+    from ... import interpolate
+    from ...errors import InvalidDataError, Location
+    from .angles import KEY
+
+    grid = animation.grid(step, fps, start, end) if times is None else times
+    out = animation.resample(times=grid, method=method, extrapolate=extrapolate, translation=translation)
+    tracks = []
+    for track, sampled in zip(animation.tracks, out.tracks, strict=True):
+        curve = _angle_curve(track)
+        if curve is not None:
+            try:
+                angles = curve.at(np.array(sampled.times), extrapolate)
+            except interpolate.OutOfRangeError as exc:
+                raise InvalidDataError(str(exc), Location(track=track.name)) from None
+            sampled = sampled._trusted(sampled.times, angles.sampled_rotations(), sampled.translations,
+                                       sampled.scales)
+            sampled.source[KEY] = angles
+        tracks.append(sampled)
+    return out.replace_tracks(tracks)
 
 
 def stored(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> Animation:

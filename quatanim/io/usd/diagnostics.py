@@ -19,7 +19,10 @@ from collections.abc import Iterator
 
 from ...errors import InvalidDataError, Location
 
-__all__ = ["QuatanimWarning", "UsdWarning", "report_usd_warnings", "tf_message", "usd_diagnostics", "usd_failure"]
+__all__ = [
+    "QuatanimWarning", "UsdWarning", "commentary", "report_usd_warnings", "tf_message",
+    "usd_diagnostics", "usd_failure",
+]
 
 
 class QuatanimWarning(UserWarning):
@@ -44,7 +47,7 @@ def usd_diagnostics() -> Iterator[list[str]]:
     try:
         yield messages
     finally:
-        messages.extend(" ".join(str(item.commentary).split()) for item in delegate.TakeUncoalescedDiagnostics())
+        messages.extend(" ".join(commentary(item).split()) for item in delegate.TakeUncoalescedDiagnostics())
         del delegate  # unregisters it
 
 
@@ -60,12 +63,38 @@ def report_usd_warnings(messages: list[str], display: str) -> None:
 _TF_MESSAGE = re.compile(r"Error in '[^']*' at line \d+ in file .*? : '(.*?)'\s*$", re.M | re.S)
 
 
+def commentary(item) -> str:
+    """A Tf diagnostic's (``Tf.Error``, a delegate's item) text, whatever bytes it holds.
+
+    pxr decodes a diagnostic's text as UTF-8 when Python asks for it, and USD quotes the file in
+    its parse errors: a file with a byte that is not UTF-8 (``doc = "caf\\xe9"``) would make
+    formatting the error raise ``UnicodeDecodeError``. The bytes come with that error: they are
+    decoded here with the bad bytes escaped.
+    """
+    try:
+        return str(item.commentary)
+    except UnicodeDecodeError as exc:
+        raw = exc.object if isinstance(exc.object, bytes) else bytes(exc.object)
+        return raw.decode("utf-8", "backslashreplace")
+    except Exception:  # a diagnostic without text: its kind still says something
+        return str(getattr(item, "errorCodeString", "") or type(item).__name__)
+
+
+_PARSE_RULE = re.compile(r"parse error matching .*(?= at ')")
+
+
 def tf_message(exc: BaseException) -> str:
     """The useful sentence inside a ``Tf.ErrorException``, without C++ file names."""
-    text = str(exc)
+    note = ""
+    try:
+        text = str(exc)
+    except UnicodeDecodeError:  # pxr cannot format its own errors: format them one by one
+        text = "\n".join(commentary(error) for error in exc.args)
+        note = " (the file has bytes that are not UTF-8)"
     found = _TF_MESSAGE.findall(text)
     message = found[0] if found else text.strip().splitlines()[-1] if text.strip() else type(exc).__name__
-    return " ".join(message.split())
+    # The text parser names the grammar rule it was matching (a C++ template name a screen long): drop it.
+    return _PARSE_RULE.sub("parse error", " ".join(message.split())) + note
 
 
 def _without_path(message: str, path: str) -> str:

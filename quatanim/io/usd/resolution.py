@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from ... import interpolate
 from ...model import Track
 
-__all__ = ["resolve"]
+__all__ = ["gf_lerp", "resolve"]
 
 Array = NDArray[np.float64]
 
@@ -30,8 +30,20 @@ def _narrow(values: Array, dtype: np.dtype) -> Array:
     return np.asarray(values, dtype=dtype).astype(np.float64)
 
 
-def _gf_lerp(lower: Array, upper: Array, u: Array, dtype: np.dtype) -> Array:
-    """GfLerp: ``(1 - u) a + u b``, each weighted term rounded before the sum, and the sum."""
+def gf_lerp(lower: Array, upper: Array, u: Array, dtype: np.dtype) -> Array:
+    """GfLerp: ``(1 - u) a + u b`` of values (N,) or vectors (N, k) of `dtype`, rounded as OpenUSD rounds.
+
+    A vector's weighted terms are each rounded before the sum, and the sum (GfVec3f times a double is a
+    GfVec3f; GfVec3h rounds the weights to float too); a scalar's arithmetic promotes to double and is
+    rounded once (tests/test_usd_rotate_ops.py
+    compares both with pxr).
+    """
+    if np.ndim(lower) == 1:
+        return _narrow((1 - u) * lower + u * upper, dtype)
+    if dtype == np.float16:  # GfHalf *= double goes through float: weights, products and the sum in float
+        single = np.dtype(np.float32)
+        terms = [_narrow(_narrow(_narrow(w, single) * v, single), dtype) for w, v in ((1 - u, lower), (u, upper))]
+        return _narrow(_narrow(terms[0] + terms[1], single), dtype)
     return _narrow(_narrow((1 - u) * lower, dtype) + _narrow(u * upper, dtype), dtype)
 
 
@@ -87,9 +99,9 @@ def resolve(track: Track, times: Array) -> dict[str, Array]:
         dtype = np.dtype(dtypes[name])
         weights = u if stored.ndim == 1 else u[:, None]
         if name != "rotations":
-            out[name] = _gf_lerp(stored[lower], stored[upper], weights, dtype)
+            out[name] = gf_lerp(stored[lower], stored[upper], weights, dtype)
         elif track.source.get("rotation_op") is not None:
-            angles = _gf_lerp(stored[lower], stored[upper], weights, dtype)
+            angles = gf_lerp(stored[lower], stored[upper], weights, dtype)
             out[name] = rotations_of(track.source["rotation_op"], angles)
         else:  # (x, y, z, w) with the file's signs: GfSlerp picks the shorter arc itself
             got = _gf_slerp(stored[lower], stored[upper], u, dtype)[:, [3, 0, 1, 2]]

@@ -22,6 +22,8 @@ from ... import euler, quat
 from ...errors import InvalidDataError, Location, QuatanimError
 from ...model import Track
 from .diagnostics import QuatanimWarning
+from .angles import KEY as ANGLES_KEY
+from .angles import AuthoredAngles, authored_angles
 from .records import OpSource, XformSource
 from .vt import VECTOR3_TYPES, to_numpy, xyzw
 
@@ -92,10 +94,6 @@ def attribute_values(attr, times: list[float], display: str) -> list:
                 Location(path=display),
             )
     return values
-
-
-def _rotations(source: OpSource, values: list) -> np.ndarray:
-    return rotations_of(source, to_numpy(values, source.type_name))
 
 
 def rotations_of(source: OpSource, values: np.ndarray) -> np.ndarray:
@@ -188,6 +186,7 @@ def xform_tracks(prim, display: str, UsdGeom) -> list[Track]:
         times = sorted({t for op, _ in group.values() for t in op.GetAttr().GetTimeSamples()})
         channels: dict[str, np.ndarray | None] = {"rotations": None, "translations": None, "scales": None}
         records: dict[str, OpSource] = {}
+        extra: dict[str, AuthoredAngles] = {}
         for channel, (op, source) in group.items():
             values = attribute_values(op.GetAttr(), times, display)
             if channel == "transform":
@@ -196,12 +195,15 @@ def xform_tracks(prim, display: str, UsdGeom) -> list[Track]:
                     break
                 channels["rotations"], channels["translations"] = parts
             elif channel == "rotation":
-                channels["rotations"] = _rotations(source, values)
+                numbers = to_numpy(values, source.type_name)
+                channels["rotations"] = rotations_of(source, numbers)
+                if source.kind != "orient":  # USD's curve is linear in these angles, not a slerp of the keys
+                    extra[ANGLES_KEY] = authored_angles(source, times, numbers)
             else:
                 channels[f"{channel}s"] = to_numpy(values, source.type_name)
             records[channel] = source
         else:
-            tracks.append(_track(name, times, channels, {"usd": XformSource(prim_path, **records)}, display))
+            tracks.append(_track(name, times, channels, {"usd": XformSource(prim_path, **records), **extra}, display))
     return tracks
 
 
@@ -226,6 +228,9 @@ def op_values(track: Track, source: OpSource) -> np.ndarray | None:
         return None
     if source.kind == "orient":
         return xyzw(rotations)
+    angles = track.source.get(ANGLES_KEY)
+    if isinstance(angles, AuthoredAngles) and angles.op == source and angles.describes(track):
+        return angles.values  # the curve's own angles: turns past 180 degrees survive
     if source.kind == "euler":
         seq = source.sequence
         in_order = euler.unwrap(euler.to_euler(rotations, seq, degrees=True, warn=False), seq, degrees=True)
