@@ -223,8 +223,8 @@ def _vector_report(track: Track, entry: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _outside_range(track: Track, stage_range: tuple[float, float] | None) -> list[dict[str, Any]]:
-    if stage_range is None:
-        return []
+    if stage_range is None or not stage_range[0] <= stage_range[1]:
+        return []  # no range, or one no grid can use (start after end, NaN): the stage line shows it
     first, last = stage_range
     times = _times(track)
     outside = np.flatnonzero((times < first) | (times > last))

@@ -104,13 +104,21 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
         prims from track names, either of which can crash USD (``USD crashed
         while writing this file``).
     """
+    import os
+    import tempfile
+
     from .isolation import isolation_enabled, run_isolated
 
     args = (animation, path, override, frames_per_second)
-    if isolate and isolation_enabled():
-        run_isolated(writing.write, args, writing.final_path(path), "writing")
-    else:
+    if not (isolate and isolation_enabled()):
         writing.write(*args)
+        return
+    if os.path.splitext(path)[1].lower() != ".usdz":
+        run_isolated(writing.write, args, writing.final_path(path), "writing")
+        return
+    # The packaging folder is ours, not the child's: a child killed by a signal cannot remove it.
+    with tempfile.TemporaryDirectory(prefix="quatanim-usdz-") as scratch:
+        run_isolated(writing.write, (*args, scratch), writing.final_path(path), "writing")
 
 
 def _angle_curve(track: Track):

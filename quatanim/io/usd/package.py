@@ -34,11 +34,29 @@ __all__ = ["localize_assets"]
 _LAYER_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz", ".sdf")
 
 
+def _refuse_special(asset: str, resolved: str, display: str) -> None:
+    """Refuse an asset that is missing or resolves to a FIFO, a device, a socket or a folder (a symlink to one too).
+
+    USD's packager would open and read it: a FIFO blocks forever, a device cannot be mapped, and a missing
+    file fails the package with a message naming quatanim's private folder.
+    """
+    from .stage import _special_file
+
+    if not resolved or not os.path.lexists(resolved.split("[", 1)[0]):
+        raise OutputError(f"cannot package {asset}: no such file (a package holds every file its layer names)",
+                          Location(path=display))
+    kind = _special_file(resolved)
+    if kind is not None:
+        named = asset if resolved in (asset, asset.split("[", 1)[0]) else f"{asset} ({resolved})"
+        raise OutputError(f"cannot package {named}: it is {kind}, not a regular file", Location(path=display))
+
+
 def _packaged_bytes(asset: str, display: str) -> tuple[bytes, str]:
     """The bytes of a package-relative `asset` (nested packages too) and its path in the innermost package."""
     from pxr import Ar
 
     outer, inner = Ar.SplitPackageRelativePathOuter(asset)
+    _refuse_special(asset, outer, display)
     try:
         with open(outer, "rb") as handle:
             data = handle.read()
@@ -144,7 +162,11 @@ def localize_assets(layer_path: str, stamp: float, display: str) -> None:
     copies = _Copies(folder, {os.path.basename(layer_path)}, stamp, display)
 
     def localized(asset: str) -> str:
-        if not asset or asset.lower().endswith(_LAYER_SUFFIXES):
+        if not asset:
+            return asset
+        # Every asset the packager would read is checked, layers and search-path names too (as Ar finds them).
+        _refuse_special(asset, asset if os.path.isabs(asset) else str(Ar.GetResolver().Resolve(asset)), display)
+        if asset.lower().endswith(_LAYER_SUFFIXES):
             return asset
         if Ar.IsPackageRelativePath(asset):
             if Ar.SplitPackageRelativePathInner(asset)[1].lower().endswith(_LAYER_SUFFIXES):
@@ -164,6 +186,12 @@ def localize_assets(layer_path: str, stamp: float, display: str) -> None:
 
     layer = Sdf.Layer.FindOrOpen(layer_path)
     UsdUtils.ModifyAssetPaths(layer, localized)
-    if copies.names and not layer.Save():
-        raise OutputError("USD could not save the layer to package", Location(path=display))
+    if copies.names:
+        # Exported afresh, not saved over itself: a usdc saved in place keeps its old tables, so the token of
+        # every rewritten path (the input's absolute path, say) would stay in the package.
+        fresh = os.path.join(folder, ".fresh" + os.path.splitext(layer_path)[1])
+        if not layer.Export(fresh):
+            raise OutputError("USD could not save the layer to package", Location(path=display))
+        os.replace(fresh, layer_path)
+        layer.Reload(force=True)  # the registry's layer is the one CreateNewUsdzPackage finds: as on disk
     os.utime(layer_path, (stamp, stamp))

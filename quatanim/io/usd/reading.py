@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
 import numpy as np
 
+from ... import timegrid
 from ...errors import QuatanimError
 from ...model import Animation, Track
 from .diagnostics import QuatanimWarning, report_usd_warnings, usd_diagnostics
@@ -42,8 +44,8 @@ def _tracks(stage, display: str) -> tuple[list[Track], list]:
 
 def _warn_outside_range(tracks: list[Track], source: StageSource, display: str) -> None:
     start, end = source.start_time_code, source.end_time_code
-    if start is None or end is None or not tracks:
-        return
+    if start is None or end is None or not tracks or not start <= end:
+        return  # no range, or one the grid refuses (after its end, NaN): that error alone is said
     outside = sum(int(np.count_nonzero((t.times < start) | (t.times > end))) for t in tracks)
     if not outside:
         return
@@ -58,6 +60,22 @@ def _warn_outside_range(tracks: list[Track], source: StageSource, display: str) 
     )
 
 
+def _time_range(record: StageSource, tracks: list[Track]) -> tuple[float, float] | None:
+    """The default grid range: the authored startTimeCode and endTimeCode.
+
+    One authored alone is no range, unless it is not finite (``startTimeCode = nan``): then the keys give the
+    other end, so that the grid refuses the file's value, as it refuses it beside an authored other end.
+    """
+    start, end = record.start_time_code, record.end_time_code
+    if start is not None and end is not None:
+        return (start, end)
+    authored = start if start is not None else end
+    if authored is None or math.isfinite(authored) or not tracks:
+        return None
+    first, last = timegrid.key_range(t.times for t in tracks)
+    return (authored, last) if start is not None else (first, authored)
+
+
 def read_stage(path: str) -> Animation:
     """Every animated transform and skeletal animation of the stage at `path`, in this process."""
     with usd_diagnostics() as said:
@@ -67,8 +85,9 @@ def read_stage(path: str) -> Animation:
     report_usd_warnings(said, path)
     record = stage_source(stage, path)
     source: dict[str, Any] = {"format": "usd", "usd": record}
-    if record.start_time_code is not None and record.end_time_code is not None:
-        source["time_range"] = (record.start_time_code, record.end_time_code)
+    time_range = _time_range(record, tracks)
+    if time_range is not None:
+        source["time_range"] = time_range
     if record.frames_per_second is not None:
         source["frames_per_second"] = record.frames_per_second
     if hierarchy is not None:

@@ -382,10 +382,13 @@ def _export_layer(layer, path: str, display: str) -> None:
     report_usd_warnings(said, display)
 
 
-def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None) -> None:
+def write(animation: Animation, path: str, override: bool = False, frames_per_second: float | None = None,
+          scratch: str | None = None) -> None:
     """Write a USD file at `path`, in this process: :func:`quatanim.io.usd.write` without `isolate`.
 
     Its suffix picks usda, usdc or usdz (see the module docs); the parameters are documented there.
+    `scratch`, for ``.usdz``: an empty private folder the caller removes (a child killed while packaging
+    cannot remove its own); without it, one of our own.
     """
     display = final_path(path)
     suffix = os.path.splitext(path)[1].lower()
@@ -394,7 +397,11 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
             if override:
                 raise UnsupportedFormatError("override cannot be packaged as .usdz; write .usda or .usdc",
                                              Location(path=display))
-            _write_usdz(animation, path, display, frames_per_second)
+            if scratch is None:
+                with tempfile.TemporaryDirectory(prefix="quatanim-usdz-") as folder:
+                    _write_usdz(animation, path, display, frames_per_second, folder)
+            else:
+                _write_usdz(animation, path, display, frames_per_second, scratch)
             return
         _export(_layer_for(animation, path, override, frames_per_second, display), path, display)
 
@@ -404,28 +411,40 @@ def write(animation: Animation, path: str, override: bool = False, frames_per_se
 _USDZ_TIME = (2000, 1, 1, 0, 0, 0, 0, 0, -1)
 
 
-def _write_usdz(animation: Animation, path: str, display: str, frames_per_second: float | None) -> None:
-    """The layer as usdc in a private folder, named after the output (``arm.usdz`` holds ``arm.usdc``), packaged.
+def _write_usdz(animation: Animation, path: str, display: str, frames_per_second: float | None,
+                folder: str) -> None:
+    """The layer as usdc in the private `folder`, named after the output (``arm.usdz`` holds ``arm.usdc``),
+    packaged there and copied to `path`.
 
     The package holds its own copies of the textures and files the layer references, also those inside
-    a ``.usdz`` input (see :mod:`.package`), never the input package itself. Byte-deterministic: the same
-    content, names and time stamps in every run.
+    a ``.usdz`` input (see :mod:`.package`), never the input package itself; a referenced FIFO or device
+    is refused first. Byte-deterministic: the same content, names and time stamps in every run. USD
+    writes the package through a temporary file of its own beside the package: in `folder`, so that
+    nothing of it is left beside the output when the writer is killed.
     """
+    import shutil
+
     from pxr import Sdf, UsdUtils
 
     from .package import localize_assets
 
     stem = os.path.splitext(os.path.basename(display))[0] or "animation"
-    with tempfile.TemporaryDirectory(prefix="quatanim-usdz-") as folder:
-        inner = os.path.join(folder, f"{stem}.usdc")
-        _export(_layer_for(animation, inner, False, frames_per_second, display), inner, display)
-        stamp = time.mktime(_USDZ_TIME)
-        localize_assets(inner, stamp, display)
-        with usd_diagnostics() as said:
-            ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(inner), path)
-        if not ok:
-            reason = f": {said[-1]}" if said else ""
-            raise OutputError(f"USD could not package the file{reason}", Location(path=display))
+    layers = os.path.join(folder, "layer")
+    os.mkdir(layers)
+    inner = os.path.join(layers, f"{stem}.usdc")
+    _export(_layer_for(animation, inner, False, frames_per_second, display), inner, display)
+    stamp = time.mktime(_USDZ_TIME)
+    localize_assets(inner, stamp, display)
+    package = os.path.join(folder, f"{stem}.usdz")
+    with usd_diagnostics() as said:
+        ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(inner), package)
+    if not ok:
+        reason = f": {said[-1].replace(package, display)}" if said else ""  # not our private folder's name
+        raise OutputError(f"USD could not package the file{reason}", Location(path=display))
+    try:
+        shutil.copyfile(package, path)
+    except OSError as exc:
+        raise OutputError(f"cannot write: {exc.strerror or exc}", Location(path=display)) from None
 
 
 def dumps(animation: Animation, override: bool = False, frames_per_second: float | None = None) -> bytes:
