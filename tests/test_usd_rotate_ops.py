@@ -201,9 +201,9 @@ def test_grid_past_the_keys(tmp_path, extrapolate):
 
 
 def test_keys_of_other_ops_split_the_angle_curve_where_usd_does(tmp_path):
-    """rotateY keyed at 0 and 100, translate at 0, 50, 100: USD's angle at 50 is 180, not a slerp of the ends."""
+    """rotateY keyed at 0 and 100, translate at 0, 50, 100: USD's angle at 50 is 360, and 180 at 25."""
     path = tmp_path / "union.usda"
-    path.write_text('#usda 1.0\ndef Xform "T"\n{\n float xformOp:rotateY.timeSamples = { 0: 0, 100: 360 }\n'
+    path.write_text('#usda 1.0\ndef Xform "T"\n{\n float xformOp:rotateY.timeSamples = { 0: 0, 100: 720 }\n'
                     ' double3 xformOp:translate.timeSamples = { 0: (0, 0, 0), 50: (1, 0, 0), 100: (0, 0, 0) }\n'
                     ' uniform token[] xformOpOrder = ["xformOp:translate", "xformOp:rotateY"]\n}\n')
     track = resampled_json(tmp_path, path, "--step", "5").tracks[0]

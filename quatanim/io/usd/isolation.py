@@ -37,6 +37,8 @@ __all__ = ["isolation_enabled", "run_isolated"]
 
 #: Stack of the thread that reads in the child, MiB (``QUATANIM_USD_STACK_MB`` overrides it).
 _STACK_MB = 512
+#: The signals quatanim turns into exceptions (SIGINT: KeyboardInterrupt; SIGTERM, SIGHUP: atomic.Terminated).
+_HELD = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 _PRELOAD = ["quatanim.io.usd.reading", "pxr.Usd", "pxr.UsdGeom", "pxr.UsdSkel", "pxr.UsdUtils", "pxr.Sdf"]
 
 
@@ -91,6 +93,8 @@ def _child(connection, function: Callable[..., Any], args: tuple, stack_bytes: i
     for name in ("SIGTERM", "SIGHUP"):  # not the parent's handlers (they clean up the parent's files)
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_DFL)
+    if hasattr(signal, "pthread_sigmask"):  # a plain fork inherits the mask the parent holds while forking
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
@@ -143,6 +147,23 @@ def _wait(receiver, process):
             return None
 
 
+def _hold_signals() -> set | None:
+    """Block quatanim's signals while the child is forked; the previous mask (None where this cannot be done).
+
+    During ``os.fork`` Python runs its at-fork hooks (logging's lock release), and a signal handled there
+    raises its exception inside a hook, which Python reports as ignored: the signal would be lost and the
+    run go on to the end. Held, the signal is raised when it is released, after the fork.
+    """
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+
+
+def _release_signals(held: set | None) -> None:
+    if held is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
 def run_isolated(function: Callable[..., Any], args: tuple, display: str, action: str = "reading") -> Any:
     """``function(*args)`` in a child process; its result, errors and warnings as if run here.
 
@@ -157,10 +178,16 @@ def run_isolated(function: Callable[..., Any], args: tuple, display: str, action
     # The stack size is read here: a fork server's children see the server's environment, not ours.
     parent = os.getpid() if context.get_start_method() == "fork" else None
     process = context.Process(target=_child, args=(sender, function, args, _stack_bytes(), parent), daemon=True)
-    process.start()
+    held = _hold_signals()
+    try:
+        process.start()
+    except BaseException:
+        _release_signals(held)
+        raise
     sender.close()
     message = None
     try:
+        _release_signals(held)  # a signal that came while forking is raised here, where the child is ended
         message = _wait(receiver, process)
     finally:
         receiver.close()
