@@ -43,9 +43,11 @@ _MAX_LISTED = 10
 _SAME_ANGLE = 1e-12
 #: Translation and scale keys closer than this, relative to their size (at least 1), too.
 _SAME_RELATIVE = 1e-12
-#: Parts a rotate op's curve is followed in between two keys, and at most this many in all.
-_CURVE_STEPS = 32
-_CURVE_SAMPLES = 1 << 20
+#: How finely an Euler op's curve is followed between two keys (see `_curve_turns`), and the parts per chunk.
+_CURVE_PART_DEGREES = 10.0
+_CURVE_MIN_PARTS = 8
+_CURVE_MAX_PARTS = 256
+_CURVE_SAMPLES = 1 << 18
 #: The stable warning codes, in the order a track's warnings are listed.
 CODES = ("outside-stage-range", "large-step", "sign-flip", "non-unit", "squad-control", "non-positive-scale",
          "hold")
@@ -81,20 +83,33 @@ def _angle_curve(track: Track) -> Any:
 def _curve_turns(curve: Any) -> np.ndarray:
     """Degrees turned along a rotate op's curve between consecutive keys, shape (N - 1,).
 
-    The angles move linearly, so each segment is followed in `_CURVE_STEPS` equal parts (fewer for very
-    long tracks); a part turns each angle by at most a `_CURVE_STEPS`-th of its change, so the sum is the
-    turn, not the short way between the end keys (a full turn between two keys is 360 degrees, not 0).
+    A single-axis op turns by its angle's change, exactly. An Euler op's three angles move linearly, so
+    each segment is followed in parts that change no angle by more than `_CURVE_PART_DEGREES` (at least
+    `_CURVE_MIN_PARTS`, at most `_CURVE_MAX_PARTS`), and the parts' turns are summed: the turn along the
+    curve, not the short way between the end keys (a full turn between two keys is 360 degrees, not 0).
+    Segments are taken in chunks of at most `_CURVE_SAMPLES` parts, so memory stays bounded.
     """
     values = np.asarray(curve.values)
-    segments = values.shape[0] - 1
-    steps = max(1, min(_CURVE_STEPS, _CURVE_SAMPLES // max(segments, 1)))
-    u = np.arange(steps + 1) / steps
-    shape = (segments, steps + 1) + values.shape[1:]
-    lower, upper = values[:-1, None], values[1:, None]
-    weights = u.reshape((1, -1) + (1,) * (values.ndim - 1))
-    path = curve.rotations((lower + (upper - lower) * weights).reshape((-1,) + values.shape[1:]))
-    path = path.reshape(shape[:2] + (4,))
-    return np.degrees(quat.angle(path[:, :-1], path[:, 1:]).sum(axis=1))
+    if values.ndim == 1:
+        return np.abs(np.diff(values))
+    change = np.abs(np.diff(values, axis=0)).max(axis=1)
+    with np.errstate(invalid="ignore"):
+        parts = np.clip(np.ceil(change / _CURVE_PART_DEGREES), _CURVE_MIN_PARTS, _CURVE_MAX_PARTS)
+    parts = np.where(np.isfinite(parts), parts, _CURVE_MAX_PARTS).astype(np.int64)
+    turns = np.empty(parts.shape[0])
+    per_chunk = max(1, _CURVE_SAMPLES // _CURVE_MAX_PARTS)
+    for low in range(0, parts.shape[0], per_chunk):  # chunks of segments, not a loop per key
+        high = min(low + per_chunk, parts.shape[0])
+        counts = parts[low:high]
+        segment = np.repeat(np.arange(low, high), counts)
+        starts = np.repeat(np.cumsum(counts) - counts, counts)
+        u0 = (np.arange(segment.shape[0]) - starts) / counts.repeat(counts)
+        u1 = u0 + 1.0 / counts.repeat(counts)
+        delta = values[segment + 1] - values[segment]
+        begin = curve.rotations(values[segment] + delta * u0[:, None])
+        end = curve.rotations(values[segment] + delta * u1[:, None])
+        turns[low:high] = np.bincount(segment - low, weights=quat.angle(begin, end), minlength=high - low)
+    return np.degrees(turns)
 
 
 def _holds(track: Track) -> list[dict[str, Any]]:

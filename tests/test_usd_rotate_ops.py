@@ -98,6 +98,7 @@ def test_resampled_rotate_op_is_usds_curve_at_every_grid_time(tmp_path, op, prec
     source, times = rotate_stage(tmp_path, op, precision)
     baked = resampled_json(tmp_path, source, "--step", step)
     track = baked.tracks[0]
+    assert (track.times[0], track.times[-1]) == (times[0], times[-1])
     reference = matrix_quats(local_matrices(source, "/Root/Obj", track.times))
     assert rotation_angle_between(track.rotations, reference).max() <= TOLERANCE
     assert (np.einsum("ij,ij->i", track.rotations[1:], track.rotations[:-1]) >= 0).all()  # sign-continuous
@@ -309,3 +310,19 @@ def test_angle_interpolation_rounds_as_pxr(type_name):
     u = (at - keys[lower]) / (keys[upper] - keys[lower])
     ours = gf_lerp(values[lower], values[upper], u[:, None] if vector else u, dtype)
     np.testing.assert_array_equal(ours, got)
+
+
+@pytest.mark.parametrize(("end", "expected"), [("(0, 0, 720)", 720.0), ("(30, 40, 50)", None), ("(400, -300, 90)", None)])
+def test_inspect_measures_an_euler_ops_turn_along_its_curve(tmp_path, end, expected):
+    """The step is the length of USD's curve: scipy's rotations of the lerped angles, 20000 parts."""
+    from scipy.spatial.transform import Rotation
+
+    path = tmp_path / "e.usda"
+    path.write_text('#usda 1.0\ndef Xform "T"\n{\n double3 xformOp:rotateXYZ.timeSamples = '
+                    f'{{ 0: (0, 0, 0), 10: {end} }}\n uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]\n}}\n')
+    track = json.loads(run("inspect", path, "--json").output)["tracks"][0]
+    if expected is None:
+        angles = np.linspace(0, 1, 20001)[:, None] * np.array(eval(end), dtype=float)
+        path_rotations = Rotation.from_euler("xyz", angles, degrees=True)  # rotateXYZ: extrinsic x, then y, z
+        expected = np.degrees((path_rotations[1:] * path_rotations[:-1].inv()).magnitude().sum())
+    assert track["largest_step"]["degrees"] == pytest.approx(expected, rel=2e-3)

@@ -19,7 +19,7 @@ import pytest
 
 pytest.importorskip("pxr")
 
-from helpers import shared_asset  # noqa: E402
+from helpers import shared_asset
 
 ROTATING = """#usda 1.0
 (
@@ -174,8 +174,8 @@ def test_sigterm_while_packaging_leaves_no_temporary(tmp_path, stage):
 
     def reached():
         for folder in scratch.glob("quatanim-usdz-*"):
-            if stage == "scratch" or (folder / "layer").exists() and (
-                    stage == "layer" or any(folder.glob("*.usdz*"))):
+            if stage == "scratch" or ((folder / "layer").exists() and (
+                    stage == "layer" or any(folder.glob("*.usdz*")))):
                 return True
         return False
 
