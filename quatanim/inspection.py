@@ -19,6 +19,13 @@ code                       meaning
 Every record has ``code``, ``severity`` (``"note"`` or ``"warning"``) and
 ``message``; most also name ``keys`` (``[first, last]``, inclusive) and a
 ``count``; ``squad-control`` lists its ``key_indices``.
+
+A track of a USD rotate op (``xformOp:rotateY``, ``rotateXYZ``...) has a
+``rotation_curve`` (``"USD xformOp:rotateY angles, interpolated linearly"``):
+USD interpolates its angles, not its rotations, so its steps and speeds are the
+turns along that curve (a key pair 0 -> 360 degrees is a 360-degree step, not a
+hold), and the slerp/squad findings (``large-step``, ``sign-flip``,
+``squad-control``) do not apply to it.
 """
 
 from __future__ import annotations
