@@ -19,6 +19,13 @@ code                       meaning
 Every record has ``code``, ``severity`` (``"note"`` or ``"warning"``) and
 ``message``; most also name ``keys`` (``[first, last]``, inclusive) and a
 ``count``; ``squad-control`` lists its ``key_indices``.
+
+A track of a USD rotate op (``xformOp:rotateY``, ``rotateXYZ``...) has a
+``rotation_curve`` (``"USD xformOp:rotateY angles, interpolated linearly"``):
+USD interpolates its angles, not its rotations, so its steps and speeds are the
+turns along that curve (a key pair 0 -> 360 degrees is a 360-degree step, not a
+hold), and the slerp/squad findings (``large-step``, ``sign-flip``,
+``squad-control``) do not apply to it.
 """
 
 from __future__ import annotations
@@ -43,6 +50,11 @@ _MAX_LISTED = 10
 _SAME_ANGLE = 1e-12
 #: Translation and scale keys closer than this, relative to their size (at least 1), too.
 _SAME_RELATIVE = 1e-12
+#: How finely an Euler op's curve is followed between two keys (see `_curve_turns`), and the parts per chunk.
+_CURVE_PART_DEGREES = 10.0
+_CURVE_MIN_PARTS = 8
+_CURVE_MAX_PARTS = 256
+_CURVE_SAMPLES = 1 << 18
 #: The stable warning codes, in the order a track's warnings are listed.
 CODES = ("outside-stage-range", "large-step", "sign-flip", "non-unit", "squad-control", "non-positive-scale",
          "hold")
@@ -69,13 +81,54 @@ def _runs(mask: np.ndarray) -> np.ndarray:
     return np.stack([np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1], axis=1)
 
 
+def _angle_curve(track: Track) -> Any:
+    """The track's USD rotate-op curve (:class:`quatanim.io.usd.angles.AuthoredAngles`) if it still has it."""
+    curve = track.source.get("usd_angles")
+    return curve if curve is not None and curve.describes(track) else None
+
+
+def _curve_turns(curve: Any) -> np.ndarray:
+    """Degrees turned along a rotate op's curve between consecutive keys, shape (N - 1,).
+
+    A single-axis op turns by its angle's change, exactly. An Euler op's three angles move linearly, so
+    each segment is followed in parts that change no angle by more than `_CURVE_PART_DEGREES` (at least
+    `_CURVE_MIN_PARTS`, at most `_CURVE_MAX_PARTS`), and the parts' turns are summed: the turn along the
+    curve, not the short way between the end keys (a full turn between two keys is 360 degrees, not 0).
+    Segments are taken in chunks of at most `_CURVE_SAMPLES` parts, so memory stays bounded.
+    """
+    values = np.asarray(curve.values)
+    if values.ndim == 1:
+        return np.abs(np.diff(values))
+    change = np.abs(np.diff(values, axis=0)).max(axis=1)
+    with np.errstate(invalid="ignore"):
+        parts = np.clip(np.ceil(change / _CURVE_PART_DEGREES), _CURVE_MIN_PARTS, _CURVE_MAX_PARTS)
+    parts = np.where(np.isfinite(parts), parts, _CURVE_MAX_PARTS).astype(np.int64)
+    turns = np.empty(parts.shape[0])
+    per_chunk = max(1, _CURVE_SAMPLES // _CURVE_MAX_PARTS)
+    for low in range(0, parts.shape[0], per_chunk):  # chunks of segments, not a loop per key
+        high = min(low + per_chunk, parts.shape[0])
+        counts = parts[low:high]
+        segment = np.repeat(np.arange(low, high), counts)
+        starts = np.repeat(np.cumsum(counts) - counts, counts)
+        u0 = (np.arange(segment.shape[0]) - starts) / counts.repeat(counts)
+        u1 = u0 + 1.0 / counts.repeat(counts)
+        delta = values[segment + 1] - values[segment]
+        begin = curve.rotations(values[segment] + delta * u0[:, None])
+        end = curve.rotations(values[segment] + delta * u1[:, None])
+        turns[low:high] = np.bincount(segment - low, weights=quat.angle(begin, end), minlength=high - low)
+    return np.degrees(turns)
+
+
 def _holds(track: Track) -> list[dict[str, Any]]:
     """One note per run of identical keys (every channel equal to the key before)."""
     n = len(track)
     if n < 2:
         return []
     same = np.ones(n - 1, dtype=bool)
-    if track.rotations is not None:
+    curve = _angle_curve(track)
+    if curve is not None:  # the op's angles: 0 and 360 degrees are the same pose, but a turn apart
+        same &= _curve_turns(curve) <= math.degrees(_SAME_ANGLE)
+    elif track.rotations is not None:
         same &= quat.angle(track.rotations[:-1], track.rotations[1:]) <= _SAME_ANGLE
     for values in (track.translations, track.scales):
         if values is not None:
@@ -118,17 +171,14 @@ def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, 
             keys=[int(non_unit[0]), int(non_unit[-1])], count=int(non_unit.size)))
     if len(track) < 2:
         return findings
+    curve = _angle_curve(track)
+    if curve is not None:
+        _steps(entry, _curve_turns(curve), times, tcps)  # along the curve: no half turn is ambiguous
+        return findings
     flips = np.flatnonzero(np.einsum("ij,ij->i", q[1:], q[:-1]) < 0) + 1
     steps = np.degrees(quat.angle(q[:-1], q[1:]))
-    speeds = steps / np.diff(times)
-    largest, fastest = int(np.argmax(steps)), int(np.argmax(speeds))
     entry["hemisphere_flips"] = int(flips.size)
-    entry["largest_step"] = {"degrees": float(steps[largest]), "keys": [largest, largest + 1]}
-    entry["highest_angular_speed"] = {
-        "degrees_per_time_code": float(speeds[fastest]),
-        "degrees_per_second": float(speeds[fastest] * tcps),
-        "keys": [fastest, fastest + 1],
-    }
+    _steps(entry, steps, times, tcps)
     large = np.flatnonzero(steps > NEAR_HALF_TURN_DEGREES)
     for k in large[:_MAX_LISTED]:
         findings.append(_finding(
@@ -146,6 +196,17 @@ def _rotation_report(track: Track, q: np.ndarray, tcps: float, entry: dict[str, 
             keys=[int(flips[0]), int(flips[-1])], count=int(flips.size)))
     findings.extend(_squad_controls(times, q))
     return findings
+
+
+def _steps(entry: dict[str, Any], steps: np.ndarray, times: np.ndarray, tcps: float) -> None:
+    speeds = steps / np.diff(times)
+    largest, fastest = int(np.argmax(steps)), int(np.argmax(speeds))
+    entry["largest_step"] = {"degrees": float(steps[largest]), "keys": [largest, largest + 1]}
+    entry["highest_angular_speed"] = {
+        "degrees_per_time_code": float(speeds[fastest]),
+        "degrees_per_second": float(speeds[fastest] * tcps),
+        "keys": [fastest, fastest + 1],
+    }
 
 
 def _squad_controls(times: np.ndarray, q: np.ndarray) -> list[dict[str, Any]]:
@@ -184,8 +245,8 @@ def _vector_report(track: Track, entry: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _outside_range(track: Track, stage_range: tuple[float, float] | None) -> list[dict[str, Any]]:
-    if stage_range is None:
-        return []
+    if stage_range is None or not stage_range[0] <= stage_range[1]:
+        return []  # no range, or one no grid can use (start after end, NaN): the stage line shows it
     first, last = stage_range
     times = _times(track)
     outside = np.flatnonzero((times < first) | (times > last))
@@ -208,6 +269,9 @@ def _track_report(track: Track, tcps: float, stage_range: tuple[float, float] | 
         "time_range": [float(times[0]), float(times[-1])],
         "seconds": [float(times[0]) / tcps, float(times[-1]) / tcps],
     }
+    curve = _angle_curve(track)
+    if curve is not None:
+        entry["rotation_curve"] = curve.label
     findings = _outside_range(track, stage_range)
     if track.rotations is not None:
         findings += _rotation_report(track, track.rotations, tcps, entry)
@@ -296,6 +360,8 @@ def _format_track(t: dict[str, Any]) -> list[str]:
     s0, s1 = t["seconds"]
     lines = [f"{t['name']}: {t['keys']} keys, {'+'.join(t['channels'])}, "
              f"t {_fmt(start)} .. {_fmt(end)} ({_fmt(s0)} s .. {_fmt(s1)} s)"]
+    if "rotation_curve" in t:
+        lines.append(f"  rotation curve: {t['rotation_curve']} (not a slerp of the keys)")
     if "rotations" in t["channels"]:
         lines.append(f"  hemisphere flips: {t['hemisphere_flips']}; non-unit keys: {t['non_unit_keys']} "
                      f"(worst |norm - 1| = {t['worst_norm_deviation']:.3g})")
