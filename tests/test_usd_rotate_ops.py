@@ -326,3 +326,47 @@ def test_inspect_measures_an_euler_ops_turn_along_its_curve(tmp_path, end, expec
         path_rotations = Rotation.from_euler("xyz", angles, degrees=True)  # rotateXYZ: extrinsic x, then y, z
         expected = np.degrees((path_rotations[1:] * path_rotations[:-1].inv()).magnitude().sum())
     assert track["largest_step"]["degrees"] == pytest.approx(expected, rel=2e-3)
+
+
+SPIN = ('#usda 1.0\ndef Xform "A"\n{\n float xformOp:rotateY.timeSamples = { 0: 0, 1: 900, 2: 1000 }\n'
+        ' uniform token[] xformOpOrder = ["xformOp:rotateY"]\n}\n')
+
+
+def written_angles(path):
+    stage = Usd.Stage.Open(str(path))
+    attribute = stage.GetPrimAtPath("/A").GetAttribute("xformOp:rotateY")
+    return {t: attribute.Get(t) for t in attribute.GetTimeSamples()}
+
+
+def test_cycle_inside_the_keys_writes_usds_own_angles_and_whole_turns_past_them(tmp_path):
+    # Within the keys a cycled grid is the held one (900 degrees from t 0 to 1 stay 900, not 180); each repetition
+    # past them adds the whole turns nearest to the span's change (1000 -> 1080), so the pose matches the folded
+    # input at every grid time and the angles turn on across each wrap.
+    source = tmp_path / "spin.usda"
+    source.write_text(SPIN)
+    held, cycled = tmp_path / "held.usda", tmp_path / "cycled.usda"
+    assert run("resample", source, "-o", held, "--step", "0.5", "--extrapolate", "hold").exit_code == 0
+    result = run("resample", source, "-o", cycled, "--step", "0.5", "--start", "-1", "--end", "5",
+                 "--extrapolate", "cycle")
+    assert result.exit_code == 0, result.output
+    angles = written_angles(cycled)
+    assert {t: angles[t] for t in written_angles(held)} == written_angles(held)
+    assert written_angles(held) == {0.0: 0.0, 0.5: 450.0, 1.0: 900.0, 1.5: 950.0, 2.0: 1000.0}
+    for t, angle in angles.items():
+        folded = t if 0 <= t <= 2 else float(np.mod(t, 2.0))
+        expected = written_angles(held)[folded] + 1080.0 * ((t - folded) / 2.0)
+        assert angle == pytest.approx(expected, abs=1e-9)
+    times = sorted(angles)
+    reference = matrix_quats(local_matrices(source, "/A", [t if 0 <= t <= 2 else np.mod(t, 2.0) for t in times]))
+    assert rotation_angle_between(matrix_quats(local_matrices(cycled, "/A", times)), reference).max() <= FLOAT_ANGLES
+
+
+def test_the_angle_record_copies_the_grid_it_is_given(tmp_path):
+    source = tmp_path / "spin.usda"
+    source.write_text(SPIN)
+    record = quatanim.load(str(source)).tracks[0].source["usd_angles"]
+    grid = np.array([0.0, 0.5, 1.0])
+    sampled = record.at(grid, "cycle")
+    assert grid.flags.writeable and sampled.times is not grid
+    grid[0] = 7.0
+    assert sampled.times[0] == 0.0

@@ -73,20 +73,36 @@ class AuthoredAngles:
         """USD's angles at `grid` (strictly increasing), in the op's own precision (GfLerp), as a new record.
 
         Outside the keys the end keys hold (USD's own rule); ``'cycle'`` repeats the
-        keys' span, each axis unwrapped by whole turns so that the angles written
-        at the grid turn on as the rotation does; ``'error'`` raises
-        :class:`~quatanim.interpolate.OutOfRangeError` as :func:`~quatanim.interpolate.locate` does.
+        keys' span, each repetition offset by the whole turns nearest to the span's
+        own change (per axis), so that the angles written at the grid turn on across
+        each wrap as the rotation does, and those inside the span are USD's own;
+        ``'error'`` raises :class:`~quatanim.interpolate.OutOfRangeError` as
+        :func:`~quatanim.interpolate.locate` does. `grid` is copied, not kept.
         """
+        grid = np.array(grid, dtype=np.float64)
         lookup = interpolate.locate(self.times, grid, extrapolate)
         upper = np.minimum(lookup.segment + 1, self.times.shape[0] - 1)
         u = lookup.u if self.values.ndim == 1 else lookup.u[:, None]
         dtype = numpy_dtype(self.op.type_name)
         values = gf_lerp(self.values[lookup.segment], self.values[upper], u, dtype)
-        if extrapolate == "cycle":
-            values = np.unwrap(values, period=360.0, axis=0)
+        if extrapolate == "cycle" and self.times.shape[0] > 1:
+            values = values + self._repetitions(grid) * self._turns_per_repetition()
         for array in (grid, values):
             array.flags.writeable = False
         return AuthoredAngles(self.op, grid, values)
+
+    def _repetitions(self, grid: Array) -> Array:
+        """Which repetition of the keys' span each grid time falls in (0 inside it), as ``locate`` wraps it."""
+        first, last = float(self.times[0]), float(self.times[-1])
+        outside = (grid < first) | (grid > last)
+        with np.errstate(over="ignore", invalid="ignore"):
+            wrapped = first + np.mod(grid - first, last - first)
+            counts = np.where(outside, np.round((grid - wrapped) / (last - first)), 0.0)
+        return counts if self.values.ndim == 1 else counts[:, None]
+
+    def _turns_per_repetition(self) -> Array:
+        """The whole turns (degrees, per axis) nearest to the change over the keys' span."""
+        return 360.0 * np.round((self.values[-1] - self.values[0]) / 360.0)
 
     def sampled_rotations(self) -> Array:
         """:meth:`rotations`, sign-continuous: the stream a resampled track holds."""
