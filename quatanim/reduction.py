@@ -731,6 +731,8 @@ def _on_shared_times(batch: keysearch.Batch, kept: Index, groups: list[list[int]
     So that the samples a group shares are input keys with their values (not one track's reduced
     curve evaluated at another's key times), and each track keeps the time samples the file holds.
     """
+    if not groups:  # nothing shared: `kept` as it is (np.unique of a few 100k keys costs a quarter of a search)
+        return kept
     ends = np.append(batch.firsts, batch.times.size)
     parts = [kept]
     for group in groups:
