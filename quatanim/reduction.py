@@ -616,8 +616,9 @@ def authored_curve(track: Track, method: str, format: str | None = None) -> tupl
     odd = [f"{c.interpolation} {c.path}" for c in channels
            if c.interpolation == "CUBICSPLINE" or (c.interpolation == "STEP" and c.path != "rotation")]
     angles = track.source.get("usd_angles")  # a USD rotate op: its angles, not its rotations, are interpolated
-    if angles is not None and angles.describes(track):
-        return ("kept", f"{'as authored' if family in (None, 'usd') else kept}: {angles.label}")
+    if angles is not None and angles.describes(track) and not angles.is_slerp_of_its_keys():
+        every = "as authored" if family in (None, "usd") else f"with every key, which {family} output interpolates"
+        return ("kept", f"{every}: {angles.label}")
     if odd:
         return ("kept", f"{kept}: {', '.join(odd)}")
     stepped = track.source.get("interpolation") == "step" or any(

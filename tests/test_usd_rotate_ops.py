@@ -370,3 +370,46 @@ def test_the_angle_record_copies_the_grid_it_is_given(tmp_path):
     assert grid.flags.writeable and sampled.times is not grid
     grid[0] = 7.0
     assert sampled.times[0] == 0.0
+
+
+def baked_turntable(path, step_degrees, keys=241):
+    values = ", ".join(f"{t}: {t * step_degrees!r}" for t in range(keys))
+    path.write_text(f'#usda 1.0\n(\n startTimeCode = 0\n endTimeCode = {keys - 1}\n)\ndef Xform "T"\n{{\n'
+                    f' float xformOp:rotateY.timeSamples = {{ {values} }}\n'
+                    ' uniform token[] xformOpOrder = ["xformOp:rotateY"]\n}\n')
+    return path
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".json"])
+def test_a_single_axis_op_under_half_a_turn_per_key_is_reduced_within_the_bound(tmp_path, suffix):
+    # Turning about one axis, slerp between keys under half a turn apart is USD's angle lerp: a baked rotateY
+    # (what resample writes) reduces like any slerp curve, and USD plays the reduced file within the bound.
+    source = baked_turntable(tmp_path / "tt.usda", 1.5)
+    out = tmp_path / f"red{suffix}"
+    result = run("reduce", source, "-o", out, "--max-angle", "0.01")
+    assert result.exit_code == 0, result.output
+    assert "241 -> 5 keys" in result.output and "kept" not in result.output
+    keys = np.arange(241.0)
+    if suffix == ".usda":
+        ours = matrix_quats(local_matrices(out, "/T", keys))
+    else:
+        track = quatanim.load(str(out)).tracks[0]
+        ours = track.sample(keys).rotations
+    theirs = matrix_quats(local_matrices(source, "/T", keys))
+    assert rotation_angle_between(ours, theirs).max() <= np.radians(0.01)
+
+
+def test_a_single_axis_op_with_a_step_of_half_a_turn_or_more_is_kept(tmp_path):
+    source = baked_turntable(tmp_path / "fast.usda", 200.0, keys=6)
+    result = run("reduce", source, "-o", tmp_path / "red.usda")
+    assert result.exit_code == 0, result.output
+    assert 'track "/T": 6 keys, kept as authored: USD xformOp:rotateY angles, interpolated linearly' in result.output
+
+
+def test_reduce_into_gltf_says_it_keeps_a_rotate_op_with_every_key(tmp_path):
+    source = tmp_path / "spin.usda"
+    source.write_text(SPIN)
+    result = run("reduce", source, "-o", tmp_path / "spin.glb")
+    assert result.exit_code == 0, result.output
+    assert "kept with every key, which gltf output interpolates: USD xformOp:rotateY angles" in result.output
+    assert "kept as authored" not in result.output

@@ -58,6 +58,15 @@ class AuthoredAngles:
         """Whether the record still holds `track`'s keys (not those of a resampled or edited copy)."""
         return np.array_equal(self.times, np.asarray(track.times))
 
+    def is_slerp_of_its_keys(self) -> bool:
+        """Whether slerp between the keys is USD's curve: a single-axis op whose every step is under half a turn.
+
+        Turning about one axis at a constant rate is the slerp of the two ends when they are less than half a
+        turn apart; an Euler op's lerped angles are not (nor is a longer step, which slerp takes the short way).
+        """
+        steps = np.abs(np.diff(self.values))
+        return self.op.kind == "axis" and bool(np.all(steps < 180.0))
+
     @property
     def label(self) -> str:
         """E.g. ``'USD xformOp:rotateY angles, interpolated linearly'``."""
