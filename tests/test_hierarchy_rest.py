@@ -284,3 +284,17 @@ def test_an_unanimated_channel_of_the_skelanimation_poses_its_joints(tmp_path):
     out = tmp_path / "out.bvh"
     assert cli("resample", source, "-o", out).exit_code == 0
     assert_same_worlds(source, out)
+
+
+def test_a_zero_rotation_on_an_unanimated_gltf_node_leaves_the_hierarchy_out_with_a_warning(tmp_path):
+    import json
+
+    doc = json.loads(shared_asset("gltf", "BoxAnimated.gltf").read_text())
+    doc["nodes"][1]["rotation"] = [0, 0, 0, 0]  # an unanimated ancestor of the animated nodes
+    source = tmp_path / "box0.gltf"
+    source.write_text(json.dumps(doc))
+    result = cli("resample", source, "-o", tmp_path / "box0.json", "--fps", 10)
+    assert result.exit_code == 0, result.output
+    assert result.stderr == (f"quatanim: warning: {source}: nodes[1].rotation: expected a unit quaternion, got a zero "
+                             "or non-finite one, so the node hierarchy is not kept for BVH or USD skeleton output\n")
+    assert (tmp_path / "box0.json").exists()

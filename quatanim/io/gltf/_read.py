@@ -339,7 +339,8 @@ def _numbers(node: dict[str, Any], key: str, count: int, path: str, where: str) 
 
 
 class _NoJointPose(Exception):
-    """A node's ``matrix`` is no translation, rotation and scale (the spec requires one; the tracks still read)."""
+    """A node's ``matrix`` is no translation, rotation and scale (the spec requires one), or its ``rotation`` no
+    rotation: the tracks still read."""
 
 
 def _rest_pose(node: dict[str, Any], path: str, where: str, name: str) -> Rest:
@@ -358,7 +359,7 @@ def _rest_pose(node: dict[str, Any], path: str, where: str, name: str) -> Rest:
         x, y, z, w = _numbers(node, "rotation", 4, path, where)
         length = float(np.sqrt(w * w + x * x + y * y + z * z))
         if not np.isfinite(length) or length == 0:
-            raise fail(path, f"{where}.rotation", "expected a unit quaternion, got a zero or non-finite one")
+            raise _NoJointPose(f"{path}: {where}.rotation: expected a unit quaternion, got a zero or non-finite one")
         rotation = [w / length, x / length, y / length, z / length]
     scale = _numbers(node, "scale", 3, path, where) if "scale" in node else [1.0, 1.0, 1.0]
     return as_tuples(offset, rotation, scale)
@@ -368,7 +369,8 @@ def _hierarchy(doc: Document, tracks: list[Track], parents: list[int], names: No
     """The animated nodes and their ancestors, parent before child (for BVH and USD writers).
 
     None, with a :class:`RestPoseWarning`, when one of their ``matrix`` properties shears (or is otherwise no
-    joint pose): as for a USD skeleton's rest transforms, the tracks are read and the hierarchy is left out.
+    joint pose) or a ``rotation`` is zero: as for a USD skeleton's rest transforms, the tracks are read and the
+    hierarchy is left out.
     """
     try:
         return _joints(doc, tracks, parents, names)
