@@ -103,3 +103,14 @@ def test_bvh_rest_scale_is_refused_before_resampling(tmp_path, monkeypatch):
     assert (result.exit_code, result.stderr) == (1, (
         f"quatanim: error: {out}: joint '#4' has a rest scale of 1 1.5 1, and BVH has no scale "
         "(only scales within 1e-05 of 1 are written as 1)\n"))
+
+
+def test_json_track_names_with_a_slash_stay_whole_as_new_gltf_nodes(tmp_path):
+    # Only a joint's USD path gives its last element (the node sits under its parent); flat tracks keep theirs.
+    source = tmp_path / "lr.json"
+    source.write_text(json.dumps({"tracks": [
+        {"name": "L/hand", "times": [0, 1], "rotations": [[1, 0, 0, 0], [0, 1, 0, 0]]},
+        {"name": "R/hand", "times": [0, 1], "rotations": [[1, 0, 0, 0], [0, 0, 1, 0]]}]}))
+    out = tmp_path / "lr.gltf"
+    assert cli("resample", source, "-o", out, "--fps", 4).exit_code == 0
+    assert [n.get("name") for n in json.loads(out.read_text())["nodes"]] == ["L/hand", "R/hand"]

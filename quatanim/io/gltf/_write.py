@@ -367,9 +367,10 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation],
 # --- creating --------------------------------------------------------------------------------------
 
 
-def _named(name: str) -> dict[str, Any]:
-    """A new node named after a track or joint: a glTF node path read earlier, or a USD joint path
-    (``hip/knee``), gives its last segment."""
+def _named(name: str, joint: bool = False) -> dict[str, Any]:
+    """A new node named after a track or joint: a glTF node path read earlier gives its last segment, and so
+    does a joint's USD joint path (``hip/knee``: the node is under its parent's); any other name is kept whole
+    (a JSON track ``L/hand`` is not ``R/hand``'s namesake)."""
     if name.startswith("/"):
         name = name.rsplit("/", 1)[-1]
         stem, _, channel = name.rpartition(":")
@@ -378,7 +379,7 @@ def _named(name: str) -> dict[str, Any]:
         base, _, index = name.rpartition("#")
         if index.isdigit():
             name = base
-    elif "/" in name:
+    elif joint and "/" in name:
         name = name.rsplit("/", 1)[-1]
     return {"name": name} if name else {}  # an unnamed node read earlier stays unnamed
 
@@ -387,7 +388,7 @@ def _hierarchy_nodes(hierarchy: Any, nodes: list[dict[str, Any]], roots: list[in
     """One node per joint of `hierarchy` (if any), children under parents; returns track name -> node."""
     node_of: dict[str, int] = {}
     for joint in getattr(hierarchy, "joints", ()):
-        node = _named(joint.name)
+        node = _named(joint.name, joint=True)
         # The rest pose stays on the node: glTF holds it for every channel the clip does not animate.
         if any(joint.offset):
             node["translation"] = [float(v) for v in joint.offset]
