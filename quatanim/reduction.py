@@ -59,8 +59,7 @@ from numpy.typing import NDArray
 
 from . import hermitesearch, interpolate, keysearch, quat, squadsearch
 from .choices import CUBICSPLINE, REDUCE_CHOICES, REDUCE_METHODS
-from .errors import InvalidDataError, Location, OptionError
-from .io.usd.diagnostics import QuatanimWarning
+from .errors import InvalidDataError, Location, OptionError, QuatanimWarning
 from .keysearch import axis_errors, distances, rotation_errors
 from .model import Animation, Track
 

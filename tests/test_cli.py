@@ -148,6 +148,19 @@ def test_json_resample_does_not_import_pxr(tmp_path):
     assert out.strip() == "False"
 
 
+@pytest.mark.parametrize("command", [["resample", str(SAMPLES / "arm.json"), "-o", "{out}.glb"],
+                                     ["reduce", str(SAMPLES / "arm.json"), "-o", "{out}.json", "-q"]])
+def test_json_to_gltf_and_reduce_load_no_usd_code(tmp_path, command):
+    # Not pxr, and not quatanim's USD adapter either: the adapters share warnings and rest poses through
+    # modules of their own, so a glTF or BVH run never loads the USD package.
+    args = [a.format(out=tmp_path / "o") for a in command]
+    code = ("import sys; from quatanim.cli import main\n"
+            f"try:\n main({args!r})\nexcept SystemExit: pass\n"
+            "print(sorted(m for m in sys.modules if m == 'pxr' or m.startswith('quatanim.io.usd')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
 # --- start-up, the format registry, option rules in the library -------------------------------------------
 
 HELP_PROBE = """

@@ -109,10 +109,9 @@ import numpy as np
 import orjson
 from numpy.typing import NDArray
 
-from ..errors import InvalidDataError, Location, OutputError, QuatanimError
+from ..errors import InvalidDataError, Location, OutputError, QuatanimError, QuatanimWarning
 from ..model import Animation, Hierarchy, Joint, Track
 from .restpose import has_rest_rotation
-from .usd.diagnostics import QuatanimWarning
 
 __all__ = ["SUFFIXES", "BvhJoint", "BvhLayout", "MovedToFrameZeroWarning", "check_structure", "dumps", "loads",
            "parse_numbers",

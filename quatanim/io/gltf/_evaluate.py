@@ -21,9 +21,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from ... import interpolate, quat, timegrid
 from ...hermitesearch import hermite
-from ...errors import InvalidDataError, Location
+from ...errors import InvalidDataError, Location, QuatanimWarning
 from ...model import Animation, Track, record_method
-from ..usd.diagnostics import QuatanimWarning
 from ._read import CHANNELS, GltfChannel, StepCurves, keyed_at
 
 Array = NDArray[np.float64]
