@@ -73,3 +73,18 @@ def test_a_batch_report_in_the_output_folder_it_creates_is_written(tmp_path, sho
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["arm.json", "report.jsonl", "top.json"]
     assert len((tmp_path / "out" / "report.jsonl").read_text().splitlines()) == 2
+
+
+def test_a_report_that_is_a_buffer_the_gltf_input_uses_is_refused(tmp_path, monkeypatch):
+    import shutil
+
+    from helpers import shared_asset
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copytree(shared_asset("gltf", "AnimatedMorphCube"), tmp_path / "amc")
+    source = os.path.join("amc", "AnimatedMorphCube.gltf")
+    buffer = os.path.join("amc", "AnimatedMorphCube.bin")
+    refused(tmp_path, ["resample", source, "--output-dir", "out", "--fps", 30, "--report", buffer, "--quiet"],
+            f"{buffer}: the report would replace {tmp_path / buffer}, which the input {source} uses; write it "
+            "somewhere else")
+    assert not (tmp_path / "out").exists()

@@ -18,6 +18,9 @@ Every format module (an *adapter*) offers the same functions:
     Optional: parse bytes, which lets the format be read from standard input.
 ``check_writable(animation, path, **options) -> None``
     Optional: refuse, before any file is created, what the format cannot store.
+``referenced_files(path) -> list[str]``
+    Optional: the other files the file at `path` uses (glTF: external buffers
+    and images), which side files such as a report must not replace.
 ``check_structure(animation, path) -> None``
     Optional: refuse, before any resampling, what no grid can make writable
     (BVH: no joint hierarchy, a track for no joint, a rest scale).
@@ -403,10 +406,28 @@ def check_report_path(path: str, inputs: Sequence[str] = (), outputs: Sequence[s
         if source != STDIO and (os.path.realpath(source) == target or _same_file(source, path)):
             raise OutputError(f"the report would replace the input {source}; write it somewhere else",
                               Location(path=path))
+    if os.path.exists(path):  # only an existing file can be one that an input uses
+        for source in inputs:
+            for used in _referenced_files(source):
+                if os.path.realpath(used) == target or _same_file(used, path):
+                    raise OutputError(f"the report would replace {used}, which the input {source} uses; write it "
+                                      "somewhere else", Location(path=path))
     for output in outputs:
         if output != STDIO and (os.path.realpath(output) == target or _same_file(output, path)):
             raise OutputError(f"the report would replace the output {output}; write it somewhere else",
                               Location(path=path))
+
+
+def _referenced_files(source: str) -> list[str]:
+    """The other files `source` uses, by its adapter's optional ``referenced_files`` (none if it has none)."""
+    if source == STDIO:
+        return []
+    try:
+        fmt, _ = find_format(source)
+    except QuatanimError:
+        return []
+    referenced = getattr(fmt.adapter(), "referenced_files", None)
+    return list(referenced(source)) if referenced is not None else []
 
 
 def _same_file(first: str, second: str) -> bool:

@@ -76,10 +76,35 @@ __all__ = [
     "DEFAULT_FPS", "INTERPOLATION_OPTIONS", "SUFFIXES", "ChannelInterpolations", "CubicSplineBakedWarning",
     "GltfChannel", "GltfSource", "GltfTrack", "Interpolation", "StepCurves", "channel_interpolations",
     "check_writable", "cubic_spline", "dumps",
-    "read", "read_clips", "resample", "resample_clips", "sample_track", "stored", "write",
+    "read", "read_clips", "referenced_files", "resample", "resample_clips", "sample_track", "stored", "write",
 ]
 
 SUFFIXES = (".gltf", ".glb")
+
+
+def referenced_files(path: str) -> list[str]:
+    """The files beside `path` that it uses: its external buffers and images (``data:`` URIs aside).
+
+    References the reader would refuse (a scheme, a path outside the asset's folder) are left out: reading
+    the file reports them. An unreadable `path` uses none.
+    """
+    from ...errors import InvalidDataError
+    from ._document import load, resolve_uri
+
+    try:
+        document = load(path)
+    except InvalidDataError:
+        return []
+    files = []
+    for kind in ("buffers", "images"):
+        for index, spec in enumerate(document.items(kind)):
+            uri = spec.get("uri") if isinstance(spec, dict) else None
+            if isinstance(uri, str) and not uri.startswith("data:"):
+                try:
+                    files.append(resolve_uri(path, uri, f"{kind}[{index}].uri"))
+                except InvalidDataError:
+                    continue
+    return files
 
 
 def _as_list(animations: Animation | Sequence[Animation]) -> list[Animation]:
