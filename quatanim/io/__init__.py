@@ -401,21 +401,25 @@ def check_report_path(path: str, inputs: Sequence[str] = (), outputs: Sequence[s
     if not os.path.isdir(folder) and not (
             created_folder is not None and os.path.abspath(folder) == os.path.abspath(created_folder)):
         raise OutputError("the folder for this file does not exist", Location(path=path))
-    target = os.path.realpath(path)
     for source in inputs:
-        if source != STDIO and (os.path.realpath(source) == target or _same_file(source, path)):
+        if _replaces(path, source):
             raise OutputError(f"the report would replace the input {source}; write it somewhere else",
                               Location(path=path))
     if os.path.exists(path):  # only an existing file can be one that an input uses
         for source in inputs:
             for used in _referenced_files(source):
-                if os.path.realpath(used) == target or _same_file(used, path):
+                if _replaces(path, used):
                     raise OutputError(f"the report would replace {used}, which the input {source} uses; write it "
                                       "somewhere else", Location(path=path))
     for output in outputs:
-        if output != STDIO and (os.path.realpath(output) == target or _same_file(output, path)):
+        if _replaces(path, output):
             raise OutputError(f"the report would replace the output {output}; write it somewhere else",
                               Location(path=path))
+
+
+def _replaces(path: str, other: str) -> bool:
+    """Whether writing `path` replaces `other` (the same path once links are resolved, or a hard link of it)."""
+    return other != STDIO and (os.path.realpath(other) == os.path.realpath(path) or _same_file(other, path))
 
 
 def _referenced_files(source: str) -> list[str]:
