@@ -395,12 +395,7 @@ def check_report_path(path: str, inputs: Sequence[str] = (), outputs: Sequence[s
     just written, or be replaced by it), through links too. Its folder may be
     `created_folder`, which the caller creates before it writes (``--output-dir``).
     """
-    if os.path.isdir(path) or path.endswith(os.sep):
-        raise OutputError("is a directory; give a file name", Location(path=path))
-    folder = _os_folder(path)
-    if not os.path.isdir(folder) and not (
-            created_folder is not None and os.path.abspath(folder) == os.path.abspath(created_folder)):
-        raise OutputError("the folder for this file does not exist", Location(path=path))
+    _check_side_file_folder(path, created_folder)
     for source in inputs:
         if _replaces(path, source):
             raise OutputError(f"the report would replace the input {source}; write it somewhere else",
@@ -415,6 +410,15 @@ def check_report_path(path: str, inputs: Sequence[str] = (), outputs: Sequence[s
         if _replaces(path, output):
             raise OutputError(f"the report would replace the output {output}; write it somewhere else",
                               Location(path=path))
+
+
+def _check_side_file_folder(path: str, created_folder: str | None) -> None:
+    if os.path.isdir(path) or path.endswith(os.sep):
+        raise OutputError("is a directory; give a file name", Location(path=path))
+    folder = _os_folder(path)
+    if not os.path.isdir(folder) and not (
+            created_folder is not None and os.path.abspath(folder) == os.path.abspath(created_folder)):
+        raise OutputError("the folder for this file does not exist", Location(path=path))
 
 
 def _replaces(path: str, other: str) -> bool:
