@@ -152,6 +152,28 @@ def test_a_package_asset_that_is_not_a_regular_file_is_refused_naming_it(tmp_pat
     assert _leftovers(out_dir) == [] and _leftovers(scratch) == []
 
 
+@pytest.mark.parametrize("where", ["absolute", "relative"])
+def test_udim_tiles_are_packaged_and_each_must_be_a_regular_file(tmp_path, where):
+    import zipfile
+
+    (tmp_path / "t.1001.png").write_bytes(b"a")
+    (tmp_path / "t.1002.png").write_bytes(b"b")
+    pattern = tmp_path / "t.<UDIM>.png" if where == "absolute" else "./t.<UDIM>.png"
+    source = _textured(tmp_path, pattern)
+    out = tmp_path / "y.usdz"
+    proc = quatanim("resample", source, "-o", out)
+    assert proc.returncode == 0, proc.stderr
+    with zipfile.ZipFile(out) as package:
+        tiles = sorted(name for name in package.namelist() if name.endswith(".png"))
+        assert [package.read(name) for name in tiles] == [b"a", b"b"]
+    out.unlink()
+    (tmp_path / "t.1002.png").unlink()
+    os.mkfifo(tmp_path / "t.1002.png")
+    line = one_error_line(quatanim("resample", source, "-o", out), out)
+    assert line == f"quatanim: error: {out}: cannot package {tmp_path / 't.1002.png'}: it is a FIFO, not a regular file"
+    assert not out.exists()
+
+
 def _big_stage(path, prims=60):
     body = "".join(f'def Xform "P{n}"\n{{\n float xformOp:rotateY.timeSamples = {{ 0: 0, 100: {n} }}\n'
                    ' uniform token[] xformOpOrder = ["xformOp:rotateY"]\n}\n' for n in range(prims))

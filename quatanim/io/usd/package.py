@@ -21,6 +21,7 @@ Every file gets the same time stamp, so the package is the same bytes in every r
 
 from __future__ import annotations
 
+import glob
 import io
 import os
 import posixpath
@@ -49,6 +50,38 @@ def _refuse_special(asset: str, resolved: str, display: str) -> None:
     if kind is not None:
         named = asset if resolved in (asset, asset.split("[", 1)[0]) else f"{asset} ({resolved})"
         raise OutputError(f"cannot package {named}: it is {kind}, not a regular file", Location(path=display))
+
+
+#: The UDIM tile token in an asset path (``tex.<UDIM>.png`` names tex.1001.png, tex.1002.png, ...).
+_UDIM = "<UDIM>"
+
+
+def _is_tiled(asset: str, display: str) -> bool:
+    """Whether `asset` is a UDIM pattern; either way, every file it names must be a regular file.
+
+    Every asset the packager would read is checked, layers and search-path names too (as Ar finds them).
+    """
+    from pxr import Ar
+
+    if _UDIM in asset:
+        _refuse_special_tiles(asset, display)
+        return True
+    _refuse_special(asset, asset if os.path.isabs(asset) else str(Ar.GetResolver().Resolve(asset)), display)
+    return False
+
+
+def _refuse_special_tiles(asset: str, display: str) -> None:
+    """:func:`_refuse_special` for each UDIM tile the pattern `asset` names (none found: left to USD)."""
+    from pxr import Ar
+
+    probe = asset.replace(_UDIM, "1001")
+    resolved = probe if os.path.isabs(probe) else str(Ar.GetResolver().Resolve(probe))
+    if not resolved:
+        resolved = str(Ar.GetResolver().CreateIdentifier(probe))
+    folder = os.path.dirname(resolved.split("[", 1)[0])
+    pattern = glob.escape(os.path.basename(asset)).replace(_UDIM, "[1-9][0-9][0-9][0-9]")
+    for tile in sorted(glob.glob(os.path.join(glob.escape(folder), pattern))):
+        _refuse_special(tile, tile, display)
 
 
 def _packaged_bytes(asset: str, display: str) -> tuple[bytes, str]:
@@ -162,10 +195,8 @@ def localize_assets(layer_path: str, stamp: float, display: str) -> None:
     copies = _Copies(folder, {os.path.basename(layer_path)}, stamp, display)
 
     def localized(asset: str) -> str:
-        if not asset:
+        if not asset or _is_tiled(asset, display):  # USD's packager takes every tile of a UDIM pattern
             return asset
-        # Every asset the packager would read is checked, layers and search-path names too (as Ar finds them).
-        _refuse_special(asset, asset if os.path.isabs(asset) else str(Ar.GetResolver().Resolve(asset)), display)
         if asset.lower().endswith(_LAYER_SUFFIXES):
             return asset
         if Ar.IsPackageRelativePath(asset):
