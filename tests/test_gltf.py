@@ -952,6 +952,26 @@ def test_damaged_documents_fail_only_with_quatanim_errors(tmp_path, data):
     assert gltf.read_clips(str(folder / "out.glb"))  # what was written reads back
 
 
+@pytest.mark.parametrize("key", ["accessors", "bufferViews", "buffers", "images"])
+def test_a_top_level_array_that_is_null_is_refused_by_the_rewrite(tmp_path, key):
+    # Found by the fuzz above: a clip without channels reads (it animates nothing), and the rewrite, which drops
+    # and renumbers the old animation data, met `"accessors": null` as an internal error.
+    from quatanim.errors import InvalidDataError
+
+    b = Builder()
+    b.channel(b.animation("a"), b.node("n"), "rotation", [0, 1], np.array([[0, 0, 0, 1], [0, 1, 0, 0]], np.float32))
+    tree = b.finish()
+    tree["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(b.blob)).decode()
+    tree["animations"][0].pop("channels")
+    tree[key] = None
+    source = tmp_path / "a.gltf"
+    source.write_text(json.dumps(tree))
+    clips = gltf.resample_clips(gltf.read_clips(str(source)), fps=4)
+    with pytest.raises(InvalidDataError, match=f"{key}: expected an array, got NoneType"):
+        gltf.write(clips, str(tmp_path / "out.glb"))
+    assert not (tmp_path / "out.glb").exists()
+
+
 def test_check_writable_refuses_before_any_work(tmp_path):
     path = _simple(tmp_path).write_gltf(tmp_path / "a.gltf")
     clip = gltf.read(str(path))

@@ -131,23 +131,33 @@ def test_world_transforms_survive_each_linear_and_step_clip(tmp_path, clip, targ
     assert_same_worlds(source, out, tolerance=1e-3 if clip in (0, 1) else 1e-4, clip=clip)
 
 
+def _edited(tmp_path, asset, old, new, name):
+    """A copy of the shared `asset` named `name` with its one `old` text replaced by `new`."""
+    text = shared_asset(asset).read_text()
+    assert text.count(old) == 1
+    path = tmp_path / name
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def _resampled_with_the_same_worlds(source, out):
+    """`out`, resampled from `source` by the CLI, after checking that every joint's world transforms match."""
+    result = cli("resample", source, "-o", out)
+    assert result.exit_code == 0, result.output
+    assert_same_worlds(source, out)
+    return out
+
+
 def _rotated_hand(tmp_path):
     """skinnedArm.usda with Hand's rest rotated 90 degrees about Z (the trial's repro)."""
-    text = shared_asset("skinnedArm.usda").read_text()
-    rest = "((1,0,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]"
-    assert rest in text
-    path = tmp_path / "arm.usda"
-    path.write_text(text.replace(rest, "((0,1,0,0),(-1,0,0,0),(0,0,1,0),(0,0,2,1))\n        ]"))
-    return path
+    return _edited(tmp_path, "skinnedArm.usda", "((1,0,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]",
+                   "((0,1,0,0),(-1,0,0,0),(0,0,1,0),(0,0,2,1))\n        ]", "arm.usda")
 
 
 @pytest.mark.parametrize("target", ["gltf", "bvh"])
 def test_usd_rest_rotation_of_an_unanimated_joint_reaches_the_output(tmp_path, target):
     source = _rotated_hand(tmp_path)
-    out = tmp_path / f"out.{target}"
-    result = cli("resample", source, "-o", out)
-    assert result.exit_code == 0, result.output
-    assert_same_worlds(source, out)
+    out = _resampled_with_the_same_worlds(source, tmp_path / f"out.{target}")
     _, hand = worlds(out)
     assert not np.allclose(hand[("Shoulder", "Elbow", "Hand")][0, :3, :3], np.eye(3), atol=0.1)
 
@@ -201,11 +211,7 @@ def _armature(tmp_path, scale=(1.0, 1.0, 1.0)):
 
 @pytest.mark.parametrize("target", ["usda", "bvh"])
 def test_static_node_rotation_reaches_every_format(tmp_path, target):
-    source = _armature(tmp_path)
-    out = tmp_path / f"out.{target}"
-    result = cli("resample", source, "-o", out)
-    assert result.exit_code == 0, result.output
-    assert_same_worlds(source, out)
+    _resampled_with_the_same_worlds(_armature(tmp_path), tmp_path / f"out.{target}")
 
 
 def test_static_node_scale_reaches_usd(tmp_path):
@@ -229,10 +235,8 @@ def test_bvh_refuses_a_rest_scale_naming_the_joint(tmp_path):
 
 
 def test_a_sheared_usd_rest_transform_leaves_the_skeleton_out_with_a_warning(tmp_path):
-    text = shared_asset("skinnedArm.usda").read_text()
-    rest = "((1,0,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]"
-    source = tmp_path / "sheared.usda"
-    source.write_text(text.replace(rest, "((1,0.5,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]"))
+    source = _edited(tmp_path, "skinnedArm.usda", "((1,0,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]",
+                     "((1,0.5,0,0),(0,1,0,0),(0,0,1,0),(0,0,2,1))\n        ]", "sheared.usda")
     result = cli("resample", source, "-o", tmp_path / "out.bvh")
     assert result.exit_code == 1
     assert (f"quatanim: warning: {source}: /Model/Skel.restTransforms: the rest transform of joint "
@@ -265,11 +269,8 @@ def test_a_sheared_gltf_matrix_leaves_the_hierarchy_out_with_a_warning(tmp_path)
 
 
 def test_a_malformed_unanimated_channel_leaves_the_skeleton_out_with_a_warning(tmp_path):
-    text = shared_asset("skinnedArm.usda").read_text()
-    held = "float3[] translations = [(0,0,2)]"
-    assert held in text
-    source = tmp_path / "held.usda"
-    source.write_text(text.replace(held, "float3[] translations = [(0,0,2), (0,0,1)]"))
+    source = _edited(tmp_path, "skinnedArm.usda", "float3[] translations = [(0,0,2)]",
+                     "float3[] translations = [(0,0,2), (0,0,1)]", "held.usda")
     result = cli("resample", source, "-o", tmp_path / "out.gltf")
     assert f"quatanim: warning: {source}: /Model/Skel/Anim.translations has 2 entries for 1 joints, so the " \
         "skeleton is not kept for BVH, glTF or new USD skeleton output" in result.stderr
@@ -277,10 +278,8 @@ def test_a_malformed_unanimated_channel_leaves_the_skeleton_out_with_a_warning(t
 
 def test_an_unanimated_channel_of_the_skelanimation_poses_its_joints(tmp_path):
     """Elbow's translation is held by the SkelAnimation (not its rest transform): UsdSkel poses it there."""
-    text = shared_asset("skinnedArm.usda").read_text()
-    held = "float3[] translations = [(0,0,2)]"
-    source = tmp_path / "held.usda"
-    source.write_text(text.replace(held, "float3[] translations = [(0,1,3)]"))
+    source = _edited(tmp_path, "skinnedArm.usda", "float3[] translations = [(0,0,2)]",
+                     "float3[] translations = [(0,1,3)]", "held.usda")
     out = tmp_path / "out.bvh"
     assert cli("resample", source, "-o", out).exit_code == 0
     assert_same_worlds(source, out)

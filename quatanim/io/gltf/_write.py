@@ -249,7 +249,7 @@ def _drop(doc: Document, key: str, refs: Sequence[tuple[str, ...]], dropped: set
     if not dropped:
         return
     tree = doc.tree
-    items = tree[key]
+    items = doc.items(key)
     remap: dict[int, int] = {}
     kept: list[Any] = []
     for index, item in enumerate(items):
@@ -336,6 +336,10 @@ def check(animations: Sequence[Animation], interpolation: Interpolation = "LINEA
     return source
 
 
+#: Top-level arrays a rewrite appends to, drops items of or renumbers.
+_REWRITTEN_ARRAYS = ("accessors", "bufferViews", "buffers", "animations", "nodes", "images")
+
+
 def _rewrite(source: GltfSource, animations: Sequence[Animation],
              interpolation: Interpolation) -> tuple[Document, _Packer]:
     doc = load(source.path)
@@ -345,6 +349,8 @@ def _rewrite(source: GltfSource, animations: Sequence[Animation],
         # Their bufferViews point into a second, compressed buffer: merging buffers would break them.
         raise OutputError(f"cannot rewrite a glTF that uses {', '.join(unsafe)}; decompress it first",
                           Location(path=source.path))
+    for key in _REWRITTEN_ARRAYS:  # what the rewrite appends to or renumbers: refused here if it is no array
+        doc.items(key)
     animation_accessors = _referenced(tree, _ACCESSOR_REFS[4:6])
     views_before = _referenced(tree, _VIEW_REFS)
     packer = _Packer(tree)
