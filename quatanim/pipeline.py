@@ -172,9 +172,7 @@ def resample_file(input_path: str, output_path: str, settings: Settings) -> Summ
         io.save(animation, output_path, settings.output_format, **_writer_options(fmt, settings))
         return Summary("unchanged")
     animation = select_tracks(animation, settings.tracks, input_path)
-    early = getattr(fmt.adapter(), "check_structure", None)
-    if early is not None:  # what no grid can make writable is refused before the work (BVH without joints)
-        early(animation, input_path if output_path == io.STDIO else output_path)  # as a later refusal says
+    check_structure(fmt, animation, input_path, output_path)
     try:
         return _resample_to(animation, input_path, output_path, settings, fmt)
     except MemoryError:
@@ -244,6 +242,14 @@ def _resample_to(animation: Animation, input_path: str, output_path: str, settin
     except QuatanimError as exc:  # a streamed sample refused while writing names the input too
         raise exc.at(path=input_path) from None
     return Summary("ok", len(result.tracks), sum(len(t) for t in animation.tracks), len(result.tracks) * grid.shape[0])
+
+
+def check_structure(fmt: io.Format, animation: Animation, input_path: str, output_path: str) -> None:
+    """Refuse, before the work, what no grid can make writable in `fmt` (BVH without joints), by the adapter's
+    optional ``check_structure``, naming the output (the input for standard output), as a later refusal would."""
+    early = getattr(fmt.adapter(), "check_structure", None)
+    if early is not None:
+        early(animation, input_path if output_path == io.STDIO else output_path)
 
 
 def _grid(animation: Animation, input_path: str, settings: Settings,

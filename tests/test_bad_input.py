@@ -33,7 +33,8 @@ def without(key):
 JSON_CASES = [
     ("empty", b"", "invalid JSON: the file is empty"),
     ("whitespace", b"  \n\t ", "invalid JSON: the file is empty"),
-    ("not-utf8", b'{"tracks": [{"name": "\xff\xfe"}]}', "not valid UTF-8"),
+    ("not-utf8", b'{"tracks": [{"name": "\xff\xfe"}]}', ":1:23: invalid JSON: the file is not valid UTF-8 text"),
+    ("not-utf8-line-3", b'{\n "tracks": [\n  {"name": "caf\xe9"}]}', ":3:16: invalid JSON: the file is not valid UTF-8"),
     ("deep-nesting", b"[" * 100_000 + b"]" * 100_000, "invalid JSON"),
     ("syntax-line-col", b'{"tracks": [\n  {"name": "a",}\n]}', ":2:"),
     ("truncated", b'{"tracks": [{"name": "a", "times": [0, 1', "invalid JSON: unexpected end"),

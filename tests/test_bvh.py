@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from quatanim import io
 from quatanim.cli import main
-from quatanim.errors import InvalidDataError, OutputError
+from quatanim.errors import InvalidDataError, OutputError, QuatanimWarning
 from quatanim.io import bvh, jsonio
 from quatanim.model import Animation, Hierarchy, Joint, Track
 
@@ -1052,7 +1052,7 @@ def test_a_late_first_frame_warns_that_bvh_starts_at_zero():
     assert len(caught) == 1
     assert str(caught[0].message) == ("the first frame is at time code 5 (0.04166666667 s), and BVH frames start "
                                       "at 0: the motion is written from frame 0, earlier by that much")
-    assert issubclass(bvh.MovedToFrameZeroWarning, io.usd.QuatanimWarning)
+    assert issubclass(bvh.MovedToFrameZeroWarning, QuatanimWarning)
     np.testing.assert_array_equal(back["shin"].times, np.arange(36))
     np.testing.assert_allclose(back["shin"].rotations, late["shin"].rotations, rtol=0, atol=1e-12)
 

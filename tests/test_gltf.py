@@ -1267,3 +1267,13 @@ def test_values_beyond_float32_are_refused_not_written_as_infinities(tmp_path, c
     # resample names the output's sample; reduce checks before writing, naming the input's key
     assert result.output.startswith(f"quatanim: error: {tmp_path / named}: track \"big\", key 1: translations up to 1e+39")
     assert "do not fit glTF's float32 (at most 3.40282e+38)" in result.output and len(result.output.splitlines()) == 1
+
+
+def test_a_gltf_byte_that_is_not_utf8_is_located(tmp_path):
+    # orjson reports 1:1 for a bad byte anywhere; the error names its own line and column.
+    source = tmp_path / "bad.gltf"
+    source.write_bytes(b'{\n  "asset": {"version": "2.0",\n    "generator": "caf\xe9"}}')
+    with pytest.raises(InvalidDataError) as caught:
+        gltf.read(str(source))
+    assert (caught.value.location.line, caught.value.location.column) == (3, 22)
+    assert caught.value.message == "invalid JSON: the file is not valid UTF-8 text"

@@ -603,13 +603,26 @@ def _line_column(data: bytes, offset: int) -> tuple[int, int]:
     return data.count(b"\n", 0, offset) + 1, len(data[line_start:offset].decode("utf-8", "replace")) + 1
 
 
+def invalid_utf8_at(data: bytes) -> tuple[int, int] | None:
+    """1-based line and column of the first byte of `data` that is not UTF-8 text, or None if it all is.
+
+    orjson reports a bad byte at 1:1 whatever its place; this finds the place.
+    """
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return _line_column(data, exc.start)
+    return None
+
+
 def _syntax_error(exc: orjson.JSONDecodeError, data: bytes, path: str) -> InvalidDataError:
-    message = exc.msg
+    message, line, column = exc.msg, exc.lineno, exc.colno
     if not data.strip():
         message = "the file is empty"
     elif "utf-8" in message.lower() or "unicode" in message.lower():
         message = "the file is not valid UTF-8 text"
-    return InvalidDataError(f"invalid JSON: {message}", Location(path=path, line=exc.lineno, column=exc.colno))
+        line, column = invalid_utf8_at(data) or (line, column)
+    return InvalidDataError(f"invalid JSON: {message}", Location(path=path, line=line, column=column))
 
 
 def read(path: str) -> Animation:

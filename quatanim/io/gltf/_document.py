@@ -173,8 +173,14 @@ def _parse_json(data: bytes, path: str, where: str) -> dict[str, Any]:
     try:
         tree = orjson.loads(data)
     except orjson.JSONDecodeError as exc:
-        raise InvalidDataError(f"{where}invalid JSON: {exc.msg}", Location(path=path, line=exc.lineno,
-                                                                              column=exc.colno)) from None
+        from ..jsonio import invalid_utf8_at
+
+        message, place = exc.msg, (exc.lineno, exc.colno)
+        bad = invalid_utf8_at(data) if "utf-8" in message.lower() or "unicode" in message.lower() else None
+        if bad is not None:  # orjson says 1:1 for a bad byte anywhere
+            message, place = "the file is not valid UTF-8 text", bad
+        raise InvalidDataError(f"{where}invalid JSON: {message}", Location(path=path, line=place[0],
+                                                                              column=place[1])) from None
     if not isinstance(tree, dict):
         raise fail(path, "", f"{where}expected a JSON object at the top level")
     asset = tree.get("asset")
