@@ -37,6 +37,7 @@ __all__ = [
     "Lookup",
     "OutOfRangeError",
     "angular_velocities",
+    "fold_into_range",
     "hermite_velocities",
     "locate",
     "rotation_holds",
@@ -128,6 +129,17 @@ def _segments_of(key_times: Array, times: Array) -> NDArray[np.intp]:
     return np.searchsorted(key_times, times, side="right") - 1
 
 
+def fold_into_range(times: NDArray[np.float64], first: float, last: float) -> NDArray[np.float64]:
+    """`times` with those outside ``[first, last]`` folded to ``first + (t - first) mod (last - first)``.
+
+    Times inside the range, `last` included, stay as they are (what ``'cycle'`` extrapolation repeats).
+    Times too far out to fold come back non-finite; `last` must be greater than `first`.
+    """
+    outside = (times < first) | (times > last)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.where(outside, first + np.mod(times - first, last - first), times)
+
+
 def locate(key_times: Array, times: Array, extrapolate: str = "hold") -> Lookup:
     """Map sample `times` onto the segments of strictly increasing `key_times`.
 
@@ -149,10 +161,7 @@ def locate(key_times: Array, times: Array, extrapolate: str = "hold") -> Lookup:
             if low < first - slack or high > last + slack:
                 raise OutOfRangeError(first, last, low, high)
         if extrapolate == "cycle" and n > 1 and (low < first or high > last):
-            outside = (times < first) | (times > last)
-            with np.errstate(over="ignore", invalid="ignore"):
-                wrapped = first + np.mod(times - first, last - first)
-            times = np.where(outside, wrapped, times)
+            times = fold_into_range(times, first, last)
             if not np.isfinite(times).all():
                 raise KeySpacingError("sample times this far from the keys cannot be wrapped into the key range")
     if n == 1:

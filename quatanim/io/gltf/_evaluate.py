@@ -193,9 +193,7 @@ def _cycled(animation: Animation, grid: Array, method: str | None, translation: 
     first, last = timegrid.key_range(t.times for t in animation.tracks)
     if not last > first:
         return animation.replace_tracks(sample_track(t, grid, method, "hold", translation) for t in animation)
-    folded = grid.copy()
-    outside = (grid < first) | (grid > last)
-    folded[outside] = first + np.mod(grid[outside] - first, last - first)
+    folded = interpolate.fold_into_range(grid, first, last)
     unique, back = np.unique(folded, return_inverse=True)
     tracks = []
     for track in animation.tracks:

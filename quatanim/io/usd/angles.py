@@ -103,10 +103,8 @@ class AuthoredAngles:
     def _repetitions(self, grid: Array) -> Array:
         """Which repetition of the keys' span each grid time falls in (0 inside it), as ``locate`` wraps it."""
         first, last = float(self.times[0]), float(self.times[-1])
-        outside = (grid < first) | (grid > last)
-        with np.errstate(over="ignore", invalid="ignore"):
-            wrapped = first + np.mod(grid - first, last - first)
-            counts = np.where(outside, np.round((grid - wrapped) / (last - first)), 0.0)
+        with np.errstate(over="ignore", invalid="ignore"):  # folded inside the range: 0 repetitions
+            counts = np.round((grid - interpolate.fold_into_range(grid, first, last)) / (last - first))
         return counts if self.values.ndim == 1 else counts[:, None]
 
     def _turns_per_repetition(self) -> Array:
